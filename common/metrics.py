@@ -1,0 +1,171 @@
+"""Run evaluation: the report of DESIGN §6 from an executed trajectory.
+
+Safety (collision, leaving the road) is checked at every recorded sample; the comfort metrics
+(delta yaw, accelerations and jerks) use the samples at the planning-cycle rate, one per cycle,
+as the paper's tables do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.frenet import ReferencePath, wrap_angle
+from common.geometry import box_corners, convex_distance, convex_overlap
+from common.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class ObstacleFootprint:
+    """True footprint of another road user at one instant (map frame corners [m])."""
+
+    id: str
+    kind: str
+    corners: np.ndarray
+
+
+@dataclass
+class RunLog:
+    """Executed ego trajectory with the true obstacle footprints at each sample."""
+
+    t: list[float] = field(default_factory=list)
+    x: list[float] = field(default_factory=list)
+    y: list[float] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
+    speed: list[float] = field(default_factory=list)
+    obstacles: list[list[ObstacleFootprint]] = field(default_factory=list)
+    cycle_sample: list[bool] = field(default_factory=list)
+
+    def add(self, t: float, x: float, y: float, yaw: float, speed: float,
+            obstacles: list[ObstacleFootprint], cycle_sample: bool) -> None:
+        self.t.append(t)
+        self.x.append(x)
+        self.y.append(y)
+        self.yaw.append(yaw)
+        self.speed.append(speed)
+        self.obstacles.append(obstacles)
+        self.cycle_sample.append(cycle_sample)
+
+
+class Metrics(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    max_delta_yaw: float = Field(description="largest |Δyaw| between consecutive cycle samples [rad]")
+    avg_delta_yaw: float = Field(description="mean |Δyaw| between consecutive cycle samples [rad]")
+    avg_path_deviation: float = Field(description="mean |d| of the ego reference point [m]")
+    min_obstacle_distance: float = Field(description="smallest footprint distance to a vehicle [m]")
+    avg_obstacle_distance: float = Field(description="mean footprint distance to the nearest vehicle [m]")
+    acc_min: float = Field(description="[m/s²]")
+    acc_max: float = Field(description="[m/s²]")
+    jerk_min: float = Field(description="[m/s³]")
+    jerk_max: float = Field(description="[m/s³]")
+    ang_acc_max: float = Field(description="largest |yaw acceleration| [rad/s²]")
+    ang_jerk_max: float = Field(description="largest |yaw jerk| [rad/s³]")
+
+
+class PlannerStats(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    cycles: int
+    plan_ms_p50: float
+    plan_ms_max: float
+    fallbacks: int
+
+
+class ServiceStats(BaseModel):
+    model_config = ConfigDict(extra="allow")
+    pid: int
+    published: int
+    received: int
+    rejected: int
+
+
+class RunReport(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    scenario: str
+    planner: str
+    passed: bool
+    collision: bool
+    left_road: bool
+    reached_goal: bool
+    completion_time: float | None = Field(description="time the ego's s passed goal.s [s]; null if never")
+    metrics: Metrics
+    planner_stats: PlannerStats
+    services: dict[str, ServiceStats] | None = None
+    seed: int | None = None
+
+
+def _finite(v: float, default: float = 0.0) -> float:
+    return float(v) if np.isfinite(v) else default
+
+
+def _extremes(series: np.ndarray) -> tuple[float, float]:
+    return (float(series.min()), float(series.max())) if series.size else (0.0, 0.0)
+
+
+def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
+             planner_stats: PlannerStats) -> RunReport:
+    """Score one run against the scenario (collision, road, goal) and compute the comfort metrics."""
+    veh = scenario.ego.vehicle
+    t = np.asarray(log.t)
+    x, y, yaw, speed = (np.asarray(v) for v in (log.x, log.y, log.yaw, log.speed))
+    s, d = ref.to_frenet(np.c_[x, y]) if t.size else (np.zeros(0), np.zeros(0))
+
+    collision = False
+    left_road = False
+    nearest: list[float] = []
+    for i in range(t.size):
+        ego = box_corners(x[i], y[i], yaw[i], veh.length, veh.width)
+        _, cd = ref.to_frenet(ego)
+        if cd.min() < scenario.road.right_limit or cd.max() > scenario.road.left_limit:
+            left_road = True
+        dists = []
+        for ob in log.obstacles[i]:
+            if convex_overlap(ego, ob.corners):
+                collision = True
+            if ob.kind == "vehicle":
+                dists.append(convex_distance(ego, ob.corners))
+        if dists:
+            nearest.append(min(dists))
+
+    reached = np.flatnonzero(s >= scenario.goal.s)
+    completion = float(t[reached[0]] - t[0]) if reached.size else None
+    reached_goal = completion is not None and completion <= scenario.time_limit
+
+    cyc = np.asarray(log.cycle_sample, dtype=bool)
+    tc, yc, vc = t[cyc], np.unwrap(yaw[cyc]) if cyc.any() else yaw[cyc], speed[cyc]
+    dyaw = np.abs(wrap_angle(np.diff(yc))) if yc.size > 1 else np.zeros(0)
+    dt = np.diff(tc) if tc.size > 1 else np.zeros(0)
+    ok = dt > 1e-9
+    acc = np.diff(vc)[ok] / dt[ok] if dt.size else np.zeros(0)
+    yaw_rate = np.diff(yc)[ok] / dt[ok] if dt.size else np.zeros(0)
+    mid = 0.5 * (tc[1:] + tc[:-1])[ok] if dt.size else np.zeros(0)
+
+    def deriv(v: np.ndarray, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if v.size < 2:
+            return np.zeros(0), np.zeros(0)
+        h = np.diff(tt)
+        return np.diff(v) / h, 0.5 * (tt[1:] + tt[:-1])
+
+    jerk, _ = deriv(acc, mid)
+    ang_acc, mid2 = deriv(yaw_rate, mid)
+    ang_jerk, _ = deriv(ang_acc, mid2)
+    acc_min, acc_max = _extremes(acc)
+    jerk_min, jerk_max = _extremes(jerk)
+
+    metrics = Metrics(
+        max_delta_yaw=_finite(dyaw.max()) if dyaw.size else 0.0,
+        avg_delta_yaw=_finite(dyaw.mean()) if dyaw.size else 0.0,
+        avg_path_deviation=_finite(np.abs(d).mean()) if d.size else 0.0,
+        min_obstacle_distance=_finite(min(nearest)) if nearest else 0.0,
+        avg_obstacle_distance=_finite(float(np.mean(nearest))) if nearest else 0.0,
+        acc_min=acc_min, acc_max=acc_max, jerk_min=jerk_min, jerk_max=jerk_max,
+        ang_acc_max=float(np.abs(ang_acc).max()) if ang_acc.size else 0.0,
+        ang_jerk_max=float(np.abs(ang_jerk).max()) if ang_jerk.size else 0.0,
+    )
+    return RunReport(
+        scenario=scenario.name, planner=planner,
+        passed=bool(reached_goal and not collision and not left_road),
+        collision=collision, left_road=left_road, reached_goal=bool(reached_goal),
+        completion_time=completion, metrics=metrics, planner_stats=planner_stats, seed=scenario.seed,
+    )

@@ -1,0 +1,271 @@
+"""Typed values the stage cores exchange in process.
+
+Frozen dataclasses holding numpy arrays: cheap to build in the planning loop, and the one
+vocabulary shared by the cores, the pipeline and the message conversions
+(`common/messages.py` mirrors them on the wire). Units: SI, radians; Frenet d left positive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+# -- inputs (map frame) ----------------------------------------------------------------
+class ObjectKind(StrEnum):
+    VEHICLE = "vehicle"
+    PEDESTRIAN = "pedestrian"
+
+
+@dataclass(frozen=True)
+class PerceivedObject:
+    """One perceived road user in the map frame; (x, y) is its centre [m]."""
+
+    id: str
+    kind: ObjectKind
+    x: float
+    y: float
+    yaw: float
+    speed: float
+    length: float
+    width: float
+
+
+@dataclass(frozen=True)
+class EgoState:
+    """Ego state in the map frame at its centre of mass (the bicycle model's reference point)."""
+
+    x: float
+    y: float
+    yaw: float
+    speed: float
+    steer: float = 0.0
+    accel: float = 0.0
+    stamp: float = 0.0  # [s]
+
+
+@dataclass(frozen=True)
+class RoadLimits:
+    """Drivable lateral range of the road [m] (for the road edge, not the ego's reference point)."""
+
+    right: float
+    left: float
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Planning knots s_k = s0 + k·Δs, k = 0..n−1 [m]."""
+
+    s0: float
+    ds: float
+    n: int
+
+    @property
+    def s(self) -> Array:
+        return self.s0 + self.ds * np.arange(self.n)
+
+
+@dataclass(frozen=True)
+class EgoShape:
+    """Ego geometry the planner needs [m], limits [rad]."""
+
+    length: float
+    width: float
+    lf: float
+    lr: float
+    max_steer: float
+
+    @property
+    def slip_ratio(self) -> float:
+        """ℓr/(ℓf+ℓr): u = ℓr/(ℓf+ℓr)·δ."""
+        return self.lr / (self.lf + self.lr)
+
+    @property
+    def u_max(self) -> float:
+        """Input limit u_max = ℓr/(ℓf+ℓr)·δ_max [rad]."""
+        return self.slip_ratio * self.max_steer
+
+
+# -- Data Processor output (Frenet) ----------------------------------------------------
+class ObstacleKind(StrEnum):
+    VEHICLE = "vehicle"
+    PEDESTRIAN = "pedestrian"  # a lone pedestrian
+    PEDESTRIAN_CLUSTER = "pedestrian_cluster"  # DBSCAN cluster, outline = convex hull
+
+
+@dataclass(frozen=True)
+class EgoFrenet:
+    """Ego in the Frenet frame: s, d [m], φ heading relative to the path tangent [rad]."""
+
+    s: float
+    d: float
+    phi: float
+    speed: float
+
+
+@dataclass(frozen=True)
+class FrenetObstacle:
+    """An obstacle in the Frenet frame.
+
+    `outline` is the closed safety-augmented outline (box or hull) as [s, d] vertices;
+    `points` the edge points interpolated along it (the paper's 𝒪_t entries);
+    `footprint` the true outline (no buffer), used for collision checks and plots.
+    For dynamic obstacles `predicted_d[k]` is the predicted lateral position d̂_k at the
+    knots its constant-velocity prediction reaches within the time horizon, NaN elsewhere,
+    and `prediction` is the (t [s], s, d) trajectory.
+    """
+
+    id: str
+    kind: ObstacleKind
+    members: tuple[str, ...]
+    s: float
+    d: float
+    heading: float
+    speed: float
+    vs: float  # ṡ [m/s]
+    vd: float  # ḋ [m/s]
+    outline: Array
+    points: Array
+    footprint: Array
+    dynamic: bool
+    predicted_d: Array | None = None
+    prediction: Array | None = None
+
+    @property
+    def s_min(self) -> float:
+        return float(self.points[:, 0].min())
+
+    @property
+    def s_max(self) -> float:
+        return float(self.points[:, 0].max())
+
+    @property
+    def d_min(self) -> float:
+        return float(self.points[:, 1].min())
+
+    @property
+    def d_max(self) -> float:
+        return float(self.points[:, 1].max())
+
+
+@dataclass(frozen=True)
+class FrenetScene:
+    """Everything the Data Processor hands downstream for one cycle."""
+
+    ego: EgoFrenet
+    static: tuple[FrenetObstacle, ...]
+    dynamic: tuple[FrenetObstacle, ...]
+    grid: Grid
+    road: RoadLimits
+
+    @property
+    def obstacles(self) -> tuple[FrenetObstacle, ...]:
+        return self.static + self.dynamic
+
+
+# -- Decision Governor output ----------------------------------------------------------
+class Side(StrEnum):
+    LOWER = "lower"  # obstacle bounds the corridor from below (ego passes to its left)
+    UPPER = "upper"  # obstacle bounds the corridor from above (ego passes to its right)
+    RISK = "risk"  # left to the optimizer as a risk term
+    BLOCKED = "blocked"  # neither gap fits the ego
+
+
+@dataclass(frozen=True)
+class Partition:
+    """Disjoint 𝒪^lb / 𝒪^ub / risk / blocked sets of static obstacle ids."""
+
+    lower: tuple[str, ...]
+    upper: tuple[str, ...]
+    risk: tuple[str, ...]
+    blocked: tuple[str, ...]
+    policy: str
+
+    def side_of(self, obstacle_id: str) -> Side | None:
+        for side in Side:
+            if obstacle_id in getattr(self, side.value):
+                return side
+        return None
+
+
+# -- Boundary Generator output ---------------------------------------------------------
+@dataclass(frozen=True)
+class Corridor:
+    """Bounds d_lb[k] ≤ d ≤ d_ub[k] for the ego's reference point at the knots s[k] [m].
+
+    `blocked[k]` is true where no position fits (d_lb > d_ub, or a blocking obstacle).
+    """
+
+    s: Array
+    d_lb: Array
+    d_ub: Array
+    blocked: NDArray[np.bool_]
+
+    @property
+    def first_blocked_s(self) -> float | None:
+        """s of the first blocked knot [m], None when the corridor is open."""
+        idx = np.flatnonzero(self.blocked)
+        return None if idx.size == 0 else float(self.s[idx[0]])
+
+
+# -- Path Optimizer output -------------------------------------------------------------
+class PathStatus(StrEnum):
+    OPTIMAL = "optimal"
+    SLACKED = "slacked"  # feasible only with slack α on the corridor bounds
+    FALLBACK = "fallback"  # the solver failed; a safe path, flagged
+
+
+@dataclass(frozen=True)
+class Path:
+    """A local path at the knots: Frenet s, d [m], φ, u [rad]; map x, y [m], yaw [rad], κ [1/m]."""
+
+    s: Array
+    d: Array
+    phi: Array
+    u: Array  # length n−1: u_k acts between knots k and k+1
+    x: Array
+    y: Array
+    yaw: Array
+    kappa: Array
+
+
+@dataclass(frozen=True)
+class PathResult:
+    status: PathStatus
+    path: Path
+    cost: float
+    iterations: int
+    solve_ms: float
+    max_slack: float = 0.0
+    solver: str = "ipopt"
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class StageTimings:
+    """Wall time per stage [ms]."""
+
+    dp: float = 0.0
+    dg: float = 0.0
+    bg: float = 0.0
+    po: float = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.dp + self.dg + self.bg + self.po
+
+
+@dataclass(frozen=True)
+class CycleResult:
+    """One planning cycle DP → DG → BG → PO."""
+
+    scene: FrenetScene
+    partition: Partition
+    corridor: Corridor
+    result: PathResult
+    timings: StageTimings = field(default_factory=StageTimings)
