@@ -25,7 +25,7 @@ def wrap_angle(a: ArrayLike) -> Array:
 class ReferencePath:
     """Arc-length parameterised C2 curve through map-frame waypoints [m]."""
 
-    _NEWTON_STEPS = 8
+    _NEWTON_STEPS = 8  # quadratic convergence from the nearest 0.25 m sample: ~1e-14 m after 3
 
     def __init__(self, waypoints: ArrayLike, sample_spacing: float = 0.25):
         wp = np.asarray(waypoints, dtype=float)

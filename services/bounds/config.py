@@ -1,0 +1,26 @@
+"""Configuration of the Boundary Generator (BG), paper Sec. III-C."""
+
+from __future__ import annotations
+
+from typing import Self
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class BoundsConfig(BaseModel):
+    """Extra clearances of the corridor. Length defaults are for a full-size car."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    road_margin: float = Field(0.0, ge=0, description="extra clearance from the road edges [m]")
+    ego_margin: float = Field(0.0, ge=0, description="extra clearance added to the ego half-width [m]")
+    longitudinal_dilation: bool = Field(
+        True,
+        description="widen every obstacle's bounds along s by the ego half-length ℓ/2 [m], so the bounds "
+        "hold for the whole footprint and not only for the reference point (the paper's Algorithm 1 "
+        "leaves this to the safety buffers; a pedestrian's or a crossing car's box has none along s)",
+    )
+
+    def scaled(self, k: float) -> Self:
+        """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""
+        return self.model_copy(update={"road_margin": self.road_margin * k, "ego_margin": self.ego_margin * k})

@@ -1,0 +1,126 @@
+"""Closed loop in one process, in simulated time: world → planner → tracker → car.
+
+`fcp sim` and the experiments run this; the distributed runtime composes the same cores
+(pipeline stages, tracker, simulated world) across processes instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.frenet import ReferencePath
+from common.metrics import ObstacleFootprint, PlannerStats, RunLog, RunReport, evaluate
+from common.model import CycleResult, EgoState, PathStatus, PerceivedObject
+from common.plotting import RunFrame
+from common.scenario import Scenario
+from services.pipeline import FULL_SIZE_LENGTH, Planner
+from services.tracker.config import TrackerConfig
+from services.tracker.core import Controller, SpeedPlanner, SpeedProfile, project
+from services.vehicle_bridge.sim import ActuatorCommand, World
+
+
+class LocalPlanner(Protocol):
+    """A local path planner the closed loop can drive with (FCP or a baseline)."""
+
+    name: str
+    ref: ReferencePath
+
+    def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult: ...
+
+
+class ClosedLoopConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    control_rate_hz: float = Field(50.0, gt=0, description="tracker/command rate [Hz]")
+    frame_period: float = Field(3.0, gt=0, description="simulated time between figure frames [s]")
+    goal_overrun: float = Field(0.0, ge=0, description="keep driving this far past goal.s [m]")
+
+
+@dataclass
+class SimOutcome:
+    report: RunReport
+    frames: list[RunFrame] = field(default_factory=list)
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    cycles: list[CycleResult] = field(default_factory=list)
+
+
+def tracker_config_for(scenario: Scenario) -> TrackerConfig:
+    k = scenario.ego.vehicle.length / FULL_SIZE_LENGTH
+    return TrackerConfig() if abs(k - 1.0) < 0.2 else TrackerConfig().scaled(k)
+
+
+def _frame(world: World, cycle: CycleResult, ref: ReferencePath, t: float) -> RunFrame:
+    c, p = cycle.corridor, cycle.result.path
+    perceived = [ref.to_cartesian(ob.outline[:, 0], ob.outline[:, 1]) for ob in cycle.scene.obstacles]
+    return RunFrame(
+        t=t, ego=world.ego_footprint(),
+        obstacles=[(ob.kind.value, ob.footprint) for ob in world.true_obstacles()],
+        perceived=perceived, path_xy=np.c_[p.x, p.y],
+        lb_xy=ref.to_cartesian(c.s, c.d_lb), ub_xy=ref.to_cartesian(c.s, c.d_ub),
+    )
+
+
+def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None = None,
+                    config: ClosedLoopConfig | None = None, keep_cycles: bool = False,
+                    progress: Callable[[float], None] | None = None) -> SimOutcome:
+    """Drive the scenario to its goal or time limit; deterministic for a given seed."""
+    config = config or ClosedLoopConfig()
+    seed = scenario.seed if seed is None else seed
+    world = World(scenario, seed=seed)
+    ref = world.ref
+    vehicle = scenario.ego.vehicle
+    tracker_cfg = tracker_config_for(scenario)
+    controller = Controller(vehicle, tracker_cfg)
+    speed_planner = SpeedPlanner(vehicle, tracker_cfg)
+    rng = np.random.default_rng(seed)
+    plan_period = 1.0 / scenario.perception.rate_hz
+    dt = 1.0 / config.control_rate_hz
+    steps_per_plan = max(1, round(plan_period / dt))
+
+    log = RunLog()
+    frames: list[RunFrame] = []
+    cycles: list[CycleResult] = []
+    plan_ms: list[float] = []
+    fallbacks = 0
+    cycle: CycleResult | None = None
+    profile: SpeedProfile | None = None
+    next_frame = 0.0
+    step = 0
+    goal = scenario.goal.s + config.goal_overrun
+    while world.t < scenario.time_limit:
+        ego = world.ego_state()
+        is_cycle = step % steps_per_plan == 0
+        if is_cycle:
+            cycle = planner.step(world.perceive(rng), ego)
+            plan_ms.append(cycle.timings.total)
+            fallbacks += cycle.result.status == PathStatus.FALLBACK
+            foot = project(cycle.result.path, ego.x, ego.y)
+            profile = speed_planner.plan(cycle.result.path, cycle.result.status, ego, foot.s,
+                                         scenario.ego.cruise_speed, cycle.corridor.first_blocked_s,
+                                         cycle.scene.dynamic)
+            if keep_cycles:
+                cycles.append(cycle)
+            if world.t >= next_frame:
+                frames.append(_frame(world, cycle, ref, world.t))
+                next_frame += config.frame_period
+        log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
+                [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle)
+        control = controller.step(ego, cycle.result.path, profile, dt)
+        world.step(dt, ActuatorCommand(control.accel, control.steer, control.speed_target), now=world.t)
+        step += 1
+        if progress and is_cycle:
+            progress(world.t)
+        s_now = float(ref.to_frenet(np.array([ego.x, ego.y]))[0])
+        if s_now >= goal:
+            break
+    ego = world.ego_state()
+    log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
+            [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True)
+    stats = PlannerStats(cycles=len(plan_ms), plan_ms_p50=float(np.median(plan_ms)) if plan_ms else 0.0,
+                         plan_ms_max=float(np.max(plan_ms)) if plan_ms else 0.0, fallbacks=int(fallbacks))
+    report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed})
+    return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles)

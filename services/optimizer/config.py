@@ -1,0 +1,75 @@
+"""Path Optimizer (PO) configuration: weights and limits of the NLP of Sec. III-D.
+
+Defaults are tuned for a full-size car (4.5 m long) on Δs = 1 m knots: on a straight road with a
+parked car the path leaves the reference about 15 m before the car, clears it inside the corridor
+and settles back to d ≈ 0 about 15 m after it (the paper's behaviour).
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class OptimizerConfig(BaseModel):
+    """Weights of the PO objective and the solver's limits.
+
+    Cost terms are dimensionless: a weight on a squared length is in [1/m²], one on a squared
+    angle in [1/rad²], the dynamic-risk weight multiplies 1/m² and so is in [m²].
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    solver: Literal["ipopt"] = Field("ipopt", description="registered PathSolver that solves the NLP")
+    q_d: float = Field(1.0, ge=0, description="deviation weight Q_d on Σ d_k² [1/m²]")
+    q_u: float = Field(150.0, ge=0, description="steering effort weight Q_u on Σ u_k² [1/rad²]")
+    lambda_curve: float = Field(150.0, ge=0, description="curvature weight λ_curve on Σ tan² u_k [-]")
+    lambda_risk: float = Field(
+        0.05, ge=0, description="corridor-centre weight λ_risk on Σ (d_k − (d_lb,k + d_ub,k)/2)² [1/m²]"
+    )
+    lambda_dyn: float = Field(
+        1.0, ge=0, description="dynamic-risk weight λ_dyn on Σ_i Σ_k 1/((d̂_ik − d_k)² + ε) [m²]"
+    )
+    dyn_eps: float = Field(0.25, gt=0, description="guard ε of the dynamic-risk term 1/((d̂ − d)² + ε) [m²]")
+    lambda_alpha: float = Field(
+        1e6,
+        gt=0,
+        description="slack penalty λ_α on Σ α_k² [1/m²]; ≫ 0 so α stays ≲ 1e-5 m where a bound is only active",
+    )
+    alpha_max: float = Field(0.3, ge=0, description="slack bound ᾱ: 0 ≤ α_k ≤ ᾱ [m]")
+    lambda_consistency: float = Field(
+        0.1, ge=0, description="weight on Σ (d_k − d_prev(s_k))² against the previous path, 0 disables [1/m²]"
+    )
+    max_risk_terms: int = Field(
+        8, ge=1, description="rows M of the risk parameter matrix; beyond M the nearest risk rows are kept [-]"
+    )
+    phi_max: float = Field(
+        0.8, gt=0, lt=1.4, description="bound |φ_k| ≤ φ_max for k ≥ 1, keeps φ + u away from π/2 [rad]"
+    )
+    max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
+    max_cpu_time: float = Field(0.25, gt=0, description="solver CPU-time limit per call [s]")
+    print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
+
+    def scaled(self, k: float) -> Self:
+        """A copy for a vehicle and world scaled by k (k = 0.1 for the 1/10 MuSHR car).
+
+        Angles do not change under a geometric scaling, so Q_u, λ_curve and φ_max stay. Lengths
+        scale by k, so ᾱ → k·ᾱ and ε → k²·ε [m²]; weights on squared metres are divided by k²
+        (Q_d, λ_risk, λ_α, λ_consistency) and λ_dyn [m²] is multiplied by k², which keeps every
+        cost term — and so the balance between them and the optimal path's shape — unchanged.
+        """
+        if not k > 0:
+            raise ValueError(f"scale factor must be positive, got {k}")
+        k2 = k * k
+        return self.model_copy(
+            update={
+                "q_d": self.q_d / k2,
+                "lambda_risk": self.lambda_risk / k2,
+                "lambda_alpha": self.lambda_alpha / k2,
+                "lambda_consistency": self.lambda_consistency / k2,
+                "lambda_dyn": self.lambda_dyn * k2,
+                "dyn_eps": self.dyn_eps * k2,
+                "alpha_max": self.alpha_max * k,
+            }
+        )

@@ -1,0 +1,56 @@
+"""Configuration of the Data Processor (DP), paper Sec. III-A."""
+
+from __future__ import annotations
+
+from typing import Self
+
+from pydantic import BaseModel, ConfigDict, Field
+
+# Fields in these units scale with the car: the scenarios keep time unscaled, so speeds shrink
+# with lengths (the 1/10-scale MuSHR car cruises at 0.8 m/s, the full-size one at 8 m/s).
+_SCALED_UNITS = ("[m]", "[m/s]")
+
+
+class PerceptionConfig(BaseModel):
+    """Safety buffers, clustering, prediction and range of the DP. Length defaults are for a full-size car."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    ds: float = Field(1.0, gt=0, description="knot spacing Δs [m]")
+    horizon: int = Field(100, gt=1, description="number of knots N")
+    longitudinal_buffer: float = Field(
+        0.75,
+        ge=0,
+        description="added to each end of a vehicle box; the Boundary Generator adds the ego "
+        "half-length along s on top, so the corridor holds for the whole ego footprint [m]",
+    )
+    lateral_buffer: float = Field(0.5, ge=0, description="added to each side of a vehicle box [m]")
+    pedestrian_buffer: float = Field(0.5, ge=0, description="added to every side of a pedestrian box [m]")
+    edge_spacing: float = Field(0.5, gt=0, description="spacing of the edge points interpolated in Frenet [m]")
+    vertex_spacing: float = Field(
+        3.0,
+        gt=0,
+        description="longest piece of a box edge between exactly projected vertices; on a curve of "
+        "curvature κ the Frenet image of a straight piece of length ℓ bows ≈ ℓ²κ/8 off its chord [m]",
+    )
+    dbscan_eps: float = Field(1.5, gt=0, description="DBSCAN neighbourhood radius ε in (s, d) [m]")
+    dbscan_min_samples: int = Field(2, ge=1, description="DBSCAN core-point count, the point itself included")
+    static_speed_threshold: float = Field(0.5, ge=0, description="objects slower than this are static [m/s]")
+    prediction_horizon: float = Field(10.0, ge=0, description="constant-velocity prediction horizon [s]")
+    prediction_dt: float = Field(0.1, gt=0, description="prediction time step [s]")
+    rear_range: float = Field(
+        10.0, ge=0, description="obstacles entirely more than this behind the ego's s are dropped [m]"
+    )
+    max_obstacles: int = Field(
+        64, ge=1, description="keep at most this many obstacles, nearest to the ego first (bounds cycle time)"
+    )
+
+    def scaled(self, k: float) -> Self:
+        """A copy with every length and speed multiplied by k (k = 0.1 for the 1/10-scale MuSHR car).
+
+        Counts and times are kept: N knots of k·Δs, the same prediction horizon in seconds.
+        """
+        if k <= 0:
+            raise ValueError(f"scale factor must be positive, got {k}")
+        scaled = [n for n, f in type(self).model_fields.items() if (f.description or "").endswith(_SCALED_UNITS)]
+        return self.model_copy(update={n: getattr(self, n) * k for n in scaled})

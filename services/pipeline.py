@@ -1,0 +1,93 @@
+"""The one composition of the FCP stage cores: DP → DG → BG → PO.
+
+The distributed nodes call the same stage functions one per process; `fcp plan`, `fcp sim`,
+`fcp replay` and the benchmarks call them through `Planner.step`, so a recorded cycle
+replays to the same numbers in either runtime.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Self
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from common.frenet import ReferencePath
+from common.model import CycleResult, EgoShape, EgoState, Path, PerceivedObject, RoadLimits, StageTimings
+from common.scenario import Scenario, Vehicle, ego_shape
+from services.bounds import core as bounds
+from services.bounds.config import BoundsConfig
+from services.decision import core as decision
+from services.decision.config import DecisionConfig
+from services.optimizer import core as optimizer
+from services.optimizer.config import OptimizerConfig
+from services.perception_proc import core as perception
+from services.perception_proc.config import PerceptionConfig
+
+FULL_SIZE_LENGTH = 4.5  # [m] the car the stage defaults are tuned for
+
+
+class PlannerConfig(BaseModel):
+    """Configuration of the four FCP stages (each stage's own model, defaults in one place)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    perception: PerceptionConfig = Field(default_factory=PerceptionConfig, description="Data Processor")
+    decision: DecisionConfig = Field(default_factory=DecisionConfig, description="Decision Governor")
+    bounds: BoundsConfig = Field(default_factory=BoundsConfig, description="Boundary Generator")
+    optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig, description="Path Optimizer")
+
+    def scaled(self, k: float) -> Self:
+        """Every length scaled by k (a 1/10-scale car: k ≈ 0.1)."""
+        return self.model_copy(update={
+            "perception": self.perception.scaled(k), "decision": self.decision.scaled(k),
+            "bounds": self.bounds.scaled(k), "optimizer": self.optimizer.scaled(k),
+        })
+
+    @classmethod
+    def for_vehicle(cls, vehicle: Vehicle, **overrides: object) -> Self:
+        """Defaults scaled to the vehicle's size (its length against a 4.5 m car)."""
+        base = cls.model_validate(overrides) if overrides else cls()
+        k = vehicle.length / FULL_SIZE_LENGTH
+        return base if abs(k - 1.0) < 0.2 else base.scaled(k)
+
+
+class Planner:
+    """FCP for one route: holds the stage state that spans cycles (policy memory, previous path)."""
+
+    name = "fcp"
+
+    def __init__(self, config: PlannerConfig, ego: EgoShape, ref: ReferencePath, road: RoadLimits,
+                 policy: str | None = None):
+        self.config = config
+        self.ego = ego
+        self.ref = ref
+        self.road = road
+        self.policy = decision.make_policy(config.decision, policy)
+        self.solver = optimizer.make_solver(config.optimizer, ego, config.perception.horizon,
+                                            config.perception.ds)
+        self.previous: Path | None = None
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, config: PlannerConfig | None = None,
+                     policy: str | None = None) -> Self:
+        config = config or PlannerConfig.for_vehicle(scenario.ego.vehicle)
+        ref = ReferencePath(scenario.reference_path.waypoints)
+        road = RoadLimits(right=scenario.road.right_limit, left=scenario.road.left_limit)
+        return cls(config, ego_shape(scenario.ego.vehicle), ref, road, policy)
+
+    def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
+        """One planning cycle from perceived objects and the ego state."""
+        t0 = time.perf_counter()
+        scene = perception.process(objects, ego, self.ref, self.road, self.config.perception)
+        t1 = time.perf_counter()
+        partition = self.policy.partition(scene, self.ego)
+        t2 = time.perf_counter()
+        corridor = bounds.corridor(scene, partition, self.ego, self.config.bounds)
+        t3 = time.perf_counter()
+        result = optimizer.plan_path(self.solver, scene, partition, corridor, self.ref, self.previous)
+        t4 = time.perf_counter()
+        self.previous = result.path
+        ms = 1e3
+        return CycleResult(scene, partition, corridor, result,
+                           StageTimings(dp=(t1 - t0) * ms, dg=(t2 - t1) * ms, bg=(t3 - t2) * ms, po=(t4 - t3) * ms))

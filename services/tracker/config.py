@@ -1,0 +1,63 @@
+"""Configuration of the tracker: speed planning and control downstream of the path planner."""
+
+from __future__ import annotations
+
+from typing import Annotated, Self
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class TrackerConfig(BaseModel):
+    """Speed-profile limits, dynamic-obstacle conflict rules and controller gains.
+
+    Length defaults are for a full-size car; accelerations are comfort/tyre limits and stay as
+    they are for the 1/10-scale car, whose own limits come from its scenario.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    # -- speed profile --------------------------------------------------------------
+    lat_accel_max: float = Field(2.0, gt=0, description="lateral acceleration bound v²|κ| ≤ this [m/s²]")
+    stop_margin: float = Field(2.0, ge=0, description="stop this far before a blocked knot or conflict [m]")
+    comfort_decel: float = Field(
+        2.0, gt=0, description="deceleration for curves and slowing; a stop uses up to max_decel if it must [m/s²]"
+    )
+    fallback_speed_factor: float = Field(
+        0.5, gt=0, le=1, description="on a FALLBACK path, cap the speed at this fraction of cruise [-]"
+    )
+    # -- dynamic obstacles (speed-time conflicts) ---------------------------------------
+    time_gap: float = Field(
+        1.5, ge=0, description="longitudinal margin per closing speed, margin = time_gap·closing speed [s]"
+    )
+    lateral_clearance: float = Field(
+        0.5, ge=0, description="conflict when |d_path − d_obs| < (ego width + obstacle width)/2 + this [m]"
+    )
+    speed_profile_dt: float = Field(0.1, gt=0, description="time step of the conflict check and the cost [s]")
+    horizon: float = Field(
+        10.0, gt=0, description="time horizon of the conflict check and the candidate cost; also the span of a "
+        "constant-velocity prediction made for a dynamic obstacle that arrives without one [s]"
+    )
+    yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
+        (0.75, 0.5, 0.25), description="slow-down candidates, as fractions of the cruise speed [-]"
+    )
+    comfort_weight: float = Field(
+        0.1, ge=0, description="candidate cost = lost time + comfort_weight·∫a² dt [s⁴/m²]"
+    )
+    # -- control ----------------------------------------------------------------------
+    lookahead_min: float = Field(3.0, gt=0, description="pure-pursuit lookahead ℓd = max(this, gain·v) [m]")
+    lookahead_gain: float = Field(0.6, ge=0, description="pure-pursuit lookahead per speed [s]")
+    speed_kp: float = Field(1.0, ge=0, description="speed PID proportional gain [1/s]")
+    speed_ki: float = Field(0.1, ge=0, description="speed PID integral gain [1/s²]")
+    integral_limit: float = Field(
+        1.0, ge=0, description="bound on the integral term's contribution to the acceleration (anti-windup) [m/s²]"
+    )
+
+    def scaled(self, k: float) -> Self:
+        """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""
+        return self.model_copy(
+            update={
+                "stop_margin": self.stop_margin * k,
+                "lateral_clearance": self.lateral_clearance * k,
+                "lookahead_min": self.lookahead_min * k,
+            }
+        )

@@ -1,0 +1,599 @@
+"""Speed planning and control downstream of the path planner (the paper's path-speed decomposition).
+
+`plan_speed` turns the local path into a speed profile: curvature, stop and fallback limits by
+forward/backward passes, then a choice among candidate profiles against the dynamic obstacles'
+predictions, after the multi-profile speed planner the paper cites (MPQP, Añon et al. 2024).
+`Controller` tracks path and profile: a speed PID with the profile's acceleration as feedforward,
+and pure pursuit at the centre of mass for the steering. Pure: no transport, no files.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from common.model import Array, EgoState, FrenetObstacle, Path, PathStatus
+from common.scenario import Vehicle
+from services.tracker.config import TrackerConfig
+
+
+class SpeedDecision(StrEnum):
+    CRUISE = "cruise"  # cruise speed (or max_accel towards it) everywhere ahead
+    CURVE_LIMITED = "curve_limited"  # v²|κ| ≤ lat_accel_max lowers the speed somewhere ahead
+    STOP = "stop"  # a blocked corridor ahead: stop before it
+    YIELD = "yield"  # slow or stop to let a dynamic obstacle go first
+    PASS = "pass"  # a dynamic obstacle crosses the path, but the nominal profile clears it in time
+    FALLBACK = "fallback"  # the path is a fallback: slow, and stop before its end
+
+
+@dataclass(frozen=True)
+class SpeedProfile:
+    """Speed along the local path at its knots.
+
+    `s` are the path's knots [m], `l` the arc length along the path there [m], `v` the planned
+    speed [m/s], `t` the arrival time from now [s] (0 for knots behind the ego, inf beyond a stop),
+    `accel` the constant acceleration on the segment from each knot to the next [m/s²] (last 0):
+    between knots v² = v[k+1]² − 2·accel[k]·(l[k+1] − l), which on the ego's segment passes
+    through the ego's own speed.
+    """
+
+    s: Array
+    l: Array
+    v: Array
+    t: Array
+    accel: Array
+    decision: SpeedDecision
+    stop_s: float | None = None  # where the profile comes to rest [m]
+    obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed
+    cost: float = 0.0  # lost time against cruising + comfort [s]
+
+    def speed_at(self, s: float) -> float:
+        """Planned speed at s [m/s] (held beyond the ends)."""
+        if s <= self.s[0]:
+            return float(self.v[0])
+        if s >= self.s[-1]:
+            return float(self.v[-1])
+        k = self._segment(s)
+        l = float(np.interp(s, self.s, self.l))
+        return math.sqrt(max(float(self.v[k + 1] ** 2 - 2.0 * self.accel[k] * (self.l[k + 1] - l)), 0.0))
+
+    def accel_at(self, s: float) -> float:
+        """Planned acceleration at s [m/s²] (0 beyond the last knot)."""
+        return 0.0 if s >= self.s[-1] else float(self.accel[self._segment(s)])
+
+    def _segment(self, s: float) -> int:
+        return int(np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, len(self.s) - 2))
+
+
+# -- geometry along the path ----------------------------------------------------------------
+@dataclass(frozen=True)
+class _Track:
+    """The path's knots in arc length l [m] (speed is along the driven curve, not along s) and the ego on it."""
+
+    s: Array
+    l: Array
+    s_ego: float
+    l_ego: float
+    k0: int  # first knot at or ahead of the ego
+
+    @classmethod
+    def of(cls, path: Path, ego_s: float) -> _Track:
+        s = np.asarray(path.s, dtype=float)
+        steps = np.maximum(np.hypot(np.diff(path.x), np.diff(path.y)), 1e-9)
+        l = np.r_[0.0, np.cumsum(steps)]
+        k0 = int(np.searchsorted(s, ego_s, side="left"))
+        track = cls(s=s, l=l, s_ego=ego_s, l_ego=0.0, k0=k0)
+        return cls(s=s, l=l, s_ego=ego_s, l_ego=float(track.l_of(ego_s)), k0=k0)
+
+    def l_of(self, s: Array | float) -> Array:
+        """s → arc length, extended straight beyond the ends."""
+        s = np.asarray(s, dtype=float)
+        inside = np.interp(s, self.s, self.l)
+        return inside + np.minimum(s - self.s[0], 0.0) + np.maximum(s - self.s[-1], 0.0)
+
+    def s_of(self, l: Array | float) -> Array:
+        """Arc length → s, extended straight beyond the ends."""
+        l = np.asarray(l, dtype=float)
+        inside = np.interp(l, self.l, self.s)
+        return inside + np.minimum(l - self.l[0], 0.0) + np.maximum(l - self.l[-1], 0.0)
+
+
+def _backward(cap: Array, l: Array, decel: float) -> Array:
+    """Largest speeds ≤ cap from which every later cap is reachable at `decel` [m/s]."""
+    v = cap.copy()
+    for k in range(len(v) - 2, -1, -1):
+        v[k] = min(v[k], math.sqrt(v[k + 1] ** 2 + 2.0 * decel * (l[k + 1] - l[k])))
+    return v
+
+
+@dataclass(frozen=True)
+class _Stop:
+    envelope: Array  # speed bound at the knots [m/s]
+    s: float  # where it comes to rest [m]
+
+
+def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: TrackerConfig) -> _Stop:
+    """Bound that brings the ego to rest at the last knot at or before s_stop.
+
+    Snapping to a knot keeps the stop from creeping past s_stop, since the speed between knots is
+    interpolated. Braking is comfort_decel where that suffices, up to max_decel where it must;
+    if even max_decel cannot stop in time, the stop moves to the nearest knot it can reach.
+    """
+    k = int(np.searchsorted(track.s, s_stop, side="right")) - 1
+    l_stop = float(track.l[k]) if k >= 0 else float(track.l_of(s_stop))
+    if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > vehicle.max_decel):
+        earliest = track.l_ego + v0**2 / (2.0 * vehicle.max_decel)
+        k = int(np.searchsorted(track.l, earliest - 1e-9, side="left"))
+        l_stop = float(track.l[k]) if k < len(track.l) else earliest
+    dist = l_stop - track.l_ego
+    need = v0**2 / (2.0 * dist) if dist > 0.0 else 0.0
+    decel = min(max(need, config.comfort_decel), vehicle.max_decel)
+    envelope = np.sqrt(2.0 * decel * np.maximum(l_stop - track.l, 0.0))
+    return _Stop(envelope=envelope, s=float(track.s_of(l_stop)))
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    v: Array  # at the knots [m/s]
+    accel: Array  # on the segment from each knot [m/s²]
+    t: Array  # arrival times at the knots [s]
+    node_l: Array  # timeline nodes: the ego, then the knots ahead [m]
+    node_t: Array  # [s]
+    node_v: Array  # [m/s]
+    stop_s: float | None
+
+
+def _profile(envelope: Array, track: _Track, v0: float, vehicle: Vehicle, stop_s: float | None) -> _Candidate:
+    """Forward pass from the ego's speed at max_accel under `envelope`, and its timeline."""
+    v_start = min(v0, math.sqrt(max(float(np.interp(track.l_ego, track.l, envelope**2)), 0.0)))
+    v = np.minimum(envelope, v_start)  # knots behind the ego: not driven, kept consistent
+    prev_l, prev_v = track.l_ego, v_start
+    for k in range(track.k0, len(v)):
+        v[k] = min(envelope[k], math.sqrt(prev_v**2 + 2.0 * vehicle.max_accel * max(track.l[k] - prev_l, 0.0)))
+        prev_l, prev_v = track.l[k], v[k]
+    accel = _accel(v, track.l)
+    k0 = track.k0
+    if 0 < k0 < len(v) and track.l[k0] > track.l_ego:
+        # The segment the ego is on carries the forward pass's acceleration from the ego's (l, v),
+        # so that the controller reads the ego's own speed there; the knot behind is extrapolated.
+        a0 = (v[k0] ** 2 - v_start**2) / (2.0 * (track.l[k0] - track.l_ego))
+        v[k0 - 1] = math.sqrt(max(v_start**2 - 2.0 * a0 * (track.l_ego - track.l[k0 - 1]), 0.0))
+        accel[k0 - 1] = a0
+    node_l = np.r_[track.l_ego, track.l[track.k0 :]]
+    node_v = np.r_[v_start, v[track.k0 :]]
+    dl, vsum = np.diff(node_l), node_v[:-1] + node_v[1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt = np.where(dl <= 0.0, 0.0, np.where(vsum > 0.0, 2.0 * dl / vsum, np.inf))
+    node_t = np.r_[0.0, np.cumsum(dt)]
+    t = np.zeros_like(v)
+    t[track.k0 :] = node_t[1:]
+    return _Candidate(v=v, accel=accel, t=t, node_l=node_l, node_t=node_t, node_v=node_v, stop_s=stop_s)
+
+
+@dataclass(frozen=True)
+class _Timeline:
+    """The ego along a candidate, sampled in time: s [m], v [m/s] at τ [s]."""
+
+    tau: Array
+    s: Array
+    v: Array
+
+
+def _sample(c: _Candidate, track: _Track, tau: Array) -> _Timeline:
+    last = int(np.flatnonzero(np.isfinite(c.node_t))[-1])
+    t_n, l_n, v_n = c.node_t[: last + 1], c.node_l[: last + 1], c.node_v[: last + 1]
+    i = np.clip(np.searchsorted(t_n, tau, side="right") - 1, 0, last)
+    r = tau - t_n[i]
+    nxt = np.minimum(i + 1, last)
+    span = t_n[nxt] - t_n[i]
+    a = np.where((i < last) & (span > 0.0), (v_n[nxt] - v_n[i]) / np.where(span > 0.0, span, 1.0), 0.0)
+    # Past the last finite node the ego is either at rest or has run off the path's end at its last speed.
+    v = np.maximum(v_n[i] + a * r, 0.0)
+    l = l_n[i] + v_n[i] * r + 0.5 * a * r**2
+    return _Timeline(tau=tau, s=track.s_of(l), v=v)
+
+
+# -- dynamic obstacles ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Mover:
+    """A dynamic obstacle's predicted centre (t, s, d, ṡ) and its half extents in s and d [m]."""
+
+    id: str
+    t: Array
+    s: Array
+    d: Array
+    s_dot: Array
+    half_length: float
+    half_width: float
+
+    @classmethod
+    def of(cls, o: FrenetObstacle, config: TrackerConfig) -> _Mover:
+        shape = next((a for a in (o.footprint, o.outline, o.points) if a is not None and len(a)), None)
+        half_l, half_w = (0.0, 0.0) if shape is None else tuple(0.5 * float(x) for x in np.ptp(shape, axis=0))
+        if o.prediction is not None and len(o.prediction) > 0:
+            p = np.asarray(o.prediction, dtype=float)
+            t, s, d = p[:, 0], p[:, 1], p[:, 2]
+            s_dot = np.gradient(s, t) if len(t) > 1 else np.full(1, o.vs)
+        else:
+            t = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
+            s, d, s_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs)
+        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
+
+    def at(self, tau: Array) -> tuple[Array, Array, Array, Array]:
+        """(valid, s, d, ṡ) at the times τ; valid where the prediction covers τ."""
+        valid = (tau >= self.t[0] - 1e-9) & (tau <= self.t[-1] + 1e-9)
+        return (
+            valid,
+            np.interp(tau, self.t, self.s),
+            np.interp(tau, self.t, self.d),
+            np.interp(tau, self.t, self.s_dot),
+        )
+
+
+@dataclass(frozen=True)
+class _Conflicts:
+    """Space-time checks of candidates against the movers on one path."""
+
+    path: Path
+    track: _Track
+    movers: tuple[_Mover, ...]
+    tau: Array
+    ego_half_length: float
+    ego_half_width: float
+    config: TrackerConfig
+    passing: frozenset[str] = frozenset()
+
+    def d_path(self, s: Array) -> Array:
+        return np.interp(s, self.path.s, self.path.d)
+
+    def lateral_limit(self, m: _Mover) -> float:
+        return self.ego_half_width + m.half_width + self.config.lateral_clearance
+
+    def first(self, ego: _Timeline) -> tuple[int, _Mover] | None:
+        """Earliest sample index and mover in conflict with the ego's timeline, or None."""
+        best: tuple[int, _Mover] | None = None
+        for m in self.movers:
+            valid, so, do, sdo = m.at(ego.tau)
+            half = m.half_length + self.ego_half_length
+            gap = so - ego.s
+            closing = np.maximum(ego.v - sdo, 0.0)
+            # once committed to go first, only a real overlap (no time-gap margin) revokes it
+            margin = 0.0 if m.id in self.passing else self.config.time_gap
+            hit = (
+                valid
+                & (np.abs(self.d_path(ego.s) - do) < self.lateral_limit(m))
+                & (gap > -half)
+                & (gap < half + margin * closing)
+            )
+            idx = np.flatnonzero(hit)
+            if idx.size and (best is None or idx[0] < best[0]):
+                best = (int(idx[0]), m)
+        return best
+
+    def entry(self, m: _Mover) -> float | None:
+        """Smallest s the ego's centre can reach before touching where m crosses the path [m], None if m never does."""
+        valid, so, do, _ = m.at(self.tau)
+        half = m.half_length + self.ego_half_length
+        ahead = (so + half > self.track.s_ego) & (so - half < self.track.s[-1])
+        close = valid & ahead & (np.abs(self.d_path(so) - do) < self.lateral_limit(m))
+        return float(np.min(so[close] - half)) if np.any(close) else None
+
+
+def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
+    """Lost time against cruising over the horizon + comfort_weight·∫a² dt [s] (the MPQP cost, sampled)."""
+    horizon = float(tl.tau[-1])
+    progress = float(tl.s[-1] - tl.s[0])
+    accel = np.diff(tl.v) / config.speed_profile_dt
+    return horizon - progress / cruise + config.comfort_weight * float(np.sum(accel**2) * config.speed_profile_dt)
+
+
+def _accel(v: Array, l: Array) -> Array:
+    return np.r_[(v[1:] ** 2 - v[:-1] ** 2) / (2.0 * np.diff(l)), 0.0]
+
+
+def plan_speed(
+    path: Path,
+    status: PathStatus,
+    ego: EgoState,
+    ego_s: float,
+    cruise_speed: float,
+    vehicle: Vehicle,
+    stop_s: float | None = None,
+    dynamic: Sequence[FrenetObstacle] = (),
+    config: TrackerConfig | None = None,
+    yielding_to: frozenset[str] = frozenset(),
+    passing: frozenset[str] = frozenset(),
+) -> SpeedProfile:
+    """Speed profile along `path` from the ego at s = ego_s.
+
+    `yielding_to` holds the ids the ego decided earlier to let go first: while such an obstacle
+    still crosses the path's band ahead, the ego keeps stopping before it instead of re-weighing
+    "go first" (a decision that flips between cycles lets the ego creep into the conflict);
+    for the ids in `passing` (the ego decided to go first) only a real overlap, without the
+    time-gap margin, makes it yield.
+
+    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise, slowing
+    to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor starts at
+    stop_s; on a FALLBACK path v ≤ fallback_speed_factor·cruise and rest stop_margin before the
+    path's end. A backward pass at comfort_decel (a stop at up to max_decel when it must) and a
+    forward pass at max_accel from the ego's speed make it feasible. Speeds are along the driven
+    curve (arc length of the knots' x, y), the knots are indexed by s.
+
+    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, STOP, PASS
+    (a dynamic obstacle crosses the path but the nominal clears it), CURVE_LIMITED, CRUISE, in
+    that order.
+
+    Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
+    cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
+    profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`) and "stop
+    before where the obstacle crosses". A candidate is feasible when no sample in time has the
+    obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
+    half-widths + lateral_clearance across; the margin counts only the closing speed of an obstacle
+    ahead, since one pulling away or behind is not the ego's to avoid. Cost: lost time + comfort.
+    With no feasible candidate the earliest stop is taken. Predictions are (t, s, d) rows with t
+    counted from now [s]; an obstacle without one moves at its (ṡ, ḋ) for `horizon`.
+    """
+    config = config or TrackerConfig()
+    if len(path.s) < 2:
+        raise ValueError("a path needs at least two knots")
+    track = _Track.of(path, ego_s)
+    v0 = max(float(ego.speed), 0.0)
+    cruise = min(cruise_speed, vehicle.max_speed)
+    if status is PathStatus.FALLBACK:
+        cruise *= config.fallback_speed_factor
+    kappa = np.abs(np.asarray(path.kappa, dtype=float))
+    v_curve = np.where(kappa > 1e-12, np.sqrt(config.lat_accel_max / np.maximum(kappa, 1e-12)), np.inf)
+    # Above cruise (a lowered cruise, a fallback) the ego slows at comfort_decel, not at once.
+    ramp = np.sqrt(np.maximum(v0**2 - 2.0 * config.comfort_decel * (track.l - track.l_ego), 0.0))
+    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), v_curve)
+    envelope = _backward(cap, track.l, config.comfort_decel)
+
+    stops = [] if stop_s is None else [stop_s - config.stop_margin]
+    if status is PathStatus.FALLBACK:
+        stops.append(float(track.s[-1]) - config.stop_margin)
+    rest: float | None = None
+    for s_stop in stops:
+        st = _stop(track, s_stop, v0, vehicle, config)
+        envelope = np.minimum(envelope, st.envelope)
+        rest = st.s if rest is None else min(rest, st.s)
+
+    if status is PathStatus.FALLBACK:
+        static = SpeedDecision.FALLBACK
+    elif stop_s is not None:
+        static = SpeedDecision.STOP
+    elif np.any(v_curve[track.k0 :] < cruise):
+        static = SpeedDecision.CURVE_LIMITED
+    else:
+        static = SpeedDecision.CRUISE
+
+    nominal = _profile(envelope, track, v0, vehicle, rest)
+    tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
+    checks = _Conflicts(
+        path=path,
+        track=track,
+        movers=tuple(_Mover.of(o, config) for o in dynamic),
+        tau=tau,
+        ego_half_length=0.5 * vehicle.length,
+        ego_half_width=0.5 * vehicle.width,
+        config=config,
+        passing=passing,
+    )
+
+    def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float) -> SpeedProfile:
+        return SpeedProfile(
+            s=track.s.copy(), l=track.l, v=c.v, t=c.t, accel=c.accel, decision=decision,
+            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost,
+        )
+
+    for m in checks.movers:
+        entry = checks.entry(m) if m.id in yielding_to else None
+        if entry is not None:
+            st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
+            held = _profile(np.minimum(envelope, st.envelope), track, v0, vehicle,
+                            st.s if rest is None else min(rest, st.s))
+            return result(held, SpeedDecision.YIELD, m.id, _cost(_sample(held, track, tau), cruise, config))
+
+    nominal_tl = _sample(nominal, track, tau)
+    nominal_cost = _cost(nominal_tl, cruise, config)
+    conflict = checks.first(nominal_tl)
+    if conflict is None:
+        crossing = next((m.id for m in checks.movers if checks.entry(m) is not None), None)
+        if crossing is not None and static in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
+            return result(nominal, SpeedDecision.PASS, crossing, nominal_cost)
+        return result(nominal, static, None, nominal_cost)
+
+    # Go after the obstacle: slow down comfortably to a fraction of cruise, or stop before it crosses.
+    candidates: list[_Candidate] = []
+    for f in config.yield_speed_fractions:
+        slow = np.minimum(envelope, np.maximum(f * cruise, ramp))
+        candidates.append(_profile(slow, track, v0, vehicle, rest))
+    stop_candidates: list[_Candidate] = []
+    for m in checks.movers:
+        entry = checks.entry(m)
+        if entry is None:
+            if m is not conflict[1]:
+                continue
+            entry = float(nominal_tl.s[conflict[0]])  # it meets the ego without crossing the path's band
+        st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
+        s_rest = st.s if rest is None else min(rest, st.s)
+        stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+    candidates += stop_candidates
+
+    best: tuple[float, _Candidate] | None = None
+    for c in candidates:
+        tl = _sample(c, track, tau)
+        if checks.first(tl) is None:
+            cost = _cost(tl, cruise, config)
+            if best is None or cost < best[0]:
+                best = (cost, c)
+    if best is None:
+        chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
+        best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
+    return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
+
+
+class SpeedPlanner:
+    """`plan_speed` with the memory of whom the ego is yielding to (one per tracker)."""
+
+    def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
+        self.vehicle = vehicle
+        self.config = config or TrackerConfig()
+        self.yielding_to: frozenset[str] = frozenset()
+        self.passing: frozenset[str] = frozenset()
+
+    def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
+             stop_s: float | None, dynamic: Sequence[FrenetObstacle]) -> SpeedProfile:
+        profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
+                             self.yielding_to, self.passing)
+        seen = {o.id for o in dynamic}
+        self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
+        kept = {i for i in self.yielding_to if i in seen}
+        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id is not None:
+            kept.add(profile.obstacle_id)
+        elif profile.obstacle_id not in kept:
+            kept = set()  # the obstacle it yielded to no longer crosses the path ahead
+        self.yielding_to = frozenset(kept)
+        return profile
+
+
+# -- control ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Control:
+    """Actuation: acceleration [m/s²], steering angle δ [rad], and the profile speed aimed at [m/s]."""
+
+    accel: float
+    steer: float
+    speed_target: float
+
+
+@dataclass(frozen=True)
+class PathPoint:
+    """Foot point of a map point on the path polyline: s [m], map x, y [m], segment index, and the
+    point's signed offset from the path [m] (left positive)."""
+
+    s: float
+    x: float
+    y: float
+    segment: int
+    offset: float
+
+
+def project(path: Path, x: float, y: float) -> PathPoint:
+    """Nearest point of the path polyline to (x, y); before the first / past the last knot the end
+    segments extend straight, so an ego slightly behind the path's start still gets s < s_0."""
+    pts = np.c_[path.x, path.y]
+    a, seg = pts[:-1], np.diff(pts, axis=0)
+    seg_len2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-18)
+    q = np.array([x, y], dtype=float)
+    u = np.clip(np.einsum("ij,ij->i", q - a, seg) / seg_len2, 0.0, 1.0)
+    k = int(np.argmin(np.linalg.norm(a + u[:, None] * seg - q, axis=1)))
+    uk = float(np.dot(q - a[k], seg[k]) / seg_len2[k])
+    lo = -math.inf if k == 0 else 0.0
+    hi = math.inf if k == len(seg) - 1 else 1.0
+    uk = min(max(uk, lo), hi)
+    foot = a[k] + uk * seg[k]
+    rel = q - foot
+    norm = math.sqrt(seg_len2[k])
+    offset = float(seg[k][0] * rel[1] - seg[k][1] * rel[0]) / norm
+    s = float(path.s[k] + uk * (path.s[k + 1] - path.s[k]))
+    return PathPoint(s=s, x=float(foot[0]), y=float(foot[1]), segment=k, offset=offset)
+
+
+def _lookahead_point(path: Path, foot: PathPoint, distance: float) -> tuple[float, float]:
+    """The point `distance` [m] of arc length ahead of the foot point, the last segment extended."""
+    pts = np.c_[path.x, path.y]
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    k = foot.segment
+    target = arc[k] + math.hypot(foot.x - pts[k, 0], foot.y - pts[k, 1]) + distance
+    if target <= arc[-1]:
+        return float(np.interp(target, arc, pts[:, 0])), float(np.interp(target, arc, pts[:, 1]))
+    end = pts[-1] - pts[-2]
+    end = end / max(float(np.linalg.norm(end)), 1e-12)
+    p = pts[-1] + (target - arc[-1]) * end
+    return float(p[0]), float(p[1])
+
+
+def pure_pursuit_steer(
+    ego: EgoState, path: Path, vehicle: Vehicle, config: TrackerConfig, foot: PathPoint | None = None
+) -> float:
+    """Steering angle δ [rad] by pure pursuit at the centre of mass.
+
+    The lookahead point lies ℓd = max(lookahead_min, lookahead_gain·v) of arc length ahead of the
+    foot point. The circle through the centre of mass, tangent to its velocity direction ψ+β and
+    through that point, has curvature κ = 2 sin α/D (α the angle from ψ+β to the point, D its
+    distance); the centre of mass turns with curvature sin β/ℓr, so sin β = κ·ℓr and
+    δ = atan(tan β·(ℓf+ℓr)/ℓr). β follows δ instantly in the kinematic model, so β is the one the
+    new δ produces: the equation sin β/ℓr = 2 sin(α₀ − β)/D (α₀ from the yaw ψ) is solved for β,
+    rather than taking β from the measured δ, which would feed δ back into itself with gain
+    2ℓr/D > 1 and chatter.
+
+    Why pure pursuit: the FCP path is already smooth and kinematically feasible (it comes from the
+    same bicycle model with curvature limits), so a geometric tracker needs no model of its own;
+    it is robust to speed and to noise, and it has one gain, the lookahead.
+    """
+    foot = foot or project(path, ego.x, ego.y)
+    ld = max(config.lookahead_min, config.lookahead_gain * max(ego.speed, 0.0))
+    px, py = _lookahead_point(path, foot, ld)
+    dist = max(math.hypot(px - ego.x, py - ego.y), 1e-6)
+    alpha0 = math.atan2(py - ego.y, px - ego.x) - ego.yaw
+    alpha0 = math.atan2(math.sin(alpha0), math.cos(alpha0))
+    lr, ratio = vehicle.lr, vehicle.lr / vehicle.wheelbase
+    beta_max = math.atan(ratio * math.tan(vehicle.max_steer))
+
+    def residual(beta: float) -> float:
+        return math.sin(beta) / lr - 2.0 * math.sin(alpha0 - beta) / dist
+
+    lo, hi = -beta_max, beta_max
+    if residual(lo) >= 0.0:
+        beta = lo
+    elif residual(hi) <= 0.0:
+        beta = hi
+    else:
+        for _ in range(48):  # bisection: residual increases with β on the bracket
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if residual(mid) < 0.0 else (lo, mid)
+        beta = 0.5 * (lo + hi)
+    delta = math.atan(math.tan(beta) / ratio)
+    return float(np.clip(delta, -vehicle.max_steer, vehicle.max_steer))
+
+
+class Controller:
+    """Speed PID (feedforward: the profile's acceleration) and pure-pursuit steering.
+
+    State: the PID integrator, with conditional integration so it does not wind up while the
+    acceleration is saturated.
+    """
+
+    def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
+        self.vehicle = vehicle
+        self.config = config or TrackerConfig()
+        self._integral = 0.0  # ∫(v_ref − v) dt [m]
+
+    def reset(self) -> None:
+        self._integral = 0.0
+
+    def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
+        """One control step of dt [s] for the ego on `path` with `profile`."""
+        cfg, veh = self.config, self.vehicle
+        foot = project(path, ego.x, ego.y)
+        v_ref = profile.speed_at(foot.s)
+        error = v_ref - ego.speed
+        integral = self._integral + error * dt
+        if cfg.speed_ki > 0.0:
+            bound = cfg.integral_limit / cfg.speed_ki
+            integral = min(max(integral, -bound), bound)
+        feedforward = profile.accel_at(foot.s)
+        raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * integral
+        accel = min(max(raw, -veh.max_decel), veh.max_accel)
+        if accel == raw or (raw > accel) != (error > 0.0):
+            self._integral = integral
+        else:  # saturated and the error pushes further out: keep the integrator where it was
+            raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * self._integral
+            accel = min(max(raw, -veh.max_decel), veh.max_accel)
+        steer = pure_pursuit_steer(ego, path, veh, cfg, foot)
+        return Control(accel=accel, steer=steer, speed_target=v_ref)

@@ -1,0 +1,421 @@
+"""Transport over real Zenoh sessions on loopback (router fixture, multicast scouting off).
+
+Also covers common/topics.py, which transport builds every key with.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from common import topics
+from common.codec import decode, encode
+from common.messages import AdminEventMsg, CommandMsg, CorridorMsg, DiagnosticsMsg, Header
+from common.transport import (
+    DEFAULT_ENDPOINT,
+    ServiceRuntime,
+    TransportError,
+    ZenohSettings,
+    add_zenoh_args,
+    list_alive,
+    open_session,
+    query_admin,
+    query_status,
+)
+
+pytestmark = pytest.mark.integration
+
+
+def cmd(cycle: int = 0, reason: str = "") -> CommandMsg:
+    return CommandMsg(header=Header.for_cycle(cycle), speed=1.0, accel=0.0, steer=0.0, stop=False, reason=reason,
+                      path_cycle=None)
+
+
+class DemoConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    horizon: int = Field(100, description="knots")
+    ds: float = Field(1.0, description="[m]")
+
+
+def get_replies(session: zenoh.Session, key: str, **parameters: str) -> list[zenoh.Reply]:
+    return query_admin(session, key, parameters=parameters)
+
+
+# -- pub/sub ---------------------------------------------------------------------------
+def test_typed_pub_sub_delivers_stamped_messages_on_the_worker(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    got, threads = [], []
+    with ServiceRuntime("tx", zenoh_settings) as tx, ServiceRuntime("rx", zenoh_settings) as rx:
+        rx.subscribe_queue(key, CommandMsg, lambda msg: (got.append(msg), threads.append(threading.current_thread().name)))
+        pub = tx.publisher(key, CommandMsg)
+        assert tx.publisher(key, CommandMsg) is pub
+        wait_for(lambda: pub.matched, what="subscriber match")
+        sent = [pub.put(cmd(cycle=10 + i)) for i in range(5)]
+        wait_for(lambda: len(got) == 5, what="5 messages")
+        assert got == sent
+        assert [m.header.seq for m in got] == [0, 1, 2, 3, 4]
+        assert [m.header.cycle for m in got] == [10, 11, 12, 13, 14]  # copied forward, not restamped
+        assert {m.header.source for m in got} == {"tx"}
+        stamps = [m.header.stamp_ns for m in got]
+        assert stamps == sorted(stamps) and abs(stamps[-1] - time.time_ns()) < 10e9
+        assert set(threads) == {"rx-worker"}  # never the Zenoh callback thread
+        assert tx.diagnostics().published == 5
+        assert rx.diagnostics().received == 5
+        with pytest.raises(TypeError):
+            pub.put(CorridorMsg(header=Header.for_cycle(0), s=np.zeros(1), d_lb=np.zeros(1), d_ub=np.zeros(1),
+                                blocked=[False], governor="", epoch=0))
+        with pytest.raises(ValueError, match="already publishes"):
+            tx.publisher(key, CorridorMsg)
+
+
+def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wait_for, caplog):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    got, diags = [], []
+    probe = open_session(zenoh_settings)
+    try:
+        probe.declare_subscriber(topics.diag(v, "rx"), lambda s: diags.append(decode(s.payload.to_bytes(), DiagnosticsMsg)))
+        with ServiceRuntime("rx", zenoh_settings, diag_period=0.1) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
+            rx.subscribe_latest(key, CommandMsg, got.append)
+            rx.start()
+            pub = tx.publisher(key, CommandMsg)
+            wait_for(lambda: pub.matched, what="subscriber match")
+            nan = msgpack.unpackb(encode(cmd()))
+            nan["speed"] = float("nan")
+            bad = [
+                os.urandom(64),
+                encode(AdminEventMsg(header=Header.for_cycle(0), service="x", instance="y", event="z", detail={})),
+                msgpack.packb(nan),
+            ]
+            with caplog.at_level(logging.WARNING, logger="fcp.rx"):
+                t0 = time.monotonic()
+                for i, payload in enumerate(bad, start=1):
+                    probe.put(key, payload)
+                    wait_for(lambda: rx.diagnostics().rejected == i, what=f"rejection {i}")
+                elapsed = time.monotonic() - t0
+            pub.put(cmd(cycle=7))
+            wait_for(lambda: got, what="the good message after the bad ones")
+            assert got[-1].header.cycle == 7
+            d = rx.diagnostics()
+            assert (d.rejected, d.received, d.rejected_by_key) == (3, 1, {key: 3})
+            warnings = [r for r in caplog.records if "rejected payload" in r.getMessage()]
+            assert 1 <= len(warnings) <= 1 + int(elapsed)  # rate-limited: at most once a second per key
+            diag = wait_for(lambda: next((x for x in reversed(diags) if x.received == 1), None), what="diagnostics")
+            assert diag.rejected == 3 and diag.rejected_by_key == {key: 3}
+            assert diag.service == "rx" and diag.pid == os.getpid() and diag.state == "running"
+            assert key in diag.rates_hz
+    finally:
+        probe.close()
+
+
+def test_rejection_log_is_rate_limited_per_key(zenoh_settings, wait_for, caplog):
+    v = zenoh_settings.namespace
+    key = topics.corridor(v)
+    probe = open_session(zenoh_settings)
+    try:
+        with ServiceRuntime("rx", zenoh_settings) as rx, caplog.at_level(logging.WARNING, logger="fcp.rx"):
+            rx.subscribe_queue(key, CorridorMsg, lambda m: None, maxlen=1000)
+            pub = probe.declare_publisher(key)
+            wait_for(lambda: pub.matching_status.matching, what="subscriber match")
+            t0 = time.monotonic()
+            for _ in range(50):
+                pub.put(b"\xc1")  # msgpack's one never-used byte
+            wait_for(lambda: rx.diagnostics().rejected == 50, what="50 rejections")
+            elapsed = time.monotonic() - t0
+        warnings = [r for r in caplog.records if "rejected payload" in r.getMessage()]
+        assert 1 <= len(warnings) <= 1 + int(elapsed)
+    finally:
+        probe.close()
+
+
+def _send_until_handled(pub, handled, reason: str, timeout: float = 5.0) -> None:
+    """Publish a sentinel every 20 ms until the handler has seen it (it may be superseded)."""
+    deadline = time.monotonic() + timeout
+    while not any(m.reason == reason for m in list(handled)):
+        assert time.monotonic() < deadline, "sentinel never handled"
+        pub.put(cmd(reason=reason))
+        time.sleep(0.02)  # pacing the re-sends, not synchronisation: the loop waits on delivery
+
+
+def test_burst_to_a_slow_latest_subscriber_keeps_one_sample(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    handled, parked = [], []
+    with ServiceRuntime("rx", zenoh_settings) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
+
+        def slow(msg: CommandMsg) -> None:
+            parked.append(rx.subscription_stats()[key].parked)
+            handled.append(msg)
+            time.sleep(0.005)  # a 5 ms stage
+
+        rx.subscribe_latest(key, CommandMsg, slow)
+        pub = tx.publisher(key, CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        for i in range(1000):
+            pub.put(cmd(cycle=i, reason="burst"))
+        # The callback keeps up while the handler can't: arrivals run far ahead of handling.
+        wait_for(lambda: rx.subscription_stats()[key].arrived >= 900, what="burst arrival")
+        assert len(handled) < 500
+        _send_until_handled(pub, handled, "end")
+        stats = rx.subscription_stats()[key]
+        d = rx.diagnostics()
+        assert max(parked) <= 1 and stats.parked <= 1
+        assert d.received == len(handled) < 300
+        assert stats.dropped == d.dropped_by_key[key] >= 900 - len(handled)
+        assert stats.arrived == len(handled) + stats.dropped + stats.parked
+        cycles = [m.header.cycle for m in handled if m.reason == "burst"]
+        assert cycles == sorted(cycles)  # the newest each time, never an older one
+
+
+def test_burst_to_a_slow_queue_subscriber_is_bounded_and_in_order(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    handled, parked = [], []
+    with ServiceRuntime("rx", zenoh_settings) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
+
+        def slow(msg: CommandMsg) -> None:
+            parked.append(rx.subscription_stats()[key].parked)
+            handled.append(msg)
+            time.sleep(0.002)
+
+        rx.subscribe_queue(key, CommandMsg, slow, maxlen=10)
+        pub = tx.publisher(key, CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        for i in range(300):
+            pub.put(cmd(cycle=i, reason="burst"))
+        _send_until_handled(pub, handled, "end")
+        stats = rx.subscription_stats()[key]
+        assert max(parked) <= 10
+        assert stats.dropped > 0 and rx.diagnostics().dropped == stats.dropped
+        cycles = [m.header.cycle for m in handled if m.reason == "burst"]
+        assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
+        assert cycles[-1] == 299  # overflow evicts the oldest, the newest survive
+
+
+def test_handler_exceptions_are_counted_and_delivery_continues(zenoh_settings, wait_for, caplog):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    got = []
+
+    def picky(msg: CommandMsg) -> None:
+        if msg.reason == "boom":
+            raise RuntimeError("boom")
+        got.append(msg)
+
+    with ServiceRuntime("rx", zenoh_settings) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
+        rx.subscribe_queue(key, CommandMsg, picky)
+        pub = tx.publisher(key, CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        with caplog.at_level(logging.ERROR, logger="fcp.rx"):
+            pub.put(cmd(reason="boom"))
+            pub.put(cmd(reason="ok"))
+            wait_for(lambda: got, what="the message after the failing one")
+        assert rx.diagnostics().errors == 1
+        assert any("handler for" in r.getMessage() for r in caplog.records)
+
+
+def test_raw_subscription_and_call_soon(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    raws, ran = [], []
+    with ServiceRuntime("rec", zenoh_settings) as rec, ServiceRuntime("tx", zenoh_settings) as tx:
+        rec.subscribe_raw(f"fcp/{v}/**", raws.append)
+        pub = tx.publisher(topics.command(v), CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        sent = pub.put(cmd(cycle=3))
+        wait_for(lambda: raws, what="raw sample")
+        assert raws[0].key == topics.command(v)
+        assert decode(raws[0].payload, CommandMsg) == sent
+        rec.call_soon(lambda: ran.append(threading.current_thread().name))
+        wait_for(lambda: ran, what="call_soon")
+        assert ran == ["rec-worker"]
+
+
+# -- liveliness and admin --------------------------------------------------------------
+def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    me = topics.AliveKey(namespace=v, service="svc", instance="i1")
+    probe = open_session(zenoh_settings)
+    try:
+        rt = ServiceRuntime("svc", zenoh_settings, instance="i1")
+        try:
+            assert me not in list_alive(probe, v)  # not before start(): subscriptions come first
+            rt.start()
+            wait_for(lambda: me in list_alive(probe, v), what="token")
+        finally:
+            rt.close()
+        assert rt.session.is_closed()
+        wait_for(lambda: me not in list_alive(probe, v), what="token gone")
+        rt.close()  # idempotent
+    finally:
+        probe.close()
+
+
+def test_status_and_config_queryables_answer(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    got = []
+    probe = open_session(zenoh_settings)
+    try:
+        with ServiceRuntime("svc", zenoh_settings, instance="a", config=DemoConfig(horizon=50)) as rt, \
+             ServiceRuntime("svc", zenoh_settings, instance="b"):
+            rt.subscribe_queue(key, CommandMsg, got.append)
+            pub = rt.publisher(key, CommandMsg)
+            wait_for(lambda: pub.matched, what="subscriber match")
+            for i in range(3):
+                pub.put(cmd(cycle=i))
+            wait_for(lambda: len(got) == 3, what="3 messages")
+            statuses = wait_for(lambda: (s := query_status(probe, v, "svc")) and len(s) == 2 and s, what="2 statuses")
+            a = next(s for s in statuses if s.instance == "a")
+            assert (a.service, a.pid, a.published, a.received, a.rejected) == ("svc", os.getpid(), 3, 3, 0)
+            assert {s.instance for s in query_status(probe, v)} == {"a", "b"}  # every service
+            (reply,) = [r for r in get_replies(probe, topics.admin(v, "svc", "status"), format="json")
+                        if json.loads(r.ok.payload.to_bytes())["instance"] == "a"]
+            assert json.loads(reply.ok.payload.to_bytes())["published"] == 3
+            configs = {}
+            for r in get_replies(probe, topics.admin(v, "svc", "config")):
+                body = json.loads(r.ok.payload.to_bytes())
+                configs[body["instance"]] = body["config"]
+            assert configs == {"a": {"horizon": 50, "ds": 1.0}, "b": None}
+    finally:
+        probe.close()
+
+
+def test_admin_hook_runs_on_the_worker_and_reports_errors(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    threads = []
+
+    def switch(req):
+        threads.append(threading.current_thread().name)
+        if req.parameters.get("name") == "nope":
+            raise ValueError("unknown policy 'nope'")
+        return {"policy": req.parameters["name"], "body": (req.payload or b"").decode()}
+
+    probe = open_session(zenoh_settings)
+    try:
+        with ServiceRuntime("decision", zenoh_settings) as rt:
+            key = rt.add_admin("policy", switch)
+            rt.add_admin("event", lambda req: AdminEventMsg(header=Header.for_cycle(0), service="decision",
+                                                            instance=rt.instance, event="ping", detail={}))
+            assert key == topics.admin(v, "decision", "policy")
+            replies = wait_for(lambda: get_replies(probe, key, name="risk"), what="policy reply")
+            assert json.loads(replies[0].ok.payload.to_bytes()) == {"policy": "risk", "body": ""}
+            (r,) = query_admin(probe, key, parameters={"name": "cost"}, payload=b"now")
+            assert json.loads(r.ok.payload.to_bytes()) == {"policy": "cost", "body": "now"}
+            (err,) = get_replies(probe, key, name="nope")
+            assert err.ok is None and "unknown policy" in err.err.payload.to_string()
+            assert set(threads) == {"decision-worker"}
+            (ev,) = wait_for(lambda: get_replies(probe, topics.admin(v, "decision", "event")), what="event reply")
+            assert decode(ev.ok.payload.to_bytes(), AdminEventMsg).event == "ping"
+    finally:
+        probe.close()
+
+
+def test_spin_returns_on_request_stop(zenoh_settings):
+    with ServiceRuntime("svc", zenoh_settings) as rt:
+        threading.Timer(0.05, rt.request_stop).start()
+        t0 = time.monotonic()
+        rt.spin(timeout=10.0)
+        assert time.monotonic() - t0 < 5.0
+
+
+# -- settings --------------------------------------------------------------------------
+def _parse(argv: list[str]) -> ZenohSettings:
+    return ZenohSettings.from_args(add_zenoh_args(argparse.ArgumentParser()).parse_args(argv))
+
+
+def _cfg(settings: ZenohSettings, key: str):
+    return json.loads(settings.zenoh_config().get_json(key))
+
+
+def test_default_settings_are_a_loopback_client_without_multicast():
+    s = _parse([])
+    assert s == ZenohSettings()
+    assert _cfg(s, "mode") == "client"
+    assert _cfg(s, "connect/endpoints") == [DEFAULT_ENDPOINT] == ["tcp/127.0.0.1:7447"]
+    assert _cfg(s, "scouting/multicast/enabled") is False
+    assert s.namespace == "ego"
+
+
+def test_flags_are_parsed_and_repeatable():
+    s = _parse(["--mode", "peer", "--connect", "tcp/10.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447",
+                "--listen", "tcp/127.0.0.1:7500", "--namespace", "car2"])
+    assert (s.mode, s.connect, s.listen, s.namespace) == (
+        "peer", ("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"), ("tcp/127.0.0.1:7500",), "car2",
+    )
+    assert _cfg(s, "listen/endpoints") == ["tcp/127.0.0.1:7500"]
+    assert _cfg(s, "connect/endpoints") == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+    assert _cfg(_parse(["--mode", "router"]), "listen/endpoints") == [DEFAULT_ENDPOINT]
+    assert _cfg(_parse(["--mode", "router"]), "connect/endpoints") == []
+
+
+def test_config_file_is_loaded_and_flags_override_it(tmp_path):
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] }, scouting: { multicast: { enabled: true } } }')
+    s = _parse(["--zenoh-config", str(f)])
+    assert _cfg(s, "mode") == "peer" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:9"]
+    assert _cfg(s, "scouting/multicast/enabled") is False  # always off
+    s = _parse(["--zenoh-config", str(f), "--mode", "client", "--connect", "tcp/127.0.0.1:8"])
+    assert _cfg(s, "mode") == "client" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:8"]
+    with pytest.raises(TransportError, match="no such file"):
+        _parse(["--zenoh-config", str(tmp_path / "missing.json5")]).zenoh_config()
+    (tmp_path / "bad.json5").write_text("{ mode: ")
+    with pytest.raises(TransportError, match="bad.json5"):
+        _parse(["--zenoh-config", str(tmp_path / "bad.json5")]).zenoh_config()
+
+
+@pytest.mark.parametrize("kwargs", [{"connect": ("127.0.0.1:7447",)}, {"listen": ("tcp",)}, {"namespace": "a/b"},
+                                    {"namespace": "*"}, {"mode": "broker"}])
+def test_bad_settings_are_refused(kwargs):
+    with pytest.raises(ValidationError):
+        ZenohSettings(**kwargs)
+
+
+def test_unreachable_router_is_a_one_line_transport_error():
+    with pytest.raises(TransportError) as err:
+        open_session(ZenohSettings(connect=("tcp/127.0.0.1:1",)))
+    assert "tcp/127.0.0.1:1" in str(err.value) and "\n" not in str(err.value)
+
+
+# -- topics ----------------------------------------------------------------------------
+def test_keys_follow_the_design_table():
+    assert topics.reference() == "fcp/ego/route/reference"
+    assert topics.vehicle_state() == "fcp/ego/vehicle/state"
+    assert topics.objects() == "fcp/ego/perception/objects"
+    assert topics.frenet_obstacles() == "fcp/ego/frenet/obstacles"
+    assert topics.partition() == "fcp/ego/decision/partition"
+    assert topics.corridor() == "fcp/ego/corridor"
+    assert topics.local_path("car2") == "fcp/car2/path/local"
+    assert topics.command() == "fcp/ego/control/command"
+    assert topics.diag("ego", "bounds") == "fcp/ego/diag/bounds"
+    assert topics.admin("ego", "decision", "policy") == "fcp/ego/admin/decision/policy"
+    assert topics.alive("ego", "optimizer", "host-12") == "fcp/ego/alive/optimizer/host-12"
+    assert topics.all_fcp == topics.ALL_FCP == "fcp/**"
+    assert topics.alive_all() == "fcp/ego/alive/**"
+    for k in [topics.channel("ego", c) for c in topics.Channel] + [topics.diag_all(), topics.admin_all(), topics.alive_all()]:
+        zenoh.KeyExpr(k)  # valid key expressions
+        assert zenoh.KeyExpr(topics.all_fcp).includes(zenoh.KeyExpr(k))
+
+
+def test_alive_keys_parse_and_bad_chunks_are_refused():
+    a = topics.parse_alive(topics.alive("car2", "decision", "vm-7.1"))
+    assert (a.namespace, a.service, a.instance) == ("car2", "decision", "vm-7.1")
+    for bad in ["fcp/ego/alive/decision", "fcp/ego/diag/decision/x", "x/ego/alive/a/b", "fcp/ego/alive/a/*"]:
+        with pytest.raises(ValueError):
+            topics.parse_alive(bad)
+    for bad in ["", "a/b", "*", "**", "a b", "$x", "@x"]:
+        with pytest.raises(ValueError):
+            topics.alive("ego", bad, "i")
+    assert topics.sanitize_chunk("my host/1") == "my-host-1"
+    assert topics.parse_channel("fcp/car2/path/local") == topics.ChannelKey("car2", topics.Channel.LOCAL_PATH)
+    assert topics.parse_channel("fcp/car2/diag/x") is None

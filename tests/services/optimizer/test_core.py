@@ -1,0 +1,429 @@
+"""Path Optimizer core: the NLP of Sec. III-D, its solver wrapper and the stage function."""
+
+from __future__ import annotations
+
+from pathlib import Path as FilePath
+
+import casadi
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.frenet import ReferencePath
+from common.model import (
+    Corridor,
+    EgoFrenet,
+    EgoShape,
+    FrenetObstacle,
+    FrenetScene,
+    Grid,
+    ObstacleKind,
+    Partition,
+    PathStatus,
+    RoadLimits,
+)
+from common.scenario import ego_shape, load_scenario
+from services.optimizer.config import OptimizerConfig
+from services.optimizer.core import (
+    SLACK_TOL,
+    IpoptPathSolver,
+    PathProblem,
+    make_solver,
+    nearest_risk_rows,
+    plan_path,
+    risk_rows,
+    to_map,
+)
+
+SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
+CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+N, DS = 100, 1.0
+S = np.arange(N) * DS
+STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
+NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="test")
+
+
+@pytest.fixture(scope="module")
+def solver() -> IpoptPathSolver:
+    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS)
+
+
+def corridor(lb, ub, s=S) -> Corridor:
+    lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
+    return Corridor(s=np.asarray(s, dtype=float), d_lb=lb, d_ub=ub, blocked=lb > ub)
+
+
+def parked_car_corridor(s=S) -> Corridor:
+    """Road bounds for the ego's centre [−0.8, 4.25]; a car parked at d = −1.2 lifts d_lb to 1.2 on s ∈ [20, 35]."""
+    lb = np.where((s >= 20.0) & (s <= 35.0), 1.2, -0.8)
+    return corridor(lb, np.full(len(s), 4.25), s)
+
+
+def scene(ego: EgoFrenet, static=(), dynamic=(), n=N) -> FrenetScene:
+    return FrenetScene(
+        ego=ego, static=tuple(static), dynamic=tuple(dynamic), grid=Grid(ego.s, DS, n), road=RoadLimits(-1.75, 5.25)
+    )
+
+
+def box_obstacle(oid: str, s: float, d: float, dynamic: bool = False, predicted_d=None) -> FrenetObstacle:
+    outline = np.array([[s - 2.5, d - 1.0], [s + 2.5, d - 1.0], [s + 2.5, d + 1.0], [s - 2.5, d + 1.0]])
+    return FrenetObstacle(
+        id=oid,
+        kind=ObstacleKind.VEHICLE,
+        members=(oid,),
+        s=s,
+        d=d,
+        heading=0.0,
+        speed=0.0,
+        vs=0.0,
+        vd=0.0,
+        outline=outline,
+        points=outline,
+        footprint=outline,
+        dynamic=dynamic,
+        predicted_d=None if predicted_d is None else np.asarray(predicted_d, dtype=float),
+    )
+
+
+def rollout(d0: float, phi0: float, u: np.ndarray, ds: float, lr: float) -> tuple[np.ndarray, np.ndarray]:
+    """The space-domain bicycle model of the paper, integrated from (d0, φ0)."""
+    d, phi = [d0], [phi0]
+    for uk in u:
+        heading = phi[-1] + uk
+        d.append(d[-1] + np.tan(heading) * ds)
+        phi.append(phi[-1] + ds / lr * np.sin(uk) / np.cos(heading))
+    return np.array(d), np.array(phi)
+
+
+# -- (a) the β under-approximation of Sec. III-D ---------------------------------------------
+def _beta_gap(a: float, delta: np.ndarray) -> np.ndarray:
+    """|β| − a·|δ| with β = atan(a·tan δ); the paper shows it is ≥ 0 for a ∈ (0, 1]."""
+    return np.abs(np.arctan(a * np.tan(delta))) - a * np.abs(delta)
+
+
+DENSE_DELTA = np.linspace(-np.pi / 2, np.pi / 2, 20001)[1:-1]
+
+
+@pytest.mark.parametrize("scenario", ["paper_comparative.json", "curved_road.json", "mushr_track.json"])
+def test_beta_under_approximation_for_example_vehicles(scenario):
+    shape = ego_shape(load_scenario(SCENARIOS / scenario).ego.vehicle)
+    assert np.all(_beta_gap(shape.slip_ratio, DENSE_DELTA) >= -1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(a=st.floats(min_value=1e-6, max_value=1.0), delta=st.floats(min_value=-1.5707963, max_value=1.5707963))
+def test_beta_under_approximation_property(a, delta):
+    assert _beta_gap(a, np.array([delta]))[0] >= -1e-12
+    assert np.all(_beta_gap(a, DENSE_DELTA[::20]) >= -1e-12)
+
+
+def test_beta_bound_fails_for_a_above_one():
+    # The check itself can fail: a > 1 is not a slip ratio and the bound does not hold.
+    assert np.any(_beta_gap(1.5, DENSE_DELTA) < -1e-3)
+
+
+# -- (b) parked car on a straight road ----------------------------------------------------------
+def test_parked_car_path_deviates_and_returns(solver):
+    cor = parked_car_corridor()
+    result = plan_path(solver, scene(EgoFrenet(0.0, 0.0, 0.0, 5.0)), NO_PARTITION, cor, STRAIGHT)
+    path = result.path
+    assert result.status is PathStatus.OPTIMAL, result.message
+    assert result.max_slack <= SLACK_TOL
+    assert result.solver == "ipopt" and result.iterations > 0 and result.solve_ms > 0
+    assert np.all(path.d[1:] >= cor.d_lb[1:] - result.max_slack - 1e-7)
+    assert np.all(path.d[1:] <= cor.d_ub[1:] + result.max_slack + 1e-7)
+    assert np.all(np.abs(path.u) <= CAR.u_max + 1e-6)  # ū = 0 on a straight road
+    beside = (S >= 20.0) & (S <= 35.0)
+    assert np.all(path.d[beside] >= 1.2 - 1e-4)  # passes left of the car
+    assert np.all(np.abs(path.d[S >= 60.0]) < 0.2)  # and comes back
+    # Smoothly: it starts moving well before the car and the heading never jumps.
+    assert path.d[10] > 0.3
+    assert np.max(np.abs(np.diff(path.phi))) < 0.05
+    assert np.max(np.abs(path.kappa)) < 0.1
+    np.testing.assert_allclose(path.x, S, atol=1e-9)
+    np.testing.assert_allclose(path.y, path.d, atol=1e-9)
+
+
+# -- (c) the model holds along the solution ---------------------------------------------------
+def test_resimulated_model_reproduces_solution(solver):
+    problem = PathProblem(EgoFrenet(0.0, 0.3, 0.05, 5.0), parked_car_corridor(), np.zeros(N - 1))
+    sol = solver.solve(problem)
+    assert sol.status is PathStatus.OPTIMAL
+    assert sol.d[0] == 0.3 and sol.phi[0] == 0.05
+    d, phi = rollout(0.3, 0.05, sol.u, DS, CAR.lr)
+    np.testing.assert_allclose(d, sol.d, atol=1e-6)
+    np.testing.assert_allclose(phi, sol.phi, atol=1e-6)
+
+
+# -- (d) curved road: curvature-induced input limits ----------------------------------------
+def test_curved_road_respects_curvature_limits():
+    sc = load_scenario(SCENARIOS / "curved_road.json")
+    shape = ego_shape(sc.ego.vehicle)
+    ref = ReferencePath(sc.reference_path.waypoints)
+    s = 10.0 + S
+    lb = np.where((s >= 47.0) & (s <= 57.0), 1.5, sc.road.right_limit + 1.0)
+    cor = corridor(lb, np.full(N, sc.road.left_limit - 1.0), s)
+    solver = IpoptPathSolver(OptimizerConfig(), shape, N, DS)
+    result = plan_path(solver, scene(EgoFrenet(10.0, 0.0, 0.0, 4.0)), NO_PARTITION, cor, ref)
+    path = result.path
+    u_bar = np.arctan(shape.lr / DS * ref.heading_changes(s))
+    assert np.max(np.abs(u_bar)) > 0.02  # the curve is in the horizon
+    assert result.status is PathStatus.OPTIMAL, result.message
+    assert np.all(np.abs(path.u + u_bar) <= shape.u_max + 1e-6)
+    assert np.all(path.d[1:] >= cor.d_lb[1:] - result.max_slack - 1e-7)
+    assert np.all(path.d[1:] <= cor.d_ub[1:] + result.max_slack + 1e-7)
+    assert np.max(np.abs(path.kappa)) <= np.tan(shape.max_steer) / (shape.lf + shape.lr)
+    # The map-frame path follows the left turn: yaw ends near the reference's +π/2.
+    assert abs(path.yaw[-1] - np.pi / 2) < 0.1
+
+
+def test_curvature_limit_binds_with_weak_steering():
+    # δ_max = 0.12 rad leaves u_max only just above the ū ≈ 0.07 the curve itself needs.
+    sc = load_scenario(SCENARIOS / "curved_road.json")
+    shape = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
+    ref = ReferencePath(sc.reference_path.waypoints)
+    s = 10.0 + S
+    cor = corridor(np.where((s >= 47.0) & (s <= 57.0), 1.5, -1.0), np.full(N, 4.25), s)
+    sol = IpoptPathSolver(OptimizerConfig(), shape, N, DS).solve(
+        PathProblem(EgoFrenet(10.0, 0.0, 0.0, 4.0), cor, ref.heading_changes(s))
+    )
+    u_bar = np.arctan(shape.lr / DS * ref.heading_changes(s))
+    assert sol.status is PathStatus.OPTIMAL, sol.message
+    assert np.max(np.abs(sol.u + u_bar)) <= shape.u_max + 1e-6
+    assert np.max(np.abs(sol.u + u_bar)) >= shape.u_max - 1e-4  # the limit is active
+    assert np.all(sol.d[1:] >= cor.d_lb[1:] - 1e-4)
+
+
+def test_to_map_curvature_of_a_circle_offset():
+    radius = 30.0
+    t = np.linspace(0.0, np.pi / 2, 200)
+    ref = ReferencePath(np.column_stack([radius * np.sin(t), radius * (1 - np.cos(t))]))
+    s = np.arange(0.0, 40.0, 1.0)
+    path = to_map(s, np.full(len(s), 2.0), np.zeros(len(s)), np.zeros(len(s) - 1), ref)
+    # d = 2 m to the left of a left turn: a circle of radius R − 2.
+    np.testing.assert_allclose(path.kappa[2:-2], 1.0 / (radius - 2.0), rtol=2e-3)
+    np.testing.assert_allclose(np.hypot(path.x, path.y - radius), radius - 2.0, atol=1e-3)
+
+
+# -- (e) infeasible corridors never raise ------------------------------------------------------
+def test_blocked_span_is_slacked_at_midpoint(solver):
+    lb, ub = np.full(N, -0.8), np.full(N, 4.25)
+    span = (S >= 40.0) & (S < 50.0)
+    lb[span], ub[span] = 2.5, -0.5  # lb > ub by 3 m
+    sol = solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1)))
+    assert sol.status in (PathStatus.SLACKED, PathStatus.FALLBACK)
+    assert sol.status is PathStatus.SLACKED  # the midpoint makes it solvable
+    np.testing.assert_allclose(sol.d[span], 1.0, atol=1e-3)
+    assert sol.max_slack == pytest.approx(1.5, abs=1e-3)
+    assert "blocked" in sol.message
+
+
+@pytest.mark.parametrize("lb_value", [0.5, 1.0, 3.0])
+def test_ego_outside_corridor(solver, lb_value):
+    cor = corridor(np.full(N, lb_value), np.full(N, 4.25))
+    result = plan_path(solver, scene(EgoFrenet(0.0, 0.0, 0.0, 5.0)), NO_PARTITION, cor, STRAIGHT)
+    assert result.status in (PathStatus.SLACKED, PathStatus.FALLBACK)
+    assert np.all(np.isfinite(result.path.d)) and np.all(np.isfinite(result.path.kappa))
+    if result.status is PathStatus.FALLBACK:
+        assert result.message
+        np.testing.assert_allclose(result.path.d, lb_value)  # ego d clipped into the corridor
+        np.testing.assert_allclose(result.path.phi, 0.0)
+    else:
+        assert result.max_slack > SLACK_TOL
+
+
+_SMALL: list[IpoptPathSolver] = []
+
+
+def _small_solver() -> IpoptPathSolver:
+    if not _SMALL:
+        _SMALL.append(IpoptPathSolver(OptimizerConfig(), CAR, 40, DS))
+    return _SMALL[0]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    lb=st.floats(-2.0, 0.0),
+    ub=st.floats(0.5, 4.0),
+    bump_start=st.integers(0, 39),
+    bump_len=st.integers(1, 15),
+    bump_d=st.floats(-2.0, 3.0),
+    bump_is_lower=st.booleans(),
+    d0=st.floats(-2.0, 2.0),
+    phi0=st.floats(-0.5, 0.5),
+)
+def test_never_raises_and_status_matches_feasibility(lb, ub, bump_start, bump_len, bump_d, bump_is_lower, d0, phi0):
+    # An obstacle bump on one bound of a lane: a mix of open, slacked, blocked and infeasible cases.
+    n = 40
+    s = np.arange(n) * DS
+    lbs, ubs = np.full(n, lb), np.full(n, ub)
+    (lbs if bump_is_lower else ubs)[bump_start : bump_start + bump_len] = bump_d
+    cor = corridor(lbs, ubs, s)
+    sol = _small_solver().solve(PathProblem(EgoFrenet(0.0, d0, phi0, 5.0), cor, np.zeros(n - 1)))
+    assert np.all(np.isfinite(sol.d)) and len(sol.d) == n and len(sol.u) == n - 1
+    if sol.status is PathStatus.FALLBACK:
+        assert sol.message
+        return
+    tol = SLACK_TOL if sol.status is PathStatus.OPTIMAL else sol.max_slack + 1e-6
+    assert np.all(sol.d[1:] >= cor.d_lb[1:] - tol) and np.all(sol.d[1:] <= cor.d_ub[1:] + tol)
+    assert (sol.status is PathStatus.SLACKED) == (sol.max_slack > SLACK_TOL)
+    assert np.all(np.abs(sol.u) <= CAR.u_max + 1e-6)
+    d, phi = rollout(d0, phi0, sol.u, DS, CAR.lr)
+    np.testing.assert_allclose(d, sol.d, atol=1e-6)
+    np.testing.assert_allclose(phi, sol.phi, atol=1e-6)
+
+
+# -- (f) risk terms -------------------------------------------------------------------------------
+def test_dynamic_risk_pushes_path_away(solver):
+    cor = corridor(np.full(N, -0.8), np.full(N, 4.25))
+    ego = EgoFrenet(0.0, 0.0, 0.0, 5.0)
+    predicted = np.full(N, np.nan)
+    predicted[20:60] = 0.5
+    oncoming = box_obstacle("oncoming", 40.0, 0.5, dynamic=True, predicted_d=predicted)
+    free = plan_path(solver, scene(ego), NO_PARTITION, cor, STRAIGHT)
+    risky = plan_path(solver, scene(ego, dynamic=[oncoming]), NO_PARTITION, cor, STRAIGHT)
+    assert free.status is risky.status is PathStatus.OPTIMAL
+    assert np.max(np.abs(free.path.d)) < 0.1  # only the weak corridor-centre pull
+    assert np.all(risky.path.d[20:60] < free.path.d[20:60] - 0.1)  # away from d̂ = 0.5, to the right
+    assert np.all(risky.path.d >= cor.d_lb - 1e-4)
+
+
+def test_static_risk_obstacle_becomes_a_row():
+    ob = box_obstacle("car", 30.0, 0.2)
+    other = box_obstacle("lower", 60.0, -1.5)
+    partition = Partition(lower=("lower",), upper=(), risk=("car",), blocked=(), policy="risk")
+    rows = risk_rows(scene(EgoFrenet(0.0, 0.0, 0.0, 5.0), static=[ob, other]), partition, S)
+    assert rows.shape == (1, N)
+    covered = (S >= 27.5) & (S <= 32.5)
+    np.testing.assert_allclose(rows[0, covered], 0.2)
+    assert np.all(np.isnan(rows[0, ~covered]))
+
+
+def test_nearest_risk_rows_are_kept():
+    rows = np.full((4, N), np.nan)
+    for i, s_at in enumerate([80, 10, 50, 30]):
+        rows[i, s_at : s_at + 5] = 0.0
+    kept = nearest_risk_rows(rows, S, EgoFrenet(0.0, 0.0, 0.0, 5.0), 2)
+    starts = sorted(int(np.flatnonzero(np.isfinite(r))[0]) for r in kept)
+    assert starts == [10, 30]
+
+
+# -- (g) one NLP, reused ------------------------------------------------------------------------------
+def test_solver_is_built_once_and_deterministic(monkeypatch):
+    built = []
+    real = casadi.nlpsol
+
+    def counting(*args, **kwargs):
+        built.append(args[0])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(casadi, "nlpsol", counting)
+    solver = make_solver(OptimizerConfig(), CAR, N, DS)
+    problem = PathProblem(EgoFrenet(0.0, 0.1, 0.0, 5.0), parked_car_corridor(), np.zeros(N - 1))
+    first, second = solver.solve(problem), solver.solve(problem)
+    other = solver.solve(
+        PathProblem(EgoFrenet(0.0, 0.1, 0.0, 5.0), corridor(np.full(N, -0.8), np.full(N, 4.25)), np.zeros(N - 1))
+    )
+    assert len(built) == 1
+    assert first.status is PathStatus.OPTIMAL
+    np.testing.assert_array_equal(first.d, second.d)
+    np.testing.assert_array_equal(first.u, second.u)
+    assert first.cost == second.cost and first.iterations == second.iterations
+    assert np.max(np.abs(other.d - first.d)) > 0.5  # new bounds took effect without a rebuild
+
+
+def test_warm_start_from_shifted_previous_reaches_same_optimum():
+    solver = IpoptPathSolver(OptimizerConfig(lambda_consistency=0.0), CAR, N, DS)
+    first = solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car_corridor(), np.zeros(N - 1)))
+    previous = to_map(first.s, first.d, first.phi, first.u, STRAIGHT)
+    s2 = S + 2.0
+    ego2 = EgoFrenet(2.0, float(first.d[2]), float(first.phi[2]), 5.0)
+    cold = solver.solve(PathProblem(ego2, parked_car_corridor(s2), np.zeros(N - 1)))
+    warm = solver.solve(PathProblem(ego2, parked_car_corridor(s2), np.zeros(N - 1), previous=previous))
+    assert cold.status is warm.status is PathStatus.OPTIMAL
+    np.testing.assert_allclose(warm.d, cold.d, atol=1e-5)
+    # Along the previous plan the new one agrees with it (Bellman: the tail of an optimum).
+    np.testing.assert_allclose(warm.d[:60], first.d[2:62], atol=0.05)
+
+
+def test_size_mismatch_is_rejected_not_raised(solver):
+    n = 50
+    s = np.arange(n) * DS
+    cor = corridor(np.full(n, -1.0), np.full(n, 1.0), s)
+    sol = solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), cor, np.zeros(n - 1)))
+    assert sol.status is PathStatus.FALLBACK and "n=100" in sol.message
+    assert len(sol.d) == n
+
+
+# -- (h) failures → FALLBACK ------------------------------------------------------------------------
+def test_nan_input_falls_back(solver):
+    cor = parked_car_corridor()
+    result = plan_path(solver, scene(EgoFrenet(0.0, float("nan"), 0.0, 5.0)), NO_PARTITION, cor, STRAIGHT)
+    assert result.status is PathStatus.FALLBACK
+    assert "non-finite" in result.message
+    assert np.all(np.isfinite(result.path.d)) and np.all(np.isfinite(result.path.x))
+    assert np.all((result.path.d >= cor.d_lb) & (result.path.d <= cor.d_ub))
+
+
+def test_solver_exception_falls_back_to_previous_path(solver, monkeypatch):
+    good = plan_path(solver, scene(EgoFrenet(0.0, 0.0, 0.0, 5.0)), NO_PARTITION, parked_car_corridor(), STRAIGHT)
+
+    def broken(**_):
+        raise RuntimeError("factorisation exploded")
+
+    monkeypatch.setattr(solver, "_nlp", broken)
+    s2 = S + 1.5
+    ego = EgoFrenet(1.5, 0.1, 0.0, 5.0)
+    result = plan_path(solver, scene(ego), NO_PARTITION, parked_car_corridor(s2), STRAIGHT, previous=good.path)
+    assert result.status is PathStatus.FALLBACK
+    assert "factorisation exploded" in result.message and "previous path" in result.message
+    np.testing.assert_allclose(result.path.s, s2)
+    np.testing.assert_allclose(result.path.d[:-2], np.interp(s2, good.path.s, good.path.d)[:-2])
+
+
+def test_plan_path_guards_a_raising_solver():
+    class Raising:
+        name, n, ds = "raising", N, DS
+
+        def solve(self, problem):
+            raise ValueError("boom")
+
+    result = plan_path(Raising(), scene(EgoFrenet(0.0, 0.4, 0.0, 5.0)), NO_PARTITION, parked_car_corridor(), STRAIGHT)
+    assert result.status is PathStatus.FALLBACK and "boom" in result.message
+    assert result.solver == "raising"
+
+
+# -- config ------------------------------------------------------------------------------------------
+def test_config_is_frozen_and_strict():
+    cfg = OptimizerConfig()
+    with pytest.raises(Exception):
+        cfg.q_d = 2.0  # type: ignore[misc]
+    with pytest.raises(Exception):
+        OptimizerConfig(q_dd=1.0)  # type: ignore[call-arg]
+    for name, info in OptimizerConfig.model_fields.items():
+        assert info.description, name
+        assert name == "solver" or "[" in info.description, name
+
+
+def test_scaled_config_gives_a_similar_path():
+    k = 0.1
+    cfg = OptimizerConfig()
+    small = cfg.scaled(k)
+    assert small.alpha_max == pytest.approx(k * cfg.alpha_max)
+    assert small.q_d == pytest.approx(cfg.q_d / k**2) and small.q_u == cfg.q_u
+    assert small.lambda_dyn == pytest.approx(cfg.lambda_dyn * k**2)
+    car = EgoShape(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
+    big_cor = parked_car_corridor()
+    small_cor = corridor(k * big_cor.d_lb, k * big_cor.d_ub, k * S)
+    risk = np.full((1, N), np.nan)
+    risk[0, 60:80] = 2.0
+    big = IpoptPathSolver(cfg, CAR, N, DS).solve(
+        PathProblem(EgoFrenet(0.0, 0.2, 0.0, 5.0), big_cor, np.zeros(N - 1), risk_d=risk)
+    )
+    tiny = IpoptPathSolver(small, car, N, k * DS).solve(
+        PathProblem(EgoFrenet(0.0, k * 0.2, 0.0, 0.5), small_cor, np.zeros(N - 1), risk_d=k * risk)
+    )
+    assert big.status is tiny.status is PathStatus.OPTIMAL
+    np.testing.assert_allclose(tiny.d, k * big.d, atol=k * 1e-4)
+    np.testing.assert_allclose(tiny.u, big.u, atol=1e-4)

@@ -1,0 +1,291 @@
+"""Tracker: speed-profile limits, stops, fallback, dynamic-obstacle decisions, and closed-loop control."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.model import EgoState, FrenetObstacle, ObstacleKind, Path, PathStatus
+from common.scenario import Vehicle
+from services.tracker.config import TrackerConfig
+from services.tracker.core import Controller, SpeedDecision, SpeedProfile, plan_speed, project, pure_pursuit_steer
+from services.vehicle_bridge.sim import CarModel, CarState
+
+VEHICLE = Vehicle()
+CFG = TrackerConfig()
+HALF_SUM_PED = 0.5 * VEHICLE.length + 0.25  # ego + pedestrian half-lengths [m]
+
+
+def straight(n: int = 101, ds: float = 1.0, d: float = 0.0) -> Path:
+    s = ds * np.arange(n)
+    z = np.zeros(n)
+    return Path(s=s, d=z + d, phi=z, u=z[:-1], x=s.copy(), y=z + d, yaw=z.copy(), kappa=z.copy())
+
+
+def circle(radius: float = 20.0, n: int = 121, ds: float = 1.0) -> Path:
+    s = ds * np.arange(n)
+    a = s / radius
+    z = np.zeros(n)
+    return Path(
+        s=s, d=z, phi=z, u=z[:-1], x=radius * np.sin(a), y=radius - radius * np.cos(a), yaw=a,
+        kappa=np.full(n, 1.0 / radius),
+    )
+
+
+def with_kappa(path: Path, kappa) -> Path:
+    """Same geometry, other curvature values (the profile only reads κ and the knot spacing)."""
+    return Path(s=path.s, d=path.d, phi=path.phi, u=path.u, x=path.x, y=path.y, yaw=path.yaw, kappa=np.asarray(kappa))
+
+
+def mover(oid, s, d, vs, vd, length=0.5, width=0.5, kind=ObstacleKind.PEDESTRIAN, horizon=8.0) -> FrenetObstacle:
+    t = np.arange(0.0, horizon + 1e-9, 0.1)
+    box = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]]) * (0.5 * length, 0.5 * width) + (s, d)
+    return FrenetObstacle(
+        id=oid, kind=kind, members=(oid,), s=s, d=d, heading=math.atan2(vd, vs), speed=math.hypot(vs, vd),
+        vs=vs, vd=vd, outline=box, points=box, footprint=box, dynamic=True,
+        prediction=np.c_[t, s + vs * t, d + vd * t],
+    )
+
+
+def ego_at(speed: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> EgoState:
+    return EgoState(x=x, y=y, yaw=yaw, speed=speed)
+
+
+def plan(path=None, speed=5.0, ego_s=0.0, cruise=5.0, stop_s=None, dynamic=(), status=PathStatus.OPTIMAL):
+    path = path or straight()
+    return plan_speed(path, status, ego_at(speed, x=ego_s), ego_s, cruise, VEHICLE, stop_s, dynamic, CFG)
+
+
+def knot_accels(profile: SpeedProfile, path: Path, k0: int = 0) -> np.ndarray:
+    dl = np.hypot(np.diff(path.x), np.diff(path.y))
+    return ((profile.v[1:] ** 2 - profile.v[:-1] ** 2) / (2 * dl))[k0:]
+
+
+# -- speed profile: static limits ------------------------------------------------------------
+@given(
+    kappa=st.lists(st.floats(-0.3, 0.3), min_size=101, max_size=101),
+    v0=st.floats(0.0, 12.0),
+    cruise=st.floats(1.0, 20.0),
+    ego_s=st.floats(0.0, 5.0),
+    stop=st.one_of(st.none(), st.floats(10.0, 100.0)),
+)
+@settings(max_examples=60, deadline=None)
+def test_profile_respects_lateral_acceleration_and_accel_limits(kappa, v0, cruise, ego_s, stop):
+    path = with_kappa(straight(), kappa)
+    # start below every cap so that the first segment is feasible too
+    v0 = min(v0, cruise, math.sqrt(CFG.lat_accel_max / max(np.max(np.abs(kappa)), 1e-9)))
+    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(v0, x=ego_s), ego_s, cruise, VEHICLE, stop, (), CFG)
+    k0 = int(np.searchsorted(path.s, ego_s))
+    v = p.v[k0:]
+    assert np.all(v >= 0.0)
+    assert np.all(v <= min(cruise, VEHICLE.max_speed) + 1e-9)
+    assert np.all(v**2 * np.abs(path.kappa[k0:]) <= CFG.lat_accel_max + 1e-9)
+    acc = knot_accels(p, path, k0)
+    assert np.all(acc <= VEHICLE.max_accel + 1e-9)
+    assert np.all(acc >= -(VEHICLE.max_decel if stop is not None else CFG.comfort_decel) - 1e-9)
+    assert VEHICLE.max_accel + 1e-9 >= p.accel_at(ego_s) >= -VEHICLE.max_decel - 1e-9
+    assert p.speed_at(ego_s) == pytest.approx(v0, abs=1e-6)  # v is interpolated in v², exact to rounding
+    if stop is not None and v0**2 / (2 * VEHICLE.max_decel) < stop - CFG.stop_margin - ego_s:
+        assert p.decision is SpeedDecision.STOP
+        assert p.stop_s <= stop - CFG.stop_margin + 1e-9
+        assert np.all(p.v[path.s >= stop - CFG.stop_margin] == 0.0)
+        assert np.all(np.isinf(p.t[path.s > p.stop_s]))
+
+
+def test_cruise_on_a_straight_path():
+    p = plan(speed=3.0, cruise=6.0)
+    assert p.decision is SpeedDecision.CRUISE
+    assert p.v[0] == pytest.approx(3.0) and p.v[-1] == pytest.approx(6.0)
+    assert p.v[1] == pytest.approx(math.sqrt(9.0 + 2 * VEHICLE.max_accel))
+    # arrival times of constant acceleration, then cruise
+    t_ramp = 3.0 / VEHICLE.max_accel
+    s_ramp = (36.0 - 9.0) / (2 * VEHICLE.max_accel)
+    assert p.t[50] == pytest.approx(t_ramp + (50 - s_ramp) / 6.0, abs=2e-3)  # knots hold a trapezoid
+
+
+def test_curvature_limits_the_speed():
+    p = plan(path=with_kappa(straight(), np.r_[np.zeros(50), np.full(51, 0.1)]), speed=8.0, cruise=8.0)
+    assert p.decision is SpeedDecision.CURVE_LIMITED
+    assert p.v[60] == pytest.approx(math.sqrt(CFG.lat_accel_max / 0.1))
+    assert p.v[10] == pytest.approx(8.0)
+    assert np.min(knot_accels(p, straight())) >= -CFG.comfort_decel - 1e-9
+
+
+def test_stops_before_a_blocked_corridor_with_margin():
+    p = plan(speed=5.0, cruise=5.0, stop_s=40.0)
+    assert p.decision is SpeedDecision.STOP
+    assert p.stop_s == pytest.approx(38.0)
+    assert np.all(p.v[p.s >= 38.0] == 0.0) and p.v[37] > 0.0
+    assert np.min(knot_accels(p, straight())) >= -CFG.comfort_decel - 1e-9  # comfort suffices
+
+
+def test_a_close_stop_brakes_harder_than_comfort_but_within_max_decel():
+    p = plan(speed=10.0, cruise=10.0, stop_s=22.0)  # 20 m to stop from 10 m/s: 2.5 m/s²
+    assert p.stop_s == pytest.approx(20.0)
+    decel = -np.min(knot_accels(p, straight()))
+    assert decel == pytest.approx(2.5, rel=1e-6)
+    assert p.speed_at(0.0) == pytest.approx(10.0)
+
+
+def test_a_stop_out_of_reach_stops_as_soon_as_max_decel_allows():
+    p = plan(speed=12.0, cruise=12.0, stop_s=5.0)
+    reach = 12.0**2 / (2 * VEHICLE.max_decel)  # 18 m
+    assert reach <= p.stop_s < reach + 1.0
+    assert -np.min(knot_accels(p, straight())) <= VEHICLE.max_decel + 1e-9
+
+
+def test_fallback_slows_and_stops_before_the_path_end():
+    p = plan(speed=3.0, cruise=8.0, status=PathStatus.FALLBACK, path=straight(41))
+    assert p.decision is SpeedDecision.FALLBACK
+    assert np.max(p.v) == pytest.approx(CFG.fallback_speed_factor * 8.0)
+    assert p.stop_s == pytest.approx(40.0 - CFG.stop_margin)
+    assert np.all(p.v[p.s >= 38.0] == 0.0)
+
+
+def test_from_above_cruise_it_slows_at_comfort_decel():
+    p = plan(speed=8.0, cruise=8.0, status=PathStatus.FALLBACK)  # cap 4 m/s
+    assert p.speed_at(0.0) == pytest.approx(8.0)
+    acc = knot_accels(p, straight())
+    assert acc[0] == pytest.approx(-CFG.comfort_decel)
+    assert acc.min() >= -CFG.comfort_decel - 1e-9
+    assert p.v[20] == pytest.approx(4.0)  # (64 − 16)/(2·2) = 12 m later
+
+
+# -- speed profile: dynamic obstacles ---------------------------------------------------------
+def test_crossing_pedestrian_on_the_path_when_the_ego_arrives_makes_it_yield_and_stop_before():
+    ped = mover("ped", s=20.0, d=-3.0, vs=0.0, vd=0.5)  # in the ego's band from 2.7 s to beyond the horizon
+    p = plan(speed=5.0, cruise=5.0, dynamic=[ped])
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "ped"
+    assert p.stop_s <= 20.0 - HALF_SUM_PED - CFG.stop_margin + 1e-9
+    assert np.all(p.v[p.s >= p.stop_s] == 0.0)
+    nominal = plan(speed=5.0, cruise=5.0)
+    assert p.cost > nominal.cost
+
+
+def test_faster_crossing_pedestrian_is_let_through_by_slowing():
+    ped = mover("ped", s=20.0, d=-3.0, vs=0.0, vd=1.0)  # in the band 1.35–4.65 s
+    p = plan(speed=5.0, cruise=5.0, dynamic=[ped])
+    assert p.decision is SpeedDecision.YIELD
+    band_exit = (3.0 + (VEHICLE.width + 0.5) / 2 + CFG.lateral_clearance) / 1.0
+    assert float(np.interp(20.0 - HALF_SUM_PED, p.s, p.t)) > band_exit  # reaches the crossing after it left
+    assert np.max(p.v[p.s > 10.0]) < 5.0
+
+
+def test_pedestrian_that_has_left_before_the_ego_arrives_is_passed():
+    ped = mover("ped", s=20.0, d=0.5, vs=0.0, vd=1.5)  # leaves the band after 0.8 s; the ego needs > 2 s
+    p = plan(speed=5.0, cruise=5.0, dynamic=[ped])
+    assert p.decision is SpeedDecision.PASS and p.obstacle_id == "ped"
+    np.testing.assert_allclose(p.v, 5.0)
+
+
+def test_oncoming_car_in_the_other_lane_is_no_conflict():
+    car = mover("onc", s=60.0, d=3.5, vs=-7.0, vd=0.0, length=4.8, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan(speed=5.0, cruise=5.0, dynamic=[car])
+    assert p.decision is SpeedDecision.CRUISE and p.obstacle_id is None
+    np.testing.assert_allclose(p.v, 5.0)
+
+
+def test_oncoming_car_in_the_ego_lane_makes_it_stop():
+    car = mover("onc", s=60.0, d=0.0, vs=-7.0, vd=0.0, length=4.8, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan(speed=5.0, cruise=5.0, dynamic=[car])
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "onc"
+    assert p.stop_s is not None and p.stop_s < 10.0
+
+
+def test_path_deviation_matters_for_the_lateral_separation():
+    car = mover("onc", s=60.0, d=3.5, vs=-7.0, vd=0.0, length=4.8, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan(path=straight(d=3.0), speed=5.0, cruise=5.0, dynamic=[car])  # the path borrows the oncoming lane
+    assert p.decision is SpeedDecision.YIELD
+
+
+def test_dynamic_obstacle_without_prediction_is_extrapolated():
+    ped = mover("ped", s=20.0, d=-3.0, vs=0.0, vd=0.5)
+    bare = FrenetObstacle(**{**ped.__dict__, "prediction": None})
+    assert plan(dynamic=[bare]).decision is SpeedDecision.YIELD
+
+
+# -- control -------------------------------------------------------------------------------
+@given(x=st.floats(-5.0, 105.0), y=st.floats(-4.0, 4.0))
+@settings(max_examples=50, deadline=None)
+def test_projection_on_a_straight_path(x, y):
+    foot = project(straight(), x, y)
+    assert foot.s == pytest.approx(x, abs=1e-9)
+    assert foot.offset == pytest.approx(y, abs=1e-9)
+
+
+def closed_loop(path, start: CarState, seconds: float, cruise: float, profile: SpeedProfile | None = None,
+                accel_bias: float = 0.0):
+    """Car at 100 Hz, tracker at 10 Hz (re-planning the speed each cycle unless a profile is given)."""
+    car = CarModel(VEHICLE, start)
+    ctl = Controller(VEHICLE, CFG)
+    log = []
+    for i in range(round(seconds / 0.01)):
+        s = car.state
+        if i % 10 == 0:
+            ego = EgoState(x=s.x, y=s.y, yaw=s.yaw, speed=s.speed, steer=s.steer, accel=s.accel, stamp=s.t)
+            foot = project(path, s.x, s.y)
+            prof = profile or plan_speed(path, PathStatus.OPTIMAL, ego, foot.s, cruise, VEHICLE, None, (), CFG)
+            cmd = ctl.step(ego, path, prof, 0.1)
+            log.append((foot.s, foot.offset, s.speed, cmd.steer))
+        car.step(cmd.accel + accel_bias, cmd.steer, 0.01)
+    return np.array(log)
+
+
+def test_pure_pursuit_converges_from_a_1m_offset_without_growing_oscillation():
+    log = closed_loop(straight(201), CarState(x=0.0, y=1.0, yaw=0.0, speed=5.0), 12.0, cruise=5.0)
+    s, off = log[:, 0], log[:, 1]
+    assert log[0, 3] < 0.0  # left of the path: steer right
+    assert np.all(np.abs(off[s > 30.0]) < 0.1)
+    assert np.abs(off[s > 15.0]).max() < 0.1
+    # successive peaks of |d| between zero crossings shrink
+    crossings = np.flatnonzero(np.diff(np.sign(off)) != 0)
+    peaks = [np.abs(seg).max() for seg in np.split(off, crossings + 1) if seg.size]
+    assert all(b < a for a, b in zip(peaks, peaks[1:]))
+    assert -off.min() < 0.1  # overshoot
+    # smooth steering: feeding the measured slip angle back instead alternates δ by > 0.1 rad per cycle
+    assert np.abs(np.diff(log[:, 3])).max() < 0.1
+
+
+def test_follows_a_circle_of_radius_20m_with_bounded_error():
+    log = closed_loop(circle(20.0), CarState(x=0.0, y=0.0, yaw=0.0, speed=5.0), 18.0, cruise=5.0)
+    s, off = log[:, 0], log[:, 1]
+    assert s[-1] > 80.0
+    assert np.abs(off).max() < 0.15
+    assert np.abs(off[s > 20.0]).max() < 0.05
+    beta = math.asin(VEHICLE.lr / 20.0)
+    steady = math.atan(math.tan(beta) * VEHICLE.wheelbase / VEHICLE.lr)
+    assert np.median(log[s > 20.0, 3]) == pytest.approx(steady, rel=0.05)
+
+
+def test_pid_reaches_the_profile_speed_from_rest():
+    log = closed_loop(straight(301), CarState(x=0.0, y=0.0, yaw=0.0, speed=0.0), 8.0, cruise=8.0)
+    speed = log[:, 2]
+    assert speed[20] == pytest.approx(2 * VEHICLE.max_accel, abs=0.05)  # 2 s at max_accel
+    assert np.all(np.abs(speed[60:] - 8.0) < 0.1)
+
+
+def test_pid_integrator_removes_a_steady_bias():
+    path = straight(1001)
+    n = len(path.s)
+    flat = SpeedProfile(s=path.s, l=path.s, v=np.full(n, 8.0), t=path.s / 8.0, accel=np.zeros(n), decision=SpeedDecision.CRUISE)
+    start = CarState(x=0.0, y=0.0, yaw=0.0, speed=8.0)
+    log = closed_loop(path, start, 60.0, cruise=8.0, profile=flat, accel_bias=-0.4)
+    speed = log[:, 2]
+    assert 8.0 - speed[50] > 0.1  # the bias shows at first (P only would keep 0.4/kp = 0.4 m/s)
+    assert abs(speed[-1] - 8.0) < 0.05
+
+
+def test_steering_saturates_and_turns_towards_a_target_behind():
+    path = straight()
+    ego = ego_at(5.0, x=10.0, y=0.0, yaw=math.pi - 0.1)  # facing backwards, slightly right of reverse
+    delta = pure_pursuit_steer(ego, path, VEHICLE, CFG)
+    assert abs(delta) == pytest.approx(VEHICLE.max_steer)
+
+
+def test_scaled_config_scales_lengths_only():
+    small = CFG.scaled(0.1)
+    assert small.stop_margin == pytest.approx(0.2) and small.lookahead_min == pytest.approx(0.3)
+    assert small.lateral_clearance == pytest.approx(0.05)
+    assert small.lat_accel_max == CFG.lat_accel_max and small.time_gap == CFG.time_gap
