@@ -19,9 +19,9 @@ def scenario_arg(path: str | Path) -> Scenario:
 
 
 def _registry():
-    from cli.commands import plan, sim
+    from cli.commands import plan, runtime, sim
 
-    return [plan.register, sim.register]
+    return [plan.register, sim.register, runtime.register]
 
 
 REGISTRY = _registry()

@@ -56,4 +56,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"{scenario.name} [{r.planner}]: {'passed' if r.passed else 'FAILED'} collision={r.collision} "
           f"left_road={r.left_road} reached_goal={r.reached_goal} completion={r.completion_time} s "
           f"cycles={r.planner_stats.cycles} plan p50={r.planner_stats.plan_ms_p50:.2f} ms")
-    return 0
+    return 0 if r.passed else 1

@@ -1,0 +1,224 @@
+"""The distributed runtime: `fcp service`, `fcp router`, `fcp up`, `fcp run`, `fcp demo`, `fcp status`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from cli.commands import CliError, scenario_arg
+from common.transport import (
+    TransportError, ZenohSettings, add_zenoh_args, list_alive, open_router, open_session, query_status,
+)
+from services.supervisor import PIPELINE, ServiceSpec, Supervisor
+
+SERVICES = PIPELINE
+REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("service", help="run one service in this process", add_help=False)
+    p.add_argument("name", choices=SERVICES)
+    p.add_argument("args", nargs=argparse.REMAINDER, help="the service's own flags (--help for them)")
+    p.set_defaults(run=run_service)
+
+    p = sub.add_parser("router", help="a Zenoh router (router-mode session)")
+    p.add_argument("--listen", action="append", metavar="EP", help="endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE")
+    p.set_defaults(run=run_router)
+
+    for name, helptext in (("up", "start every service as its own process and supervise them"),
+                           ("run", "closed loop over the distributed services, in real time; writes a report"),
+                           ("demo", "the main job: paper_comparative over the distributed services")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--scenario", default=None if name == "run" else str(DEFAULT_SCENARIO),
+                       required=name == "run", help="scenario JSON file")
+        p.add_argument("--bridge", choices=("sim",), default="sim", help="vehicle backend")
+        p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
+        p.add_argument("--seed", type=int, help="perception-noise seed")
+        p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
+        p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
+        p.add_argument("--namespace", default="ego", help="vehicle namespace")
+        p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
+        if name == "run":
+            p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
+            p.add_argument("--plot", metavar="PNG", help="write a figure of the run")
+        if name == "demo":
+            p.add_argument("--out", type=Path, default=Path("."), help="folder for demo.png and demo.json")
+        p.set_defaults(run={"up": run_up, "run": run_run, "demo": run_demo}[name])
+
+    p = sub.add_parser("status", help="live services, pids, rates and counters")
+    add_zenoh_args(p)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--timeout", type=float, default=1.0, help="query timeout [s]")
+    p.set_defaults(run=run_status)
+
+
+def run_service(args: argparse.Namespace) -> int:
+    module = importlib.import_module(f"services.{args.name}.node")
+    return int(module.main(args.args) or 0)
+
+
+def _wait_for_signal() -> None:
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    while not done.wait(0.5):
+        pass
+
+
+def run_router(args: argparse.Namespace) -> int:
+    try:
+        router = open_router(args.listen or ["tcp/127.0.0.1:7447"], args.zenoh_config)
+    except TransportError as err:
+        raise CliError(str(err)) from None
+    print(f"router listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
+    try:
+        _wait_for_signal()
+    finally:
+        router.close()
+    return 0
+
+
+def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None) -> list[ServiceSpec]:
+    bridge = ["--bridge", args.bridge, "--scenario", str(args.scenario), "--time-scale", str(args.time_scale)]
+    if args.seed is not None:
+        bridge += ["--seed", str(args.seed)]
+    if report:
+        bridge += ["--report", str(report)]
+    if plot:
+        bridge += ["--plot", str(plot)]
+    extra = {"vehicle_bridge": bridge, "decision": ["--policy", args.policy] if args.policy else []}
+    return [ServiceSpec(name, extra.get(name, [])) for name in PIPELINE]
+
+
+def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None) -> Supervisor:
+    log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="fcp-logs-"))
+    return Supervisor(_specs(args, report, plot), endpoint=args.endpoint, namespace=args.namespace, log_dir=log_dir)
+
+
+def run_up(args: argparse.Namespace) -> int:
+    scenario_arg(args.scenario)
+    try:
+        with _supervisor(args, None, None) as sup:
+            ok = sup.wait_alive(timeout=60.0)
+            print(("all services up" if ok else "some services did not come up") +
+                  f" on {args.endpoint} (namespace {args.namespace}); logs in {sup.log_dir}; Ctrl-C stops",
+                  flush=True)
+            _wait_for_signal()
+    except TransportError as err:
+        raise CliError(str(err)) from None
+    return 0
+
+
+def _service_stats(sup: Supervisor) -> dict[str, dict]:
+    out: dict[str, dict] = {}
+    for d in query_status(sup.session, sup.namespace, timeout=2.0):
+        out[d.service] = {"pid": d.pid, "published": d.published, "received": d.received, "rejected": d.rejected,
+                          "instance": d.instance}
+    return out
+
+
+def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None) -> dict:
+    """Up, wait for the scenario's end (the bridge writes its report), add per-service counters, stop."""
+    scenario = scenario_arg(args.scenario)
+    tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
+    budget = scenario.time_limit / args.time_scale + 90.0
+    try:
+        with _supervisor(args, tmp_report, plot) as sup:
+            if not sup.wait_alive(timeout=60.0):
+                raise CliError(f"services did not come up; see the logs in {sup.log_dir}")
+            start = time.monotonic()
+            while not tmp_report.exists():
+                elapsed = time.monotonic() - start
+                if elapsed > budget:
+                    raise CliError(f"no scenario end after {budget:.0f} s; see the logs in {sup.log_dir}")
+                if sys.stderr.isatty():
+                    print(f"\rrun {scenario.name}: {elapsed:5.1f} s", end="", file=sys.stderr)
+                time.sleep(0.2)
+            if sys.stderr.isatty():
+                print(file=sys.stderr)
+            time.sleep(0.3)  # let the bridge finish writing (it writes the file atomically, then the plot)
+            report = json.loads(tmp_report.read_text())
+            stats = _service_stats(sup)
+            pids = sup.pids()
+            report["services"] = {
+                name: {"pid": stats.get(name, {}).get("pid", pids.get(name)),
+                       "published": stats.get(name, {}).get("published", 0),
+                       "received": stats.get(name, {}).get("received", 0),
+                       "rejected": stats.get(name, {}).get("rejected", 0),
+                       "restarts": sup.restarts().get(name, 0)}
+                for name in PIPELINE
+            }
+    except TransportError as err:
+        raise CliError(str(err)) from None
+    report_path.write_text(json.dumps(report, indent=2))
+    return report
+
+
+def _summary(report: dict) -> str:
+    m = report["metrics"]
+    ps = report["planner_stats"]
+    return (f"{report['scenario']} [{report['planner']}, distributed]: {'passed' if report['passed'] else 'FAILED'} "
+            f"collision={report['collision']} left_road={report['left_road']} "
+            f"completion={report['completion_time']} s  cycles={ps['cycles']} "
+            f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
+            f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m")
+
+
+def run_run(args: argparse.Namespace) -> int:
+    report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None)
+    print(_summary(report))
+    return 0 if report["passed"] else 1
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    args.out.mkdir(parents=True, exist_ok=True)
+    png, report_path = args.out / "demo.png", args.out / "demo.json"
+    print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
+          f"({args.endpoint}), simulated car, real time ×{args.time_scale:g}", flush=True)
+    report = distributed_run(args, report_path, png)
+    print(_summary(report))
+    for name, s in report["services"].items():
+        print(f"  {name:16s} pid {s['pid']:>7}  published {s['published']:>6}  received {s['received']:>6}  "
+              f"rejected {s['rejected']}")
+    print(f"wrote {png} and {report_path}")
+    return 0 if report["passed"] else 1
+
+
+def run_status(args: argparse.Namespace) -> int:
+    settings = ZenohSettings.from_args(args)
+    try:
+        session = open_session(settings)
+    except TransportError as err:
+        raise CliError(str(err)) from None
+    try:
+        alive = list_alive(session, settings.namespace, timeout=args.timeout)
+        diags = {(d.service, d.instance): d for d in query_status(session, settings.namespace, timeout=args.timeout)}
+    finally:
+        session.close()
+    services: dict[str, dict] = {}
+    for a in alive:
+        d = diags.get((a.service, a.instance))
+        services[a.service] = {
+            "pid": d.pid if d else None, "instance": a.instance, "alive": True,
+            "published": d.published if d else 0, "received": d.received if d else 0,
+            "rejected": d.rejected if d else 0, "rates_hz": dict(d.rates_hz) if d else {},
+        }
+    if args.json:
+        print(json.dumps({"services": services}))
+    else:
+        if not services:
+            print(f"no live services in namespace {settings.namespace}")
+        for name, s in services.items():
+            rates = ", ".join(f"{k.split('/')[-1]} {v:.1f} Hz" for k, v in s["rates_hz"].items())
+            print(f"{name:16s} {s['instance']:24s} pid {s['pid']}  pub {s['published']}  rx {s['received']}  "
+                  f"rejected {s['rejected']}  {rates}")
+    return 0

@@ -1,0 +1,175 @@
+"""Start every service as its own process on one Zenoh router and keep them running.
+
+The supervisor holds the router-mode session (`tcp/127.0.0.1:7447` by default) the services
+connect to as clients, restarts a service that dies, and on stop sends SIGTERM, then SIGKILL
+after a grace period, so no process outlives it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.transport import ZenohSettings, list_alive, open_router, open_session
+
+log = logging.getLogger("fcp.supervisor")
+
+#: Start order: the consumers first, the vehicle bridge (the clock) last.
+PIPELINE = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge")
+
+
+@dataclass
+class ServiceSpec:
+    """One supervised service process: `python -m services.<name> <args>`."""
+
+    name: str
+    args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Proc:
+    spec: ServiceSpec
+    popen: subprocess.Popen
+    started: float
+    restarts: int = 0
+
+
+class Supervisor:
+    """Runs the services of one vehicle namespace; use as a context manager."""
+
+    def __init__(self, specs: Sequence[ServiceSpec], endpoint: str = "tcp/127.0.0.1:7447",
+                 namespace: str = "ego", log_dir: Path | None = None, restart: bool = True,
+                 own_router: bool = True):
+        self.specs = list(specs)
+        self.endpoint = endpoint
+        self.namespace = namespace
+        self.log_dir = log_dir
+        self.restart = restart
+        self.own_router = own_router
+        self.procs: dict[str, _Proc] = {}
+        self._router = None
+        self._session = None
+        self._stopping = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    # -- lifecycle -------------------------------------------------------------------
+    def __enter__(self) -> "Supervisor":
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def settings(self) -> ZenohSettings:
+        return ZenohSettings(mode="client", connect=(self.endpoint,), namespace=self.namespace)
+
+    def start(self) -> None:
+        if self.own_router:
+            self._router = open_router([self.endpoint])
+        self._session = open_session(self.settings)
+        if self.log_dir:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        for spec in self.specs:
+            self._spawn(spec)
+        self._monitor = threading.Thread(target=self._watch, name="supervisor", daemon=True)
+        self._monitor.start()
+
+    def _command(self, spec: ServiceSpec) -> list[str]:
+        return [sys.executable, "-m", f"services.{spec.name}", "--connect", self.endpoint,
+                "--namespace", self.namespace, *spec.args]
+
+    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> None:
+        out = subprocess.DEVNULL
+        if self.log_dir:
+            out = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 — owned by the child
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        popen = subprocess.Popen(self._command(spec), stdout=out, stderr=subprocess.STDOUT, env=env,
+                                 start_new_session=True)
+        if out is not subprocess.DEVNULL:
+            out.close()
+        with self._lock:
+            self.procs[spec.name] = _Proc(spec, popen, time.monotonic(), restarts)
+        log.info("started %s (pid %d)", spec.name, popen.pid)
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(0.1):
+            with self._lock:
+                dead = [p for p in self.procs.values() if p.popen.poll() is not None]
+            for p in dead:
+                if self._stopping.is_set():
+                    return
+                code = p.popen.returncode
+                if not self.restart:
+                    continue
+                # back off when a service dies right after starting (bad config), at most 5 s
+                delay = min(5.0, 0.2 * 2 ** min(p.restarts, 5)) if time.monotonic() - p.started < 2.0 else 0.0
+                log.warning("%s exited with %s; restarting in %.1f s", p.spec.name, code, delay)
+                if self._stopping.wait(delay):
+                    return
+                self._spawn(p.spec, p.restarts + 1)
+
+    def wait_alive(self, names: Sequence[str] | None = None, timeout: float = 60.0) -> bool:
+        """Block until every named service has a liveliness token (all when None)."""
+        want = set(names or [s.name for s in self.specs])
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            alive = {a.service for a in list_alive(self._session, self.namespace, timeout=0.5)}
+            if want <= alive:
+                return True
+            dead = [n for n in want if n in self.procs and self.procs[n].popen.poll() is not None
+                    and not self.restart]
+            if dead:
+                return False
+            time.sleep(0.1)
+        return False
+
+    def pids(self) -> dict[str, int]:
+        with self._lock:
+            return {n: p.popen.pid for n, p in self.procs.items()}
+
+    def restarts(self) -> dict[str, int]:
+        with self._lock:
+            return {n: p.restarts for n, p in self.procs.items()}
+
+    @property
+    def session(self):
+        return self._session
+
+    def stop(self, grace: float = 5.0) -> None:
+        self._stopping.set()
+        if self._monitor:
+            self._monitor.join(timeout=2.0)
+        with self._lock:
+            procs = list(self.procs.values())
+        for p in procs:
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for p in procs:
+            try:
+                p.popen.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s ignored SIGTERM; killing", p.spec.name)
+                os.killpg(p.popen.pid, signal.SIGKILL)
+                p.popen.wait()
+        for s in (self._session, self._router):
+            if s is not None:
+                try:
+                    s.close()
+                except Exception:  # noqa: BLE001 — closing at exit must not mask the real error
+                    pass
+        self._session = self._router = None
