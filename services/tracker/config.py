@@ -37,6 +37,13 @@ class TrackerConfig(BaseModel):
         10.0, gt=0, description="time horizon of the conflict check and the candidate cost; also the span of a "
         "constant-velocity prediction made for a dynamic obstacle that arrives without one [s]"
     )
+    rest_horizon: float = Field(
+        20.0, gt=0, description="a stop must be safe this long, and a candidate is checked up to this time with "
+        "the ego braking at comfort_decel after the horizon; predictions are extended at their last velocity [s]"
+    )
+    yield_lateral_hysteresis: float = Field(
+        0.0, ge=0, description="while yielding to an obstacle, its lateral conflict band is wider by this [m]"
+    )
     yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
         (0.75, 0.5, 0.25), description="slow-down candidates, as fractions of the cruise speed [-]"
     )
@@ -58,6 +65,7 @@ class TrackerConfig(BaseModel):
             update={
                 "stop_margin": self.stop_margin * k,
                 "lateral_clearance": self.lateral_clearance * k,
+                "yield_lateral_hysteresis": self.yield_lateral_hysteresis * k,
                 "lookahead_min": self.lookahead_min * k,
             }
         )

@@ -10,7 +10,7 @@ and pure pursuit at the centre of mass for the steering. Pure: no transport, no 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -125,6 +125,10 @@ def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: Tra
     """
     k = int(np.searchsorted(track.s, s_stop, side="right")) - 1
     l_stop = float(track.l[k]) if k >= 0 else float(track.l_of(s_stop))
+    if float(track.l_of(s_stop)) <= track.l_ego:
+        # The ego is at or past the stop already (it held there, or overshot it): rest now. Moving
+        # the stop to the next knot instead would creep, since the knots move on with the ego.
+        return _Stop(envelope=np.zeros_like(track.l), s=track.s_ego)
     if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > vehicle.max_decel):
         earliest = track.l_ego + v0**2 / (2.0 * vehicle.max_decel)
         k = int(np.searchsorted(track.l, earliest - 1e-9, side="left"))
@@ -224,14 +228,16 @@ class _Mover:
         return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
 
     def at(self, tau: Array) -> tuple[Array, Array, Array, Array]:
-        """(valid, s, d, ṡ) at the times τ; valid where the prediction covers τ."""
-        valid = (tau >= self.t[0] - 1e-9) & (tau <= self.t[-1] + 1e-9)
-        return (
-            valid,
-            np.interp(tau, self.t, self.s),
-            np.interp(tau, self.t, self.d),
-            np.interp(tau, self.t, self.s_dot),
-        )
+        """(valid, s, d, ṡ) at the times τ; valid from the prediction's start on.
+
+        Beyond the prediction's end the obstacle keeps its last ṡ and its last d: a prediction
+        shorter than the check must not read as the obstacle vanishing, and its lateral velocity,
+        noisy for a car that follows its lane, would carry it out of (or into) the ego's band.
+        """
+        valid = tau >= self.t[0] - 1e-9
+        late = np.maximum(tau - self.t[-1], 0.0)
+        s = np.interp(tau, self.t, self.s) + late * float(self.s_dot[-1])
+        return valid, s, np.interp(tau, self.t, self.d), np.interp(tau, self.t, self.s_dot)
 
 
 @dataclass(frozen=True)
@@ -246,41 +252,91 @@ class _Conflicts:
     ego_half_width: float
     config: TrackerConfig
     passing: frozenset[str] = frozenset()
+    yielding: frozenset[str] = frozenset()
 
     def d_path(self, s: Array) -> Array:
         return np.interp(s, self.path.s, self.path.d)
 
     def lateral_limit(self, m: _Mover) -> float:
-        return self.ego_half_width + m.half_width + self.config.lateral_clearance
+        # hysteresis: the one yielded to must clear a wider band before the ego stops yielding,
+        # so that lateral noise in its prediction does not flip the decision between cycles
+        wider = self.config.yield_lateral_hysteresis if m.id in self.yielding else 0.0
+        return self.ego_half_width + m.half_width + self.config.lateral_clearance + wider
 
-    def first(self, ego: _Timeline) -> tuple[int, _Mover] | None:
-        """Earliest sample index and mover in conflict with the ego's timeline, or None."""
+    def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:
+        """Earliest conflict of the ego's timeline with a mover: the ego's s there [m] and the mover, or None.
+
+        The timeline is checked on past its end (the horizon) with the ego braking at comfort_decel
+        to rest, until rest_horizon: a candidate must leave the ego a safe stop, so that one that
+        ends just short of a conflict the predictions still hold (a crawl into the oncoming car's
+        band, a rest inside it) is not taken for free.
+        """
+        tl = self._with_tail(ego)
         best: tuple[int, _Mover] | None = None
         for m in self.movers:
-            valid, so, do, sdo = m.at(ego.tau)
+            valid, so, do, sdo = m.at(tl.tau)
             half = m.half_length + self.ego_half_length
-            gap = so - ego.s
-            closing = np.maximum(ego.v - sdo, 0.0)
+            gap = so - tl.s
+            closing = np.maximum(tl.v - sdo, 0.0)
             # once committed to go first, only a real overlap (no time-gap margin) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
             hit = (
                 valid
-                & (np.abs(self.d_path(ego.s) - do) < self.lateral_limit(m))
+                & (np.abs(self.d_path(tl.s) - do) < self.lateral_limit(m))
                 & (gap > -half)
                 & (gap < half + margin * closing)
             )
             idx = np.flatnonzero(hit)
             if idx.size and (best is None or idx[0] < best[0]):
                 best = (int(idx[0]), m)
-        return best
+        return None if best is None else (float(tl.s[best[0]]), best[1])
+
+    def _with_tail(self, ego: _Timeline) -> _Timeline:
+        dt, decel = self.config.speed_profile_dt, self.config.comfort_decel
+        n = int(round(max(self.config.rest_horizon - float(ego.tau[-1]), 0.0) / dt))
+        if n == 0:
+            return ego
+        r = dt * np.arange(1, n + 1)
+        v_end = float(ego.v[-1])
+        r_stop = np.minimum(r, v_end / decel)
+        l_end = float(self.track.l_of(float(ego.s[-1])))
+        l = l_end + v_end * r_stop - 0.5 * decel * r_stop**2
+        return _Timeline(
+            tau=np.r_[ego.tau, ego.tau[-1] + r],
+            s=np.r_[ego.s, self.track.s_of(l)],
+            v=np.r_[ego.v, np.maximum(v_end - decel * r, 0.0)],
+        )
 
     def entry(self, m: _Mover) -> float | None:
-        """Smallest s the ego's centre can reach before touching where m crosses the path [m], None if m never does."""
-        valid, so, do, _ = m.at(self.tau)
+        """Smallest s ahead where the ego's centre, at rest, would be touched by m within rest_horizon [m];
+        None if m never comes there (or comes from behind: a follower is not the ego's to stop for).
+
+        The ego at rest at s conflicts with m when |s_m − s| < the half-lengths while
+        |d_path(s) − d_m| < the lateral limit, so the conflict is computed on the path: for an
+        obstacle moving along the road (an oncoming car) it starts where the path enters the
+        obstacle's lateral band, taken back to the knot before, not where the obstacle is when the
+        horizon ends.
+        """
+        tr = self.track
         half = m.half_length + self.ego_half_length
-        ahead = (so + half > self.track.s_ego) & (so - half < self.track.s[-1])
-        close = valid & ahead & (np.abs(self.d_path(so) - do) < self.lateral_limit(m))
-        return float(np.min(so[close] - half)) if np.any(close) else None
+        tau = np.arange(0.0, self.config.rest_horizon + 0.5 * self.config.speed_profile_dt,
+                        self.config.speed_profile_dt)
+        valid, so, do, _ = m.at(tau)
+        if not valid.any() or so[valid][0] + half <= tr.s_ego:
+            return None
+        so, do = so[valid], do[valid]
+        k = np.arange(tr.k0, len(tr.s))
+        if k.size == 0:
+            return None
+        s_k = tr.s[k]
+        s_prev = tr.s[np.maximum(k - 1, 0)]
+        lateral = np.abs(self.path.d[k][:, None] - do[None, :]) < self.lateral_limit(m)
+        along = np.abs(so[None, :] - s_k[:, None]) < half
+        hit = lateral & along & (so[None, :] + half > tr.s_ego)
+        if not hit.any():
+            return None
+        lower = np.maximum(so[None, :] - half, np.minimum(s_prev, s_k)[:, None])
+        return float(np.min(np.where(hit, lower, np.inf)))
 
 
 def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
@@ -307,6 +363,7 @@ def plan_speed(
     config: TrackerConfig | None = None,
     yielding_to: frozenset[str] = frozenset(),
     passing: frozenset[str] = frozenset(),
+    stop_lines: Mapping[str, float] | None = None,
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
 
@@ -314,7 +371,11 @@ def plan_speed(
     still crosses the path's band ahead, the ego keeps stopping before it instead of re-weighing
     "go first" (a decision that flips between cycles lets the ego creep into the conflict);
     for the ids in `passing` (the ego decided to go first) only a real overlap, without the
-    time-gap margin, makes it yield.
+    time-gap margin, makes it yield. `stop_lines` holds, per id yielded to, where the ego
+    committed earlier to stop [m]: the stop never moves past it while the yield lasts, since the
+    path's conflict band starts wherever the path leaves the lane, which moves on as the ego
+    creeps; a yielded-to obstacle also counts as conflicting within a band widened by
+    yield_lateral_hysteresis.
 
     Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise, slowing
     to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor starts at
@@ -382,6 +443,7 @@ def plan_speed(
         ego_half_width=0.5 * vehicle.width,
         config=config,
         passing=passing,
+        yielding=yielding_to,
     )
 
     def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float) -> SpeedProfile:
@@ -393,10 +455,16 @@ def plan_speed(
     for m in checks.movers:
         entry = checks.entry(m) if m.id in yielding_to else None
         if entry is not None:
-            st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
+            line = entry - config.stop_margin
+            if stop_lines and m.id in stop_lines:
+                line = min(line, stop_lines[m.id])
+            st = _stop(track, line, v0, vehicle, config)
             held = _profile(np.minimum(envelope, st.envelope), track, v0, vehicle,
                             st.s if rest is None else min(rest, st.s))
-            return result(held, SpeedDecision.YIELD, m.id, _cost(_sample(held, track, tau), cruise, config))
+            held_tl = _sample(held, track, tau)
+            # a stop inside the conflict (the ego already in the band) is no refuge: re-weigh then
+            if checks.first(held_tl) is None:
+                return result(held, SpeedDecision.YIELD, m.id, _cost(held_tl, cruise, config))
 
     nominal_tl = _sample(nominal, track, tau)
     nominal_cost = _cost(nominal_tl, cruise, config)
@@ -418,7 +486,7 @@ def plan_speed(
         if entry is None:
             if m is not conflict[1]:
                 continue
-            entry = float(nominal_tl.s[conflict[0]])  # it meets the ego without crossing the path's band
+            entry = conflict[0]  # it meets the ego without crossing the path's band
         st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
         s_rest = st.s if rest is None else min(rest, st.s)
         stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
@@ -445,11 +513,12 @@ class SpeedPlanner:
         self.config = config or TrackerConfig()
         self.yielding_to: frozenset[str] = frozenset()
         self.passing: frozenset[str] = frozenset()
+        self.stop_lines: dict[str, float] = {}  # where the ego committed to stop for each id yielded to [m]
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
              stop_s: float | None, dynamic: Sequence[FrenetObstacle]) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing)
+                             self.yielding_to, self.passing, self.stop_lines)
         seen = {o.id for o in dynamic}
         self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
         kept = {i for i in self.yielding_to if i in seen}
@@ -458,6 +527,10 @@ class SpeedPlanner:
         elif profile.obstacle_id not in kept:
             kept = set()  # the obstacle it yielded to no longer crosses the path ahead
         self.yielding_to = frozenset(kept)
+        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id in kept and profile.stop_s is not None:
+            line = self.stop_lines.get(profile.obstacle_id, math.inf)
+            self.stop_lines = {profile.obstacle_id: min(line, profile.stop_s)}
+        self.stop_lines = {i: s for i, s in self.stop_lines.items() if i in kept}
         return profile
 
 

@@ -27,7 +27,7 @@ ROAD = RoadLimits(right=-2.5, left=5.25)
 EGO = EgoState(x=0.0, y=0.0, yaw=0.0, speed=5.0)
 DEFAULTS = PerceptionConfig()
 # Box-geometry tests use a 3 m longitudinal buffer so lengths and widths are told apart.
-CFG = PerceptionConfig(longitudinal_buffer=3.0)
+CFG = PerceptionConfig(longitudinal_buffer=3.0, prediction_horizon=6.0)
 
 
 def obj(
@@ -510,7 +510,7 @@ def test_predicted_d_matches_a_search_over_the_prediction(s, d, heading, speed, 
     knots = scene.grid.s
     loose, tight = _brute_predicted_d(o, knots, 1e-7), _brute_predicted_d(o, knots, -1e-7)
     clear = (np.isnan(loose) == np.isnan(tight)) & np.isclose(loose, tight, equal_nan=True)
-    np.testing.assert_allclose(o.predicted_d[clear], loose[clear], atol=1e-9)
+    np.testing.assert_allclose(o.predicted_d[clear], loose[clear], atol=1e-8)  # d grows by ḋ·dt per sample: one sample of rounding in t
 
 
 # -- range, count and order ----------------------------------------------------------------

@@ -289,3 +289,46 @@ def test_scaled_config_scales_lengths_only():
     assert small.stop_margin == pytest.approx(0.2) and small.lookahead_min == pytest.approx(0.3)
     assert small.lateral_clearance == pytest.approx(0.05)
     assert small.lat_accel_max == CFG.lat_accel_max and small.time_gap == CFG.time_gap
+
+
+# -- yielding before a conflict on the path ---------------------------------------------------------
+def detour(n: int = 121) -> Path:
+    """Straight lane with a detour to d = 1.75 m on s ∈ [40, 60] (around a parked car), ramps of 10 m."""
+    s = np.arange(float(n))
+    d = np.interp(s, [0.0, 30.0, 40.0, 60.0, 70.0, n - 1.0], [0.0, 0.0, 1.75, 1.75, 0.0, 0.0])
+    z = np.zeros(n)
+    return Path(s=s, d=d, phi=z, u=z[:-1], x=s.copy(), y=d.copy(), yaw=z.copy(), kappa=z.copy())
+
+
+def oncoming(s: float = 110.0) -> FrenetObstacle:
+    # its 10 s prediction ends at s = 70, past the detour: the meeting lies beyond the prediction
+    return mover("onc", s=s, d=3.5, vs=-4.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE, horizon=10.0)
+
+
+def test_oncoming_car_beyond_the_prediction_makes_it_wait_before_the_detour_not_inside_it():
+    path = detour()
+    limit = 0.5 * VEHICLE.width + 0.5 * 1.9 + CFG.lateral_clearance
+    band_start = float(path.s[np.flatnonzero(np.abs(path.d - 3.5) < limit)[0]])  # where the path enters its lane
+    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(5.0, x=15.0), 15.0, 5.0, VEHICLE, None, [oncoming()], CFG)
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "onc"
+    assert p.stop_s is not None and 20.0 < p.stop_s <= band_start - CFG.stop_margin + 1e-9
+    assert np.all(p.v[p.s >= p.stop_s] == 0.0)
+
+
+def test_a_committed_yield_stop_does_not_move_on_with_the_path():
+    from services.tracker.core import SpeedPlanner
+
+    planner = SpeedPlanner(VEHICLE, CFG)
+    first = planner.plan(detour(), PathStatus.OPTIMAL, ego_at(5.0, x=15.0), 15.0, 5.0, None, [oncoming()])
+    assert first.decision is SpeedDecision.YIELD and first.stop_s is not None
+    # the next path leaves the lane 4 m later (it starts its detour where the ego now is)
+    later = detour()
+    shifted = np.interp(later.s - 4.0, later.s, later.d)
+    later = Path(s=later.s, d=shifted, phi=later.phi, u=later.u, x=later.x, y=shifted, yaw=later.yaw, kappa=later.kappa)
+    second = planner.plan(later, PathStatus.OPTIMAL, ego_at(4.5, x=17.0), 17.0, 5.0, None, [oncoming(109.6)])
+    assert second.decision is SpeedDecision.YIELD and second.stop_s is not None
+    assert second.stop_s <= first.stop_s + 1e-9
+    # once it has passed, the ego goes
+    gone = planner.plan(detour(), PathStatus.OPTIMAL, ego_at(0.0, x=first.stop_s), first.stop_s, 5.0, None,
+                        [oncoming(first.stop_s - 10.0)])
+    assert gone.decision is not SpeedDecision.YIELD and gone.v[-1] > 0.0

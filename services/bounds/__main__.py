@@ -1,0 +1,3 @@
+from services.bounds.node import main
+
+raise SystemExit(main())

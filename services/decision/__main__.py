@@ -1,0 +1,3 @@
+from services.decision.node import main
+
+raise SystemExit(main())

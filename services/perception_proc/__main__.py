@@ -1,0 +1,3 @@
+from services.perception_proc.node import main
+
+raise SystemExit(main())

@@ -1,0 +1,3 @@
+from services.tracker.node import main
+
+raise SystemExit(main())

@@ -1,0 +1,201 @@
+"""Tracker node: LocalPath → speed profile; a control timer publishes Command at `--rate`.
+
+The speed profile is planned once per new path (`SpeedPlanner.plan`); the timer runs
+`Controller.step` on the latest ego state. A missing or stale path makes it command a stop.
+The timer thread only schedules: every tick runs on the runtime's worker, with the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path as FilePath
+
+from pydantic import ValidationError
+
+from common import topics
+from common.messages import (
+    CommandMsg,
+    FrenetObstaclesMsg,
+    Header,
+    LocalPathMsg,
+    ReferencePathMsg,
+    VehicleStateMsg,
+)
+from common.model import FrenetObstacle, Path, PathStatus
+from common.scenario import Vehicle
+from common.transport import ServiceRuntime, TransportError, TypedPublisher, ZenohSettings, add_zenoh_args
+from services.pipeline import FULL_SIZE_LENGTH
+from services.tracker.config import TrackerConfig
+from services.tracker.core import Controller, SpeedDecision, SpeedPlanner, SpeedProfile, project
+
+SERVICE = "tracker"
+_NOTABLE = (SpeedDecision.STOP, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
+
+
+def tracker_config(vehicle: Vehicle) -> TrackerConfig:
+    """Defaults scaled to the vehicle (its length against a 4.5 m car), as `fcp sim` does."""
+    k = vehicle.length / FULL_SIZE_LENGTH
+    return TrackerConfig() if abs(k - 1.0) < 0.2 else TrackerConfig().scaled(k)
+
+
+class TrackerNode:
+    """Latest inputs, the speed profile of the newest path, and the command of each control tick."""
+
+    def __init__(self, rt: ServiceRuntime, pub: TypedPublisher[CommandMsg], rate_hz: float, stale_after: float,
+                 override: TrackerConfig | None):
+        self.rt, self.pub = rt, pub
+        self.period = 1.0 / rate_hz
+        self.stale_after = stale_after
+        self.override = override
+        self.vehicle: Vehicle | None = None
+        self.cruise: float | None = None
+        self.state: VehicleStateMsg | None = None
+        self.dynamic: tuple[FrenetObstacle, ...] = ()
+        self.path: Path | None = None
+        self.path_msg: LocalPathMsg | None = None
+        self.path_received = -math.inf  # time.monotonic() of the newest path
+        self.profile: SpeedProfile | None = None
+        self.planner: SpeedPlanner | None = None
+        self.controller: Controller | None = None
+        self.last_steer = 0.0
+        self.tick_pending = threading.Event()
+
+    # -- inputs (worker thread) ---------------------------------------------------------
+    def on_reference(self, msg: ReferencePathMsg) -> None:
+        self.cruise = msg.cruise_speed
+
+    def on_state(self, msg: VehicleStateMsg) -> None:
+        self.state = msg
+        if self.vehicle is None:  # vehicle params never change within a run
+            self.vehicle = msg.vehicle.to_vehicle()
+            cfg = self.override or tracker_config(self.vehicle)
+            self.rt.config = cfg
+            self.planner = SpeedPlanner(self.vehicle, cfg)
+            self.controller = Controller(self.vehicle, cfg)
+
+    def on_obstacles(self, msg: FrenetObstaclesMsg) -> None:
+        self.dynamic = tuple(o.to_obstacle(msg.grid.n) for o in msg.dynamic)
+
+    def on_path(self, msg: LocalPathMsg) -> None:
+        self.path_msg, self.path, self.path_received = msg, msg.to_path(), time.monotonic()
+        self.rt.observe_latency("path_age", max(time.time_ns() - msg.header.stamp_ns, 0) / 1e6)
+        missing = [n for n, v in (("vehicle state", self.state), ("route", self.cruise)) if v is None]
+        if missing:
+            self.profile = None
+            self.rt.set_stats(notes=[f"waiting for {', '.join(missing)}"])
+            return
+        t0 = time.perf_counter()
+        ego = self.state.to_ego()
+        self.profile = self.planner.plan(
+            self.path, PathStatus(msg.status), ego, project(self.path, ego.x, ego.y).s, self.cruise, msg.stop_s,
+            self.dynamic,
+        )
+        self.rt.observe_latency("speed_plan", (time.perf_counter() - t0) * 1e3)
+        self.rt.set_stats(notes=[])
+
+    # -- control (worker thread, scheduled by the timer) ---------------------------------
+    def tick(self) -> None:
+        self.tick_pending.clear()
+        t0 = time.perf_counter()
+        cycle = None if self.path_msg is None else self.path_msg.header.cycle
+        reason = self._stop_reason()
+        if reason:
+            decel = self.vehicle.max_decel if self.vehicle else 2.0 * TrackerConfig().comfort_decel
+            if self.controller is not None:
+                self.controller.reset()  # no integrator carried over a stop it did not command
+            msg = CommandMsg(header=Header.for_cycle(cycle or 0), speed=0.0, accel=-0.5 * decel,
+                             steer=self.last_steer, stop=True, reason=reason, path_cycle=cycle)
+        else:
+            control = self.controller.step(self.state.to_ego(), self.path, self.profile, self.period)
+            decision = self.profile.decision
+            stop = decision is SpeedDecision.STOP and control.speed_target <= 1e-3
+            self.last_steer = control.steer
+            msg = CommandMsg(header=Header.for_cycle(cycle), speed=control.speed_target, accel=control.accel,
+                             steer=control.steer, stop=stop, reason=decision.value if decision in _NOTABLE else "",
+                             path_cycle=cycle)
+        self.pub.put(msg)
+        self.rt.observe_latency("control", (time.perf_counter() - t0) * 1e3)
+
+    def _stop_reason(self) -> str:
+        if self.path is None:
+            return "no path"
+        if time.monotonic() - self.path_received > self.stale_after:
+            return "stale path"
+        if self.state is None:
+            return "no vehicle state"
+        if self.profile is None:
+            return "no speed profile"
+        return ""
+
+    def run_timer(self, stop: threading.Event) -> None:
+        """Timer thread: schedule a tick every period on the worker (one at a time, none piled up)."""
+        deadline = time.monotonic()
+        while not stop.is_set():
+            if not self.tick_pending.is_set():
+                self.tick_pending.set()
+                self.rt.call_soon(self.tick)
+            deadline += self.period
+            delay = deadline - time.monotonic()
+            if delay < -self.period:  # fell behind (suspended, overloaded): don't burst to catch up
+                deadline, delay = time.monotonic(), 0.0
+            stop.wait(max(delay, 0.0))
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=f"fcp service {SERVICE}", description=__doc__.splitlines()[0])
+    add_zenoh_args(parser)
+    parser.add_argument("--instance", default=None, help="instance id (default: <host>-<pid>)")
+    parser.add_argument("--rate", type=_positive, default=50.0, help="command rate [Hz] (default 50)")
+    parser.add_argument("--stale-after", type=_positive, default=0.3,
+                        help="command a stop when the newest path is older than this [s] (default 0.3)")
+    parser.add_argument("--config", type=FilePath, default=None, metavar="FILE",
+                        help="TrackerConfig JSON (default: scaled to the vehicle)")
+    args = parser.parse_args(argv)
+    override = None
+    if args.config is not None:
+        try:
+            override = TrackerConfig.model_validate(json.loads(args.config.read_text()))
+        except (OSError, ValueError, ValidationError) as err:
+            parser.error(f"--config {args.config}: {str(err).splitlines()[0]}")
+    try:
+        settings = ZenohSettings.from_args(args)
+    except ValidationError as err:
+        parser.error(str(err.errors()[0]["msg"]))
+    v = settings.namespace
+    stop = threading.Event()
+    try:
+        with ServiceRuntime(SERVICE, settings, instance=args.instance, config=override) as rt:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: rt.request_stop())
+            node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after,
+                               override)
+            rt.subscribe_latest(topics.reference(v), ReferencePathMsg, node.on_reference)
+            rt.subscribe_latest(topics.vehicle_state(v), VehicleStateMsg, node.on_state)
+            rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
+            rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
+            rt.start()
+            timer = threading.Thread(target=node.run_timer, args=(stop,), name=f"{SERVICE}-timer", daemon=True)
+            timer.start()
+            print(f"ready {SERVICE} {rt.instance}", flush=True)
+            try:
+                rt.spin()
+            finally:
+                stop.set()
+                timer.join(timeout=1.0)
+    except TransportError as err:
+        print(f"fcp service {SERVICE}: {err}", file=sys.stderr)
+        return 1
+    return 0

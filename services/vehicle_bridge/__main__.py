@@ -1,0 +1,3 @@
+from services.vehicle_bridge.node import main
+
+raise SystemExit(main())

@@ -1,0 +1,69 @@
+"""Path Optimizer node over real Zenoh: Corridor(c) + scene + partition → LocalPath(c), warm-started."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import topics
+from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, LocalPathMsg, PartitionMsg
+from services.optimizer import core as optimizer
+from services.pipeline import PlannerConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from node_helpers import Harness, Node, scenario_inputs  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+
+def test_local_path_matches_in_process_and_warm_starts(zenoh_settings, wait_for):
+    inp = scenario_inputs(cycle=1)
+    ns = zenoh_settings.namespace
+    exp = inp.expected
+    h = Harness(zenoh_settings)
+    h.watch(topics.local_path(ns), LocalPathMsg)
+    node = Node("optimizer", zenoh_settings, "--instance", "po1")
+    ego_map = inp.objects.to_ego()
+
+    def send_cycle(cycle: int) -> None:
+        hdr = Header.for_cycle(cycle)
+        h.put(topics.frenet_obstacles(ns), FrenetObstaclesMsg.from_scene(exp.scene, hdr, ego_map), wait_for)
+        h.put(topics.partition(ns), PartitionMsg.from_partition(exp.partition, hdr, "dg-x", 2), wait_for)
+        h.put(topics.corridor(ns), CorridorMsg.from_corridor(exp.corridor, hdr, "dg-x", 2), wait_for)
+
+    try:
+        h.start(node, wait_for=wait_for)
+        h.await_status("optimizer", lambda d: d.notes == ["waiting for route", "waiting for vehicle params"],
+                       wait_for, "waiting for its inputs")
+        h.put(topics.reference(ns), inp.route, wait_for)
+        h.put(topics.vehicle_state(ns), inp.state, wait_for)
+        h.await_status("optimizer", lambda d: d.notes == [], wait_for, "inputs complete")
+
+        send_cycle(1)
+        first = h.await_cycle(topics.local_path(ns), 1, wait_for)
+        np.testing.assert_allclose(first.d, exp.result.path.d, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(first.x, exp.result.path.x, atol=1e-6, rtol=0)
+        assert first.status == exp.result.status.value
+        assert (first.stop_s, first.governor, first.epoch) == (exp.corridor.first_blocked_s, "dg-x", 2)
+
+        # Cycle 2 on the same inputs is warm-started from cycle 1's path, as Planner.step would be.
+        send_cycle(2)
+        second = h.await_cycle(topics.local_path(ns), 2, wait_for)
+        config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle)
+        solver = optimizer.make_solver(config.optimizer, inp.state.vehicle.ego_shape(), exp.scene.grid.n,
+                                       exp.scene.grid.ds)
+        ref = inp.route.to_reference_path()
+        warm = optimizer.plan_path(solver, exp.scene, exp.partition, exp.corridor, ref, exp.result.path)
+        np.testing.assert_allclose(second.d, warm.path.d, atol=1e-6, rtol=0)
+
+        keys = (topics.reference(ns), topics.vehicle_state(ns), topics.frenet_obstacles(ns),
+                topics.partition(ns), topics.corridor(ns))
+        for k in keys:
+            h.await_rejected("optimizer", k, wait_for)
+        send_cycle(3)
+        assert h.await_cycle(topics.local_path(ns), 3, wait_for).header.source == "optimizer"
+        assert node.stop() == 0
+    finally:
+        node.stop()
+        h.close()

@@ -1,0 +1,116 @@
+"""Tracker node over real Zenoh: commands at the control rate, a stop when the path goes stale."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import topics
+from common.messages import CommandMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
+from common.model import EgoState
+from common.scenario import load_scenario
+from common.transport import ServiceRuntime, query_status
+
+ROOT = Path(__file__).resolve().parents[3]
+SCENARIO = load_scenario(ROOT / "scenarios" / "mushr_track.json")
+
+
+def _path_msg(cycle: int) -> LocalPathMsg:
+    s = np.linspace(0.0, 6.0, 31)
+    z = np.zeros_like(s)
+    return LocalPathMsg(
+        header=Header.for_cycle(cycle), status="optimal", s=s, d=z, phi=z, u=z[:-1], x=s, y=z, yaw=z, kappa=z,
+        cost=0.0, iterations=1, solve_ms=1.0, max_slack=0.0, solver="test", message="", stop_s=None,
+        governor="g", epoch=1,
+    )
+
+
+@pytest.fixture
+def tracker(zenoh_endpoint, zenoh_settings):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.tracker", "--connect", zenoh_endpoint, "--namespace",
+         zenoh_settings.namespace, "--instance", "t1"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "ready tracker t1", proc.stderr.read() if proc.poll() is not None else line
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    commands: list[tuple[float, CommandMsg]] = []
+    with ServiceRuntime("tracker_test", zenoh_settings) as rt:
+        rt.subscribe_queue(topics.command(v), CommandMsg, lambda m: commands.append((time.monotonic(), m)), 1000)
+        ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
+        state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
+        path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
+        rt.start()
+        wait_for(lambda: commands, timeout=5.0, what="a first command")
+        assert commands[-1][1].stop and commands[-1][1].reason == "no path" and commands[-1][1].path_cycle is None
+
+        ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
+        ref_pub.put(ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0)))
+        streaming = threading.Event()
+        streaming.set()
+        last_path = [0.0]
+
+        def stream() -> None:
+            cycle = 7
+            while streaming.is_set():
+                state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle)))
+                path_pub.put(_path_msg(cycle))
+                last_path[0] = time.monotonic()
+                cycle += 1
+                time.sleep(0.05)
+
+        t = threading.Thread(target=stream, daemon=True)
+        t.start()
+        try:
+            wait_for(lambda: any(not c.stop for _, c in commands), timeout=5.0, what="a driving command")
+            t_first = next(ts for ts, c in commands if not c.stop)
+            wait_for(lambda: commands[-1][0] - t_first > 0.5, timeout=5.0, what="0.5 s of commands")
+        finally:
+            streaming.clear()
+            t.join()
+        driving = [(ts, c) for ts, c in commands if ts >= t_first and not c.stop]
+        span = driving[-1][0] - driving[0][0]
+        assert len(driving) / span >= 20.0
+        for _, c in driving:
+            assert c.path_cycle is not None and c.path_cycle >= 7
+            assert c.header.cycle == c.path_cycle
+            assert c.accel > 0.0  # 0.3 m/s towards the 0.8 m/s cruise speed
+            assert 0.0 < c.speed <= SCENARIO.ego.cruise_speed
+            assert abs(c.steer) < 0.2  # ego 2 cm left of a straight path: a small right turn
+        assert driving[-1][1].steer < 0.0
+
+        stopped_at = last_path[0]
+        wait_for(lambda: commands[-1][1].stop, timeout=2.0, what="a stop command")
+        t_stop, stop_cmd = next((ts, c) for ts, c in commands if ts > stopped_at and c.stop)
+        assert t_stop - stopped_at <= 0.3 + 0.02 + 0.1  # stale-after + one period + delivery slack
+        assert stop_cmd.reason == "stale path" and stop_cmd.accel < 0.0 and stop_cmd.path_cycle is not None
+        assert stop_cmd.steer == pytest.approx(driving[-1][1].steer)
+
+        keys = [topics.local_path(v), topics.vehicle_state(v), topics.reference(v), topics.frenet_obstacles(v)]
+        for key in keys:
+            rt.session.put(key, os.urandom(40))
+        status = wait_for(lambda: [d for d in query_status(rt.session, v, "tracker") if d.rejected >= 4],
+                          timeout=5.0, what="4 rejected payloads")[0]
+        assert all(status.rejected_by_key[k] == 1 for k in keys)
+        n = len(commands)
+        wait_for(lambda: len(commands) > n + 5, timeout=2.0, what="commands after the malformed payloads")

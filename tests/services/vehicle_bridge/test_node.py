@@ -1,0 +1,163 @@
+"""Vehicle bridge node over real Zenoh: route, state and frames; frozen until a path is followed."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from common import topics
+from common.codec import decode
+from common.messages import AdminEventMsg, CommandMsg, Header, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
+from common.transport import ServiceRuntime, query_status
+
+ROOT = Path(__file__).resolve().parents[3]
+SCENARIO = ROOT / "scenarios" / "mushr_track.json"
+
+
+def _bridge(endpoint: str, namespace: str, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.vehicle_bridge", "--connect", endpoint, "--namespace", namespace,
+         "--instance", "b1", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _command(path_cycle: int | None, accel: float) -> CommandMsg:
+    return CommandMsg(header=Header.for_cycle(path_cycle or 0), speed=1.0, accel=accel, steer=0.0, stop=False,
+                      reason="", path_cycle=path_cycle)
+
+
+def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    states: list[VehicleStateMsg] = []
+    frames: list[ObjectListMsg] = []
+    refs: list[ReferencePathMsg] = []
+    with ServiceRuntime("bridge_test", zenoh_settings) as rt:
+        rt.subscribe_queue(topics.vehicle_state(v), VehicleStateMsg, states.append, 10_000)
+        rt.subscribe_queue(topics.objects(v), ObjectListMsg, frames.append, 10_000)
+        rt.subscribe_queue(topics.reference(v), ReferencePathMsg, refs.append, 100)
+        cmd_pub = rt.publisher(topics.command(v), CommandMsg)
+        rt.start()
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--time-scale", "5")
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=10.0, what="bridge outputs")
+            ref = refs[0]
+            assert ref.scenario == "mushr_track" and ref.goal_s == 10.0 and ref.cruise_speed == 0.8
+            replies = [r.ok for r in rt.session.get(topics.reference(v), timeout=2.0) if r.ok is not None]
+            assert len(replies) == 1
+            assert decode(replies[0].payload.to_bytes(), ReferencePathMsg).waypoints.tolist() == ref.waypoints.tolist()
+
+            cycles = [f.header.cycle for f in frames]
+            assert cycles == list(range(cycles[0], cycles[0] + len(cycles)))  # 0, 1, 2, … without gaps
+            assert all(f.ego.x == 0.0 and f.ego.stamp == 0.0 for f in frames)
+            assert {o.id for o in frames[-1].objects} == {"mushr_parked_1", "mushr_parked_2"}  # range 8 m
+
+            # Frozen: commands without a path (the tracker's "no path" stop) do not start the world.
+            for _ in range(5):
+                cmd_pub.put(_command(None, 1.0))
+                time.sleep(0.02)
+            n = len(states)
+            wait_for(lambda: len(states) > n + 20, timeout=5.0, what="states after path-less commands")
+            assert all(s.stamp == 0.0 and s.x == 0.0 and s.speed == 0.0 for s in states)
+            assert states[-1].vehicle.length == pytest.approx(0.44)
+
+            # A command that follows a path starts it; accelerating commands move the car.
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end:
+                cmd_pub.put(_command(3, 2.0))
+                time.sleep(0.01)
+            moving = wait_for(lambda: [s for s in states if s.speed > 0.5], timeout=5.0, what="the car moving")
+            assert moving[-1].stamp > 0.0 and moving[-1].x > 0.0
+            stamps = [s.stamp for s in states]
+            assert stamps == sorted(stamps)
+            assert frames[-1].ego.stamp > 0.0 and frames[-1].header.cycle > cycles[-1]
+
+            # No more commands: the watchdog brakes the car to a stop.
+            stopped = wait_for(lambda: [s for s in states[-5:] if s.stamp > moving[-1].stamp and s.speed == 0.0],
+                               timeout=5.0, what="the car braked to a stop")
+            x_stop = stopped[-1].x
+            wait_for(lambda: states[-1].stamp > stopped[-1].stamp + 0.5, timeout=5.0, what="time passing")
+            assert states[-1].x == pytest.approx(x_stop) and states[-1].speed == 0.0
+
+            # Malformed commands are counted; the bridge keeps publishing.
+            # (one at a time: the latest-value subscription would let the second supersede the first)
+            for i, payload in enumerate((os.urandom(50), b"\x81\xa6header\xc0"), start=1):
+                rt.session.put(topics.command(v), payload)
+                status = wait_for(lambda: [d for d in query_status(rt.session, v, "vehicle_bridge")
+                                           if d.rejected >= i], timeout=5.0, what=f"{i} rejected commands")[0]
+            assert status.rejected_by_key[topics.command(v)] == 2 and status.errors == 0
+            n = len(states)
+            wait_for(lambda: len(states) > n + 10, timeout=2.0, what="states after the malformed commands")
+            assert proc.poll() is None
+        finally:
+            _stop(proc)
+
+
+def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "fcp-scenario/1", "name": "x"}')
+    for path in (bad, tmp_path / "missing.json"):
+        proc = _bridge(zenoh_endpoint, "ego", "--scenario", str(path))
+        try:
+            out, err = proc.communicate(timeout=20)
+        finally:
+            if proc.poll() is None:
+                _stop(proc)
+        assert proc.returncode == 2
+        assert len(err.strip().splitlines()) == 1 and str(path) in err
+        assert out == ""
+
+
+def test_mushr_backend_is_rejected_clearly(zenoh_endpoint):
+    proc = _bridge(zenoh_endpoint, "ego", "--bridge", "mushr", "--scenario", str(SCENARIO))
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 2 and "mushr" in err and "not available" in err
+
+
+def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_settings, tmp_path, wait_for):
+    v = zenoh_settings.namespace
+    short = json.loads(SCENARIO.read_text()) | {"time_limit": 1.0}
+    scenario = tmp_path / "short.json"
+    scenario.write_text(json.dumps(short))
+    report, plot = tmp_path / "r.json", tmp_path / "p.png"
+    events: list[AdminEventMsg] = []
+    with ServiceRuntime("bridge_test", zenoh_settings) as rt:
+        rt.subscribe_queue(topics.events(v, "vehicle_bridge"), AdminEventMsg, events.append)
+        cmd_pub = rt.publisher(topics.command(v), CommandMsg)
+        rt.start()
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(scenario), "--time-scale", "5", "--seed", "7",
+                       "--report", str(report), "--plot", str(plot))
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            for _ in range(10):  # start it, then let the watchdog hold the car
+                cmd_pub.put(_command(0, 0.5))
+                time.sleep(0.01)
+            line = proc.stdout.readline().strip()
+            assert line == "scenario_end passed=False"  # the goal is out of reach in 1 s
+            ev = wait_for(lambda: events, timeout=5.0, what="the scenario_end event")[0]
+            assert ev.event == "scenario_end" and ev.detail == {"passed": "false", "report": str(report)}
+            body = json.loads(report.read_text())
+            assert body["scenario"] == "mushr_track" and body["passed"] is False and body["services"] is None
+            assert body["seed"] == 7 and body["reached_goal"] is False and body["planner_stats"]["cycles"] == 0
+            assert plot.stat().st_size > 1000
+            assert proc.poll() is None  # keeps serving after the end
+        finally:
+            _stop(proc)
+        assert proc.returncode == 0
