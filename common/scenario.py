@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from common.model import EgoShape
 
 FORMAT = "fcp-scenario/1"
+FULL_SIZE_LENGTH = 4.5  # [m] the car every length default is tuned for
 
 
 class ScenarioError(ValueError):
@@ -68,6 +69,12 @@ class Vehicle(_Model):
     def wheelbase(self) -> float:
         """ℓf + ℓr [m]."""
         return self.lf + self.lr
+
+    @property
+    def scale(self) -> float:
+        """Size against the 4.5 m car the planner defaults are tuned for; 1 within ±20 % [-]."""
+        k = self.length / FULL_SIZE_LENGTH
+        return 1.0 if abs(k - 1.0) < 0.2 else k
 
     @property
     def max_curvature(self) -> float:

@@ -577,7 +577,8 @@ class ServiceRuntime:
                 query.reply(key, json.dumps(dict(result)).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
         except Exception as err:
             self.log.warning("admin %s failed: %s", key, err)
-            _quietly(lambda: query.reply_err(f"{type(err).__name__}: {err}".encode()))
+            reason = f"{type(err).__name__}: {err}".encode()
+            _quietly(lambda: query.reply_err(reason))
         finally:
             _quietly(query.drop)
 

@@ -18,7 +18,6 @@ from common.metrics import ObstacleFootprint, PlannerStats, RunLog, RunReport, e
 from common.model import CycleResult, EgoState, PathStatus, PerceivedObject
 from common.plotting import RunFrame
 from common.scenario import Scenario
-from services.pipeline import FULL_SIZE_LENGTH, Planner
 from services.tracker.config import TrackerConfig
 from services.tracker.core import Controller, SpeedPlanner, SpeedProfile, project
 from services.vehicle_bridge.sim import ActuatorCommand, World
@@ -48,11 +47,6 @@ class SimOutcome:
     cycles: list[CycleResult] = field(default_factory=list)
 
 
-def tracker_config_for(scenario: Scenario) -> TrackerConfig:
-    k = scenario.ego.vehicle.length / FULL_SIZE_LENGTH
-    return TrackerConfig() if abs(k - 1.0) < 0.2 else TrackerConfig().scaled(k)
-
-
 def _frame(world: World, cycle: CycleResult, ref: ReferencePath, t: float) -> RunFrame:
     c, p = cycle.corridor, cycle.result.path
     perceived = [ref.to_cartesian(ob.outline[:, 0], ob.outline[:, 1]) for ob in cycle.scene.obstacles]
@@ -73,7 +67,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     world = World(scenario, seed=seed)
     ref = world.ref
     vehicle = scenario.ego.vehicle
-    tracker_cfg = tracker_config_for(scenario)
+    tracker_cfg = TrackerConfig.for_vehicle(vehicle)
     controller = Controller(vehicle, tracker_cfg)
     speed_planner = SpeedPlanner(vehicle, tracker_cfg)
     rng = np.random.default_rng(seed)

@@ -14,7 +14,15 @@ from typing import Self
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.frenet import ReferencePath
-from common.model import CycleResult, EgoShape, EgoState, Path, PerceivedObject, RoadLimits, StageTimings
+from common.model import (
+    CycleResult,
+    EgoShape,
+    EgoState,
+    Path,
+    PerceivedObject,
+    RoadLimits,
+    StageTimings,
+)
 from common.scenario import Scenario, Vehicle, ego_shape
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
@@ -24,8 +32,6 @@ from services.optimizer import core as optimizer
 from services.optimizer.config import OptimizerConfig
 from services.perception_proc import core as perception
 from services.perception_proc.config import PerceptionConfig
-
-FULL_SIZE_LENGTH = 4.5  # [m] the car the stage defaults are tuned for
 
 
 class PlannerConfig(BaseModel):
@@ -48,8 +54,7 @@ class PlannerConfig(BaseModel):
     def for_vehicle(cls, vehicle: Vehicle, **overrides: object) -> Self:
         """Defaults scaled to the vehicle's size (its length against a 4.5 m car)."""
         base = cls.model_validate(overrides) if overrides else cls()
-        k = vehicle.length / FULL_SIZE_LENGTH
-        return base if abs(k - 1.0) < 0.2 else base.scaled(k)
+        return base if vehicle.scale == 1.0 else base.scaled(vehicle.scale)
 
 
 class Planner:

@@ -14,7 +14,13 @@ from pathlib import Path
 
 from cli.commands import CliError, scenario_arg
 from common.transport import (
-    TransportError, ZenohSettings, add_zenoh_args, list_alive, open_router, open_session, query_status,
+    TransportError,
+    ZenohSettings,
+    add_zenoh_args,
+    list_alive,
+    open_router,
+    open_session,
+    query_status,
 )
 from services.supervisor import PIPELINE, ServiceSpec, Supervisor
 

@@ -7,44 +7,26 @@ scene waits, as long as the scene is not older than the cache. Waits for the veh
 
 from __future__ import annotations
 
-import argparse
-import json
-import signal
-import sys
 import time
-from pathlib import Path
-
-from pydantic import BaseModel, ValidationError
 
 from common import topics
-from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
+from common.messages import (
+    CorridorMsg,
+    FrenetObstaclesMsg,
+    Header,
+    PartitionMsg,
+    VehicleStateMsg,
+)
 from common.model import EgoShape, FrenetScene
-from common.transport import ServiceRuntime, TransportError, ZenohSettings, add_zenoh_args
+from common.transport import (
+    ServiceRuntime,
+)
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
+from services.node_common import CACHE, node_parser, remember, serve, with_overrides
 from services.pipeline import PlannerConfig
 
 NAME = "bounds"
-CACHE = 16  # cycles of scenes / early partitions kept
-
-
-def load_overrides(path: Path | None, model: type[BaseModel]) -> dict[str, object]:
-    """The fields a `--config` JSON file sets (validated against `model`); {} without a file."""
-    if path is None:
-        return {}
-    try:
-        return model.model_validate(json.loads(path.read_text())).model_dump(exclude_unset=True)
-    except ValidationError as err:
-        why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'file'}: {e['msg']}" for e in err.errors())
-        raise ValueError(f"--config {path}: {why}") from None
-
-
-def remember(cache: dict, key: int, value: object) -> None:
-    """Insert, dropping the oldest entries beyond CACHE (dicts keep insertion order)."""
-    cache.pop(key, None)
-    cache[key] = value
-    while len(cache) > CACHE:
-        cache.pop(next(iter(cache)))
 
 
 class BoundsNode:
@@ -64,8 +46,7 @@ class BoundsNode:
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is not None:  # vehicle params never change within a run
             return
-        base = PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).bounds
-        self.config = BoundsConfig.model_validate({**base.model_dump(), **self.overrides})
+        self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).bounds, self.overrides)
         self.rt.config = self.config
         self.ego = msg.vehicle.ego_shape()
         self.rt.set_stats(notes=[])
@@ -94,28 +75,5 @@ class BoundsNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"fcp service {NAME}", description="FCP Boundary Generator node")
-    add_zenoh_args(parser)
-    parser.add_argument("--instance", metavar="ID", default=None, help="instance id (default: <host>-<pid>)")
-    parser.add_argument("--config", type=Path, metavar="FILE", default=None,
-                        help="JSON of BoundsConfig; its fields override the vehicle-scaled defaults")
-    args = parser.parse_args(argv)
-    try:
-        settings = ZenohSettings.from_args(args)
-        if args.instance is not None:
-            topics.chunk(args.instance, "instance")
-        overrides = load_overrides(args.config, BoundsConfig)
-    except (ValidationError, ValueError, OSError) as err:
-        parser.error(str(err))
-    try:
-        with ServiceRuntime(NAME, settings, instance=args.instance) as rt:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: rt.request_stop())
-            BoundsNode(rt, overrides)
-            rt.start()
-            print(f"ready {NAME} {rt.instance}", flush=True)
-            rt.spin()
-    except TransportError as err:
-        print(f"{NAME}: {err}", file=sys.stderr)
-        return 1
-    return 0
+    parser = node_parser(NAME, "FCP Boundary Generator node", BoundsConfig)
+    return serve(NAME, parser, parser.parse_args(argv), BoundsNode, BoundsConfig)

@@ -6,38 +6,23 @@ cycles. Waits for the vehicle params (first VehicleState) that fix the ego shape
 
 from __future__ import annotations
 
-import argparse
-import json
-import signal
-import sys
 import time
-from pathlib import Path
 from typing import get_args
-
-from pydantic import BaseModel, ValidationError
 
 from common import topics
 from common.messages import FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import EgoShape
-from common.transport import ServiceRuntime, TransportError, ZenohSettings, add_zenoh_args
+from common.transport import (
+    ServiceRuntime,
+)
 from services.decision import core as decision
 from services.decision.config import DecisionConfig
+from services.node_common import node_parser, serve, with_overrides
 from services.pipeline import PlannerConfig
 
 NAME = "decision"
 EPOCH = 1  # governor hand-over (live swap) is not implemented yet: one epoch per run
 POLICIES = get_args(DecisionConfig.model_fields["policy"].annotation)
-
-
-def load_overrides(path: Path | None, model: type[BaseModel]) -> dict[str, object]:
-    """The fields a `--config` JSON file sets (validated against `model`); {} without a file."""
-    if path is None:
-        return {}
-    try:
-        return model.model_validate(json.loads(path.read_text())).model_dump(exclude_unset=True)
-    except ValidationError as err:
-        why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'file'}: {e['msg']}" for e in err.errors())
-        raise ValueError(f"--config {path}: {why}") from None
 
 
 class DecisionNode:
@@ -55,8 +40,7 @@ class DecisionNode:
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.policy is not None:  # vehicle params never change within a run
             return
-        base = PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).decision
-        config = DecisionConfig.model_validate({**base.model_dump(), **self.overrides})
+        config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).decision, self.overrides)
         self.policy = decision.make_policy(config, self.policy_name)
         self.rt.config = config.model_copy(update={"policy": self.policy_name or config.policy})
         self.ego = msg.vehicle.ego_shape()
@@ -75,30 +59,8 @@ class DecisionNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"fcp service {NAME}", description="FCP Decision Governor node")
-    add_zenoh_args(parser)
-    parser.add_argument("--instance", metavar="ID", default=None, help="instance id (default: <host>-<pid>)")
-    parser.add_argument("--config", type=Path, metavar="FILE", default=None,
-                        help="JSON of DecisionConfig; its fields override the vehicle-scaled defaults")
+    parser = node_parser(NAME, "FCP Decision Governor node", DecisionConfig)
     parser.add_argument("--policy", choices=POLICIES, default=None,
                         help="decision policy (default: the config's policy, cost)")
     args = parser.parse_args(argv)
-    try:
-        settings = ZenohSettings.from_args(args)
-        if args.instance is not None:
-            topics.chunk(args.instance, "instance")
-        overrides = load_overrides(args.config, DecisionConfig)
-    except (ValidationError, ValueError, OSError) as err:
-        parser.error(str(err))
-    try:
-        with ServiceRuntime(NAME, settings, instance=args.instance) as rt:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: rt.request_stop())
-            DecisionNode(rt, overrides, args.policy)
-            rt.start()
-            print(f"ready {NAME} {rt.instance}", flush=True)
-            rt.spin()
-    except TransportError as err:
-        print(f"{NAME}: {err}", file=sys.stderr)
-        return 1
-    return 0
+    return serve(NAME, parser, args, lambda rt, overrides: DecisionNode(rt, overrides, args.policy), DecisionConfig)

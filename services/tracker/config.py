@@ -6,6 +6,8 @@ from typing import Annotated, Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.scenario import Vehicle
+
 
 class TrackerConfig(BaseModel):
     """Speed-profile limits, dynamic-obstacle conflict rules and controller gains.
@@ -58,6 +60,11 @@ class TrackerConfig(BaseModel):
     integral_limit: float = Field(
         1.0, ge=0, description="bound on the integral term's contribution to the acceleration (anti-windup) [m/s²]"
     )
+
+    @classmethod
+    def for_vehicle(cls, vehicle: Vehicle) -> Self:
+        """Defaults scaled to the vehicle's size, like the planner's (`Vehicle.scale`)."""
+        return cls() if vehicle.scale == 1.0 else cls().scaled(vehicle.scale)
 
     def scaled(self, k: float) -> Self:
         """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""

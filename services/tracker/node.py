@@ -7,16 +7,9 @@ The timer thread only schedules: every tick runs on the runtime's worker, with t
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import signal
-import sys
 import threading
 import time
-from pathlib import Path as FilePath
-
-from pydantic import ValidationError
 
 from common import topics
 from common.messages import (
@@ -29,30 +22,33 @@ from common.messages import (
 )
 from common.model import FrenetObstacle, Path, PathStatus
 from common.scenario import Vehicle
-from common.transport import ServiceRuntime, TransportError, TypedPublisher, ZenohSettings, add_zenoh_args
-from services.pipeline import FULL_SIZE_LENGTH
+from common.transport import (
+    ServiceRuntime,
+    TypedPublisher,
+)
+from services.node_common import node_parser, positive, serve, with_overrides
 from services.tracker.config import TrackerConfig
-from services.tracker.core import Controller, SpeedDecision, SpeedPlanner, SpeedProfile, project
+from services.tracker.core import (
+    Controller,
+    SpeedDecision,
+    SpeedPlanner,
+    SpeedProfile,
+    project,
+)
 
 SERVICE = "tracker"
 _NOTABLE = (SpeedDecision.STOP, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
-
-
-def tracker_config(vehicle: Vehicle) -> TrackerConfig:
-    """Defaults scaled to the vehicle (its length against a 4.5 m car), as `fcp sim` does."""
-    k = vehicle.length / FULL_SIZE_LENGTH
-    return TrackerConfig() if abs(k - 1.0) < 0.2 else TrackerConfig().scaled(k)
 
 
 class TrackerNode:
     """Latest inputs, the speed profile of the newest path, and the command of each control tick."""
 
     def __init__(self, rt: ServiceRuntime, pub: TypedPublisher[CommandMsg], rate_hz: float, stale_after: float,
-                 override: TrackerConfig | None):
+                 overrides: dict[str, object]):
         self.rt, self.pub = rt, pub
         self.period = 1.0 / rate_hz
         self.stale_after = stale_after
-        self.override = override
+        self.overrides = overrides
         self.vehicle: Vehicle | None = None
         self.cruise: float | None = None
         self.state: VehicleStateMsg | None = None
@@ -74,7 +70,7 @@ class TrackerNode:
         self.state = msg
         if self.vehicle is None:  # vehicle params never change within a run
             self.vehicle = msg.vehicle.to_vehicle()
-            cfg = self.override or tracker_config(self.vehicle)
+            cfg = with_overrides(TrackerConfig.for_vehicle(self.vehicle), self.overrides)
             self.rt.config = cfg
             self.planner = SpeedPlanner(self.vehicle, cfg)
             self.controller = Controller(self.vehicle, cfg)
@@ -147,55 +143,31 @@ class TrackerNode:
             stop.wait(max(delay, 0.0))
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v) or v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"fcp service {SERVICE}", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    parser.add_argument("--instance", default=None, help="instance id (default: <host>-<pid>)")
-    parser.add_argument("--rate", type=_positive, default=50.0, help="command rate [Hz] (default 50)")
-    parser.add_argument("--stale-after", type=_positive, default=0.3,
+    parser = node_parser(SERVICE, __doc__.splitlines()[0], TrackerConfig)
+    parser.add_argument("--rate", type=positive, default=50.0, help="command rate [Hz] (default 50)")
+    parser.add_argument("--stale-after", type=positive, default=0.3,
                         help="command a stop when the newest path is older than this [s] (default 0.3)")
-    parser.add_argument("--config", type=FilePath, default=None, metavar="FILE",
-                        help="TrackerConfig JSON (default: scaled to the vehicle)")
     args = parser.parse_args(argv)
-    override = None
-    if args.config is not None:
-        try:
-            override = TrackerConfig.model_validate(json.loads(args.config.read_text()))
-        except (OSError, ValueError, ValidationError) as err:
-            parser.error(f"--config {args.config}: {str(err).splitlines()[0]}")
-    try:
-        settings = ZenohSettings.from_args(args)
-    except ValidationError as err:
-        parser.error(str(err.errors()[0]["msg"]))
-    v = settings.namespace
-    stop = threading.Event()
-    try:
-        with ServiceRuntime(SERVICE, settings, instance=args.instance, config=override) as rt:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: rt.request_stop())
-            node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after,
-                               override)
-            rt.subscribe_latest(topics.reference(v), ReferencePathMsg, node.on_reference)
-            rt.subscribe_latest(topics.vehicle_state(v), VehicleStateMsg, node.on_state)
-            rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
-            rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
-            rt.start()
-            timer = threading.Thread(target=node.run_timer, args=(stop,), name=f"{SERVICE}-timer", daemon=True)
-            timer.start()
-            print(f"ready {SERVICE} {rt.instance}", flush=True)
-            try:
-                rt.spin()
-            finally:
-                stop.set()
-                timer.join(timeout=1.0)
-    except TransportError as err:
-        print(f"fcp service {SERVICE}: {err}", file=sys.stderr)
-        return 1
-    return 0
+
+    def build(rt: ServiceRuntime, overrides: dict[str, object]) -> TrackerNode:
+        v = rt.namespace
+        node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after, overrides)
+        rt.subscribe_latest(topics.reference(v), ReferencePathMsg, node.on_reference)
+        rt.subscribe_latest(topics.vehicle_state(v), VehicleStateMsg, node.on_state)
+        rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
+        rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
+        return node
+
+    def start_timer(rt: ServiceRuntime, node: TrackerNode):
+        stop = threading.Event()
+        timer = threading.Thread(target=node.run_timer, args=(stop,), name=f"{SERVICE}-timer", daemon=True)
+        timer.start()
+
+        def cleanup() -> None:
+            stop.set()
+            timer.join(timeout=1.0)
+
+        return cleanup
+
+    return serve(SERVICE, parser, args, build, TrackerConfig, on_start=start_timer)

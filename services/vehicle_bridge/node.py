@@ -14,7 +14,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -39,7 +38,10 @@ from common.messages import (
 from common.model import PathStatus
 from common.plotting import plot_run
 from common.scenario import ScenarioError, load_scenario
-from common.transport import ServiceRuntime, TransportError, ZenohSettings, add_zenoh_args
+from common.transport import (
+    ServiceRuntime,
+)
+from services.node_common import node_parser, positive, serve
 from services.vehicle_bridge.config import SimConfig
 from services.vehicle_bridge.runner import ScenarioRun, Tick
 from services.vehicle_bridge.sim import ActuatorCommand
@@ -155,26 +157,17 @@ class BridgeNode:
         print(f"scenario_end passed={report.passed}", flush=True)
 
 
-def _positive(text: str) -> float:
-    v = float(text)
-    if not math.isfinite(v) or v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=f"fcp service {SERVICE}", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    parser.add_argument("--instance", default=None, help="instance id (default: <host>-<pid>)")
+    parser = node_parser(SERVICE, __doc__.splitlines()[0])
     parser.add_argument("--bridge", choices=("sim", "mushr"), default="sim", help="backend (default: sim)")
     parser.add_argument("--scenario", type=FilePath, required=True, metavar="FILE", help="scenario JSON")
-    parser.add_argument("--time-scale", type=_positive, default=1.0, metavar="X",
+    parser.add_argument("--time-scale", type=positive, default=1.0, metavar="X",
                         help="simulated seconds per wall second (default 1.0)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the world and perception noise "
                         "(default: the scenario's)")
     parser.add_argument("--report", type=FilePath, default=None, metavar="R.json", help="write the run report here")
     parser.add_argument("--plot", type=FilePath, default=None, metavar="P.png", help="write the run figure here")
-    parser.add_argument("--start-timeout", type=_positive, default=30.0, metavar="S",
+    parser.add_argument("--start-timeout", type=positive, default=30.0, metavar="S",
                         help="start the world after this long without a command that follows a path [s] (default 30)")
     parser.add_argument("--config", type=FilePath, default=None, metavar="FILE", help="SimConfig JSON")
     return parser
@@ -185,10 +178,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.bridge == "mushr":
         parser.error("--bridge mushr: the MuSHR hardware backend is not available yet; use --bridge sim")
-    try:
-        settings = ZenohSettings.from_args(args)
-    except ValidationError as err:
-        parser.error(str(err.errors()[0]["msg"]))
     config = SimConfig()
     if args.config is not None:
         try:
@@ -200,31 +189,29 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as err:
         print(f"fcp service {SERVICE}: {err}", file=sys.stderr)
         return 2
-    v = settings.namespace
-    stop = threading.Event()
-    try:
-        with ServiceRuntime(SERVICE, settings, instance=args.instance, config=config) as rt:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: rt.request_stop())
-            node = BridgeNode(rt, ScenarioRun(scenario, seed=args.seed, config=config), args)
-            rt.subscribe_latest(topics.command(v), CommandMsg, node.on_command)
-            rt.subscribe_queue(topics.local_path(v), LocalPathMsg, node.on_path, maxlen=64)  # every cycle counts
-            rt.subscribe_latest(topics.corridor(v), CorridorMsg, node.on_corridor)
-            rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
-            queryable = rt.session.declare_queryable(topics.reference(v), node.on_reference_query)
-            rt.start()
-            loop = threading.Thread(target=node.loop, args=(stop,), name=f"{SERVICE}-loop", daemon=True)
-            loop.start()
-            print(f"ready {SERVICE} {rt.instance}", flush=True)
-            try:
-                rt.spin()
-            finally:
-                stop.set()
-                loop.join(timeout=2.0)
-                if node.end_thread is not None:
-                    node.end_thread.join(timeout=5.0)  # a report half written is worse than a late exit
-                queryable.undeclare()
-    except TransportError as err:
-        print(f"fcp service {SERVICE}: {err}", file=sys.stderr)
-        return 1
-    return 0
+
+    def build(rt: ServiceRuntime, _: dict[str, object]) -> BridgeNode:
+        v = rt.namespace
+        node = BridgeNode(rt, ScenarioRun(scenario, seed=args.seed, config=config), args)
+        rt.subscribe_latest(topics.command(v), CommandMsg, node.on_command)
+        rt.subscribe_queue(topics.local_path(v), LocalPathMsg, node.on_path, maxlen=64)  # every cycle counts
+        rt.subscribe_latest(topics.corridor(v), CorridorMsg, node.on_corridor)
+        rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
+        return node
+
+    def start_loop(rt: ServiceRuntime, node: BridgeNode):
+        queryable = rt.session.declare_queryable(topics.reference(rt.namespace), node.on_reference_query)
+        stop = threading.Event()
+        loop = threading.Thread(target=node.loop, args=(stop,), name=f"{SERVICE}-loop", daemon=True)
+        loop.start()
+
+        def cleanup() -> None:
+            stop.set()
+            loop.join(timeout=2.0)
+            if node.end_thread is not None:
+                node.end_thread.join(timeout=5.0)  # a report half written is worse than a late exit
+            queryable.undeclare()
+
+        return cleanup
+
+    return serve(SERVICE, parser, args, build, on_start=start_loop, config=config)

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.model import Corridor, Path as LocalPath, PathStatus
+from common.model import Corridor, PathStatus
+from common.model import Path as LocalPath
 from common.plotting import plot_run
 from common.scenario import load_scenario
 from services.vehicle_bridge.runner import ScenarioRun

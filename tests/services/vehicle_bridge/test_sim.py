@@ -9,10 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.frenet import ReferencePath
+from common.geometry import box_corners
 from common.model import ObjectKind
 from common.scenario import Vehicle, load_scenario, parse_scenario
 from services.vehicle_bridge.config import SimConfig
-from common.geometry import box_corners
 from services.vehicle_bridge.sim import ActuatorCommand, CarModel, CarState, MotionKind, World
 
 SCENARIOS = Path(__file__).parents[3] / "scenarios"

@@ -1,0 +1,150 @@
+"""What every service node shares: its flags, `--config` overrides, small input caches and the serve loop.
+
+A node module keeps only its own I/O: which keys it reads, which core it calls, what it publishes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from common import topics
+from common.codec import decode
+from common.messages import ReferencePathMsg
+from common.transport import (
+    ServiceRuntime,
+    TransportError,
+    ZenohSettings,
+    add_zenoh_args,
+)
+
+M = TypeVar("M", bound=BaseModel)
+CACHE = 16  # cycles of scenes / partitions / early outputs a node keeps
+
+
+def positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = float(text)
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
+def node_parser(service: str, description: str, config_model: type[BaseModel] | None = None
+                ) -> argparse.ArgumentParser:
+    """The flags every node takes: Zenoh flags, --instance, and --config FILE when it has a config model."""
+    parser = argparse.ArgumentParser(prog=f"fcp service {service}", description=description)
+    add_zenoh_args(parser)
+    parser.add_argument("--instance", metavar="ID", default=None, help="instance id (default: <host>-<pid>)")
+    if config_model is not None:
+        parser.add_argument("--config", type=Path, metavar="FILE", default=None,
+                            help=f"JSON of {config_model.__name__}; its fields override the vehicle-scaled defaults")
+    return parser
+
+
+def load_overrides(path: Path | None, model: type[BaseModel]) -> dict[str, object]:
+    """The fields a `--config` JSON file sets (validated against `model`); {} without a file."""
+    if path is None:
+        return {}
+    try:
+        return model.model_validate(json.loads(path.read_text())).model_dump(exclude_unset=True)
+    except ValidationError as err:
+        why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'file'}: {e['msg']}" for e in err.errors())
+        raise ValueError(f"--config {path}: {why}") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"--config {path}: invalid JSON at line {err.lineno}: {err.msg}") from None
+
+
+def with_overrides(base: M, overrides: dict[str, object]) -> M:
+    """`base` (the vehicle-scaled defaults) with the fields a --config file set."""
+    return type(base).model_validate({**base.model_dump(), **overrides})
+
+
+def remember(cache: dict, key: int, value: object, size: int = CACHE) -> None:
+    """Insert, dropping the oldest entries beyond `size` (dicts keep insertion order)."""
+    cache.pop(key, None)
+    cache[key] = value
+    while len(cache) > size:
+        cache.pop(next(iter(cache)))
+
+
+def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None]) -> None:
+    """Ask the bridge's route queryable once, off the worker thread (a node may start after it published)."""
+
+    def run() -> None:
+        try:
+            for reply in rt.session.get(topics.reference(rt.namespace), timeout=2.0):
+                if reply.ok is not None:
+                    msg = decode(reply.ok.payload.to_bytes(), ReferencePathMsg)
+                    rt.call_soon(lambda: deliver(msg))
+                    return
+        except Exception as err:  # no bridge yet, a closing session, a bad reply: the subscription still serves
+            rt.log.debug("route query: %s", err)
+
+    threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
+
+
+class Waiting:
+    """The inputs a node still lacks, kept in its Diagnostics notes and logged when they change."""
+
+    def __init__(self, rt: ServiceRuntime):
+        self.rt = rt
+        self._missing: list[str] | None = None
+
+    def check(self, **inputs: Any) -> list[str]:
+        """Names (underscores as spaces) of the inputs that are None; [] when all are here."""
+        missing = [name.replace("_", " ") for name, value in inputs.items() if value is None]
+        if missing != self._missing:
+            self._missing = missing
+            self.rt.set_stats(notes=[f"waiting for {w}" for w in missing])
+            if missing:
+                self.rt.log.info("waiting for %s", ", ".join(missing))
+        return missing
+
+
+#: Called after the runtime started with (runtime, node); may return a cleanup run at shutdown.
+Starter = Callable[[ServiceRuntime, Any], Callable[[], None] | None]
+
+
+def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespace,
+          build: Callable[[ServiceRuntime, dict[str, object]], Any],
+          config_model: type[BaseModel] | None = None, on_start: Starter | None = None,
+          config: BaseModel | None = None) -> int:
+    """Open the runtime, build the node, serve until SIGINT/SIGTERM.
+
+    Bad flags or --config → parser.error (exit 2); a transport failure → one line, exit 1.
+    Prints `ready <service> <instance>` once the node is live (the supervisor may read it).
+    """
+    try:
+        settings = ZenohSettings.from_args(args)
+        if args.instance is not None:
+            topics.chunk(args.instance, "instance")
+        overrides = load_overrides(getattr(args, "config", None), config_model) if config_model else {}
+    except (ValidationError, ValueError, OSError) as err:
+        parser.error(str(err).splitlines()[0])
+    try:
+        with ServiceRuntime(service, settings, instance=args.instance, config=config) as rt:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: rt.request_stop())
+            node = build(rt, overrides)
+            rt.start()
+            cleanup = on_start(rt, node) if on_start else None
+            print(f"ready {service} {rt.instance}", flush=True)
+            try:
+                rt.spin()
+            finally:
+                if cleanup:
+                    cleanup()
+    except TransportError as err:
+        print(f"fcp service {service}: {err}", file=sys.stderr)
+        return 1
+    return 0
