@@ -19,7 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fcp", description="Frenet Corridor Planner — local path planning over Zenoh")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for register in commands.REGISTRY:
+    for register in commands.registry():
         register(sub)
     return parser
 

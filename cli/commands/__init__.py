@@ -1,7 +1,9 @@
-"""Sub-commands of `fcp`: each module registers its verbs on the parser."""
+"""Sub-commands of `fcp`: every module of this package with a `register(sub)` adds its verbs."""
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from pathlib import Path
 
 from common.scenario import Scenario, ScenarioError, load_scenario
@@ -18,10 +20,11 @@ def scenario_arg(path: str | Path) -> Scenario:
         raise CliError(str(err)) from None
 
 
-def _registry():
-    from cli.commands import plan, runtime, sim
-
-    return [plan.register, sim.register, runtime.register]
-
-
-REGISTRY = _registry()
+def registry() -> list:
+    """`register` of every command module, in name order (a new verb is a new module here)."""
+    out = []
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        if hasattr(module, "register"):
+            out.append(module.register)
+    return out
