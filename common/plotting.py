@@ -93,10 +93,13 @@ def plot_run(frames: Sequence[RunFrame], trajectory: np.ndarray, scenario: Scena
     xy_all = np.vstack([trajectory] + [f.path_xy for f in frames] + [ref.point(s_line)])
     lo, hi = xy_all.min(axis=0) - 5.0, xy_all.max(axis=0) + 5.0
     aspect = (hi[1] - lo[1]) / (hi[0] - lo[0])
-    cols = 1 if aspect < 0.35 else min(n, 4)
+    wide = aspect < 0.35
+    cols = 1 if wide else min(n, 4)
     rows = -(-n // cols)
     panel_w = 12.0 / cols
-    fig, axes = plt.subplots(rows, cols, figsize=(12.0, min(panel_w * aspect, 8.0) * rows + 0.8), squeeze=False)
+    # a long straight road drawn to scale is a hairline: stretch d (×3 at most) like the paper's Fig. 5
+    panel_h = max(1.2, min(panel_w * aspect * 2.0, 1.6)) if wide else min(panel_w * aspect, 8.0)
+    fig, axes = plt.subplots(rows, cols, figsize=(12.0, panel_h * rows + 0.8), squeeze=False)
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     for ax, f in zip(axes.flat, frames):
@@ -112,8 +115,10 @@ def plot_run(frames: Sequence[RunFrame], trajectory: np.ndarray, scenario: Scena
         if len(trajectory):
             ax.plot(*trajectory.T, color=EGO, lw=0.8, alpha=0.6)
         ax.fill(*_closed(f.ego).T, color=EGO)
-        ax.set_aspect("equal")
-        ax.text(0.01, 0.85, f"t = {f.t:.1f} s", transform=ax.transAxes, fontsize=8)
+        if not wide:
+            ax.set_aspect("equal")
+        ax.text(0.005, 0.97, f"t = {f.t:.1f} s", transform=ax.transAxes, fontsize=8, va="top",
+                bbox={"facecolor": "white", "alpha": 0.7, "lw": 0, "pad": 1})
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
     fig.suptitle(title)

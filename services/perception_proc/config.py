@@ -38,6 +38,9 @@ class PerceptionConfig(BaseModel):
     static_speed_threshold: float = Field(0.5, ge=0, description="objects slower than this are static [m/s]")
     prediction_horizon: float = Field(10.0, ge=0, description="constant-velocity prediction horizon [s]")
     prediction_dt: float = Field(0.1, gt=0, description="prediction time step [s]")
+    lane_alignment_tolerance: float = Field(
+        0.15, ge=0, description="a vehicle within this of the lane direction (either way) is predicted at "
+        "constant d, its lateral speed taken as perception noise [rad]")
     rear_range: float = Field(
         10.0, ge=0, description="obstacles entirely more than this behind the ego's s are dropped [m]"
     )

@@ -208,7 +208,7 @@ def _project(
         centre=centre,
         theta=theta,
         vs=speed * np.cos(theta) / arc_scale,
-        vd=speed * np.sin(theta),
+        vd=np.where(_keeps_lane(theta, is_ped, config), 0.0, speed * np.sin(theta)),
         box=box,
         box_off=box_off,
         corners=corners,
@@ -398,6 +398,16 @@ def convex_hull(points: Array) -> Array:
 
 
 # -- helpers ------------------------------------------------------------------------------
+def _keeps_lane(theta: Array, is_ped: NDArray[np.bool_], config: PerceptionConfig) -> NDArray[np.bool_]:
+    """Vehicles heading along the lane (either way, within the tolerance) are predicted to keep their d.
+
+    A single frame's heading is noisy: 0.02 rad of noise on a car at 7 m/s reads as 0.14 m/s of
+    lateral speed, 1.4 m of drift over a 10 s prediction, enough to fake a conflict.
+    """
+    along = np.minimum(np.abs(theta), np.pi - np.abs(theta))
+    return ~is_ped & (along < config.lane_alignment_tolerance)
+
+
 def _to_map(body: Array, owner: NDArray[np.intp], x: Array, y: Array, c: Array, s: Array) -> Array:
     """Body-frame offsets of the owners' boxes → map-frame points [m]."""
     c, s = c[owner], s[owner]

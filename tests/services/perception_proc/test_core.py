@@ -610,3 +610,14 @@ def test_scaled_config_on_the_mushr_track():
     assert (parked.d_min, parked.d_max) == pytest.approx((-0.1 - 0.135 - 0.05, -0.1 + 0.135 + 0.05), abs=1e-6)
     assert_edge_points(parked, cfg.edge_spacing)
     assert moving.id == "moving" and scene.grid.ds == pytest.approx(0.1)
+
+
+def test_a_vehicle_along_the_lane_keeps_its_d_in_the_prediction_despite_heading_noise():
+    # 0.05 rad off the lane at 7 m/s would drift 3.5 m over 10 s; it is read as noise
+    noisy = obj("oncoming", 60.0, 3.5, heading=math.pi - 0.05, speed=7.0)
+    (o,) = run([noisy], config=CFG.model_copy(update={"prediction_horizon": 10.0})).dynamic
+    assert o.vd == 0.0
+    np.testing.assert_allclose(o.prediction[:, 2], 3.5, atol=1e-9)
+    turning = obj("turning", 60.0, 1.0, heading=0.6, speed=7.0)
+    (t,) = run([turning], config=CFG).dynamic
+    assert t.vd == pytest.approx(7.0 * math.sin(0.6), rel=1e-6)
