@@ -26,6 +26,8 @@ class ReferencePath:
     """Arc-length parameterised C2 curve through map-frame waypoints [m]."""
 
     _NEWTON_STEPS = 8  # quadratic convergence from the nearest 0.25 m sample: ~1e-14 m after 3
+    # A Newton step this small [m] leaves an error of order κ·step² ≪ 1e-12 m: stop there.
+    _NEWTON_TOL = 1e-7
 
     def __init__(self, waypoints: ArrayLike, sample_spacing: float = 0.25):
         wp = np.asarray(waypoints, dtype=float)
@@ -108,6 +110,8 @@ class ReferencePath:
             fp = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", diff, d2)
             step = np.where(fp > 1e-9, f / np.where(fp > 1e-9, fp, 1.0), f)
             s = np.clip(s - step, 0.0, self.length)
+            if np.abs(step).max(initial=0.0) <= self._NEWTON_TOL:
+                break
         r = self._spline(s)
         t = self._unit_tangent(s)
         # Past an end the foot point lies on the straight extension.

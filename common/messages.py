@@ -390,8 +390,12 @@ class CorridorMsg(WireModel):
     d_lb: FloatArray = Field(description="lower bound d_lb[k] [m]")
     d_ub: FloatArray = Field(description="upper bound d_ub[k] [m]")
     blocked: list[bool] = Field(description="no position fits at knot k")
-    governor: str = Field(description="governor instance whose partition it follows")
+    governor: str = Field(description="governor instance whose partition it follows ('' for a closed corridor)")
     epoch: Count
+    partition_cycle: Count | None = Field(
+        None, description="cycle of the Partition it was built from when not its own (bounds held the last "
+        "partition of a silent governor); None: its own cycle, or none for a closed corridor"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -405,10 +409,11 @@ class CorridorMsg(WireModel):
         return self
 
     @classmethod
-    def from_corridor(cls, c: Corridor, header: Header, governor: str, epoch: int) -> Self:
+    def from_corridor(cls, c: Corridor, header: Header, governor: str, epoch: int,
+                      partition_cycle: int | None = None) -> Self:
         return cls(
             header=header, s=c.s, d_lb=c.d_lb, d_ub=c.d_ub, blocked=np.asarray(c.blocked, dtype=bool).tolist(),
-            governor=governor, epoch=int(epoch),
+            governor=governor, epoch=int(epoch), partition_cycle=partition_cycle,
         )
 
     def to_corridor(self) -> Corridor:

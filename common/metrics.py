@@ -95,6 +95,9 @@ class RunReport(BaseModel):
     seed: int | None = None
 
 
+_TIME_TOLERANCE = 1e-6  # [s]
+
+
 def _finite(v: float, default: float = 0.0) -> float:
     return float(v) if np.isfinite(v) else default
 
@@ -130,7 +133,8 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
 
     reached = np.flatnonzero(s >= scenario.goal.s)
     completion = float(t[reached[0]] - t[0]) if reached.size else None
-    reached_goal = completion is not None and completion <= scenario.time_limit
+    # the simulated clock is a sum of control steps: a goal reached at the limit may read 45.000000000001 s
+    reached_goal = completion is not None and completion <= scenario.time_limit + _TIME_TOLERANCE
 
     cyc = np.asarray(log.cycle_sample, dtype=bool)
     tc, yc, vc = t[cyc], np.unwrap(yaw[cyc]) if cyc.any() else yaw[cyc], speed[cyc]

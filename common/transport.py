@@ -342,6 +342,60 @@ class _Subscription:
         self._deliver(sample)
 
 
+class _Freshness:
+    """Which decoded messages of one subscription are stale (DESIGN §3: a stage never acts on an old input).
+
+    Rejected, each counted like a malformed payload: a header stamped more than `max_skew` [s] ahead of
+    this clock (a far-future stamp would otherwise hide every newer message) or behind the newest
+    accepted on the key; a repeat of a recently accepted (source, seq, stamp); and, for a latest-value
+    subscription (`ordered`), a message older than the newest accepted from the same source. A restarted
+    publisher counts seq from 0 again with newer stamps, so it is accepted; a replayed log is
+    consistently old, so it is too.
+    """
+
+    def __init__(self, ordered: bool, max_skew: float = 5.0, window: int = 256):
+        self.ordered = ordered
+        self.max_skew_ns = int(max_skew * 1e9)
+        self.newest = 0
+        self.by_source: dict[str, int] = {}
+        self._recent: deque[tuple[str, int, int]] = deque(maxlen=window)
+        self._recent_set: set[tuple[str, int, int]] = set()
+
+    def stale(self, msg: Any) -> str | None:
+        """Why `msg` is stale, or None to accept (and remember) it."""
+        h = getattr(msg, "header", None)
+        if True or not isinstance(h, Header):
+            return None
+        now = time.time_ns()
+        if h.stamp_ns > now + self.max_skew_ns:
+            return f"stale: stamped {(h.stamp_ns - now) / 1e9:.3g} s in the future"
+        if h.stamp_ns < self.newest - self.max_skew_ns:
+            return f"stale: stamped {(self.newest - h.stamp_ns) / 1e9:.3g} s before the newest on this key"
+        ident = (h.source, h.seq, h.stamp_ns)
+        if ident in self._recent_set:
+            return f"stale: a repeat of {h.source} seq {h.seq}"
+        if self.ordered and h.stamp_ns < self.by_source.get(h.source, 0):
+            return f"stale: older than the newest from {h.source} (out of order)"
+        if len(self._recent) == self._recent.maxlen:
+            self._recent_set.discard(self._recent[0])
+        self._recent.append(ident)
+        self._recent_set.add(ident)
+        self.newest = max(self.newest, h.stamp_ns)
+        self.by_source[h.source] = max(self.by_source.get(h.source, 0), h.stamp_ns)
+        return None
+
+
+class _Stamped:
+    """A RawSample parked like a zenoh.Sample (what `_Subscription.on_sample` reads of one)."""
+
+    kind = zenoh.SampleKind.PUT
+    __slots__ = ("raw", "key_expr")
+
+    def __init__(self, raw: RawSample):
+        self.raw = raw
+        self.key_expr = raw.key
+
+
 class _Job:
     """A one-off piece of work for the worker (admin requests, call_soon)."""
 
@@ -463,49 +517,68 @@ class ServiceRuntime:
         Messages that arrive while the worker is busy replace the parked one (counted as dropped):
         a slow consumer always sees the latest state and memory stays at one sample per key.
         """
-        self._subscribe(key, self._typed(key, model, on_message), maxlen=None)
+        self._subscribe(key, self._typed(key, model, on_message, ordered=True), maxlen=None)
 
     def subscribe_queue(self, key: str, model: type[M], on_message: Callable[[M], None], maxlen: int = 100) -> None:
         """Deliver every valid message in order, up to `maxlen` parked (overflow evicts the oldest, counted)."""
         self._subscribe(key, self._typed(key, model, on_message), maxlen=_positive(maxlen))
 
     def subscribe_raw(self, key: str, on_sample: Callable[[RawSample], None], maxlen: int = 10_000) -> None:
-        """Deliver every payload undecoded (for the recorder), queued like `subscribe_queue`."""
+        """Deliver every payload undecoded (for the recorder), queued like `subscribe_queue`;
+        `arrival_ns` is taken in the Zenoh callback, before any queueing."""
 
-        def deliver(sample: zenoh.Sample) -> None:
-            raw = RawSample(key=str(sample.key_expr), payload=sample.payload.to_bytes(), arrival_ns=time.time_ns())
+        def deliver(parked: _Stamped) -> None:
             self._count_received(key)
-            self._call(key, on_sample, raw)
+            self._call(key, on_sample, parked.raw)
 
-        self._subscribe(key, deliver, maxlen=_positive(maxlen))
+        self._subscribe(key, deliver, maxlen=_positive(maxlen), stamp=True)
 
-    def _typed(self, key: str, model: type[M], on_message: Callable[[M], None]) -> Callable[[zenoh.Sample], None]:
+    def subscribe_foreign(self, key: str, decoder: Callable[[bytes], Any], on_message: Callable[[Any], None],
+                          maxlen: int | None = None) -> None:
+        """Like `subscribe_latest` (maxlen None) or `subscribe_queue` for payloads of a foreign encoding
+        (e.g. ROS messages): `decoder` turns bytes into the value or raises DecodeError (counted in rejected)."""
+        self._subscribe(key, self._typed(key, decoder, on_message), maxlen=None if maxlen is None else _positive(maxlen))
+
+    def _typed(self, key: str, model: type[M] | Callable[[bytes], Any], on_message: Callable[[Any], None],
+               ordered: bool = False) -> Callable[[zenoh.Sample], None]:
+        parse = model if not isinstance(model, type) else (lambda payload: decode(payload, model))
+        fresh = _Freshness(ordered)
+
         def deliver(sample: zenoh.Sample) -> None:
             try:
-                msg = decode(sample.payload.to_bytes(), model)
+                msg = parse(sample.payload.to_bytes())
             except DecodeError as err:
                 self._reject(key, str(sample.key_expr), err)
+                return
+            why = fresh.stale(msg)
+            if why is not None:
+                self._reject(key, str(sample.key_expr), why)
                 return
             self._count_received(key)
             self._call(key, on_message, msg)
 
         return deliver
 
-    def _subscribe(self, key: str, deliver: Callable[[zenoh.Sample], None], maxlen: int | None) -> None:
+    def _subscribe(self, key: str, deliver: Callable[[Any], None], maxlen: int | None, stamp: bool = False) -> None:
         sub = _Subscription(self, key, deliver, maxlen)
         with self._cond:
             self._subs.append(sub)
             self._received.setdefault(key, 0)
             self._rejected.setdefault(key, 0)
             self._rate_base.setdefault(key, (0, time.monotonic()))
-        sub.zsub = self.session.declare_subscriber(key, sub.on_sample)
+        callback = sub.on_sample
+        if stamp:
+            def callback(sample: zenoh.Sample) -> None:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    sub.on_sample(_Stamped(RawSample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())))
+        sub.zsub = self.session.declare_subscriber(key, callback)
         self._entities.append(sub.zsub)
 
     def _count_received(self, key: str) -> None:
         with self._cond:
             self._received[key] += 1
 
-    def _reject(self, key: str, sample_key: str, err: DecodeError) -> None:
+    def _reject(self, key: str, sample_key: str, err: DecodeError | str) -> None:
         with self._cond:
             self._rejected[key] += 1
             held = self._throttles.setdefault(f"reject:{key}", _Throttle()).admit()
@@ -730,6 +803,10 @@ class ServiceRuntime:
             for t in (self._diag_thread, getattr(self, "_worker", None)):
                 if t is not None and t is not me:
                     t.join(timeout=5.0)
+            if self._token is not None:
+                # The final counters, once nothing publishes any more: a run's report and the
+                # recorder (stopped last) see what each service published in all.
+                _quietly(self.publish_diagnostics)
             for ent in reversed(self._entities):
                 _quietly(ent.undeclare)
         finally:

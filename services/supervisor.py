@@ -1,7 +1,8 @@
 """Start every service as its own process on one Zenoh router and keep them running.
 
 The supervisor holds the router-mode session (`tcp/127.0.0.1:7447` by default) the services
-connect to as clients, restarts a service that dies, and on stop sends SIGTERM, then SIGKILL
+connect to as clients, restarts a service that dies (a clean exit, code 0, is not restarted:
+a decision governor that handed over to a replacement exits so), and on stop sends SIGTERM, then SIGKILL
 after a grace period, so no process outlives it.
 """
 
@@ -24,6 +25,9 @@ log = logging.getLogger("fcp.supervisor")
 
 #: Start order: the consumers first, the vehicle bridge (the clock) last.
 PIPELINE = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge")
+RECORDER = "recorder"
+#: Every service `fcp service NAME` runs.
+SERVICES = (*PIPELINE, RECORDER)
 
 
 @dataclass
@@ -32,6 +36,10 @@ class ServiceSpec:
 
     name: str
     args: list[str] = field(default_factory=list)
+    #: Started (and live) before the other services and stopped after them: the recorder, so it
+    #: misses nothing.
+    first: bool = False
+    restart: bool = True  # False for the recorder: a restart would start its file anew
 
 
 @dataclass
@@ -58,6 +66,7 @@ class Supervisor:
         self._router = None
         self._session = None
         self._stopping = threading.Event()
+        self._terminated: set[str] = set()  # stopped on purpose: not restarted
         self._monitor: threading.Thread | None = None
         self._lock = threading.Lock()
 
@@ -83,8 +92,15 @@ class Supervisor:
         self._session = open_session(self.settings)
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        for spec in self.specs:
+        firsts = [s for s in self.specs if s.first]
+        for spec in firsts:
             self._spawn(spec)
+        if firsts and not self.wait_alive([s.name for s in firsts], timeout=30.0):
+            raise RuntimeError(f"{', '.join(s.name for s in firsts)} did not come up"
+                               + (f"; see the logs in {self.log_dir}" if self.log_dir else ""))
+        for spec in self.specs:
+            if not spec.first:
+                self._spawn(spec)
         self._monitor = threading.Thread(target=self._watch, name="supervisor", daemon=True)
         self._monitor.start()
 
@@ -113,7 +129,9 @@ class Supervisor:
                 if self._stopping.is_set():
                     return
                 code = p.popen.returncode
-                if not self.restart:
+                if not self.restart or code == 0:  # a clean exit is deliberate (e.g. a governor that handed over)
+                    continue
+                if not p.spec.restart or p.spec.name in self._terminated:
                     continue
                 # back off when a service dies right after starting (bad config), at most 5 s
                 delay = min(5.0, 0.2 * 2 ** min(p.restarts, 5)) if time.monotonic() - p.started < 2.0 else 0.0
@@ -149,12 +167,30 @@ class Supervisor:
     def session(self):
         return self._session
 
+    def terminate(self, names: Sequence[str], grace: float = 5.0) -> None:
+        """Stop the named services (SIGTERM, SIGKILL after `grace` [s]) and wait for them; no restart."""
+        with self._lock:
+            self._terminated.update(names)
+            procs = [p for n, p in self.procs.items() if n in names]
+        self._end(procs, grace)
+
     def stop(self, grace: float = 5.0) -> None:
         self._stopping.set()
         if self._monitor:
             self._monitor.join(timeout=2.0)
         with self._lock:
             procs = list(self.procs.values())
+        self._end([p for p in procs if not p.spec.first], grace)
+        self._end([p for p in procs if p.spec.first], grace)
+        for s in (self._session, self._router):
+            if s is not None:
+                try:
+                    s.close()
+                except Exception:  # noqa: BLE001 — closing at exit must not mask the real error
+                    pass
+        self._session = self._router = None
+
+    def _end(self, procs: Sequence[_Proc], grace: float) -> None:
         for p in procs:
             if p.popen.poll() is None:
                 p.popen.send_signal(signal.SIGTERM)
@@ -166,10 +202,3 @@ class Supervisor:
                 log.warning("%s ignored SIGTERM; killing", p.spec.name)
                 os.killpg(p.popen.pid, signal.SIGKILL)
                 p.popen.wait()
-        for s in (self._session, self._router):
-            if s is not None:
-                try:
-                    s.close()
-                except Exception:  # noqa: BLE001 — closing at exit must not mask the real error
-                    pass
-        self._session = self._router = None

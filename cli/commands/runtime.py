@@ -13,6 +13,9 @@ import time
 from pathlib import Path
 
 from cli.commands import CliError, scenario_arg
+from common import topics
+from common.codec import DecodeError, decode
+from common.messages import DiagnosticsMsg
 from common.transport import (
     TransportError,
     ZenohSettings,
@@ -22,9 +25,10 @@ from common.transport import (
     open_session,
     query_status,
 )
-from services.supervisor import PIPELINE, ServiceSpec, Supervisor
+from services.recorder.log import LogError, read_log
+from services.recorder.summary import recorded_counts
+from services.supervisor import PIPELINE, RECORDER, SERVICES, ServiceSpec, Supervisor
 
-SERVICES = PIPELINE
 REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
 
@@ -46,24 +50,31 @@ def register(sub: argparse._SubParsersAction) -> None:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--scenario", default=None if name == "run" else str(DEFAULT_SCENARIO),
                        required=name == "run", help="scenario JSON file")
-        p.add_argument("--bridge", choices=("sim",), default="sim", help="vehicle backend")
+        p.add_argument("--bridge", choices=("sim", "mushr") if name == "up" else ("sim",), default="sim",
+                       help="vehicle backend")
         p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
         p.add_argument("--seed", type=int, help="perception-noise seed")
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
         p.add_argument("--namespace", default="ego", help="vehicle namespace")
         p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
+        if name == "up":  # the mushr backend's flags (see `fcp service vehicle_bridge --help`)
+            p.add_argument("--ros", choices=("1", "2"), default="1", help="mushr: ROS 1 or ROS 2 car bridge")
+            p.add_argument("--car-name", default="car", help="mushr: the ego car's ROS name")
+            p.add_argument("--obstacle-cars", default="", metavar="car2,car3", help="mushr: the other cars")
         if name == "run":
             p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
             p.add_argument("--plot", metavar="PNG", help="write a figure of the run")
+            p.add_argument("--record", type=Path, metavar="L.mcap", help="record every message into this MCAP file")
         if name == "demo":
-            p.add_argument("--out", type=Path, default=Path("."), help="folder for demo.png and demo.json")
+            p.add_argument("--out", type=Path, default=Path("."), help="folder for demo.png, demo.json, demo.mcap")
         p.set_defaults(run={"up": run_up, "run": run_run, "demo": run_demo}[name])
 
     p = sub.add_parser("status", help="live services, pids, rates and counters")
     add_zenoh_args(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--timeout", type=float, default=1.0, help="query timeout [s]")
+    p.add_argument("--service", metavar="NAME", help="only this service; exit 1 when it is not alive (healthchecks)")
     p.set_defaults(run=run_status)
 
 
@@ -93,8 +104,12 @@ def run_router(args: argparse.Namespace) -> int:
     return 0
 
 
-def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None) -> list[ServiceSpec]:
+def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
+           record: Path | None = None) -> list[ServiceSpec]:
     bridge = ["--bridge", args.bridge, "--scenario", str(args.scenario), "--time-scale", str(args.time_scale)]
+    if args.bridge == "mushr":
+        bridge = ["--bridge", "mushr", "--scenario", str(args.scenario), "--ros", args.ros,
+                  "--car-name", args.car_name, "--obstacle-cars", args.obstacle_cars]
     if args.seed is not None:
         bridge += ["--seed", str(args.seed)]
     if report:
@@ -102,12 +117,15 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None) -> 
     if plot:
         bridge += ["--plot", str(plot)]
     extra = {"vehicle_bridge": bridge, "decision": ["--policy", args.policy] if args.policy else []}
-    return [ServiceSpec(name, extra.get(name, [])) for name in PIPELINE]
+    recorder = [ServiceSpec(RECORDER, [str(record)], first=True, restart=False)] if record else []
+    return recorder + [ServiceSpec(name, extra.get(name, [])) for name in PIPELINE]
 
 
-def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None) -> Supervisor:
+def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None,
+                record: Path | None = None) -> Supervisor:
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="fcp-logs-"))
-    return Supervisor(_specs(args, report, plot), endpoint=args.endpoint, namespace=args.namespace, log_dir=log_dir)
+    return Supervisor(_specs(args, report, plot, record), endpoint=args.endpoint, namespace=args.namespace,
+                      log_dir=log_dir)
 
 
 def run_up(args: argparse.Namespace) -> int:
@@ -132,13 +150,49 @@ def _service_stats(sup: Supervisor) -> dict[str, dict]:
     return out
 
 
-def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None) -> dict:
-    """Up, wait for the scenario's end (the bridge writes its report), add per-service counters, stop."""
+class _FinalDiagnostics:
+    """The newest Diagnostics of each service; a service publishes its final counters as it closes."""
+
+    def __init__(self, sup: Supervisor):
+        self.latest: dict[str, DiagnosticsMsg] = {}
+        self._lock = threading.Lock()
+        self._sub = sup.session.declare_subscriber(topics.diag_all(sup.namespace), self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            d = decode(sample.payload.to_bytes(), DiagnosticsMsg)
+        except DecodeError:
+            return
+        with self._lock:
+            old = self.latest.get(d.service)
+            if old is None or d.header.stamp_ns >= old.header.stamp_ns:
+                self.latest[d.service] = d
+
+    def closed(self, names: list[str] | tuple[str, ...], timeout: float) -> dict[str, DiagnosticsMsg]:
+        """The final Diagnostics of each of `names` (state "closing"), waiting up to `timeout` [s] for them."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                done = {n: d for n, d in self.latest.items() if n in names and d.state == "closing"}
+            if len(done) == len(names) or time.monotonic() > deadline:
+                return done
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None,
+                    record: Path | None = None) -> dict:
+    """Up (the recorder first when recording), wait for the scenario's end (the bridge writes its
+    report), stop the pipeline and add each service's final counters, stop the recorder last and
+    add what it recorded (per key, and per publishing service to compare with `published`)."""
     scenario = scenario_arg(args.scenario)
     tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
     budget = scenario.time_limit / args.time_scale + 90.0
     try:
-        with _supervisor(args, tmp_report, plot) as sup:
+        with _supervisor(args, tmp_report, plot, record) as sup:
+            final = _FinalDiagnostics(sup)
             if not sup.wait_alive(timeout=60.0):
                 raise CliError(f"services did not come up; see the logs in {sup.log_dir}")
             start = time.monotonic()
@@ -154,19 +208,38 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             time.sleep(0.3)  # let the bridge finish writing (it writes the file atomically, then the plot)
             report = json.loads(tmp_report.read_text())
             stats = _service_stats(sup)
-            pids = sup.pids()
+            pids, restarts = sup.pids(), sup.restarts()
+            sup.terminate(PIPELINE)  # nothing publishes any more: the final counters are exact
+            for name, d in final.closed(PIPELINE, timeout=3.0).items():
+                stats[name] = {"pid": d.pid, "published": d.published, "received": d.received,
+                               "rejected": d.rejected}
+            final.close()
             report["services"] = {
                 name: {"pid": stats.get(name, {}).get("pid", pids.get(name)),
                        "published": stats.get(name, {}).get("published", 0),
                        "received": stats.get(name, {}).get("received", 0),
                        "rejected": stats.get(name, {}).get("rejected", 0),
-                       "restarts": sup.restarts().get(name, 0)}
+                       "restarts": restarts.get(name, 0)}
                 for name in PIPELINE
             }
-    except TransportError as err:
+    except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
         raise CliError(str(err)) from None
+    if record is not None:
+        report["services"][RECORDER] = _recorded(record, pids.get(RECORDER), restarts.get(RECORDER, 0))
     report_path.write_text(json.dumps(report, indent=2))
     return report
+
+
+def _recorded(record: Path, pid: int | None, restarts: int) -> dict:
+    """The recorder's entry of the report, from its finished file: messages per key, and per
+    publishing service (which equals that service's `published` when nothing was lost)."""
+    try:
+        counts = recorded_counts(read_log(record))
+    except LogError as err:
+        raise CliError(f"the recording is unreadable: {err}") from None
+    return {"pid": pid, "published": 0, "received": sum(counts.by_key.values()) + counts.rejected,
+            "rejected": counts.rejected, "restarts": restarts, "file": str(record),
+            "recorded": counts.by_key, "recorded_by_source": counts.by_source}
 
 
 def _summary(report: dict) -> str:
@@ -180,22 +253,25 @@ def _summary(report: dict) -> str:
 
 
 def run_run(args: argparse.Namespace) -> int:
-    report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None)
+    record = Path(args.record) if args.record else None
+    report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(_summary(report))
+    if record is not None:
+        print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
     return 0 if report["passed"] else 1
 
 
 def run_demo(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
-    png, report_path = args.out / "demo.png", args.out / "demo.json"
+    png, report_path, log = args.out / "demo.png", args.out / "demo.json", args.out / "demo.mcap"
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
           f"({args.endpoint}), simulated car, real time ×{args.time_scale:g}", flush=True)
-    report = distributed_run(args, report_path, png)
+    report = distributed_run(args, report_path, png, log)
     print(_summary(report))
     for name, s in report["services"].items():
         print(f"  {name:16s} pid {s['pid']:>7}  published {s['published']:>6}  received {s['received']:>6}  "
               f"rejected {s['rejected']}")
-    print(f"wrote {png} and {report_path}")
+    print(f"wrote {png}, {report_path} and {log} (open it in Foxglove; `fcp inspect {log}`)")
     return 0 if report["passed"] else 1
 
 
@@ -218,13 +294,16 @@ def run_status(args: argparse.Namespace) -> int:
             "published": d.published if d else 0, "received": d.received if d else 0,
             "rejected": d.rejected if d else 0, "rates_hz": dict(d.rates_hz) if d else {},
         }
+    if args.service is not None:
+        services = {k: v for k, v in services.items() if k == args.service}
     if args.json:
         print(json.dumps({"services": services}))
     else:
         if not services:
-            print(f"no live services in namespace {settings.namespace}")
+            what = "services" if args.service is None else f"{args.service} service"
+            print(f"no live {what} in namespace {settings.namespace}")
         for name, s in services.items():
             rates = ", ".join(f"{k.split('/')[-1]} {v:.1f} Hz" for k, v in s["rates_hz"].items())
             print(f"{name:16s} {s['instance']:24s} pid {s['pid']}  pub {s['published']}  rx {s['received']}  "
                   f"rejected {s['rejected']}  {rates}")
-    return 0
+    return 1 if args.service is not None and not services else 0

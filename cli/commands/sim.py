@@ -7,27 +7,22 @@ import json
 import sys
 from pathlib import Path
 
+from bench.baselines import PLANNERS, SAMPLING, make_planner
 from cli.commands import CliError, scenario_arg
 from common.plotting import plot_run
 from services.closed_loop import run_closed_loop
-from services.pipeline import Planner
-
-PLANNERS = ("fcp",)
-
-
-def make_planner(name: str, scenario, policy: str | None = None):
-    if name == "fcp":
-        return Planner.for_scenario(scenario, policy=policy)
-    raise CliError(f"unknown planner {name!r}; known: {', '.join(PLANNERS)}")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="closed loop in one process, simulated time")
     p.add_argument("--scenario", required=True, help="scenario JSON file")
     p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
-    p.add_argument("--planner", default="fcp", help="local path planner: " + ", ".join(PLANNERS))
+    p.add_argument("--planner", default="fcp", choices=tuple(PLANNERS),
+                   help="local path planner (everything else stays the same)")
     p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
     p.add_argument("--seed", type=int, help="perception-noise seed (default: the scenario's)")
+    p.add_argument("--planner-seed", type=int,
+                   help=f"seed of a sampling planner ({', '.join(sorted(SAMPLING))}; default: --seed, else 0)")
     p.add_argument("--plot", metavar="PNG", help="write the run as a figure (like the paper's Fig. 5)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
@@ -36,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_arg(args.scenario)
     try:
-        planner = make_planner(args.planner, scenario, args.policy)
+        seed = args.planner_seed if args.planner_seed is not None else (args.seed if args.seed is not None else 0)
+        planner = make_planner(args.planner, scenario, seed=seed, policy=args.policy)
     except ValueError as err:
         raise CliError(str(err)) from None
 

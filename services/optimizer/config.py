@@ -21,7 +21,9 @@ class OptimizerConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    solver: Literal["ipopt"] = Field("ipopt", description="registered PathSolver that solves the NLP")
+    solver: Literal["ipopt", "sqp"] = Field(
+        "sqp", description="registered PathSolver that solves the NLP: sqp (banded SQP, fast) or ipopt (reference)"
+    )
     q_d: float = Field(1.0, ge=0, description="deviation weight Q_d on Σ d_k² [1/m²]")
     q_u: float = Field(150.0, ge=0, description="steering effort weight Q_u on Σ u_k² [1/rad²]")
     lambda_curve: float = Field(150.0, ge=0, description="curvature weight λ_curve on Σ tan² u_k [-]")
@@ -49,6 +51,9 @@ class OptimizerConfig(BaseModel):
     )
     max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
     max_cpu_time: float = Field(0.25, gt=0, description="solver CPU-time limit per call [s]")
+    step_tol: float = Field(
+        1e-5, gt=0, description="sqp: converged when a step is below this with an unchanged active set [m, rad]"
+    )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
 
     def scaled(self, k: float) -> Self:
@@ -58,6 +63,7 @@ class OptimizerConfig(BaseModel):
         scale by k, so ᾱ → k·ᾱ and ε → k²·ε [m²]; weights on squared metres are divided by k²
         (Q_d, λ_risk, λ_α, λ_consistency) and λ_dyn [m²] is multiplied by k², which keeps every
         cost term — and so the balance between them and the optimal path's shape — unchanged.
+        The SQP stopping tolerance scales with the lengths too.
         """
         if not k > 0:
             raise ValueError(f"scale factor must be positive, got {k}")
@@ -71,5 +77,6 @@ class OptimizerConfig(BaseModel):
                 "lambda_dyn": self.lambda_dyn * k2,
                 "dyn_eps": self.dyn_eps * k2,
                 "alpha_max": self.alpha_max * k,
+                "step_tol": self.step_tol * k,
             }
         )

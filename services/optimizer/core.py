@@ -11,12 +11,17 @@ Constraints (multiple shooting, space-domain bicycle model):
 The corridor enters only through lbg/ubg and the curvature limits only through lbx/ubx, so a
 solver is built once for (n, Δs, ego, config) and each call only sets numbers.
 
+Two PathSolvers solve this NLP: `ipopt` (CasADi + IPOPT, the reference) and `sqp` (the
+default: SQP on the banded KKT system of the stage-ordered problem, numpy + LAPACK; same
+optimum, `fcp bench optimizer` compares them).
+
 A solve is a pure function of its PathProblem (the warm start comes from `problem.previous`, not
 from solver state), so a recorded cycle replays to the same path.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,6 +29,8 @@ from typing import Protocol
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import get_lapack_funcs
 
 from common.frenet import ReferencePath, wrap_angle
 from common.model import (
@@ -131,6 +138,7 @@ class NlpData:
     guess_phi: Array
     guess_u: Array
     blocked_knots: int
+    n_risk: int = 0  # rows of risk_d/risk_w in use
 
 
 def _open_corridor(d_lb: Array, d_ub: Array) -> tuple[Array, Array]:
@@ -163,8 +171,8 @@ def _resample(path: Path, s: Array) -> tuple[Array, Array, Array]:
 def _usable(path: Path | None) -> bool:
     if path is None or len(path.s) < 2:
         return False
-    arrays = (path.s, path.d, path.phi, path.u)
-    return all(np.all(np.isfinite(a)) for a in arrays) and bool(np.all(np.diff(path.s) > 0))
+    finite = np.isfinite(path.s).all() and np.isfinite(path.d).all() and np.isfinite(path.phi).all()
+    return bool(finite and np.isfinite(path.u).all() and (np.diff(path.s) > 0).all())
 
 
 def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: int, ds: float) -> NlpData:
@@ -173,14 +181,17 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
     s = np.asarray(c.s, dtype=float)
     if len(s) != n or len(c.d_lb) != n or len(c.d_ub) != n:
         raise ProblemError(f"corridor has {len(s)} knots, solver was built for n={n}")
-    if not np.allclose(np.diff(s), ds, rtol=1e-6, atol=1e-9):
+    if not np.abs(np.diff(s) - ds).max() <= 1e-9 + 1e-6 * ds:
         raise ProblemError(f"corridor spacing is not the solver's Δs={ds} m")
     dpsi = np.asarray(problem.delta_psi_ref, dtype=float)
     if dpsi.shape != (n - 1,):
         raise ProblemError(f"delta_psi_ref has shape {dpsi.shape}, expected ({n - 1},)")
     e = problem.ego
-    for name, values in (("ego", [e.s, e.d, e.phi]), ("corridor", [s, c.d_lb, c.d_ub]), ("Δψ̄", [dpsi])):
-        if not all(np.all(np.isfinite(v)) for v in values):
+    d_lb_in, d_ub_in = np.asarray(c.d_lb, dtype=float), np.asarray(c.d_ub, dtype=float)
+    for name, finite in (("ego", math.isfinite(e.s) and math.isfinite(e.d) and math.isfinite(e.phi)),
+                         ("corridor", np.isfinite(s).all() and np.isfinite(d_lb_in).all() and np.isfinite(d_ub_in).all()),
+                         ("Δψ̄", np.isfinite(dpsi).all())):
+        if not finite:
             raise ProblemError(f"non-finite {name} input")
     risk = np.asarray(problem.risk_d, dtype=float)
     if risk.size == 0:
@@ -188,7 +199,7 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
     if risk.ndim != 2 or risk.shape[1] != n:
         raise ProblemError(f"risk_d has shape {risk.shape}, expected (m, {n})")
 
-    d_lb, d_ub = _open_corridor(np.asarray(c.d_lb, dtype=float), np.asarray(c.d_ub, dtype=float))
+    d_lb, d_ub = _open_corridor(d_lb_in, d_ub_in)
     u_bar = np.arctan(ego.lr / ds * dpsi)
     # Bounded away from the singularity |φ + u| = π/2 given |φ| ≤ φ_max.
     u_abs = np.pi / 2 - config.phi_max - _SINGULARITY_MARGIN
@@ -198,8 +209,9 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
     rows = nearest_risk_rows(risk, s, e, config.max_risk_terms)
     risk_d = np.zeros((config.max_risk_terms, n))
     risk_w = np.zeros((config.max_risk_terms, n))
-    risk_w[: len(rows)] = np.isfinite(rows)
-    risk_d[: len(rows)] = np.nan_to_num(rows, nan=0.0)
+    valued = np.isfinite(rows)
+    risk_w[: len(rows)] = valued
+    risk_d[: len(rows)] = np.where(valued, rows, 0.0)
 
     prev = problem.previous if _usable(problem.previous) else None
     if prev is not None:
@@ -232,7 +244,8 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
         guess_d=guess_d,
         guess_phi=np.clip(guess_phi, -config.phi_max, config.phi_max),
         guess_u=np.clip(guess_u, u_lo, u_hi),
-        blocked_knots=int(np.count_nonzero(np.asarray(c.d_lb) > np.asarray(c.d_ub))),
+        blocked_knots=int(np.count_nonzero(d_lb_in > d_ub_in)),
+        n_risk=len(rows),
     )
 
 
@@ -278,6 +291,22 @@ def fallback_solution(
         solver=solver,
         message=message,
     )
+
+
+def guarded_solve(
+    solver: IpoptPathSolver | SqpPathSolver, problem: PathProblem,
+    solve: Callable[[PathProblem, NlpData], FrenetSolution],
+) -> FrenetSolution:
+    """`solve(problem, data)` behind the PathSolver contract: a problem the NLP cannot take or
+    any exception inside the solver becomes a FALLBACK solution with the reason."""
+    try:
+        data = nlp_data(problem, solver.config, solver.ego, solver.n, solver.ds)
+    except ProblemError as err:
+        return fallback_solution(problem, solver.name, f"rejected: {err}")
+    try:
+        return solve(problem, data)
+    except Exception as err:  # noqa: BLE001 — a solver failure must never leave the core
+        return fallback_solution(problem, solver.name, f"solver error: {type(err).__name__}: {err}")
 
 
 # -- IPOPT ---------------------------------------------------------------------------------
@@ -354,14 +383,7 @@ class IpoptPathSolver:
         return np.column_stack([u, alpha, d, phi]).ravel()
 
     def solve(self, problem: PathProblem) -> FrenetSolution:
-        try:
-            data = nlp_data(problem, self.config, self.ego, self.n, self.ds)
-        except ProblemError as err:
-            return fallback_solution(problem, self.name, f"rejected: {err}")
-        try:
-            return self._solve(problem, data)
-        except Exception as err:  # noqa: BLE001 — a solver failure must never leave the core
-            return fallback_solution(problem, self.name, f"solver error: {type(err).__name__}: {err}")
+        return guarded_solve(self, problem, self._solve)
 
     def _solve(self, problem: PathProblem, data: NlpData) -> FrenetSolution:
         c, nk, inf = self.config, self.n - 1, np.inf
@@ -414,8 +436,334 @@ class IpoptPathSolver:
         )
 
 
+# -- banded Newton-SQP ------------------------------------------------------------------------
+# KKT unknowns per stage k: u_k, y_d,k, y_φ,k, d_{k+1}, φ_{k+1} (y = multipliers of the two
+# model rows); in this order every row couples only unknowns at most 3 places away.
+_STAGE = 5
+_HALF_BAND = 3
+_QP_PASSES = 12  # active-set passes per QP; one banded solve each
+_LINE_SEARCH = 12  # halvings of the step before it is taken as it is
+_ARMIJO = 1e-4
+_SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
+_MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows at a converged point
+
+
+@dataclass(frozen=True)
+class _Boxes:
+    """Boxes of the α-free NLP: u_lo ≤ u ≤ u_hi [rad], d_lo ≤ d ≤ d_hi [m], |φ| ≤ φ_max [rad],
+    and the corridor lb ≤ d ≤ ub [m] beyond which the slack piece is paid."""
+
+    u_lo: Array
+    u_hi: Array
+    d_lo: Array
+    d_hi: Array
+    phi_max: float
+    lb: Array
+    ub: Array
+
+
+@dataclass(frozen=True)
+class _Point:
+    """An SQP iterate (u, d, φ over the stages) with its model rows c_d, c_φ and cost f.
+
+    `g_*`/`h_*` are the gradient and Hessian diagonal of f without the slack term, which the
+    QP adds exactly (piecewise) where it is active; `infeas` is ‖c‖₁ of the model rows;
+    `phi_from`, `tan_h`, `sec_h` (φ_k, tan and sec of φ_k + u_k) give the Jacobian.
+    """
+
+    u: Array
+    d: Array
+    phi: Array
+    c_d: Array
+    c_p: Array
+    phi_from: Array
+    tan_h: Array
+    sec_h: Array
+    sin_u: Array
+    cost: float
+    g_u: Array
+    h_u: Array
+    g_d: Array
+    h_d: Array
+    infeas: float
+
+
+@dataclass(frozen=True)
+class _Call:
+    """One problem's numbers on the stages k = 1..n−1, as the SQP iterations use them."""
+
+    d0: float
+    phi0: float
+    centre: Array
+    prev_d: Array
+    w_cons: Array  # λ_consistency where the previous path covers the knot [1/m²]
+    lb: Array
+    ub: Array
+    risk_d: Array  # (rows in use, n−1)
+    risk_w: Array
+    h_d_base: Array  # Hessian of the quadratic d terms
+
+
+def _box_rule(value: Array, lo: Array | float, hi: Array | float, current: Array, force: Array) -> Array:
+    """Primal-dual active-set update (−1 lower, 0 free, +1 upper): a free variable past a bound
+    is fixed there; a fixed one is released when its multiplier (the Lagrangian gradient
+    `force`) has the wrong sign."""
+    new = (value > hi + _SET_TOL).view(np.int8) - (value < lo - _SET_TOL).view(np.int8)
+    keep = ((current < 0) & (force >= 0.0)) | ((current > 0) & (force <= 0.0))
+    return np.where(keep, current, new)
+
+
+def _slack_rule(value: Array, lb: Array, ub: Array, current: Array) -> Array:
+    """The slack piece is modelled where d is past the corridor bound (held a hair inside it)."""
+    hi = (value > ub + np.where(current > 0, -_SET_TOL, _SET_TOL)).view(np.int8)
+    return hi - (value < lb - np.where(current < 0, -_SET_TOL, _SET_TOL)).view(np.int8)
+
+
+class SqpPathSolver:
+    """The same NLP, solved by SQP on its banded KKT system (numpy + one LAPACK gbsv per QP pass).
+
+    α is eliminated exactly: for a given d the best slack is α* = max(0, d_lb − d, d − d_ub), so
+    λ_α α² becomes a one-sided quadratic (the "slack piece") and 0 ≤ α ≤ ᾱ the box
+    d_lb − ᾱ ≤ d ≤ d_ub + ᾱ — the minimisers are IPOPT's. What is left are the model rows and
+    boxes on u, d, φ. Each SQP iteration solves its QP exactly by a primal-dual active set over
+    the boxes and slack pieces (warm-started from the last one); each pass is one banded LU of
+    the KKT matrix of size 5(n−1), half-bandwidth 3: O(n) and a few dozen numpy calls. The QP
+    Hessian is the cost's (the dynamic-risk term's negative curvature clipped at 0) without the
+    model rows' curvature — Gauss-Newton, convex, so every QP has one solution and its step
+    descends the ℓ1 merit f + μ‖c‖₁ that the line search checks; that changes the steps, not
+    the stationary point. It starts from the previous path shifted onto the new knots
+    (`PathProblem.previous`), so a cycle typically needs 1–4 iterations.
+    """
+
+    name = "sqp"
+
+    def __init__(self, config: OptimizerConfig, ego: EgoShape, n: int, ds: float):
+        if n < 3 or not ds > 0:
+            raise ValueError(f"need n ≥ 3 knots and Δs > 0, got n={n}, ds={ds}")
+        if config.q_u + config.lambda_curve <= 0:
+            raise ValueError("sqp needs q_u + λ_curve > 0 (a convex QP in u)")
+        self.config = config
+        self.ego = ego
+        self.n = n
+        self.ds = float(ds)
+        nk = n - 1
+        self._nk = nk
+        self._size = _STAGE * nk
+        k = np.arange(nk)
+        iu, iyd, iyp, i_d, ip = (_STAGE * k + j for j in range(_STAGE))
+        ip_prev, id_prev = ip[:-1], i_d[:-1]  # φ_k, d_k of stage k ≥ 1
+        iyd1, iyp1 = iyd[1:], iyp[1:]
+        # KKT entries in the order `_qp` lists their values: the diagonal of H, then J and Jᵀ.
+        diag = [(iu, iu), (ip, ip), (i_d, i_d)]
+        jac = [(iyd, iu), (iyd1, id_prev), (iyd1, ip_prev), (iyd, i_d), (iyp, iu), (iyp1, ip_prev), (iyp, ip)]
+        rows = np.concatenate([r for r, _ in diag] + [r for r, _ in jac] + [c for _, c in jac])
+        cols = np.concatenate([c for _, c in diag] + [c for _, c in jac] + [r for r, _ in jac])
+        b = _HALF_BAND
+        self._flat = (2 * b + rows - cols) * self._size + cols  # gbsv band storage, ldab = 3b + 1
+        # The primal unknown (u: 0..nk−1, d: nk.., φ: 2nk..) whose stationarity row holds each
+        # entry; 3nk stands for a model row, which is never fixed.
+        owner = np.full(self._size, 3 * nk)
+        owner[iu], owner[i_d], owner[ip] = k, nk + k, 2 * nk + k
+        self._row_owner = owner[rows]
+        self._diag = np.concatenate([k, 2 * nk + k, nk + k])  # value positions of the u, d, φ diagonals
+        self._gbsv = get_lapack_funcs("gbsv", (np.empty(1),))
+
+    # -- the NLP's pieces, vectorised over the stages -----------------------------------------
+    def _point(self, data: _Call, u: Array, d: Array, phi: Array) -> _Point:
+        ds, c, nk = self.ds, self.config, self._nk
+        phi_from = np.empty(nk)
+        phi_from[0] = data.phi0
+        phi_from[1:] = phi[:-1]
+        d_from = np.empty(nk)
+        d_from[0] = data.d0
+        d_from[1:] = d[:-1]
+        h = phi_from + u
+        tan_h = np.tan(h)
+        sec_h = 1.0 / np.cos(h)
+        sin_u = np.sin(u)
+        c_d = d - d_from - ds * tan_h
+        c_p = phi - phi_from - (ds / self.ego.lr) * sin_u * sec_h
+        tan_u = np.tan(u)
+        tan2_u = tan_u * tan_u
+        cost = c.q_u * (u @ u) + c.lambda_curve * tan2_u.sum()
+        g_u = 2.0 * c.q_u * u + (2.0 * c.lambda_curve) * tan_u * (1.0 + tan2_u)
+        h_u = 2.0 * c.q_u + (2.0 * c.lambda_curve) * (1.0 + tan2_u) * (1.0 + 3.0 * tan2_u)
+        w_cons = data.w_cons
+        off_c, off_p = d - data.centre, d - data.prev_d
+        alpha = np.maximum(np.maximum(data.lb - d, d - data.ub), 0.0)
+        cost += c.q_d * (d @ d) + c.lambda_risk * (off_c @ off_c) + w_cons @ (off_p * off_p)
+        cost += c.lambda_alpha * (alpha @ alpha)
+        g_d = 2.0 * (c.q_d * d + c.lambda_risk * off_c + w_cons * off_p)
+        h_d = data.h_d_base
+        if len(data.risk_d):
+            gap = data.risk_d - d
+            q = gap * gap + c.dyn_eps
+            wq = data.risk_w / q
+            cost += c.lambda_dyn * float(wq.sum())
+            wq_q = wq / q
+            g_d = g_d + (2.0 * c.lambda_dyn) * (wq_q * gap).sum(axis=0)
+            curv = (wq_q * (6.0 * gap * gap - 2.0 * c.dyn_eps) / q).sum(axis=0)
+            h_d = h_d + c.lambda_dyn * np.maximum(curv, 0.0)
+        infeas = float(np.abs(c_d).sum() + np.abs(c_p).sum())
+        return _Point(u, d, phi, c_d, c_p, phi_from, tan_h, sec_h, sin_u, float(cost), g_u, h_u, g_d, h_d, infeas)
+
+    def _qp(self, x: _Point, b: _Boxes, act: Array) -> tuple[Array, Array] | None:
+        """The SQP step from x: the QP solution (Δu, y_d, y_φ, Δd, Δφ interleaved) and its active
+        set (rows u, d, φ, slack piece; −1/0/+1 per stage), starting from `act`."""
+        nk, ds, a = self._nk, self.ds, self.ds / self.ego.lr
+        lam2 = 2.0 * self.config.lambda_alpha
+        sec2 = 1.0 + x.tan_h * x.tan_h
+        j_du = -ds * sec2  # ∂c_d/∂u_k = ∂c_d/∂φ_k
+        j_pu = -a * np.cos(x.phi_from) * sec2
+        j_pp = -1.0 - a * x.sin_u * x.tan_h * x.sec_h
+        ones = np.ones(nk)
+        jac = np.concatenate([j_du, -ones[1:], j_du[1:], ones, j_pu, j_pp[1:], ones])
+        # The matrix without the slack pieces and fixed rows, in gbsv band storage; each pass
+        # copies it and changes only the d diagonal and the fixed rows.
+        ab_base = np.zeros((3 * _HALF_BAND + 1, self._size))
+        ab_flat = ab_base.reshape(-1)
+        ab_flat[self._flat] = np.concatenate([x.h_u, np.zeros(nk), x.h_d, jac, jac])
+        j_du1 = np.zeros(nk)
+        j_du1[:-1] = j_du[1:]
+        j_pp1 = np.zeros(nk)
+        j_pp1[:-1] = j_pp[1:]
+        rhs = np.empty(self._size)
+        rhs[1::_STAGE] = -x.c_d
+        rhs[2::_STAGE] = -x.c_p
+        fixed = np.zeros(3 * nk + 1, dtype=bool)
+        y1 = np.zeros((2, nk))
+        flat_d = self._flat[self._diag[nk : 2 * nk]]
+        states = True
+        for _ in range(_QP_PASSES):
+            act_u, act_d, act_p, pen = act
+            pen_on = pen != 0
+            h_d = x.h_d + lam2 * pen_on
+            g_d = x.g_d
+            if pen_on.any():
+                g_d = g_d + lam2 * np.where(pen < 0, x.d - b.lb, np.where(pen > 0, x.d - b.ub, 0.0))
+            ab = ab_base.copy()
+            flat = ab.reshape(-1)
+            flat[flat_d] = h_d
+            np.not_equal(act[:3].ravel(), 0, out=fixed[:-1])
+            if fixed.any():
+                flat[self._flat[fixed[self._row_owner]]] = 0.0
+                flat[self._flat[self._diag[fixed[:-1]]]] = 1.0
+            if act_u.any():
+                rhs[0::_STAGE] = np.where(act_u < 0, b.u_lo - x.u, np.where(act_u > 0, b.u_hi - x.u, -x.g_u))
+            else:
+                rhs[0::_STAGE] = -x.g_u
+            if act_d.any() or act_p.any():
+                rhs[3::_STAGE] = np.where(act_d < 0, b.d_lo - x.d, np.where(act_d > 0, b.d_hi - x.d, -g_d))
+                rhs[4::_STAGE] = np.where(act_p < 0, -b.phi_max - x.phi,
+                                          np.where(act_p > 0, b.phi_max - x.phi, 0.0))
+            else:
+                rhs[3::_STAGE] = -g_d
+                rhs[4::_STAGE] = 0.0
+            _, _, sol, info = self._gbsv(_HALF_BAND, _HALF_BAND, ab, rhs.copy(), overwrite_ab=1, overwrite_b=1)
+            if info != 0 or not np.isfinite(sol).all():
+                if not states or not (act_d.any() or act_p.any()):
+                    return None
+                # Boxes on a state and on the inputs that drive it can over-determine the
+                # model rows; drop the state boxes for this QP (the line search clips them).
+                states = False
+                act = act.copy()
+                act[1:3] = 0
+                continue
+            du, yd, yp, dd, dp = (sol[j::_STAGE] for j in range(_STAGE))
+            # Lagrangian gradient of the QP at its solution: the multiplier of each fixed row.
+            y1[0, :-1], y1[1, :-1] = yd[1:], yp[1:]
+            new = np.zeros_like(act)
+            # The boxes rarely hold: skip the rule where none does and the step stays inside.
+            u_new, d_new, p_new = x.u + du, x.d + dd, x.phi + dp
+            if act_u.any() or not ((u_new >= b.u_lo).all() and (u_new <= b.u_hi).all()):
+                new[0] = _box_rule(u_new, b.u_lo, b.u_hi, act_u, x.h_u * du + x.g_u + j_du * yd + j_pu * yp)
+            inside = (d_new >= b.d_lo).all() and (d_new <= b.d_hi).all() and np.abs(p_new).max() <= b.phi_max
+            if states and (act_d.any() or act_p.any() or not inside):
+                new[1] = _box_rule(d_new, b.d_lo, b.d_hi, act_d, h_d * dd + g_d + yd - y1[0])
+                new[2] = _box_rule(p_new, -b.phi_max, b.phi_max, act_p, yp + j_du1 * y1[0] + j_pp1 * y1[1])
+            new[3] = _slack_rule(d_new, b.lb, b.ub, pen)
+            if np.array_equal(new, act):
+                return sol, act
+            act = new
+        return sol, act
+
+    def solve(self, problem: PathProblem) -> FrenetSolution:
+        return guarded_solve(self, problem, self._solve)
+
+    def _solve(self, problem: PathProblem, data: NlpData) -> FrenetSolution:
+        c, nk = self.config, self.n - 1
+        t0 = time.perf_counter()
+        lb, ub = data.d_lb[1:], data.d_ub[1:]
+        b = _Boxes(data.u_lo, data.u_hi, lb - c.alpha_max, ub + c.alpha_max, c.phi_max, lb, ub)
+        w_cons = c.lambda_consistency * data.prev_w[1:]
+        call = _Call(
+            data.d0, data.phi0, data.centre[1:], data.prev_d[1:], w_cons, lb, ub,
+            data.risk_d[: data.n_risk, 1:], data.risk_w[: data.n_risk, 1:],
+            2.0 * (c.q_d + c.lambda_risk + w_cons),
+        )
+        x = self._point(call, data.guess_u, np.clip(data.guess_d[1:], b.d_lo, b.d_hi), data.guess_phi[1:])
+        act = np.zeros((4, nk), dtype=np.int8)
+        act[3] = _slack_rule(x.d, lb, ub, act[3])
+        lam2 = 2.0 * c.lambda_alpha
+        mu, last_step = 1.0, np.inf
+        iterations, converged, why = 0, False, "no convergence"
+        for iterations in range(1, c.max_iter + 1):
+            qp = self._qp(x, b, act)
+            if qp is None:
+                why = "singular KKT matrix"
+                break
+            sol, new = qp
+            du, yd, yp, dd, dp = (sol[j::_STAGE] for j in range(_STAGE))
+            step = max(np.abs(du).max(), np.abs(dd).max(), np.abs(dp).max())
+            # ℓ1 merit f + μ‖c‖₁, μ above the multipliers: backtrack until it decreases enough.
+            mu = max(mu, 1.5 * max(np.abs(yd).max(), np.abs(yp).max()) + 1.0)
+            merit = x.cost + mu * x.infeas
+            g_slack = lam2 * (np.minimum(x.d - lb, 0.0) + np.maximum(x.d - ub, 0.0))
+            slope = min(x.g_u @ du + (x.g_d + g_slack) @ dd - mu * x.infeas, 0.0)
+            # A step at the round-off level of the merit is taken as it is.
+            floor = 1e-12 * (abs(merit) + 1.0)
+            t = 1.0
+            for _ in range(_LINE_SEARCH):
+                trial = self._point(call, np.clip(x.u + t * du, b.u_lo, b.u_hi),
+                                    np.clip(x.d + t * dd, b.d_lo, b.d_hi),
+                                    np.clip(x.phi + t * dp, -b.phi_max, b.phi_max))
+                if trial.cost + mu * trial.infeas <= merit + _ARMIJO * t * slope + floor or step <= c.step_tol:
+                    break
+                t *= 0.5
+            x = trial
+            settled = np.array_equal(new, act)
+            act = new
+            # Gauss-Newton converges linearly: with full steps shrinking at rate ρ the distance
+            # left is about ρ/(1 − ρ) times the last step; stop once that is below step_tol.
+            rate = step / last_step if t == 1.0 and 0.0 < last_step < np.inf else 1.0
+            left = t * step * (rate / (1.0 - rate) if rate < 0.5 else 1.0)
+            last_step = step if t == 1.0 else np.inf
+            if settled and left <= c.step_tol and x.infeas <= _MODEL_TOL:
+                converged = True
+                break
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        residual = max(np.abs(x.c_d).max(), np.abs(x.c_p).max())
+        if not converged or not residual <= _MODEL_TOL:
+            return fallback_solution(problem, self.name, f"sqp: {why} after {iterations} iterations",
+                                     iterations=iterations, solve_ms=solve_ms)
+        alpha = np.r_[0.0, np.maximum(np.maximum(lb - x.d, x.d - ub), 0.0)]
+        d, phi = np.r_[data.d0, x.d], np.r_[data.phi0, x.phi]
+        cor = problem.corridor
+        excess = np.maximum(np.asarray(cor.d_lb) - d, d - np.asarray(cor.d_ub))[1:]
+        max_slack = float(max(alpha.max(), excess.max(initial=0.0)))
+        status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
+        notes = [f"converged in {iterations} iterations"]
+        if data.blocked_knots:
+            notes.append(f"{data.blocked_knots} blocked knots at midpoint")
+        return FrenetSolution(
+            status=status, s=data.s, d=d, phi=phi, u=x.u, alpha=alpha, cost=x.cost,
+            iterations=iterations, solve_ms=solve_ms, max_slack=max_slack, solver=self.name,
+            message="; ".join(notes),
+        )
+
+
 SolverFactory = Callable[[OptimizerConfig, EgoShape, int, float], PathSolver]
-SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver}
+SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver, "sqp": SqpPathSolver}
 """PathSolver factories by `OptimizerConfig.solver` name."""
 
 
@@ -468,6 +816,20 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array) -> Array:
     return np.array(rows) if rows else np.empty((0, n))
 
 
+def path_problem(
+    scene: FrenetScene, partition: Partition, corridor: Corridor, ref: ReferencePath, previous: Path | None = None
+) -> PathProblem:
+    """The PO call of a cycle: ū from the reference at the corridor's knots, risk rows from the scene."""
+    s = np.asarray(corridor.s, dtype=float)
+    return PathProblem(
+        ego=scene.ego,
+        corridor=corridor,
+        delta_psi_ref=ref.heading_changes(s),
+        risk_d=risk_rows(scene, partition, s),
+        previous=previous,
+    )
+
+
 def plan_path(
     solver: PathSolver,
     scene: FrenetScene,
@@ -481,14 +843,7 @@ def plan_path(
     Risk rows beyond the solver's M keep the nearest to the ego. Never raises for a solver
     failure: the result is then FALLBACK with a safe path and the reason in `message`.
     """
-    s = np.asarray(corridor.s, dtype=float)
-    problem = PathProblem(
-        ego=scene.ego,
-        corridor=corridor,
-        delta_psi_ref=ref.heading_changes(s),
-        risk_d=risk_rows(scene, partition, s),
-        previous=previous,
-    )
+    problem = path_problem(scene, partition, corridor, ref, previous)
     try:
         sol = solver.solve(problem)
     except Exception as err:  # noqa: BLE001 — a PathSolver must not raise; guard anyway

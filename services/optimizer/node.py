@@ -57,7 +57,8 @@ class OptimizerNode:
         self.solver_key: tuple[EgoShape, int, float] | None = None
         self.previous: LocalPath | None = None
         self.scenes: dict[int, FrenetScene] = {}
-        self.partitions: dict[int, Partition] = {}
+        self.partitions: dict[tuple[int, str, int], Partition] = {}  # by (cycle, governor, epoch): in a
+        # hand-over two governors publish a partition for the same cycle; the corridor says whose it used
         self.pending: dict[int, CorridorMsg] = {}  # corridors still missing their scene or partition
         self.waiting = Waiting(rt)
         ns = rt.namespace
@@ -65,8 +66,8 @@ class OptimizerNode:
         rt.subscribe_latest(topics.reference(ns), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
-        rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=CACHE)
-        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
+        rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=2 * CACHE)
+        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=CACHE)  # every cycle counts
         self.waiting.check(route=self.route, vehicle_params=self.config)
 
     def on_route(self, msg: ReferencePathMsg) -> None:
@@ -89,7 +90,7 @@ class OptimizerNode:
         self._drain()
 
     def on_partition(self, msg: PartitionMsg) -> None:
-        remember(self.partitions, msg.header.cycle, msg.to_partition())
+        remember(self.partitions, (msg.header.cycle, msg.governor, msg.epoch), msg.to_partition(), size=2 * CACHE)
         self._drain()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
@@ -100,8 +101,17 @@ class OptimizerNode:
         """Plan every waiting corridor whose inputs are all here, oldest first."""
         if self.waiting.check(route=self.route, vehicle_params=self.config):
             return
-        for cycle in [c for c in self.pending if c in self.scenes and c in self.partitions]:
+        for cycle in [c for c, m in self.pending.items() if c in self.scenes and self._partition_for(m) is not None]:
             self._plan(self.pending.pop(cycle))
+
+    def _partition_for(self, msg: CorridorMsg) -> Partition | None:
+        """The partition the corridor was built from: its cycle's, or the one bounds held (`partition_cycle`);
+        none is needed for a closed corridor (every knot blocked: the ego stops, risk terms do not matter)."""
+        cycle = msg.header.cycle if msg.partition_cycle is None else msg.partition_cycle
+        found = self.partitions.get((cycle, msg.governor, msg.epoch))
+        if found is None and all(msg.blocked):
+            return Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
+        return found
 
     def _plan(self, msg: CorridorMsg) -> None:
         cycle = msg.header.cycle
@@ -113,7 +123,7 @@ class OptimizerNode:
             self.previous = None
         corridor = msg.to_corridor()
         t0 = time.perf_counter()
-        result = optimizer.plan_path(self.solver, scene, self.partitions[cycle], corridor, self.ref, self.previous)
+        result = optimizer.plan_path(self.solver, scene, self._partition_for(msg), corridor, self.ref, self.previous)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         self.previous = result.path
         out = LocalPathMsg.from_result(result, Header.for_cycle(cycle), stop_s=corridor.first_blocked_s,

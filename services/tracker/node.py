@@ -146,8 +146,8 @@ class TrackerNode:
 def main(argv: list[str] | None = None) -> int:
     parser = node_parser(SERVICE, __doc__.splitlines()[0], TrackerConfig)
     parser.add_argument("--rate", type=positive, default=50.0, help="command rate [Hz] (default 50)")
-    parser.add_argument("--stale-after", type=positive, default=0.3,
-                        help="command a stop when the newest path is older than this [s] (default 0.3)")
+    parser.add_argument("--stale-after", type=positive, default=0.25,
+                        help="command a stop when the newest path is older than this [s] (default 0.25)")
     args = parser.parse_args(argv)
 
     def build(rt: ServiceRuntime, overrides: dict[str, object]) -> TrackerNode:

@@ -19,7 +19,11 @@ class SimConfig(BaseModel):
     dt: float = Field(0.01, gt=0, description="integration step of the car and the moving obstacles [s]")
     steer_rate_max: float = Field(1.0, gt=0, description="steering-angle rate limit |δ̇| [rad/s]")
     watchdog_timeout: float = Field(
-        0.3, gt=0, description="no command for longer than this → brake at max_decel to a stop, steering held [s]"
+        0.25, gt=0, description="no command for longer than this → brake at max_decel to a stop, steering held; "
+        "with the tracker's 0.25 s stale limit a stale path ends in a stop within 0.3 s [s]"
+    )
+    speed_lead: float = Field(
+        0.3, gt=0, description="the speed sent stays within max acceleration × this of the measured speed [s]"
     )
     accel_time_constant: float = Field(
         0.0, ge=0, description="first-order lag of the acceleration actuator τ, 0 = none [s]"
@@ -28,3 +32,45 @@ class SimConfig(BaseModel):
     def scaled(self, k: float) -> Self:
         """A copy for a car k times the full-size one; no field is a length, so it is unchanged."""
         return self.model_copy()
+
+
+class MushrConfig(BaseModel):
+    """The `mushr` backend: command stream, staleness limits and the other cars' speed estimate.
+
+    Speeds and lengths are for a full-size car; `scaled(k)` gives the MuSHR's (k ≈ 0.1).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    command_rate_hz: float = Field(
+        50.0, ge=20.0, description="AckermannDriveStamped rate; MuSHR's mux drops an input after 0.2 s [Hz]"
+    )
+    command_timeout: float = Field(
+        0.3, gt=0, description="a tracker Command older than this is stale → zero speed [s]"
+    )
+    pose_timeout: float = Field(
+        0.25, gt=0, description="no ego pose for longer than this → zero speed (one command period later at "
+        "most, so within 0.3 s of the last pose) [s]"
+    )
+    odom_timeout: float = Field(
+        0.3, gt=0, description="older odometry is ignored and the speed is taken from the poses [s]"
+    )
+    speed_lead: float = Field(
+        0.3, gt=0, description="the speed sent stays within max acceleration × this of the measured speed [s]"
+    )
+    accel_time_constant: float = Field(
+        0.2, gt=0, description="low-pass time constant of the ego acceleration estimate [s]"
+    )
+    speed_window: float = Field(
+        0.5, gt=0, description="another car's velocity: straight-line fit of its poses over this window [s]"
+    )
+    static_speed: float = Field(
+        1.0, ge=0, description="another car slower than this is reported static, speed 0 [m/s]"
+    )
+    lost_car_after: float = Field(
+        1.0, gt=0, description="another car without a pose for this long is reported static where last seen [s]"
+    )
+
+    def scaled(self, k: float) -> Self:
+        """A copy for a car k times the full-size one: the speed threshold scales, times do not."""
+        return self.model_copy(update={"static_speed": self.static_speed * k})

@@ -1,11 +1,11 @@
-"""Vehicle bridge node: the simulated car and world on Zenoh (backend `sim`).
+"""Vehicle bridge node: the simulated car and world on Zenoh (backend `sim`), or a MuSHR car (`mushr`).
 
 Publishes the route (at start, at 1 Hz, and as a queryable), the vehicle state at 50 Hz and
 perception frames at the scenario's rate, all in simulated time; applies Commands. The world
 is frozen at t = 0 until the first command that follows a path (or `--start-timeout`), then a
 real-time loop thread steps it (`ScenarioRun.tick`) paced by the wall clock × `--time-scale`.
 At the scenario's end it writes the figure and the report, announces `scenario_end`, and keeps
-the car stopped until SIGINT/SIGTERM.
+the car stopped until SIGINT/SIGTERM. The `mushr` backend is `services.vehicle_bridge.mushr_node`.
 """
 
 from __future__ import annotations
@@ -42,7 +42,10 @@ from common.transport import (
     ServiceRuntime,
 )
 from services.node_common import node_parser, positive, serve
-from services.vehicle_bridge.config import SimConfig
+from services.vehicle_bridge.config import MushrConfig, SimConfig
+from services.vehicle_bridge.mushr import PoseSource, RosVersion, ros_name
+from services.vehicle_bridge.mushr_node import serve_mushr
+from services.vehicle_bridge.profiles import MUSHR
 from services.vehicle_bridge.runner import ScenarioRun, Tick
 from services.vehicle_bridge.sim import ActuatorCommand
 
@@ -169,26 +172,54 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--plot", type=FilePath, default=None, metavar="P.png", help="write the run figure here")
     parser.add_argument("--start-timeout", type=positive, default=30.0, metavar="S",
                         help="start the world after this long without a command that follows a path [s] (default 30)")
-    parser.add_argument("--config", type=FilePath, default=None, metavar="FILE", help="SimConfig JSON")
+    parser.add_argument("--config", type=FilePath, default=None, metavar="FILE",
+                        help="SimConfig JSON (sim), MushrConfig JSON (mushr)")
+    m = parser.add_argument_group("mushr backend")
+    m.add_argument("--ros", choices=[v.value for v in RosVersion], default="1",
+                   help="1: zenoh-bridge-ros1 keys, ROS 1 payloads; 2: zenoh-bridge-ros2dds keys, CDR (default 1)")
+    m.add_argument("--car-name", type=_ros_name, default="car", help="the ego car's ROS name (default car)")
+    m.add_argument("--obstacle-cars", type=_car_list, default=[], metavar="car2,car3",
+                   help="other cars whose poses are the obstacles")
+    m.add_argument("--pose-source", choices=[p.value for p in PoseSource], default="particle_filter",
+                   help="particle_filter/inferred_pose (the car) or car_pose (mushr_sim)")
+    m.add_argument("--ros-bridge-namespace", default=None, metavar="NS",
+                   help="the car bridge's namespace (default: * for ROS 1, none for ROS 2)")
     return parser
+
+
+def _ros_name(text: str) -> str:
+    try:
+        return ros_name(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _car_list(text: str) -> list[str]:
+    names = [_ros_name(n.strip()) for n in text.split(",") if n.strip()]
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"repeated car name in {text!r}")
+    return names
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.bridge == "mushr":
-        parser.error("--bridge mushr: the MuSHR hardware backend is not available yet; use --bridge sim")
-    config = SimConfig()
+    model = MushrConfig if args.bridge == "mushr" else SimConfig
+    config = model() if args.bridge == "sim" else MushrConfig().scaled(MUSHR.vehicle.scale)
     if args.config is not None:
         try:
-            config = SimConfig.model_validate(json.loads(args.config.read_text()))
-        except (OSError, ValueError, ValidationError) as err:
+            config = model.model_validate({**config.model_dump(), **json.loads(args.config.read_text())})
+        except (OSError, ValueError, TypeError, ValidationError) as err:
             parser.error(f"--config {args.config}: {str(err).splitlines()[0]}")
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as err:
         print(f"fcp service {SERVICE}: {err}", file=sys.stderr)
         return 2
+    if args.bridge == "mushr":
+        if args.car_name in args.obstacle_cars:
+            parser.error(f"--obstacle-cars lists the ego car {args.car_name!r}")
+        return serve_mushr(parser, args, scenario, MUSHR, config)
 
     def build(rt: ServiceRuntime, _: dict[str, object]) -> BridgeNode:
         v = rt.namespace

@@ -18,51 +18,54 @@ pytestmark = pytest.mark.integration
 
 
 def test_policies_partition_like_in_process_and_survive_garbage(zenoh_settings, wait_for, tmp_path):
+    # One namespace per governor: governors sharing a namespace hand over to each other (test_swap.py).
     inp = scenario_inputs(cycle=1)
-    ns = zenoh_settings.namespace
     cfg_file = tmp_path / "decision.json"
     cfg_file.write_text(json.dumps({"policy": "hysteresis"}))
-    h = Harness(zenoh_settings)
-    h.watch(topics.partition(ns), PartitionMsg)
-    nodes = {
-        "cost": Node("decision", zenoh_settings, "--instance", "dg-default"),
-        "risk": Node("decision", zenoh_settings, "--instance", "dg-risk", "--policy", "risk"),
-        "hysteresis": Node("decision", zenoh_settings, "--instance", "dg-cfg", "--config", str(cfg_file)),
-    }
+    flags = {"cost": ("--instance", "dg-default"), "risk": ("--instance", "dg-risk", "--policy", "risk"),
+             "hysteresis": ("--instance", "dg-cfg", "--config", str(cfg_file))}
     governors = {"cost": "dg-default", "risk": "dg-risk", "hysteresis": "dg-cfg"}
+    settings = {p: zenoh_settings.model_copy(update={"namespace": f"{zenoh_settings.namespace}-{p}"}) for p in flags}
+    hs = {p: Harness(s) for p, s in settings.items()}
+    for p, h in hs.items():
+        h.watch(topics.partition(h.ns), PartitionMsg)
+    nodes = {p: Node("decision", settings[p], *flags[p]) for p in flags}
     try:
-        h.start(*nodes.values(), wait_for=wait_for)
-        h.put(topics.vehicle_state(ns), inp.state, wait_for)
-        wait_for(lambda: [d.notes for d in h.statuses("decision")] == [[]] * 3, timeout=8.0,
-                 what="every decision node has vehicle params")
+        for p, h in hs.items():
+            h.start(nodes[p], wait_for=wait_for)
+            h.put(topics.vehicle_state(h.ns), inp.state, wait_for)
+        for p, h in hs.items():
+            h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
 
         ego = inp.state.vehicle.ego_shape()
         config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle).decision
         scenes = {1: FrenetObstaclesMsg.from_scene(inp.expected.scene, Header.for_cycle(1), inp.objects.to_ego()),
                   2: two_gap_scene(inp, cycle=2)}
         for cycle, scene_msg in scenes.items():
-            h.put(topics.frenet_obstacles(ns), scene_msg, wait_for)
             for policy, gov in governors.items():
-                got = h.await_cycle(topics.partition(ns), cycle, wait_for, governor=gov)
+                h = hs[policy]
+                h.put(topics.frenet_obstacles(h.ns), scene_msg, wait_for)
+                got = h.await_cycle(topics.partition(h.ns), cycle, wait_for, governor=gov)
                 want = decision.make_policy(config, policy).partition(scene_msg.to_scene(), ego)
                 assert got.to_partition() == want
                 assert (got.policy, got.epoch, got.header.source) == (policy, 1, "decision")
         # The flag matters: on the two-gap scene risk keeps the pedestrian as a risk term.
-        assert h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-risk").risk == ["ped"]
-        assert h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-default").upper == ["ped"]
-        assert h.await_cycle(topics.partition(ns), 1, wait_for, governor="dg-default").to_partition() \
+        assert hs["risk"].await_cycle(topics.partition(hs["risk"].ns), 2, wait_for).risk == ["ped"]
+        assert hs["cost"].await_cycle(topics.partition(hs["cost"].ns), 2, wait_for).upper == ["ped"]
+        assert hs["cost"].await_cycle(topics.partition(hs["cost"].ns), 1, wait_for).to_partition() \
             == inp.expected.partition
 
-        for k in (topics.frenet_obstacles(ns), topics.vehicle_state(ns)):
+        h = hs["cost"]
+        for k in (topics.frenet_obstacles(h.ns), topics.vehicle_state(h.ns)):
             h.await_rejected("decision", k, wait_for)
-        h.put(topics.frenet_obstacles(ns), scenes[1].model_copy(update={"header": Header.for_cycle(3)}), wait_for)
-        for gov in governors.values():
-            h.await_cycle(topics.partition(ns), 3, wait_for, governor=gov)
+        h.put(topics.frenet_obstacles(h.ns), scenes[1].model_copy(update={"header": Header.for_cycle(3)}), wait_for)
+        h.await_cycle(topics.partition(h.ns), 3, wait_for, governor="dg-default")
         assert all(n.stop() == 0 for n in nodes.values())
     finally:
         for node in nodes.values():
             node.stop()
-        h.close()
+        for h in hs.values():
+            h.close()
 
 
 def test_unknown_policy_is_a_usage_error():

@@ -319,7 +319,7 @@ def test_solver_is_built_once_and_deterministic(monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(casadi, "nlpsol", counting)
-    solver = make_solver(OptimizerConfig(), CAR, N, DS)
+    solver = make_solver(OptimizerConfig(solver="ipopt"), CAR, N, DS)
     problem = PathProblem(EgoFrenet(0.0, 0.1, 0.0, 5.0), parked_car_corridor(), np.zeros(N - 1))
     first, second = solver.solve(problem), solver.solve(problem)
     other = solver.solve(

@@ -102,7 +102,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         stopped_at = last_path[0]
         wait_for(lambda: commands[-1][1].stop, timeout=2.0, what="a stop command")
         t_stop, stop_cmd = next((ts, c) for ts, c in commands if ts > stopped_at and c.stop)
-        assert t_stop - stopped_at <= 0.3 + 0.02 + 0.1  # stale-after + one period + delivery slack
+        assert t_stop - stopped_at <= 0.25 + 0.02 + 0.1  # stale-after + one period + delivery slack
         assert stop_cmd.reason == "stale path" and stop_cmd.accel < 0.0 and stop_cmd.path_cycle is not None
         assert stop_cmd.steer == pytest.approx(driving[-1][1].steer)
 

@@ -125,10 +125,13 @@ def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
         assert out == ""
 
 
-def test_mushr_backend_is_rejected_clearly(zenoh_endpoint):
-    proc = _bridge(zenoh_endpoint, "ego", "--bridge", "mushr", "--scenario", str(SCENARIO))
+@pytest.mark.parametrize("flags, why", [(["--car-name", "9car"], "not a ROS name"),
+                                        (["--obstacle-cars", "car2,car"], "ego car"),
+                                        (["--ros", "3"], "invalid choice")])
+def test_mushr_backend_rejects_bad_flags_clearly(zenoh_endpoint, flags, why):
+    proc = _bridge(zenoh_endpoint, "ego", "--bridge", "mushr", "--scenario", str(SCENARIO), *flags)
     out, err = proc.communicate(timeout=20)
-    assert proc.returncode == 2 and "mushr" in err and "not available" in err
+    assert proc.returncode == 2 and why in err and out == ""
 
 
 def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_settings, tmp_path, wait_for):

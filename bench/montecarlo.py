@@ -1,0 +1,121 @@
+"""`fcp bench montecarlo`: the paper's Table II — Monte Carlo trials of FCP against A*.
+
+Trial i randomizes the scenario by its `randomize` block with `np.random.default_rng([seed, i])`
+(`Scenario.randomized`), perceives it with noise seed `seed + i` and gives a sampling planner
+seed i; every planner drives the same trials, everything but the local path planner identical.
+Per planner: mean and sample standard deviation (ddof = 1) over the trials of completion time
+(over the trials that reached the goal), acc min/max, jerk min/max, angular acc max and angular
+jerk max, plus how many trials collided, passed and completed. Trials run in parallel on all
+cores, with a progress bar on stderr.
+
+Trial i of a planner is `fcp bench montecarlo --trials 1 --first i …` (the same randomization).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from bench.compare import UsageError, parse_planners
+from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
+from common.scenario import Scenario, ScenarioError, load_scenario
+
+METRICS = ("completion_time", "acc_min", "acc_max", "jerk_min", "jerk_max", "ang_acc_max", "ang_jerk_max")
+LABELS = ("Time [s]", "Acc. min [m/s²]", "Acc. max [m/s²]", "Jerk min [m/s³]", "Jerk max [m/s³]",
+          "Ang. acc. max [rad/s²]", "Ang. jerk max [rad/s³]")
+
+
+def trial_scenario(scenario: Scenario, i: int) -> Scenario:
+    """Trial i's randomized scenario (the same for every planner)."""
+    return scenario.randomized(np.random.default_rng([scenario.seed, i]))
+
+
+def jobs_for(scenario: Scenario, planners: list[str], trials: int, first: int = 0) -> list[Job]:
+    out = []
+    for i in range(first, first + trials):
+        sc = trial_scenario(scenario, i)
+        out += [Job(scenario=sc, planner=name, world_seed=scenario.seed + i, planner_seed=i, tag=i)
+                for name in planners]
+    return out
+
+
+def _value(r: RunResult, key: str) -> float | None:
+    return r.report.completion_time if key == "completion_time" else getattr(r.report.metrics, key)
+
+
+def summarize(results: list[RunResult]) -> dict:
+    mean, std = {}, {}
+    for key in METRICS:
+        v = np.array([x for x in (_value(r, key) for r in results) if x is not None], dtype=float)
+        mean[key] = float(v.mean()) if v.size else None
+        std[key] = float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None)
+    reports = [r.report for r in results]
+    return {
+        "collisions": int(sum(rep.collision for rep in reports)),
+        "passed": int(sum(rep.passed for rep in reports)),
+        "completed": int(sum(rep.reached_goal for rep in reports)),
+        "left_road": int(sum(rep.left_road for rep in reports)),
+        "mean": mean, "std": std,
+        "failed_trials": [r.job.tag for r in results if not r.report.passed],
+        "runtime_s": float(np.mean([r.runtime_mean_s for r in results])),
+    }
+
+
+def montecarlo(scenario: Scenario, planners: list[str], trials: int, first: int = 0, processes: int | None = None,
+               progress: bool = True) -> dict:
+    results = run_jobs(jobs_for(scenario, planners, trials, first), processes,
+                       label=f"montecarlo {scenario.name}", progress=progress)
+    table = {name: summarize([r for r in results if r.job.planner == name]) for name in planners}
+    return {"scenario": scenario.name, "trials": trials, "first_trial": first, "planners": table,
+            "machine": machine()}
+
+
+def to_markdown(out: dict) -> str:
+    names = list(out["planners"])
+
+    def rows(kind: str) -> list[list[object]]:
+        return [[n] + [("—" if out["planners"][n][kind][k] is None else out["planners"][n][kind][k]) for k in METRICS]
+                for n in names]
+
+    header = ["Model"] + list(LABELS)
+    counts = markdown_table(["Model", "Trials", "Collisions", "Passed", "Reached goal", "Left road"],
+                            [[n, out["trials"], p["collisions"], p["passed"], p["completed"], p["left_road"]]
+                             for n, p in out["planners"].items()])
+    m = out["machine"]
+    return (f"Table II — `{out['scenario']}`, {out['trials']} randomized trials "
+            f"({m['date']}, {m['cpu']}, {m['cores']} cores, load {m['load_avg']})\n\n"
+            f"**Average**\n\n{markdown_table(header, rows('mean'))}\n\n"
+            f"**Standard deviation**\n\n{markdown_table(header, rows('std'))}\n\n{counts}")
+
+
+def register_bench(verbs: argparse._SubParsersAction) -> None:
+    p = verbs.add_parser("montecarlo", help="Table II: randomized trials of FCP against A*")
+    p.add_argument("--scenario", required=True, help="scenario JSON file (with a randomize block)")
+    p.add_argument("--trials", type=int, default=50, help="randomized trials [%(default)s]")
+    p.add_argument("--first", type=int, default=0, help="index of the first trial [%(default)s]")
+    p.add_argument("--planners", default="fcp,astar", help="comma-separated planners [%(default)s]")
+    p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=run, fail=p.error)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        planners = parse_planners(args.planners)
+        if args.trials < 1:
+            raise UsageError(f"--trials must be at least 1, got {args.trials}")
+        if scenario.randomize is None:
+            raise UsageError(f"{args.scenario}: no 'randomize' block, every trial would be the same")
+    except (ScenarioError, UsageError) as err:
+        args.fail(str(err))
+    out = montecarlo(scenario, planners, args.trials, args.first, args.jobs, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    if args.markdown or not args.json:
+        print(to_markdown(out))
+    return 0

@@ -1,0 +1,237 @@
+"""`fcp bench optimizer`: Path Optimizer solve time per solver on randomized corridors.
+
+Each case is one randomized paper_comparative scenario (its randomize block, a seeded rng) with
+the ego driven along its own plans to a random s, so corridors, risk rows and the warm start are
+what a running planner sees: the measured call is the cycle 0.1 s after the one before it, with
+that cycle's path as `previous`. Every solver solves the same problems, case by case, in one
+thread; each call is timed around `solve` (input checks included). The same problems without a
+previous path are timed too ("cold"). The plot is the runtime histogram of the paper's Fig. 8.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
+from common.model import PathStatus
+from common.scenario import Scenario, load_scenario
+from services.bounds import core as bounds
+from services.decision import core as decision
+from services.optimizer import core as optimizer
+from services.optimizer.core import FrenetSolution, PathProblem, PathSolver
+from services.perception_proc import core as perception
+from services.pipeline import Planner, PlannerConfig
+from services.vehicle_bridge.sim import World
+
+REFERENCE = "ipopt"
+CYCLE_S = 0.1
+"""Time between the warm-start cycle and the measured one [s] (a 10 Hz planner)."""
+JUMP_M = 10.0
+"""Longest move of the ego along its plan between pre-roll cycles [m]."""
+
+
+def register_bench(verbs: argparse._SubParsersAction) -> None:
+    p = verbs.add_parser("optimizer", help="PO solve time per solver on randomized corridors (Fig. 8)")
+    p.add_argument("--n", type=int, default=1000, help="number of randomized scenarios")
+    p.add_argument("--horizon", type=int, default=100, help="knots N of the corridor")
+    p.add_argument("--scenario", default=str(SCENARIOS / "paper_comparative.json"), help="scenario JSON")
+    p.add_argument("--seed", type=int, default=0, help="seed of the randomization")
+    p.add_argument("--solvers", default="ipopt,sqp", help="comma-separated PathSolver names")
+    p.add_argument("--fast", default="sqp", help="the solver compared against ipopt")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--plot", metavar="PNG", help="write the runtime histogram")
+    p.set_defaults(run=run)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One measured PO call: the problem of a running planner (warm) and the same without `previous`."""
+
+    trial: int
+    s: float
+    problem: PathProblem
+
+    @property
+    def cold(self) -> PathProblem:
+        return replace(self.problem, previous=None)
+
+
+def _cycle_problem(planner: Planner, world: World) -> PathProblem:
+    """The PO problem of the planner's next cycle (the stages of Planner.step up to PO)."""
+    objects = world.perceive(noise=False)
+    ego = world.ego_state()
+    scene = perception.process(objects, ego, planner.ref, planner.road, planner.config.perception)
+    partition = planner.policy.partition(scene, planner.ego)
+    corridor = bounds.corridor(scene, partition, planner.ego, planner.config.bounds)
+    return optimizer.path_problem(scene, partition, corridor, planner.ref, planner.previous)
+
+
+def _drive(world: World, planner: Planner, jump: float, speed: float) -> None:
+    """Move the ego `jump` metres along its last plan and the world by the time that takes."""
+    world.step(jump / speed)
+    path = planner.previous
+    if path is None:
+        return
+    s_to = float(path.s[0]) + jump
+    x, y = np.interp(s_to, path.s, path.x), np.interp(s_to, path.s, path.y)
+    yaw = np.interp(s_to, path.s, np.unwrap(path.yaw))
+    world.car.state = replace(world.car.state, x=float(x), y=float(y), yaw=float(yaw), speed=speed, steer=0.0)
+
+
+def make_cases(scenario: Scenario, n: int, horizon: int, seed: int, config: PlannerConfig | None = None) -> list[Case]:
+    """n cases: a randomized scenario each, the ego driven along its plans to s ~ U(start, goal).
+
+    The pre-roll moves up to JUMP_M per cycle; the last move is one 0.1 s cycle at cruise speed,
+    so the measured problem's `previous` is the plan a 10 Hz planner would warm-start from.
+    """
+    rng = np.random.default_rng(seed)
+    base = config or PlannerConfig.for_vehicle(scenario.ego.vehicle)
+    base = base.model_copy(update={"perception": base.perception.model_copy(update={"horizon": horizon})})
+    planner = Planner.for_scenario(scenario, base)  # the route is not randomized: one solver build
+    cases = []
+    for trial in range(n):
+        sc = scenario.randomized(rng)
+        world = World(sc)
+        planner.previous = None
+        planner.policy = decision.make_policy(base.decision, None)
+        speed = max(sc.ego.cruise_speed, 0.5)
+        last = speed * CYCLE_S
+        s = start = sc.ego.start.s
+        target = float(rng.uniform(start + last, max(sc.goal.s, start + 2 * last)))
+        while s < target - 1e-9:
+            planner.step(world.perceive(noise=False), world.ego_state())
+            remaining = target - s
+            jump = last if remaining <= last + 1e-9 else min(JUMP_M, remaining - last)
+            _drive(world, planner, jump, speed)
+            s += jump
+        problem = _cycle_problem(planner, world)
+        cases.append(Case(trial, float(problem.ego.s), problem))
+    return cases
+
+
+@dataclass(frozen=True)
+class Timed:
+    ms: float
+    solution: FrenetSolution
+
+
+def _time(solver: PathSolver, problem: PathProblem) -> Timed:
+    t0 = time.perf_counter()
+    sol = solver.solve(problem)
+    return Timed(1e3 * (time.perf_counter() - t0), sol)
+
+
+def measure(cases: list[Case], solvers: dict[str, PathSolver], cold: bool = False) -> dict[str, list[Timed]]:
+    """Every solver on every case, interleaved case by case so load changes hit all alike."""
+    out: dict[str, list[Timed]] = {name: [] for name in solvers}
+    if cases:  # first calls pay for lazy initialisation
+        for solver in solvers.values():
+            solver.solve(cases[0].cold if cold else cases[0].problem)
+    for case in cases:
+        problem = case.cold if cold else case.problem
+        for name, solver in solvers.items():
+            out[name].append(_time(solver, problem))
+    return out
+
+
+def _failed(t: Timed) -> bool:
+    return t.solution.status is PathStatus.FALLBACK
+
+
+def summarize(runs: dict[str, list[Timed]], fast: str) -> dict:
+    """Per-solver timing percentiles and failures, and the fast solver against the reference."""
+    solvers = {}
+    for name, timed in runs.items():
+        stats = percentiles([t.ms for t in timed])
+        stats["failures"] = sum(_failed(t) for t in timed)
+        stats["slacked"] = sum(t.solution.status is PathStatus.SLACKED for t in timed)
+        stats["mean_iterations"] = float(np.mean([t.solution.iterations for t in timed])) if timed else 0.0
+        solvers[name] = stats
+    out: dict = {"solvers": solvers, "reference": REFERENCE, "fast": fast}
+    if REFERENCE in runs and fast in runs and fast != REFERENCE:
+        ref, fst = runs[REFERENCE], runs[fast]
+        both = [(r, f) for r, f in zip(ref, fst, strict=True) if not _failed(r) and not _failed(f)]
+        dd = [float(np.max(np.abs(r.solution.d - f.solution.d))) for r, f in both]
+        out["speedup_p50"] = solvers[REFERENCE]["p50_ms"] / solvers[fast]["p50_ms"]
+        out["speedup_max"] = solvers[REFERENCE]["max_ms"] / solvers[fast]["max_ms"]
+        out["max_abs_dd"] = max(dd, default=0.0)
+        out["p99_abs_dd"] = float(np.percentile(dd, 99)) if dd else 0.0
+        out["fast_failures_where_reference_ok"] = sum(_failed(f) and not _failed(r) for r, f in zip(ref, fst))
+        out["status_mismatches"] = sum(r.solution.status is not f.solution.status for r, f in zip(ref, fst))
+    return out
+
+
+def plot(runs: dict[str, list[Timed]], path: str, title: str) -> None:
+    """Runtime histogram per solver on log-spaced bins (the paper's Fig. 8)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    every = np.concatenate([[t.ms for t in timed] for timed in runs.values()])
+    bins = np.geomspace(max(every.min() * 0.9, 1e-3), every.max() * 1.1, 60)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, timed in runs.items():
+        ms = np.array([t.ms for t in timed])
+        ax.hist(ms, bins=bins, alpha=0.6, label=f"{name}: p50 {np.median(ms):.2f} ms, max {ms.max():.2f} ms")
+    ax.set_xscale("log")
+    ax.set_xlabel("PO solve time [ms]")
+    ax.set_ylabel("count")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _argv(args: argparse.Namespace) -> list[str]:
+    argv = ["bench", "optimizer", "--n", str(args.n), "--horizon", str(args.horizon), "--scenario", args.scenario,
+            "--seed", str(args.seed), "--solvers", args.solvers, "--fast", args.fast]
+    return argv + (["--json"] if args.json else []) + (["--plot", args.plot] if args.plot else [])
+
+
+def run(args: argparse.Namespace) -> int:
+    from cli.commands import CliError, scenario_arg
+
+    if not single_threaded():
+        return rerun_single_threaded(_argv(args))
+    names = [s for s in args.solvers.split(",") if s]
+    unknown = sorted(set(names) - set(optimizer.SOLVERS))
+    if unknown:
+        raise CliError(f"unknown solvers {unknown}; known: {sorted(optimizer.SOLVERS)}")
+    if args.n < 1 or args.horizon < 3:
+        raise CliError("need --n ≥ 1 and --horizon ≥ 3")
+    scenario = scenario_arg(args.scenario)
+    config = PlannerConfig.for_vehicle(scenario.ego.vehicle)
+    t0 = time.perf_counter()
+    cases = make_cases(scenario, args.n, args.horizon, args.seed, config)
+    ego = Planner.for_scenario(scenario, config).ego
+    ds = config.perception.ds
+    solvers = {name: optimizer.SOLVERS[name](config.optimizer, ego, args.horizon, ds) for name in names}
+    warm = measure(cases, solvers)
+    cold = measure(cases, solvers, cold=True)
+    out = {"n": args.n, "horizon": args.horizon, "scenario": scenario.name, "seed": args.seed,
+           "threads": 1, **summarize(warm, args.fast), "cold": summarize(cold, args.fast),
+           "setup_s": time.perf_counter() - t0}
+    if args.plot:
+        plot(warm, args.plot, f"PO solve time, N={args.horizon}, {args.n} randomized {scenario.name}")
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    for label, block in (("warm", out), ("cold", out["cold"])):
+        print(f"{label} (n={args.n}, N={args.horizon}):")
+        for name, s in block["solvers"].items():
+            print(f"  {name:8s} p50 {s['p50_ms']:7.3f}  p90 {s['p90_ms']:7.3f}  p99 {s['p99_ms']:7.3f}  "
+                  f"max {s['max_ms']:7.3f} ms  failures {s['failures']}  iterations {s['mean_iterations']:.1f}")
+        if "speedup_p50" in block:
+            print(f"  speedup p50 {block['speedup_p50']:.1f}x  max |Δd| {block['max_abs_dd']:.2e} m  "
+                  f"fast failures where reference ok {block['fast_failures_where_reference_ok']}")
+    if args.plot:
+        print(f"wrote {Path(args.plot)}")
+    return 0

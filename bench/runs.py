@@ -1,0 +1,164 @@
+"""Closed-loop runs for the experiments: one job = one scenario × planner × seeds, run in parallel.
+
+`fcp bench compare` and `fcp bench montecarlo` describe their runs as `Job`s; `run_jobs` runs
+them on a process pool (one process per core by default) with a progress bar on stderr and
+hands back `RunResult`s in job order. Each job times every planning call itself, so the
+runtime is the same measurement for FCP and the baselines.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import numpy as np
+
+from bench.baselines import make_planner
+from common.metrics import RunReport
+from common.model import CycleResult, EgoState, PerceivedObject
+from common.scenario import Scenario
+from services.closed_loop import LocalPlanner, run_closed_loop
+
+
+@dataclass(frozen=True)
+class Job:
+    """One closed-loop run: the scenario (already randomized if it is a trial), the planner and its seeds."""
+
+    scenario: Scenario
+    planner: str
+    world_seed: int
+    planner_seed: int
+    tag: int = 0  # the run or trial index
+    keep_trajectory: bool = False
+
+
+@dataclass(frozen=True)
+class RunResult:
+    job: Job
+    report: RunReport
+    runtime_mean_s: float  # mean wall time of one planning call [s]
+    runtime_max_s: float  # [s]
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+class _Timed:
+    """A LocalPlanner that records the wall time of each planning call."""
+
+    def __init__(self, planner: LocalPlanner):
+        self.planner = planner
+        self.name = planner.name
+        self.ref = planner.ref
+        self.times: list[float] = []
+
+    def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
+        t0 = time.perf_counter()
+        out = self.planner.step(objects, ego)
+        self.times.append(time.perf_counter() - t0)
+        return out
+
+
+def run_job(job: Job) -> RunResult:
+    planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed))
+    outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed)
+    times = np.asarray(planner.times) if planner.times else np.zeros(1)
+    return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
+                     runtime_max_s=float(times.max()),
+                     trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)))
+
+
+class Progress:
+    """A one-line progress bar on stderr (redrawn in place on a terminal, every 10 % otherwise)."""
+
+    def __init__(self, total: int, label: str, enabled: bool = True, width: int = 30):
+        self.total, self.label, self.enabled, self.width = max(total, 1), label, enabled, width
+        self.done = 0
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self._last_decile = -1
+        self._draw()
+
+    def advance(self, note: str = "") -> None:
+        self.done += 1
+        self._draw(note)
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr, flush=True)
+
+    def _draw(self, note: str = "") -> None:
+        if not self.enabled:
+            return
+        frac = self.done / self.total
+        decile = int(frac * 10)
+        if not self.tty and decile == self._last_decile and self.done != self.total:
+            return
+        self._last_decile = decile
+        elapsed = time.monotonic() - self.t0
+        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
+        bar = "#" * int(frac * self.width) + "." * (self.width - int(frac * self.width))
+        line = (f"{self.label} [{bar}] {self.done}/{self.total}  {elapsed:5.0f} s"
+                + (f", eta {eta:4.0f} s" if self.done < self.total and frac > 0 else "") + (f"  {note}" if note else ""))
+        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+
+def run_jobs(jobs: Sequence[Job], processes: int | None = None, label: str = "runs",
+             progress: bool = True) -> list[RunResult]:
+    """Run every job, in parallel across `processes` (default: all cores), results in job order."""
+    processes = max(1, min(processes or os.cpu_count() or 1, len(jobs)))
+    bar = Progress(len(jobs), label, enabled=progress)
+    results: list[RunResult | None] = [None] * len(jobs)
+    try:
+        if processes == 1:
+            for k, job in enumerate(jobs):
+                results[k] = run_job(job)
+                bar.advance(f"{job.planner} #{job.tag}")
+        else:
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+            with ctx.Pool(processes) as pool:
+                for k, res in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+                    results[k] = res
+                    bar.advance(f"{res.job.planner} #{res.job.tag}")
+    finally:
+        bar.close()
+    return [r for r in results if r is not None]
+
+
+def _indexed(item: tuple[int, Job]) -> tuple[int, RunResult]:
+    k, job = item
+    return k, run_job(job)
+
+
+def machine() -> dict:
+    """Where and when the numbers were taken (the machine may be shared: load averages included)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    return {
+        "cpu": cpu, "cores": os.cpu_count(), "load_avg": [round(x, 2) for x in load],
+        "python": platform.python_version(), "platform": platform.platform(),
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    def cell(v: object) -> str:
+        if isinstance(v, bool):
+            return "Y" if v else "N"
+        if isinstance(v, float):
+            return "—" if not np.isfinite(v) else f"{v:.3f}" if abs(v) < 100 else f"{v:.1f}"
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)

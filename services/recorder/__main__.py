@@ -1,0 +1,3 @@
+from services.recorder.node import main
+
+raise SystemExit(main())

@@ -1,0 +1,146 @@
+"""Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`).
+
+Samples are queued, never superseded (`subscribe_raw`), each stamped at receipt; the core maps
+them to channels and scene updates, this module writes them. Chunks are zstd-compressed and
+closed and flushed at least every `flush_period` (0.5 s), so a SIGKILL loses at most about that
+much; SIGINT/SIGTERM drain the queue and finish the file (summary, indexes, statistics).
+The admin queryable `recorded` answers the per-key counts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+from common import topics
+from common.transport import AdminRequest, RawSample, ServiceRuntime
+from services.node_common import node_parser, serve
+from services.recorder.config import RecorderConfig
+from services.recorder.core import RecorderCore
+from services.recorder.log import LogWriter
+
+NAME = "recorder"
+
+
+class RecorderNode:
+    def __init__(self, rt: ServiceRuntime, out: Path, config: RecorderConfig):
+        self.rt, self.out, self.config = rt, out, config
+        self.core = RecorderCore(config)
+        self.file = open(out, "wb")  # noqa: SIM115 — closed by finish()
+        self.writer = LogWriter(self.file, chunk_size=config.chunk_size, compression=config.compression)
+        self.dirty = False
+        self.flushed = time.monotonic()
+        self.finished = False
+        rt.config = config
+        rt.subscribe_raw(topics.ALL_FCP, self.on_sample, maxlen=config.queue)
+        rt.add_admin("recorded", self.on_recorded)
+        rt.set_stats(notes=[f"recording {out}"])
+
+    # -- worker thread ----------------------------------------------------------------------
+    def on_sample(self, raw: RawSample) -> None:
+        if self.finished:
+            return
+        for entry in self.core.ingest(raw.key, raw.payload, raw.arrival_ns):
+            self.writer.write(entry)
+        self.dirty = True
+        if time.monotonic() - self.flushed >= self.config.flush_period:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS (survives a killed process)."""
+        if self.dirty and not self.finished:
+            self.writer.flush()
+            self.dirty = False
+        self.flushed = time.monotonic()
+
+    def finish(self) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        self.writer.finish()
+        self.file.close()
+
+    def on_recorded(self, _: AdminRequest) -> dict:
+        t = self.core.tally
+        return {"file": str(self.out), "recorded": dict(t.recorded), "rejected": dict(t.rejected), "scene": t.scene,
+                "finished": self.finished}
+
+    def summary(self) -> str:
+        t = self.core.tally
+        return (f"recorded {sum(t.recorded.values())} messages on {len(t.recorded)} keys "
+                f"({sum(t.rejected.values())} rejected, {t.scene} scene updates) to {self.out}")
+
+
+def _start(rt: ServiceRuntime, node: RecorderNode):
+    """Flush timer; at shutdown drain the queue, then finish the file on the worker."""
+    stop = threading.Event()
+    progress = sys.stderr.isatty()
+
+    def timer() -> None:
+        last_report = time.monotonic()
+        while not stop.wait(node.config.flush_period / 2):
+            rt.call_soon(lambda: node.flush() if time.monotonic() - node.flushed >= node.config.flush_period / 2
+                         else None)
+            if progress and time.monotonic() - last_report >= 2.0:
+                last_report = time.monotonic()
+                print(f"\r{node.summary()}", end="", file=sys.stderr, flush=True)
+
+    thread = threading.Thread(target=timer, name=f"{NAME}-flush", daemon=True)
+    thread.start()
+
+    def cleanup() -> None:
+        stop.set()
+        thread.join(timeout=2.0)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and any(s.parked for s in rt.subscription_stats().values()):
+            time.sleep(0.01)
+        done = threading.Event()
+        rt.call_soon(lambda: (node.finish(), done.set()))
+        if not done.wait(10.0):
+            rt.log.warning("worker busy at shutdown: finishing %s from the main thread", node.out)
+            node.finish()
+        if progress:
+            print(file=sys.stderr)
+        print(node.summary(), flush=True)
+
+    return cleanup
+
+
+def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The recorder's own arguments (besides the Zenoh flags, --instance and --config)."""
+    p.add_argument("output", type=Path, metavar="L.mcap", help="MCAP file to write (replaced if it exists)")
+    p.add_argument("--numbered", action="store_true",
+                   help="if L.mcap exists, write the first free L.1.mcap, L.2.mcap, … instead: a restarted "
+                   "recorder keeps what its predecessor wrote")
+    return p
+
+
+def numbered(path: Path) -> Path:
+    """`path` if free, else the first free `<stem>.<i><suffix>`, i = 1, 2, …"""
+    i = 0
+    out = path
+    while out.exists():
+        i += 1
+        out = path.with_name(f"{path.stem}.{i}{path.suffix}")
+    return out
+
+
+def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
+    """Record until SIGINT/SIGTERM (what `fcp service recorder` and `fcp record` run)."""
+    if not args.output.parent.is_dir():
+        p.error(f"{args.output}: folder {args.output.parent} does not exist")
+    if getattr(args, "numbered", False):
+        args.output = numbered(args.output)
+
+    def build(rt: ServiceRuntime, overrides: dict[str, object]) -> RecorderNode:
+        return RecorderNode(rt, args.output, RecorderConfig.model_validate(overrides))
+
+    return serve(NAME, p, args, build, RecorderConfig, on_start=_start)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = add_arguments(node_parser(NAME, "FCP recorder: every fcp/** message into an MCAP file", RecorderConfig))
+    return run(p.parse_args(argv), p)

@@ -1,0 +1,99 @@
+"""`fcp record` and `fcp run --record`: every published message is in the log (10 Hz and 50 Hz cycles)."""
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+from common import topics
+from common.messages import CommandMsg, Header
+from common.transport import ServiceRuntime, ZenohSettings, list_alive, query_admin
+from services.recorder.log import read_log
+from services.recorder.summary import recorded_counts
+
+ROOT = Path(__file__).parents[2]
+STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge")
+
+pytestmark = pytest.mark.integration
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_fcp_record_records_until_sigint(zenoh_endpoint, wait_for, tmp_path):
+    ns = f"t{uuid.uuid4().hex[:8]}"
+    out = tmp_path / "rec.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "cli.main", "record", str(out), "--connect", zenoh_endpoint,
+                             "--namespace", ns], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with ServiceRuntime("tester", ZenohSettings(mode="client", connect=(zenoh_endpoint,), namespace=ns)) as rt:
+            wait_for(lambda: any(a.service == "recorder" for a in list_alive(rt.session, ns, timeout=0.5)),
+                     timeout=15.0, what="the recorder's liveliness")
+            pub = rt.publisher(topics.command(ns), CommandMsg)
+            for i in range(50):
+                pub.put(CommandMsg(header=Header.for_cycle(i), speed=0.0, accel=0.0, steer=0.0, stop=True,
+                                   reason="test", path_cycle=None))
+
+            def recorded() -> int:  # the recorder answers what it has; all 50 before it is stopped
+                for r in query_admin(rt.session, topics.admin(ns, "recorder", "recorded")):
+                    if r.ok is not None:
+                        return json.loads(r.ok.payload.to_bytes())["recorded"].get(topics.command(ns), 0)
+                return 0
+
+            wait_for(lambda: recorded() == 50, timeout=12.0, what="50 commands recorded")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    assert f"to {out}" in stdout
+    log = read_log(out)
+    assert log.complete and len(log.on(topics.command(ns))) == 50
+
+
+def test_fcp_record_rejects_a_missing_folder(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "cli.main", "record", str(tmp_path / "no" / "L.mcap")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("rate_hz", "goal_s", "time_scale"), [(10.0, None, 2.0), (50.0, 50.0, 1.0)],
+                         ids=["10Hz", "50Hz"])
+def test_run_record_has_every_published_message(tmp_path, rate_hz, goal_s, time_scale):
+    scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
+    scenario["perception"]["rate_hz"] = rate_hz
+    if goal_s is not None:
+        scenario["goal"]["s"] = goal_s  # a shorter drive: the 50 Hz run is real time
+    sc = tmp_path / "scenario.json"
+    sc.write_text(json.dumps(scenario))
+    log, report = tmp_path / "L.mcap", tmp_path / "R.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
+         str(report), "--time-scale", str(time_scale), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
+         "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, cwd=ROOT, timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    r = json.loads(report.read_text())
+    services = r["services"]
+    rec = services["recorder"]
+    assert set(services) == {*STAGES, "recorder"}
+    # Each publisher's final count equals what the recorder has of it, key by key summed per service.
+    for name in STAGES:
+        assert services[name]["published"] > 0, name
+        assert rec["recorded_by_source"].get(name) == services[name]["published"], name
+    counts = recorded_counts(read_log(log))
+    assert counts.by_key == rec["recorded"] and rec["rejected"] == 0
+    frames = counts.by_key[topics.objects("ego")]
+    assert frames >= rate_hz * 0.8 * (goal_s or 120.0) / 6.0  # the perception rate really was rate_hz
+    assert read_log(log).complete

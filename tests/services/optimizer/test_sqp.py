@@ -1,0 +1,265 @@
+"""The fast PO solver (banded SQP) against the IPOPT reference: the same NLP, the same paths."""
+
+from __future__ import annotations
+
+from pathlib import Path as FilePath
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from common.frenet import ReferencePath
+from common.model import Corridor, EgoFrenet, EgoShape, PathStatus
+from common.scenario import ego_shape, load_scenario
+from services.optimizer import core
+from services.optimizer.config import OptimizerConfig
+from services.optimizer.core import (
+    SLACK_TOL,
+    IpoptPathSolver,
+    PathProblem,
+    SqpPathSolver,
+    make_solver,
+    to_map,
+)
+from services.pipeline import Planner, PlannerConfig
+
+SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
+CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+N, DS = 100, 1.0
+S = np.arange(N) * DS
+SAME_PATH = 1e-3  # [m] the acceptance bound on |Δd| against IPOPT
+
+
+@pytest.fixture(scope="module")
+def pair() -> tuple[IpoptPathSolver, SqpPathSolver]:
+    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+
+
+def corridor(lb, ub, s=S) -> Corridor:
+    lb, ub = np.broadcast_to(np.asarray(lb, dtype=float), s.shape), np.broadcast_to(np.asarray(ub, dtype=float), s.shape)
+    return Corridor(s=np.asarray(s, dtype=float), d_lb=lb.copy(), d_ub=ub.copy(), blocked=lb > ub)
+
+
+def parked_car(s=S, lift=1.2) -> Corridor:
+    return corridor(np.where((s >= 20.0) & (s <= 35.0), lift, -0.8), 4.25, s)
+
+
+def assert_same(ref, fast, tol=SAME_PATH):
+    assert ref.status is not PathStatus.FALLBACK, ref.message
+    assert fast.status is ref.status, (fast.message, ref.message)
+    assert np.max(np.abs(fast.d - ref.d)) <= tol
+    assert np.max(np.abs(fast.phi - ref.phi)) <= tol
+    assert np.max(np.abs(fast.u - ref.u)) <= tol
+    # IPOPT's slack sits a barrier's width above the best α* = max(0, d_lb − d, d − d_ub).
+    assert fast.cost == pytest.approx(ref.cost, rel=1e-4, abs=1e-6)
+    assert fast.cost <= ref.cost * (1 + 1e-5) + 1e-6
+    assert fast.solver == "sqp" and fast.iterations >= 1
+
+
+def rollout(d0, phi0, u, ds, lr):
+    d, phi = [d0], [phi0]
+    for uk in u:
+        d.append(d[-1] + np.tan(phi[-1] + uk) * ds)
+        phi.append(phi[-1] + ds / lr * np.sin(uk) / np.cos(phi[-1] + uk))
+    return np.array(d), np.array(phi)
+
+
+# -- fixed cases: the IPOPT path ---------------------------------------------------------------
+@pytest.mark.parametrize(
+    "ego",
+    [EgoFrenet(0.0, 0.0, 0.0, 5.0), EgoFrenet(0.0, 0.3, 0.05, 5.0), EgoFrenet(0.0, -0.5, -0.1, 5.0)],
+)
+def test_parked_car_same_path_as_ipopt(pair, ego):
+    ipopt, sqp = pair
+    problem = PathProblem(ego, parked_car(), np.zeros(N - 1))
+    ref, fast = ipopt.solve(problem), sqp.solve(problem)
+    assert_same(ref, fast)
+    assert fast.status is PathStatus.OPTIMAL and fast.max_slack <= SLACK_TOL
+    d, phi = rollout(ego.d, ego.phi, fast.u, DS, CAR.lr)  # the model holds along it
+    np.testing.assert_allclose(d, fast.d, atol=1e-6)
+    np.testing.assert_allclose(phi, fast.phi, atol=1e-6)
+
+
+def test_curvature_limit_active_same_path():
+    # Weak steering: the curve itself nearly uses u_max, so the u box is active.
+    sc = load_scenario(SCENARIOS / "curved_road.json")
+    shape = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
+    ref_path = ReferencePath(sc.reference_path.waypoints)
+    s = 10.0 + S
+    problem = PathProblem(EgoFrenet(10.0, 0.0, 0.0, 4.0), corridor(np.where((s >= 47) & (s <= 57), 1.5, -1.0), 4.25, s),
+                          ref_path.heading_changes(s))
+    ref = IpoptPathSolver(OptimizerConfig(), shape, N, DS).solve(problem)
+    fast = SqpPathSolver(OptimizerConfig(), shape, N, DS).solve(problem)
+    assert_same(ref, fast)
+    u_bar = np.arctan(shape.lr / DS * ref_path.heading_changes(s))
+    assert np.max(np.abs(fast.u + u_bar)) <= shape.u_max + 1e-9
+    assert np.max(np.abs(fast.u + u_bar)) >= shape.u_max - 1e-4  # the limit binds
+
+
+def test_blocked_span_slacked_at_midpoint_like_ipopt(pair):
+    ipopt, sqp = pair
+    lb, ub = np.full(N, -0.8), np.full(N, 4.25)
+    span = (S >= 40.0) & (S < 50.0)
+    lb[span], ub[span] = 2.5, -0.5
+    problem = PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1))
+    ref, fast = ipopt.solve(problem), sqp.solve(problem)
+    assert_same(ref, fast)
+    assert fast.status is PathStatus.SLACKED and fast.max_slack == pytest.approx(1.5, abs=1e-3)
+    assert "blocked" in fast.message
+
+
+def test_risk_rows_same_path(pair):
+    ipopt, sqp = pair
+    risk = np.full((3, N), np.nan)
+    risk[0, 20:60] = 0.5  # an oncoming car's prediction
+    risk[1, 30:45] = 1.8
+    risk[2, 70:90] = -0.3
+    problem = PathProblem(EgoFrenet(0.0, 0.2, 0.0, 5.0), corridor(-0.8, 4.25), np.zeros(N - 1), risk_d=risk)
+    ref, fast = ipopt.solve(problem), sqp.solve(problem)
+    assert_same(ref, fast)
+    assert np.max(np.abs(fast.d)) > 0.1  # the risk terms did move the path
+
+
+def test_warm_start_from_shifted_previous_same_path(pair):
+    ipopt, sqp = pair
+    first = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    previous = to_map(first.s, first.d, first.phi, first.u, ReferencePath([[0.0, 0.0], [300.0, 0.0]]))
+    s2 = S + 0.6
+    ego2 = EgoFrenet(0.6, float(np.interp(0.6, S, first.d)), float(np.interp(0.6, S, first.phi)), 6.0)
+    problem = PathProblem(ego2, parked_car(s2, lift=1.4), np.zeros(N - 1), previous=previous)
+    ref, fast = ipopt.solve(problem), sqp.solve(problem)
+    assert_same(ref, fast)
+    assert fast.iterations <= 6  # the warm start is close
+
+
+def test_scaled_car_same_path():
+    k = 0.1
+    cfg = OptimizerConfig().scaled(k)
+    car = EgoShape(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
+    big = parked_car()
+    problem = PathProblem(EgoFrenet(0.0, k * 0.2, 0.0, 0.5), corridor(k * big.d_lb, k * big.d_ub, k * S), np.zeros(N - 1))
+    ref = IpoptPathSolver(cfg, car, N, k * DS).solve(problem)
+    fast = SqpPathSolver(cfg, car, N, k * DS).solve(problem)
+    assert_same(ref, fast, tol=k * SAME_PATH)
+
+
+def test_planner_corridors_same_path():
+    """Corridors of a running planner on randomized paper_comparative scenarios (as the bench builds them)."""
+    from bench.optimizer import make_cases
+
+    sc = load_scenario(SCENARIOS / "paper_comparative.json")
+    cases = make_cases(sc, 4, N, seed=3)
+    config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer
+    shape = ego_shape(sc.ego.vehicle)
+    ipopt, sqp = IpoptPathSolver(config, shape, N, DS), SqpPathSolver(config, shape, N, DS)
+    for case in cases:
+        assert case.problem.previous is not None
+        for problem in (case.problem, case.cold):
+            assert_same(ipopt.solve(problem), sqp.solve(problem))
+
+
+_SMALL: dict[str, object] = {}
+
+
+def _small() -> tuple[IpoptPathSolver, SqpPathSolver]:
+    if not _SMALL:
+        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(OptimizerConfig(), CAR, 40, DS))
+    return _SMALL["pair"]  # type: ignore[return-value]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    lb=st.floats(-2.0, 0.0),
+    ub=st.floats(0.5, 4.0),
+    bump_start=st.integers(5, 39),
+    bump_len=st.integers(1, 15),
+    bump_d=st.floats(-1.0, 2.5),
+    bump_is_lower=st.booleans(),
+    d0=st.floats(-1.0, 1.0),
+    phi0=st.floats(-0.3, 0.3),
+)
+def test_same_path_as_ipopt_on_random_corridors(lb, ub, bump_start, bump_len, bump_d, bump_is_lower, d0, phi0):
+    n = 40
+    s = np.arange(n) * DS
+    lbs, ubs = np.full(n, lb), np.full(n, ub)
+    (lbs if bump_is_lower else ubs)[bump_start : bump_start + bump_len] = bump_d
+    problem = PathProblem(EgoFrenet(0.0, d0, phi0, 5.0), corridor(lbs, ubs, s), np.zeros(n - 1))
+    ipopt, sqp = _small()
+    ref, fast = ipopt.solve(problem), sqp.solve(problem)
+    assert np.all(np.isfinite(fast.d)) and len(fast.d) == n
+    if ref.status is not PathStatus.FALLBACK and ref.max_slack < 0.9 * OptimizerConfig().alpha_max:
+        assert_same(ref, fast)
+
+
+# -- failures → FALLBACK -----------------------------------------------------------------------------
+def test_unreachable_corridor_falls_back(pair):
+    _, sqp = pair
+    # d_1 ≥ 3 − ᾱ cannot be reached from d_0 = 0 in 1 m: the NLP is infeasible.
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and sol.message.startswith("sqp")
+    np.testing.assert_allclose(sol.d, 3.0)  # the ego d clipped into the corridor
+    assert np.all(np.isfinite(sol.phi)) and np.all(np.isfinite(sol.u))
+
+
+def test_non_finite_input_falls_back(pair):
+    _, sqp = pair
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, float("nan"), 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and "non-finite" in sol.message
+
+
+def test_iteration_limit_falls_back():
+    sqp = SqpPathSolver(OptimizerConfig(max_iter=1), CAR, N, DS)
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and "no convergence after 1 iterations" in sol.message
+
+
+def test_solver_error_falls_back_to_previous(pair, monkeypatch):
+    _, sqp = pair
+    good = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    previous = to_map(good.s, good.d, good.phi, good.u, ReferencePath([[0.0, 0.0], [300.0, 0.0]]))
+
+    def broken(*_):
+        raise FloatingPointError("factorisation exploded")
+
+    monkeypatch.setattr(sqp, "_qp", broken)
+    sol = sqp.solve(PathProblem(EgoFrenet(1.0, 0.0, 0.0, 5.0), parked_car(S + 1.0), np.zeros(N - 1), previous=previous))
+    assert sol.status is PathStatus.FALLBACK
+    assert "factorisation exploded" in sol.message and "previous path" in sol.message
+    np.testing.assert_allclose(sol.d[:-2], np.interp(S + 1.0, good.s, good.d)[:-2])
+
+
+def test_singular_kkt_falls_back(pair, monkeypatch):
+    _, sqp = pair
+    monkeypatch.setattr(sqp, "_qp", lambda *_: None)
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and "singular" in sol.message
+
+
+def test_size_mismatch_is_rejected(pair):
+    _, sqp = pair
+    s = np.arange(50) * DS
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(-1.0, 1.0, s), np.zeros(49)))
+    assert sol.status is PathStatus.FALLBACK and "n=100" in sol.message
+
+
+# -- selection ---------------------------------------------------------------------------------------
+def test_fast_solver_is_the_default():
+    assert OptimizerConfig().solver == "sqp"
+    assert isinstance(make_solver(OptimizerConfig(), CAR, N, DS), SqpPathSolver)
+    assert isinstance(make_solver(OptimizerConfig(solver="ipopt"), CAR, N, DS), IpoptPathSolver)
+    sc = load_scenario(SCENARIOS / "paper_comparative.json")
+    assert Planner.for_scenario(sc).solver.name == "sqp"
+    assert set(core.SOLVERS) >= {"ipopt", "sqp"}
+    with pytest.raises(ValueError):
+        SqpPathSolver(OptimizerConfig(q_u=0.0, lambda_curve=0.0), CAR, N, DS)
+
+
+def test_solve_is_a_pure_function_of_the_problem(pair):
+    _, sqp = pair
+    problem = PathProblem(EgoFrenet(0.0, 0.1, 0.0, 5.0), parked_car(), np.zeros(N - 1))
+    first = sqp.solve(problem)
+    sqp.solve(PathProblem(EgoFrenet(0.0, -0.4, 0.1, 5.0), corridor(-0.8, 4.25), np.zeros(N - 1)))
+    again = sqp.solve(problem)
+    np.testing.assert_array_equal(first.d, again.d)
+    assert first.iterations == again.iterations
