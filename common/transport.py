@@ -364,7 +364,7 @@ class _Freshness:
     def stale(self, msg: Any) -> str | None:
         """Why `msg` is stale, or None to accept (and remember) it."""
         h = getattr(msg, "header", None)
-        if True or not isinstance(h, Header):
+        if not isinstance(h, Header):
             return None
         now = time.time_ns()
         if h.stamp_ns > now + self.max_skew_ns:

@@ -28,6 +28,10 @@ class DecisionConfig(BaseModel):
     hysteresis_margin: float = Field(
         0.5, ge=0, description="the other side must be cheaper by this much to switch sides [cost units]"
     )
+    hysteresis_memory: int = Field(
+        10, ge=0, description="frames an obstacle may be missing (perception flicker) before the hysteresis "
+        "policy forgets its side [-]"
+    )
     tie_break: Literal["left", "right"] = Field(
         "left",
         description="side the ego passes on when both gaps cost the same (left: overtaking in right-hand traffic) [-]",

@@ -255,7 +255,8 @@ class HysteresisPolicy:
     The memory holds the last lower/upper side per obstacle id; a cycle in which the obstacle is
     blocked keeps the remembered side (a transient reading should not erase the preference), and
     ids no longer among the static obstacles are forgotten. Members of an overlap group share the
-    remembered side only when all of them that have one agree.
+    remembered side only when all of them that have one agree. An id missing from up to
+    `hysteresis_memory` consecutive frames (perception flicker) keeps its side.
     """
 
     name: str = "hysteresis"
@@ -263,18 +264,23 @@ class HysteresisPolicy:
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
         self._memory: dict[str, Side] = {}
+        self._missing: dict[str, int] = {}  # consecutive frames each remembered id was not seen
 
     def reset(self) -> None:
         """Forget every remembered side."""
         self._memory.clear()
+        self._missing.clear()
 
     def partition(self, scene: FrenetScene, ego: EgoShape) -> Partition:
         gaps = find_gaps(scene, ego, self.config)
         sides = {oid: _tree(g, self._both_fit) for oid, g in gaps.items()}
         seen = {o.id for o in scene.static}
-        memory = {oid: side for oid, side in self._memory.items() if oid in seen}
+        self._missing = {oid: 0 if oid in seen else self._missing.get(oid, 0) + 1 for oid in self._memory}
+        memory = {oid: side for oid, side in self._memory.items()
+                  if self._missing[oid] <= self.config.hysteresis_memory}
         memory.update({oid: side for oid, side in sides.items() if side in (Side.LOWER, Side.UPPER)})
         self._memory = memory
+        self._missing = {oid: self._missing.get(oid, 0) for oid in memory}
         return _to_partition(sides, self.name)
 
     def _both_fit(self, gaps: Gaps) -> Side:

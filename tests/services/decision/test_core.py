@@ -294,8 +294,17 @@ def test_hysteresis_switches_when_its_side_no_longer_fits():
 def test_hysteresis_forgets_obstacles_no_longer_seen():
     hyst = make_policy(CFG, "hysteresis")
     assert hyst.partition(scene(car("o", 20.0, 0.05), road=WIDE), EGO).side_of("o") is Side.UPPER
-    hyst.partition(scene(car("other", 20.0, 0.05), road=WIDE), EGO)
+    for _ in range(CFG.hysteresis_memory + 1):  # missing for longer than a perception flicker
+        hyst.partition(scene(car("other", 20.0, 0.05), road=WIDE), EGO)
     assert hyst.partition(scene(car("o", 20.0, -0.05), road=WIDE), EGO).side_of("o") is Side.LOWER
+
+
+def test_hysteresis_keeps_the_side_of_an_obstacle_missing_for_a_few_frames():
+    hyst = make_policy(CFG, "hysteresis")
+    assert hyst.partition(scene(car("o", 20.0, 0.05), road=WIDE), EGO).side_of("o") is Side.UPPER
+    for _ in range(CFG.hysteresis_memory):
+        hyst.partition(scene(car("other", 20.0, 0.05), road=WIDE), EGO)
+    assert hyst.partition(scene(car("o", 20.0, -0.05), road=WIDE), EGO).side_of("o") is Side.UPPER
 
 
 def test_hysteresis_remembers_through_a_blocked_cycle_and_resets():

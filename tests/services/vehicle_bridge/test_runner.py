@@ -51,9 +51,12 @@ def test_frozen_until_started_while_frames_and_states_keep_coming():
     run.tick()
     assert run.t == 0.0  # a command alone does not unfreeze the world
     run.start()
-    for _ in range(50):
+    for _ in range(30):  # the command holds for the 0.25 s watchdog timeout, then the car brakes
         run.tick()
-    assert run.t == pytest.approx(0.5) and run.world.ego_state().speed > 0.0
+    assert run.world.ego_state().speed > 0.0
+    for _ in range(20):
+        run.tick()
+    assert run.t == pytest.approx(0.5)
     assert len(run.log.t) == 50 and sum(run.log.cycle_sample) == 5  # one sample per perception frame
 
 
@@ -65,7 +68,7 @@ def test_watchdog_brakes_without_fresh_commands():
         run.tick()
     v_peak = run.world.ego_state().speed
     assert v_peak > 0.5
-    for _ in range(100):  # 0.3 s watchdog, then max_decel 2.5 m/s² stops it in < 0.5 s
+    for _ in range(100):  # 0.25 s watchdog, then max_decel 2.5 m/s² stops it in < 0.5 s
         run.tick()
     assert run.world.ego_state().speed == 0.0
 

@@ -115,10 +115,10 @@ def test_watchdog_brakes_to_a_stop_after_the_timeout_and_not_before():
         world.step(0.05)
         speeds.append(world.ego_state().speed)
     steer_held = world.ego_state().steer
-    assert speeds[:6] == pytest.approx([5.0] * 6)  # up to 0.30 s: still the last command
+    assert speeds[:5] == pytest.approx([5.0] * 5)  # up to 0.25 s (the watchdog timeout): still the last command
     assert world.watchdog_active
-    # the sub-step starting at exactly 0.30 s still has the command; braking from 0.31 s
-    assert speeds[6] == pytest.approx(5.0 - VEHICLE.max_decel * 0.04)
+    # the sub-step starting at exactly 0.25 s still has the command; braking from 0.26 s
+    assert speeds[5] == pytest.approx(5.0 - VEHICLE.max_decel * 0.04)
     assert steer_held == pytest.approx(0.05)
     world.step(3.0)
     ego = world.ego_state()

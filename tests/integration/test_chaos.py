@@ -1,0 +1,61 @@
+"""`fcp chaos` on paper_comparative: every service SIGKILLed once, a garbage burst, a perception dropout —
+no collision, every stale path ends in a stop within 300 ms, full rate within 1 s of each restart, and
+the recording (the killed recorder's file and its successor's) misses nothing outside the killed window."""
+
+import json
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[2]
+KILLED = ["vehicle_bridge", "perception_proc", "decision", "bounds", "optimizer", "tracker", "recorder"]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.integration
+def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp_path):
+    report, record = tmp_path / "chaos.json", tmp_path / "rec" / "chaos.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cli.main", "chaos", "--scenario", str(ROOT / "scenarios" / "paper_comparative.json"),
+         "--report", str(report), "--record", str(record), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
+         "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, cwd=ROOT, timeout=300, check=False,
+    )
+    assert report.exists(), proc.stdout + proc.stderr
+    r = json.loads(report.read_text())
+    assert set(r) >= {"scenario", "passed", "collision", "faults", "max_stop_latency_ms", "max_recovery_s",
+                      "recorder_lost"}
+    assert r["scenario"] == "paper_comparative"
+    kills = [f for f in r["faults"] if f["kind"] == "kill"]
+    assert [f["target"] for f in kills] == KILLED
+    assert {f["kind"] for f in r["faults"]} == {"kill", "garbage", "dropout"}
+    for f in r["faults"]:
+        assert set(f) >= {"kind", "target", "t", "stop_latency_ms", "recovery_s"}
+        assert f["recovery_s"] is not None, f  # it came back
+    for f in kills:
+        assert f["new_pid"] != f["pid"], f  # really killed and restarted
+    assert r["restarts"] == {name: 1 for name in KILLED}  # nothing else crashed
+
+    # every stage kill and the dropout starve the tracker of paths (the tracker kill: the bridge of commands)
+    stale = {f["target"] for f in r["faults"] if f["stale_event"]}
+    assert stale == {"perception_proc", "decision", "bounds", "optimizer", "tracker"}
+    assert not r["collision"]
+    assert all(f["stop_latency_ms"] is not None for f in r["faults"] if f["stale_event"])
+    assert r["max_stop_latency_ms"] <= 300.0, proc.stdout
+    assert r["max_recovery_s"] <= 1.0, proc.stdout
+    assert r["max_stop_latency_ms"] == max(f["stop_latency_ms"] for f in r["faults"] if f["stale_event"])
+
+    garbage = next(f for f in r["faults"] if f["kind"] == "garbage")
+    assert sum(garbage["detail"]["rejected"].values()) > 0  # counted by the services, which kept serving
+
+    assert r["recorder_lost"] == 0, r["recorder"]
+    assert [Path(p).name for p in r["recorder"]["files"]] == ["chaos.mcap", "chaos.1.mcap"]
+    assert r["passed"] and proc.returncode == 0, proc.stdout + proc.stderr

@@ -1,0 +1,88 @@
+"""The chaos figures from timelines: stale-path stop latency, recovery to full rate, recorder loss."""
+
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.codec import DecodeError, decode
+from common.messages import CommandMsg
+from services.chaos import (
+    CommandEvent,
+    StateEvent,
+    StreamMessage,
+    full_rate_since,
+    garbage_payloads,
+    numbered_logs,
+    recorder_loss,
+    stop_latency_ms,
+)
+from services.recorder.node import numbered
+
+MS = 1_000_000
+
+
+def test_full_rate_needs_a_run_of_short_gaps_after_the_restart():
+    arrivals = [0, 100, 200] + [900, 1300, 1400, 1500, 1600, 1700, 1800]
+    t = full_rate_since([a * MS for a in arrivals], 500 * MS, period_s=0.1, run=5, slack=1.5)
+    assert t == 1300 * MS  # 900 → 1300 is a gap; the run starts at 1300
+    assert full_rate_since([a * MS for a in [0, 100, 200]], 50 * MS, 0.1, 5, 1.5) is None
+
+
+def test_a_gap_longer_than_the_stale_limit_is_a_stale_event_ended_by_the_first_stop():
+    paths = [0, 100, 200, 1500]
+    commands = [CommandEvent(t * MS, stop, "stale path" if stop else "", 1) for t, stop in
+                [(220, False), (440, False), (470, True), (490, True)]]
+    stale, ms = stop_latency_ms([p * MS for p in paths], 250 * MS, commands, [], 0.25, 4.0)
+    assert stale and ms == pytest.approx(270.0)
+
+
+def test_braking_or_rest_counts_as_the_stop_and_short_gaps_are_no_event():
+    paths = [p * MS for p in (0, 100, 200, 300)]
+    assert stop_latency_ms(paths, 150 * MS, [], [], 0.25, 4.0) == (False, None)
+    states = [StateEvent(300 * MS, 5.0, 1.0), StateEvent(460 * MS, 4.9, -4.0)]
+    assert stop_latency_ms(paths[:3], 150 * MS, [], states, 0.25, 4.0) == (True, pytest.approx(260.0))
+    at_rest = [StateEvent(230 * MS, 0.0, 0.0)]
+    assert stop_latency_ms(paths[:3], 150 * MS, [], at_rest, 0.25, 4.0) == (True, pytest.approx(30.0))
+    assert stop_latency_ms(paths[:3], 150 * MS, [], [StateEvent(300 * MS, 5.0, 0.0)], 0.25, 4.0) == (True, None)
+
+
+def _stream(key, source, seqs, t0=0, dt=10):
+    return [StreamMessage(key, source, s, (t0 + i * dt) * MS) for i, s in enumerate(seqs)]
+
+
+def test_recorder_loss_counts_gaps_and_the_unrecorded_tail():
+    recorded = _stream("k", "a", [0, 1, 2, 4, 5]) + _stream("k", "b", [0, 1, 2])
+    loss = recorder_loss(recorded, [], {"a": 6, "b": 5})
+    assert loss.lost == 1 + 2 and loss.excused == 0  # a: seq 3; b: 2 sent after its last recorded
+
+
+def test_a_gap_in_a_killed_window_is_excused_and_a_restart_starts_a_new_segment():
+    old = _stream("k", "a", [0, 1, 2, 5, 6], dt=10)  # 3, 4 sent while the recorder was down (t 30..40 ms)
+    new = _stream("k", "a", [0, 1], t0=100)  # the publisher restarted: seq from 0, newer stamps
+    loss = recorder_loss(old + new, [(25 * MS, 45 * MS)], {"a": 2})
+    assert loss.lost == 0 and loss.excused == 2
+    assert recorder_loss(old + new, [], {"a": 2}).lost == 2
+
+
+def test_duplicates_across_the_two_files_are_not_segments():
+    s = _stream("k", "a", [0, 1, 2])
+    assert recorder_loss(s + s[1:2], [], {"a": 3}).lost == 0
+
+
+def test_garbage_never_validates():
+    for p in garbage_payloads(50, np.random.default_rng(0)):
+        with pytest.raises(DecodeError):
+            decode(p, CommandMsg)
+    assert msgpack.unpackb(garbage_payloads(2, np.random.default_rng(0))[1]) == 1
+
+
+def test_a_restarted_recorder_numbers_its_file_and_both_are_found(tmp_path: Path):
+    log = tmp_path / "L.mcap"
+    assert numbered(log) == log
+    log.write_bytes(b"x")
+    assert numbered(log) == tmp_path / "L.1.mcap"
+    (tmp_path / "L.1.mcap").write_bytes(b"x")
+    assert numbered(log) == tmp_path / "L.2.mcap"
+    assert numbered_logs(log) == [log, tmp_path / "L.1.mcap"]
