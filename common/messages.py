@@ -9,6 +9,7 @@ type the round trip value → message → bytes → message → value is exact.
 from __future__ import annotations
 
 from collections.abc import Sequence
+import math
 from typing import Annotated, Literal, Self
 
 import numpy as np
@@ -436,7 +437,7 @@ class LocalPathMsg(WireModel):
     y: FloatArray = Field(description="map [m]")
     yaw: FloatArray = Field(description="map [rad]")
     kappa: FloatArray = Field(description="curvature κ [1/m]")
-    cost: float
+    cost: float | None = Field(description="objective value; None for a fallback path, which has none")
     iterations: Count
     solve_ms: NonNegative = Field(description="[ms]")
     max_slack: NonNegative = Field(description="largest corridor slack α [m]")
@@ -466,7 +467,8 @@ class LocalPathMsg(WireModel):
         return cls(
             header=header, status=PathStatus(result.status).value,
             s=p.s, d=p.d, phi=p.phi, u=p.u, x=p.x, y=p.y, yaw=p.yaw, kappa=p.kappa,
-            cost=float(result.cost), iterations=int(result.iterations), solve_ms=float(result.solve_ms),
+            cost=None if result.status is PathStatus.FALLBACK and not math.isfinite(result.cost) else float(result.cost),
+            iterations=int(result.iterations), solve_ms=float(result.solve_ms),
             max_slack=float(result.max_slack), solver=result.solver, message=result.message,
             stop_s=None if stop_s is None else float(stop_s), governor=governor, epoch=int(epoch),
         )
@@ -476,7 +478,7 @@ class LocalPathMsg(WireModel):
 
     def to_result(self) -> PathResult:
         return PathResult(
-            status=PathStatus(self.status), path=self.to_path(), cost=self.cost, iterations=self.iterations,
+            status=PathStatus(self.status), path=self.to_path(), cost=math.nan if self.cost is None else self.cost, iterations=self.iterations,
             solve_ms=self.solve_ms, max_slack=self.max_slack, solver=self.solver, message=self.message,
         )
 

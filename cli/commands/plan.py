@@ -46,7 +46,7 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
         "scenario": scenario.name,
         "status": cycle.result.status.value,
         "solver": cycle.result.solver,
-        "cost": cycle.result.cost,
+        "cost": cycle.result.cost if np.isfinite(cycle.result.cost) else None,
         "iterations": cycle.result.iterations,
         "max_slack": cycle.result.max_slack,
         "message": cycle.result.message,

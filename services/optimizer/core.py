@@ -304,9 +304,14 @@ def guarded_solve(
     except ProblemError as err:
         return fallback_solution(problem, solver.name, f"rejected: {err}")
     try:
-        return solve(problem, data)
+        solution = solve(problem, data)
     except Exception as err:  # noqa: BLE001 — a solver failure must never leave the core
         return fallback_solution(problem, solver.name, f"solver error: {type(err).__name__}: {err}")
+    if solution.status is not PathStatus.FALLBACK and not all(
+        np.all(np.isfinite(a)) for a in (solution.d, solution.phi, solution.u)
+    ):
+        return fallback_solution(problem, solver.name, "solver returned a non-finite path")
+    return solution
 
 
 # -- IPOPT ---------------------------------------------------------------------------------

@@ -271,7 +271,9 @@ def test_invalid_construction_is_refused(build, reason):
 def test_no_stage_can_publish_nan():
     p = Path(*(np.zeros(3) for _ in range(3)), np.zeros(2), *(np.zeros(3) for _ in range(4)))
     with pytest.raises(ValidationError, match="cost"):
-        m.LocalPathMsg.from_result(PathResult(PathStatus.FALLBACK, p, math.inf, 0, 1.0), H, None, "g", 0)
+        m.LocalPathMsg.from_result(PathResult(PathStatus.OPTIMAL, p, math.inf, 0, 1.0), H, None, "g", 0)
+    # a fallback path has no objective value: it travels with cost None, not NaN
+    assert m.LocalPathMsg.from_result(PathResult(PathStatus.FALLBACK, p, math.nan, 0, 1.0), H, None, "g", 0).cost is None
     with pytest.raises(ValidationError, match="speed"):
         m.CommandMsg(header=H, speed=math.nan, accel=0, steer=0, stop=True, reason="x", path_cycle=None)
 

@@ -110,3 +110,25 @@ def test_a_corridor_just_out_of_reach_is_slacked_and_one_far_out_is_a_fallback()
     _, far = _step_corridor(1, 2.0)  # more than ᾱ out of reach: infeasible
     assert far.status is PathStatus.FALLBACK and "fallback" in far.message
     assert _finite(far.path)
+
+
+def test_a_non_finite_solution_becomes_a_flagged_fallback_and_still_travels_on_the_wire():
+    from common.codec import decode, encode
+    from common.messages import Header, LocalPathMsg
+
+    objects, ego = _inputs()
+    planner = Planner.for_scenario(SCENARIO)
+    solver = planner.solver
+    inner = solver._solve
+
+    def nan_solve(problem, data):  # the numerics leave a NaN: the guard must catch it
+        sol = inner(problem, data)
+        return type(sol)(**{**sol.__dict__, "d": np.full_like(sol.d, np.nan)})
+
+    solver._solve = nan_solve
+    r = planner.step(objects, ego).result
+    assert r.status is PathStatus.FALLBACK and "non-finite" in r.message
+    assert _finite(r.path)
+    msg = LocalPathMsg.from_result(r, Header(stamp_ns=1, seq=0, source="t", cycle=3), stop_s=None, governor="g", epoch=1)
+    back = decode(encode(msg), LocalPathMsg)
+    assert back.cost is None and back.status == "fallback"
