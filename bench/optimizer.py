@@ -20,7 +20,7 @@ import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from common.model import PathStatus
-from common.scenario import Scenario, load_scenario
+from common.scenario import Scenario
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.optimizer import core as optimizer

@@ -29,7 +29,6 @@ from typing import Protocol
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
 from scipy.linalg import get_lapack_funcs
 
 from common.frenet import ReferencePath, wrap_angle
