@@ -428,7 +428,7 @@ _PATH_ARRAYS = ("s", "d", "phi", "x", "y", "yaw", "kappa")
 
 class LocalPathMsg(WireModel):
     header: Header
-    status: Literal["optimal", "slacked", "fallback"]
+    status: Literal["optimal", "slacked", "fallback", "blocked"]
     s: FloatArray = Field(description="knots [m]")
     d: FloatArray = Field(description="lateral offset [m]")
     phi: FloatArray = Field(description="heading relative to the path φ [rad]")

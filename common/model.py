@@ -218,6 +218,7 @@ class PathStatus(StrEnum):
     OPTIMAL = "optimal"
     SLACKED = "slacked"  # feasible only with slack α on the corridor bounds
     FALLBACK = "fallback"  # the solver failed; a safe path, flagged
+    BLOCKED = "blocked"  # the corridor is closed at `PathResult.stop_s`; the path is valid only before it
 
 
 @dataclass(frozen=True)
@@ -244,6 +245,7 @@ class PathResult:
     max_slack: float = 0.0
     solver: str = "ipopt"
     message: str = ""
+    stop_s: float | None = None  # BLOCKED: s of the first blocked knot [m]; the ego must stop before it
 
 
 @dataclass(frozen=True)
