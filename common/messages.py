@@ -480,6 +480,7 @@ class LocalPathMsg(WireModel):
         return PathResult(
             status=PathStatus(self.status), path=self.to_path(), cost=math.nan if self.cost is None else self.cost, iterations=self.iterations,
             solve_ms=self.solve_ms, max_slack=self.max_slack, solver=self.solver, message=self.message,
+            stop_s=self.stop_s,
         )
 
 

@@ -94,7 +94,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             foot = project(cycle.result.path, ego.x, ego.y)
             profile = speed_planner.plan(cycle.result.path, cycle.result.status, ego, foot.s,
-                                         scenario.ego.cruise_speed, cycle.corridor.first_blocked_s,
+                                         scenario.ego.cruise_speed, cycle.result.stop_s,
                                          cycle.scene.dynamic)
             if keep_cycles:
                 cycles.append(cycle)

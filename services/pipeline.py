@@ -90,7 +90,8 @@ class Planner:
         t2 = time.perf_counter()
         corridor = bounds.corridor(scene, partition, self.ego, self.config.bounds)
         t3 = time.perf_counter()
-        result = optimizer.plan_path(self.solver, scene, partition, corridor, self.ref, self.previous)
+        result = optimizer.plan_path(self.solver, scene, partition, corridor, self.ref, self.previous,
+                                     self.config.bounds)
         t4 = time.perf_counter()
         self.previous = result.path
         ms = 1e3

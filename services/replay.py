@@ -335,8 +335,8 @@ def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> St
             solvers[grid] = optimizer.make_solver(cfg.optimizer, ego, *grid)
         partition = part if isinstance(part, Partition) else part.to_partition()
         result = optimizer.plan_path(solvers[grid], scene.to_scene(), partition, cor.to_corridor(),
-                                     routes.ref(route), previous)
-        return LocalPathMsg.from_result(result, out.header, stop_s=cor.to_corridor().first_blocked_s,
+                                     routes.ref(route), previous, cfg.bounds)
+        return LocalPathMsg.from_result(result, out.header, stop_s=result.stop_s,
                                         governor=cor.governor, epoch=cor.epoch)
 
     return step

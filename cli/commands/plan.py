@@ -49,6 +49,7 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
         "cost": cycle.result.cost if np.isfinite(cycle.result.cost) else None,
         "iterations": cycle.result.iterations,
         "max_slack": cycle.result.max_slack,
+        "stop_s": cycle.result.stop_s,
         "message": cycle.result.message,
         "corridor": {"s": corridor.s.tolist(), "d_lb": corridor.d_lb.tolist(), "d_ub": corridor.d_ub.tolist(),
                      "blocked": corridor.blocked.tolist()},
@@ -84,7 +85,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         t = out["timings_ms"]
-        print(f"{scenario.name}: {out['status']} cost={out['cost']:.3f} iterations={out['iterations']} "
+        cost = "none" if out["cost"] is None else f"{out['cost']:.3f}"
+        stop = "" if out["stop_s"] is None else f" stop_s={out['stop_s']:.2f}"
+        print(f"{scenario.name}: {out['status']}{stop} cost={cost} iterations={out['iterations']} "
               f"dp={t['dp']:.2f} dg={t['dg']:.2f} bg={t['bg']:.2f} po={t['po']:.2f} total={t['total']:.2f} ms")
         print(f"partition: lower={out['partition']['lower']} upper={out['partition']['upper']} "
               f"risk={out['partition']['risk']} blocked={out['partition']['blocked']}")

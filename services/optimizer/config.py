@@ -52,7 +52,11 @@ class OptimizerConfig(BaseModel):
     max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
     max_cpu_time: float = Field(0.25, gt=0, description="solver CPU-time limit per call [s]")
     step_tol: float = Field(
-        1e-5, gt=0, description="sqp: converged when a step is below this with an unchanged active set [m, rad]"
+        1e-5, gt=0, description="sqp: a step below this is taken without line search [m, rad]"
+    )
+    kkt_tol: float = Field(
+        1e-7, gt=0, description="sqp: converged when the Lagrangian's gradient, relative to max(1, ‖∇f‖∞), "
+        "is below this with an unchanged active set and the model rows hold [-]",
     )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
 

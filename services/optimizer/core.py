@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import casadi as ca
@@ -43,6 +43,8 @@ from common.model import (
     PathResult,
     PathStatus,
 )
+from services.bounds import core as bounds
+from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
 
 SLACK_TOL = 1e-4
@@ -63,7 +65,9 @@ class PathProblem:
 
     `delta_psi_ref[k]` = Δψ̄_k = ψ(s_{k+1}) − ψ(s_k) [rad], length n−1; `risk_d[i, k]` is the
     lateral position d̂_ik [m] of risk i at knot k, NaN where it has no weight (shape (m, n),
-    any m ≥ 0); `previous` is the last published path (warm start and consistency term).
+    any m ≥ 0); `previous` is the last published path (warm start and consistency term);
+    `start`, when given, replaces the warm start only (a re-solve from an earlier solution on
+    the same knots), not the consistency term.
     """
 
     ego: EgoFrenet
@@ -71,6 +75,7 @@ class PathProblem:
     delta_psi_ref: Array
     risk_d: Array = field(default_factory=lambda: np.empty((0, 0)))
     previous: Path | None = None
+    start: FrenetSolution | None = None
 
     @property
     def n(self) -> int:
@@ -82,7 +87,9 @@ class FrenetSolution:
     """A solver's answer in the Frenet frame: s, d [m], φ [rad] at n knots, u [rad] at n−1, α [m] at n (α_0 = 0).
 
     `max_slack` [m] is the largest α_k or violation of the corridor as given, so a blocked knot
-    held at its midpoint shows as slack; OPTIMAL needs it ≤ SLACK_TOL.
+    held at its midpoint shows as slack; OPTIMAL needs it ≤ SLACK_TOL. `stop_s` [m] is the s of
+    the corridor's first blocked knot (None when open); a converged solve on such a corridor is
+    BLOCKED, whatever its slack: the path is drivable only before stop_s.
     """
 
     status: PathStatus
@@ -97,6 +104,7 @@ class FrenetSolution:
     max_slack: float
     solver: str
     message: str = ""
+    stop_s: float | None = None
 
 
 class PathSolver(Protocol):
@@ -178,7 +186,7 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
     """Check a problem against the solver's (n, Δs) and turn it into NLP numbers; raises ProblemError."""
     c = problem.corridor
     s = np.asarray(c.s, dtype=float)
-    if len(s) != n or len(c.d_lb) != n or len(c.d_ub) != n:
+    if len(s) != n or len(c.d_lb) != n or len(c.d_ub) != n or np.shape(c.blocked) != (n,):
         raise ProblemError(f"corridor has {len(s)} knots, solver was built for n={n}")
     if not np.abs(np.diff(s) - ds).max() <= 1e-9 + 1e-6 * ds:
         raise ProblemError(f"corridor spacing is not the solver's Δs={ds} m")
@@ -220,6 +228,12 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: in
         guess_d[0] = e.d
     else:
         prev_d, prev_w = np.zeros(n), np.zeros(n)
+    start = problem.start
+    if (start is not None and len(start.d) == n and len(start.u) == n - 1
+            and np.isfinite(start.d).all() and np.isfinite(start.u).all()):
+        guess_d, guess_phi, guess_u = start.d.copy(), start.phi.copy(), start.u.copy()
+        guess_d[0] = e.d
+    elif prev is None:
         # Straight along the ego heading, kept in the corridor.
         guess_d = np.clip(e.d + np.tan(np.clip(e.phi, -config.phi_max, config.phi_max)) * (s - s[0]), d_lb, d_ub)
         guess_d[0] = e.d
@@ -289,6 +303,7 @@ def fallback_solution(
         max_slack=0.0,
         solver=solver,
         message=message,
+        stop_s=c.first_blocked_s if np.shape(c.blocked) == np.shape(c.s) else None,
     )
 
 
@@ -310,7 +325,22 @@ def guarded_solve(
         np.all(np.isfinite(a)) for a in (solution.d, solution.phi, solution.u)
     ):
         return fallback_solution(problem, solver.name, "solver returned a non-finite path")
-    return solution
+    return honest_status(problem, solution)
+
+
+def honest_status(problem: PathProblem, solution: FrenetSolution) -> FrenetSolution:
+    """A converged solution on a corridor blocked anywhere (`Corridor.blocked`) is BLOCKED at the
+    first blocked knot, never OPTIMAL or SLACKED through it; every solution carries that stop_s."""
+    stop_s = problem.corridor.first_blocked_s
+    if stop_s is None:
+        return solution
+    if solution.status in (PathStatus.OPTIMAL, PathStatus.SLACKED):
+        c = problem.corridor
+        before = np.asarray(c.s) < stop_s
+        excess = np.maximum(np.asarray(c.d_lb) - solution.d, solution.d - np.asarray(c.d_ub))[before][1:]
+        note = f"blocked at s = {stop_s:.2f} m, slack {max(excess.max(initial=0.0), 0.0):.2g} m before it"
+        return replace(solution, status=PathStatus.BLOCKED, stop_s=stop_s, message=f"{solution.message}; {note}")
+    return replace(solution, stop_s=stop_s)
 
 
 # -- IPOPT ---------------------------------------------------------------------------------
@@ -450,6 +480,10 @@ _LINE_SEARCH = 12  # halvings of the step before it is taken as it is
 _ARMIJO = 1e-4
 _SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
 _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows at a converged point
+_HOMOTOPIES = 2  # risk rows whose other side is tried as a second start
+_MIRROR_GAP = 1.0  # [m] least distance of a mirrored start from the risk row
+_MIRROR_RAMP = 10  # knots over which a mirrored start leaves and rejoins the first path
+_cpu_clock = time.thread_time  # the clock of `max_cpu_time` [s]: this thread's CPU time, as IPOPT's limit
 
 
 @dataclass(frozen=True)
@@ -614,12 +648,9 @@ class SqpPathSolver:
     def _qp(self, x: _Point, b: _Boxes, act: Array) -> tuple[Array, Array] | None:
         """The SQP step from x: the QP solution (Δu, y_d, y_φ, Δd, Δφ interleaved) and its active
         set (rows u, d, φ, slack piece; −1/0/+1 per stage), starting from `act`."""
-        nk, ds, a = self._nk, self.ds, self.ds / self.ego.lr
+        nk = self._nk
         lam2 = 2.0 * self.config.lambda_alpha
-        sec2 = 1.0 + x.tan_h * x.tan_h
-        j_du = -ds * sec2  # ∂c_d/∂u_k = ∂c_d/∂φ_k
-        j_pu = -a * np.cos(x.phi_from) * sec2
-        j_pp = -1.0 - a * x.sin_u * x.tan_h * x.sec_h
+        j_du, j_pu, j_pp = self._jacobian(x)
         ones = np.ones(nk)
         jac = np.concatenate([j_du, -ones[1:], j_du[1:], ones, j_pu, j_pp[1:], ones])
         # The matrix without the slack pieces and fixed rows, in gbsv band storage; each pass
@@ -695,8 +726,9 @@ class SqpPathSolver:
         return guarded_solve(self, problem, self._solve)
 
     def _solve(self, problem: PathProblem, data: NlpData) -> FrenetSolution:
-        c, nk = self.config, self.n - 1
+        c = self.config
         t0 = time.perf_counter()
+        deadline = _cpu_clock() + c.max_cpu_time
         lb, ub = data.d_lb[1:], data.d_ub[1:]
         b = _Boxes(data.u_lo, data.u_hi, lb - c.alpha_max, ub + c.alpha_max, c.phi_max, lb, ub)
         w_cons = c.lambda_consistency * data.prev_w[1:]
@@ -705,13 +737,57 @@ class SqpPathSolver:
             data.risk_d[: data.n_risk, 1:], data.risk_w[: data.n_risk, 1:],
             2.0 * (c.q_d + c.lambda_risk + w_cons),
         )
-        x = self._point(call, data.guess_u, np.clip(data.guess_d[1:], b.d_lo, b.d_hi), data.guess_phi[1:])
+        run = self._iterate(call, b, data.guess_u, data.guess_d[1:], data.guess_phi[1:], deadline)
+        iterations, best, tried = run.iterations, run, 0
+        # The risk terms make the NLP non-convex: each risk row can be passed on either side, and
+        # a start decides which minimum the iterations reach. Restart from the best path mirrored
+        # across each risk row that weighs on it and keep the cheapest converged minimum.
+        if run.converged:
+            for start in self._mirrored_starts(call, b, run.x):
+                if _cpu_clock() >= deadline:
+                    break
+                other = self._iterate(call, b, *start, deadline)
+                iterations += other.iterations
+                tried += 1
+                if other.converged and other.x.cost < best.x.cost:
+                    best = other
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        x = best.x
+        if not best.converged:
+            return fallback_solution(problem, self.name, f"sqp: {best.why} after {iterations} iterations",
+                                     iterations=iterations, solve_ms=solve_ms)
+        alpha = np.r_[0.0, np.maximum(np.maximum(lb - x.d, x.d - ub), 0.0)]
+        d, phi = np.r_[data.d0, x.d], np.r_[data.phi0, x.phi]
+        cor = problem.corridor
+        excess = np.maximum(np.asarray(cor.d_lb) - d, d - np.asarray(cor.d_ub))[1:]
+        max_slack = float(max(alpha.max(), excess.max(initial=0.0)))
+        status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
+        notes = [f"converged in {iterations} iterations"]
+        if tried:
+            notes.append(f"best of {tried + 1} starts")
+        if data.blocked_knots:
+            notes.append(f"{data.blocked_knots} blocked knots at midpoint")
+        return FrenetSolution(
+            status=status, s=data.s, d=d, phi=phi, u=x.u, alpha=alpha, cost=x.cost,
+            iterations=iterations, solve_ms=solve_ms, max_slack=max_slack, solver=self.name,
+            message="; ".join(notes),
+        )
+
+    def _iterate(self, call: _Call, b: _Boxes, u0: Array, d0: Array, phi0: Array, deadline: float) -> _Run:
+        """SQP iterations from (u0, d0, φ0) until the KKT residual is below `kkt_tol`, the
+        iteration limit, or the CPU-time `deadline` (a `_cpu_clock` reading [s])."""
+        c, nk = self.config, self._nk
+        lb, ub = b.lb, b.ub
+        x = self._point(call, np.clip(u0, b.u_lo, b.u_hi), np.clip(d0, b.d_lo, b.d_hi),
+                        np.clip(phi0, -b.phi_max, b.phi_max))
         act = np.zeros((4, nk), dtype=np.int8)
         act[3] = _slack_rule(x.d, lb, ub, act[3])
         lam2 = 2.0 * c.lambda_alpha
-        mu, last_step = 1.0, np.inf
-        iterations, converged, why = 0, False, "no convergence"
+        mu = 1.0
+        iterations, why = 0, "no convergence"
         for iterations in range(1, c.max_iter + 1):
+            if iterations > 1 and _cpu_clock() >= deadline:
+                return _Run(x, False, iterations - 1, f"time limit {c.max_cpu_time:g} s")
             qp = self._qp(x, b, act)
             if qp is None:
                 why = "singular KKT matrix"
@@ -737,33 +813,70 @@ class SqpPathSolver:
             x = trial
             settled = np.array_equal(new, act)
             act = new
-            # Gauss-Newton converges linearly: with full steps shrinking at rate ρ the distance
-            # left is about ρ/(1 − ρ) times the last step; stop once that is below step_tol.
-            rate = step / last_step if t == 1.0 and 0.0 < last_step < np.inf else 1.0
-            left = t * step * (rate / (1.0 - rate) if rate < 0.5 else 1.0)
-            last_step = step if t == 1.0 else np.inf
-            if settled and left <= c.step_tol and x.infeas <= _MODEL_TOL:
-                converged = True
-                break
-        solve_ms = 1e3 * (time.perf_counter() - t0)
-        residual = max(np.abs(x.c_d).max(), np.abs(x.c_p).max())
-        if not converged or not residual <= _MODEL_TOL:
-            return fallback_solution(problem, self.name, f"sqp: {why} after {iterations} iterations",
-                                     iterations=iterations, solve_ms=solve_ms)
-        alpha = np.r_[0.0, np.maximum(np.maximum(lb - x.d, x.d - ub), 0.0)]
-        d, phi = np.r_[data.d0, x.d], np.r_[data.phi0, x.phi]
-        cor = problem.corridor
-        excess = np.maximum(np.asarray(cor.d_lb) - d, d - np.asarray(cor.d_ub))[1:]
-        max_slack = float(max(alpha.max(), excess.max(initial=0.0)))
-        status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
-        notes = [f"converged in {iterations} iterations"]
-        if data.blocked_knots:
-            notes.append(f"{data.blocked_knots} blocked knots at midpoint")
-        return FrenetSolution(
-            status=status, s=data.s, d=d, phi=phi, u=x.u, alpha=alpha, cost=x.cost,
-            iterations=iterations, solve_ms=solve_ms, max_slack=max_slack, solver=self.name,
-            message="; ".join(notes),
-        )
+            if settled and x.infeas <= _MODEL_TOL and self._kkt_residual(x, b, yd, yp) <= c.kkt_tol:
+                return _Run(x, True, iterations, "converged")
+        return _Run(x, False, iterations, why)
+
+    def _kkt_residual(self, x: _Point, b: _Boxes, yd: Array, yp: Array) -> float:
+        """Stationarity of the NLP's Lagrangian at x with the model-row multipliers y of the last
+        QP, relative to max(1, ‖∇f‖∞): |∇_x L| for a free variable, the wrong-signed part of
+        the bound multiplier for one at its box (−1e-9-tight, as the line search clips there)."""
+        lam2 = 2.0 * self.config.lambda_alpha
+        j_du, j_pu, j_pp = self._jacobian(x)
+        g_d = x.g_d + lam2 * (np.minimum(x.d - b.lb, 0.0) + np.maximum(x.d - b.ub, 0.0))
+        yd1, yp1 = np.r_[yd[1:], 0.0], np.r_[yp[1:], 0.0]
+        j_du1, j_pp1 = np.r_[j_du[1:], 0.0], np.r_[j_pp[1:], 0.0]
+        r_u = x.g_u + j_du * yd + j_pu * yp
+        r_d = g_d + yd - yd1
+        r_p = yp + j_du1 * yd1 + j_pp1 * yp1
+        worst = 0.0
+        for value, lo, hi, r in ((x.u, b.u_lo, b.u_hi, r_u), (x.d, b.d_lo, b.d_hi, r_d),
+                                 (x.phi, -b.phi_max, b.phi_max, r_p)):
+            # At a lower bound the Lagrangian gradient may point up (r ≥ 0), at an upper one down.
+            r = np.where(value <= lo + _SET_TOL, np.minimum(r, 0.0), np.where(value >= hi - _SET_TOL, np.maximum(r, 0.0), r))
+            worst = max(worst, float(np.abs(r).max()))
+        scale = max(1.0, float(np.abs(x.g_u).max()), float(np.abs(g_d).max()))
+        return worst / scale
+
+    def _jacobian(self, x: _Point) -> tuple[Array, Array, Array]:
+        """∂c_d/∂u_k (= ∂c_d/∂φ_k), ∂c_φ/∂u_k and ∂c_φ/∂φ_k of the model rows at x."""
+        ds, a = self.ds, self.ds / self.ego.lr
+        sec2 = 1.0 + x.tan_h * x.tan_h
+        return -ds * sec2, -a * np.cos(x.phi_from) * sec2, -1.0 - a * x.sin_u * x.tan_h * x.sec_h
+
+    def _mirrored_starts(self, call: _Call, b: _Boxes, x: _Point) -> list[tuple[Array, Array, Array]]:
+        """Starts (u, d, φ) with x's path mirrored across one risk row each (the `_HOMOTOPIES`
+        rows that cost it most), at least `_MIRROR_GAP` [m] on the other side, ramped in and out
+        over `_MIRROR_RAMP` knots and kept inside the corridor."""
+        if not len(call.risk_d):
+            return []
+        eps = self.config.dyn_eps
+        gap = call.risk_d - x.d  # d̂ − d
+        weight = (call.risk_w / (gap * gap + eps)).sum(axis=1)
+        starts = []
+        knots = np.arange(self._nk)
+        for i in np.argsort(-weight, kind="stable")[:_HOMOTOPIES]:
+            on = np.flatnonzero(call.risk_w[i] > 0)
+            if weight[i] <= 0.0 or not len(on):
+                continue
+            side = np.where(gap[i, on] >= 0.0, 1.0, -1.0)  # the row is above the path: go above it
+            target = call.risk_d[i, on] + side * np.maximum(np.abs(gap[i, on]), _MIRROR_GAP)
+            offset = np.interp(knots, np.r_[on[0] - _MIRROR_RAMP, on, on[-1] + _MIRROR_RAMP],
+                               np.r_[0.0, target - x.d[on], 0.0])
+            d = np.clip(x.d + offset, b.lb, b.ub)
+            slope = np.arctan(np.diff(np.r_[call.d0, d]) / self.ds)
+            starts.append((np.zeros(self._nk), d, slope))
+        return starts
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The end of one SQP run from one start."""
+
+    x: _Point
+    converged: bool
+    iterations: int
+    why: str
 
 
 SolverFactory = Callable[[OptimizerConfig, EgoShape, int, float], PathSolver]
@@ -841,17 +954,25 @@ def plan_path(
     corridor: Corridor,
     ref: ReferencePath,
     previous: Path | None = None,
+    bounds_config: BoundsConfig | None = None,
 ) -> PathResult:
-    """The PO stage: ū from the reference, risk rows from the scene, one solve, map-frame path.
+    """The PO stage: ū from the reference, risk rows from the scene, a solve, map-frame path.
 
-    Risk rows beyond the solver's M keep the nearest to the ego. Never raises for a solver
-    failure: the result is then FALLBACK with a safe path and the reason in `message`.
+    A static obstacle the Decision Governor left as a risk is never driven through: after the
+    first solve it bounds the corridor (Algorithm 1, `bounds_config`) on the side the path
+    passes it, and the path is solved again in that corridor from the first one
+    (`hold_risk_sides`). Risk rows beyond the solver's M keep the nearest to the ego. Never
+    raises for a solver failure: the result is then FALLBACK with a safe path and the reason in
+    `message`; on a blocked corridor it is BLOCKED with `stop_s` (or FALLBACK with `stop_s`).
     """
     problem = path_problem(scene, partition, corridor, ref, previous)
-    try:
-        sol = solver.solve(problem)
-    except Exception as err:  # noqa: BLE001 — a PathSolver must not raise; guard anyway
-        sol = fallback_solution(problem, getattr(solver, "name", "?"), f"solver raised {type(err).__name__}: {err}")
+    sol = _guarded(solver, problem)
+    if sol.status is not PathStatus.FALLBACK and partition.risk:
+        held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config or BoundsConfig())
+        if held is not corridor:
+            again = _guarded(solver, replace(problem, corridor=held, start=sol))
+            sol = replace(again, solve_ms=sol.solve_ms + again.solve_ms, iterations=sol.iterations + again.iterations,
+                          message=f"{again.message}; risk obstacles held on their side")
     return PathResult(
         status=sol.status,
         path=to_map(sol.s, sol.d, sol.phi, sol.u, ref),
@@ -861,4 +982,59 @@ def plan_path(
         max_slack=sol.max_slack,
         solver=sol.solver,
         message=sol.message,
+        stop_s=sol.stop_s,
     )
+
+
+def _guarded(solver: PathSolver, problem: PathProblem) -> FrenetSolution:
+    try:
+        return solver.solve(problem)
+    except Exception as err:  # noqa: BLE001 — a PathSolver must not raise; guard anyway
+        return fallback_solution(problem, getattr(solver, "name", "?"), f"solver raised {type(err).__name__}: {err}")
+
+
+def hold_risk_sides(
+    scene: FrenetScene, partition: Partition, corridor: Corridor, sol: FrenetSolution, ego: EgoShape,
+    bounds_config: BoundsConfig,
+) -> Corridor:
+    """The corridor with every static risk obstacle of `partition` bounding it on the side `sol`
+    passes it (its mean d over the obstacle's s-span against the obstacle's centre d): from
+    below when the path is to its left, as the Boundary Generator bounds an 𝒪^lb obstacle, so
+    the clearance from its inflated outline is the one every bounded obstacle gets. Where that
+    side does not fit (the corridor closes) the other side is taken if it fits; if neither
+    does, the knots are blocked and the result BLOCKED before them. Returns `corridor` itself
+    when no risk obstacle lies on the knots.
+    """
+    static = {o.id: o for o in scene.static}
+    lower: list[str] = []
+    upper: list[str] = []
+    for oid in partition.risk:
+        ob = static.get(oid)
+        if ob is None or not len(ob.points):
+            continue
+        beside = (sol.s >= ob.s_min) & (sol.s <= ob.s_max)
+        if not beside.any():
+            continue
+        left = float(np.mean(sol.d[beside])) >= ob.d
+        first, second = (lower, upper) if left else (upper, lower)
+        first.append(oid)
+        if _held(scene, corridor, lower, upper, ego, bounds_config).blocked.sum() > corridor.blocked.sum():
+            first.pop()
+            second.append(oid)
+            if _held(scene, corridor, lower, upper, ego, bounds_config).blocked.sum() > corridor.blocked.sum():
+                second.pop()
+                first.append(oid)  # neither side fits: the corridor closes here, the result is BLOCKED
+    if not lower and not upper:
+        return corridor
+    return _held(scene, corridor, lower, upper, ego, bounds_config)
+
+
+def _held(scene: FrenetScene, corridor: Corridor, lower: list[str], upper: list[str], ego: EgoShape,
+          bounds_config: BoundsConfig) -> Corridor:
+    """`corridor` narrowed by the bounds of the `lower`/`upper` obstacles (Algorithm 1)."""
+    extra = bounds.corridor(scene, Partition(tuple(lower), tuple(upper), (), (), "risk-held"), ego, bounds_config)
+    lb, ub = extra.d_lb, extra.d_ub
+    if extra.s.shape != corridor.s.shape or not np.allclose(extra.s, corridor.s):
+        lb, ub = np.interp(corridor.s, extra.s, lb), np.interp(corridor.s, extra.s, ub)
+    d_lb, d_ub = np.maximum(corridor.d_lb, lb), np.minimum(corridor.d_ub, ub)
+    return Corridor(s=corridor.s, d_lb=d_lb, d_ub=d_ub, blocked=corridor.blocked | (d_lb > d_ub))

@@ -38,6 +38,7 @@ from services.node_common import (
     serve,
     with_overrides,
 )
+from services.bounds.config import BoundsConfig
 from services.optimizer import core as optimizer
 from services.optimizer.config import OptimizerConfig
 from services.pipeline import PlannerConfig
@@ -50,6 +51,7 @@ class OptimizerNode:
         self.rt = rt
         self.overrides = overrides
         self.config: OptimizerConfig | None = None
+        self.bounds: BoundsConfig | None = None
         self.ego: EgoShape | None = None
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
@@ -79,8 +81,9 @@ class OptimizerNode:
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is None:  # vehicle params never change within a run
-            self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).optimizer,
-                                         self.overrides)
+            planner = PlannerConfig.for_vehicle(msg.vehicle.to_vehicle())
+            self.config = with_overrides(planner.optimizer, self.overrides)
+            self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
             self.ego = msg.vehicle.ego_shape()
             self._drain()
@@ -123,10 +126,11 @@ class OptimizerNode:
             self.previous = None
         corridor = msg.to_corridor()
         t0 = time.perf_counter()
-        result = optimizer.plan_path(self.solver, scene, self._partition_for(msg), corridor, self.ref, self.previous)
+        result = optimizer.plan_path(self.solver, scene, self._partition_for(msg), corridor, self.ref, self.previous,
+                                     self.bounds)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         self.previous = result.path
-        out = LocalPathMsg.from_result(result, Header.for_cycle(cycle), stop_s=corridor.first_blocked_s,
+        out = LocalPathMsg.from_result(result, Header.for_cycle(cycle), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
         self.pub.put(out)
 

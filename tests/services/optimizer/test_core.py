@@ -207,13 +207,13 @@ def test_to_map_curvature_of_a_circle_offset():
 
 
 # -- (e) infeasible corridors never raise ------------------------------------------------------
-def test_blocked_span_is_slacked_at_midpoint(solver):
+def test_blocked_span_is_blocked_through_its_midpoint(solver):
     lb, ub = np.full(N, -0.8), np.full(N, 4.25)
     span = (S >= 40.0) & (S < 50.0)
     lb[span], ub[span] = 2.5, -0.5  # lb > ub by 3 m
     sol = solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1)))
-    assert sol.status in (PathStatus.SLACKED, PathStatus.FALLBACK)
-    assert sol.status is PathStatus.SLACKED  # the midpoint makes it solvable
+    # The midpoint makes it solvable; the status says where the road is closed.
+    assert sol.status is PathStatus.BLOCKED and sol.stop_s == 40.0
     np.testing.assert_allclose(sol.d[span], 1.0, atol=1e-3)
     assert sol.max_slack == pytest.approx(1.5, abs=1e-3)
     assert "blocked" in sol.message
@@ -267,7 +267,10 @@ def test_never_raises_and_status_matches_feasibility(lb, ub, bump_start, bump_le
         return
     tol = SLACK_TOL if sol.status is PathStatus.OPTIMAL else sol.max_slack + 1e-6
     assert np.all(sol.d[1:] >= cor.d_lb[1:] - tol) and np.all(sol.d[1:] <= cor.d_ub[1:] + tol)
-    assert (sol.status is PathStatus.SLACKED) == (sol.max_slack > SLACK_TOL)
+    if cor.blocked.any():
+        assert sol.status is PathStatus.BLOCKED and sol.stop_s == cor.first_blocked_s
+    else:
+        assert (sol.status is PathStatus.SLACKED) == (sol.max_slack > SLACK_TOL)
     assert np.all(np.abs(sol.u) <= CAR.u_max + 1e-6)
     d, phi = rollout(d0, phi0, sol.u, DS, CAR.lr)
     np.testing.assert_allclose(d, sol.d, atol=1e-6)

@@ -97,7 +97,7 @@ def test_curvature_limit_active_same_path():
     assert np.max(np.abs(fast.u + u_bar)) >= shape.u_max - 1e-4  # the limit binds
 
 
-def test_blocked_span_slacked_at_midpoint_like_ipopt(pair):
+def test_blocked_span_at_midpoint_like_ipopt(pair):
     ipopt, sqp = pair
     lb, ub = np.full(N, -0.8), np.full(N, 4.25)
     span = (S >= 40.0) & (S < 50.0)
@@ -105,7 +105,7 @@ def test_blocked_span_slacked_at_midpoint_like_ipopt(pair):
     problem = PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1))
     ref, fast = ipopt.solve(problem), sqp.solve(problem)
     assert_same(ref, fast)
-    assert fast.status is PathStatus.SLACKED and fast.max_slack == pytest.approx(1.5, abs=1e-3)
+    assert fast.status is PathStatus.BLOCKED and fast.max_slack == pytest.approx(1.5, abs=1e-3)
     assert "blocked" in fast.message
 
 
