@@ -55,7 +55,7 @@ class OptimizerConfig(BaseModel):
         1e-5, gt=0, description="sqp: a step below this is taken without line search [m, rad]"
     )
     kkt_tol: float = Field(
-        1e-7, gt=0, description="sqp: converged when the Lagrangian's gradient, relative to max(1, ‖∇f‖∞), "
+        1e-5, gt=0, description="sqp: converged when the Lagrangian's gradient, relative to max(1, ‖∇f‖∞), "
         "is below this with an unchanged active set and the model rows hold [-]",
     )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")

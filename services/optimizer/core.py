@@ -480,9 +480,10 @@ _LINE_SEARCH = 12  # halvings of the step before it is taken as it is
 _ARMIJO = 1e-4
 _SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
 _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows at a converged point
-_HOMOTOPIES = 2  # risk rows whose other side is tried as a second start
-_MIRROR_GAP = 1.0  # [m] least distance of a mirrored start from the risk row
-_MIRROR_RAMP = 10  # knots over which a mirrored start leaves and rejoins the first path
+_CURVATURE_FLOOR = 0.1  # the risk terms may lower the QP Hessian in d to this share of its convex part
+_HOMOTOPIES = 2  # risk rows passed on each side by a start of their own
+_SIDE_GAP = 1.0  # [m] least distance of such a start from its risk row
+_SIDE_RAMP = 10  # knots over which such a start leaves and rejoins the guess
 _cpu_clock = time.thread_time  # the clock of `max_cpu_time` [s]: this thread's CPU time, as IPOPT's limit
 
 
@@ -641,7 +642,7 @@ class SqpPathSolver:
             wq_q = wq / q
             g_d = g_d + (2.0 * c.lambda_dyn) * (wq_q * gap).sum(axis=0)
             curv = (wq_q * (6.0 * gap * gap - 2.0 * c.dyn_eps) / q).sum(axis=0)
-            h_d = h_d + c.lambda_dyn * np.maximum(curv, 0.0)
+            h_d = np.maximum(h_d + c.lambda_dyn * curv, _CURVATURE_FLOOR * h_d)
         infeas = float(np.abs(c_d).sum() + np.abs(c_p).sum())
         return _Point(u, d, phi, c_d, c_p, phi_from, tan_h, sec_h, sin_u, float(cost), g_u, h_u, g_d, h_d, infeas)
 
@@ -737,20 +738,22 @@ class SqpPathSolver:
             data.risk_d[: data.n_risk, 1:], data.risk_w[: data.n_risk, 1:],
             2.0 * (c.q_d + c.lambda_risk + w_cons),
         )
-        run = self._iterate(call, b, data.guess_u, data.guess_d[1:], data.guess_phi[1:], deadline)
-        iterations, best, tried = run.iterations, run, 0
         # The risk terms make the NLP non-convex: each risk row can be passed on either side, and
-        # a start decides which minimum the iterations reach. Restart from the best path mirrored
-        # across each risk row that weighs on it and keep the cheapest converged minimum.
-        if run.converged:
-            for start in self._mirrored_starts(call, b, run.x):
-                if _cpu_clock() >= deadline:
-                    break
-                other = self._iterate(call, b, *start, deadline)
-                iterations += other.iterations
-                tried += 1
-                if other.converged and other.x.cost < best.x.cost:
-                    best = other
+        # the start decides which minimum the iterations reach (and a start on a row's crest
+        # converges slowly: the QP keeps only the convex part of its curvature). So the guess is
+        # pushed clear of each risk row that weighs on it, once to each side, and the cheapest
+        # converged minimum is kept; the CPU-time limit bounds all runs together.
+        best: _Run | None = None
+        iterations = 0
+        starts = self._side_starts(call, b, data.guess_u, data.guess_d[1:], data.guess_phi[1:])
+        for start in starts:
+            if best is not None and _cpu_clock() >= deadline:
+                break
+            run = self._iterate(call, b, *start, deadline, c.max_iter)
+            iterations += run.iterations
+            if best is None or (run.converged and (not best.converged or run.x.cost < best.x.cost)):
+                best = run
+        tried = len(starts) - 1
         solve_ms = 1e3 * (time.perf_counter() - t0)
         x = best.x
         if not best.converged:
@@ -773,9 +776,10 @@ class SqpPathSolver:
             message="; ".join(notes),
         )
 
-    def _iterate(self, call: _Call, b: _Boxes, u0: Array, d0: Array, phi0: Array, deadline: float) -> _Run:
-        """SQP iterations from (u0, d0, φ0) until the KKT residual is below `kkt_tol`, the
-        iteration limit, or the CPU-time `deadline` (a `_cpu_clock` reading [s])."""
+    def _iterate(self, call: _Call, b: _Boxes, u0: Array, d0: Array, phi0: Array, deadline: float,
+                 max_iter: int) -> _Run:
+        """SQP iterations from (u0, d0, φ0) until the KKT residual is below `kkt_tol`, `max_iter`
+        iterations, or the CPU-time `deadline` (a `_cpu_clock` reading [s])."""
         c, nk = self.config, self._nk
         lb, ub = b.lb, b.ub
         x = self._point(call, np.clip(u0, b.u_lo, b.u_hi), np.clip(d0, b.d_lo, b.d_hi),
@@ -785,7 +789,7 @@ class SqpPathSolver:
         lam2 = 2.0 * c.lambda_alpha
         mu = 1.0
         iterations, why = 0, "no convergence"
-        for iterations in range(1, c.max_iter + 1):
+        for iterations in range(1, max_iter + 1):
             if iterations > 1 and _cpu_clock() >= deadline:
                 return _Run(x, False, iterations - 1, f"time limit {c.max_cpu_time:g} s")
             qp = self._qp(x, b, act)
@@ -844,29 +848,32 @@ class SqpPathSolver:
         sec2 = 1.0 + x.tan_h * x.tan_h
         return -ds * sec2, -a * np.cos(x.phi_from) * sec2, -1.0 - a * x.sin_u * x.tan_h * x.sec_h
 
-    def _mirrored_starts(self, call: _Call, b: _Boxes, x: _Point) -> list[tuple[Array, Array, Array]]:
-        """Starts (u, d, φ) with x's path mirrored across one risk row each (the `_HOMOTOPIES`
-        rows that cost it most), at least `_MIRROR_GAP` [m] on the other side, ramped in and out
-        over `_MIRROR_RAMP` knots and kept inside the corridor."""
+    def _side_starts(self, call: _Call, b: _Boxes, u: Array, d: Array, phi: Array) -> list[tuple[Array, Array, Array]]:
+        """Starts (u, d, φ): the guess when no risk row weighs on it, else for each of the
+        `_HOMOTOPIES` rows that cost it most the guess pushed at least `_SIDE_GAP` [m] above and
+        below that row where it is closer (ramped in and out over `_SIDE_RAMP` knots, kept in the
+        corridor), once per distinct start."""
         if not len(call.risk_d):
-            return []
-        eps = self.config.dyn_eps
-        gap = call.risk_d - x.d  # d̂ − d
-        weight = (call.risk_w / (gap * gap + eps)).sum(axis=1)
-        starts = []
+            return [(u, d, phi)]
+        gap = d - call.risk_d  # d − d̂
+        weight = (call.risk_w / (gap * gap + self.config.dyn_eps)).sum(axis=1)
         knots = np.arange(self._nk)
+        starts: list[tuple[Array, Array, Array]] = []
         for i in np.argsort(-weight, kind="stable")[:_HOMOTOPIES]:
             on = np.flatnonzero(call.risk_w[i] > 0)
             if weight[i] <= 0.0 or not len(on):
                 continue
-            side = np.where(gap[i, on] >= 0.0, 1.0, -1.0)  # the row is above the path: go above it
-            target = call.risk_d[i, on] + side * np.maximum(np.abs(gap[i, on]), _MIRROR_GAP)
-            offset = np.interp(knots, np.r_[on[0] - _MIRROR_RAMP, on, on[-1] + _MIRROR_RAMP],
-                               np.r_[0.0, target - x.d[on], 0.0])
-            d = np.clip(x.d + offset, b.lb, b.ub)
-            slope = np.arctan(np.diff(np.r_[call.d0, d]) / self.ds)
-            starts.append((np.zeros(self._nk), d, slope))
-        return starts
+            for side in (1.0, -1.0):
+                push = np.maximum(_SIDE_GAP - side * gap[i, on], 0.0) * side
+                if not push.any():
+                    start = (u, d, phi)
+                else:
+                    offset = np.interp(knots, np.r_[on[0] - _SIDE_RAMP, on, on[-1] + _SIDE_RAMP], np.r_[0.0, push, 0.0])
+                    pushed = np.clip(d + offset, b.lb, b.ub)
+                    start = (np.zeros(self._nk), pushed, np.arctan(np.diff(np.r_[call.d0, pushed]) / self.ds))
+                if not any(np.array_equal(start[1], other[1]) for other in starts):
+                    starts.append(start)
+        return starts or [(u, d, phi)]
 
 
 @dataclass(frozen=True)
