@@ -111,6 +111,7 @@ class PathSolver(Protocol):
     """Solves the PO NLP for problems of a fixed size; never raises (failures → FALLBACK)."""
 
     name: str
+    ego: EgoShape
     n: int
     ds: float
 
@@ -823,8 +824,8 @@ class SqpPathSolver:
 
     def _kkt_residual(self, x: _Point, b: _Boxes, yd: Array, yp: Array) -> float:
         """Stationarity of the NLP's Lagrangian at x with the model-row multipliers y of the last
-        QP, relative to max(1, ‖∇f‖∞): |∇_x L| for a free variable, the wrong-signed part of
-        the bound multiplier for one at its box (−1e-9-tight, as the line search clips there)."""
+        QP, relative to max(1, ‖∇f‖∞): |∇_x L| for a free variable; for one at its box (the line
+        search clips there) only the part of ∇_x L that would push it back inside."""
         lam2 = 2.0 * self.config.lambda_alpha
         j_du, j_pu, j_pp = self._jacobian(x)
         g_d = x.g_d + lam2 * (np.minimum(x.d - b.lb, 0.0) + np.maximum(x.d - b.ub, 0.0))
