@@ -194,7 +194,7 @@ def test_corridor_round_trip(c):
 @given(r=results(), stop=st.none() | FINITE)
 def test_path_result_round_trip(r, stop):
     msg = wire(m.LocalPathMsg.from_result(r, H, stop_s=stop, governor="g", epoch=1))
-    assert_same(msg.to_result(), r)
+    assert_same(msg.to_result(), dataclasses.replace(r, stop_s=stop))  # the stop travels back too
     assert_same(msg.to_path(), r.path)
     assert msg.stop_s == stop
 
