@@ -572,7 +572,10 @@ class SqpPathSolver:
     model rows' curvature — Gauss-Newton, convex, so every QP has one solution and its step
     descends the ℓ1 merit f + μ‖c‖₁ that the line search checks; that changes the steps, not
     the stationary point. It starts from the previous path shifted onto the new knots
-    (`PathProblem.previous`), so a cycle typically needs 1–4 iterations.
+    (`PathProblem.previous`), so a cycle typically needs 1–4 iterations; with risk rows it also
+    starts from that path pushed to each side of the costliest rows and keeps the cheapest
+    minimum. It stops on the KKT residual (`kkt_tol`), and at `max_cpu_time` of this thread's
+    CPU time with a FALLBACK.
     """
 
     name = "sqp"
