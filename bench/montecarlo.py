@@ -9,6 +9,11 @@ jerk max, plus how many trials collided, passed and completed. Trials run in par
 cores, with a progress bar on stderr.
 
 Trial i of a planner is `fcp bench montecarlo --trials 1 --first i …` (the same randomization).
+
+`--policies cost,risk,hysteresis` drives FCP once per decision policy (rows `fcp/cost`, …) on
+the same trials. Every row also counts the trials that stopped short (no goal, no collision, no
+leaving the road by the time limit: a safe stop before a blocked road) and the share of trials
+whose every obstacle changed sides at most once (`RunReport.side_switches`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import numpy as np
 from bench.compare import UsageError, parse_planners
 from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
+from services.decision.core import POLICIES
 
 METRICS = ("completion_time", "acc_min", "acc_max", "jerk_min", "jerk_max", "ang_acc_max", "ang_jerk_max")
 LABELS = ("Time [s]", "Acc. min [m/s²]", "Acc. max [m/s²]", "Jerk min [m/s³]", "Jerk max [m/s³]",
@@ -32,12 +38,16 @@ def trial_scenario(scenario: Scenario, i: int) -> Scenario:
     return scenario.randomized(np.random.default_rng([scenario.seed, i]))
 
 
-def jobs_for(scenario: Scenario, planners: list[str], trials: int, first: int = 0) -> list[Job]:
+def jobs_for(scenario: Scenario, planners: list[str], trials: int, first: int = 0,
+             policies: list[str] | None = None) -> list[Job]:
+    """Trial jobs per planner; with `policies`, FCP once per policy (the baselines have none)."""
     out = []
     for i in range(first, first + trials):
         sc = trial_scenario(scenario, i)
-        out += [Job(scenario=sc, planner=name, world_seed=scenario.seed + i, planner_seed=i, tag=i)
-                for name in planners]
+        for name in planners:
+            for policy in (policies or [None]) if name == "fcp" else [None]:
+                out.append(Job(scenario=sc, planner=name, world_seed=scenario.seed + i, planner_seed=i, tag=i,
+                               policy=policy))
     return out
 
 
@@ -52,11 +62,17 @@ def summarize(results: list[RunResult]) -> dict:
         mean[key] = float(v.mean()) if v.size else None
         std[key] = float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else None)
     reports = [r.report for r in results]
+    stopped = [not (rep.reached_goal or rep.collision or rep.left_road) for rep in reports]
+    steady = [all(n <= 1 for n in rep.side_switches.values()) for rep in reports]
     return {
         "collisions": int(sum(rep.collision for rep in reports)),
         "passed": int(sum(rep.passed for rep in reports)),
         "completed": int(sum(rep.reached_goal for rep in reports)),
         "left_road": int(sum(rep.left_road for rep in reports)),
+        "stopped_short": int(sum(stopped)),
+        "goal_or_stop": int(sum(rep.passed or stop for rep, stop in zip(reports, stopped))),
+        "max_side_switches": max((max(rep.side_switches.values(), default=0) for rep in reports), default=0),
+        "steady_share": float(np.mean(steady)) if steady else 0.0,
         "mean": mean, "std": std,
         "failed_trials": [r.job.tag for r in results if not r.report.passed],
         "runtime_s": float(np.mean([r.runtime_mean_s for r in results])),
@@ -64,10 +80,11 @@ def summarize(results: list[RunResult]) -> dict:
 
 
 def montecarlo(scenario: Scenario, planners: list[str], trials: int, first: int = 0, processes: int | None = None,
-               progress: bool = True) -> dict:
-    results = run_jobs(jobs_for(scenario, planners, trials, first), processes,
-                       label=f"montecarlo {scenario.name}", progress=progress)
-    table = {name: summarize([r for r in results if r.job.planner == name]) for name in planners}
+               progress: bool = True, policies: list[str] | None = None) -> dict:
+    jobs = jobs_for(scenario, planners, trials, first, policies)
+    results = run_jobs(jobs, processes, label=f"montecarlo {scenario.name}", progress=progress)
+    labels = list(dict.fromkeys(job.label for job in jobs))
+    table = {label: summarize([r for r in results if r.job.label == label]) for label in labels}
     return {"scenario": scenario.name, "trials": trials, "first_trial": first, "planners": table,
             "machine": machine()}
 
@@ -80,8 +97,11 @@ def to_markdown(out: dict) -> str:
                 for n in names]
 
     header = ["Model"] + list(LABELS)
-    counts = markdown_table(["Model", "Trials", "Collisions", "Passed", "Reached goal", "Left road"],
-                            [[n, out["trials"], p["collisions"], p["passed"], p["completed"], p["left_road"]]
+    counts = markdown_table(["Model", "Trials", "Collisions", "Passed", "Reached goal", "Left road", "Stopped short",
+                             "Goal or safe stop", "Side switches ≤ 1", "Max side switches"],
+                            [[n, out["trials"], p["collisions"], p["passed"], p["completed"], p["left_road"],
+                              p["stopped_short"], p["goal_or_stop"], f"{100 * p['steady_share']:.0f} %",
+                              p["max_side_switches"]]
                              for n, p in out["planners"].items()])
     m = out["machine"]
     return (f"Table II — `{out['scenario']}`, {out['trials']} randomized trials "
@@ -90,12 +110,22 @@ def to_markdown(out: dict) -> str:
             f"**Standard deviation**\n\n{markdown_table(header, rows('std'))}\n\n{counts}")
 
 
+def parse_policies(text: str) -> list[str]:
+    names = list(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    unknown = [n for n in names if n not in POLICIES]
+    if unknown or not names:
+        raise UsageError(f"unknown policy(ies) {unknown or text!r}; known: {', '.join(POLICIES)}")
+    return names
+
+
 def register_bench(verbs: argparse._SubParsersAction) -> None:
     p = verbs.add_parser("montecarlo", help="Table II: randomized trials of FCP against A*")
     p.add_argument("--scenario", required=True, help="scenario JSON file (with a randomize block)")
     p.add_argument("--trials", type=int, default=50, help="randomized trials [%(default)s]")
     p.add_argument("--first", type=int, default=0, help="index of the first trial [%(default)s]")
     p.add_argument("--planners", default="fcp,astar", help="comma-separated planners [%(default)s]")
+    p.add_argument("--policies", help="comma-separated FCP decision policies, one row each "
+                   f"({', '.join(POLICIES)}; default: the config's)")
     p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -107,13 +137,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
         planners = parse_planners(args.planners)
+        policies = parse_policies(args.policies) if args.policies else None
         if args.trials < 1:
             raise UsageError(f"--trials must be at least 1, got {args.trials}")
         if scenario.randomize is None:
             raise UsageError(f"{args.scenario}: no 'randomize' block, every trial would be the same")
     except (ScenarioError, UsageError) as err:
         args.fail(str(err))
-    out = montecarlo(scenario, planners, args.trials, args.first, args.jobs, progress=not args.quiet)
+    out = montecarlo(scenario, planners, args.trials, args.first, args.jobs, progress=not args.quiet,
+                     policies=policies)
     if args.json:
         print(json.dumps(out, indent=2))
     if args.markdown or not args.json:

@@ -36,6 +36,12 @@ class Job:
     planner_seed: int
     tag: int = 0  # the run or trial index
     keep_trajectory: bool = False
+    policy: str | None = None  # FCP's decision policy (None: the config's)
+
+    @property
+    def label(self) -> str:
+        """The planner, with the policy when one is named: `fcp/risk`."""
+        return self.planner if self.policy is None else f"{self.planner}/{self.policy}"
 
 
 @dataclass(frozen=True)
@@ -64,7 +70,7 @@ class _Timed:
 
 
 def run_job(job: Job) -> RunResult:
-    planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed))
+    planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
     outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed)
     times = np.asarray(planner.times) if planner.times else np.zeros(1)
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),

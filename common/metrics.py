@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from common.frenet import ReferencePath, wrap_angle
 from common.geometry import box_corners, convex_distance, convex_overlap
+from common.model import Partition, Side
 from common.scenario import Scenario
 
 
@@ -93,9 +94,28 @@ class RunReport(BaseModel):
     planner_stats: PlannerStats
     services: dict[str, ServiceStats] | None = None
     seed: int | None = None
+    side_switches: dict[str, int] = Field(
+        default_factory=dict,
+        description="per static obstacle id given a side: how often its side changed between lower and upper "
+        "over the run's partitions (risk and blocked cycles in between do not count) [-]",
+    )
 
 
 _TIME_TOLERANCE = 1e-6  # [s]
+
+
+class SideSwitches:
+    """Counts, per obstacle id, the changes between lower and upper in a run's partitions."""
+
+    def __init__(self) -> None:
+        self.last: dict[str, Side] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, partition: Partition) -> None:
+        for side in (Side.LOWER, Side.UPPER):
+            for oid in getattr(partition, side.value):
+                self.counts[oid] = self.counts.get(oid, 0) + (self.last.get(oid, side) is not side)
+                self.last[oid] = side
 
 
 def _finite(v: float, default: float = 0.0) -> float:

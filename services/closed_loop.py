@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.frenet import ReferencePath
-from common.metrics import ObstacleFootprint, PlannerStats, RunLog, RunReport, evaluate
+from common.metrics import ObstacleFootprint, PlannerStats, RunLog, RunReport, SideSwitches, evaluate
 from common.model import CycleResult, EgoState, PathStatus, PerceivedObject
 from common.plotting import RunFrame
 from common.scenario import Scenario
@@ -76,6 +76,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     steps_per_plan = max(1, round(plan_period / dt))
 
     log = RunLog()
+    switches = SideSwitches()
     frames: list[RunFrame] = []
     cycles: list[CycleResult] = []
     plan_ms: list[float] = []
@@ -92,6 +93,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             cycle = planner.step(world.perceive(rng), ego)
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
+            switches.add(cycle.partition)
             foot = project(cycle.result.path, ego.x, ego.y)
             profile = speed_planner.plan(cycle.result.path, cycle.result.status, ego, foot.s,
                                          scenario.ego.cruise_speed, cycle.corridor.first_blocked_s,
@@ -116,5 +118,5 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True)
     stats = PlannerStats(cycles=len(plan_ms), plan_ms_p50=float(np.median(plan_ms)) if plan_ms else 0.0,
                          plan_ms_max=float(np.max(plan_ms)) if plan_ms else 0.0, fallbacks=int(fallbacks))
-    report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed})
+    report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed, "side_switches": switches.counts})
     return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles)

@@ -28,10 +28,12 @@ from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
 from services.decision import core as decision
 from services.decision.config import DecisionConfig
+from services.decision.cycle import SideKeeper
 from services.optimizer import core as optimizer
 from services.optimizer.config import OptimizerConfig
 from services.perception_proc import core as perception
 from services.perception_proc.config import PerceptionConfig
+from services.perception_proc.smoothing import StaticSmoother
 
 
 class PlannerConfig(BaseModel):
@@ -58,7 +60,7 @@ class PlannerConfig(BaseModel):
 
 
 class Planner:
-    """FCP for one route: holds the stage state that spans cycles (policy memory, previous path)."""
+    """FCP for one route: holds the stage state that spans cycles (static tracks, sides taken, previous path)."""
 
     name = "fcp"
 
@@ -68,10 +70,21 @@ class Planner:
         self.ego = ego
         self.ref = ref
         self.road = road
-        self.policy = decision.make_policy(config.decision, policy)
+        self.governor = SideKeeper(decision.make_policy(config.decision, policy), config.decision, ego)
         self.solver = optimizer.make_solver(config.optimizer, ego, config.perception.horizon,
                                             config.perception.ds)
+        self.smoother = StaticSmoother(config.perception)
         self.previous: Path | None = None
+
+    @property
+    def policy(self) -> decision.DecisionPolicy:
+        """The decision policy (inside the governor's memory and switch rule)."""
+        return self.governor.policy
+
+    @policy.setter
+    def policy(self, policy: decision.DecisionPolicy) -> None:
+        """A fresh policy starts a fresh memory of sides, as a fresh planner would."""
+        self.governor = SideKeeper(policy, self.config.decision, self.ego)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, config: PlannerConfig | None = None,
@@ -84,9 +97,10 @@ class Planner:
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
         """One planning cycle from perceived objects and the ego state."""
         t0 = time.perf_counter()
+        objects = self.smoother.smooth(objects, ego.stamp)
         scene = perception.process(objects, ego, self.ref, self.road, self.config.perception)
         t1 = time.perf_counter()
-        partition = self.policy.partition(scene, self.ego)
+        partition = self.governor.partition(scene, ego.stamp)
         t2 = time.perf_counter()
         corridor = bounds.corridor(scene, partition, self.ego, self.config.bounds)
         t3 = time.perf_counter()

@@ -38,8 +38,10 @@ from common.messages import (
 from common.model import Partition, Path
 from services.bounds import core as bounds
 from services.decision import core as decision
+from services.decision.cycle import SideKeeper
 from services.optimizer import core as optimizer
 from services.perception_proc import core as perception
+from services.perception_proc.smoothing import StaticSmoother
 from services.pipeline import PlannerConfig
 from services.recorder.log import LogMessage, RecordedLog
 
@@ -245,6 +247,7 @@ Step = Callable[[LogMessage, Any], "BaseModel | str"]  # a replayed output, or w
 def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
     objects = rec.by_cycle(topics.Channel.OBJECTS)
     routes = _Routes(rec.all(topics.Channel.REFERENCE))
+    smoother = StaticSmoother(cfg.perception)  # frames replay in order, as the node saw them
 
     def step(m: LogMessage, out: FrenetObstaclesMsg) -> BaseModel | str:
         frame: ObjectListMsg | None = objects.get(out.header.cycle)
@@ -252,7 +255,8 @@ def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
         if frame is None or route is None:
             return "no ObjectList of this cycle" if frame is None else "no route before it"
         ego = frame.to_ego()
-        scene = perception.process(frame.to_objects(), ego, routes.ref(route), route.road(), cfg.perception)
+        objects = smoother.smooth(frame.to_objects(), ego.stamp)
+        scene = perception.process(objects, ego, routes.ref(route), route.road(), cfg.perception)
         return FrenetObstaclesMsg.from_scene(scene, out.header, ego)
 
     return step
@@ -261,18 +265,21 @@ def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
 def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
     ego = state.vehicle.ego_shape()
-    # One policy per governor instance (each keeps its own memory), fresh when its policy changes
-    # (a live switch starts a fresh policy from the next cycle).
-    policies: dict[str, decision.DecisionPolicy] = {}
+    # One governor per instance (each keeps its own memory); a live switch starts a fresh policy
+    # from the next cycle while the sides already taken stay, as in the node.
+    governors: dict[str, SideKeeper] = {}
 
     def step(_: LogMessage, out: PartitionMsg) -> BaseModel | str:
         scene = scenes.get(out.header.cycle)
         if scene is None:
             return "no FrenetObstacles of this cycle"
-        policy = policies.get(out.governor)
-        if policy is None or policy.name != out.policy:
-            policy = policies[out.governor] = decision.make_policy(cfg.decision, out.policy)
-        p = policy.partition(scene.to_scene(), ego)
+        governor = governors.get(out.governor)
+        if governor is None:
+            governor = governors[out.governor] = SideKeeper(decision.make_policy(cfg.decision, out.policy),
+                                                            cfg.decision, ego)
+        elif governor.policy.name != out.policy:
+            governor.policy = decision.make_policy(cfg.decision, out.policy)
+        p = governor.partition(scene.to_scene(), scene.header.stamp_ns * 1e-9)
         return PartitionMsg.from_partition(p, out.header, governor=out.governor, epoch=out.epoch)
 
     return step

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class DecisionConfig(BaseModel):
@@ -32,18 +32,46 @@ class DecisionConfig(BaseModel):
         10, ge=0, description="frames an obstacle may be missing (perception flicker) before the hysteresis "
         "policy forgets its side [-]"
     )
+    kept_gap_margin: float = Field(
+        0.1, ge=0, description="a side already taken stays while its gap is at least the ego width plus this "
+        "(≤ gap_margin: hysteresis on 'fits', so noise on a marginal gap does not flip fits/blocked) [m]"
+    )
+    switch_margin: float = Field(
+        0.5, ge=0, description="a side already taken is given up for the other only when the other gap is "
+        "cheaper by this much (every policy) [cost units]"
+    )
+    switch_curvature_fraction: float = Field(
+        0.5, gt=0, le=1, description="share of the curvature limit tan(δmax)/(ℓf+ℓr) a side change may use "
+        "when judging whether it is still drivable before the obstacle [-]"
+    )
+    switch_lateral_accel: float = Field(
+        3.0, gt=0, description="lateral acceleration a side change may use at the ego's speed, κ ≤ a/v² [m/s²]"
+    )
+    association_gate: float = Field(
+        2.0, gt=0, description="an obstacle with a new id takes over the memory of a vanished one whose centre "
+        "was this close (s, d) [m]"
+    )
+    forget_after: float = Field(
+        1.0, ge=0, description="an obstacle not seen for this long loses its remembered side [s]"
+    )
     tie_break: Literal["left", "right"] = Field(
         "left",
         description="side the ego passes on when both gaps cost the same (left: overtaking in right-hand traffic) [-]",
     )
 
+    @model_validator(mode="after")
+    def _kept_margin_below_gap_margin(self) -> Self:
+        if self.kept_gap_margin > self.gap_margin:
+            raise ValueError("kept_gap_margin must not exceed gap_margin (a kept gap needs less, not more)")
+        return self
+
     def scaled(self, k: float) -> Self:
         """A copy for a vehicle k times the size.
 
         Both cost terms are a weight [1/m] times a length, so every cost scales with k: the
-        weights keep their balance unchanged and the hysteresis margin (in cost units) scales
-        with k like the metre-valued gap margin.
+        weights keep their balance unchanged and the margins (in cost units) scale with k like
+        the metre-valued ones. Time stays unscaled, so a lateral acceleration scales with k.
         """
-        return self.model_copy(
-            update={"gap_margin": self.gap_margin * k, "hysteresis_margin": self.hysteresis_margin * k}
-        )
+        scaled = ("gap_margin", "kept_gap_margin", "hysteresis_margin", "switch_margin", "switch_lateral_accel",
+                  "association_gate")
+        return self.model_copy(update={name: getattr(self, name) * k for name in scaled})

@@ -15,11 +15,14 @@ group's gaps and decision, so two overlapping obstacles are never put on opposit
 merging, every other group that overlaps a group in s lies entirely below or entirely above it.
 Dynamic obstacles are not partitioned and do not narrow gaps (the optimizer treats them as risk);
 static obstacles without edge points are left out of the partition.
+
+Sides held across cycles (services/decision/cycle.py) enter as `held`: the gap on a held side
+fits with the smaller `kept_gap_margin`, so noise on a marginal gap does not flip fits/blocked.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -65,6 +68,7 @@ class Gaps:
     group: tuple[str, ...]  # ids acting as one with this obstacle, itself included
     below: Gap
     above: Gap
+    s_min: float = float("-inf")  # where the group's box starts along s [m]
 
     @property
     def cheaper(self) -> Side | None:
@@ -76,10 +80,13 @@ class Gaps:
         return None
 
 
-def find_gaps(scene: FrenetScene, ego: EgoShape, config: DecisionConfig) -> dict[str, Gaps]:
+def find_gaps(scene: FrenetScene, ego: EgoShape, config: DecisionConfig,
+              held: Mapping[str, Side] | None = None) -> dict[str, Gaps]:
     """Gaps of every static obstacle with edge points, keyed by obstacle id, in scene order.
 
-    O(n²) in the number of static obstacles, vectorised over obstacle pairs.
+    `held`: sides kept from earlier cycles (LOWER/UPPER); the gap on a group's held side fits
+    with `kept_gap_margin` when its members that hold a side agree. O(n²) in the number of
+    static obstacles, vectorised over obstacle pairs.
     """
     obstacles = [o for o in scene.static if o.points.shape[0] > 0]
     if not obstacles:
@@ -99,15 +106,25 @@ def find_gaps(scene: FrenetScene, ego: EgoShape, config: DecisionConfig) -> dict
     below_hi = np.minimum(d_lo, road.left)
     above_lo = np.maximum(d_hi, road.right)
 
-    gaps_below = _gaps(below_lo, below_hi, ego.width, config)
-    gaps_above = _gaps(above_lo, above_hi, ego.width, config)
     members: dict[int, list[str]] = {}
     for o, g in zip(obstacles, group_of):
         members.setdefault(int(g), []).append(o.id)
+    kept = [group_side(members[int(g)], held or {}) for g in group_of]
+    margin_below = np.array([config.kept_gap_margin if k is Side.UPPER else config.gap_margin for k in kept])
+    margin_above = np.array([config.kept_gap_margin if k is Side.LOWER else config.gap_margin for k in kept])
+    gaps_below = _gaps(below_lo, below_hi, ego.width, margin_below, config)
+    gaps_above = _gaps(above_lo, above_hi, ego.width, margin_above, config)
     return {
-        o.id: Gaps(obstacle_id=o.id, group=tuple(members[int(g)]), below=gaps_below[i], above=gaps_above[i])
+        o.id: Gaps(obstacle_id=o.id, group=tuple(members[int(g)]), below=gaps_below[i], above=gaps_above[i],
+                   s_min=float(s_lo[i]))
         for i, (o, g) in enumerate(zip(obstacles, group_of))
     }
+
+
+def group_side(group: Sequence[str], held: Mapping[str, Side]) -> Side | None:
+    """The LOWER/UPPER side the members of a group hold, None unless those holding one agree."""
+    sides = {held[m] for m in group if held.get(m) in (Side.LOWER, Side.UPPER)}
+    return sides.pop() if len(sides) == 1 else None
 
 
 def _boxes(obstacles: list[FrenetObstacle]) -> Array:
@@ -148,10 +165,10 @@ def _merge_overlapping(box: Array) -> tuple[Array, NDArray[np.intp]]:
         box = grown
 
 
-def _gaps(lo: Array, hi: Array, width: float, config: DecisionConfig) -> list[Gap]:
-    """Gap records for the intervals [lo[i], hi[i]] (vectorised costs)."""
+def _gaps(lo: Array, hi: Array, width: float, margin: Array, config: DecisionConfig) -> list[Gap]:
+    """Gap records for the intervals [lo[i], hi[i]], fitting with margin[i] (vectorised costs)."""
     gap_width = hi - lo
-    fits = gap_width >= width + config.gap_margin
+    fits = gap_width >= width + margin
     ref_lo, ref_hi = lo + 0.5 * width, hi - 0.5 * width
     d_target = np.where(ref_lo <= ref_hi, np.clip(0.0, ref_lo, ref_hi), np.nan)
     with np.errstate(invalid="ignore"):
@@ -188,12 +205,13 @@ def _tree(gaps: Gaps, both_fit: Callable[[Gaps], Side]) -> Side:
     return both_fit(gaps) if forced is None else forced
 
 
-def _gap_for(gaps: Gaps, side: Side) -> Gap:
+def gap_for(gaps: Gaps, side: Side) -> Gap:
     """The gap the ego uses when O is on `side` (LOWER → the gap above O)."""
     return gaps.above if side is Side.LOWER else gaps.below
 
 
-def _to_partition(sides: dict[str, Side], policy: str) -> Partition:
+def to_partition(sides: Mapping[str, Side], policy: str) -> Partition:
+    """The sides per obstacle id as a Partition, in the order of `sides`."""
     by_side: dict[Side, list[str]] = {side: [] for side in Side}
     for oid, side in sides.items():
         by_side[side].append(oid)
@@ -212,7 +230,9 @@ class DecisionPolicy(Protocol):
 
     name: str
 
-    def partition(self, scene: FrenetScene, ego: EgoShape) -> Partition: ...
+    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+        """`gaps`: the scene's gaps when already measured (with the held sides' margins), else measured here."""
+        ...
 
 
 class CostPolicy:
@@ -223,9 +243,9 @@ class CostPolicy:
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
 
-    def partition(self, scene: FrenetScene, ego: EgoShape) -> Partition:
-        gaps = find_gaps(scene, ego, self.config)
-        return _to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
+    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+        gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
+        return to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
 
     def _both_fit(self, gaps: Gaps) -> Side:
         return cost_side(gaps, self.config)
@@ -239,9 +259,9 @@ class RiskPolicy:
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
 
-    def partition(self, scene: FrenetScene, ego: EgoShape) -> Partition:
-        gaps = find_gaps(scene, ego, self.config)
-        return _to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
+    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+        gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
+        return to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
 
     @staticmethod
     def _both_fit(gaps: Gaps) -> Side:
@@ -271,8 +291,8 @@ class HysteresisPolicy:
         self._memory.clear()
         self._missing.clear()
 
-    def partition(self, scene: FrenetScene, ego: EgoShape) -> Partition:
-        gaps = find_gaps(scene, ego, self.config)
+    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+        gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
         sides = {oid: _tree(g, self._both_fit) for oid, g in gaps.items()}
         seen = {o.id for o in scene.static}
         self._missing = {oid: 0 if oid in seen else self._missing.get(oid, 0) + 1 for oid in self._memory}
@@ -281,7 +301,7 @@ class HysteresisPolicy:
         memory.update({oid: side for oid, side in sides.items() if side in (Side.LOWER, Side.UPPER)})
         self._memory = memory
         self._missing = {oid: self._missing.get(oid, 0) for oid in memory}
-        return _to_partition(sides, self.name)
+        return to_partition(sides, self.name)
 
     def _both_fit(self, gaps: Gaps) -> Side:
         choice = cost_side(gaps, self.config)
@@ -292,7 +312,7 @@ class HysteresisPolicy:
         if previous is choice:
             return choice
         # both gaps fit here, so keeping the previous side is always feasible
-        gain = _gap_for(gaps, previous).cost - _gap_for(gaps, choice).cost
+        gain = gap_for(gaps, previous).cost - gap_for(gaps, choice).cost
         return choice if gain > self.config.hysteresis_margin else previous
 
 

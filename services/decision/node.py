@@ -1,7 +1,7 @@
-"""Decision Governor node: FrenetObstacles(c) → Partition(c), via the policy's `partition` (DESIGN §3).
+"""Decision Governor node: FrenetObstacles(c) → Partition(c), via `SideKeeper.partition` (DESIGN §3).
 
-`--policy` picks the policy (default: the config's); it keeps its memory (hysteresis) across
-cycles. Waits for the vehicle params (first VehicleState) that fix the ego shape and config scale.
+`--policy` picks the policy (default: the config's); the governor (services/decision/cycle.py)
+keeps the sides taken across cycles, the scene's header stamp as its clock. Waits for the vehicle params (first VehicleState) that fix the ego shape and config scale.
 
 Admin (DESIGN §3, `fcp swap decision`):
 - `admin(v, "decision", "policy")`: without a `policy` parameter (or payload), the governor's
@@ -45,6 +45,7 @@ from common.model import EgoShape
 from common.transport import AdminRequest, ServiceRuntime, query_admin
 from services.decision import core as decision
 from services.decision.config import DecisionConfig
+from services.decision.cycle import SideKeeper
 from services.decision.handover import Governorship, Role
 from services.node_common import node_parser, serve, with_overrides
 from services.pipeline import PlannerConfig
@@ -60,6 +61,7 @@ class DecisionNode:
         self.overrides = overrides
         self.policy_name = policy or str(overrides.get("policy", DecisionConfig().policy))
         self.policy: decision.DecisionPolicy | None = None
+        self.governor: SideKeeper | None = None  # the per-cycle memory and switch rule around the policy
         self.config: DecisionConfig | None = None
         self.ego: EgoShape | None = None
         self.standby = standby
@@ -81,6 +83,7 @@ class DecisionNode:
             return
         self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).decision, self.overrides)
         self.policy = decision.make_policy(self.config, self.policy_name)
+        self.governor = SideKeeper(self.policy, self.config, msg.vehicle.ego_shape())
         self.rt.config = self.config.model_copy(update={"policy": self.policy_name})
         self.ego = msg.vehicle.ego_shape()
         self._notes()
@@ -89,7 +92,7 @@ class DecisionNode:
         if self.policy is None or not self.gov.active:
             return
         t0 = time.perf_counter()
-        partition = self.policy.partition(msg.to_scene(), self.ego)
+        partition = self.governor.partition(msg.to_scene(), msg.header.stamp_ns * 1e-9)
         self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
         header = Header.for_cycle(msg.header.cycle)
         self.pub.put(PartitionMsg.from_partition(partition, header, governor=self.rt.instance, epoch=self.gov.epoch))
@@ -163,7 +166,7 @@ class DecisionNode:
             policy = None
         old, self.policy_name = self.policy_name, name
         if policy is not None:
-            self.policy = policy
+            self.policy = self.governor.policy = policy  # the sides already taken stay
             self.rt.config = self.config.model_copy(update={"policy": name})
         self.rt.log.info("policy %s → %s", old, name)
         self._event("policy", old=old, new=name, epoch=str(self.gov.epoch))

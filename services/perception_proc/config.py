@@ -36,6 +36,14 @@ class PerceptionConfig(BaseModel):
     dbscan_eps: float = Field(1.5, gt=0, description="DBSCAN neighbourhood radius ε in (s, d) [m]")
     dbscan_min_samples: int = Field(2, ge=1, description="DBSCAN core-point count, the point itself included")
     static_speed_threshold: float = Field(0.5, ge=0, description="objects slower than this are static [m/s]")
+    static_window: int = Field(
+        50, ge=1, description="a static object's pose is averaged over at most this many frames (1: off) [-]"
+    )
+    static_gate: float = Field(
+        1.5, gt=0, description="a static object's measurement farther than this from its track restarts it; "
+        "a new id takes over a vanished track this close [m]"
+    )
+    static_forget: float = Field(1.0, ge=0, description="a static track not seen for this long is dropped [s]")
     prediction_horizon: float = Field(10.0, ge=0, description="constant-velocity prediction horizon [s]")
     prediction_dt: float = Field(0.1, gt=0, description="prediction time step [s]")
     lane_alignment_tolerance: float = Field(

@@ -1,0 +1,171 @@
+"""The Decision Governor across cycles: sides that hold under perception noise (issue 13).
+
+Pure and clock-injected: a `FrenetScene` and the time in, a `Partition` out; no Zenoh, no
+files. The in-process pipeline (services/pipeline.py), the node (services/decision/node.py)
+and the replay all call `SideKeeper.partition`, so they run the same rule whatever the policy.
+
+Per cycle:
+1. Association. Static obstacles are matched to the remembered ones by id, else to the nearest
+   vanished one whose centre (s, d) was within `association_gate` (the id changed); memories
+   not seen for `forget_after` are dropped.
+2. Gaps are measured with the held sides (`find_gaps(held=…)`): a held side fits while its gap
+   is at least the ego width + `kept_gap_margin` (< `gap_margin`: hysteresis on "fits"); once
+   the obstacle was BLOCKED, the gap needs the full `gap_margin` again to reopen.
+3. The policy proposes a side per obstacle (`cost`, `risk`, `hysteresis`, unchanged).
+4. The rule, the same for every policy:
+   - a held side is given up for the other only when the policy proposes something else and the
+     other gap is cheaper by `switch_margin` (or the held one no longer fits), AND the other is
+     still drivable from the ego's state before the obstacle; otherwise the held side stays, or,
+     when the held gap no longer fits and the other is not drivable, the obstacle is BLOCKED (the
+     ego stops short);
+   - a first decision takes the proposed side if drivable, else the other one if it fits and is
+     drivable, else BLOCKED; a RISK proposal (both gaps fit) stands while both sides are still
+     drivable and becomes the one drivable side once only one is.
+   Drivable: the lateral offset Δd from the ego's d to the gap's feasible interval for its
+   reference point is within what a curvature-limited S-manoeuvre gives over the distance Δs
+   left to the obstacle, Δd ≤ κ·Δs²/4 + Δs·tan φ (φ towards the gap), with
+   κ = min(f·tan(δmax)/(ℓf+ℓr), a_lat/v²).
+Members of an overlap group share one decision, as in the decision tree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from common.model import EgoFrenet, EgoShape, FrenetScene, Partition, Side
+from services.decision.config import DecisionConfig
+from services.decision.core import DecisionPolicy, Gap, Gaps, find_gaps, gap_for, group_side, to_partition
+
+_PASSING = (Side.LOWER, Side.UPPER)
+_MIN_SPEED = 0.5  # [m/s] below this the lateral-acceleration bound on κ is not the binding one
+
+
+def other_side(side: Side) -> Side:
+    """LOWER ↔ UPPER."""
+    return Side.UPPER if side is Side.LOWER else Side.LOWER
+
+
+@dataclass
+class Memory:
+    """What the governor remembers of one static obstacle."""
+
+    side: Side | None  # the last LOWER/UPPER side it was given; None before any
+    blocked: bool  # BLOCKED in the last cycle: its gap needs the full margin again to reopen
+    s: float  # centre when last seen [m]
+    d: float  # [m]
+    seen: float  # time last seen [s]
+
+
+def switch_curvature(ego: EgoShape, speed: float, config: DecisionConfig) -> float:
+    """κ a side change may use: a share of the steering limit, and a_lat/v² at the ego's speed [1/m]."""
+    kappa_max = math.tan(ego.max_steer) / (ego.lf + ego.lr)
+    v = max(abs(speed), _MIN_SPEED)
+    return min(config.switch_curvature_fraction * kappa_max, config.switch_lateral_accel / (v * v))
+
+
+def lateral_offset(gap: Gap, ego: EgoShape, d: float) -> float:
+    """Signed offset from the ego's d to the gap's feasible interval [lo + w/2, hi − w/2] [m]; 0 inside."""
+    lo, hi = gap.lo + 0.5 * ego.width, gap.hi - 0.5 * ego.width
+    return min(max(d, lo), hi) - d if lo <= hi else math.nan
+
+
+def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: EgoShape, config: DecisionConfig) -> bool:
+    """Whether the ego can still be inside `gap` when its front reaches s_min (S-manoeuvre bound)."""
+    if not gap.fits:
+        return False
+    dd = lateral_offset(gap, ego, state.d)
+    if dd == 0.0:
+        return True
+    ds = s_min - state.s - 0.5 * ego.length
+    if not ds > 0.0:
+        return False
+    reach = switch_curvature(ego, state.speed, config) * ds * ds / 4.0 + ds * math.tan(state.phi) * math.copysign(1.0, dd)
+    return abs(dd) <= reach
+
+
+class SideKeeper:
+    """The per-cycle memory and switch rule around one policy (see the module docstring)."""
+
+    def __init__(self, policy: DecisionPolicy, config: DecisionConfig, ego: EgoShape):
+        self.policy = policy  # may be swapped live; the memory of sides stays
+        self.config = config
+        self.ego = ego
+        self.memory: dict[str, Memory] = {}
+
+    def reset(self) -> None:
+        """Forget every remembered obstacle."""
+        self.memory.clear()
+
+    def partition(self, scene: FrenetScene, now: float) -> Partition:
+        """One cycle's partition at time `now` [s] (any clock, used only for forgetting)."""
+        self._associate(scene, now)
+        held = {oid: m.side for oid, m in self.memory.items() if m.side is not None}
+        # a blocked obstacle's held gap reopens only with the full margin (two thresholds, no chatter)
+        gaps = find_gaps(scene, self.ego, self.config,
+                         held={oid: side for oid, side in held.items() if not self.memory[oid].blocked})
+        proposal = self.policy.partition(scene, self.ego, gaps=gaps)
+        sides: dict[str, Side] = {}
+        for oid, g in gaps.items():
+            if oid in sides:
+                continue
+            proposed = proposal.side_of(oid)
+            side = self.decide(g, Side.BLOCKED if proposed is None else proposed, group_side(g.group, held),
+                               scene.ego)
+            for member in g.group:
+                sides[member] = side
+        for oid, side in sides.items():
+            memory = self.memory[oid]
+            memory.blocked = side is Side.BLOCKED
+            if side in _PASSING:
+                memory.side = side
+        return to_partition({oid: sides[oid] for oid in gaps}, proposal.policy)
+
+    def decide(self, gaps: Gaps, proposed: Side, held: Side | None, state: EgoFrenet) -> Side:
+        """The rule of the module docstring for one obstacle (group)."""
+        can = {side: drivable(gap_for(gaps, side), gaps.s_min, state, self.ego, self.config) for side in _PASSING}
+        if held is None:
+            if proposed in _PASSING:
+                if can[proposed]:
+                    return proposed
+                return other_side(proposed) if can[other_side(proposed)] else self._too_late(gaps, state)
+            if proposed is Side.RISK:
+                if all(can.values()):
+                    return Side.RISK
+                reachable = [side for side in _PASSING if can[side]]
+                return reachable[0] if reachable else self._too_late(gaps, state)
+            return proposed  # BLOCKED
+        kept, other = gap_for(gaps, held), other_side(held)
+        if not kept.fits:
+            return other if can[other] else Side.BLOCKED
+        # a held side is a commitment for every policy: a RISK proposal re-opens nothing by itself
+        better = gap_for(gaps, other).cost + self.config.switch_margin < kept.cost
+        return other if proposed is not held and better and can[other] else held
+
+    def _too_late(self, gaps: Gaps, state: EgoFrenet) -> Side:
+        """No side drivable for a first decision: alongside or past the obstacle the ego is where it is
+        (the fitting gap nearest its d); ahead of it, BLOCKED."""
+        if gaps.s_min - state.s - 0.5 * self.ego.length > 0.0:
+            return Side.BLOCKED
+        fitting = [(abs(lateral_offset(gap_for(gaps, side), self.ego, state.d)), side) for side in _PASSING
+                   if gap_for(gaps, side).fits]
+        return min(fitting)[1] if fitting else Side.BLOCKED
+
+    def _associate(self, scene: FrenetScene, now: float) -> None:
+        """Match the scene's static obstacles to the memory (by id, else nearest within the gate)."""
+        current = {o.id for o in scene.static}
+        vanished = {oid: m for oid, m in self.memory.items() if oid not in current}
+        for o in scene.static:
+            m = self.memory.get(o.id)
+            if m is None and vanished:
+                dist, oid = min((math.hypot(v.s - o.s, v.d - o.d), oid) for oid, v in vanished.items())
+                if dist <= self.config.association_gate:
+                    m = self.memory.pop(oid)
+                    del vanished[oid]
+            if m is None:
+                m = Memory(side=None, blocked=False, s=o.s, d=o.d, seen=now)
+            m.s, m.d, m.seen = o.s, o.d, now
+            self.memory[o.id] = m
+        for oid, m in vanished.items():
+            if now - m.seen > self.config.forget_after:
+                del self.memory[oid]

@@ -1,0 +1,190 @@
+"""The governor across cycles (services/decision/cycle.py): association, kept sides, the switch rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.model import EgoFrenet, EgoShape, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits, Side
+from services.decision.config import DecisionConfig
+from services.decision.core import find_gaps, make_policy
+from services.decision.cycle import SideKeeper, drivable
+
+EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+ROAD = RoadLimits(right=-2.5, left=5.25)
+CFG = DecisionConfig()
+
+
+def box(oid: str, s_min: float, s_max: float, d_min: float, d_max: float) -> FrenetObstacle:
+    """A static Frenet box obstacle, edge points every ~0.5 m."""
+    s = np.linspace(s_min, s_max, 12)
+    d = np.linspace(d_min, d_max, 6)
+    points = np.vstack([np.c_[s, np.full_like(s, d_min)], np.c_[s, np.full_like(s, d_max)],
+                        np.c_[np.full_like(d, s_min), d], np.c_[np.full_like(d, s_max), d]])
+    corners = np.array([[s_min, d_min], [s_max, d_min], [s_max, d_max], [s_min, d_max]])
+    return FrenetObstacle(id=oid, kind=ObstacleKind.VEHICLE, members=(oid,), s=0.5 * (s_min + s_max),
+                          d=0.5 * (d_min + d_max), heading=0.0, speed=0.0, vs=0.0, vd=0.0, outline=corners,
+                          points=points, footprint=corners, dynamic=False)
+
+
+def car(oid: str, s: float, d_min: float, d_max: float, length: float = 6.0) -> FrenetObstacle:
+    return box(oid, s - length / 2, s + length / 2, d_min, d_max)
+
+
+def scene(*static: FrenetObstacle, ego_s: float = 0.0, ego_d: float = 0.0, phi: float = 0.0,
+          speed: float = 6.0) -> FrenetScene:
+    return FrenetScene(ego=EgoFrenet(s=ego_s, d=ego_d, phi=phi, speed=speed), static=static, dynamic=(),
+                       grid=Grid(s0=ego_s, ds=1.0, n=80), road=ROAD)
+
+
+def keeper(policy: str, config: DecisionConfig = CFG) -> SideKeeper:
+    return SideKeeper(make_policy(config, policy), config, EGO)
+
+
+def side(partition, oid: str = "o") -> Side | None:
+    return partition.side_of(oid)
+
+
+# A 1 m wide obstacle at d ∈ [-0.27, 0.73] leaves two fitting gaps of equal cost (0.72): ±0.15 m of
+# noise makes either one cheaper by 0.36, less than the switch margin (0.5).
+def flickering_frames(n: int = 30) -> list[FrenetScene]:
+    rng = np.random.default_rng(7)
+    frames = []
+    for k in range(n):
+        shift = 0.15 * (-1) ** k + rng.uniform(-0.02, 0.02)
+        frames.append(scene(car("o", 40.0, -0.27 + shift, 0.73 + shift), ego_s=0.5 * k))
+    return frames
+
+
+# -- a flickering obstacle -----------------------------------------------------------------
+@pytest.mark.parametrize("policy", ["cost", "hysteresis"])
+def test_a_flickering_obstacle_keeps_its_first_side(policy):
+    frames = flickering_frames()
+    raw = make_policy(CFG.model_copy(update={"hysteresis_margin": 0.0}), "cost")
+    assert len({side(raw.partition(f, EGO)) for f in frames}) == 2  # the noise does flip the cheaper gap
+    gov = keeper(policy)
+    sides = [side(gov.partition(f, now=0.1 * k)) for k, f in enumerate(frames)]
+    assert sides[0] in (Side.LOWER, Side.UPPER)
+    assert set(sides) == {sides[0]}
+
+
+def test_a_flickering_obstacle_stays_a_risk_while_both_sides_are_drivable():
+    gov = keeper("risk")
+    sides = [side(gov.partition(f, now=0.1 * k)) for k, f in enumerate(flickering_frames())]
+    assert set(sides) == {Side.RISK}
+
+
+def test_a_risk_obstacle_gets_the_one_side_still_drivable():
+    # ego 12 m before the car, already in the gap above: going below would take > 3 m sideways
+    frame = scene(car("o", 30.0, -0.4, 2.0), ego_s=12.0, ego_d=3.3)
+    assert side(make_policy(CFG, "risk").partition(frame, EGO)) is Side.RISK
+    assert side(keeper("risk").partition(frame, now=0.0)) is Side.LOWER
+
+
+# -- switches ------------------------------------------------------------------------------
+def _held_lower_then(frame: FrenetScene, policy: str = "cost") -> Side | None:
+    """The side of `frame` after a first frame in which only the gap above the car fits (held: LOWER)."""
+    gov = keeper(policy)
+    first = scene(car("o", 50.0, -1.0, 3.0))  # below 1.5 m: only the gap above (2.25 m) fits
+    assert side(gov.partition(first, now=0.0)) is Side.LOWER
+    return side(gov.partition(frame, now=0.1))
+
+
+@pytest.mark.parametrize("policy", ["cost", "risk", "hysteresis"])
+def test_a_switch_that_is_still_drivable_is_made(policy):
+    # far from the car, the gap below becomes wide and cheap, the one above just fits with the kept margin
+    frame = scene(car("o", 50.0, 1.2, 3.3), ego_s=1.0)
+    assert _held_lower_then(frame, policy) is Side.UPPER
+
+
+@pytest.mark.parametrize("policy", ["cost", "risk", "hysteresis"])
+def test_a_late_switch_is_refused(policy):
+    # the same change of view 8 m before the car at 6 m/s: the ego (d = 4.3) cannot get below in time
+    frame = scene(car("o", 50.0, 1.2, 3.3), ego_s=39.0, ego_d=4.3)
+    gaps = find_gaps(frame, EGO, CFG, held={"o": Side.LOWER})["o"]
+    assert not drivable(gaps.below, gaps.s_min, frame.ego, EGO, CFG)
+    assert _held_lower_then(frame, policy) is Side.LOWER
+
+
+@pytest.mark.parametrize("policy", ["cost", "risk", "hysteresis"])
+def test_a_held_side_that_no_longer_fits_and_no_drivable_other_is_blocked(policy):
+    frame = scene(car("o", 50.0, 0.5, 3.6), ego_s=39.0, ego_d=4.3)  # above: 1.65 m, below: 3.0 m but late
+    assert _held_lower_then(frame, policy) is Side.BLOCKED
+
+
+def test_a_first_decision_too_late_takes_the_other_side_or_blocks():
+    # the cheaper gap (below, d_target nearer 0) is out of reach from d = 3.4 eight metres before the car
+    frame = scene(car("o", 40.0, -0.3, 1.5), ego_s=29.0, ego_d=3.4)
+    assert side(make_policy(CFG, "cost").partition(frame, EGO)) is Side.UPPER
+    assert side(keeper("cost").partition(frame, now=0.0)) is Side.LOWER
+    narrow = scene(car("o", 40.0, -0.3, 3.3), ego_s=29.0, ego_d=4.3)  # above 1.95 m: does not fit fresh
+    assert side(keeper("cost").partition(narrow, now=0.0)) is Side.BLOCKED
+
+
+# -- fits with hysteresis ------------------------------------------------------------------
+def test_a_kept_side_stays_on_a_marginal_gap():
+    # gap above 1.95 m: under ego width + gap_margin (2.0 m), above ego width + kept_gap_margin (1.9 m)
+    marginal = scene(car("o", 50.0, -1.0, 3.3), ego_s=5.0)
+    assert side(make_policy(CFG, "cost").partition(marginal, EGO)) is Side.BLOCKED
+    assert side(keeper("cost").partition(marginal, now=0.0)) is Side.BLOCKED  # a first decision: no fit
+    assert _held_lower_then(marginal) is Side.LOWER
+
+
+def test_marginal_noise_does_not_flip_fits_and_blocked():
+    gov, raw = keeper("cost"), make_policy(CFG, "cost")
+    rng = np.random.default_rng(3)
+    sides, raw_sides = [], []
+    for k in range(40):
+        top = 3.28 + rng.normal(0.0, 0.02)  # the gap above is 1.97 ± 0.02 m: fits fully one frame in seven
+        frame = scene(car("o", 60.0, -1.0, top), ego_s=0.3 * k)
+        sides.append(side(gov.partition(frame, now=0.1 * k)))
+        raw_sides.append(side(raw.partition(frame, EGO)))
+    assert {Side.LOWER, Side.BLOCKED} <= set(raw_sides)  # alone, the tree flips between fitting and blocked
+    first = next(k for k, s in enumerate(sides) if s is Side.LOWER)
+    assert set(sides[first:]) == {Side.LOWER}
+
+
+# -- association ---------------------------------------------------------------------------
+def test_a_new_id_near_a_vanished_one_keeps_its_side():
+    gov = keeper("cost")
+    assert side(gov.partition(scene(car("a", 50.0, -1.0, 3.0)), now=0.0), "a") is Side.LOWER
+    # the same car under a new id, 0.3 m off, its gap above now marginal (fits only as a kept side)
+    frame = scene(car("b", 50.3, -1.0, 3.3), ego_s=1.0)
+    assert side(keeper("cost").partition(frame, now=0.1), "b") is Side.BLOCKED
+    out = gov.partition(frame, now=0.1)
+    assert side(out, "b") is Side.LOWER
+    assert "a" not in gov.memory and gov.memory["b"].side is Side.LOWER
+
+
+def test_a_far_new_id_is_a_new_obstacle_and_old_memories_are_forgotten():
+    gov = keeper("cost")
+    gov.partition(scene(car("a", 50.0, -1.0, 3.0)), now=0.0)
+    gov.partition(scene(car("b", 80.0, 0.9, 3.25)), now=0.1)
+    assert gov.memory["a"].side is Side.LOWER and gov.memory["b"].side is Side.UPPER
+    gov.partition(scene(car("b", 80.0, 0.9, 3.25)), now=0.1 + CFG.forget_after + 0.1)
+    assert set(gov.memory) == {"b"}
+
+
+def test_overlapping_obstacles_share_one_decision():
+    gov = keeper("cost")
+    out = gov.partition(scene(car("a", 50.0, -1.0, 1.0), car("b", 52.0, 0.8, 3.0)), now=0.0)
+    assert side(out, "a") is side(out, "b") is Side.LOWER
+
+
+def test_swapping_the_policy_keeps_the_sides_taken():
+    gov = keeper("cost")
+    gov.partition(scene(car("o", 50.0, -1.0, 3.0)), now=0.0)
+    gov.policy = make_policy(CFG, "risk")
+    marginal = scene(car("o", 50.0, -1.0, 3.3), ego_s=1.0)  # a fresh governor would block
+    assert side(keeper("risk").partition(marginal, now=0.1)) is Side.BLOCKED
+    out = gov.partition(marginal, now=0.1)
+    assert out.policy == "risk" and side(out) is Side.LOWER
+
+
+def test_a_blocked_obstacle_reopens_only_with_the_full_margin():
+    gov = keeper("cost")
+    gov.partition(scene(car("o", 60.0, -1.0, 3.0)), now=0.0)  # held: LOWER
+    tops = [3.4, 3.3, 3.3, 3.2]  # gap above 1.85 (blocked), 1.95 twice (kept-fit only), 2.05 (fits fully)
+    sides = [side(gov.partition(scene(car("o", 60.0, -1.0, top), ego_s=1.0 + k), now=0.1 * (k + 1)))
+             for k, top in enumerate(tops)]
+    assert sides == [Side.BLOCKED, Side.BLOCKED, Side.BLOCKED, Side.LOWER]
