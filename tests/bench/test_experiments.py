@@ -1,5 +1,6 @@
 """Table I / Table II aggregation and their JSON fields (DESIGN §7), on made-up run reports."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -86,3 +87,26 @@ def test_markdown_table_formats_booleans_and_floats():
     text = markdown_table(["a", "b"], [[True, 0.12345], [False, 1234.5]])
     assert text.splitlines()[2] == "| True | 0.123 |".replace("True", "Y")
     assert "| N | 1234.5 |" in text
+
+
+def test_montecarlo_runs_fcp_once_per_policy_on_the_same_trials():
+    jobs = montecarlo.jobs_for(SCENARIO, ["fcp", "astar"], trials=2, policies=["cost", "risk"])
+    assert [(j.label, j.tag) for j in jobs] == [("fcp/cost", 0), ("fcp/risk", 0), ("astar", 0),
+                                                ("fcp/cost", 1), ("fcp/risk", 1), ("astar", 1)]
+    assert jobs[0].scenario == jobs[1].scenario == jobs[2].scenario
+    assert montecarlo.parse_policies(" risk, cost,risk ") == ["risk", "cost"]
+    with pytest.raises(compare.UsageError, match="known"):
+        montecarlo.parse_policies("cost,greedy")
+
+
+def test_montecarlo_counts_safe_stops_and_steady_sides():
+    results = [_result("fcp", 0), _result("fcp", 1, passed=False, completion=None),
+               _result("fcp", 2, passed=False, collision=True, completion=None)]
+    results = [dataclasses.replace(r, report=r.report.model_copy(update={"side_switches": sw}))
+               for r, sw in zip(results, [{"a": 1, "b": 0}, {"a": 0}, {"a": 2}])]
+    row = montecarlo.summarize(results)
+    assert row["stopped_short"] == 1 and row["goal_or_stop"] == 2
+    assert row["steady_share"] == pytest.approx(2 / 3) and row["max_side_switches"] == 2
+    assert "Side switches ≤ 1" in montecarlo.to_markdown(
+        {"scenario": "s", "trials": 3, "planners": {"fcp/cost": row},
+         "machine": {"date": "d", "cpu": "c", "cores": 2, "load_avg": [0, 0, 0]}})

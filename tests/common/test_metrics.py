@@ -5,7 +5,8 @@ import pytest
 
 from common.frenet import ReferencePath
 from common.geometry import box_corners
-from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
+from common.metrics import ObstacleFootprint, PlannerStats, RunLog, SideSwitches, evaluate
+from common.model import Partition
 from common.scenario import parse_scenario
 
 STATS = PlannerStats(cycles=0, plan_ms_p50=0.0, plan_ms_max=0.0, fallbacks=0)
@@ -170,3 +171,17 @@ def test_goal_reached_at_the_time_limit_counts_despite_clock_drift():
     late = evaluate(_log(t + 0.0, np.where(t >= t[-1], 50.0, 0.0), np.zeros_like(t), np.zeros_like(t),
                          np.zeros_like(t)), _scenario(goal=50.0, time_limit=44.9), REF, "x", STATS)
     assert not late.reached_goal
+
+
+
+def _partition(lower=(), upper=(), risk=(), blocked=()) -> Partition:
+    return Partition(lower=tuple(lower), upper=tuple(upper), risk=tuple(risk), blocked=tuple(blocked), policy="cost")
+
+
+def test_side_switches_count_changes_between_lower_and_upper_only():
+    counter = SideSwitches()
+    for p in (_partition(lower=["a"]), _partition(blocked=["a"], upper=["b"]), _partition(lower=["a"], risk=["b"]),
+              _partition(upper=["a", "b"]), _partition(lower=["a"], upper=["b"])):
+        counter.add(p)
+    # a: lower, (blocked), lower, upper, lower → 2; b: upper, (risk), upper, upper → 0
+    assert counter.counts == {"a": 2, "b": 0}

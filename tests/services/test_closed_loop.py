@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.montecarlo import trial_scenario
 from common.scenario import load_scenario
 from services.closed_loop import run_closed_loop
 from services.pipeline import Planner
@@ -31,3 +32,20 @@ def test_deterministic_per_seed():
     c = run_closed_loop(sc, Planner.for_scenario(sc), seed=6).report
     assert a.metrics == b.metrics and a.completion_time == b.completion_time
     assert a.metrics != c.metrics
+
+
+# Randomized trials of the issue-13 scenarios (noise 0.3 m / 0.05 rad), one policy each: the governor
+# must neither hit the car nor flip sides; a trial whose gaps do not fit ends in a stop short of it.
+NOISY = [("stalled_centre", "risk", 2), ("alternating_sides", "cost", 1), ("risk_both_gaps", "risk", 3),
+         ("stalled_centre", "hysteresis", 5)]
+
+
+@pytest.mark.parametrize(("name", "policy", "trial"), NOISY, ids=lambda v: str(v))
+def test_noisy_trials_never_collide_nor_flip_sides(name, policy, trial):
+    base = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)])
+    sc = trial_scenario(base, trial)
+    r = run_closed_loop(sc, Planner.for_scenario(sc, policy=policy), seed=base.seed + trial).report
+    assert not r.collision and not r.left_road
+    assert all(n <= 1 for n in r.side_switches.values()), r.side_switches
+    if not r.reached_goal:  # stopped short of a blocked road: clear of the car, not touching it
+        assert r.metrics.min_obstacle_distance > 0.5
