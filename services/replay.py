@@ -255,8 +255,8 @@ def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
         if frame is None or route is None:
             return "no ObjectList of this cycle" if frame is None else "no route before it"
         ego = frame.to_ego()
-        objects = smoother.smooth(frame.to_objects(), ego.stamp)
-        scene = perception.process(objects, ego, routes.ref(route), route.road(), cfg.perception)
+        smoothed = smoother.smooth(frame.to_objects(), ego.stamp)
+        scene = perception.process(smoothed, ego, routes.ref(route), route.road(), cfg.perception)
         return FrenetObstaclesMsg.from_scene(scene, out.header, ego)
 
     return step
