@@ -9,6 +9,7 @@ import pytest
 from common import topics
 from common.messages import FrenetObstaclesMsg, Header, PartitionMsg
 from services.decision import core as decision
+from services.decision.cycle import SideKeeper
 from services.pipeline import PlannerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -41,12 +42,14 @@ def test_policies_partition_like_in_process_and_survive_garbage(zenoh_settings, 
         config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle).decision
         scenes = {1: FrenetObstaclesMsg.from_scene(inp.expected.scene, Header.for_cycle(1), inp.objects.to_ego()),
                   2: two_gap_scene(inp, cycle=2)}
+        # the node runs the same per-cycle rule as the in-process pipeline (services/decision/cycle.py)
+        keepers = {policy: SideKeeper(decision.make_policy(config, policy), config, ego) for policy in governors}
         for cycle, scene_msg in scenes.items():
             for policy, gov in governors.items():
                 h = hs[policy]
                 h.put(topics.frenet_obstacles(h.ns), scene_msg, wait_for)
                 got = h.await_cycle(topics.partition(h.ns), cycle, wait_for, governor=gov)
-                want = decision.make_policy(config, policy).partition(scene_msg.to_scene(), ego)
+                want = keepers[policy].partition(scene_msg.to_scene(), now=0.1 * cycle)
                 assert got.to_partition() == want
                 assert (got.policy, got.epoch, got.header.source) == (policy, 1, "decision")
         # The flag matters: on the two-gap scene risk keeps the pedestrian as a risk term.
