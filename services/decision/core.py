@@ -68,7 +68,7 @@ class Gaps:
     group: tuple[str, ...]  # ids acting as one with this obstacle, itself included
     below: Gap
     above: Gap
-    s_min: float = float("-inf")  # where the group's box starts along s [m]
+    s_min: float  # where the group's box starts along s [m]
 
     @property
     def cheaper(self) -> Side | None:

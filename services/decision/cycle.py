@@ -80,7 +80,8 @@ def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: EgoShape, config: De
     ds = s_min - state.s - 0.5 * ego.length
     if not ds > 0.0:
         return False
-    reach = switch_curvature(ego, state.speed, config) * ds * ds / 4.0 + ds * math.tan(state.phi) * math.copysign(1.0, dd)
+    towards = math.tan(state.phi) * math.copysign(1.0, dd)  # heading already pointing at the gap helps
+    reach = switch_curvature(ego, state.speed, config) * ds * ds / 4.0 + ds * towards
     return abs(dd) <= reach
 
 

@@ -1,7 +1,8 @@
 """Decision Governor node: FrenetObstacles(c) → Partition(c), via `SideKeeper.partition` (DESIGN §3).
 
 `--policy` picks the policy (default: the config's); the governor (services/decision/cycle.py)
-keeps the sides taken across cycles, the scene's header stamp as its clock. Waits for the vehicle params (first VehicleState) that fix the ego shape and config scale.
+keeps the sides taken across cycles, the scene's header stamp as its clock. Waits for the
+vehicle params (first VehicleState) that fix the ego shape and config scale.
 
 Admin (DESIGN §3, `fcp swap decision`):
 - `admin(v, "decision", "policy")`: without a `policy` parameter (or payload), the governor's
