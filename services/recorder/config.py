@@ -27,15 +27,20 @@ class RecorderConfig(BaseModel):
         description="received messages the recorder may hold before it writes them; beyond, the oldest "
         "are dropped and counted (at 50 Hz cycles the pipeline makes ~500 messages/s) [-]",
     )
-    scene: bool = Field(True, description="also write foxglove.SceneUpdate channels (json) for viewers [-]")
+    scene: bool = Field(True, description="also write the Foxglove scene channels (SceneUpdate, FrameTransform; "
+                        "protobuf) for viewers [-]")
+    telemetry: bool = Field(True, description="also write one telemetry message per planning cycle (json) [-]")
     line_width: float = Field(0.12, gt=0, description="thickness of scene line strips [m]")
     ego_height: float = Field(1.5, gt=0, description="height of the ego's scene cube [m]")
     trajectory_segment: int = Field(
-        25, ge=2,
-        description="vehicle states per persistent segment of the executed-trajectory line strip "
-        "(the scene never re-sends the whole trajectory) [-]",
+        25, ge=1,
+        description="vehicle states between two updates of the driven-trajectory line strip, which is "
+        "re-sent whole so a seek shows all of it [-]",
     )
+    trajectory_spacing: float = Field(
+        0.25, gt=0, description="least distance between two kept points of the driven trajectory [m]")
 
     def scaled(self, k: float) -> Self:
         """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""
-        return self.model_copy(update={"line_width": self.line_width * k, "ego_height": self.ego_height * k})
+        return self.model_copy(update={"line_width": self.line_width * k, "ego_height": self.ego_height * k,
+                                       "trajectory_spacing": self.trajectory_spacing * k})

@@ -1,12 +1,14 @@
 """Recorder core: channels and schemas per key, validation of what is recorded, the Foxglove scene."""
 
 import json
+import sys
 from pathlib import Path
 
 import jsonschema
 import msgpack
 import numpy as np
 import pytest
+from google.protobuf.json_format import MessageToDict
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,6 +22,7 @@ from common.messages import (
     FrenetObstaclesMsg,
     Header,
     LocalPathMsg,
+    PartitionMsg,
     ReferencePathMsg,
     VehicleStateMsg,
 )
@@ -31,13 +34,15 @@ from services.vehicle_bridge.runner import ScenarioRun
 from services.recorder.core import (
     MESSAGE_ENCODING,
     REJECTED_PREFIX,
-    SCENE_SCHEMA_NAME,
     RecorderCore,
     inline_refs,
     message_schema,
-    scene_update_schema,
     wire_jsonable,
 )
+from services.recorder.scene import LOWER, UPPER, telemetry_schema
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from foxglove_rules import json_schema_problems, protobuf_class  # noqa: E402
 
 SCENARIO = "scenarios/paper_comparative.json"
 NS = "ego"
@@ -78,7 +83,6 @@ def test_every_message_schema_is_self_contained_valid_json_schema():
         text = json.dumps(schema)
         assert "$ref" not in text and "$defs" not in text, model.__name__
         jsonschema.Draft202012Validator.check_schema(schema)
-    jsonschema.Draft202012Validator.check_schema(scene_update_schema())
 
 
 def test_inline_refs_resolves_nested_and_rejects_recursion():
@@ -99,9 +103,8 @@ def test_recorded_messages_validate_against_their_channel_schema(cycle_messages)
         assert main.publish_time == msg.header.stamp_ns and main.log_time == 42 and main.sequence == 7
         schema = json.loads(main.channel.schema.data)
         jsonschema.validate(wire_jsonable(msgpack.unpackb(main.data, raw=False)), schema)
-        for e in entries[1:]:  # scene updates
-            assert e.channel.schema.name == SCENE_SCHEMA_NAME and e.channel.message_encoding == "json"
-            jsonschema.validate(json.loads(e.data), json.loads(e.channel.schema.data))
+        for e in entries[1:]:  # viewer messages, decoded as Foxglove decodes them
+            decode_view(e)
     assert core.tally.recorded == dict.fromkeys(cycle_messages, 1)
 
 
@@ -124,16 +127,41 @@ def test_invalid_payload_goes_to_rejected_channel_unknown_key_to_schemaless():
     assert core.ingest(topics.corridor(NS), b"", 7)[0].channel is e.channel
 
 
+def decode_view(e) -> dict:
+    """A viewer entry decoded as Foxglove does: protobuf from the schema's FileDescriptorSet, json
+    against a schema that passes Foxglove's parser rules. Returns the message as a dict."""
+    sch = e.channel.schema
+    if e.channel.message_encoding == "protobuf":
+        assert sch.encoding == "protobuf"
+        m = protobuf_class(sch.name, sch.data)()
+        m.ParseFromString(e.data)
+        return MessageToDict(m, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
+    assert e.channel.message_encoding == "json" and sch.encoding == "jsonschema"
+    doc = json.loads(sch.data)
+    assert json_schema_problems(doc) == []
+    value = json.loads(e.data)
+    jsonschema.validate(value, doc)
+    return value
+
+
+def _views(core: RecorderCore, messages) -> dict[str, dict]:
+    """The newest decoded viewer message per topic after ingesting `messages` (key → msg)."""
+    out = {}
+    for key, msg in messages.items():
+        for e in core.ingest(key, encode(msg), 1_000)[1:]:
+            out[e.channel.topic] = decode_view(e)
+    return out
+
+
 def test_scene_shows_route_ego_obstacles_corridor_path_in_map_frame(cycle_messages):
-    core = RecorderCore()
-    scene = {}
-    for key, msg in cycle_messages.items():
-        for e in core.ingest(key, encode(msg), 1_000):
-            if e.channel.schema and e.channel.schema.name == SCENE_SCHEMA_NAME:
-                scene[e.channel.topic] = json.loads(e.data)
-    assert set(scene) == {f"scene/{NS}/{w}" for w in ("route", "ego", "obstacles", "corridor", "path")}
-    ents = [ent for upd in scene.values() for ent in upd["entities"]]
-    assert all(ent["frame_id"] == "map" for ent in ents)
+    scene = _views(RecorderCore(), cycle_messages)
+    assert set(scene) == {f"scene/{NS}/{w}" for w in ("route", "tf", "ego", "obstacles", "corridor", "path",
+                                                        "telemetry")}
+    updates = {t: u for t, u in scene.items() if t.rsplit("/", 1)[1] not in ("tf", "telemetry")}
+    for topic, upd in updates.items():  # complete on its own: a seek to it shows everything of its topic
+        assert upd["deletions"][0]["type"] == "ALL", topic
+    ents = [ent for upd in updates.values() for ent in upd["entities"]]
+    assert {ent["frame_id"] for ent in ents} == {"map", "ego"}
     path = scene[f"scene/{NS}/path"]["entities"][0]["lines"][0]["points"]
     lp = cycle_messages[topics.local_path(NS)]
     np.testing.assert_allclose([[p["x"], p["y"]] for p in path], np.c_[lp.x, lp.y])
@@ -142,24 +170,81 @@ def test_scene_shows_route_ego_obstacles_corridor_path_in_map_frame(cycle_messag
     fo = cycle_messages[topics.frenet_obstacles(NS)]
     ids = {ent["id"] for ent in scene[f"scene/{NS}/obstacles"]["entities"]}
     assert {f"obstacle/{o.id}" for o in fo.static + fo.dynamic} <= ids
-    assert scene[f"scene/{NS}/obstacles"]["deletions"][0]["type"] == 1  # vanished obstacles disappear
-    ego = scene[f"scene/{NS}/ego"]["entities"][0]["cubes"][0]
-    assert ego["size"]["x"] == pytest.approx(4.5) and ego["pose"]["position"]["x"] == pytest.approx(fo.ego.x)
+    [ego] = scene[f"scene/{NS}/ego"]["entities"]
+    assert ego["frame_id"] == "ego" and ego["frame_locked"]
+    assert ego["cubes"][0]["size"]["x"] == pytest.approx(4.5) and ego["lines"][0]["type"] == "LINE_LOOP"
+    tf = scene[f"scene/{NS}/tf"]
+    assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("map", "ego")
+    assert tf["translation"]["x"] == pytest.approx(fo.ego.x) and tf["translation"]["y"] == pytest.approx(fo.ego.y)
+    tel = scene[f"scene/{NS}/telemetry"]
+    assert tel["cycle"] == lp.header.cycle and tel["status"] == lp.status and tel["iterations"] == lp.iterations
+    assert tel["speed"] == cycle_messages[topics.vehicle_state(NS)].speed
 
 
-def test_trajectory_is_written_as_persistent_contiguous_segments(cycle_messages):
-    core = RecorderCore(RecorderConfig(trajectory_segment=4))
+def test_obstacles_are_coloured_by_the_governors_side(cycle_messages):
+    fo = cycle_messages[topics.frenet_obstacles(NS)]
+    ids = [o.id for o in fo.static]
+    assert len(ids) >= 2, "the scenario's first cycle sees two static obstacles"
+    part = PartitionMsg(header=_header(), lower=[ids[0]], upper=[ids[1]], risk=[], blocked=[], policy="cost",
+                        governor="g", epoch=3)
+    msgs = {topics.reference(NS): cycle_messages[topics.reference(NS)], topics.partition(NS): part,
+            topics.frenet_obstacles(NS): fo, topics.local_path(NS): cycle_messages[topics.local_path(NS)]}
+    views = _views(RecorderCore(), msgs)
+    ents = {e["id"]: e for e in views[f"scene/{NS}/obstacles"]["entities"]}
+    lower, upper = ents[f"obstacle/{ids[0]}"], ents[f"obstacle/{ids[1]}"]
+    assert {m["key"]: m["value"] for m in lower["metadata"]}["side"] == "lower"
+    assert lower["lines"][0]["color"]["r"] == pytest.approx(LOWER[0])
+    assert upper["lines"][0]["color"]["b"] == pytest.approx(UPPER[2]) and upper["lines"][0]["color"]["r"] < 0.5
+    tel = views[f"scene/{NS}/telemetry"]
+    assert {(s["id"], s["side"]) for s in tel["sides"]} == {(ids[0], "lower"), (ids[1], "upper")}
+    assert tel["governor"] == "g" and tel["policy"] == "cost"
+
+
+def test_telemetry_gives_stage_latencies_from_the_cycles_stamps(cycle_messages):
+    core = RecorderCore()
+    t0 = 1_700_000_000_000_000_000
+    chain = [(topics.frenet_obstacles(NS), 2), (topics.partition(NS), 5), (topics.corridor(NS), 6),
+             (topics.local_path(NS), 21)]
+    part = PartitionMsg(header=_header(), lower=[], upper=[], risk=[], blocked=[], policy="cost", governor="g",
+                        epoch=1)
+    msgs = {**cycle_messages, topics.partition(NS): part}
+    tel = None
+    for key, ms in chain:
+        msg = msgs[key].model_copy(update={"header": Header(stamp_ns=t0 + ms * 1_000_000, seq=1, source="x",
+                                                            cycle=9)})
+        for e in core.ingest(key, encode(msg), 5)[1:]:
+            if e.channel.topic.endswith("/telemetry"):
+                tel = decode_view(e)
+    assert tel is not None and tel["cycle"] == 9
+    lat = tel["latency_ms"]
+    assert lat["decision"] == pytest.approx(3.0) and lat["bounds"] == pytest.approx(1.0)
+    assert lat["optimizer"] == pytest.approx(15.0) and "perception" not in lat  # no ObjectList of cycle 9
+
+
+def test_telemetry_schema_follows_foxglove_rules_and_the_checker_catches_violations():
+    assert json_schema_problems(telemetry_schema()) == []
+    bad = {"type": "object", "properties": {
+        "a": {"type": "array", "maxItems": 0}, "b": {"anyOf": [{"type": "number"}, {"type": "null"}]},
+        "c": {"oneOf": [{"const": "x"}]}, "d": {"type": "string", "contentEncoding": "base16"},
+        "e": {"type": "object", "additionalProperties": {"type": "number"}}}}
+    assert [p.split(":")[0] for p in json_schema_problems(bad)] == ["root.a", "root.b", "root.c", "root.d", "root.e"]
+    assert json_schema_problems({"type": "array", "items": {"type": "number"}}) == ["root: not {'type': 'object'}"]
+
+
+def test_trajectory_is_resent_whole_and_thinned(cycle_messages):
+    core = RecorderCore(RecorderConfig(trajectory_segment=4, trajectory_spacing=1.0))
     state = cycle_messages[topics.vehicle_state(NS)]
-    segments = []
-    for i in range(10):
-        msg = state.model_copy(update={"x": float(i), "header": _header(seq=i)})
+    updates = []
+    for i in range(12):
+        msg = state.model_copy(update={"x": 0.5 * i, "y": 0.0, "header": _header(seq=i)})
         for e in core.ingest(topics.vehicle_state(NS), encode(msg), i):
             if e.channel.topic.endswith("/trajectory"):
-                segments.append(json.loads(e.data)["entities"][0])
-    assert [s["id"] for s in segments] == ["trajectory/0", "trajectory/1", "trajectory/2"]
-    xs = [[p["x"] for p in s["lines"][0]["points"]] for s in segments]
-    assert xs == [[0, 1, 2, 3], [3, 4, 5, 6], [6, 7, 8, 9]]  # each starts where the last ended
-    assert all(s["lifetime"] == {"sec": 0, "nsec": 0} for s in segments)
+                updates.append(decode_view(e))
+    assert len(updates) == 3  # every 4 states
+    xs = [[p.get("x", 0.0) for p in u["entities"][0]["lines"][0]["points"]] for u in updates]
+    # points ≥ 1 m apart, the newest position last; each update holds the whole drive so far
+    assert xs == [[0.0, 1.0, 1.5], [0.0, 1.0, 2.0, 3.0, 3.5], [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 5.5]]
+    assert all(u["deletions"][0]["type"] == "ALL" and u["entities"][0]["id"] == "trajectory" for u in updates)
 
 
 @settings(max_examples=30, deadline=None)
