@@ -1,4 +1,5 @@
-"""Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`).
+"""Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`), and/or
+the viewer channels (scene, telemetry) live over the Foxglove WebSocket protocol (`--foxglove PORT`).
 
 Samples are queued, never superseded (`subscribe_raw`), each stamped at receipt; the core maps
 them to channels and scene updates, this module writes them. Chunks are zstd-compressed and
@@ -20,38 +21,47 @@ from common.transport import AdminRequest, RawSample, ServiceRuntime
 from services.node_common import node_parser, serve
 from services.recorder.config import RecorderConfig
 from services.recorder.core import RecorderCore
+from services.recorder.live import LiveView
 from services.recorder.log import LogWriter
+from services.recorder.scene import SCENE_ROOT
 
 NAME = "recorder"
 
 
 class RecorderNode:
-    def __init__(self, rt: ServiceRuntime, out: Path, config: RecorderConfig):
-        self.rt, self.out, self.config = rt, out, config
+    def __init__(self, rt: ServiceRuntime, out: Path | None, config: RecorderConfig, live: LiveView | None = None):
+        self.rt, self.out, self.config, self.live = rt, out, config, live
         self.core = RecorderCore(config)
-        self.file = open(out, "wb")  # noqa: SIM115 — closed by finish()
-        self.writer = LogWriter(self.file, chunk_size=config.chunk_size, compression=config.compression)
+        self.file = None if out is None else open(out, "wb")  # noqa: SIM115 — closed by finish()
+        self.writer = None if self.file is None else LogWriter(self.file, chunk_size=config.chunk_size,
+                                                               compression=config.compression)
         self.dirty = False
         self.flushed = time.monotonic()
         self.finished = False
         rt.config = config
         rt.subscribe_raw(topics.ALL_FCP, self.on_sample, maxlen=config.queue)
         rt.add_admin("recorded", self.on_recorded)
-        rt.set_stats(notes=[f"recording {out}"])
+        notes = [] if out is None else [f"recording {out}"]
+        if live is not None:
+            notes.append(f"foxglove live view on ws://127.0.0.1:{live.port}")
+        rt.set_stats(notes=notes)
 
     # -- worker thread ----------------------------------------------------------------------
     def on_sample(self, raw: RawSample) -> None:
         if self.finished:
             return
         for entry in self.core.ingest(raw.key, raw.payload, raw.arrival_ns):
-            self.writer.write(entry)
-        self.dirty = True
+            if self.writer is not None:
+                self.writer.write(entry)
+            if self.live is not None and entry.channel.topic.startswith(SCENE_ROOT + "/"):
+                self.live.log(entry)
+        self.dirty = self.writer is not None
         if time.monotonic() - self.flushed >= self.config.flush_period:
             self.flush()
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS (survives a killed process)."""
-        if self.dirty and not self.finished:
+        if self.dirty and not self.finished and self.writer is not None:
             self.writer.flush()
             self.dirty = False
         self.flushed = time.monotonic()
@@ -60,8 +70,11 @@ class RecorderNode:
         if self.finished:
             return
         self.finished = True
-        self.writer.finish()
-        self.file.close()
+        if self.live is not None:
+            self.live.close()
+        if self.writer is not None:
+            self.writer.finish()
+            self.file.close()
 
     def on_recorded(self, _: AdminRequest) -> dict:
         t = self.core.tally
@@ -111,7 +124,13 @@ def _start(rt: ServiceRuntime, node: RecorderNode):
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The recorder's own arguments (besides the Zenoh flags, --instance and --config)."""
-    p.add_argument("output", type=Path, metavar="L.mcap", help="MCAP file to write (replaced if it exists)")
+    p.add_argument("output", type=Path, metavar="L.mcap", nargs="?", default=None,
+                   help="MCAP file to write (replaced if it exists); optional with --foxglove")
+    p.add_argument("--foxglove", type=int, metavar="PORT", default=None,
+                   help="also serve the scene and telemetry live over the Foxglove WebSocket protocol on PORT "
+                   "(0: any free port)")
+    p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
+                   help="interface of the live view (default localhost only)")
     p.add_argument("--numbered", action="store_true",
                    help="if L.mcap exists, write the first free L.1.mcap, L.2.mcap, … instead: a restarted "
                    "recorder keeps what its predecessor wrote")
@@ -130,13 +149,23 @@ def numbered(path: Path) -> Path:
 
 def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     """Record until SIGINT/SIGTERM (what `fcp service recorder` and `fcp record` run)."""
-    if not args.output.parent.is_dir():
+    if args.output is None and args.foxglove is None:
+        p.error("give L.mcap, --foxglove PORT, or both")
+    if args.output is not None and not args.output.parent.is_dir():
         p.error(f"{args.output}: folder {args.output.parent} does not exist")
-    if getattr(args, "numbered", False):
+    if args.output is not None and getattr(args, "numbered", False):
         args.output = numbered(args.output)
 
     def build(rt: ServiceRuntime, overrides: dict[str, object]) -> RecorderNode:
-        return RecorderNode(rt, args.output, RecorderConfig.model_validate(overrides))
+        config = RecorderConfig.model_validate(overrides)
+        live = None
+        if args.foxglove is not None:
+            try:
+                live = LiveView(args.foxglove_host, args.foxglove)
+            except RuntimeError as err:  # the SDK's error for a port in use
+                p.error(f"--foxglove {args.foxglove}: {err}")
+            print(f"foxglove live view on ws://{args.foxglove_host}:{live.port}", flush=True)
+        return RecorderNode(rt, args.output, config, live)
 
     return serve(NAME, p, args, build, RecorderConfig, on_start=_start)
 

@@ -1,8 +1,12 @@
 """Recorder node over real Zenoh: every message recorded, the file finished on SIGTERM (CRCs,
 schemas, validation), recovered after SIGKILL but for the last ≤ 1 s."""
 
+import asyncio
+import base64
 import json
 import signal
+import socket
+import struct
 import sys
 import time
 from pathlib import Path
@@ -10,6 +14,7 @@ from pathlib import Path
 import jsonschema
 import msgpack
 import pytest
+import websockets
 from mcap.reader import make_reader
 
 from common import topics
@@ -20,9 +25,17 @@ from services.recorder.core import REJECTED_PREFIX, wire_jsonable
 from services.recorder.log import read_log
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from foxglove_rules import decode_log, protobuf_class  # noqa: E402
 from node_helpers import TIMEOUT, Harness, Node, scenario_inputs  # noqa: E402
 
 pytestmark = pytest.mark.integration
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def _command(cycle: int) -> CommandMsg:
@@ -90,7 +103,7 @@ def test_every_message_recorded_and_the_file_validates(zenoh_settings, wait_for,
         topics_seen, schemas = {}, {}
         for schema, channel, message in reader.iter_messages():
             topics_seen.setdefault(channel.topic, []).append(message)
-            if schema is not None:
+            if schema is not None and schema.encoding == "jsonschema":
                 if schema.id not in schemas:
                     data = json.loads(schema.data)
                     jsonschema.Draft202012Validator.check_schema(data)
@@ -107,7 +120,10 @@ def test_every_message_recorded_and_the_file_validates(zenoh_settings, wait_for,
         b"\x93not")
     diag = topics.diag(ns, "harness")
     assert message_for_key(diag) is DiagnosticsMsg and decode(topics_seen[diag][0].data, DiagnosticsMsg).published > 400
-    assert {f"scene/{ns}/{w}" for w in ("route", "ego", "path")} <= set(topics_seen)
+    assert {f"scene/{ns}/{w}" for w in ("route", "tf", "ego", "path", "telemetry")} <= set(topics_seen)
+    # the viewer channels decode as Foxglove decodes them (protobuf via the FileDescriptorSet, json rules)
+    counts = decode_log(out)
+    assert all(counts[f"scene/{ns}/{w}"]["decoded"] >= 1 for w in ("route", "tf", "ego", "path", "telemetry"))
 
 
 def test_sigkill_loses_at_most_the_last_second(zenoh_settings, wait_for, tmp_path):
@@ -141,3 +157,63 @@ def test_sigkill_loses_at_most_the_last_second(zenoh_settings, wait_for, tmp_pat
     assert len(got) >= 100
     assert all(m.header.stamp_ns > killed_ns - 1_000_000_000 for m in lost), \
         f"lost messages older than 1 s: {(killed_ns - lost[0].header.stamp_ns) / 1e9:.2f} s before the kill"
+
+
+async def _live_client(port: int, topics_wanted: set[str], timeout: float) -> dict[str, list]:
+    """A Foxglove WebSocket client (subprotocol foxglove.sdk.v1): the advertised channels of
+    `topics_wanted`, subscribed, until each has sent a message; {topic: [channel, payload, ...]}."""
+    deadline = asyncio.get_running_loop().time() + timeout
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                  max_size=None) as ws:
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels, by_sub, got = {}, {}, {}
+        while set(got) < topics_wanted:
+            left = deadline - asyncio.get_running_loop().time()
+            assert left > 0, f"advertised {sorted(channels)}, messages on {sorted(got)}"
+            frame = await asyncio.wait_for(ws.recv(), left)
+            if isinstance(frame, str):
+                op = json.loads(frame)
+                if op["op"] == "advertise":
+                    for ch in op["channels"]:
+                        if ch["topic"] in topics_wanted and ch["topic"] not in channels:
+                            sub = len(by_sub) + 1
+                            channels[ch["topic"]], by_sub[sub] = ch, ch["topic"]
+                            await ws.send(json.dumps({"op": "subscribe",
+                                                      "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+            elif frame[0] == 1:  # message data: opcode, subscription id u32, log time u64, payload
+                (sub,) = struct.unpack_from("<I", frame, 1)
+                topic = by_sub[sub]
+                got.setdefault(topic, [channels[topic]]).append(bytes(frame[13:]))
+        return got
+
+
+def test_live_view_serves_scene_and_telemetry_over_the_foxglove_protocol(zenoh_settings, wait_for):
+    ns = zenoh_settings.namespace
+    port = free_port()
+    inp = scenario_inputs(cycle=5)
+    h = Harness(zenoh_settings)
+    node = Node("recorder", zenoh_settings, "--foxglove", str(port))  # live only, no file
+    try:
+        h.start(node, wait_for=wait_for)
+        h.put(topics.reference(ns), inp.route, wait_for)
+        h.put(topics.vehicle_state(ns), inp.state, wait_for)
+        h.put(topics.local_path(ns), LocalPathMsg.from_result(inp.expected.result, Header.for_cycle(5), None, "g", 1),
+              wait_for)
+        wanted = {f"scene/{ns}/{w}" for w in ("route", "tf", "ego", "path", "telemetry")}
+        got = asyncio.run(_live_client(port, wanted, timeout=20.0))
+        assert _stop(node, signal.SIGTERM) == 0
+    finally:
+        node.stop()
+        h.close()
+    for topic, (ch, *payloads) in got.items():  # each decodes with the schema the server advertised
+        if ch["encoding"] == "protobuf":
+            assert ch["schemaEncoding"] == "protobuf"
+            cls = protobuf_class(ch["schemaName"], base64.b64decode(ch["schema"]))
+            for data in payloads:
+                cls.FromString(data)
+        else:
+            assert ch["encoding"] == "json" and ch["schemaEncoding"] == "jsonschema", topic
+            for data in payloads:
+                jsonschema.validate(json.loads(data), json.loads(ch["schema"]))
+    assert got[f"scene/{ns}/route"][0]["schemaName"] == "foxglove.SceneUpdate"
+    assert json.loads(got[f"scene/{ns}/telemetry"][1])["cycle"] == 5
