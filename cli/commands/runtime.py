@@ -31,6 +31,7 @@ from services.supervisor import PIPELINE, RECORDER, SERVICES, ServiceSpec, Super
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
+FOXGLOVE_PORT = 8765  # the Foxglove app's default for a WebSocket connection
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -62,6 +63,13 @@ def register(sub: argparse._SubParsersAction) -> None:
             p.add_argument("--ros", choices=("1", "2"), default="1", help="mushr: ROS 1 or ROS 2 car bridge")
             p.add_argument("--car-name", default="car", help="mushr: the ego car's ROS name")
             p.add_argument("--obstacle-cars", default="", metavar="car2,car3", help="mushr: the other cars")
+        if name == "demo":
+            p.add_argument("--foxglove", type=int, nargs="?", const=FOXGLOVE_PORT, default=None, metavar="PORT",
+                           help=f"serve the scene and telemetry live to Foxglove on ws://127.0.0.1:PORT "
+                           f"(default port {FOXGLOVE_PORT})")
+        else:
+            p.add_argument("--foxglove", type=int, default=None, metavar="PORT",
+                           help="serve the scene and telemetry live to Foxglove on ws://127.0.0.1:PORT")
         if name == "run":
             p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
             p.add_argument("--plot", metavar="PNG", help="write a figure of the run")
@@ -117,7 +125,9 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
     if plot:
         bridge += ["--plot", str(plot)]
     extra = {"vehicle_bridge": bridge, "decision": ["--policy", args.policy] if args.policy else []}
-    recorder = [ServiceSpec(RECORDER, [str(record)], first=True, restart=False)] if record else []
+    foxglove = getattr(args, "foxglove", None)
+    rec_args = ([str(record)] if record else []) + (["--foxglove", str(foxglove)] if foxglove is not None else [])
+    recorder = [ServiceSpec(RECORDER, rec_args, first=True, restart=False)] if rec_args else []
     return recorder + [ServiceSpec(name, extra.get(name, [])) for name in PIPELINE]
 
 
@@ -136,10 +146,17 @@ def run_up(args: argparse.Namespace) -> int:
             print(("all services up" if ok else "some services did not come up") +
                   f" on {args.endpoint} (namespace {args.namespace}); logs in {sup.log_dir}; Ctrl-C stops",
                   flush=True)
+            if args.foxglove is not None:
+                print(_foxglove_hint(args.foxglove), flush=True)
             _wait_for_signal()
     except TransportError as err:
         raise CliError(str(err)) from None
     return 0
+
+
+def _foxglove_hint(port: int) -> str:
+    return (f"Foxglove live view on ws://127.0.0.1:{port} (Open connection → Foxglove WebSocket; "
+            f"layout: deploy/foxglove/fcp-layout.json)")
 
 
 def _service_stats(sup: Supervisor) -> dict[str, dict]:
@@ -195,6 +212,8 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             final = _FinalDiagnostics(sup)
             if not sup.wait_alive(timeout=60.0):
                 raise CliError(f"services did not come up; see the logs in {sup.log_dir}")
+            if getattr(args, "foxglove", None) is not None:
+                print(_foxglove_hint(args.foxglove), flush=True)
             start = time.monotonic()
             while not tmp_report.exists():
                 elapsed = time.monotonic() - start
