@@ -2,8 +2,9 @@
 WebSocket protocol by the official SDK's server (subprotocol `foxglove.sdk.v1`, which the Foxglove
 app and Lichtblick accept).
 
-A channel is advertised when its topic's first message arrives. A client that subscribes later
-gets the newest message of the channel at once, so a topic written once (the route) still shows.
+The recorder advertises its namespace's viewer channels at start, so a client sees them before
+the first cycle. A client that subscribes late gets the channel's newest message at once, so a
+topic written once (the route) still shows.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import threading
 import foxglove
 from foxglove.websocket import ChannelView, Client, ServerListener
 
-from services.recorder.core import Entry
+from services.recorder.core import ChannelSpec, Entry
 
 NAME = "fcp"
 
@@ -30,13 +31,18 @@ class LiveView:
                                             server_listener=_Listener(self))
         self.port = self.server.port
 
-    def log(self, e: Entry) -> None:
-        ch = self._channels.get(e.channel.topic)
+    def advertise(self, spec: ChannelSpec) -> foxglove.Channel:
+        """The live channel of `spec` (created, and so advertised to clients, on first use)."""
+        ch = self._channels.get(spec.topic)
         if ch is None:
-            s = e.channel.schema
+            s = spec.schema
             schema = None if s is None else foxglove.Schema(name=s.name, encoding=s.encoding, data=s.data)
-            ch = self._channels[e.channel.topic] = foxglove.Channel(
-                e.channel.topic, schema=schema, message_encoding=e.channel.message_encoding, context=self.context)
+            ch = self._channels[spec.topic] = foxglove.Channel(
+                spec.topic, schema=schema, message_encoding=spec.message_encoding, context=self.context)
+        return ch
+
+    def log(self, e: Entry) -> None:
+        ch = self.advertise(e.channel)
         with self._lock:
             self._newest[ch.id()] = (e.data, e.log_time)
         ch.log(e.data, log_time=e.log_time)

@@ -23,7 +23,7 @@ from services.recorder.config import RecorderConfig
 from services.recorder.core import RecorderCore
 from services.recorder.live import LiveView
 from services.recorder.log import LogWriter
-from services.recorder.scene import SCENE_ROOT
+from services.recorder.scene import SCENE_ROOT, view_channels
 
 NAME = "recorder"
 
@@ -43,7 +43,9 @@ class RecorderNode:
         rt.add_admin("recorded", self.on_recorded)
         notes = [] if out is None else [f"recording {out}"]
         if live is not None:
-            notes.append(f"foxglove live view on ws://127.0.0.1:{live.port}")
+            for m in view_channels(rt.namespace):
+                live.advertise(self.core.channels.view(m))
+            notes.append(f"foxglove live view on port {live.port}")
         rt.set_stats(notes=notes)
 
     # -- worker thread ----------------------------------------------------------------------

@@ -76,6 +76,24 @@ class ViewMessage:
     data: bytes
 
 
+#: The viewer topics of a namespace (scene/<v>/<what>) and the schema each carries.
+SCENE_TOPICS = ("route", "ego", "trajectory", "obstacles", "corridor", "path")
+TRANSFORM_TOPIC = "tf"
+TELEMETRY_TOPIC = "telemetry"
+
+
+def view_channels(namespace: str) -> list[ViewMessage]:
+    """One empty message per viewer topic of `namespace`: what a live view advertises before any data."""
+    root = f"{SCENE_ROOT}/{namespace}"
+    out = [ViewMessage(f"{root}/{w}", SCENE_SCHEMA.name, SCENE_SCHEMA.encoding, SCENE_SCHEMA.data, PROTOBUF, b"")
+           for w in SCENE_TOPICS]
+    out.append(ViewMessage(f"{root}/{TRANSFORM_TOPIC}", TRANSFORM_SCHEMA.name, TRANSFORM_SCHEMA.encoding,
+                           TRANSFORM_SCHEMA.data, PROTOBUF, b""))
+    out.append(ViewMessage(f"{root}/{TELEMETRY_TOPIC}", TELEMETRY_SCHEMA_NAME, "jsonschema", TELEMETRY_SCHEMA_DATA,
+                           JSON, b""))
+    return out
+
+
 def _proto(topic: str, msg: SceneUpdate | FrameTransform) -> ViewMessage:
     schema = msg.get_schema()
     return ViewMessage(topic, schema.name, schema.encoding, schema.data, PROTOBUF, msg.encode())
@@ -197,7 +215,7 @@ class SceneBuilder:
         foot = _line(np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]]), EGO, self.config.line_width, loop=True)
         ego = _entity("ego", t_ns, cubes=[cube], lines=[foot], frame=EGO_FRAME,
                       metadata={"speed": f"{msg.speed:.2f}", "steer": f"{msg.steer:.3f}"})
-        out = [_proto(self.topic("tf"), tf), _proto(self.topic("ego"), _update([ego], t_ns))]
+        out = [_proto(self.topic(TRANSFORM_TOPIC), tf), _proto(self.topic("ego"), _update([ego], t_ns))]
         last = self.trajectory[-1] if self.trajectory else None
         if last is None or np.hypot(msg.x - last[0], msg.y - last[1]) >= self.config.trajectory_spacing:
             self.trajectory.append((msg.x, msg.y))
@@ -303,7 +321,7 @@ class TelemetryBuilder:
     """One telemetry message per local path: the cycle's figures with the newest ego state and command."""
 
     def __init__(self, namespace: str):
-        self.topic = f"{SCENE_ROOT}/{namespace}/telemetry"
+        self.topic = f"{SCENE_ROOT}/{namespace}/{TELEMETRY_TOPIC}"
         self.state: VehicleStateMsg | None = None
         self.command: CommandMsg | None = None
         self.partition: PartitionMsg | None = None

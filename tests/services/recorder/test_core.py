@@ -39,7 +39,7 @@ from services.recorder.core import (
     message_schema,
     wire_jsonable,
 )
-from services.recorder.scene import LOWER, UPPER, telemetry_schema
+from services.recorder.scene import LOWER, UPPER, telemetry_schema, view_channels
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from foxglove_rules import json_schema_problems, protobuf_class  # noqa: E402
@@ -147,8 +147,10 @@ def decode_view(e) -> dict:
 def _views(core: RecorderCore, messages) -> dict[str, dict]:
     """The newest decoded viewer message per topic after ingesting `messages` (key → msg)."""
     out = {}
+    advertised = {m.topic: m.schema_name for m in view_channels(NS)}
     for key, msg in messages.items():
         for e in core.ingest(key, encode(msg), 1_000)[1:]:
+            assert advertised[e.channel.topic] == e.channel.schema.name
             out[e.channel.topic] = decode_view(e)
     return out
 
@@ -157,6 +159,9 @@ def test_scene_shows_route_ego_obstacles_corridor_path_in_map_frame(cycle_messag
     scene = _views(RecorderCore(), cycle_messages)
     assert set(scene) == {f"scene/{NS}/{w}" for w in ("route", "tf", "ego", "obstacles", "corridor", "path",
                                                         "telemetry")}
+    # a live view advertises these up front: every topic written is among them, with the same schema
+    advertised = {m.topic: m.schema_name for m in view_channels(NS)}
+    assert set(advertised) == set(scene) | {f"scene/{NS}/trajectory"}
     updates = {t: u for t, u in scene.items() if t.rsplit("/", 1)[1] not in ("tf", "telemetry")}
     for topic, upd in updates.items():  # complete on its own: a seek to it shows everything of its topic
         assert upd["deletions"][0]["type"] == "ALL", topic
