@@ -28,6 +28,7 @@ from foxglove.messages import (
     LinePrimitiveLineType,
     Point3,
     Pose,
+    PosesInFrame,
     Quaternion,
     SceneEntity,
     SceneEntityDeletion,
@@ -60,6 +61,7 @@ PROTOBUF = "protobuf"
 JSON = "json"
 SCENE_SCHEMA = SceneUpdate.get_schema()
 TRANSFORM_SCHEMA = FrameTransform.get_schema()
+POSES_SCHEMA = PosesInFrame.get_schema()
 TELEMETRY_SCHEMA_NAME = "fcp.Telemetry"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -79,6 +81,7 @@ class ViewMessage:
 #: The viewer topics of a namespace (scene/<v>/<what>) and the schema each carries.
 SCENE_TOPICS = ("route", "ego", "trajectory", "obstacles", "corridor", "path")
 TRANSFORM_TOPIC = "tf"
+POSES_TOPIC = "path_poses"  # the local path's knots as poses (x, y, yaw): arrows in the 3D panel
 TELEMETRY_TOPIC = "telemetry"
 
 
@@ -89,12 +92,14 @@ def view_channels(namespace: str) -> list[ViewMessage]:
            for w in SCENE_TOPICS]
     out.append(ViewMessage(f"{root}/{TRANSFORM_TOPIC}", TRANSFORM_SCHEMA.name, TRANSFORM_SCHEMA.encoding,
                            TRANSFORM_SCHEMA.data, PROTOBUF, b""))
+    out.append(ViewMessage(f"{root}/{POSES_TOPIC}", POSES_SCHEMA.name, POSES_SCHEMA.encoding, POSES_SCHEMA.data,
+                           PROTOBUF, b""))
     out.append(ViewMessage(f"{root}/{TELEMETRY_TOPIC}", TELEMETRY_SCHEMA_NAME, "jsonschema", TELEMETRY_SCHEMA_DATA,
                            JSON, b""))
     return out
 
 
-def _proto(topic: str, msg: SceneUpdate | FrameTransform) -> ViewMessage:
+def _proto(topic: str, msg: SceneUpdate | FrameTransform | PosesInFrame) -> ViewMessage:
     schema = msg.get_schema()
     return ViewMessage(topic, schema.name, schema.encoding, schema.data, PROTOBUF, msg.encode())
 
@@ -268,7 +273,10 @@ class SceneBuilder:
         color = FALLBACK if msg.status == "fallback" else PATH
         ent = _entity("local_path", t_ns, lines=[_line(np.c_[msg.x, msg.y], color, 1.5 * self.config.line_width)],
                       metadata={"cycle": str(msg.header.cycle), "status": msg.status})
-        return [_proto(self.topic("path"), _update([ent], t_ns))]
+        poses = PosesInFrame(timestamp=_time(t_ns), frame_id=MAP_FRAME, poses=[
+            Pose(position=Vector3(x=x, y=y, z=0.0), orientation=_yaw(yaw))
+            for x, y, yaw in zip(msg.x.tolist(), msg.y.tolist(), msg.yaw.tolist(), strict=True)])
+        return [_proto(self.topic("path"), _update([ent], t_ns)), _proto(self.topic(POSES_TOPIC), poses)]
 
 
 # -- telemetry -----------------------------------------------------------------------------

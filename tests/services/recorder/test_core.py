@@ -158,11 +158,11 @@ def _views(core: RecorderCore, messages) -> dict[str, dict]:
 def test_scene_shows_route_ego_obstacles_corridor_path_in_map_frame(cycle_messages):
     scene = _views(RecorderCore(), cycle_messages)
     assert set(scene) == {f"scene/{NS}/{w}" for w in ("route", "tf", "ego", "obstacles", "corridor", "path",
-                                                        "telemetry")}
+                                                        "path_poses", "telemetry")}
     # a live view advertises these up front: every topic written is among them, with the same schema
     advertised = {m.topic: m.schema_name for m in view_channels(NS)}
     assert set(advertised) == set(scene) | {f"scene/{NS}/trajectory"}
-    updates = {t: u for t, u in scene.items() if t.rsplit("/", 1)[1] not in ("tf", "telemetry")}
+    updates = {t: u for t, u in scene.items() if t.rsplit("/", 1)[1] not in ("tf", "path_poses", "telemetry")}
     for topic, upd in updates.items():  # complete on its own: a seek to it shows everything of its topic
         assert upd["deletions"][0]["type"] == "ALL", topic
     ents = [ent for upd in updates.values() for ent in upd["entities"]]
@@ -170,6 +170,10 @@ def test_scene_shows_route_ego_obstacles_corridor_path_in_map_frame(cycle_messag
     path = scene[f"scene/{NS}/path"]["entities"][0]["lines"][0]["points"]
     lp = cycle_messages[topics.local_path(NS)]
     np.testing.assert_allclose([[p["x"], p["y"]] for p in path], np.c_[lp.x, lp.y])
+    poses = scene[f"scene/{NS}/path_poses"]
+    assert poses["frame_id"] == "map" and len(poses["poses"]) == len(lp.x)
+    q = poses["poses"][-1]["orientation"]
+    assert 2 * np.arctan2(q["z"], q["w"]) == pytest.approx(lp.yaw[-1])
     cor = scene[f"scene/{NS}/corridor"]["entities"][0]["lines"]
     assert len(cor) == 2 and len(cor[0]["points"]) == len(cycle_messages[topics.corridor(NS)].s)
     fo = cycle_messages[topics.frenet_obstacles(NS)]
