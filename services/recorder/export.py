@@ -115,7 +115,8 @@ def foxglove_value(value: Any, node: Mapping[str, Any]) -> Any:
 
 def model_schema(model: type[BaseModel]) -> dict[str, Any]:
     """The Foxglove-parsable JSON Schema of a message type, as the export writes it."""
-    return {"$schema": JSON_SCHEMA_DIALECT, **foxglove_schema(inline_refs(model.model_json_schema(mode="serialization")))}
+    schema = inline_refs(model.model_json_schema(mode="serialization"))
+    return {"$schema": JSON_SCHEMA_DIALECT, **foxglove_schema(schema)}
 
 
 def model_value(msg: BaseModel) -> dict[str, Any]:

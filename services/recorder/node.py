@@ -80,13 +80,15 @@ class RecorderNode:
 
     def on_recorded(self, _: AdminRequest) -> dict:
         t = self.core.tally
-        return {"file": str(self.out), "recorded": dict(t.recorded), "rejected": dict(t.rejected), "scene": t.scene,
+        return {"file": None if self.out is None else str(self.out), "recorded": dict(t.recorded),
+                "rejected": dict(t.rejected), "scene": t.scene,
                 "finished": self.finished}
 
     def summary(self) -> str:
         t = self.core.tally
+        where = f"to {self.out}" if self.out is not None else "live only, no file"
         return (f"recorded {sum(t.recorded.values())} messages on {len(t.recorded)} keys "
-                f"({sum(t.rejected.values())} rejected, {t.scene} scene updates) to {self.out}")
+                f"({sum(t.rejected.values())} rejected, {t.scene} viewer messages) {where}")
 
 
 def _start(rt: ServiceRuntime, node: RecorderNode):
