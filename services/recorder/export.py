@@ -13,6 +13,7 @@ metadata.
 from __future__ import annotations
 
 import base64
+import functools
 import json
 import struct
 from collections.abc import Iterator, Mapping
@@ -113,15 +114,20 @@ def foxglove_value(value: Any, node: Mapping[str, Any]) -> Any:
     return value
 
 
+@functools.cache
+def _serialization_schema(model: type[BaseModel]) -> dict[str, Any]:
+    # Built once per type: pydantic's schema generation costs ~ms, a log has 10⁴–10⁵ messages.
+    return inline_refs(model.model_json_schema(mode="serialization"))
+
+
 def model_schema(model: type[BaseModel]) -> dict[str, Any]:
     """The Foxglove-parsable JSON Schema of a message type, as the export writes it."""
-    schema = inline_refs(model.model_json_schema(mode="serialization"))
-    return {"$schema": JSON_SCHEMA_DIALECT, **foxglove_schema(schema)}
+    return {"$schema": JSON_SCHEMA_DIALECT, **foxglove_schema(_serialization_schema(model))}
 
 
 def model_value(msg: BaseModel) -> dict[str, Any]:
     """A decoded message as the export writes it (matches `model_schema`)."""
-    return foxglove_value(msg.model_dump(mode="json"), inline_refs(type(msg).model_json_schema(mode="serialization")))
+    return foxglove_value(msg.model_dump(mode="json"), _serialization_schema(type(msg)))
 
 
 # -- the copy ------------------------------------------------------------------------------
