@@ -99,8 +99,8 @@ def wire_jsonable(obj: Any) -> Any:
 @dataclass(frozen=True)
 class SchemaSpec:
     name: str
-    encoding: str
-    data: bytes  # the JSON Schema, UTF-8
+    encoding: str  # "jsonschema" or "protobuf"
+    data: bytes  # the JSON Schema (UTF-8), or a protobuf FileDescriptorSet
 
 
 @dataclass(frozen=True)
