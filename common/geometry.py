@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
 
-def box_corners(x: float, y: float, yaw: float, length: float, width: float) -> Array:
-    """Corners of a length × width box centred at (x, y) with heading yaw, counter-clockwise; (4, 2) [m]."""
+def box_corners(x: ArrayLike, y: ArrayLike, yaw: ArrayLike, length: float, width: float) -> Array:
+    """Corners of a length × width box centred at (x, y) with heading yaw, counter-clockwise; (4, 2) [m].
+
+    Arrays of centres and headings (shape S) give S + (4, 2): one box per entry.
+    """
+    x, y, yaw = (np.asarray(v, dtype=float)[..., None] for v in (x, y, yaw))
     c, s = np.cos(yaw), np.sin(yaw)
     hl, hw = 0.5 * length, 0.5 * width
-    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-    return local @ np.array([[c, s], [-s, c]]) + (x, y)
+    lx, ly = np.array([hl, -hl, -hl, hl]), np.array([hw, hw, -hw, -hw])
+    return np.stack([lx * c - ly * s + x, lx * s + ly * c + y], axis=-1)
 
 
 def _axes(poly: Array) -> Array:
@@ -49,3 +53,45 @@ def convex_distance(a: Array, b: Array) -> float:
         for p0, p1 in zip(poly, nxt):
             best = min(best, float(_point_segment_distance(other, p0, p1).min()))
     return best
+
+
+# -- batches: one pair of polygons per row, for the per-sample checks of a whole run -----------
+def _batch_axes(poly: Array) -> tuple[Array, Array]:
+    """Unit edge normals (n, P, 2) of polygons (n, P, 2), and which edges are long enough to have one."""
+    edges = np.roll(poly, -1, axis=1) - poly
+    normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
+    norm = np.linalg.norm(normals, axis=-1)
+    valid = norm > 1e-12
+    return normals / np.where(valid, norm, 1.0)[..., None], valid
+
+
+def convex_overlaps(a: Array, b: Array) -> NDArray[np.bool_]:
+    """`convex_overlap` row by row: a (n, P, 2) against b (n, Q, 2) → (n,)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    na, va = _batch_axes(a)
+    nb, vb = _batch_axes(b)
+    axes, valid = np.concatenate([na, nb], axis=1), np.concatenate([va, vb], axis=1)
+    pa = np.einsum("npk,nak->npa", a, axes)
+    pb = np.einsum("nqk,nak->nqa", b, axes)
+    separated = (pa.max(axis=1) < pb.min(axis=1)) | (pb.max(axis=1) < pa.min(axis=1))
+    return ~np.any(separated & valid, axis=1)
+
+
+def _vertex_edge_distance(points: Array, poly: Array) -> Array:
+    """Smallest distance (n,) from the points (n, Q, 2) to the edges of poly (n, P, 2)."""
+    a = poly
+    ab = np.roll(poly, -1, axis=1) - poly
+    rel = points[:, None, :, :] - a[:, :, None, :]  # (n, P, Q, 2)
+    den = np.maximum(np.einsum("npk,npk->np", ab, ab), 1e-18)
+    t = np.clip(np.einsum("npqk,npk->npq", rel, ab) / den[:, :, None], 0.0, 1.0)
+    gap = rel - t[..., None] * ab[:, :, None, :]
+    return np.sqrt(np.einsum("npqk,npqk->npq", gap, gap)).min(axis=(1, 2))
+
+
+def convex_distances(a: Array, b: Array) -> Array:
+    """`convex_distance` row by row: a (n, P, 2) against b (n, Q, 2) → (n,) [m], 0 where they overlap."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape[0] == 0:
+        return np.zeros(0)
+    best = np.minimum(_vertex_edge_distance(b, a), _vertex_edge_distance(a, b))
+    return np.where(convex_overlaps(a, b), 0.0, best)

@@ -13,7 +13,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from common.frenet import ReferencePath, wrap_angle
-from common.geometry import box_corners, convex_distance, convex_overlap
+from common.geometry import box_corners, convex_distances, convex_overlaps
 from common.scenario import Scenario
 
 
@@ -106,6 +106,24 @@ def _extremes(series: np.ndarray) -> tuple[float, float]:
     return (float(series.min()), float(series.max())) if series.size else (0.0, 0.0)
 
 
+def _obstacle_checks(ego: np.ndarray, obstacles: list[list[ObstacleFootprint]]) -> tuple[bool, list[float]]:
+    """Whether the ego footprints (T, 4, 2) touch any obstacle, and per sample with a vehicle the
+    footprint distance to the nearest one [m]: all (sample, obstacle) pairs in one batch per
+    outline size, since a run has thousands of samples."""
+    rows = [(i, ob) for i, obs in enumerate(obstacles) for ob in obs]
+    nearest = np.full(len(obstacles), np.inf)
+    collision = False
+    for size in {len(ob.corners) for _, ob in rows}:
+        group = [(i, ob) for i, ob in rows if len(ob.corners) == size]
+        idx = np.array([i for i, _ in group], dtype=int)
+        corners = np.array([ob.corners for _, ob in group], dtype=float)
+        collision = collision or bool(convex_overlaps(ego[idx], corners).any())
+        vehicle = np.array([ob.kind == "vehicle" for _, ob in group], dtype=bool)
+        if vehicle.any():
+            np.minimum.at(nearest, idx[vehicle], convex_distances(ego[idx[vehicle]], corners[vehicle]))
+    return collision, [float(v) for v in nearest if np.isfinite(v)]
+
+
 def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
              planner_stats: PlannerStats) -> RunReport:
     """Score one run against the scenario (collision, road, goal) and compute the comfort metrics."""
@@ -114,22 +132,10 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
     x, y, yaw, speed = (np.asarray(v) for v in (log.x, log.y, log.yaw, log.speed))
     s, d = ref.to_frenet(np.c_[x, y]) if t.size else (np.zeros(0), np.zeros(0))
 
-    collision = False
-    left_road = False
-    nearest: list[float] = []
-    for i in range(t.size):
-        ego = box_corners(x[i], y[i], yaw[i], veh.length, veh.width)
-        _, cd = ref.to_frenet(ego)
-        if cd.min() < scenario.road.right_limit or cd.max() > scenario.road.left_limit:
-            left_road = True
-        dists = []
-        for ob in log.obstacles[i]:
-            if convex_overlap(ego, ob.corners):
-                collision = True
-            if ob.kind == "vehicle":
-                dists.append(convex_distance(ego, ob.corners))
-        if dists:
-            nearest.append(min(dists))
+    ego = box_corners(x, y, yaw, veh.length, veh.width)  # (T, 4, 2)
+    _, cd = ref.to_frenet(ego) if t.size else (None, np.zeros((0, 4)))
+    left_road = bool(t.size and (cd.min() < scenario.road.right_limit or cd.max() > scenario.road.left_limit))
+    collision, nearest = _obstacle_checks(ego, log.obstacles)
 
     reached = np.flatnonzero(s >= scenario.goal.s)
     completion = float(t[reached[0]] - t[0]) if reached.size else None

@@ -19,7 +19,7 @@ from common.model import CycleResult, EgoState, PathStatus, PerceivedObject
 from common.plotting import RunFrame
 from common.scenario import Scenario
 from services.tracker.config import TrackerConfig
-from services.tracker.core import Controller, SpeedPlanner, SpeedProfile, project
+from services.tracker.core import Controller, SpeedPlanner, SpeedProfile, project, stop_point
 from services.vehicle_bridge.sim import ActuatorCommand, World
 
 
@@ -94,8 +94,9 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             foot = project(cycle.result.path, ego.x, ego.y)
             profile = speed_planner.plan(cycle.result.path, cycle.result.status, ego, foot.s,
-                                         scenario.ego.cruise_speed, cycle.corridor.first_blocked_s,
-                                         cycle.scene.dynamic)
+                                         scenario.ego.cruise_speed,
+                                         stop_point(cycle.result, cycle.corridor.first_blocked_s),
+                                         cycle.scene.dynamic, cycle.scene.static)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:

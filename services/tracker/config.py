@@ -24,6 +24,10 @@ class TrackerConfig(BaseModel):
     comfort_decel: float = Field(
         2.0, gt=0, description="deceleration for curves and slowing; a stop uses up to max_decel if it must [m/s²]"
     )
+    static_margin: float = Field(
+        0.2, ge=0, description="the static-obstacle check grows the ego footprint by this on every side; less "
+        "than the perception's buffers, so that a path that keeps its corridor never trips it [m]"
+    )
     fallback_speed_factor: float = Field(
         0.5, gt=0, le=1, description="on a FALLBACK path, cap the speed at this fraction of cruise [-]"
     )
@@ -57,6 +61,19 @@ class TrackerConfig(BaseModel):
     lookahead_gain: float = Field(0.6, ge=0, description="pure-pursuit lookahead per speed [s]")
     speed_kp: float = Field(1.0, ge=0, description="speed PID proportional gain [1/s]")
     speed_ki: float = Field(0.1, ge=0, description="speed PID integral gain [1/s²]")
+    jerk_max: float = Field(1.5, gt=0, description="bound on the rise of the commanded acceleration [m/s³]")
+    jerk_min: float = Field(
+        2.5, gt=0, description="bound on the fall of the commanded acceleration, outside emergencies [m/s³]"
+    )
+    emergency_jerk: float = Field(
+        50.0, gt=0, description="bound on the fall of the commanded acceleration in an emergency [m/s³]"
+    )
+    emergency_speed_margin: float = Field(
+        1.0, gt=0, description="an emergency: the ego faster than the profile at its place by more than this [m/s]"
+    )
+    speed_preview: float = Field(
+        0.5, ge=0, description="the controller reads the profile this far ahead of the ego, times its speed [s]"
+    )
     integral_limit: float = Field(
         1.0, ge=0, description="bound on the integral term's contribution to the acceleration (anti-windup) [m/s²]"
     )
@@ -71,6 +88,7 @@ class TrackerConfig(BaseModel):
         return self.model_copy(
             update={
                 "stop_margin": self.stop_margin * k,
+                "static_margin": self.static_margin * k,
                 "lateral_clearance": self.lateral_clearance * k,
                 "yield_lateral_hysteresis": self.yield_lateral_hysteresis * k,
                 "lookahead_min": self.lookahead_min * k,

@@ -16,7 +16,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from common.model import Array, EgoState, FrenetObstacle, Path, PathStatus
+from common.geometry import box_corners, convex_overlaps
+from common.model import Array, EgoState, FrenetObstacle, Path, PathResult, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 
@@ -24,7 +25,8 @@ from services.tracker.config import TrackerConfig
 class SpeedDecision(StrEnum):
     CRUISE = "cruise"  # cruise speed (or max_accel towards it) everywhere ahead
     CURVE_LIMITED = "curve_limited"  # v²|κ| ≤ lat_accel_max lowers the speed somewhere ahead
-    STOP = "stop"  # a blocked corridor ahead: stop before it
+    STOP = "stop"  # a blocked corridor or a BLOCKED path ahead: stop before it
+    OBSTRUCTED = "obstructed"  # the path runs into a static obstacle: stop short of it
     YIELD = "yield"  # slow or stop to let a dynamic obstacle go first
     PASS = "pass"  # a dynamic obstacle crosses the path, but the nominal profile clears it in time
     FALLBACK = "fallback"  # the path is a fallback: slow, and stop before its end
@@ -48,7 +50,7 @@ class SpeedProfile:
     accel: Array
     decision: SpeedDecision
     stop_s: float | None = None  # where the profile comes to rest [m]
-    obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed
+    obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed, the static one OBSTRUCTED by
     cost: float = 0.0  # lost time against cruising + comfort [s]
 
     def speed_at(self, s: float) -> float:
@@ -339,6 +341,56 @@ class _Conflicts:
         return float(np.min(np.where(hit, lower, np.inf)))
 
 
+# -- static obstacles ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StaticHit:
+    """Where the ego, driven along the path, would first touch a static obstacle."""
+
+    s: float  # the ego's s there [m]
+    obstacle_id: str
+
+
+def first_static_hit(
+    path: Path, track: _Track, obstacles: Sequence[FrenetObstacle], length: float, width: float, margin: float
+) -> StaticHit | None:
+    """First knot ahead of the ego where its footprint, grown by `margin` on every side and posed at
+    the knot (s_k, d_k, φ_k), overlaps an obstacle's perceived footprint; None when the path clears them.
+
+    The last safety net behind a wrong decision or a path through an obstacle: the check is in the
+    Frenet frame the path and footprints share. Knots are ≤ Δs apart, far less than the ego's
+    length, so footprints at consecutive knots cover the swept area. A knot whose centre is
+    farther from an obstacle's than the two bounding radii is skipped before the overlap test.
+    """
+    k = np.arange(track.k0, len(track.s))
+    if k.size == 0 or not obstacles:
+        return None
+    s, d = track.s[k], np.asarray(path.d, dtype=float)[k]
+    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
+    reach = 0.5 * math.hypot(length, width) + math.sqrt(2.0) * margin
+    best: StaticHit | None = None
+    for o in obstacles:
+        shape = np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
+        centre = shape.mean(axis=0)
+        radius = float(np.hypot(*(shape - centre).T).max())
+        near = np.flatnonzero(np.hypot(s - centre[0], d - centre[1]) <= reach + radius)
+        if near.size == 0 or (best is not None and s[near[0]] >= best.s):
+            continue
+        hit = convex_overlaps(boxes[near], np.broadcast_to(shape, (near.size, *shape.shape)))
+        if hit.any():
+            s_hit = float(s[near[np.argmax(hit)]])
+            if best is None or s_hit < best.s:
+                best = StaticHit(s=s_hit, obstacle_id=o.id)
+    return best
+
+
+def stop_point(result: PathResult, corridor_stop_s: float | None) -> float | None:
+    """Where the path must end [m]: the corridor's first blocked knot or, for a BLOCKED result, the
+    PO's stop_s, whichever comes first; None when neither closes the path."""
+    stops = [v for v in (corridor_stop_s, result.stop_s if result.status is PathStatus.BLOCKED else None)
+             if v is not None]
+    return min(stops) if stops else None
+
+
 def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
     """Lost time against cruising over the horizon + comfort_weight·∫a² dt [s] (the MPQP cost, sampled)."""
     horizon = float(tl.tau[-1])
@@ -364,6 +416,7 @@ def plan_speed(
     yielding_to: frozenset[str] = frozenset(),
     passing: frozenset[str] = frozenset(),
     stop_lines: Mapping[str, float] | None = None,
+    static: Sequence[FrenetObstacle] = (),
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
 
@@ -378,13 +431,16 @@ def plan_speed(
     yield_lateral_hysteresis.
 
     Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise, slowing
-    to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor starts at
-    stop_s; on a FALLBACK path v ≤ fallback_speed_factor·cruise and rest stop_margin before the
+    to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
+    path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
+    ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
+    a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path v ≤ fallback_speed_factor·cruise and rest stop_margin before the
     path's end. A backward pass at comfort_decel (a stop at up to max_decel when it must) and a
     forward pass at max_accel from the ego's speed make it feasible. Speeds are along the driven
     curve (arc length of the knots' x, y), the knots are indexed by s.
 
-    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, STOP, PASS
+    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, OBSTRUCTED
+    (the static check's stop comes first), STOP, PASS
     (a dynamic obstacle crosses the path but the nominal clears it), CURVE_LIMITED, CRUISE, in
     that order.
 
@@ -415,8 +471,11 @@ def plan_speed(
     envelope = _backward(cap, track.l, config.comfort_decel)
 
     stops = [] if stop_s is None else [stop_s - config.stop_margin]
-    if status is PathStatus.FALLBACK:
+    if status is PathStatus.FALLBACK or (status is PathStatus.BLOCKED and stop_s is None):
         stops.append(float(track.s[-1]) - config.stop_margin)
+    hit = first_static_hit(path, track, static, vehicle.length, vehicle.width, config.static_margin)
+    if hit is not None:
+        stops.append(hit.s - config.stop_margin)
     rest: float | None = None
     for s_stop in stops:
         st = _stop(track, s_stop, v0, vehicle, config)
@@ -424,13 +483,16 @@ def plan_speed(
         rest = st.s if rest is None else min(rest, st.s)
 
     if status is PathStatus.FALLBACK:
-        static = SpeedDecision.FALLBACK
-    elif stop_s is not None:
-        static = SpeedDecision.STOP
+        decision = SpeedDecision.FALLBACK
+    elif hit is not None and (stop_s is None or hit.s < stop_s):
+        decision = SpeedDecision.OBSTRUCTED
+    elif stop_s is not None or status is PathStatus.BLOCKED:
+        decision = SpeedDecision.STOP
     elif np.any(v_curve[track.k0 :] < cruise):
-        static = SpeedDecision.CURVE_LIMITED
+        decision = SpeedDecision.CURVE_LIMITED
     else:
-        static = SpeedDecision.CRUISE
+        decision = SpeedDecision.CRUISE
+    static_id = hit.obstacle_id if decision is SpeedDecision.OBSTRUCTED else None
 
     nominal = _profile(envelope, track, v0, vehicle, rest)
     tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
@@ -471,9 +533,9 @@ def plan_speed(
     conflict = checks.first(nominal_tl)
     if conflict is None:
         crossing = next((m.id for m in checks.movers if checks.entry(m) is not None), None)
-        if crossing is not None and static in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
+        if crossing is not None and decision in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
             return result(nominal, SpeedDecision.PASS, crossing, nominal_cost)
-        return result(nominal, static, None, nominal_cost)
+        return result(nominal, decision, static_id, nominal_cost)
 
     # Go after the obstacle: slow down comfortably to a fraction of cruise, or stop before it crosses.
     candidates: list[_Candidate] = []
@@ -516,9 +578,10 @@ class SpeedPlanner:
         self.stop_lines: dict[str, float] = {}  # where the ego committed to stop for each id yielded to [m]
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
-             stop_s: float | None, dynamic: Sequence[FrenetObstacle]) -> SpeedProfile:
+             stop_s: float | None, dynamic: Sequence[FrenetObstacle],
+             static: Sequence[FrenetObstacle] = ()) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing, self.stop_lines)
+                             self.yielding_to, self.passing, self.stop_lines, static)
         seen = {o.id for o in dynamic}
         self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
         kept = {i for i in self.yielding_to if i in seen}
@@ -636,37 +699,62 @@ def pure_pursuit_steer(
 
 
 class Controller:
-    """Speed PID (feedforward: the profile's acceleration) and pure-pursuit steering.
+    """Speed PID (feedforward: the profile's acceleration) and pure-pursuit steering, with the
+    commanded acceleration's rate bounded (jerk-limited command stream).
 
     State: the PID integrator, with conditional integration so it does not wind up while the
-    acceleration is saturated.
+    acceleration is saturated (by the actuator or by the jerk bound), and the last command.
+
+    The command's rise is bounded by jerk_max and its fall by jerk_min per step, so that the profile's
+    acceleration steps (it is piecewise constant along s) and the replanned profiles reach the
+    car as ramps. The ramps lag: the profile is read speed_preview ahead of the ego, which
+    centres the lag on the profile's steps. Emergency: when the ego is faster than the profile
+    at its own place by more than emergency_speed_margin (a stop or a yield it cannot make
+    within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
+    instead, so the ego brakes up to max_decel at once.
     """
 
     def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
         self.vehicle = vehicle
         self.config = config or TrackerConfig()
         self._integral = 0.0  # ∫(v_ref − v) dt [m]
+        self._accel: float | None = None  # last commanded acceleration [m/s²]
+        self.emergency = False  # the last step braked beyond the comfort jerk
 
     def reset(self) -> None:
         self._integral = 0.0
+        self._accel = None
+        self.emergency = False
+
+    def _range(self, ego: EgoState, v_here: float, dt: float) -> tuple[float, float]:
+        """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds."""
+        cfg, veh = self.config, self.vehicle
+        prev = float(ego.accel) if self._accel is None else self._accel
+        prev = min(max(prev, -veh.max_decel), veh.max_accel)
+        self.emergency = ego.speed > v_here + cfg.emergency_speed_margin
+        fall = (cfg.emergency_jerk if self.emergency else cfg.jerk_min) * dt
+        return max(prev - fall, -veh.max_decel), min(prev + cfg.jerk_max * dt, veh.max_accel)
 
     def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
         """One control step of dt [s] for the ego on `path` with `profile`."""
         cfg, veh = self.config, self.vehicle
         foot = project(path, ego.x, ego.y)
-        v_ref = profile.speed_at(foot.s)
+        s_ref = foot.s + max(ego.speed, 0.0) * cfg.speed_preview
+        v_ref = profile.speed_at(s_ref)
+        lo, hi = self._range(ego, profile.speed_at(foot.s), dt)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:
             bound = cfg.integral_limit / cfg.speed_ki
             integral = min(max(integral, -bound), bound)
-        feedforward = profile.accel_at(foot.s)
+        feedforward = profile.accel_at(s_ref)
         raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * integral
-        accel = min(max(raw, -veh.max_decel), veh.max_accel)
+        accel = min(max(raw, lo), hi)
         if accel == raw or (raw > accel) != (error > 0.0):
             self._integral = integral
         else:  # saturated and the error pushes further out: keep the integrator where it was
             raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * self._integral
-            accel = min(max(raw, -veh.max_decel), veh.max_accel)
+            accel = min(max(raw, lo), hi)
+        self._accel = accel
         steer = pure_pursuit_steer(ego, path, veh, cfg, foot)
         return Control(accel=accel, steer=steer, speed_target=v_ref)

@@ -37,7 +37,7 @@ from services.tracker.core import (
 )
 
 SERVICE = "tracker"
-_NOTABLE = (SpeedDecision.STOP, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
+_NOTABLE = (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
 
 
 class TrackerNode:
@@ -53,6 +53,7 @@ class TrackerNode:
         self.cruise: float | None = None
         self.state: VehicleStateMsg | None = None
         self.dynamic: tuple[FrenetObstacle, ...] = ()
+        self.static: tuple[FrenetObstacle, ...] = ()  # for the tracker's last-resort conflict stop
         self.path: Path | None = None
         self.path_msg: LocalPathMsg | None = None
         self.path_received = -math.inf  # time.monotonic() of the newest path
@@ -77,6 +78,7 @@ class TrackerNode:
 
     def on_obstacles(self, msg: FrenetObstaclesMsg) -> None:
         self.dynamic = tuple(o.to_obstacle(msg.grid.n) for o in msg.dynamic)
+        self.static = tuple(o.to_obstacle(msg.grid.n) for o in msg.static)
 
     def on_path(self, msg: LocalPathMsg) -> None:
         self.path_msg, self.path, self.path_received = msg, msg.to_path(), time.monotonic()
@@ -90,7 +92,7 @@ class TrackerNode:
         ego = self.state.to_ego()
         self.profile = self.planner.plan(
             self.path, PathStatus(msg.status), ego, project(self.path, ego.x, ego.y).s, self.cruise, msg.stop_s,
-            self.dynamic,
+            self.dynamic, self.static,
         )
         self.rt.observe_latency("speed_plan", (time.perf_counter() - t0) * 1e3)
         self.rt.set_stats(notes=[])
@@ -110,7 +112,7 @@ class TrackerNode:
         else:
             control = self.controller.step(self.state.to_ego(), self.path, self.profile, self.period)
             decision = self.profile.decision
-            stop = decision is SpeedDecision.STOP and control.speed_target <= 1e-3
+            stop = decision in (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED) and control.speed_target <= 1e-3
             self.last_steer = control.steer
             msg = CommandMsg(header=Header.for_cycle(cycle), speed=control.speed_target, accel=control.accel,
                              steer=control.steer, stop=stop, reason=decision.value if decision in _NOTABLE else "",

@@ -262,7 +262,11 @@ def test_follows_a_circle_of_radius_20m_with_bounded_error():
 def test_pid_reaches_the_profile_speed_from_rest():
     log = closed_loop(straight(301), CarState(x=0.0, y=0.0, yaw=0.0, speed=0.0), 8.0, cruise=8.0)
     speed = log[:, 2]
-    assert speed[20] == pytest.approx(2 * VEHICLE.max_accel, abs=0.05)  # 2 s at max_accel
+    # the acceleration ramps up at jerk_max to max_accel (commands every 0.1 s: half a step ahead)
+    t_ramp = VEHICLE.max_accel / CFG.jerk_max
+    ramp = 0.5 * CFG.jerk_max * t_ramp**2 + VEHICLE.max_accel * (2.0 - t_ramp)
+    assert speed[20] == pytest.approx(ramp, abs=0.15)
+    assert np.all(np.diff(speed) <= VEHICLE.max_accel * 0.1 + 1e-9)
     assert np.all(np.abs(speed[60:] - 8.0) < 0.1)
 
 
@@ -332,3 +336,117 @@ def test_a_committed_yield_stop_does_not_move_on_with_the_path():
     gone = planner.plan(detour(), PathStatus.OPTIMAL, ego_at(0.0, x=first.stop_s), first.stop_s, 5.0, None,
                         [oncoming(first.stop_s - 10.0)])
     assert gone.decision is not SpeedDecision.YIELD and gone.v[-1] > 0.0
+
+
+# -- the last safety net: static obstacles and BLOCKED paths ----------------------------------------
+def parked(oid: str, s: float, d: float, length: float = 5.0, width: float = 2.0, heading: float = 0.0) -> FrenetObstacle:
+    from common.geometry import box_corners
+
+    box = box_corners(s, d, heading, length, width)
+    return FrenetObstacle(
+        id=oid, kind=ObstacleKind.VEHICLE, members=(oid,), s=s, d=d, heading=heading, speed=0.0, vs=0.0, vd=0.0,
+        outline=box_corners(s, d, heading, length + 6.0, width + 1.0), points=box, footprint=box, dynamic=False,
+    )
+
+
+def swerve(n: int = 101, centre: float = 40.0, offset: float = 2.6) -> Path:
+    """Straight lane with a smooth swerve to d = offset around s = centre (x = s, y = d: a straight reference)."""
+    s = np.arange(float(n))
+    d = offset * np.exp(-(((s - centre) / 8.0) ** 2))
+    z = np.zeros(n)
+    phi = np.arctan(np.gradient(d, s))
+    return Path(s=s, d=d, phi=phi, u=z[:-1], x=s.copy(), y=d.copy(), yaw=phi.copy(), kappa=z.copy())
+
+
+def ego_box_overlaps(path: Path, s: float, ob: FrenetObstacle) -> bool:
+    from common.geometry import box_corners, convex_overlap
+
+    d, phi = np.interp(s, path.s, path.d), np.interp(s, path.s, path.phi)
+    return convex_overlap(box_corners(s, d, phi, VEHICLE.length, VEHICLE.width), ob.footprint)
+
+
+def test_a_path_through_a_static_obstacle_stops_short_of_it():
+    car = parked("car", s=40.0, d=0.3, heading=0.2)  # near the lane centre, skewed
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(6.0), 0.0, 6.0, VEHICLE, None, (), CFG, static=[car])
+    assert p.decision is SpeedDecision.OBSTRUCTED and p.obstacle_id == "car"
+    assert p.stop_s is not None
+    # at rest the ego's footprint is clear of the car's by at least the stop margin, less a knot
+    s_touch = min(s for s in np.arange(0.0, 60.0, 0.01) if ego_box_overlaps(straight(), s, car))
+    assert s_touch - CFG.stop_margin - CFG.static_margin - 1.0 <= p.stop_s <= s_touch - CFG.stop_margin
+    assert np.all(p.v[p.s >= p.stop_s] == 0.0) and p.speed_at(0.0) == pytest.approx(6.0)
+
+
+def test_a_path_that_clears_static_obstacles_does_not_stop():
+    # a car on the path's lane, swerved around by 2.6 m, and one in the other lane alongside the path
+    cars = [parked("ahead", s=40.0, d=-0.2), parked("other_lane", s=70.0, d=3.5)]
+    path = swerve()
+    assert all(not ego_box_overlaps(path, s, c) for s in np.arange(0.0, 100.0, 0.1) for c in cars)
+    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(6.0), 0.0, 6.0, VEHICLE, None, (), CFG, static=cars)
+    assert p.decision is SpeedDecision.CRUISE and p.stop_s is None
+    assert np.all(p.v[1:] == pytest.approx(6.0))
+
+
+def test_a_static_obstacle_behind_the_ego_or_beyond_the_path_is_no_reason_to_stop():
+    cars = [parked("behind", s=2.0, d=0.0), parked("beyond", s=115.0, d=0.0)]
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(6.0, x=10.0), 10.0, 6.0, VEHICLE, None, (), CFG, static=cars)
+    assert p.decision is SpeedDecision.CRUISE
+
+
+def test_a_blocked_result_stops_before_its_stop_s():
+    from common.model import PathResult
+    from services.tracker.core import stop_point
+
+    path = straight()
+    blocked = PathResult(status=PathStatus.BLOCKED, path=path, cost=0.0, iterations=1, solve_ms=1.0, stop_s=50.0)
+    assert stop_point(blocked, None) == 50.0
+    assert stop_point(blocked, 60.0) == 50.0 and stop_point(blocked, 45.0) == 45.0
+    open_ = PathResult(status=PathStatus.OPTIMAL, path=path, cost=0.0, iterations=1, solve_ms=1.0, stop_s=50.0)
+    assert stop_point(open_, None) is None  # a stop_s counts only with the BLOCKED status
+    p = plan(speed=6.0, cruise=6.0, stop_s=stop_point(blocked, None), status=PathStatus.BLOCKED)
+    assert p.decision is SpeedDecision.STOP
+    assert p.stop_s <= 50.0 - CFG.stop_margin + 1e-9 and np.all(p.v[p.s >= p.stop_s] == 0.0)
+    # BLOCKED without a stop s: the path is trusted nowhere beyond its end
+    p = plan(speed=6.0, cruise=6.0, status=PathStatus.BLOCKED, path=straight(61))
+    assert p.decision is SpeedDecision.STOP and p.stop_s <= 60.0 - CFG.stop_margin + 1e-9
+
+
+# -- comfort: the jerk-limited command stream ---------------------------------------------------------
+def command_stream(events, seconds: float, start_speed: float = 6.0):
+    """Commands at 50 Hz on a straight road, the profile replanned at 10 Hz with the blocked s given by
+    `events(t)`; the car integrates them exactly. Rows: t, commanded accel, speed, emergency."""
+    path = straight(401)
+    car = CarModel(VEHICLE, CarState(x=0.0, y=0.0, yaw=0.0, speed=start_speed))
+    ctl = Controller(VEHICLE, CFG)
+    rows, profile = [], None
+    for i in range(int(round(seconds * 50))):
+        s = car.state
+        ego = EgoState(x=s.x, y=s.y, yaw=s.yaw, speed=s.speed, steer=s.steer, accel=s.accel, stamp=s.t)
+        if i % 5 == 0:
+            stop = events(s.t, s.x)
+            profile = plan_speed(path, PathStatus.OPTIMAL, ego, s.x, 6.0 if s.t < 4.0 else 9.0, VEHICLE, stop, (), CFG)
+        cmd = ctl.step(ego, path, profile, 0.02)
+        rows.append((s.t, cmd.accel, s.speed, ctl.emergency))
+        car.step(cmd.accel, cmd.steer, 0.02)
+    return np.array(rows)
+
+
+def test_the_command_stream_is_jerk_limited_through_speed_changes_and_a_comfortable_stop():
+    # cruise 6 m/s, speed up to 9 m/s at 4 s, a blocked corridor 60 m ahead appears at 8 s
+    log = command_stream(lambda t, x: None if t < 8.0 else 60.0 + 8.0 * 9.0, 25.0)
+    t, accel, speed, emergency = log.T
+    jerk = np.diff(accel) / 0.02
+    assert not emergency.any()
+    assert jerk.max() <= CFG.jerk_max + 1e-9 and jerk.min() >= -CFG.jerk_min - 1e-9
+    assert speed[(t > 6.0) & (t < 8.0)].max() > 8.5  # it did speed up, and
+    assert speed[-1] < 0.05  # it did stop
+
+
+def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
+    log = command_stream(lambda t, x: None if t < 1.0 else 14.0, 6.0)  # 8 m ahead at 6 m/s, from 1 s on
+    t, accel, speed, emergency = log.T
+    jerk = np.diff(accel) / 0.02
+    assert emergency.any()
+    assert jerk.min() < -CFG.jerk_min  # it braked harder than comfort allows …
+    assert np.all(jerk[~emergency[1:].astype(bool)] >= -CFG.jerk_min - 1e-9)  # … only while in the emergency
+    assert jerk.max() <= CFG.jerk_max + 1e-9
+    assert speed[-1] < 0.05
