@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from enum import StrEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -117,9 +118,10 @@ class TrueObstacle:
     width: float
     motion: MotionKind
 
-    @property
+    @cached_property
     def footprint(self) -> Array:
-        """True corners (4, 2) in the map frame [m]."""
+        """True corners (4, 2) in the map frame [m]; computed once per state (a static obstacle keeps
+        its state, and the closed loop logs its footprint every control step)."""
         return box_corners(self.x, self.y, self.yaw, self.length, self.width)
 
 

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from common import topics
-from common.messages import CommandMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
-from common.model import EgoState
+from common.geometry import box_corners
+from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
+from common.model import EgoFrenet, EgoState, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits
 from common.scenario import load_scenario
 from common.transport import ServiceRuntime, query_status
 
@@ -114,3 +115,47 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         assert all(status.rejected_by_key[k] == 1 for k in keys)
         n = len(commands)
         wait_for(lambda: len(commands) > n + 5, timeout=2.0, what="commands after the malformed payloads")
+
+
+def _obstacles_msg(cycle: int, s: float) -> FrenetObstaclesMsg:
+    """A stalled car across the test path at s (mushr scale), in a scene around the ego at s = 0.5."""
+    box = box_corners(s, 0.0, 0.3, 0.44, 0.27)
+    car = FrenetObstacle(id="stalled", kind=ObstacleKind.VEHICLE, members=("stalled",), s=s, d=0.0, heading=0.3,
+                         speed=0.0, vs=0.0, vd=0.0, outline=box * 1.2 - (0.2 * s, 0.0), points=box, footprint=box,
+                         dynamic=False)
+    scene = FrenetScene(ego=EgoFrenet(s=0.5, d=0.02, phi=0.0, speed=0.3), static=(car,), dynamic=(),
+                        grid=Grid(s0=0.5, ds=0.1, n=31), road=RoadLimits(right=-0.3, left=0.6))
+    return FrenetObstaclesMsg.from_scene(scene, Header.for_cycle(cycle), EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3))
+
+
+def test_a_static_obstacle_on_the_path_makes_the_commands_stop_short_of_it(tracker, zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    commands: list[CommandMsg] = []
+    with ServiceRuntime("tracker_test", zenoh_settings) as rt:
+        rt.subscribe_queue(topics.command(v), CommandMsg, commands.append, 1000)
+        ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
+        state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
+        obstacles_pub = rt.publisher(topics.frenet_obstacles(v), FrenetObstaclesMsg)
+        path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
+        rt.start()
+        ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
+        ref_pub.put(ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0)))
+
+        def publish_until(done, what: str) -> None:
+            cycle, last = [20], [-1.0]
+
+            def step():
+                if time.monotonic() - last[0] >= 0.05:  # a 20 Hz input stream, checked between messages
+                    state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle[0])))
+                    obstacles_pub.put(_obstacles_msg(cycle[0], 1.0))
+                    path_pub.put(_path_msg(cycle[0]))
+                    cycle[0], last[0] = cycle[0] + 1, time.monotonic()
+                return done()
+
+            wait_for(step, timeout=10.0, what=what)
+
+        publish_until(lambda: any(c.reason == "obstructed" for c in commands[-5:]), "an obstructed command")
+        # the car's rear is 0.3 m ahead of the ego's front: within stop_margin (0.2 m at this scale)
+        # of where the footprints would touch, so the ego is told to come to rest now
+        obstructed = [c for c in commands if c.reason == "obstructed"]
+        assert all(c.stop and c.speed == 0.0 and c.accel < 0.0 for c in obstructed)
