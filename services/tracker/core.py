@@ -434,9 +434,10 @@ def plan_speed(
     to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
     path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
     ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
-    a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path v ≤ fallback_speed_factor·cruise and rest stop_margin before the
-    path's end. A backward pass at comfort_decel (a stop at up to max_decel when it must) and a
-    forward pass at max_accel from the ego's speed make it feasible. Speeds are along the driven
+    a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
+    v ≤ fallback_speed_factor·cruise and rest stop_margin before the path's end. A backward pass
+    at comfort_decel (a stop at up to max_decel when it must) and a forward pass at max_accel from
+    the ego's speed make it feasible. Speeds are along the driven
     curve (arc length of the knots' x, y), the knots are indexed by s.
 
     Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, OBSTRUCTED

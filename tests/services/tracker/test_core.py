@@ -339,7 +339,8 @@ def test_a_committed_yield_stop_does_not_move_on_with_the_path():
 
 
 # -- the last safety net: static obstacles and BLOCKED paths ----------------------------------------
-def parked(oid: str, s: float, d: float, length: float = 5.0, width: float = 2.0, heading: float = 0.0) -> FrenetObstacle:
+def parked(oid: str, s: float, d: float, length: float = 5.0, width: float = 2.0,
+           heading: float = 0.0) -> FrenetObstacle:
     from common.geometry import box_corners
 
     box = box_corners(s, d, heading, length, width)
