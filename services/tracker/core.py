@@ -365,22 +365,27 @@ def first_static_hit(
     if k.size == 0 or not obstacles:
         return None
     s, d = track.s[k], np.asarray(path.d, dtype=float)[k]
-    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
+    shapes = [np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
+              for o in obstacles]
+    centres = np.array([sh.mean(axis=0) for sh in shapes])
+    radii = np.array([float(np.hypot(*(sh - c).T).max()) for sh, c in zip(shapes, centres)])
     reach = 0.5 * math.hypot(length, width) + math.sqrt(2.0) * margin
-    best: StaticHit | None = None
-    for o in obstacles:
-        shape = np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
-        centre = shape.mean(axis=0)
-        radius = float(np.hypot(*(shape - centre).T).max())
-        near = np.flatnonzero(np.hypot(s - centre[0], d - centre[1]) <= reach + radius)
-        if near.size == 0 or (best is not None and s[near[0]] >= best.s):
+    near = np.hypot(s[:, None] - centres[None, :, 0], d[:, None] - centres[None, :, 1]) <= reach + radii[None, :]
+    if not near.any():
+        return None
+    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
+    best: tuple[float, int] | None = None
+    # one overlap batch per outline size: the (knot, obstacle) pairs that passed the prefilter
+    for size in {len(sh) for sh in shapes}:
+        knot, ob = np.nonzero(near & np.array([len(sh) == size for sh in shapes])[None, :])
+        if knot.size == 0:
             continue
-        hit = convex_overlaps(boxes[near], np.broadcast_to(shape, (near.size, *shape.shape)))
+        hit = convex_overlaps(boxes[knot], np.array([shapes[i] for i in ob]))
         if hit.any():
-            s_hit = float(s[near[np.argmax(hit)]])
-            if best is None or s_hit < best.s:
-                best = StaticHit(s=s_hit, obstacle_id=o.id)
-    return best
+            first = int(np.argmax(hit))  # pairs come knot by knot, so the first hit is the nearest knot
+            if best is None or s[knot[first]] < best[0]:
+                best = (float(s[knot[first]]), int(ob[first]))
+    return None if best is None else StaticHit(s=best[0], obstacle_id=obstacles[best[1]].id)
 
 
 def stop_point(result: PathResult, corridor_stop_s: float | None) -> float | None:
