@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
@@ -127,9 +127,11 @@ def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: Tra
     """
     k = int(np.searchsorted(track.s, s_stop, side="right")) - 1
     l_stop = float(track.l[k]) if k >= 0 else float(track.l_of(s_stop))
-    if float(track.l_of(s_stop)) <= track.l_ego:
-        # The ego is at or past the stop already (it held there, or overshot it): rest now. Moving
-        # the stop to the next knot instead would creep, since the knots move on with the ego.
+    if float(track.l_of(s_stop)) <= track.l_ego and v0**2 / (2.0 * vehicle.max_decel) <= config.stop_margin:
+        # The ego is at or past the stop already (it held there, or overshot it) and slow enough to
+        # rest within the margin: rest now. Moving the stop to the next knot instead would creep,
+        # since the knots move on with the ego. Faster, it rests where max_decel brings it to rest,
+        # below, which is where the conflict checks must see it.
         return _Stop(envelope=np.zeros_like(track.l), s=track.s_ego)
     if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > vehicle.max_decel):
         earliest = track.l_ego + v0**2 / (2.0 * vehicle.max_decel)
@@ -341,6 +343,27 @@ class _Conflicts:
         return float(np.min(np.where(hit, lower, np.inf)))
 
 
+    def band_start(self, s_conflict: float, m: _Mover) -> float | None:
+        """The knot before the stretch of path, ending at s_conflict, that lies in m's lateral band
+        (m's d where it comes nearest to s_conflict) [m]; None when that stretch starts at the ego
+        or the conflict is not in the band.
+
+        A stop there lets the ego drive earlier stretches of the band that it clears before m gets
+        there (a detour around a parked car long before the oncoming car arrives), which a stop at
+        the first entry (`entry`) would refuse, with a hard brake, as the ego is already in it.
+        """
+        tr = self.track
+        d_m = float(m.d[int(np.argmin(np.abs(m.s - s_conflict)))])
+        k = np.arange(tr.k0, int(np.searchsorted(tr.s, s_conflict, side="right")))
+        if k.size == 0:
+            return None
+        inside = np.abs(self.path.d[k] - d_m) < self.lateral_limit(m)
+        if not inside[-1]:
+            return None
+        out = np.flatnonzero(~inside)
+        return None if out.size == 0 else float(tr.s[k[out[-1]]])
+
+
 # -- static obstacles ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class StaticHit:
@@ -453,8 +476,9 @@ def plan_speed(
     Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
     cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
     profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
-    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`) and "stop
-    before where the obstacle crosses". A candidate is feasible when no sample in time has the
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`), "stop
+    before where the obstacle crosses" and "stop before the stretch of its band where the
+    conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
     obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
     half-widths + lateral_clearance across; the margin counts only the closing speed of an obstacle
     ahead, since one pulling away or behind is not the ego's to avoid. Cost: lost time + comfort.
@@ -558,6 +582,11 @@ def plan_speed(
         st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
         s_rest = st.s if rest is None else min(rest, st.s)
         stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+    band = checks.band_start(*conflict)
+    if band is not None:
+        st = _stop(track, band - config.stop_margin, v0, vehicle, config)
+        s_rest = st.s if rest is None else min(rest, st.s)
+        candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
     candidates += stop_candidates
 
     best: tuple[float, _Candidate] | None = None
@@ -568,9 +597,17 @@ def plan_speed(
             if best is None or cost < best[0]:
                 best = (cost, c)
     if best is None:
+        # No way to go after it is clear of it (it came into view late, the ego is in its band
+        # already): a stop would be a hard brake to rest in its way. When the footprints stay apart
+        # on the nominal profile (no time-gap margin, no lateral clearance), go first instead.
+        apart = replace(checks, passing=checks.passing | {conflict[1].id},
+                        config=config.model_copy(update={"lateral_clearance": 0.0}))
+        if apart.first(nominal_tl) is None:
+            return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
         chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
         best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
     return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
+
 
 
 class SpeedPlanner:
