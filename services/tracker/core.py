@@ -458,8 +458,8 @@ def plan_speed(
     creeps; a yielded-to obstacle also counts as conflicting within a band widened by
     yield_lateral_hysteresis.
 
-    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise, slowing
-    to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
+    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise or a
+    curve's bound, slowing to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
     path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
     ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
     a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
@@ -495,9 +495,11 @@ def plan_speed(
         cruise *= config.fallback_speed_factor
     kappa = np.abs(np.asarray(path.kappa, dtype=float))
     v_curve = np.where(kappa > 1e-12, np.sqrt(config.lat_accel_max / np.maximum(kappa, 1e-12)), np.inf)
-    # Above cruise (a lowered cruise, a fallback) the ego slows at comfort_decel, not at once.
+    # Above cruise (a lowered cruise, a fallback) or a curve's bound (a sharper path from a new
+    # cycle, right at the ego) the ego slows at comfort_decel, not at once: a bound it cannot
+    # reach in comfort would only turn into an emergency brake.
     ramp = np.sqrt(np.maximum(v0**2 - 2.0 * config.comfort_decel * (track.l - track.l_ego), 0.0))
-    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), v_curve)
+    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), np.maximum(v_curve, ramp))
     envelope = _backward(cap, track.l, config.comfort_decel)
 
     stops = [] if stop_s is None else [stop_s - config.stop_margin]
@@ -596,18 +598,25 @@ def plan_speed(
             cost = _cost(tl, cruise, config)
             if best is None or cost < best[0]:
                 best = (cost, c)
-    if best is None:
-        # No way to go after it is clear of it (it came into view late, the ego is in its band
-        # already): a stop would be a hard brake to rest in its way. When the footprints stay apart
-        # on the nominal profile (no time-gap margin, no lateral clearance), go first instead.
+    if best is None or _brakes_hard(best[1], track, config):
+        # No way to go after it is clear of it, or only with a hard brake (it came into view late,
+        # the ego is in its band already; such a stop may leave the ego at rest in its way). When
+        # the footprints stay apart on the nominal profile (no time-gap margin, no lateral
+        # clearance), go first instead.
         apart = replace(checks, passing=checks.passing | {conflict[1].id},
                         config=config.model_copy(update={"lateral_clearance": 0.0}))
         if apart.first(nominal_tl) is None:
             return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
+    if best is None:
         chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
         best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
     return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
 
+
+
+def _brakes_hard(c: _Candidate, track: _Track, config: TrackerConfig) -> bool:
+    """True when the candidate decelerates beyond comfort_decel anywhere ahead of the ego."""
+    return bool(np.any(c.accel[max(track.k0 - 1, 0) :] < -config.comfort_decel - 1e-9))
 
 
 class SpeedPlanner:
