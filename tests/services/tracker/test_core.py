@@ -451,3 +451,23 @@ def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
     assert np.all(jerk[~emergency[1:].astype(bool)] >= -CFG.jerk_min - 1e-9)  # … only while in the emergency
     assert jerk.max() <= CFG.jerk_max + 1e-9
     assert speed[-1] < 0.05
+
+
+def two_detours(n: int = 121) -> Path:
+    """Detours to d = 1.75 m on s ∈ [10, 30] and [60, 80] (parked cars), in the ego's lane between."""
+    s = np.arange(float(n))
+    d = np.interp(s, [0.0, 5.0, 10.0, 30.0, 35.0, 55.0, 60.0, 80.0, 85.0, n - 1.0],
+                  [0.0, 0.0, 1.75, 1.75, 0.0, 0.0, 1.75, 1.75, 0.0, 0.0])
+    z = np.zeros(n)
+    return Path(s=s, d=d, phi=z, u=z[:-1], x=s.copy(), y=d.copy(), yaw=z.copy(), kappa=z.copy())
+
+
+def test_an_ego_in_the_first_detour_waits_for_the_oncoming_car_before_the_second_without_a_hard_brake():
+    # the car would meet the ego in the second detour; stopping where the ego is (in the first) leaves it in the
+    # car's way when it comes by, so the stop at the first entry into its band is no refuge
+    car = mover("onc", s=125.0, d=3.5, vs=-6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE, horizon=10.0)
+    path = two_detours()
+    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(6.0, x=15.0), 15.0, 6.0, VEHICLE, None, [car], CFG)
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "onc"
+    assert p.stop_s is None or 30.0 < p.stop_s <= 60.0 - CFG.stop_margin + 1e-9  # rests in its own lane
+    assert np.min(knot_accels(p, path, 15)) >= -CFG.comfort_decel - 1e-9
