@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 import numpy as np
 
-from common.model import Array, EgoState, FrenetObstacle, Path, PathStatus
+from common.geometry import box_corners, convex_overlaps
+from common.model import Array, EgoState, FrenetObstacle, Path, PathResult, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 
@@ -24,7 +25,8 @@ from services.tracker.config import TrackerConfig
 class SpeedDecision(StrEnum):
     CRUISE = "cruise"  # cruise speed (or max_accel towards it) everywhere ahead
     CURVE_LIMITED = "curve_limited"  # v²|κ| ≤ lat_accel_max lowers the speed somewhere ahead
-    STOP = "stop"  # a blocked corridor ahead: stop before it
+    STOP = "stop"  # a blocked corridor or a BLOCKED path ahead: stop before it
+    OBSTRUCTED = "obstructed"  # the path runs into a static obstacle: stop short of it
     YIELD = "yield"  # slow or stop to let a dynamic obstacle go first
     PASS = "pass"  # a dynamic obstacle crosses the path, but the nominal profile clears it in time
     FALLBACK = "fallback"  # the path is a fallback: slow, and stop before its end
@@ -48,7 +50,7 @@ class SpeedProfile:
     accel: Array
     decision: SpeedDecision
     stop_s: float | None = None  # where the profile comes to rest [m]
-    obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed
+    obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed, the static one OBSTRUCTED by
     cost: float = 0.0  # lost time against cruising + comfort [s]
 
     def speed_at(self, s: float) -> float:
@@ -125,9 +127,11 @@ def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: Tra
     """
     k = int(np.searchsorted(track.s, s_stop, side="right")) - 1
     l_stop = float(track.l[k]) if k >= 0 else float(track.l_of(s_stop))
-    if float(track.l_of(s_stop)) <= track.l_ego:
-        # The ego is at or past the stop already (it held there, or overshot it): rest now. Moving
-        # the stop to the next knot instead would creep, since the knots move on with the ego.
+    if float(track.l_of(s_stop)) <= track.l_ego and v0**2 / (2.0 * vehicle.max_decel) <= config.stop_margin:
+        # The ego is at or past the stop already (it held there, or overshot it) and slow enough to
+        # rest within the margin: rest now. Moving the stop to the next knot instead would creep,
+        # since the knots move on with the ego. Faster, it rests where max_decel brings it to rest,
+        # below, which is where the conflict checks must see it.
         return _Stop(envelope=np.zeros_like(track.l), s=track.s_ego)
     if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > vehicle.max_decel):
         earliest = track.l_ego + v0**2 / (2.0 * vehicle.max_decel)
@@ -339,6 +343,82 @@ class _Conflicts:
         return float(np.min(np.where(hit, lower, np.inf)))
 
 
+    def band_start(self, s_conflict: float, m: _Mover) -> float | None:
+        """The knot before the stretch of path, ending at s_conflict, that lies in m's lateral band
+        (m's d where it comes nearest to s_conflict) [m]; None when that stretch starts at the ego
+        or the conflict is not in the band.
+
+        A stop there lets the ego drive earlier stretches of the band that it clears before m gets
+        there (a detour around a parked car long before the oncoming car arrives), which a stop at
+        the first entry (`entry`) would refuse, with a hard brake, as the ego is already in it.
+        """
+        tr = self.track
+        d_m = float(m.d[int(np.argmin(np.abs(m.s - s_conflict)))])
+        k = np.arange(tr.k0, int(np.searchsorted(tr.s, s_conflict, side="right")))
+        if k.size == 0:
+            return None
+        inside = np.abs(self.path.d[k] - d_m) < self.lateral_limit(m)
+        if not inside[-1]:
+            return None
+        out = np.flatnonzero(~inside)
+        return None if out.size == 0 else float(tr.s[k[out[-1]]])
+
+
+# -- static obstacles ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StaticHit:
+    """Where the ego, driven along the path, would first touch a static obstacle."""
+
+    s: float  # the ego's s there [m]
+    obstacle_id: str
+
+
+def first_static_hit(
+    path: Path, track: _Track, obstacles: Sequence[FrenetObstacle], length: float, width: float, margin: float
+) -> StaticHit | None:
+    """First knot ahead of the ego where its footprint, grown by `margin` on every side and posed at
+    the knot (s_k, d_k, φ_k), overlaps an obstacle's perceived footprint; None when the path clears them.
+
+    The last safety net behind a wrong decision or a path through an obstacle: the check is in the
+    Frenet frame the path and footprints share. Knots are ≤ Δs apart, far less than the ego's
+    length, so footprints at consecutive knots cover the swept area. A knot whose centre is
+    farther from an obstacle's than the two bounding radii is skipped before the overlap test.
+    """
+    k = np.arange(track.k0, len(track.s))
+    if k.size == 0 or not obstacles:
+        return None
+    s, d = track.s[k], np.asarray(path.d, dtype=float)[k]
+    shapes = [np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
+              for o in obstacles]
+    centres = np.array([sh.mean(axis=0) for sh in shapes])
+    radii = np.array([float(np.hypot(*(sh - c).T).max()) for sh, c in zip(shapes, centres)])
+    reach = 0.5 * math.hypot(length, width) + math.sqrt(2.0) * margin
+    near = np.hypot(s[:, None] - centres[None, :, 0], d[:, None] - centres[None, :, 1]) <= reach + radii[None, :]
+    if not near.any():
+        return None
+    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
+    best: tuple[float, int] | None = None
+    # one overlap batch per outline size: the (knot, obstacle) pairs that passed the prefilter
+    for size in {len(sh) for sh in shapes}:
+        knot, ob = np.nonzero(near & np.array([len(sh) == size for sh in shapes])[None, :])
+        if knot.size == 0:
+            continue
+        hit = convex_overlaps(boxes[knot], np.array([shapes[i] for i in ob]))
+        if hit.any():
+            first = int(np.argmax(hit))  # pairs come knot by knot, so the first hit is the nearest knot
+            if best is None or s[knot[first]] < best[0]:
+                best = (float(s[knot[first]]), int(ob[first]))
+    return None if best is None else StaticHit(s=best[0], obstacle_id=obstacles[best[1]].id)
+
+
+def stop_point(result: PathResult, corridor_stop_s: float | None) -> float | None:
+    """Where the path must end [m]: the corridor's first blocked knot or, for a BLOCKED result, the
+    PO's stop_s, whichever comes first; None when neither closes the path."""
+    stops = [v for v in (corridor_stop_s, result.stop_s if result.status is PathStatus.BLOCKED else None)
+             if v is not None]
+    return min(stops) if stops else None
+
+
 def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
     """Lost time against cruising over the horizon + comfort_weight·∫a² dt [s] (the MPQP cost, sampled)."""
     horizon = float(tl.tau[-1])
@@ -364,6 +444,7 @@ def plan_speed(
     yielding_to: frozenset[str] = frozenset(),
     passing: frozenset[str] = frozenset(),
     stop_lines: Mapping[str, float] | None = None,
+    static: Sequence[FrenetObstacle] = (),
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
 
@@ -377,22 +458,27 @@ def plan_speed(
     creeps; a yielded-to obstacle also counts as conflicting within a band widened by
     yield_lateral_hysteresis.
 
-    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise, slowing
-    to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor starts at
-    stop_s; on a FALLBACK path v ≤ fallback_speed_factor·cruise and rest stop_margin before the
-    path's end. A backward pass at comfort_decel (a stop at up to max_decel when it must) and a
-    forward pass at max_accel from the ego's speed make it feasible. Speeds are along the driven
+    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise or a
+    curve's bound, slowing to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
+    path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
+    ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
+    a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
+    v ≤ fallback_speed_factor·cruise and rest stop_margin before the path's end. A backward pass
+    at comfort_decel (a stop at up to max_decel when it must) and a forward pass at max_accel from
+    the ego's speed make it feasible. Speeds are along the driven
     curve (arc length of the knots' x, y), the knots are indexed by s.
 
-    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, STOP, PASS
+    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, OBSTRUCTED
+    (the static check's stop comes first), STOP, PASS
     (a dynamic obstacle crosses the path but the nominal clears it), CURVE_LIMITED, CRUISE, in
     that order.
 
     Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
     cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
     profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
-    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`) and "stop
-    before where the obstacle crosses". A candidate is feasible when no sample in time has the
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`), "stop
+    before where the obstacle crosses" and "stop before the stretch of its band where the
+    conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
     obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
     half-widths + lateral_clearance across; the margin counts only the closing speed of an obstacle
     ahead, since one pulling away or behind is not the ego's to avoid. Cost: lost time + comfort.
@@ -409,14 +495,19 @@ def plan_speed(
         cruise *= config.fallback_speed_factor
     kappa = np.abs(np.asarray(path.kappa, dtype=float))
     v_curve = np.where(kappa > 1e-12, np.sqrt(config.lat_accel_max / np.maximum(kappa, 1e-12)), np.inf)
-    # Above cruise (a lowered cruise, a fallback) the ego slows at comfort_decel, not at once.
+    # Above cruise (a lowered cruise, a fallback) or a curve's bound (a sharper path from a new
+    # cycle, right at the ego) the ego slows at comfort_decel, not at once: a bound it cannot
+    # reach in comfort would only turn into an emergency brake.
     ramp = np.sqrt(np.maximum(v0**2 - 2.0 * config.comfort_decel * (track.l - track.l_ego), 0.0))
-    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), v_curve)
+    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), np.maximum(v_curve, ramp))
     envelope = _backward(cap, track.l, config.comfort_decel)
 
     stops = [] if stop_s is None else [stop_s - config.stop_margin]
-    if status is PathStatus.FALLBACK:
+    if status is PathStatus.FALLBACK or (status is PathStatus.BLOCKED and stop_s is None):
         stops.append(float(track.s[-1]) - config.stop_margin)
+    hit = first_static_hit(path, track, static, vehicle.length, vehicle.width, config.static_margin)
+    if hit is not None:
+        stops.append(hit.s - config.stop_margin)
     rest: float | None = None
     for s_stop in stops:
         st = _stop(track, s_stop, v0, vehicle, config)
@@ -424,13 +515,16 @@ def plan_speed(
         rest = st.s if rest is None else min(rest, st.s)
 
     if status is PathStatus.FALLBACK:
-        static = SpeedDecision.FALLBACK
-    elif stop_s is not None:
-        static = SpeedDecision.STOP
+        decision = SpeedDecision.FALLBACK
+    elif hit is not None and (stop_s is None or hit.s < stop_s):
+        decision = SpeedDecision.OBSTRUCTED
+    elif stop_s is not None or status is PathStatus.BLOCKED:
+        decision = SpeedDecision.STOP
     elif np.any(v_curve[track.k0 :] < cruise):
-        static = SpeedDecision.CURVE_LIMITED
+        decision = SpeedDecision.CURVE_LIMITED
     else:
-        static = SpeedDecision.CRUISE
+        decision = SpeedDecision.CRUISE
+    static_id = hit.obstacle_id if decision is SpeedDecision.OBSTRUCTED else None
 
     nominal = _profile(envelope, track, v0, vehicle, rest)
     tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
@@ -471,9 +565,9 @@ def plan_speed(
     conflict = checks.first(nominal_tl)
     if conflict is None:
         crossing = next((m.id for m in checks.movers if checks.entry(m) is not None), None)
-        if crossing is not None and static in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
+        if crossing is not None and decision in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
             return result(nominal, SpeedDecision.PASS, crossing, nominal_cost)
-        return result(nominal, static, None, nominal_cost)
+        return result(nominal, decision, static_id, nominal_cost)
 
     # Go after the obstacle: slow down comfortably to a fraction of cruise, or stop before it crosses.
     candidates: list[_Candidate] = []
@@ -490,6 +584,11 @@ def plan_speed(
         st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
         s_rest = st.s if rest is None else min(rest, st.s)
         stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+    band = checks.band_start(*conflict)
+    if band is not None:
+        st = _stop(track, band - config.stop_margin, v0, vehicle, config)
+        s_rest = st.s if rest is None else min(rest, st.s)
+        candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
     candidates += stop_candidates
 
     best: tuple[float, _Candidate] | None = None
@@ -499,10 +598,25 @@ def plan_speed(
             cost = _cost(tl, cruise, config)
             if best is None or cost < best[0]:
                 best = (cost, c)
+    if best is None or _brakes_hard(best[1], track, config):
+        # No way to go after it is clear of it, or only with a hard brake (it came into view late,
+        # the ego is in its band already; such a stop may leave the ego at rest in its way). When
+        # the footprints stay apart on the nominal profile (no time-gap margin, no lateral
+        # clearance), go first instead.
+        apart = replace(checks, passing=checks.passing | {conflict[1].id},
+                        config=config.model_copy(update={"lateral_clearance": 0.0}))
+        if apart.first(nominal_tl) is None:
+            return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
     if best is None:
         chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
         best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
     return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
+
+
+
+def _brakes_hard(c: _Candidate, track: _Track, config: TrackerConfig) -> bool:
+    """True when the candidate decelerates beyond comfort_decel anywhere ahead of the ego."""
+    return bool(np.any(c.accel[max(track.k0 - 1, 0) :] < -config.comfort_decel - 1e-9))
 
 
 class SpeedPlanner:
@@ -516,9 +630,10 @@ class SpeedPlanner:
         self.stop_lines: dict[str, float] = {}  # where the ego committed to stop for each id yielded to [m]
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
-             stop_s: float | None, dynamic: Sequence[FrenetObstacle]) -> SpeedProfile:
+             stop_s: float | None, dynamic: Sequence[FrenetObstacle],
+             static: Sequence[FrenetObstacle] = ()) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing, self.stop_lines)
+                             self.yielding_to, self.passing, self.stop_lines, static)
         seen = {o.id for o in dynamic}
         self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
         kept = {i for i in self.yielding_to if i in seen}
@@ -636,37 +751,62 @@ def pure_pursuit_steer(
 
 
 class Controller:
-    """Speed PID (feedforward: the profile's acceleration) and pure-pursuit steering.
+    """Speed PID (feedforward: the profile's acceleration) and pure-pursuit steering, with the
+    commanded acceleration's rate bounded (jerk-limited command stream).
 
     State: the PID integrator, with conditional integration so it does not wind up while the
-    acceleration is saturated.
+    acceleration is saturated (by the actuator or by the jerk bound), and the last command.
+
+    The command's rise is bounded by jerk_max and its fall by jerk_min per step, so that the profile's
+    acceleration steps (it is piecewise constant along s) and the replanned profiles reach the
+    car as ramps. The ramps lag: the profile is read speed_preview ahead of the ego, which
+    centres the lag on the profile's steps. Emergency: when the ego is faster than the profile
+    at its own place by more than emergency_speed_margin (a stop or a yield it cannot make
+    within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
+    instead, so the ego brakes up to max_decel at once.
     """
 
     def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
         self.vehicle = vehicle
         self.config = config or TrackerConfig()
         self._integral = 0.0  # ∫(v_ref − v) dt [m]
+        self._accel: float | None = None  # last commanded acceleration [m/s²]
+        self.emergency = False  # the last step braked beyond the comfort jerk
 
     def reset(self) -> None:
         self._integral = 0.0
+        self._accel = None
+        self.emergency = False
+
+    def _range(self, ego: EgoState, v_here: float, dt: float) -> tuple[float, float]:
+        """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds."""
+        cfg, veh = self.config, self.vehicle
+        prev = float(ego.accel) if self._accel is None else self._accel
+        prev = min(max(prev, -veh.max_decel), veh.max_accel)
+        self.emergency = ego.speed > v_here + cfg.emergency_speed_margin
+        fall = (cfg.emergency_jerk if self.emergency else cfg.jerk_min) * dt
+        return max(prev - fall, -veh.max_decel), min(prev + cfg.jerk_max * dt, veh.max_accel)
 
     def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
         """One control step of dt [s] for the ego on `path` with `profile`."""
         cfg, veh = self.config, self.vehicle
         foot = project(path, ego.x, ego.y)
-        v_ref = profile.speed_at(foot.s)
+        s_ref = foot.s + max(ego.speed, 0.0) * cfg.speed_preview
+        v_ref = profile.speed_at(s_ref)
+        lo, hi = self._range(ego, profile.speed_at(foot.s), dt)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:
             bound = cfg.integral_limit / cfg.speed_ki
             integral = min(max(integral, -bound), bound)
-        feedforward = profile.accel_at(foot.s)
+        feedforward = profile.accel_at(s_ref)
         raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * integral
-        accel = min(max(raw, -veh.max_decel), veh.max_accel)
+        accel = min(max(raw, lo), hi)
         if accel == raw or (raw > accel) != (error > 0.0):
             self._integral = integral
         else:  # saturated and the error pushes further out: keep the integrator where it was
             raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * self._integral
-            accel = min(max(raw, -veh.max_decel), veh.max_accel)
+            accel = min(max(raw, lo), hi)
+        self._accel = accel
         steer = pure_pursuit_steer(ego, path, veh, cfg, foot)
         return Control(accel=accel, steer=steer, speed_target=v_ref)
