@@ -601,10 +601,10 @@ def plan_speed(
     if best is None or _brakes_hard(best[1], track, config):
         # No way to go after it is clear of it, or only with a hard brake (it came into view late,
         # the ego is in its band already; such a stop may leave the ego at rest in its way). When
-        # the footprints stay apart on the nominal profile (no time-gap margin, no lateral
-        # clearance), go first instead.
+        # the footprints stay apart on the nominal profile (no time-gap margin; half the lateral
+        # clearance, since the obstacle's perceived d is noisy), go first instead.
         apart = replace(checks, passing=checks.passing | {conflict[1].id},
-                        config=config.model_copy(update={"lateral_clearance": 0.0}))
+                        config=config.model_copy(update={"lateral_clearance": 0.5 * config.lateral_clearance}))
         if apart.first(nominal_tl) is None:
             return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
     if best is None:
