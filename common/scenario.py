@@ -7,6 +7,7 @@ positive to the left of the reference path.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -24,19 +25,54 @@ class ScenarioError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and ±Infinity are never a position, size or rate: every float field refuses them
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# Ranges shared by the fields below: a map of ±1000 km; a route up to 20 km (the reference path
+# is sampled every 1 cm when it is built); sizes from a 1/10-scale car to a 30 m articulated bus;
+# speeds up to 100 m/s; angles within one turn either way.
+MAX_COORD = 1.0e6  # [m]
+MAX_ROUTE = 2.0e4  # [m]
+MAX_WAYPOINTS = 100_000
+MAX_OBSTACLES = 10_000
+MIN_SPACING = 1.0e-3  # [m] between consecutive waypoints: closer ones make the spline ill-conditioned
+MAX_SPEED = 100.0  # [m/s]
+MAX_LATERAL = 1000.0  # [m] |d| of anything placed in the Frenet frame
+TURN = 2.0 * np.pi  # [rad]
+Coordinate = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
 
 
 class ReferencePathSpec(_Model):
-    waypoints: list[tuple[float, float]] = Field(
-        min_length=2, description="global route as [x, y] map-frame points [m]"
+    waypoints: list[tuple[Coordinate, Coordinate]] = Field(
+        min_length=2, max_length=MAX_WAYPOINTS,
+        description=f"global route as [x, y] map-frame points [m]: 2 to {MAX_WAYPOINTS} points, each "
+                    f"coordinate within ±{MAX_COORD:g} m, consecutive points at least {MIN_SPACING:g} m "
+                    f"apart, the polyline at most {MAX_ROUTE:g} m long",
     )
+
+    @model_validator(mode="after")
+    def _spans_a_length(self) -> "ReferencePathSpec":
+        step = np.linalg.norm(np.diff(np.asarray(self.waypoints, dtype=float), axis=0), axis=1)
+        close = np.flatnonzero(step < MIN_SPACING)
+        if len(close):
+            i = int(close[0])
+            raise ValueError(f"waypoints {i} and {i + 1} coincide (closer than {MIN_SPACING:g} m); "
+                             "the route must span a positive length")
+        if step.sum() > MAX_ROUTE:
+            raise ValueError(f"the route is {step.sum():.0f} m long, at most {MAX_ROUTE:g} m")
+        return self
+
+    @property
+    def length(self) -> float:
+        """Length of the waypoint polyline [m]; the spline through the points is at least as long."""
+        return float(np.linalg.norm(np.diff(np.asarray(self.waypoints, dtype=float), axis=0), axis=1).sum())
 
 
 class Road(_Model):
-    right_limit: float = Field(description="lowest drivable d [m]")
-    left_limit: float = Field(description="highest drivable d [m]")
-    lane_width: float = Field(3.5, gt=0, description="width of one lane [m]")
+    right_limit: float = Field(ge=-100.0, le=100.0, description="lowest drivable d [m], within ±100")
+    left_limit: float = Field(ge=-100.0, le=100.0, description="highest drivable d [m], within ±100")
+    lane_width: float = Field(3.5, ge=0.05, le=20.0, description="width of one lane [m], 0.05 to 20")
 
     @model_validator(mode="after")
     def _ordered(self) -> "Road":
@@ -46,24 +82,33 @@ class Road(_Model):
 
 
 class FrenetPose(_Model):
-    s: float = Field(description="along the reference path [m]")
-    d: float = Field(description="lateral, left positive [m]")
-    heading: float = Field(0.0, description="relative to the path tangent [rad]")
+    s: float = Field(ge=-MAX_ROUTE, le=2 * MAX_ROUTE,
+                     description=f"along the reference path [m], -{MAX_ROUTE:g} to {2 * MAX_ROUTE:g}")
+    d: float = Field(ge=-MAX_LATERAL, le=MAX_LATERAL,
+                     description=f"lateral, left positive [m], within ±{MAX_LATERAL:g}")
+    heading: float = Field(0.0, ge=-TURN, le=TURN, description="relative to the path tangent [rad], within ±2π")
 
 
 class FrenetState(FrenetPose):
-    speed: float = Field(0.0, ge=0, description="[m/s]")
+    speed: float = Field(0.0, ge=0, le=MAX_SPEED, description=f"[m/s], 0 to {MAX_SPEED:g}")
 
 
 class Vehicle(_Model):
-    length: float = Field(4.5, gt=0, description="body length [m]")
-    width: float = Field(1.8, gt=0, description="body width [m]")
-    lf: float = Field(1.1, gt=0, description="centre of mass to front axle ℓf [m]")
-    lr: float = Field(1.7, gt=0, description="centre of mass to rear axle ℓr [m]")
-    max_steer: float = Field(0.6, gt=0, description="steering angle limit |δ| [rad]")
-    max_speed: float = Field(15.0, gt=0, description="[m/s]")
-    max_accel: float = Field(2.0, gt=0, description="[m/s²]")
-    max_decel: float = Field(4.0, gt=0, description="[m/s²], positive")
+    length: float = Field(4.5, ge=0.1, le=30.0, description="body length [m], 0.1 to 30")
+    width: float = Field(1.8, ge=0.05, le=5.0, description="body width [m], 0.05 to 5")
+    lf: float = Field(1.1, gt=0, le=30.0, description="centre of mass to front axle ℓf [m], ℓf + ℓr < length")
+    lr: float = Field(1.7, gt=0, le=30.0, description="centre of mass to rear axle ℓr [m], ℓf + ℓr < length")
+    max_steer: float = Field(0.6, ge=0.01, le=1.2, description="steering angle limit |δ| [rad], 0.01 to 1.2")
+    max_speed: float = Field(15.0, ge=0.05, le=MAX_SPEED, description=f"[m/s], 0.05 to {MAX_SPEED:g}")
+    max_accel: float = Field(2.0, ge=0.01, le=20.0, description="[m/s²], 0.01 to 20")
+    max_decel: float = Field(4.0, ge=0.01, le=20.0, description="[m/s²], positive, 0.01 to 20")
+
+    @model_validator(mode="after")
+    def _axles_inside(self) -> "Vehicle":
+        if self.lf + self.lr >= self.length:
+            raise ValueError(f"the wheelbase lf + lr = {self.lf + self.lr:g} m must be shorter than "
+                             f"length {self.length:g} m")
+        return self
 
     @property
     def wheelbase(self) -> float:
@@ -85,23 +130,26 @@ class Vehicle(_Model):
 class Ego(_Model):
     start: FrenetState
     vehicle: Vehicle = Vehicle()
-    cruise_speed: float = Field(8.0, gt=0, description="desired speed along the route [m/s]")
+    cruise_speed: float = Field(8.0, gt=0, le=MAX_SPEED,
+                                description=f"desired speed along the route [m/s], > 0 to {MAX_SPEED:g}")
 
 
 class Pose(_Model):
-    x: float = Field(description="[m]")
-    y: float = Field(description="[m]")
-    yaw: float = Field(0.0, description="[rad]")
+    x: Coordinate = Field(description=f"[m], within ±{MAX_COORD:g}")
+    y: Coordinate = Field(description=f"[m], within ±{MAX_COORD:g}")
+    yaw: float = Field(0.0, ge=-TURN, le=TURN, description="[rad], within ±2π")
 
 
 class ConstantVelocity(_Model):
     type: Literal["constant_velocity"]
-    speed: float = Field(description="along the obstacle's own heading [m/s]")
+    speed: float = Field(ge=-MAX_SPEED, le=MAX_SPEED,
+                         description=f"along the obstacle's own heading [m/s], within ±{MAX_SPEED:g}")
 
 
 class FollowLane(_Model):
     type: Literal["follow_lane"]
-    speed: float = Field(ge=0, description="along the reference path at constant d [m/s]")
+    speed: float = Field(ge=0, le=MAX_SPEED,
+                         description=f"along the reference path at constant d [m/s], 0 to {MAX_SPEED:g}")
 
 
 Motion = Annotated[ConstantVelocity | FollowLane, Field(discriminator="type")]
@@ -110,12 +158,14 @@ _DEFAULT_SIZE = {"vehicle": (4.5, 1.8), "pedestrian": (0.5, 0.5)}
 
 
 class Obstacle(_Model):
-    id: str = Field(min_length=1)
+    id: str = Field(min_length=1, max_length=200, description="unique in the scenario, 1 to 200 characters")
     kind: Literal["vehicle", "pedestrian"]
     pose: Pose | None = None
     frenet: FrenetPose | None = None
-    length: float | None = Field(None, gt=0, description="[m]; vehicles 4.5, pedestrians 0.5")
-    width: float | None = Field(None, gt=0, description="[m]; vehicles 1.8, pedestrians 0.5")
+    length: float | None = Field(None, ge=0.01, le=500.0, description="[m], 0.01 to 500 (a static obstacle "
+                                 "may be a long one); vehicles 4.5, pedestrians 0.5")
+    width: float | None = Field(None, ge=0.01, le=100.0,
+                                description="[m], 0.01 to 100; vehicles 1.8, pedestrians 0.5")
     motion: Motion | None = None
 
     @model_validator(mode="after")
@@ -137,44 +187,93 @@ class Obstacle(_Model):
 
 
 class Perception(_Model):
-    rate_hz: float = Field(10.0, gt=0, description="planning/perception rate [Hz]")
-    range: float = Field(100.0, gt=0, description="perception range [m]")
-    position_noise_std: float = Field(0.0, ge=0, description="position noise σ [m]")
-    heading_noise_std: float = Field(0.0, ge=0, description="heading noise σ [rad]")
+    rate_hz: float = Field(10.0, ge=0.1, le=100.0, description="planning/perception rate [Hz], 0.1 to 100")
+    range: float = Field(100.0, ge=0.1, le=2000.0, description="perception range [m], 0.1 to 2000")
+    position_noise_std: float = Field(0.0, ge=0, le=10.0, description="position noise σ [m], 0 to 10")
+    heading_noise_std: float = Field(0.0, ge=0, le=np.pi, description="heading noise σ [rad], 0 to π")
 
 
 class Randomize(_Model):
-    ids: list[str] | None = None
-    s: float = Field(0.0, ge=0, description="full width of the uniform s range [m]")
-    d: float = Field(0.0, ge=0, description="full width of the uniform d range [m]")
-    heading: float = Field(0.0, ge=0, description="full width of the uniform heading range [rad]")
+    ids: list[str] | None = Field(None, description="obstacles to move (default: all)")
+    s: float = Field(0.0, ge=0, le=MAX_ROUTE, description=f"full width of the uniform s range [m], 0 to {MAX_ROUTE:g}")
+    d: float = Field(0.0, ge=0, le=100.0, description="full width of the uniform d range [m], 0 to 100")
+    heading: float = Field(0.0, ge=0, le=TURN, description="full width of the uniform heading range [rad], 0 to 2π")
 
 
 class Goal(_Model):
-    s: float = Field(description="the run succeeds when the ego's s passes this [m]")
+    s: float = Field(description="the run succeeds when the ego's s passes this [m]; ahead of the start, "
+                                 "at most the route's length")
 
 
 class Scenario(_Model):
     format: Literal["fcp-scenario/1"]
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=200, description="1 to 200 characters")
     description: str = ""
     reference_path: ReferencePathSpec
     road: Road
     ego: Ego
-    obstacles: list[Obstacle]
+    obstacles: list[Obstacle] = Field(max_length=MAX_OBSTACLES, description=f"0 to {MAX_OBSTACLES} road users")
     perception: Perception = Perception()
     randomize: Randomize | None = None
     goal: Goal
-    time_limit: float = Field(60.0, gt=0, description="[s] of simulated time")
-    seed: int = 0
+    time_limit: float = Field(60.0, ge=0.01, le=3600.0, description="[s] of simulated time, 0.01 to 3600")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="perception-noise seed, 0 to 2⁶³−1")
 
     @model_validator(mode="after")
     def _unique_ids(self) -> "Scenario":
-        ids = [o.id for o in self.obstacles]
-        dup = sorted({i for i in ids if ids.count(i) > 1})
+        dup = sorted(i for i, n in Counter(o.id for o in self.obstacles).items() if n > 1)
         if dup:
             raise ValueError(f"duplicate obstacle ids {dup}")
         return self
+
+    @model_validator(mode="after")
+    def _ego_and_goal_on_the_route(self) -> "Scenario":
+        # The polyline length is a lower bound of the spline's: a start or goal within it is on the route.
+        length, start, road = self.reference_path.length, self.ego.start, self.road
+        if not 0.0 <= start.s <= length:
+            raise ValueError(f"ego.start.s = {start.s:g} m is outside the reference path's s-range [0, {length:.2f}] m")
+        if not road.right_limit <= start.d <= road.left_limit:
+            raise ValueError(f"ego.start.d = {start.d:g} m is off the road [{road.right_limit:g}, {road.left_limit:g}] m")
+        if road.left_limit - road.right_limit < self.ego.vehicle.width:
+            raise ValueError(f"road: {road.left_limit - road.right_limit:g} m wide, narrower than the ego "
+                             f"({self.ego.vehicle.width:g} m)")
+        if not start.s < self.goal.s <= length:
+            raise ValueError(f"goal.s = {self.goal.s:g} m must be ahead of the start ({start.s:g} m) and on the "
+                             f"route (at most {length:.2f} m)")
+        return self
+
+    def warnings(self) -> list[str]:
+        """Legal but unusual values, one line each naming the field (empty when nothing is odd)."""
+        out: list[str] = []
+        ego, road, veh = self.ego.start, self.road, self.ego.vehicle
+        half = 0.5 * veh.width
+        if ego.d - half < road.right_limit or ego.d + half > road.left_limit:
+            out.append(f"ego.start.d: the ego ({veh.width:g} m wide at d = {ego.d:g} m) overhangs the road "
+                       f"[{road.right_limit:g}, {road.left_limit:g}] m")
+        if abs(ego.heading) > 0.5 * np.pi:
+            out.append(f"ego.start.heading: {ego.heading:g} rad faces against the route")
+        if ego.speed > veh.max_speed:
+            out.append(f"ego.start.speed: {ego.speed:g} m/s is above ego.vehicle.max_speed {veh.max_speed:g} m/s")
+        if self.ego.cruise_speed > veh.max_speed:
+            out.append(f"ego.cruise_speed: {self.ego.cruise_speed:g} m/s is above ego.vehicle.max_speed "
+                       f"{veh.max_speed:g} m/s (the planner keeps to the limit)")
+        if veh.width > veh.length:
+            out.append(f"ego.vehicle.width: {veh.width:g} m is more than its length {veh.length:g} m")
+        if not 0.8 * veh.width <= road.lane_width <= 5.0 * veh.width:
+            out.append(f"road.lane_width: {road.lane_width:g} m for a {veh.width:g} m wide ego")
+        reach = self.reference_path.length
+        for i, o in enumerate(self.obstacles):
+            if o.frenet is not None and not -self.perception.range <= o.frenet.s <= reach + self.perception.range:
+                out.append(f"obstacles.{i}.frenet.s: {o.id} at s = {o.frenet.s:g} m is far beyond the route")
+        if self.randomize is not None and self.randomize.ids is not None:
+            unknown = sorted(set(self.randomize.ids) - {o.id for o in self.obstacles})
+            if unknown:
+                out.append(f"randomize.ids: no obstacle {unknown} to move")
+        if self.perception.rate_hz < 1.0:
+            out.append(f"perception.rate_hz: {self.perception.rate_hz:g} Hz plans less than once a second")
+        if self.time_limit * self.perception.rate_hz < 1.0:
+            out.append(f"time_limit: {self.time_limit:g} s is shorter than one planning period")
+        return out
 
     def randomized(self, rng: np.random.Generator) -> "Scenario":
         """One Monte Carlo trial: uniform offsets (full widths) on the listed obstacles.
@@ -206,7 +305,9 @@ class Scenario(_Model):
 def _first_error(err: ValidationError) -> str:
     e = err.errors()[0]
     loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith(("function-", "tagged-union")))
-    return f"{loc or '<root>'}: {e['msg']}"
+    msg = e["msg"].removeprefix("Value error, ")
+    # a scenario-wide check has no location: its message names the fields itself
+    return (f"{loc}: {msg}" if loc else msg).replace("\n", " ")
 
 
 def parse_scenario(data: object, source: str = "<scenario>") -> Scenario:
@@ -224,10 +325,14 @@ def load_scenario(path: str | Path) -> Scenario:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
         raise ScenarioError(f"{p}: cannot read ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"{p}: not UTF-8 text (byte {err.start})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise ScenarioError(f"{p}: invalid JSON at line {err.lineno} column {err.colno}: {err.msg}") from None
+    except RecursionError:
+        raise ScenarioError(f"{p}: invalid JSON: nested too deeply") from None
     return parse_scenario(data, str(p))
 
 

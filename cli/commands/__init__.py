@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import sys
 from pathlib import Path
 
 from common.scenario import Scenario, ScenarioError, load_scenario
@@ -14,10 +15,14 @@ class CliError(Exception):
 
 
 def scenario_arg(path: str | Path) -> Scenario:
+    """The scenario file, validated; its legal-but-unusual values as one warning line each on stderr."""
     try:
-        return load_scenario(path)
+        scenario = load_scenario(path)
     except ScenarioError as err:
         raise CliError(str(err)) from None
+    for warning in scenario.warnings():
+        print(f"fcp: warning: {path}: {warning}", file=sys.stderr)
+    return scenario
 
 
 def registry() -> list:
