@@ -39,10 +39,17 @@ def positive(text: str) -> float:
     return v
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose error is one line on stderr and exit 2 (no usage block)."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def node_parser(service: str, description: str, config_model: type[BaseModel] | None = None
                 ) -> argparse.ArgumentParser:
     """The flags every node takes: Zenoh flags, --instance, and --config FILE when it has a config model."""
-    parser = argparse.ArgumentParser(prog=f"fcp service {service}", description=description)
+    parser = OneLineParser(prog=f"fcp service {service}", description=description)
     add_zenoh_args(parser)
     parser.add_argument("--instance", metavar="ID", default=None, help="instance id (default: <host>-<pid>)")
     if config_model is not None:
@@ -56,12 +63,35 @@ def load_overrides(path: Path | None, model: type[BaseModel]) -> dict[str, objec
     if path is None:
         return {}
     try:
-        return model.model_validate(json.loads(path.read_text())).model_dump(exclude_unset=True)
-    except ValidationError as err:
-        why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'file'}: {e['msg']}" for e in err.errors())
-        raise ValueError(f"--config {path}: {why}") from None
+        data = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as err:
         raise ValueError(f"--config {path}: invalid JSON at line {err.lineno}: {err.msg}") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"--config {path}: not UTF-8 text (byte {err.start})") from None
+    except RecursionError:
+        raise ValueError(f"--config {path}: invalid JSON: nested too deeply") from None
+    except OSError as err:
+        raise ValueError(f"--config {path}: cannot read ({err.strerror or err})") from None
+    bad = _non_finite(data)
+    if bad is not None:  # JSON's NaN/Infinity pass a float field's gt/ge bounds in one direction
+        raise ValueError(f"--config {path}: {bad or 'file'}: NaN and Infinity are not numbers")
+    try:
+        return model.model_validate(data).model_dump(exclude_unset=True)
+    except ValidationError as err:
+        why = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'file'}: {e['msg']}" for e in err.errors())
+        raise ValueError(f"--config {path}: {why}".replace("\n", " ")) from None
+
+
+def _non_finite(value: object, where: str = "") -> str | None:
+    """The dotted location of the first NaN or ±Infinity inside a decoded JSON value, None if there is none."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return where
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, v in items:
+        found = _non_finite(v, f"{where}.{k}" if where else str(k))
+        if found is not None:
+            return found
+    return None
 
 
 def with_overrides(base: M, overrides: dict[str, object]) -> M:

@@ -30,26 +30,43 @@ def footprint_clear(cycle: CycleResult, scenario: Scenario, world: World) -> boo
     veh = scenario.ego.vehicle
     path = cycle.result.path
     obstacles = [ob.footprint for ob in world.true_obstacles()]
+    # bounding circles first: the separating-axis test runs only for pairs that may touch
+    centres = [ob.mean(axis=0) for ob in obstacles]
+    radii = [float(np.max(np.linalg.norm(ob - c, axis=1))) for ob, c in zip(obstacles, centres)]
+    ego_r = 0.5 * float(np.hypot(veh.length, veh.width))
     for x, y, yaw in zip(path.x, path.y, path.yaw):
         ego = box_corners(x, y, yaw, veh.length, veh.width)
-        if any(convex_overlap(ego, ob) for ob in obstacles):
+        if any(np.hypot(x - c[0], y - c[1]) <= r + ego_r and convex_overlap(ego, ob)
+               for ob, c, r in zip(obstacles, centres, radii)):
             return False
     return True
 
 
+def finite_or_none(value: object) -> object:
+    """`value` with every non-finite float (a fallback's NaN cost, an unset slack) as None, for strict JSON."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
 def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
-    path, corridor, part = cycle.result.path, cycle.corridor, cycle.partition
-    slack = max(cycle.result.max_slack, 0.0) + 1e-6
+    res, path, corridor, part = cycle.result, cycle.result.path, cycle.corridor, cycle.partition
+    slack = max(res.max_slack, 0.0) + 1e-6 if np.isfinite(res.max_slack) else 1e-6
     inside = bool(np.all(path.d[1:] >= corridor.d_lb[1:] - slack) and np.all(path.d[1:] <= corridor.d_ub[1:] + slack))
     t = cycle.timings
-    return {
+    return finite_or_none({
         "scenario": scenario.name,
-        "status": cycle.result.status.value,
-        "solver": cycle.result.solver,
-        "cost": cycle.result.cost if np.isfinite(cycle.result.cost) else None,
-        "iterations": cycle.result.iterations,
-        "max_slack": cycle.result.max_slack,
-        "message": cycle.result.message,
+        "status": res.status.value,
+        "solver": res.solver,
+        "cost": None if res.cost is None else float(res.cost),
+        "iterations": res.iterations,
+        "max_slack": res.max_slack,
+        "message": res.message,
+        "stop_s": None if res.stop_s is None else float(res.stop_s),
         "corridor": {"s": corridor.s.tolist(), "d_lb": corridor.d_lb.tolist(), "d_ub": corridor.d_ub.tolist(),
                      "blocked": corridor.blocked.tolist()},
         "path": {k: getattr(path, k).tolist() for k in ("s", "d", "x", "y", "yaw", "kappa")},
@@ -59,10 +76,35 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
         "checks": {
             "inside_corridor": inside,
             "footprint_clear": footprint_clear(cycle, scenario, world),
-            "max_abs_kappa": float(np.max(np.abs(path.kappa))),
+            "max_abs_kappa": float(np.max(np.abs(path.kappa), initial=0.0)),
             "kappa_limit": scenario.ego.vehicle.max_curvature,
         },
-    }
+    })
+
+
+def _num(value: float | None, fmt: str) -> str:
+    """A number for the text output; a missing one (a fallback's cost) as '—'."""
+    return "—" if value is None else format(value, fmt)
+
+
+def describe(out: dict) -> list[str]:
+    """The text lines of `fcp plan` from its JSON: every status, a fallback's reason, a blocked stop."""
+    t = out["timings_ms"]
+    head = (f"{out['scenario']}: {out['status']} cost={_num(out['cost'], '.3f')} iterations={out['iterations']} "
+            f"dp={_num(t['dp'], '.2f')} dg={_num(t['dg'], '.2f')} bg={_num(t['bg'], '.2f')} "
+            f"po={_num(t['po'], '.2f')} total={_num(t['total'], '.2f')} ms")
+    lines = [head]
+    if out["status"] == "fallback":
+        lines.append(f"fallback: the solver failed, a safe path is flagged ({out['message'] or 'no reason given'})")
+    elif out["status"] == "blocked":
+        lines.append(f"blocked: the corridor closes at s = {_num(out['stop_s'], '.2f')} m; stop before it"
+                     + (f" ({out['message']})" if out["message"] else ""))
+    p = out["partition"]
+    lines.append(f"partition: lower={p['lower']} upper={p['upper']} risk={p['risk']} blocked={p['blocked']}")
+    c = out["checks"]
+    lines.append(f"inside corridor: {c['inside_corridor']}  footprint clear: {c['footprint_clear']}  "
+                 f"max |κ| {_num(c['max_abs_kappa'], '.4f')} ≤ {_num(c['kappa_limit'], '.4f')}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,16 +123,9 @@ def run(args: argparse.Namespace) -> int:
 
         plot_cycle(cycle, scenario, planner.ref, world, args.plot)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
     else:
-        t = out["timings_ms"]
-        print(f"{scenario.name}: {out['status']} cost={out['cost']:.3f} iterations={out['iterations']} "
-              f"dp={t['dp']:.2f} dg={t['dg']:.2f} bg={t['bg']:.2f} po={t['po']:.2f} total={t['total']:.2f} ms")
-        print(f"partition: lower={out['partition']['lower']} upper={out['partition']['upper']} "
-              f"risk={out['partition']['risk']} blocked={out['partition']['blocked']}")
-        c = out["checks"]
-        print(f"inside corridor: {c['inside_corridor']}  footprint clear: {c['footprint_clear']}  "
-              f"max |κ| {c['max_abs_kappa']:.4f} ≤ {c['kappa_limit']:.4f}")
+        print("\n".join(describe(out)))
         if args.plot:
             print(f"wrote {args.plot}")
     return 0

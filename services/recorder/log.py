@@ -8,13 +8,11 @@ recorder was killed has no summary: its records are then read linearly up to the
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, TypeVar
 
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, Writer
@@ -121,20 +119,25 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
     except OSError as err:
         raise LogError(f"{path}: {err.strerror}") from None
     with f:
+        # The mcap library reports damage with whatever its parsing meets (struct.error, OSError on a
+        # seek before the start, MemoryError on a huge length...): every one is a damaged log here.
         try:
             reader = SeekingReader(f, validate_crcs=validate_crcs)
-        except (McapError, struct.error, ValueError, EOFError) as err:
+        except Exception as err:  # noqa: BLE001
             raise LogError(f"{path}: not an MCAP file ({type(err).__name__}: {err})"[:200]) from None
         try:
             summary = reader.get_summary()
-        except (McapError, struct.error, ValueError, EOFError):
+        except Exception:  # noqa: BLE001
             summary = None  # no footer: the recorder did not finish the file
         if summary is not None and summary.chunk_indexes:
             try:
                 msgs = [_message(*t) for t in reader.iter_messages(log_time_order=True)]
             except CRCValidationError as err:
                 raise LogError(f"{path}: {err}") from None
-            return RecordedLog(path, msgs, complete=True, problem=None)
+            except Exception:  # noqa: BLE001 — a damaged index or length: read the records linearly
+                pass
+            else:
+                return RecordedLog(path, msgs, complete=True, problem=None)
         f.seek(0)
         msgs, problem = [], None
         try:
@@ -142,7 +145,7 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
                 msgs.append(_message(*t))
         except CRCValidationError as err:
             problem = f"stopped at a chunk whose CRC fails: {err}"
-        except (McapError, struct.error, ValueError, EOFError) as err:
-            problem = f"torn at the end ({type(err).__name__})"
+        except Exception as err:  # noqa: BLE001 — any damage ends the linear read where it starts
+            problem = f"torn or damaged at a record ({type(err).__name__})"
         msgs.sort(key=lambda m: m.log_time)
         return RecordedLog(path, msgs, complete=False, problem=problem)
