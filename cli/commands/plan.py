@@ -82,7 +82,7 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
     })
 
 
-def _num(value: float | None, fmt: str) -> str:
+def fmt_num(value: float | None, fmt: str) -> str:
     """A number for the text output; a missing one (a fallback's cost) as '—'."""
     return "—" if value is None else format(value, fmt)
 
@@ -90,20 +90,20 @@ def _num(value: float | None, fmt: str) -> str:
 def describe(out: dict) -> list[str]:
     """The text lines of `fcp plan` from its JSON: every status, a fallback's reason, a blocked stop."""
     t = out["timings_ms"]
-    head = (f"{out['scenario']}: {out['status']} cost={_num(out['cost'], '.3f')} iterations={out['iterations']} "
-            f"dp={_num(t['dp'], '.2f')} dg={_num(t['dg'], '.2f')} bg={_num(t['bg'], '.2f')} "
-            f"po={_num(t['po'], '.2f')} total={_num(t['total'], '.2f')} ms")
+    head = (f"{out['scenario']}: {out['status']} cost={fmt_num(out['cost'], '.3f')} iterations={out['iterations']} "
+            f"dp={fmt_num(t['dp'], '.2f')} dg={fmt_num(t['dg'], '.2f')} bg={fmt_num(t['bg'], '.2f')} "
+            f"po={fmt_num(t['po'], '.2f')} total={fmt_num(t['total'], '.2f')} ms")
     lines = [head]
     if out["status"] == "fallback":
         lines.append(f"fallback: the solver failed, a safe path is flagged ({out['message'] or 'no reason given'})")
     elif out["status"] == "blocked":
-        lines.append(f"blocked: the corridor closes at s = {_num(out['stop_s'], '.2f')} m; stop before it"
+        lines.append(f"blocked: the corridor closes at s = {fmt_num(out['stop_s'], '.2f')} m; stop before it"
                      + (f" ({out['message']})" if out["message"] else ""))
     p = out["partition"]
     lines.append(f"partition: lower={p['lower']} upper={p['upper']} risk={p['risk']} blocked={p['blocked']}")
     c = out["checks"]
     lines.append(f"inside corridor: {c['inside_corridor']}  footprint clear: {c['footprint_clear']}  "
-                 f"max |κ| {_num(c['max_abs_kappa'], '.4f')} ≤ {_num(c['kappa_limit'], '.4f')}")
+                 f"max |κ| {fmt_num(c['max_abs_kappa'], '.4f')} ≤ {fmt_num(c['kappa_limit'], '.4f')}")
     return lines
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from bench.baselines import PLANNERS, SAMPLING, make_planner
 from cli.commands import CliError, scenario_arg
+from cli.commands.plan import fmt_num
 from common.plotting import plot_run
 from services.closed_loop import run_closed_loop
 
@@ -49,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
         plot_run(outcome.frames, outcome.trajectory, scenario, planner.ref,
                  f"{scenario.name} — {r.planner}: {'passed' if r.passed else 'FAILED'}", args.plot)
     r = outcome.report
+    st = r.planner_stats
     print(f"{scenario.name} [{r.planner}]: {'passed' if r.passed else 'FAILED'} collision={r.collision} "
-          f"left_road={r.left_road} reached_goal={r.reached_goal} completion={r.completion_time} s "
-          f"cycles={r.planner_stats.cycles} plan p50={r.planner_stats.plan_ms_p50:.2f} ms")
+          f"left_road={r.left_road} reached_goal={r.reached_goal} completion={fmt_num(r.completion_time, '.2f')} s "
+          f"cycles={st.cycles} fallbacks={st.fallbacks} plan p50={fmt_num(st.plan_ms_p50, '.2f')} ms")
     return 0 if r.passed else 1

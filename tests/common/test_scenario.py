@@ -93,3 +93,83 @@ def test_randomized_moves_only_listed_obstacles_within_ranges():
         seen.append(moved.s)
         assert trial["ped_r0"] == base["ped_r0"]
     assert np.std(seen) > 1.0
+
+
+# -- physical validation ---------------------------------------------------------------------
+def _load(tmp_path, data) -> object:
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(data))
+    return load_scenario(f)
+
+
+@pytest.mark.parametrize(
+    "mutate, needle",
+    [
+        (lambda d: d["reference_path"].update(waypoints=[[1.0, 1.0]] * 3), "reference_path: waypoints 0 and 1 coincide"),
+        (lambda d: d["reference_path"].update(waypoints=[[0, 0], [10, 0], [10, 0], [160, 0]]), "waypoints 1 and 2"),
+        (lambda d: d["reference_path"].update(waypoints=[[0, 0], [0, 3e4]]), "at most 20000 m"),
+        (lambda d: d["obstacles"][0].update(length=1e308), "obstacles.0.length"),
+        (lambda d: d["obstacles"][0]["frenet"].update(s=float("nan")), "obstacles.0.frenet.s"),
+        (lambda d: d["obstacles"][0]["frenet"].update(d=float("inf")), "obstacles.0.frenet.d"),
+        (lambda d: d["ego"]["start"].update(d=50.0), "ego.start.d = 50 m is off the road"),
+        (lambda d: d["ego"]["start"].update(s=500.0), "ego.start.s = 500 m is outside"),
+        (lambda d: d["ego"]["start"].update(speed=1e6), "ego.start.speed"),
+        (lambda d: d["goal"].update(s=-5.0), "goal.s = -5 m must be ahead"),
+        (lambda d: d["goal"].update(s=1000.0), "on the route"),
+        (lambda d: d["ego"]["vehicle"].update(lf=3.0), "wheelbase"),
+        (lambda d: d["ego"]["vehicle"].update(length=0.01), "ego.vehicle.length"),
+        (lambda d: d["ego"]["vehicle"].update(max_steer=3.0), "ego.vehicle.max_steer"),
+        (lambda d: d["perception"].update(position_noise_std=-0.1), "perception.position_noise_std"),
+        (lambda d: d["perception"].update(rate_hz=1e9), "perception.rate_hz"),
+        (lambda d: d["road"].update(right_limit=-0.5, left_limit=0.5), "narrower than the ego"),
+        (lambda d: d.update(time_limit=1e9), "time_limit"),
+        (lambda d: d.update(seed=-1), "seed"),
+    ],
+)
+def test_physically_meaningless_values_fail_naming_file_and_field(tmp_path, mutate, needle):
+    data = _base()
+    mutate(data)
+    with pytest.raises(ScenarioError) as err:
+        _load(tmp_path, data)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{tmp_path / 's.json'}: ")
+    assert needle in msg, msg
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_public_scenarios_raise_no_warning(path):
+    assert load_scenario(path).warnings() == []
+
+
+@pytest.mark.parametrize(
+    "mutate, field",
+    [
+        (lambda d: d["ego"]["start"].update(d=-2.2), "ego.start.d"),  # on the edge: overhangs the road
+        (lambda d: d["ego"]["start"].update(heading=3.0), "ego.start.heading"),
+        (lambda d: d["ego"].update(cruise_speed=20.0), "ego.cruise_speed"),
+        (lambda d: d["obstacles"][0]["frenet"].update(s=900.0), "obstacles.0.frenet.s"),
+        (lambda d: d["randomize"].update(ids=["nobody"]), "randomize.ids"),
+    ],
+)
+def test_unusual_values_warn_one_line_naming_the_field(tmp_path, mutate, field):
+    data = _base()
+    mutate(data)
+    warnings = _load(tmp_path, data).warnings()
+    assert len(warnings) == 1 and warnings[0].startswith(f"{field}: ") and "\n" not in warnings[0], warnings
+
+
+def test_commonroad_sized_scenario_validates():
+    """A 5 km road with 2,000 obstacles, a 16 m bus at 30 m/s, a four-lane road: legal."""
+    data = _base()
+    data["reference_path"]["waypoints"] = [[float(x), 0.002 * x] for x in range(0, 5001, 5)]
+    data["road"] = {"right_limit": -7.0, "left_limit": 7.0, "lane_width": 3.5}
+    data["ego"]["vehicle"].update(length=16.0, width=2.55, lf=3.0, lr=4.5, max_speed=30.0)
+    data["ego"]["start"].update(speed=25.0)
+    data["ego"]["cruise_speed"] = 30.0
+    data["obstacles"] = [{"id": f"o{i}", "kind": "vehicle" if i % 3 else "pedestrian",
+                          "frenet": {"s": 2.5 * i, "d": -5.0 if i % 2 else 5.0}} for i in range(2000)]
+    data["randomize"] = None
+    data["goal"] = {"s": 4900.0}
+    data["perception"]["range"] = 200.0
+    sc = parse_scenario(data)
+    assert len(sc.obstacles) == 2000 and sc.reference_path.length > 5000
