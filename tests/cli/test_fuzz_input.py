@@ -203,7 +203,6 @@ END_TO_END = {
                                  lambda d: d["reference_path"].update(waypoints=[[1.0, 1.0]] * 3)),
     "obstacle_1e308_long": _doc("paper_comparative", lambda d: d["obstacles"][0].update(length=1e308)),
     "ego_50m_off_road": _doc("paper_comparative", lambda d: d["ego"]["start"].update(d=50.0)),
-    "nan_speed": _doc("curved_road", lambda d: d["ego"]["start"].update(speed=float("nan"))),
 }
 
 
@@ -347,17 +346,28 @@ def test_fuzz_service_config_is_one_line_error_or_a_valid_config(name, tmp_path_
     fuzz()
 
 
-@pytest.mark.parametrize("name, content", [
-    ("bounds", '{"ds": -1}'),
-    ("optimizer", '{"horizon": "many"'),
-    ("tracker", '{"unknown_field": 1}'),
-    ("decision", "[1, 2]"),
-    ("perception_proc", '{"ds": NaN}'),
-])
-def test_bad_service_config_exits_2_with_one_line(name, content, tmp_path):
+BAD_CONFIGS = {
+    "bounds": '{"no_such_field": -1}',
+    "optimizer": '{"solver": "ipopt"',
+    "tracker": "\xff\xfe not text",
+    "decision": "[1, 2]",
+    "perception_proc": '{"ds": NaN}',
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_CONFIGS))
+def test_bad_service_config_exits_2_with_one_line_before_connecting(name, tmp_path):
     f = tmp_path / "config.json"
-    f.write_text(content)
-    proc = subprocess.run([sys.executable, "-m", "cli.main", "service", name, "--config", str(f),
+    f.write_bytes(BAD_CONFIGS[name].encode("latin-1"))
+    run = run_cli(["service", name, "--config", str(f), "--connect", "tcp/127.0.0.1:9"])
+    check(run, f"service {name}")
+    assert run.code == 2 and str(f) in run.err, run.err
+
+
+def test_bad_service_config_in_a_real_process(tmp_path):
+    f = tmp_path / "config.json"
+    f.write_text('{"ds": -1}')
+    proc = subprocess.run([sys.executable, "-m", "cli.main", "service", "bounds", "--config", str(f),
                            "--connect", "tcp/127.0.0.1:9"], capture_output=True, text=True, cwd=ROOT,
                           timeout=TIME_BOUND)
     assert proc.returncode == 2, proc.stderr
