@@ -41,6 +41,7 @@ MAX_SPEED = 100.0  # [m/s]
 MAX_LATERAL = 1000.0  # [m] |d| of anything placed in the Frenet frame
 TURN = 2.0 * np.pi  # [rad]
 Coordinate = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
+ONE_LINE = r"^[^\r\n]*$"  # a name or id is printed inside one-line messages
 
 
 class ReferencePathSpec(_Model):
@@ -158,7 +159,8 @@ _DEFAULT_SIZE = {"vehicle": (4.5, 1.8), "pedestrian": (0.5, 0.5)}
 
 
 class Obstacle(_Model):
-    id: str = Field(min_length=1, max_length=200, description="unique in the scenario, 1 to 200 characters")
+    id: str = Field(min_length=1, max_length=200, pattern=ONE_LINE,
+                    description="unique in the scenario, 1 to 200 characters on one line")
     kind: Literal["vehicle", "pedestrian"]
     pose: Pose | None = None
     frenet: FrenetPose | None = None
@@ -207,7 +209,7 @@ class Goal(_Model):
 
 class Scenario(_Model):
     format: Literal["fcp-scenario/1"]
-    name: str = Field(min_length=1, max_length=200, description="1 to 200 characters")
+    name: str = Field(min_length=1, max_length=200, pattern=ONE_LINE, description="1 to 200 characters on one line")
     description: str = ""
     reference_path: ReferencePathSpec
     road: Road
@@ -250,7 +252,7 @@ class Scenario(_Model):
         if ego.d - half < road.right_limit or ego.d + half > road.left_limit:
             out.append(f"ego.start.d: the ego ({veh.width:g} m wide at d = {ego.d:g} m) overhangs the road "
                        f"[{road.right_limit:g}, {road.left_limit:g}] m")
-        if abs(ego.heading) > 0.5 * np.pi:
+        if abs((ego.heading + np.pi) % TURN - np.pi) > 0.5 * np.pi:
             out.append(f"ego.start.heading: {ego.heading:g} rad faces against the route")
         if ego.speed > veh.max_speed:
             out.append(f"ego.start.speed: {ego.speed:g} m/s is above ego.vehicle.max_speed {veh.max_speed:g} m/s")
@@ -264,7 +266,7 @@ class Scenario(_Model):
         reach = self.reference_path.length
         for i, o in enumerate(self.obstacles):
             if o.frenet is not None and not -self.perception.range <= o.frenet.s <= reach + self.perception.range:
-                out.append(f"obstacles.{i}.frenet.s: {o.id} at s = {o.frenet.s:g} m is far beyond the route")
+                out.append(f"obstacles.{i}.frenet.s: {o.id!r} at s = {o.frenet.s:g} m is far beyond the route")
         if self.randomize is not None and self.randomize.ids is not None:
             unknown = sorted(set(self.randomize.ids) - {o.id for o in self.obstacles})
             if unknown:
