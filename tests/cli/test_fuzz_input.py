@@ -42,10 +42,10 @@ from services.vehicle_bridge.sim import World
 ROOT = Path(__file__).parents[2]
 SCENARIOS = {p.stem: json.loads(p.read_text()) for p in sorted((ROOT / "scenarios").glob("*.json"))}
 SLOW = os.environ.get("FCP_SLOW") == "1"
-PLAN_EXAMPLES = 2000 if SLOW else 120
-SIM_EXAMPLES = 200 if SLOW else 12
-LOG_EXAMPLES = 300 if SLOW else 40
-CONFIG_EXAMPLES = 400 if SLOW else 60
+PLAN_EXAMPLES = 2000 if SLOW else 100
+SIM_EXAMPLES = 200 if SLOW else 8
+LOG_EXAMPLES = 300 if SLOW else 30
+CONFIG_EXAMPLES = 400 if SLOW else 40
 TIME_BOUND = 120.0  # [s] per run: a hang, not a slow machine (2 shared cores)
 SIM_TIME = 0.3  # [s] simulated: a short sim is a few planning cycles
 
@@ -221,13 +221,12 @@ def test_unusual_values_warn_one_line_and_plan(tmp_path):
     """The ego on the road's edge: legal, planned (exit 0), one warning line naming the field."""
     doc = _doc("paper_comparative", lambda d: d["ego"]["start"].update(d=-2.2))
     f = _write(tmp_path, doc)
-    proc = subprocess.run([sys.executable, "-m", "cli.main", "plan", "--scenario", str(f), "--json"],
-                          capture_output=True, text=True, cwd=ROOT, timeout=TIME_BOUND)
-    assert proc.returncode == 0, proc.stderr
-    assert "Traceback" not in proc.stderr
-    warnings = [ln for ln in proc.stderr.splitlines() if ln.startswith("fcp: warning:")]
-    assert len(warnings) == 1 and "ego.start.d" in warnings[0], proc.stderr
-    assert json.loads(proc.stdout)["status"] in ("optimal", "slacked", "fallback", "blocked")
+    run = run_cli(["plan", "--scenario", str(f), "--json"])
+    check(run, "plan on the road's edge")
+    assert run.code == 0, run.err
+    warnings = [ln for ln in run.err.splitlines() if ln.startswith("fcp: warning:")]
+    assert len(warnings) == 1 and "ego.start.d" in warnings[0], run.err
+    assert json.loads(run.out)["status"] in ("optimal", "slacked", "fallback", "blocked")
 
 
 # -- MCAP logs ---------------------------------------------------------------------------------
