@@ -30,15 +30,20 @@ def corridor(scene: FrenetScene, partition: Partition, ego: EgoShape, config: Bo
     the text describes, which makes the result independent of the point order.
 
     `blocked[k]` is true where d_lb[k] > d_ub[k], or where knot k lies within the s-range of an
-    obstacle in `partition.blocked` (extended to the next knot by the same corner rule). Risk-set
+    obstacle in `partition.blocked` (extended to the next knot by the same corner rule); a blocked
+    obstacle also bounds d from the side the ego is on (below the ego's d: d_lb, else d_ub). Risk-set
     and dynamic obstacles do not bound the corridor; ids not among `scene.static` are ignored.
     """
     grid = scene.grid
     static = {o.id: o for o in scene.static}
     d_lb = np.full(grid.n, scene.road.right + config.road_margin)
     d_ub = np.full(grid.n, scene.road.left - config.road_margin)
-    _raise_bound(d_lb, _points(static, partition.lower), grid, np.maximum)
-    _raise_bound(d_ub, _points(static, partition.upper), grid, np.minimum)
+    # a blocked obstacle still bounds the corridor on the ego's side, so the path up to the stop
+    # never aims through it
+    below_ego = tuple(i for i in partition.blocked if i in static and static[i].d < scene.ego.d)
+    above_ego = tuple(i for i in partition.blocked if i in static and static[i].d >= scene.ego.d)
+    _raise_bound(d_lb, _points(static, partition.lower + below_ego), grid, np.maximum)
+    _raise_bound(d_ub, _points(static, partition.upper + above_ego), grid, np.minimum)
     reach = _dilation_knots(ego, grid, config)
     if reach:
         # the ego's front and rear reach ℓ/2 beyond its reference point along s

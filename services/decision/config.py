@@ -47,6 +47,11 @@ class DecisionConfig(BaseModel):
     switch_lateral_accel: float = Field(
         3.0, gt=0, description="lateral acceleration a side change may use at the ego's speed, κ ≤ a/v² [m/s²]"
     )
+    stop_decel: float = Field(
+        2.0, gt=0, description="a side already taken whose gap closes becomes BLOCKED (stop short) only while the "
+        "ego can still stop before the obstacle at this deceleration, v²/(2a); later it keeps the side and "
+        "squeezes through, the tracker's conflict check watching the true footprints [m/s²]"
+    )
     association_gate: float = Field(
         2.0, gt=0, description="an obstacle with a new id takes over the memory of a vanished one whose centre "
         "was this close (s, d) [m]"
@@ -73,5 +78,5 @@ class DecisionConfig(BaseModel):
         the metre-valued ones. Time stays unscaled, so a lateral acceleration scales with k.
         """
         scaled = ("gap_margin", "kept_gap_margin", "hysteresis_margin", "switch_margin", "switch_lateral_accel",
-                  "association_gate")
+                  "stop_decel", "association_gate")
         return self.model_copy(update={name: getattr(self, name) * k for name in scaled})

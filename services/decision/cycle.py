@@ -17,7 +17,8 @@ Per cycle:
      other gap is cheaper by `switch_margin` (or the held one no longer fits), AND the other is
      still drivable from the ego's state before the obstacle; otherwise the held side stays, or,
      when the held gap no longer fits and the other is not drivable, the obstacle is BLOCKED (the
-     ego stops short);
+     ego stops short) while the ego can still stop before it at `stop_decel`, else the held side
+     stays (braking alongside would be worse than squeezing through);
    - a first decision takes the proposed side if drivable, else the other one if it fits and is
      drivable, else BLOCKED; a RISK proposal (both gaps fit) stands while both sides are still
      drivable and becomes the one drivable side once only one is.
@@ -138,10 +139,18 @@ class SideKeeper:
             return proposed  # BLOCKED
         kept, other = gap_for(gaps, held), other_side(held)
         if not kept.fits:
-            return other if can[other] else Side.BLOCKED
+            if can[other]:
+                return other
+            # too close to stop short: turning BLOCKED now would brake the ego into the obstacle's side
+            return Side.BLOCKED if self._can_stop_before(gaps, state) else held
         # a held side is a commitment for every policy: a RISK proposal re-opens nothing by itself
         better = gap_for(gaps, other).cost + self.config.switch_margin < kept.cost
         return other if proposed is not held and better and can[other] else held
+
+    def _can_stop_before(self, gaps: Gaps, state: EgoFrenet) -> bool:
+        """Whether the ego's front can stop before the obstacle at `stop_decel`, v²/(2a) [m]."""
+        room = gaps.s_min - state.s - 0.5 * self.ego.length
+        return room > state.speed * state.speed / (2.0 * self.config.stop_decel)
 
     def _too_late(self, gaps: Gaps, state: EgoFrenet) -> Side:
         """No side drivable for a first decision: alongside or past the obstacle the ego is where it is

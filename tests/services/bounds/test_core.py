@@ -233,8 +233,20 @@ def test_blocked_obstacle_marks_its_knots():
     wall = box("wall", 13.5, 16.2, -3.0, 6.0)
     result = corridor(scene(wall), partition(blocked=["wall"]), EGO, BoundsConfig(longitudinal_dilation=False))
     np.testing.assert_array_equal(np.flatnonzero(result.blocked), [3, 4, 5, 6, 7])  # floor(3.5)..floor(6.2)+1
-    # a blocked obstacle is not a bound
+    # the wall's centre (d = 1.5) is above the ego's d = 0: it bounds d_ub at its knots, d_lb stays the road's
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
+    free = ~result.blocked
+    np.testing.assert_allclose(result.d_ub[free], ROAD.left - HALF)
+    assert (result.d_ub[result.blocked] <= -3.0 - HALF + 1e-9).all()
+
+
+def test_blocked_obstacle_bounds_the_side_the_ego_is_on():
+    """The path up to a stop never aims through a blocked obstacle: it bounds d from the ego's side."""
+    below = box("below", 13.5, 16.2, -2.5, -0.5)  # centre d = −1.5 < the ego's d = 0
+    result = corridor(scene(below), partition(blocked=["below"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    k = np.flatnonzero(result.blocked)
+    np.testing.assert_array_equal(k, [3, 4, 5, 6, 7])
+    np.testing.assert_allclose(result.d_lb[k], -0.5 + HALF)
     np.testing.assert_allclose(result.d_ub, ROAD.left - HALF)
 
 

@@ -108,8 +108,17 @@ def test_a_late_switch_is_refused(policy):
 
 @pytest.mark.parametrize("policy", ["cost", "risk", "hysteresis"])
 def test_a_held_side_that_no_longer_fits_and_no_drivable_other_is_blocked(policy):
-    frame = scene(car("o", 50.0, 0.5, 3.6), ego_s=39.0, ego_d=4.3)  # above: 1.65 m, below: 3.0 m but late
+    # above: 1.65 m, below: 3.0 m but late; at 3 m/s the ego stops in 2.25 m of the 5.75 m left
+    frame = scene(car("o", 50.0, 0.5, 3.6), ego_s=39.0, ego_d=4.3, speed=3.0)
     assert _held_lower_then(frame, policy) is Side.BLOCKED
+
+
+@pytest.mark.parametrize("policy", ["cost", "risk", "hysteresis"])
+def test_a_held_side_that_closes_too_late_to_stop_is_kept(policy):
+    # the same view at 6 m/s: stopping needs 9 m at stop_decel, 5.75 m are left — braking would end
+    # alongside the car, so the side is kept (the tracker's conflict check watches the true footprint)
+    frame = scene(car("o", 50.0, 0.5, 3.6), ego_s=39.0, ego_d=4.3, speed=6.0)
+    assert _held_lower_then(frame, policy) is Side.LOWER
 
 
 def test_a_first_decision_too_late_takes_the_other_side_or_blocks():
