@@ -26,13 +26,6 @@ class PerceptionConfig(BaseModel):
     )
     lateral_buffer: float = Field(0.5, ge=0, description="added to each side of a vehicle box [m]")
     pedestrian_buffer: float = Field(0.5, ge=0, description="added to every side of a pedestrian box [m]")
-    road_edge_buffer: float = Field(
-        0.3,
-        ge=0,
-        description="the scene's road ends this far inside each road edge: the corridor bounds the ego's "
-        "width, and this keeps its corners on the road when it is yawed against the path "
-        "(ℓ/2·sin φ ≈ 0.23 m for a 4.5 m car at φ = 0.1 rad) and covers tracking error [m]",
-    )
     edge_spacing: float = Field(0.5, gt=0, description="spacing of the edge points interpolated in Frenet [m]")
     vertex_spacing: float = Field(
         3.0,

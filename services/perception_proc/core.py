@@ -58,12 +58,6 @@ _EMPTY_POINTS = np.empty((0, 2))
 _EMPTY_INDEX = np.empty(0, dtype=np.intp)
 
 
-def drivable_road(road: RoadLimits, buffer: float) -> RoadLimits:
-    """The road the DG and BG plan in: each edge moved `buffer` [m] inwards (never past the middle)."""
-    middle = 0.5 * (road.right + road.left)
-    return RoadLimits(right=min(road.right + buffer, middle), left=max(road.left - buffer, middle))
-
-
 def process(
     objects: Sequence[PerceivedObject],
     ego: EgoState,
@@ -78,7 +72,6 @@ def process(
     """
     obj = _project(objects, ego, ref, config)
     grid = Grid(s0=obj.ego.s, ds=config.ds, n=config.horizon)
-    road = drivable_road(road, config.road_edge_buffer)
     if obj.n == 0:
         return FrenetScene(ego=obj.ego, static=(), dynamic=(), grid=grid, road=road)
     grp = _group(obj, config)

@@ -108,7 +108,7 @@ def test_scaled_multiplies_lengths_and_speeds_only():
     small = CFG.scaled(0.1)
     scaled = {
         "ds", "longitudinal_buffer", "lateral_buffer", "pedestrian_buffer", "edge_spacing", "vertex_spacing",
-        "dbscan_eps", "rear_range", "static_speed_threshold", "static_gate", "road_edge_buffer",
+        "dbscan_eps", "rear_range", "static_speed_threshold", "static_gate",
     }  # fmt: skip
     for name in PerceptionConfig.model_fields:
         want = 0.1 * getattr(CFG, name) if name in scaled else getattr(CFG, name)
