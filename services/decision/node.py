@@ -19,10 +19,12 @@ rest, so one cycle's corridor never comes from two governors:
 1. A new governor declares its liveliness token (its announcement), subscribes to partitions and
    corridors, and JOINS: it asks every decision instance for its state and watches the keys for
    `JOIN_WINDOW`; the highest epoch it saw + 1 is its epoch.
-2. It takes over (ACTIVE) and publishes a partition for every scene from then on. The old
-   governor keeps publishing until it receives a partition of the higher rank; then it steps
-   down to STANDBY and stops. While both publish, bounds already takes the higher rank, cycle by
-   cycle: no cycle is missed and none mixes the two.
+2. It takes over (ACTIVE) and publishes a partition for every scene from then on. Bounds switches
+   to it at a cycle for which it holds its partition and keeps using the old governor's
+   partitions for the cycles before (services/bounds/follow.py). The old governor keeps
+   publishing until it sees a corridor of the higher rank — bounds has switched — then steps
+   down to STANDBY, still deciding the scenes of the cycles before that corridor's. No cycle
+   falls between the two and none mixes them.
 3. The old governor is stopped (`fcp swap --replace` sends it `shutdown`) or stays as a hot
    standby: when the governor it yielded to loses its liveliness token, it takes over with a
    new epoch. With `--standby` a new governor joins as standby if an active one answers.
@@ -70,7 +72,8 @@ class DecisionNode:
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=4)
         rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=64)
-        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, lambda m: self.gov.saw_epoch(m.epoch))
+        # a queue: the first corridor of a new rank is the one that makes this governor step down
+        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=64)
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
         self._notes()
@@ -86,7 +89,7 @@ class DecisionNode:
         self._notes()
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
-        if self.policy is None or not self.gov.active:
+        if self.policy is None or not self.gov.publishes(msg.header.cycle):
             return
         t0 = time.perf_counter()
         partition = self.policy.partition(msg.to_scene(), self.ego)
@@ -95,10 +98,13 @@ class DecisionNode:
         self.pub.put(PartitionMsg.from_partition(partition, header, governor=self.rt.instance, epoch=self.gov.epoch))
 
     def on_partition(self, msg: PartitionMsg) -> None:
-        successor = self.gov.saw_partition(msg.epoch, msg.governor)
+        self.gov.saw_partition(msg.epoch, msg.governor)
+
+    def on_corridor(self, msg: CorridorMsg) -> None:
+        successor = self.gov.saw_corridor(msg.epoch, msg.governor, msg.header.cycle)
         if successor is not None:
-            self.rt.log.info("handed over to %s (epoch %d) at cycle %d", successor.governor, successor.epoch,
-                             msg.header.cycle)
+            self.rt.log.info("handed over to %s (epoch %d): bounds follows it from cycle %d at the latest",
+                             successor.governor, successor.epoch, msg.header.cycle)
             self._event("handed_over", cycle=msg.header.cycle, successor=successor.governor,
                         successor_epoch=str(successor.epoch))
             self._notes()

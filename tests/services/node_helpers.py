@@ -28,7 +28,7 @@ from services.vehicle_bridge.sim import World
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "paper_comparative.json"
-TIMEOUT = 8.0  # [s] for one message or a node start; generous for a loaded 2-core machine
+TIMEOUT = 30.0  # [s] deadline for one message or a node start: generous, a loaded 2-core machine starts a node in > 8 s
 
 
 @dataclass(frozen=True)

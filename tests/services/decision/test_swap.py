@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from common import topics
-from common.messages import AdminEventMsg, FrenetObstaclesMsg, PartitionMsg
+from common.messages import AdminEventMsg, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
 from common.transport import list_alive, query_admin
 from services.decision.handover import Governorship, Rank, Role
 
@@ -18,18 +18,20 @@ from node_helpers import REPO, TIMEOUT, Harness, Node, scenario_inputs, two_gap_
 
 
 # -- the protocol's ranks, without Zenoh --------------------------------------------------
-def test_governorship_takes_over_above_every_epoch_seen_and_yields_to_higher_ranks():
+def test_governorship_takes_over_above_every_epoch_seen_and_yields_once_bounds_follows_a_higher_rank():
     g = Governorship("b")
     assert g.role is Role.JOINING and not g.active
     g.saw_epoch(3)  # a corridor of an epoch-3 governor
-    assert g.saw_partition(2, "a") is None  # joining: nothing to yield
+    g.saw_partition(2, "a")  # joining: nothing to yield
     assert g.take_over() == 4 and g.active
-    assert g.saw_partition(4, "a") is None  # same epoch, lower instance id: "b" keeps governing
-    assert g.saw_partition(3, "z") is None
-    assert g.saw_partition(4, "c") == Rank(4, "c") and g.role is Role.STANDBY
+    assert g.saw_corridor(4, "a", 10) is None  # same epoch, lower instance id: "b" keeps governing
+    g.saw_partition(4, "c")
+    assert g.active and g.publishes(11)  # a higher rank publishes, but bounds does not follow it yet
+    assert g.saw_corridor(4, "c", 12) == Rank(4, "c") and g.role is Role.STANDBY
+    assert g.publishes(11) and not g.publishes(12)  # still decides the cycles before the switch
     assert g.lost("a") is False  # not the governor it yielded to
     assert g.lost("c") is True
-    assert g.take_over() == 5
+    assert g.take_over() == 5 and g.publishes(12)
 
 
 def _policy(h: Harness, wait_for, **params: str) -> list:
@@ -44,6 +46,16 @@ def _ok(replies) -> list[dict]:
 
 def _scene(inp, cycle: int) -> FrenetObstaclesMsg:
     return two_gap_scene(inp, cycle)
+
+
+def _bounds(h: Harness, cycle: int, wait_for) -> None:
+    """Play the bounds stage for `cycle`: a corridor of the highest-ranked partition received for it
+    (the old governor steps down when it sees a corridor of a higher rank)."""
+    ranks = [(m.epoch, m.governor) for m in h.got(topics.partition(h.ns)) if m.header.cycle == cycle]
+    if ranks:
+        epoch, governor = max(ranks)
+        h.put(topics.corridor(h.ns), CorridorMsg(header=Header.for_cycle(cycle), s=[0.0], d_lb=[-1.0], d_ub=[1.0],
+                                                 blocked=[False], governor=governor, epoch=epoch), wait_for)
 
 
 def test_policy_switch_from_the_next_cycle_and_unknown_policy_changes_nothing(zenoh_settings, wait_for):
@@ -120,11 +132,12 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
             return {s["instance"]: (s["role"], s["epoch"]) for s in _ok(_policy(h, wait_for))}
 
         wait_for(lambda: roles().get("dg-b", ("", 0))[0] == "active", timeout=TIMEOUT, what="dg-b governs")
-        # until dg-a sees a partition of dg-b both may publish; bounds takes the higher epoch
+        # until dg-a sees a corridor of dg-b (bounds switched) both publish
         while roles()["dg-a"][0] == "active":
             cycle += 1
             h.put(topics.frenet_obstacles(ns), _scene(inp, cycle), wait_for)
             h.await_cycle(topics.partition(ns), cycle, wait_for, governor="dg-b")
+            _bounds(h, cycle, wait_for)
         assert roles() == {"dg-a": ("standby", 1), "dg-b": ("active", 2)}
         cycle += 1
         h.put(topics.frenet_obstacles(ns), _scene(inp, cycle), wait_for)
@@ -155,9 +168,10 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
         # the new governor needs the vehicle params, and publishes once scenes come
         while cli.poll() is None:
             h.put(topics.vehicle_state(ns), inp.state, wait_for)
+            _bounds(h, cycle, wait_for)  # the partitions of the previous cycle have arrived by now
             cycle += 1
             h.put(topics.frenet_obstacles(ns), _scene(inp, cycle), wait_for)
-            time.sleep(0.05)
+            time.sleep(0.05)  # pacing the scenes like perception, not synchronisation
         cli_out, cli_err = cli.communicate()
         assert cli.returncode == 0, cli_err
         out = json.loads(cli_out)
