@@ -15,17 +15,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"fcp: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of the verb in `argv` (the first word that is no option); every verb's without one."""
     parser = _Parser(prog="fcp", description="Frenet Corridor Planner — local path planning over Zenoh")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for register in commands.registry():
+    verb = next((a for a in argv if not a.startswith("-")), None) if argv is not None else None
+    for register in commands.registry(verb):
         register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")

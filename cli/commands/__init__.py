@@ -1,12 +1,26 @@
-"""Sub-commands of `fcp`: every module of this package with a `register(sub)` adds its verbs."""
+"""Sub-commands of `fcp`: every module of this package with a `register(sub)` adds its verbs.
+
+A verb's module is imported only when that verb runs (`VERBS` maps each verb to its module):
+the modules import the planner, Zenoh, SciPy and Matplotlib, seconds per `fcp` process that
+would otherwise be paid by every verb. Help without a verb (`fcp -h`) imports them all.
+"""
 
 from __future__ import annotations
 
 import importlib
 import pkgutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from common.scenario import Scenario, ScenarioError, load_scenario
+if TYPE_CHECKING:
+    from common.scenario import Scenario
+
+# verb → the module of this package that registers it (tests/cli/test_main.py checks it against the modules)
+VERBS = {
+    "bench": "bench", "chaos": "chaos", "inspect": "inspect", "plan": "plan", "record": "record",
+    "replay": "replay", "service": "runtime", "router": "runtime", "up": "runtime", "run": "runtime",
+    "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap",
+}
 
 
 class CliError(Exception):
@@ -14,17 +28,25 @@ class CliError(Exception):
 
 
 def scenario_arg(path: str | Path) -> Scenario:
+    from common.scenario import ScenarioError, load_scenario
+
     try:
         return load_scenario(path)
     except ScenarioError as err:
         raise CliError(str(err)) from None
 
 
-def registry() -> list:
-    """`register` of every command module, in name order (a new verb is a new module here)."""
+def registry(verb: str | None = None) -> list:
+    """`register` of the module owning `verb`; of every command module, in name order, when `verb` is
+    None or unknown (so help and the error for a wrong verb list them all). A new verb is a new module
+    here and an entry in `VERBS`."""
+    if verb in VERBS:
+        names = [VERBS[verb]]
+    else:
+        names = sorted(info.name for info in pkgutil.iter_modules(__path__))
     out = []
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"{__name__}.{info.name}")
+    for name in names:
+        module = importlib.import_module(f"{__name__}.{name}")
         if hasattr(module, "register"):
             out.append(module.register)
     return out
