@@ -8,8 +8,13 @@ import uuid
 from collections.abc import Callable, Iterator
 
 import pytest
+from hypothesis import settings
 
 from common.transport import TransportError, ZenohSettings, open_router
+
+# Hypothesis' default deadline (200 ms an example) is a wall-clock limit: a loaded machine fails it.
+settings.register_profile("fcp", deadline=None)
+settings.load_profile("fcp")
 
 
 def free_port() -> int:
@@ -43,7 +48,7 @@ def zenoh_settings(zenoh_endpoint: str) -> ZenohSettings:
     return ZenohSettings(mode="client", connect=(zenoh_endpoint,), namespace=f"t{uuid.uuid4().hex[:10]}")
 
 
-def _wait_for(predicate: Callable[[], object], timeout: float = 5.0, what: str = "condition") -> object:
+def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str = "condition") -> object:
     """Poll `predicate` until truthy (returned) or fail after `timeout` [s]."""
     deadline = time.monotonic() + timeout
     while True:

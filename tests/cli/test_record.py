@@ -67,23 +67,29 @@ def test_fcp_record_rejects_a_missing_folder(tmp_path):
     assert proc.returncode == 2 and "does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize(("rate_hz", "goal_s", "time_scale"), [(10.0, None, 2.0), (50.0, 50.0, 1.0)],
-                         ids=["10Hz", "50Hz"])
-def test_run_record_has_every_published_message(tmp_path, rate_hz, goal_s, time_scale):
+def test_run_record_has_every_published_message_at_10_hz(recorded_run):
+    _check_recorded(recorded_run.log, recorded_run.report, recorded_run.rate_hz, recorded_run.goal_s)
+
+
+def test_run_record_has_every_published_message_at_50_hz(tmp_path):
+    rate_hz, goal_s = 50.0, 50.0
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["perception"]["rate_hz"] = rate_hz
-    if goal_s is not None:
-        scenario["goal"]["s"] = goal_s  # a shorter drive: the 50 Hz run is real time
+    scenario["goal"]["s"] = goal_s  # a shorter drive: the 50 Hz run is real time
     sc = tmp_path / "scenario.json"
     sc.write_text(json.dumps(scenario))
     log, report = tmp_path / "L.mcap", tmp_path / "R.json"
     proc = subprocess.run(
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
-         str(report), "--time-scale", str(time_scale), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
+         str(report), "--time-scale", "1", "--endpoint", f"tcp/127.0.0.1:{free_port()}",
          "--log-dir", str(tmp_path / "logs")],
         capture_output=True, text=True, cwd=ROOT, timeout=300,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    _check_recorded(log, report, rate_hz, goal_s)
+
+
+def _check_recorded(log: Path, report: Path, rate_hz: float, goal_s: float) -> None:
     r = json.loads(report.read_text())
     services = r["services"]
     rec = services["recorder"]
@@ -95,5 +101,5 @@ def test_run_record_has_every_published_message(tmp_path, rate_hz, goal_s, time_
     counts = recorded_counts(read_log(log))
     assert counts.by_key == rec["recorded"] and rec["rejected"] == 0
     frames = counts.by_key[topics.objects("ego")]
-    assert frames >= rate_hz * 0.8 * (goal_s or 120.0) / 6.0  # the perception rate really was rate_hz
+    assert frames >= rate_hz * 0.8 * goal_s / 6.0  # the perception rate really was rate_hz
     assert read_log(log).complete

@@ -33,23 +33,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def run_log(tmp_path_factory) -> Path:
-    """A recorded `fcp run` of paper_comparative up to its first obstacle (the start of the drive)."""
-    tmp = tmp_path_factory.mktemp("replay")
-    scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
-    scenario["goal"]["s"] = 55.0
-    sc = tmp / "scenario.json"
-    sc.write_text(json.dumps(scenario))
-    log = tmp / "L.mcap"
-    proc = subprocess.run(
-        [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
-         str(tmp / "R.json"), "--time-scale", "2", "--endpoint", f"tcp/127.0.0.1:{free_port()}",
-         "--log-dir", str(tmp / "logs")],
-        capture_output=True, text=True, cwd=ROOT, timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return log
+@pytest.fixture
+def run_log(recorded_run) -> Path:
+    """The shared recorded `fcp run` of paper_comparative up to its first obstacle (tests/cli/conftest.py)."""
+    return recorded_run.log
 
 
 def _replay(capsys, *args: str) -> tuple[int, dict]:

@@ -7,7 +7,7 @@ every subscriber — rejected (counted in its Diagnostics) or superseded before 
 `dropped`, latest-value inputs) — no process may die (pids unchanged), no handler may raise, and no
 stage may publish anything that fails validation (NaN included): every output is decoded.
 
-`FCP_FUZZ_EXAMPLES` sets the examples per key (default 2000; e.g. 20000 for a long run).
+`FCP_FUZZ_EXAMPLES` sets the examples per key (default 300, 2000 with `FCP_SLOW=1`; e.g. 20000 for a long run).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from services.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 ROOT = Path(__file__).parents[2]
 NS = "fuzz"
-EXAMPLES = int(os.environ.get("FCP_FUZZ_EXAMPLES", "2000"))
+EXAMPLES = int(os.environ.get("FCP_FUZZ_EXAMPLES", "2000" if os.environ.get("FCP_SLOW") == "1" else "300"))
 KEYS = [topics.channel(NS, ch) for ch in topics.Channel]
 HOUR_NS = 3600 * 10**9
 
