@@ -6,8 +6,10 @@ A node module keeps only its own I/O: which keys it reads, which core it calls, 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -115,6 +117,21 @@ class Waiting:
 Starter = Callable[[ServiceRuntime, Any], Callable[[], None] | None]
 
 
+PARENT_ENV = "FCP_PARENT_PID"  # set by the supervisor for its children: they end when it dies
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent() -> None:
+    """End with the supervisor: SIGTERM when the process in $FCP_PARENT_PID dies, even by SIGKILL (Linux
+    PR_SET_PDEATHSIG, so a killed `fcp run` leaves no service behind); exit at once if it is gone already."""
+    parent = os.environ.pop(PARENT_ENV, "")  # popped: not inherited by what this process starts
+    if not parent.isdigit() or not sys.platform.startswith("linux"):
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if os.getppid() != int(parent):  # it died before prctl took effect
+        sys.exit(0)
+
+
 def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespace,
           build: Callable[[ServiceRuntime, dict[str, object]], Any],
           config_model: type[BaseModel] | None = None, on_start: Starter | None = None,
@@ -124,6 +141,7 @@ def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespac
     Bad flags or --config → parser.error (exit 2); a transport failure → one line, exit 1.
     Prints `ready <service> <instance>` once the node is live (the supervisor may read it).
     """
+    die_with_parent()
     try:
         settings = ZenohSettings.from_args(args)
         if args.instance is not None:

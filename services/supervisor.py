@@ -3,7 +3,8 @@
 The supervisor holds the router-mode session (`tcp/127.0.0.1:7447` by default) the services
 connect to as clients, restarts a service that dies (a clean exit, code 0, is not restarted:
 a decision governor that handed over to a replacement exits so), and on stop sends SIGTERM, then SIGKILL
-after a grace period, so no process outlives it.
+after a grace period, so no process outlives it; a service also ends when the supervisor is killed
+(a parent-death signal, services/node_common.die_with_parent).
 """
 
 from __future__ import annotations
@@ -112,7 +113,10 @@ class Supervisor:
         out = subprocess.DEVNULL
         if self.log_dir:
             out = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 — owned by the child
-        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        # PARENT_ENV: the child ends when this process dies (services/node_common.die_with_parent); spawned from
+        # the thread that lives as long as the supervisor (PR_SET_PDEATHSIG follows the spawning thread)
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1",
+                   FCP_PARENT_PID=str(os.getpid()))
         popen = subprocess.Popen(self._command(spec), stdout=out, stderr=subprocess.STDOUT, env=env,
                                  start_new_session=True)
         if out is not subprocess.DEVNULL:
