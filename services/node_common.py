@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -121,15 +122,27 @@ PARENT_ENV = "FCP_PARENT_PID"  # set by the supervisor for its children: they en
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
-def die_with_parent() -> None:
+def die_with_parent(grace: float = 10.0) -> None:
     """End with the supervisor: SIGTERM when the process in $FCP_PARENT_PID dies, even by SIGKILL (Linux
-    PR_SET_PDEATHSIG, so a killed `fcp run` leaves no service behind); exit at once if it is gone already."""
+    PR_SET_PDEATHSIG, so a killed `fcp run` leaves no service behind); exit at once if it is gone already.
+    A watchdog thread backs the signal up (a shutdown that hangs on the dead router, a signal not seen):
+    once the parent is gone it sends SIGTERM itself and, after `grace` [s], exits hard."""
     parent = os.environ.pop(PARENT_ENV, "")  # popped: not inherited by what this process starts
-    if not parent.isdigit() or not sys.platform.startswith("linux"):
+    if not parent.isdigit():
         return
-    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
     if os.getppid() != int(parent):  # it died before prctl took effect
         sys.exit(0)
+
+    def watch() -> None:
+        while os.getppid() == int(parent):
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(grace)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespace,

@@ -9,6 +9,7 @@ after a grace period, so no process outlives it; a service also ends when the su
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -20,6 +21,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import zenoh
+
+from common import topics
 from common.transport import ZenohSettings, list_alive, open_router, open_session
 
 log = logging.getLogger("fcp.supervisor")
@@ -41,6 +45,12 @@ class ServiceSpec:
     #: misses nothing.
     first: bool = False
     restart: bool = True  # False for the recorder: a restart would start its file anew
+    label: str = ""  # tells a second process of the same service apart (a replacement governor)
+
+    @property
+    def key(self) -> str:
+        """The process's name in `pids()`, `restarts()` and the logs: the service, or service-label."""
+        return f"{self.name}-{self.label}" if self.label else self.name
 
 
 @dataclass
@@ -70,6 +80,8 @@ class Supervisor:
         self._terminated: set[str] = set()  # stopped on purpose: not restarted
         self._monitor: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._requests: list[tuple[zenoh.Query, ServiceSpec]] = []  # spawn queries, for the monitor thread
+        self._spawn_queryable = None
 
     # -- lifecycle -------------------------------------------------------------------
     def __enter__(self) -> "Supervisor":
@@ -91,6 +103,8 @@ class Supervisor:
         if self.own_router:
             self._router = open_router([self.endpoint])
         self._session = open_session(self.settings)
+        self._spawn_queryable = self._session.declare_queryable(topics.admin(self.namespace, "supervisor", "spawn"),
+                                                                self._on_spawn)
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         firsts = [s for s in self.specs if s.first]
@@ -109,10 +123,10 @@ class Supervisor:
         return [sys.executable, "-m", f"services.{spec.name}", "--connect", self.endpoint,
                 "--namespace", self.namespace, *spec.args]
 
-    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> None:
+    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> subprocess.Popen:
         out = subprocess.DEVNULL
         if self.log_dir:
-            out = open(self.log_dir / f"{spec.name}.log", "ab")  # noqa: SIM115 — owned by the child
+            out = open(self.log_dir / f"{spec.key}.log", "ab")  # noqa: SIM115 — owned by the child
         # PARENT_ENV: the child ends when this process dies (services/node_common.die_with_parent); spawned from
         # the thread that lives as long as the supervisor (PR_SET_PDEATHSIG follows the spawning thread)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1",
@@ -122,11 +136,44 @@ class Supervisor:
         if out is not subprocess.DEVNULL:
             out.close()
         with self._lock:
-            self.procs[spec.name] = _Proc(spec, popen, time.monotonic(), restarts)
-        log.info("started %s (pid %d)", spec.name, popen.pid)
+            self.procs[spec.key] = _Proc(spec, popen, time.monotonic(), restarts)
+        log.info("started %s (pid %d)", spec.key, popen.pid)
+        return popen
+
+    def _on_spawn(self, query: zenoh.Query) -> None:
+        """Admin `spawn` (Zenoh thread): payload {"service", "label", "args"}; the monitor thread starts the
+        process under supervision (restart policy included) and replies {"key", "pid", "log"}."""
+        try:
+            req = json.loads(query.payload.to_bytes() if query.payload is not None else b"")
+            spec = ServiceSpec(str(req["service"]), [str(a) for a in req.get("args", [])],
+                               label=topics.chunk(str(req["label"]), "label"))
+            if spec.name not in SERVICES:
+                raise ValueError(f"unknown service {spec.name!r}")
+        except (ValueError, KeyError, TypeError) as err:
+            query.reply_err(f"bad spawn request: {err}".encode())
+            query.drop()
+            return
+        with self._lock:
+            self._requests.append((query, spec))
+
+    def _serve_requests(self) -> None:
+        """Spawn requests, on the monitor thread: the child's parent-death signal follows the spawning thread."""
+        with self._lock:
+            requests, self._requests = self._requests, []
+        for query, spec in requests:
+            try:
+                popen = self._spawn(spec)
+                body = {"key": spec.key, "pid": popen.pid,
+                        "log": str(self.log_dir / f"{spec.key}.log") if self.log_dir else None}
+                query.reply(topics.admin(self.namespace, "supervisor", "spawn"), json.dumps(body).encode())
+            except Exception as err:  # noqa: BLE001 — the requester gets the reason
+                query.reply_err(f"{type(err).__name__}: {err}".encode())
+            finally:
+                query.drop()
 
     def _watch(self) -> None:
         while not self._stopping.wait(0.1):
+            self._serve_requests()
             with self._lock:
                 dead = [p for p in self.procs.values() if p.popen.poll() is not None]
             for p in dead:
@@ -135,7 +182,7 @@ class Supervisor:
                 code = p.popen.returncode
                 if not self.restart or code == 0:  # a clean exit is deliberate (e.g. a governor that handed over)
                     continue
-                if not p.spec.restart or p.spec.name in self._terminated:
+                if not p.spec.restart or p.spec.key in self._terminated:
                     continue
                 # back off when a service dies right after starting (bad config), at most 5 s
                 delay = min(5.0, 0.2 * 2 ** min(p.restarts, 5)) if time.monotonic() - p.started < 2.0 else 0.0
@@ -173,9 +220,9 @@ class Supervisor:
 
     def terminate(self, names: Sequence[str], grace: float = 5.0) -> None:
         """Stop the named services (SIGTERM, SIGKILL after `grace` [s]) and wait for them; no restart."""
-        with self._lock:
-            self._terminated.update(names)
-            procs = [p for n, p in self.procs.items() if n in names]
+        with self._lock:  # a service's name covers its labelled processes too (a replacement governor)
+            procs = [p for n, p in self.procs.items() if n in names or p.spec.name in names]
+            self._terminated.update(p.spec.key for p in procs)
         self._end(procs, grace)
 
     def stop(self, grace: float = 5.0) -> None:

@@ -2,8 +2,11 @@
 
 Without --replace: a query on admin(v, "decision", "policy") with policy=POLICY; every running
 governor switches from its next cycle and replies with its old and new policy.
-With --replace: start `python -m services.decision --policy POLICY` as a new, detached process
-(its log in a file), wait until it publishes partitions (the hand-over protocol of
+With --replace: ask the running supervisor (`fcp run`/`fcp up`; the admin query
+admin(v, "supervisor", "spawn")) to start `python -m services.decision --policy POLICY` under its
+supervision — restarted like the other services, ended with the run. Where no supervisor answers
+(hand-started `fcp service`s) the new process is started detached, on purpose and said so: it
+outlives this command. Then wait until it publishes partitions (the hand-over protocol of
 services/decision/node.py makes it take over with a higher epoch and the old governor step
 down), then stop the old governor with a shutdown query (SIGTERM to its pid if that fails).
 """
@@ -38,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("policy", help="decision policy: cost, risk, hysteresis")
     p.add_argument("--replace", action="store_true",
                    help="start a new governor process with POLICY, hand over to it and stop the old one")
-    p.add_argument("--log", type=Path, metavar="FILE", help="--replace: the new process's log (default: a temp file)")
+    p.add_argument("--log", type=Path, metavar="FILE",
+                   help="--replace without a supervisor: the new process's log (default: a temp file)")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="give up after this long [s]")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_zenoh_args(p)
@@ -119,7 +123,6 @@ def _replace(session, settings: ZenohSettings, args: argparse.Namespace) -> dict
     before, _ = _states(session, ns)
     old = _active(before)
     instance = f"{topics.sanitize_chunk(socket.gethostname())}-dg-{secrets.token_hex(3)}"
-    log = args.log or Path(tempfile.gettempdir()) / f"fcp-decision-{instance}.log"
     seen: dict[str, int] = {}  # governor → epoch of its newest partition
     lock = threading.Lock()
 
@@ -132,13 +135,23 @@ def _replace(session, settings: ZenohSettings, args: argparse.Namespace) -> dict
             seen[msg.governor] = msg.epoch
 
     sub = session.declare_subscriber(topics.partition(ns), on_partition)
-    cmd = [sys.executable, "-m", f"services.{SERVICE}", "--policy", args.policy, "--instance", instance,
-           *_zenoh_flags(args, settings)]
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    with open(log, "ab") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True)
-    _progress(f"started governor {instance} (pid {proc.pid}, policy {args.policy}); log {log}", args)
+    proc = None
+    spawned = _spawn_supervised(session, ns, instance, ["--policy", args.policy, "--instance", instance])
+    if spawned is not None:
+        pid, log = int(spawned["pid"]), Path(spawned["log"]) if spawned.get("log") else None
+        _progress(f"the supervisor started governor {instance} (pid {pid}, policy {args.policy}); "
+                  f"log {log or 'none'}", args)
+    else:
+        log = args.log or Path(tempfile.gettempdir()) / f"fcp-decision-{instance}.log"
+        cmd = [sys.executable, "-m", f"services.{SERVICE}", "--policy", args.policy, "--instance", instance,
+               *_zenoh_flags(args, settings)]
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+        with open(log, "ab") as out:
+            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                    start_new_session=True)
+        pid = proc.pid
+        print(f"fcp swap: no supervisor answered in namespace {ns}: started governor {instance} detached "
+              f"(pid {pid}, policy {args.policy}); it outlives this command; log {log}", file=sys.stderr, flush=True)
     t0 = time.monotonic()
     try:
         new = _await_publishing(session, ns, instance, proc, seen, lock, deadline, log)
@@ -152,16 +165,27 @@ def _replace(session, settings: ZenohSettings, args: argparse.Namespace) -> dict
               f"{instance} ({new['policy']}, epoch {new['epoch']}); old governor: {stopped or 'none'}")
     return {"service": SERVICE, "replace": True, "policy": args.policy,
             "old": None if old is None else {k: old.get(k) for k in ("instance", "policy", "epoch", "pid")},
-            "new": {"instance": instance, "policy": new["policy"], "epoch": new["epoch"], "pid": proc.pid,
-                    "log": str(log)},
+            "new": {"instance": instance, "policy": new["policy"], "epoch": new["epoch"], "pid": pid,
+                    "log": None if log is None else str(log), "supervised": proc is None},
             "take_over_s": round(took_over, 3), "old_stopped": stopped}
 
 
+def _spawn_supervised(session, ns: str, instance: str, service_args: list[str]) -> dict | None:
+    """The supervisor's reply {key, pid, log} once it started the governor; None when no supervisor answers."""
+    body = json.dumps({"service": SERVICE, "label": instance, "args": service_args}).encode()
+    for reply in query_admin(session, topics.admin(ns, "supervisor", "spawn"), payload=body, timeout=10.0):
+        if reply.ok is None:
+            raise CliError(f"the supervisor refused: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
 def _await_publishing(session, ns, instance, proc, seen, lock, deadline, log) -> dict:
-    """The new governor's state once it publishes (or governs with no scenes to decide on)."""
+    """The new governor's state once it publishes (or governs with no scenes to decide on). `proc`: the
+    detached process (None: the supervisor's, which restarts it if it dies)."""
     quiet_since = time.monotonic()
     while time.monotonic() < deadline:
-        if proc.poll() is not None:
+        if proc is not None and proc.poll() is not None:
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
             raise CliError(f"the new governor exited with {proc.returncode}: {' '.join(tail) or 'no output'}")
         with lock:
@@ -177,7 +201,8 @@ def _await_publishing(session, ns, instance, proc, seen, lock, deadline, log) ->
             elif time.monotonic() - quiet_since > 1.0:
                 return mine  # no perception: nothing to publish, but it governs
         time.sleep(0.05)
-    proc.terminate()
+    if proc is not None:
+        proc.terminate()
     raise CliError(f"the new governor {instance} did not take over within the timeout; see {log}")
 
 

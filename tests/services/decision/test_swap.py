@@ -177,6 +177,7 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
         out = json.loads(cli_out)
         assert (out["old"]["instance"], out["new"]["epoch"], out["new"]["policy"]) == ("dg-a", 4, "hysteresis")
         assert out["old_stopped"] == "shutdown"
+        assert not out["new"]["supervised"] and "started governor" in cli_err and "detached" in cli_err
         assert a.proc.wait(timeout=TIMEOUT) == 0
         alive = {x.instance for x in list_alive(h.rt.session, ns) if x.service == "decision"}
         assert alive == {out["new"]["instance"]}
