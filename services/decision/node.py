@@ -72,8 +72,9 @@ class DecisionNode:
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=4)
         rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=64)
-        # a queue: the first corridor of a new rank is the one that makes this governor step down
-        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=64)
+        # the latest is enough: bounds never goes back to a lower rank, so any corridor of the new rank makes this
+        # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
+        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
         self._notes()
