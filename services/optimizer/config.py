@@ -24,6 +24,10 @@ class OptimizerConfig(BaseModel):
     solver: Literal["ipopt", "sqp"] = Field(
         "sqp", description="registered PathSolver that solves the NLP: sqp (banded SQP, fast) or ipopt (reference)"
     )
+    backup_solver: Literal["ipopt", "none"] = Field(
+        "ipopt", description="solver tried on the same problem when `solver` fails (its FALLBACK), before the "
+        "previous path is kept; none: no second try [-]"
+    )
     q_d: float = Field(1.0, ge=0, description="deviation weight Q_d on Σ d_k² [1/m²]")
     q_u: float = Field(150.0, ge=0, description="steering effort weight Q_u on Σ u_k² [1/rad²]")
     lambda_curve: float = Field(150.0, ge=0, description="curvature weight λ_curve on Σ tan² u_k [-]")

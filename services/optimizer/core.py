@@ -890,6 +890,26 @@ class _Run:
     why: str
 
 
+class BackedUpPathSolver:
+    """`primary`, and `backup` on the same problem when the primary fails (FALLBACK): the SQP's
+    rare slow convergence (hundreds of iterations, past its CPU-time limit) costs one IPOPT call,
+    not a cycle on the previous path. The result names the solver that produced it."""
+
+    def __init__(self, primary: PathSolver, backup: PathSolver):
+        self.primary, self.backup = primary, backup
+        self.name, self.ego, self.n, self.ds = primary.name, primary.ego, primary.n, primary.ds
+
+    def solve(self, problem: PathProblem) -> FrenetSolution:
+        first = self.primary.solve(problem)
+        if first.status is not PathStatus.FALLBACK:
+            return first
+        second = self.backup.solve(problem)
+        if second.status is PathStatus.FALLBACK:
+            return first
+        return replace(second, solve_ms=first.solve_ms + second.solve_ms,
+                       message=f"{self.primary.name} failed ({first.message}); {second.solver}: {second.message}")
+
+
 SolverFactory = Callable[[OptimizerConfig, EgoShape, int, float], PathSolver]
 SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver, "sqp": SqpPathSolver}
 """PathSolver factories by `OptimizerConfig.solver` name."""
@@ -901,7 +921,10 @@ def make_solver(config: OptimizerConfig, ego: EgoShape, n: int, ds: float) -> Pa
         factory = SOLVERS[config.solver]
     except KeyError:
         raise ValueError(f"unknown path solver {config.solver!r}; known: {sorted(SOLVERS)}") from None
-    return factory(config, ego, n, ds)
+    primary = factory(config, ego, n, ds)
+    if config.backup_solver in ("none", config.solver):
+        return primary
+    return BackedUpPathSolver(primary, SOLVERS[config.backup_solver](config, ego, n, ds))
 
 
 # -- the stage --------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ def _planner(name: str, scenario, seed: int = 3):
     if name == "astar":
         return AStarPlanner.for_scenario(scenario)
     cls = RRTStarPlanner if name == "rrtstar" else BiRRTStarPlanner
-    return cls.for_scenario(scenario, RRTStarConfig(iterations=600), seed=seed)
+    return cls.for_scenario(scenario, RRTStarConfig(), seed=seed)  # the planners' own sample budget
 
 
 def _car(oid: str, x: float, y: float) -> PerceivedObject:

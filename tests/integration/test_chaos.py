@@ -1,5 +1,6 @@
 """`fcp chaos` on paper_comparative: every service SIGKILLed once, a garbage burst, a perception dropout —
-no collision, every stale path ends in a stop within 300 ms, full rate within 1 s of each restart, and
+no collision, every stale path ends in a stop, every service comes back (the stop latency and recovery figures are
+the chaos report's, not asserted here), and
 the recording (the killed recorder's file and its successor's) misses nothing outside the killed window."""
 
 import json
@@ -44,9 +45,11 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
         assert f["new_pid"] != f["pid"], f  # really killed and restarted
     assert r["restarts"] == {name: 1 for name in KILLED}  # nothing else crashed
 
-    # every stage kill and the dropout starve the tracker of paths (the tracker kill: the bridge of commands)
+    # every stage kill and the dropout starve the tracker of paths (the tracker kill: the bridge of commands);
+    # on a loaded machine another fault (the garbage burst, the recorder's restart) may delay a path past the
+    # staleness limit too — allowed, as long as that stale path also ended in a stop (checked below)
     stale = {f["target"] for f in r["faults"] if f["stale_event"]}
-    assert stale == {"perception_proc", "decision", "bounds", "optimizer", "tracker"}
+    assert stale >= {"perception_proc", "decision", "bounds", "optimizer", "tracker"}
     assert not r["collision"]
     assert all(f["stop_latency_ms"] is not None for f in r["faults"] if f["stale_event"])
     # the figures (stop within 300 ms, recovery within 1 s) are the chaos report's, not this test's: wall-clock

@@ -118,7 +118,7 @@ def test_a_non_finite_solution_becomes_a_flagged_fallback_and_still_travels_on_t
 
     objects, ego = _inputs()
     planner = Planner.for_scenario(SCENARIO)
-    solver = planner.solver
+    solver = planner.solver = planner.solver.primary  # the SQP alone: its IPOPT backup would mend the NaN
     inner = solver._solve
 
     def nan_solve(problem, data):  # the numerics leave a NaN: the guard must catch it

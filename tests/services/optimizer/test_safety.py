@@ -122,7 +122,8 @@ def test_blocked_result_travels_with_stop_s():
 @pytest.mark.parametrize("solver_name", ["sqp", "ipopt"])
 @pytest.mark.parametrize("ob_d", [-0.4, 0.0, 0.2, 0.5])
 def test_static_risk_obstacle_is_passed_with_clearance(solver_name, ob_d):
-    solver = core.make_solver(OptimizerConfig(solver=solver_name), CAR, N, DS)
+    # no backup: each solver on its own
+    solver = core.make_solver(OptimizerConfig(solver=solver_name, backup_solver="none"), CAR, N, DS)
     car = parked("car", 30.0, ob_d)
     # A wide road: both sides fit (the risk policy's case), the path must take one of them.
     cor = corridor(-4.1, 4.1)

@@ -246,7 +246,10 @@ def test_size_mismatch_is_rejected(pair):
 # -- selection ---------------------------------------------------------------------------------------
 def test_fast_solver_is_the_default():
     assert OptimizerConfig().solver == "sqp"
-    assert isinstance(make_solver(OptimizerConfig(), CAR, N, DS), SqpPathSolver)
+    default = make_solver(OptimizerConfig(), CAR, N, DS)
+    assert isinstance(default, core.BackedUpPathSolver)
+    assert isinstance(default.primary, SqpPathSolver) and isinstance(default.backup, IpoptPathSolver)
+    assert isinstance(make_solver(OptimizerConfig(backup_solver="none"), CAR, N, DS), SqpPathSolver)
     assert isinstance(make_solver(OptimizerConfig(solver="ipopt"), CAR, N, DS), IpoptPathSolver)
     sc = load_scenario(SCENARIOS / "paper_comparative.json")
     assert Planner.for_scenario(sc).solver.name == "sqp"
@@ -263,3 +266,33 @@ def test_solve_is_a_pure_function_of_the_problem(pair):
     again = sqp.solve(problem)
     np.testing.assert_array_equal(first.d, again.d)
     assert first.iterations == again.iterations
+
+
+class _FailingSolver:
+    """A primary that always fails, as the SQP does when it runs out of CPU time."""
+
+    name = "sqp"
+
+    def __init__(self, ego: EgoShape, n: int, ds: float):
+        self.ego, self.n, self.ds = ego, n, ds
+        self.calls = 0
+
+    def solve(self, problem: PathProblem):
+        self.calls += 1
+        return core.fallback_solution(problem, self.name, "sqp: time limit 0.25 s after 40 iterations")
+
+
+def test_a_failed_primary_solve_is_retried_with_the_backup():
+    primary = _FailingSolver(CAR, N, DS)
+    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS))
+    sol = chain.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert primary.calls == 1
+    assert sol.status is PathStatus.OPTIMAL and sol.solver == "ipopt"
+    assert "sqp failed (sqp: time limit" in sol.message
+
+
+def test_a_backup_that_fails_too_returns_the_primary_fallback():
+    primary, backup = _FailingSolver(CAR, N, DS), _FailingSolver(CAR, N, DS)
+    sol = core.BackedUpPathSolver(primary, backup).solve(
+        PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and backup.calls == 1
