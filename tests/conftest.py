@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 import uuid
@@ -13,8 +14,11 @@ from hypothesis import settings
 from common.transport import TransportError, ZenohSettings, open_router
 
 # Hypothesis' default deadline (200 ms an example) is a wall-clock limit: a loaded machine fails it.
+# In CI the examples are derandomized (the same every run: a green CI stays green, a red one is
+# reproducible); elsewhere, and with FCP_SLOW=1, every run draws new examples to find new defects.
 settings.register_profile("fcp", deadline=None)
-settings.load_profile("fcp")
+settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=None)
+settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
 
 
 def free_port() -> int:

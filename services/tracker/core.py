@@ -169,6 +169,8 @@ def _profile(envelope: Array, track: _Track, v0: float, vehicle: Vehicle, stop_s
         # The segment the ego is on carries the forward pass's acceleration from the ego's (l, v),
         # so that the controller reads the ego's own speed there; the knot behind is extrapolated.
         a0 = (v[k0] ** 2 - v_start**2) / (2.0 * (track.l[k0] - track.l_ego))
+        # within the car's limits: an ego a rounding error short of knot k0 divides rounding noise by ~0
+        a0 = min(max(a0, -vehicle.max_decel), vehicle.max_accel)
         v[k0 - 1] = math.sqrt(max(v_start**2 - 2.0 * a0 * (track.l_ego - track.l[k0 - 1]), 0.0))
         accel[k0 - 1] = a0
     node_l = np.r_[track.l_ego, track.l[track.k0 :]]
@@ -785,7 +787,13 @@ class Controller:
         prev = min(max(prev, -veh.max_decel), veh.max_accel)
         self.emergency = ego.speed > v_here + cfg.emergency_speed_margin
         fall = (cfg.emergency_jerk if self.emergency else cfg.jerk_min) * dt
-        return max(prev - fall, -veh.max_decel), min(prev + cfg.jerk_max * dt, veh.max_accel)
+        lo = max(prev - fall, -veh.max_decel)
+        if not self.emergency:
+            # come to rest at constant jerk: |a| ≤ √(2·jerk_max·v) reaches a = 0 as v reaches 0 (its rise is
+            # exactly jerk_max, the bound on rises), instead of the step to 0 a braking car makes when it
+            # stops; ≈ 0.15 m more to stop from 2 m/s², well inside stop_margin
+            lo = max(lo, -math.sqrt(2.0 * cfg.jerk_max * max(ego.speed, 0.0)))
+        return lo, min(prev + cfg.jerk_max * dt, veh.max_accel)
 
     def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
         """One control step of dt [s] for the ego on `path` with `profile`."""
