@@ -145,18 +145,28 @@ def test_vectorised_pass_matches_sequential_reference(lower, upper, s0, ds, n, r
 def test_result_does_not_depend_on_point_order(points, seed):
     pts = np.asarray(points)
     shuffled = np.random.default_rng(seed).permutation(pts)
-    a = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
-    b = corridor(scene(obstacle("o", shuffled)), partition(lower=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    a = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
+    b = corridor(scene(obstacle("o", shuffled)), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_array_equal(a.d_lb, b.d_lb)
 
 
 def test_empty_partition_gives_road_limits_minus_half_width():
-    result = corridor(scene(), partition(), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(), partition(), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
     np.testing.assert_allclose(result.d_ub, ROAD.left - HALF)
     assert not result.blocked.any()
     assert result.first_blocked_s is None
     assert result.s.shape == result.d_lb.shape == result.d_ub.shape == result.blocked.shape == (GRID.n,)
+
+
+def test_the_default_road_margin_fits_within_the_governors_gap_margin():
+    # a gap beside the road edge that the Decision Governor calls fitting leaves an open corridor
+    from services.decision.config import DecisionConfig
+
+    assert 0.0 < BoundsConfig().road_margin <= DecisionConfig().gap_margin
+    gap = obstacle("o", [[s, -2.5 + EGO.width + DecisionConfig().gap_margin] for s in (14.0, 15.0)])
+    result = corridor(scene(gap), partition(lower=[], upper=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    assert not result.blocked.any()
 
 
 def test_margins_narrow_the_corridor():
@@ -168,14 +178,14 @@ def test_margins_narrow_the_corridor():
 
 def test_point_between_knots_bounds_both_neighbouring_knots():
     # s = 13.4 lies between knots 3 (s=13) and 4 (s=14) of GRID
-    result = corridor(scene(obstacle("o", [[13.4, 0.7]])), partition(lower=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(obstacle("o", [[13.4, 0.7]])), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     expected = np.full(GRID.n, ROAD.right + HALF)
     expected[[3, 4]] = 0.7 + HALF
     np.testing.assert_allclose(result.d_lb, expected)
 
 
 def test_upper_point_between_knots_bounds_both_neighbouring_knots():
-    result = corridor(scene(obstacle("o", [[13.4, 2.0]])), partition(upper=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(obstacle("o", [[13.4, 2.0]])), partition(upper=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     expected = np.full(GRID.n, ROAD.left - HALF)
     expected[[3, 4]] = 2.0 - HALF
     np.testing.assert_allclose(result.d_ub, expected)
@@ -184,7 +194,7 @@ def test_upper_point_between_knots_bounds_both_neighbouring_knots():
 
 def test_point_at_last_knot_does_not_index_past_the_end():
     last = GRID.s0 + (GRID.n - 1) * GRID.ds
-    result = corridor(scene(obstacle("o", [[last + 0.5, 1.0]])), partition(lower=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(obstacle("o", [[last + 0.5, 1.0]])), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     expected = np.full(GRID.n, ROAD.right + HALF)
     expected[-1] = 1.0 + HALF
     np.testing.assert_allclose(result.d_lb, expected)
@@ -194,14 +204,14 @@ def test_point_at_last_knot_does_not_index_past_the_end():
     "s", [GRID.s0 - 0.5, GRID.s0 - 3.0, GRID.s0 + GRID.n * GRID.ds, GRID.s0 + GRID.n * GRID.ds + 7.0]
 )
 def test_points_outside_the_horizon_are_ignored(s):
-    result = corridor(scene(obstacle("o", [[s, 1.0]])), partition(lower=["o"], upper=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(obstacle("o", [[s, 1.0]])), partition(lower=["o"], upper=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
     np.testing.assert_allclose(result.d_ub, ROAD.left - HALF)
 
 
 def test_lower_bound_takes_the_highest_point_per_knot():
     pts = [[12.0, 0.2], [12.5, 1.1], [12.9, 0.4]]  # all at knot 2, corners at knot 3
-    result = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_allclose(result.d_lb[[2, 3]], 1.1 + HALF)
     np.testing.assert_allclose(result.d_lb[[1, 4]], ROAD.right + HALF)
 
@@ -209,7 +219,7 @@ def test_lower_bound_takes_the_highest_point_per_knot():
 def test_box_obstacles_shape_the_corridor():
     parked = box("parked", 14.5, 19.5, -2.5, -0.3)
     oncoming_lane = box("wall", 16.0, 18.0, 2.0, 5.25)
-    result = corridor(scene(parked, oncoming_lane), partition(lower=["parked"], upper=["wall"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(parked, oncoming_lane), partition(lower=["parked"], upper=["wall"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     k = np.arange(GRID.n)
     in_parked = (k >= 4) & (k <= 10)  # floor(4.5)=4 .. floor(9.5)+1=10
     np.testing.assert_allclose(result.d_lb[in_parked], -0.3 + HALF)
@@ -223,7 +233,7 @@ def test_box_obstacles_shape_the_corridor():
 def test_crossing_bounds_are_reported_blocked():
     low = box("low", 15.0, 17.0, -2.5, 1.0)
     high = box("high", 16.0, 20.0, 1.5, 5.25)  # 0.5 m between them, ego 1.8 m wide
-    result = corridor(scene(low, high), partition(lower=["low"], upper=["high"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(low, high), partition(lower=["low"], upper=["high"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_array_equal(np.flatnonzero(result.blocked), [6, 7, 8])  # s-overlap 16..17 (+corner)
     assert (result.d_lb[result.blocked] > result.d_ub[result.blocked]).all()
     assert result.first_blocked_s == pytest.approx(16.0)
@@ -231,7 +241,7 @@ def test_crossing_bounds_are_reported_blocked():
 
 def test_blocked_obstacle_marks_its_knots():
     wall = box("wall", 13.5, 16.2, -3.0, 6.0)
-    result = corridor(scene(wall), partition(blocked=["wall"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(wall), partition(blocked=["wall"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_array_equal(np.flatnonzero(result.blocked), [3, 4, 5, 6, 7])  # floor(3.5)..floor(6.2)+1
     # the wall's centre (d = 1.5) is above the ego's d = 0: it bounds d_ub at its knots, d_lb stays the road's
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
@@ -243,7 +253,7 @@ def test_blocked_obstacle_marks_its_knots():
 def test_blocked_obstacle_bounds_the_side_the_ego_is_on():
     """The path up to a stop never aims through a blocked obstacle: it bounds d from the ego's side."""
     below = box("below", 13.5, 16.2, -2.5, -0.5)  # centre d = −1.5 < the ego's d = 0
-    result = corridor(scene(below), partition(blocked=["below"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(below), partition(blocked=["below"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     k = np.flatnonzero(result.blocked)
     np.testing.assert_array_equal(k, [3, 4, 5, 6, 7])
     np.testing.assert_allclose(result.d_lb[k], -0.5 + HALF)
@@ -261,7 +271,7 @@ def test_blocked_obstacle_bounds_the_side_the_ego_is_on():
 )
 def test_blocked_obstacle_is_clipped_to_the_horizon(s_min, s_max, knots):
     wall = box("wall", s_min, s_max, -1.0, 1.0)
-    result = corridor(scene(wall), partition(blocked=["wall"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(wall), partition(blocked=["wall"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_array_equal(np.flatnonzero(result.blocked), knots)
 
 
@@ -273,7 +283,7 @@ def test_risk_dynamic_and_unknown_obstacles_are_not_bounds():
         scene(risky, dynamic=(moving,)),
         partition(lower=["moving", "ghost"], upper=["ghost2"], risk=["risky"], blocked=["ghost3"]),
         EGO,
-        BoundsConfig(longitudinal_dilation=False),
+        BoundsConfig(road_margin=0.0, longitudinal_dilation=False),
     )
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
     np.testing.assert_allclose(result.d_ub, ROAD.left - HALF)
@@ -282,7 +292,7 @@ def test_risk_dynamic_and_unknown_obstacles_are_not_bounds():
 
 def test_obstacle_without_points_is_harmless():
     empty = obstacle("empty", np.empty((0, 2)))
-    result = corridor(scene(empty), partition(lower=["empty"], blocked=["empty"]), EGO, BoundsConfig(longitudinal_dilation=False))
+    result = corridor(scene(empty), partition(lower=["empty"], blocked=["empty"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
     np.testing.assert_allclose(result.d_lb, ROAD.right + HALF)
     assert not result.blocked.any()
 
@@ -302,10 +312,10 @@ def test_longitudinal_dilation_covers_the_ego_half_length():
     # A pedestrian-sized point at s = 13.4 bounds knots 3 and 4 by Algorithm 1; the ego's front and rear
     # reach ℓ/2 = 2.25 m, i.e. ⌈2.25⌉ = 3 knots further each way.
     ped = obstacle("p", [[13.4, 0.7]])
-    plain = corridor(scene(ped), partition(lower=["p"]), EGO, BoundsConfig(longitudinal_dilation=False))
-    wide = corridor(scene(ped), partition(lower=["p"]), EGO, BoundsConfig())
+    plain = corridor(scene(ped), partition(lower=["p"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
+    wide = corridor(scene(ped), partition(lower=["p"]), EGO, BoundsConfig(road_margin=0.0))
     assert np.flatnonzero(plain.d_lb > ROAD.right + HALF).tolist() == [3, 4]
     assert np.flatnonzero(wide.d_lb > ROAD.right + HALF).tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
     np.testing.assert_allclose(wide.d_lb[0:8], 0.7 + HALF)
-    blocked = corridor(scene(ped), partition(blocked=["p"]), EGO, BoundsConfig())
+    blocked = corridor(scene(ped), partition(blocked=["p"]), EGO, BoundsConfig(road_margin=0.0))
     assert np.flatnonzero(blocked.blocked).tolist() == [0, 1, 2, 3, 4, 5, 6, 7]

@@ -29,7 +29,8 @@ def test_a_wall_across_the_road_closes_the_corridor_and_the_path_stays_finite(po
     assert c.blocked[(c.s >= 28.0) & (c.s <= 31.0)].all()  # the wall's knots
     assert not c.blocked[: np.searchsorted(c.s, 15.0)].any()  # open up to the wall
     r = out.result
-    assert r.status in (PathStatus.OPTIMAL, PathStatus.SLACKED, PathStatus.FALLBACK)
+    assert r.status in (PathStatus.BLOCKED, PathStatus.FALLBACK)  # never OPTIMAL through the wall
+    assert r.stop_s == c.first_blocked_s
     for a in (r.path.s, r.path.d, r.path.x, r.path.y, r.path.yaw, r.path.kappa):
         assert np.all(np.isfinite(a))
     assert np.all(r.path.d >= SCENARIO.road.right_limit - 0.5) and np.all(r.path.d <= SCENARIO.road.left_limit + 0.5)

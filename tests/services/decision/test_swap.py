@@ -77,7 +77,10 @@ def test_policy_switch_from_the_next_cycle_and_unknown_policy_changes_nothing(ze
         assert (reply["old"], reply["new"], reply["instance"], reply["role"]) == ("cost", "risk", "dg-a", "active")
         h.put(topics.frenet_obstacles(ns), _scene(inp, 2), wait_for)
         second = h.await_cycle(topics.partition(ns), 2, wait_for)
-        assert (second.policy, second.risk, second.governor, second.epoch) == ("risk", ["ped"], "dg-a", 1)
+        # the new policy decides from this cycle on, but a side already taken is a commitment (SideKeeper):
+        # the pedestrian keeps the side the cost policy gave it instead of becoming a risk
+        assert (second.policy, second.upper, second.risk, second.governor, second.epoch) == (
+            "risk", ["ped"], [], "dg-a", 1)
         event = wait_for(lambda: [e for e in h.got(topics.events(ns, "decision")) if e.event == "policy"],
                          what="policy event")[0]
         assert (event.instance, event.detail["old"], event.detail["new"]) == ("dg-a", "cost", "risk")
