@@ -999,11 +999,14 @@ def plan_path(
     raises for a solver failure: the result is then FALLBACK with a safe path and the reason in
     `message`; on a blocked corridor it is BLOCKED with `stop_s` (or FALLBACK with `stop_s`).
     """
+    bounds_config = bounds_config or BoundsConfig()
+    corridor = road_heading_allowance(scene, corridor, previous, solver.ego, bounds_config)
     problem = path_problem(scene, partition, corridor, ref, previous)
     sol = _guarded(solver, problem)
     if sol.status is not PathStatus.FALLBACK and partition.risk:
-        held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config or BoundsConfig())
+        held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config)
         if held is not corridor:
+            held = road_heading_allowance(scene, held, previous, solver.ego, bounds_config)
             again = _guarded(solver, replace(problem, corridor=held, start=sol))
             sol = replace(again, solve_ms=sol.solve_ms + again.solve_ms, iterations=sol.iterations + again.iterations,
                           message=f"{again.message}; risk obstacles held on their side")
@@ -1018,6 +1021,29 @@ def plan_path(
         message=sol.message,
         stop_s=sol.stop_s,
     )
+
+
+def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Path | None, ego: EgoShape,
+                           config: BoundsConfig) -> Corridor:
+    """The corridor with its road-edge bounds pulled in by the ego's yaw: a car at heading φ to the
+    path reaches ℓ/2·|sin φ| [m] further sideways with its corners than its half width. φ per knot is
+    the previous path's at the same s (the path changes little from one cycle to the next), so this
+    is the corner constraint linearised across cycles; obstacle bounds keep their safety buffers and
+    are left alone. Knot 0 (the ego's own state) is unchanged, no open knot is closed, and a blocked
+    (inverted) knot stays as it was."""
+    if previous is None or len(previous.s) < 2:
+        return corridor
+    half = 0.5 * ego.width + config.ego_margin
+    road_lb = scene.road.right + config.road_margin + half
+    road_ub = scene.road.left - config.road_margin - half
+    reach = 0.5 * ego.length * np.abs(np.sin(np.interp(corridor.s, previous.s, previous.phi)))
+    reach[0] = 0.0
+    d_lb, d_ub = np.asarray(corridor.d_lb, dtype=float), np.asarray(corridor.d_ub, dtype=float)
+    ub = np.maximum(np.minimum(d_ub, road_ub - reach), np.minimum(d_lb, d_ub))
+    lb = np.minimum(np.maximum(d_lb, road_lb + reach), np.maximum(ub, d_lb))
+    if np.array_equal(lb, d_lb) and np.array_equal(ub, d_ub):
+        return corridor
+    return replace(corridor, d_lb=lb, d_ub=ub)
 
 
 def _guarded(solver: PathSolver, problem: PathProblem) -> FrenetSolution:

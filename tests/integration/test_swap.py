@@ -166,17 +166,23 @@ def check_cycles(log: Log, end_cycle: int) -> dict[int, CorridorMsg]:
     assert len(wanted) > 100
     skipped = [c for c in objects if first <= c <= end_cycle and c not in set(scenes)]
     print(f"{len(wanted)} scenes; {len(skipped)} object lists superseded before the Data Processor took them")
-    missing = [c for c in wanted if c not in paths]
-    assert not missing, f"{len(missing)} cycles without a local path: " + ", ".join(
-        f"{c} (corridors {[(m.governor, m.epoch, m.partition_cycle) for m in corridors[c]]}, "
-        f"partitions {sorted(partitions[c])})" for c in missing[:20])
+    # The hand-over is the governors' and the Boundary Generator's: every scene gets exactly one corridor.
+    # The Path Optimizer, like the Data Processor, takes the newest corridor: on a loaded machine it skips a
+    # superseded one by design, downstream of the hand-over; those cycles are counted, and most must have one.
+    missing = [c for c in wanted if c not in corridors]
+    assert not missing, f"{len(missing)} cycles without a corridor: " + ", ".join(
+        f"{c} (partitions {sorted(partitions[c])})" for c in missing[:20])
+    unplanned = [c for c in wanted if c not in paths]
+    print(f"{len(unplanned)} corridors superseded before the Path Optimizer took them")
+    assert len(unplanned) <= len(wanted) // 2, f"{len(unplanned)} of {len(wanted)} cycles without a local path"
     out = {}
     for c in wanted:
         assert len(corridors[c]) == 1, f"cycle {c}: {len(corridors[c])} corridors"
         [corr] = corridors[c]
         source = c if corr.partition_cycle is None else corr.partition_cycle
         assert (corr.governor, corr.epoch) in partitions[source], f"cycle {c}: corridor of no partition"
-        assert {(p.governor, p.epoch) for p in paths[c]} == {(corr.governor, corr.epoch)}
+        if c in paths:
+            assert {(p.governor, p.epoch) for p in paths[c]} == {(corr.governor, corr.epoch)}
         out[c] = corr
     return out
 

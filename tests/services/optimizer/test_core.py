@@ -387,7 +387,7 @@ def test_solver_exception_falls_back_to_previous_path(solver, monkeypatch):
 
 def test_plan_path_guards_a_raising_solver():
     class Raising:
-        name, n, ds = "raising", N, DS
+        name, n, ds, ego = "raising", N, DS, CAR  # the PathSolver protocol's attributes
 
         def solve(self, problem):
             raise ValueError("boom")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from common.model import PathStatus
-from common.scenario import load_scenario
+from common.scenario import ego_shape, load_scenario
 from services.optimizer import core as optimizer
 from services.pipeline import Planner, PlannerConfig
 from services.vehicle_bridge.sim import World
@@ -26,6 +26,7 @@ def _finite(path) -> bool:
 
 class Raising:
     name = "raising"
+    ego = ego_shape(SCENARIO.ego.vehicle)  # the PathSolver protocol's attributes
 
     def solve(self, problem):
         raise RuntimeError("solver crashed")
