@@ -15,8 +15,8 @@ class BoundsConfig(BaseModel):
     road_margin: float = Field(
         0.2, ge=0, description="clearance from the road edges: the corridor bounds the ego's width, this keeps its "
         "corners on the road when it is yawed against the path (ℓ/2·sin φ = 0.2 m for a 4.5 m car at φ ≈ 0.09 "
-        "rad); no larger than the Decision Governor's gap_margin, so a gap that fits there leaves an open "
-        "corridor [m]"
+        "rad); below the Decision Governor's kept_gap_margin, so a gap that fits there (even a kept one) "
+        "leaves an open corridor [m]"
     )
     ego_margin: float = Field(0.0, ge=0, description="extra clearance added to the ego half-width [m]")
     longitudinal_dilation: bool = Field(

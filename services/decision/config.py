@@ -16,7 +16,9 @@ class DecisionConfig(BaseModel):
         "cost", description="what to do when both gaps fit: cheaper gap, risk term, or cheaper gap with memory [-]"
     )
     gap_margin: float = Field(
-        0.2, ge=0, description="clearance a gap needs beyond the ego width to fit [m]"
+        0.4, ge=0, description="clearance a gap needs beyond the ego width to fit [m]; above the Boundary "
+        "Generator's road_margin (0.2 m), so a gap beside the road edge that fits leaves a corridor at least "
+        "0.2 m wide for the ego's yaw and tracking error"
     )
     w_deviation: float = Field(
         1.0,
@@ -33,8 +35,9 @@ class DecisionConfig(BaseModel):
         "policy forgets its side [-]"
     )
     kept_gap_margin: float = Field(
-        0.1, ge=0, description="a side already taken stays while its gap is at least the ego width plus this "
-        "(≤ gap_margin: hysteresis on 'fits', so noise on a marginal gap does not flip fits/blocked) [m]"
+        0.3, ge=0, description="a side already taken stays while its gap is at least the ego width plus this "
+        "(≤ gap_margin: hysteresis on 'fits', so noise on a marginal gap does not flip fits/blocked; above the "
+        "Boundary Generator's road_margin, so a kept gap beside the road edge still leaves an open corridor) [m]"
     )
     switch_margin: float = Field(
         0.5, ge=0, description="a side already taken is given up for the other only when the other gap is "

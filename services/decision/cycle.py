@@ -19,6 +19,8 @@ Per cycle:
      when the held gap no longer fits and the other is not drivable, the obstacle is BLOCKED (the
      ego stops short) while the ego can still stop before it at `stop_decel`, else the held side
      stays (braking alongside would be worse than squeezing through);
+   - a BLOCKED obstacle reopens on its held side only if that side is drivable from where the ego
+     now is (it may have stopped far from it); else it is decided afresh;
    - a first decision takes the proposed side if drivable, else the other one if it fits and is
      drivable, else BLOCKED; a RISK proposal (both gaps fit) stands while both sides are still
      drivable and becomes the one drivable side once only one is.
@@ -112,8 +114,9 @@ class SideKeeper:
             if oid in sides:
                 continue
             proposed = proposal.side_of(oid)
+            reopening = any(self.memory[m].blocked for m in g.group if m in self.memory)
             side = self.decide(g, Side.BLOCKED if proposed is None else proposed, group_side(g.group, held),
-                               scene.ego)
+                               scene.ego, reopening)
             for member in g.group:
                 sides[member] = side
         for oid, side in sides.items():
@@ -123,9 +126,16 @@ class SideKeeper:
                 memory.side = side
         return to_partition({oid: sides[oid] for oid in gaps}, proposal.policy)
 
-    def decide(self, gaps: Gaps, proposed: Side, held: Side | None, state: EgoFrenet) -> Side:
-        """The rule of the module docstring for one obstacle (group)."""
+    def decide(self, gaps: Gaps, proposed: Side, held: Side | None, state: EgoFrenet,
+               reopening: bool = False) -> Side:
+        """The rule of the module docstring for one obstacle (group); `reopening`: it was BLOCKED last
+        cycle, so its held side is taken again only if it is drivable from where the ego now is."""
         can = {side: drivable(gap_for(gaps, side), gaps.s_min, state, self.ego, self.config) for side in _PASSING}
+        if held is not None and reopening:
+            # the ego stopped short, maybe far from the held gap: reopen like a first decision, held side first
+            if can[held]:
+                return held
+            held = None
         if held is None:
             if proposed in _PASSING:
                 if can[proposed]:

@@ -54,6 +54,11 @@ class OptimizerConfig(BaseModel):
         0.8, gt=0, lt=1.4, description="bound |φ_k| ≤ φ_max for k ≥ 1, keeps φ + u away from π/2 [rad]"
     )
     max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
+    sqp_max_iter: int = Field(
+        30, ge=1, description="sqp: iteration limit per start (it converges in ≤ 7 on the scenarios; a start "
+        "that has not converged by then rarely does within the time limit, so it hands over to backup_solver "
+        "early, IPOPT taking ~20 iterations) [-]"
+    )
     max_cpu_time: float = Field(0.25, gt=0, description="solver CPU-time limit per call [s]")
     step_tol: float = Field(
         1e-5, gt=0, description="sqp: a step below this is taken without line search [m, rad]"

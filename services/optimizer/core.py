@@ -753,7 +753,7 @@ class SqpPathSolver:
         for start in starts:
             if best is not None and _cpu_clock() >= deadline:
                 break
-            run = self._iterate(call, b, *start, deadline, c.max_iter)
+            run = self._iterate(call, b, *start, deadline, min(c.max_iter, c.sqp_max_iter))
             iterations += run.iterations
             if best is None or (run.converged and (not best.converged or run.x.cost < best.x.cost)):
                 best = run

@@ -465,7 +465,8 @@ def plan_speed(
     path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
     ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
     a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
-    v ≤ fallback_speed_factor·cruise and rest stop_margin before the path's end. A backward pass
+    v ≤ fallback_speed_factor·cruise and rest where comfort_decel brings the ego to rest (a
+    fallback is the last path, not a plan: it is followed only to stop on it). A backward pass
     at comfort_decel (a stop at up to max_decel when it must) and a forward pass at max_accel from
     the ego's speed make it feasible. Speeds are along the driven
     curve (arc length of the knots' x, y), the knots are indexed by s.
@@ -505,8 +506,12 @@ def plan_speed(
     envelope = _backward(cap, track.l, config.comfort_decel)
 
     stops = [] if stop_s is None else [stop_s - config.stop_margin]
-    if status is PathStatus.FALLBACK or (status is PathStatus.BLOCKED and stop_s is None):
+    if status is PathStatus.BLOCKED and stop_s is None:
         stops.append(float(track.s[-1]) - config.stop_margin)
+    if status is PathStatus.FALLBACK:
+        # no path was found this cycle: the fallback (the last path) is only followed while braking to
+        # rest at comfort_decel; a stopped ego stays stopped until a cycle plans a path again
+        stops.append(float(track.s_of(track.l_ego + v0**2 / (2.0 * config.comfort_decel))))
     hit = first_static_hit(path, track, static, vehicle.length, vehicle.width, config.static_margin)
     if hit is not None:
         stops.append(hit.s - config.stop_margin)

@@ -35,7 +35,7 @@ from services.decision.core import (
 
 EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
-CFG = DecisionConfig()
+CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1)  # the numbers below are for these margins
 NEEDED = EGO.width + CFG.gap_margin  # 2.0 m
 
 

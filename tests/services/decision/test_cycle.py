@@ -12,7 +12,7 @@ from services.decision.cycle import SideKeeper, drivable
 
 EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
-CFG = DecisionConfig()
+CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1)  # the numbers below are for these margins
 
 
 def box(oid: str, s_min: float, s_max: float, d_min: float, d_max: float) -> FrenetObstacle:

@@ -176,7 +176,14 @@ def test_sqp_unreachable_corridor_is_a_timely_fallback():
     sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=0.02), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
     assert sol.status is PathStatus.FALLBACK
-    assert sol.iterations < sqp.config.max_iter  # stopped by the limit, not by running out of iterations
+    assert sol.iterations < sqp.config.sqp_max_iter  # stopped by the limit, not by running out of iterations
+
+
+def test_sqp_hands_over_after_its_iteration_limit():
+    # the unreachable corridor again, the CPU limit out of the way: the per-start iteration cap ends it
+    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=60.0, sqp_max_iter=4), CAR, N, DS)
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and "no convergence after 4 iterations" in sol.message
 
 
 _SMALL: dict[str, tuple[IpoptPathSolver, SqpPathSolver]] = {}

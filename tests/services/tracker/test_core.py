@@ -136,21 +136,29 @@ def test_a_stop_out_of_reach_stops_as_soon_as_max_decel_allows():
     assert -np.min(knot_accels(p, straight())) <= VEHICLE.max_decel + 1e-9
 
 
-def test_fallback_slows_and_stops_before_the_path_end():
+def test_a_fallback_path_is_followed_only_to_rest_at_comfort_decel():
     p = plan(speed=3.0, cruise=8.0, status=PathStatus.FALLBACK, path=straight(41))
     assert p.decision is SpeedDecision.FALLBACK
-    assert np.max(p.v) == pytest.approx(CFG.fallback_speed_factor * 8.0)
-    assert p.stop_s == pytest.approx(40.0 - CFG.stop_margin)
-    assert np.all(p.v[p.s >= 38.0] == 0.0)
+    brake = 3.0**2 / (2.0 * CFG.comfort_decel)  # 2.25 m
+    assert p.stop_s is not None and brake - 1.0 <= p.stop_s <= brake  # the knot at or before it
+    assert np.max(p.v) <= 3.0 + 1e-9
+    assert np.all(p.v[p.s >= p.stop_s] == 0.0)
+    assert -np.min(knot_accels(p, straight(41))) <= VEHICLE.max_decel + 1e-9
+
+
+def test_a_stopped_ego_on_a_fallback_path_stays_stopped():
+    p = plan(speed=0.0, cruise=8.0, status=PathStatus.FALLBACK, path=straight(41))
+    assert p.decision is SpeedDecision.FALLBACK
+    assert np.all(p.v == 0.0)
 
 
 def test_from_above_cruise_it_slows_at_comfort_decel():
-    p = plan(speed=8.0, cruise=8.0, status=PathStatus.FALLBACK)  # cap 4 m/s
+    p = plan(speed=8.0, cruise=4.0)
     assert p.speed_at(0.0) == pytest.approx(8.0)
     acc = knot_accels(p, straight())
     assert acc[0] == pytest.approx(-CFG.comfort_decel)
     assert acc.min() >= -CFG.comfort_decel - 1e-9
-    assert p.v[20] == pytest.approx(4.0)  # (64 − 16)/(2·2) = 12 m later
+    assert p.v[12] == pytest.approx(4.0)  # (64 − 16)/(2·2) = 12 m later
 
 
 # -- speed profile: dynamic obstacles ---------------------------------------------------------

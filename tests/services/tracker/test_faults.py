@@ -1,5 +1,5 @@
-"""Tracker faults: on a path flagged FALLBACK the ego slows to a fraction of cruise and comes to rest
-before the path's end; on a short fallback path it stops."""
+"""Tracker faults: on a path flagged FALLBACK the ego slows (never above a fraction of cruise) and comes
+to rest on it, within its comfort braking distance; on a short fallback path it stops."""
 
 from pathlib import Path
 
