@@ -159,14 +159,18 @@ def test_empty_partition_gives_road_limits_minus_half_width():
     assert result.s.shape == result.d_lb.shape == result.d_ub.shape == result.blocked.shape == (GRID.n,)
 
 
-def test_the_default_road_margin_fits_within_the_governors_gap_margin():
-    # a gap beside the road edge that the Decision Governor calls fitting leaves an open corridor
+def test_the_default_road_margin_fits_within_the_governors_kept_gap_margin():
+    # a gap beside the road edge that the Decision Governor still calls fitting (even with the smaller margin
+    # of a side already taken) leaves an open corridor, at least kept_gap_margin − road_margin wide
     from services.decision.config import DecisionConfig
 
-    assert 0.0 < BoundsConfig().road_margin <= DecisionConfig().gap_margin
-    gap = obstacle("o", [[s, -2.5 + EGO.width + DecisionConfig().gap_margin] for s in (14.0, 15.0)])
+    kept = DecisionConfig().kept_gap_margin
+    assert 0.0 < BoundsConfig().road_margin < kept <= DecisionConfig().gap_margin
+    gap = obstacle("o", [[s, -2.5 + EGO.width + kept] for s in (14.0, 15.0)])
     result = corridor(scene(gap), partition(lower=[], upper=["o"]), EGO, BoundsConfig(longitudinal_dilation=False))
     assert not result.blocked.any()
+    k = np.flatnonzero((result.s >= 14.0) & (result.s <= 15.0))
+    assert np.all(result.d_ub[k] - result.d_lb[k] >= kept - BoundsConfig().road_margin - 1e-9)
 
 
 def test_margins_narrow_the_corridor():

@@ -197,3 +197,15 @@ def test_a_blocked_obstacle_reopens_only_with_the_full_margin():
     sides = [side(gov.partition(scene(car("o", 60.0, -1.0, top), ego_s=1.0 + k), now=0.1 * (k + 1)))
              for k, top in enumerate(tops)]
     assert sides == [Side.BLOCKED, Side.BLOCKED, Side.BLOCKED, Side.LOWER]
+
+
+def test_a_blocked_obstacle_does_not_reopen_on_a_side_the_stopped_ego_cannot_reach():
+    gov = keeper("cost")
+    gov.partition(scene(car("o", 60.0, -1.0, 3.0)), now=0.0)  # held: LOWER (the gap above)
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.4), ego_s=40.0), now=0.1)) is Side.BLOCKED
+    # the ego stopped 5 m before the car at d = -0.5; the gap above fits fully again, but reaching d >= 4.1
+    # in the 2.75 m left before the car's rear is beyond any steering: it stays BLOCKED
+    stopped = dict(ego_s=52.0, ego_d=-0.5, speed=0.0)
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), **stopped), now=0.2)) is Side.BLOCKED
+    # from far back the same gap is reached: it reopens on the held side
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), ego_s=5.0), now=0.3)) is Side.LOWER
