@@ -19,6 +19,7 @@ import numpy as np
 from bench.baselines import PLANNERS, SAMPLING
 from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
+from common.usage import UsageError
 
 METRICS = ("max_delta_yaw", "avg_delta_yaw", "avg_path_deviation", "min_obstacle_distance", "avg_obstacle_distance")
 ROWS = (  # (label in Table I, key)
@@ -28,10 +29,6 @@ ROWS = (  # (label in Table I, key)
     ("Pass rate", "pass_rate"), ("Runs", "runs"), ("Collisions", "collisions"), ("Left road", "left_road"),
     ("Completion time [s]", "completion_time"), ("Fallback cycles", "fallbacks"),
 )
-
-
-class UsageError(ValueError):
-    """Bad arguments to an experiment."""
 
 
 def jobs_for(scenario: Scenario, planners: list[str], runs: int, keep_trajectory: bool = False) -> list[Job]:

@@ -21,7 +21,7 @@ from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_
 from bench.optimizer import _drive
 from common.model import PathStatus
 from common.scenario import Obstacle, Scenario, load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.vehicle_bridge.sim import World
 
 WARMUP_CYCLES = 3
@@ -79,12 +79,12 @@ def _argv(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.commands import CliError
+    from common.usage import UsageError
 
     if not single_threaded():
         return rerun_single_threaded(_argv(args))
     if args.cycles < 1 or args.vehicles < 0 or args.pedestrians < 0:
-        raise CliError("need --cycles ≥ 1 and non-negative counts")
+        raise UsageError("need --cycles ≥ 1 and non-negative counts")
     scenario = crowded_street(args.vehicles, args.pedestrians, args.seed)
     world = World(scenario)
     planner = Planner.for_scenario(scenario)
@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
         elapsed = 1e3 * (time.perf_counter() - t0)
         if i >= WARMUP_CYCLES:
             total.append(elapsed)
-            for name in stages:
-                stages[name].append(getattr(cycle.timings, name))
+            for name, times in stages.items():
+                times.append(getattr(cycle.timings, name))
             perceived.append(len(objects))
             statuses.append(cycle.result.status)
         _drive(world, planner, speed * dt, speed)

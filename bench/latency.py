@@ -27,7 +27,7 @@ from common.codec import DecodeError, decode
 from common.messages import LocalPathMsg, ObjectListMsg
 from common.scenario import Scenario
 from common.transport import TransportError
-from services.supervisor import PIPELINE, ServiceSpec, Supervisor
+from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 GRACE_S = 1.0
 """How long after the window a cycle's path may still arrive [s]."""
@@ -116,10 +116,10 @@ def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.commands import CliError, scenario_arg
+    from common.usage import UsageError, scenario_arg
 
     if not args.rate > 0 or not args.duration > 0 or args.warmup < 0:
-        raise CliError("need --rate > 0, --duration > 0 and --warmup ≥ 0")
+        raise UsageError("need --rate > 0, --duration > 0 and --warmup ≥ 0")
     scenario = scenario_arg(args.scenario)
     tmp = Path(tempfile.mkdtemp(prefix="fcp-latency-"))
     run_s = args.warmup + args.duration + 30.0
@@ -135,11 +135,11 @@ def run(args: argparse.Namespace) -> int:
             subs = [sup.session.declare_subscriber(topics.objects(namespace), tap.on_objects),
                     sup.session.declare_subscriber(topics.local_path(namespace), tap.on_path)]
             if not sup.wait_alive(timeout=90.0):
-                raise CliError(f"services did not come up; see the logs in {sup.log_dir}")
+                raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
             deadline = time.monotonic() + 90.0
             while not tap.paths:
                 if time.monotonic() > deadline:
-                    raise CliError(f"no local path within 90 s; see the logs in {sup.log_dir}")
+                    raise UsageError(f"no local path within 90 s; see the logs in {sup.log_dir}")
                 time.sleep(0.05)
             time.sleep(args.warmup)
             begin = time.time_ns()
@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
             for sub in subs:
                 sub.undeclare()
     except (TransportError, RuntimeError) as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     out = {"rate_hz": args.rate, "duration_s": args.duration, **measure(tap, begin, end),
            "scenario": scenario.name, "loadavg_1min": os.getloadavg()[0]}
     if args.json:

@@ -23,9 +23,10 @@ import json
 
 import numpy as np
 
-from bench.compare import UsageError, parse_planners
+from bench.compare import parse_planners
 from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
+from common.usage import UsageError
 from services.decision.core import POLICIES
 
 METRICS = ("completion_time", "acc_min", "acc_max", "jerk_min", "jerk_max", "ang_acc_max", "ang_jerk_max")

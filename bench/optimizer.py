@@ -21,12 +21,12 @@ import numpy as np
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from common.model import PathStatus
 from common.scenario import Scenario
+from runtime.pipeline import Planner, PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.optimizer import core as optimizer
 from services.optimizer.core import FrenetSolution, PathProblem, PathSolver
 from services.perception_proc import core as perception
-from services.pipeline import Planner, PlannerConfig
 from services.vehicle_bridge.sim import World
 
 REFERENCE = "ipopt"
@@ -197,16 +197,16 @@ def _argv(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cli.commands import CliError, scenario_arg
+    from common.usage import UsageError, scenario_arg
 
     if not single_threaded():
         return rerun_single_threaded(_argv(args))
     names = [s for s in args.solvers.split(",") if s]
     unknown = sorted(set(names) - set(optimizer.SOLVERS))
     if unknown:
-        raise CliError(f"unknown solvers {unknown}; known: {sorted(optimizer.SOLVERS)}")
+        raise UsageError(f"unknown solvers {unknown}; known: {sorted(optimizer.SOLVERS)}")
     if args.n < 1 or args.horizon < 3:
-        raise CliError("need --n ≥ 1 and --horizon ≥ 3")
+        raise UsageError("need --n ≥ 1 and --horizon ≥ 3")
     scenario = scenario_arg(args.scenario)
     config = PlannerConfig.for_vehicle(scenario.ego.vehicle)
     t0 = time.perf_counter()

@@ -23,7 +23,7 @@ from bench.baselines import make_planner
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
-from services.closed_loop import LocalPlanner, run_closed_loop
+from runtime.closed_loop import LocalPlanner, run_closed_loop
 
 
 @dataclass(frozen=True)

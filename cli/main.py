@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     run: Callable[[argparse.Namespace], int] = args.run
     try:
         return run(args)
-    except commands.CliError as err:
+    except commands.UsageError as err:
         print(f"fcp: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

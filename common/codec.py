@@ -150,7 +150,7 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     """The validated message of type `model` in `data`; DecodeError with a short reason otherwise."""
     try:
         obj = msgpack.unpackb(data, raw=False)
-    except Exception as err:  # msgpack raises several unrelated types for garbage
+    except Exception as err:  # noqa: BLE001 — msgpack raises several unrelated types for garbage
         raise DecodeError(f"{model.__name__}: not msgpack ({type(err).__name__}: {err})"[:200]) from None
     if not isinstance(obj, dict):
         raise DecodeError(f"{model.__name__}: expected a msgpack map, got {type(obj).__name__}")

@@ -65,7 +65,7 @@ class ReferencePath:
         """Map-frame point(s) r(s) [m], straight extension beyond the ends; shape (..., 2)."""
         s = np.asarray(s, dtype=float)
         inside = self._spline(np.clip(s, 0.0, self.length))
-        (p0, t0), (p1, t1) = self._ends
+        (_, t0), (_, t1) = self._ends
         before = np.minimum(s, 0.0)[..., None]
         after = np.maximum(s - self.length, 0.0)[..., None]
         return inside + before * t0 + after * t1

@@ -8,8 +8,8 @@ type the round trip value → message → bytes → message → value is exact.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import math
+from collections.abc import Sequence
 from typing import Annotated, Literal, Self
 
 import numpy as np

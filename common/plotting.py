@@ -9,13 +9,13 @@ from pathlib import Path as FilePath
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from common.frenet import ReferencePath  # noqa: E402
-from common.geometry import box_corners  # noqa: E402
-from common.model import Corridor, CycleResult, FrenetObstacle, ObstacleKind, Path  # noqa: E402
-from common.scenario import Scenario  # noqa: E402
+from common.frenet import ReferencePath
+from common.geometry import box_corners
+from common.model import Corridor, CycleResult, FrenetObstacle, ObstacleKind, Path
+from common.scenario import Scenario
 
 LB, UB, PATH, EGO = "tab:red", "tab:blue", "deepskyblue", "royalblue"
 

@@ -53,7 +53,7 @@ class ReferencePathSpec(_Model):
     )
 
     @model_validator(mode="after")
-    def _spans_a_length(self) -> "ReferencePathSpec":
+    def _spans_a_length(self) -> ReferencePathSpec:
         step = np.linalg.norm(np.diff(np.asarray(self.waypoints, dtype=float), axis=0), axis=1)
         close = np.flatnonzero(step < MIN_SPACING)
         if len(close):
@@ -76,7 +76,7 @@ class Road(_Model):
     lane_width: float = Field(3.5, ge=0.05, le=20.0, description="width of one lane [m], 0.05 to 20")
 
     @model_validator(mode="after")
-    def _ordered(self) -> "Road":
+    def _ordered(self) -> Road:
         if self.right_limit >= self.left_limit:
             raise ValueError("right_limit must be below left_limit")
         return self
@@ -105,7 +105,7 @@ class Vehicle(_Model):
     max_decel: float = Field(4.0, ge=0.01, le=20.0, description="[m/s²], positive, 0.01 to 20")
 
     @model_validator(mode="after")
-    def _axles_inside(self) -> "Vehicle":
+    def _axles_inside(self) -> Vehicle:
         if self.lf + self.lr >= self.length:
             raise ValueError(f"the wheelbase lf + lr = {self.lf + self.lr:g} m must be shorter than "
                              f"length {self.length:g} m")
@@ -171,7 +171,7 @@ class Obstacle(_Model):
     motion: Motion | None = None
 
     @model_validator(mode="after")
-    def _one_position(self) -> "Obstacle":
+    def _one_position(self) -> Obstacle:
         if (self.pose is None) == (self.frenet is None):
             raise ValueError("exactly one of 'pose' and 'frenet' is required")
         return self
@@ -222,14 +222,14 @@ class Scenario(_Model):
     seed: int = Field(0, ge=0, le=2**63 - 1, description="perception-noise seed, 0 to 2⁶³−1")
 
     @model_validator(mode="after")
-    def _unique_ids(self) -> "Scenario":
+    def _unique_ids(self) -> Scenario:
         dup = sorted(i for i, n in Counter(o.id for o in self.obstacles).items() if n > 1)
         if dup:
             raise ValueError(f"duplicate obstacle ids {dup}")
         return self
 
     @model_validator(mode="after")
-    def _ego_and_goal_on_the_route(self) -> "Scenario":
+    def _ego_and_goal_on_the_route(self) -> Scenario:
         # The polyline length is a lower bound of the spline's: a start or goal within it is on the route.
         length, start, road = self.reference_path.length, self.ego.start, self.road
         if not 0.0 <= start.s <= length:
@@ -277,7 +277,7 @@ class Scenario(_Model):
             out.append(f"time_limit: {self.time_limit:g} s is shorter than one planning period")
         return out
 
-    def randomized(self, rng: np.random.Generator) -> "Scenario":
+    def randomized(self, rng: np.random.Generator) -> Scenario:
         """One Monte Carlo trial: uniform offsets (full widths) on the listed obstacles.
 
         Only Frenet-placed obstacles are moved; a Cartesian pose moves along x/y by the

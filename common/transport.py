@@ -389,7 +389,7 @@ class _Stamped:
     """A RawSample parked like a zenoh.Sample (what `_Subscription.on_sample` reads of one)."""
 
     kind = zenoh.SampleKind.PUT
-    __slots__ = ("raw", "key_expr")
+    __slots__ = ("key_expr", "raw")
 
     def __init__(self, raw: RawSample):
         self.raw = raw
@@ -648,7 +648,7 @@ class ServiceRuntime:
                 query.reply(key, result)
             else:
                 query.reply(key, json.dumps(dict(result)).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
-        except Exception as err:
+        except Exception as err:  # noqa: BLE001 — any failure of an admin call is the caller's reply
             self.log.warning("admin %s failed: %s", key, err)
             reason = f"{type(err).__name__}: {err}".encode()
             _quietly(lambda: query.reply_err(reason))
@@ -720,7 +720,7 @@ class ServiceRuntime:
                 dropped[s.key] = dropped.get(s.key, 0) + s.dropped
             latency = dict(self._latency)
             windows = {k: list(w) for k, w in self._latency_windows.items() if w}
-            snapshot = dict(
+            snapshot = dict(  # noqa: C408 — keyword form, the field names read as in the message
                 service=self.service, instance=self.instance, pid=self.pid, state=self._state,
                 published=self._published, received=sum(self._received.values()),
                 rejected=sum(self._rejected.values()), dropped=sum(dropped.values()), errors=self._errors,
@@ -755,7 +755,7 @@ class ServiceRuntime:
         while not self._stop.wait(self._diag_period):
             try:
                 self.publish_diagnostics()
-            except Exception as err:  # a closing session must not kill the process with a traceback
+            except Exception as err:  # noqa: BLE001 — a closing session must not kill the process with a traceback
                 if not self._closing:
                     self.log.warning("diagnostics not published: %s", err)
 
@@ -816,7 +816,7 @@ class ServiceRuntime:
 def _quietly(fn: Callable[[], Any]) -> None:
     try:
         fn()
-    except Exception as err:
+    except Exception as err:  # noqa: BLE001 — best effort while closing
         logging.getLogger("fcp.transport").debug("during close: %s", err)
 
 

@@ -42,11 +42,11 @@ from common.model import (
     StageTimings,
 )
 from common.scenario import Scenario, ego_shape
+from runtime.pipeline import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.optimizer.core import to_map
 from services.perception_proc import core as perception
 from services.perception_proc.config import PerceptionConfig
-from services.pipeline import PlannerConfig
 
 _SCALED_UNITS = ("[m]",)
 
@@ -302,7 +302,7 @@ class BaselinePlanner:
     """A local path planner with FCP's Data Processor in front and the Path type behind.
 
     Subclasses implement `search(occ, scene, s_end)`; `step` is the LocalPlanner protocol of
-    `services.closed_loop`.
+    `runtime.closed_loop`.
     """
 
     name = "baseline"

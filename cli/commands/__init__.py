@@ -9,12 +9,8 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
-import sys
-from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from common.scenario import Scenario
+from common.usage import UsageError, scenario_arg  # noqa: F401 — the one user-facing error type, re-exported for the verbs
 
 # verb → the module of this package that registers it (tests/cli/test_main.py checks it against the modules)
 VERBS = {
@@ -22,23 +18,6 @@ VERBS = {
     "replay": "replay", "service": "runtime", "router": "runtime", "up": "runtime", "run": "runtime",
     "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap", "export": "export",
 }
-
-
-class CliError(Exception):
-    """Bad input: printed as one line, exit code 2."""
-
-
-def scenario_arg(path: str | Path) -> Scenario:
-    """The scenario file, validated; its legal-but-unusual values as one warning line each on stderr."""
-    from common.scenario import ScenarioError, load_scenario
-
-    try:
-        scenario = load_scenario(path)
-    except ScenarioError as err:
-        raise CliError(str(err)) from None
-    for warning in scenario.warnings():
-        print(f"fcp: warning: {path}: {warning}", file=sys.stderr)
-    return scenario
 
 
 def registry(verb: str | None = None) -> list:

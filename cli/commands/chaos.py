@@ -11,14 +11,14 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from cli.commands import CliError, scenario_arg
+from cli.commands import UsageError, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import topics
 from common.transport import TransportError, ZenohSettings
-from services.chaos import ChaosConfig, ChaosRun, Observer, numbered_logs, recorder_loss, stream_messages
+from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log
-from services.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
+from tools.chaos import ChaosConfig, ChaosRun, Observer, numbered_logs, recorder_loss, stream_messages
 
 FLUSH_PERIOD = 0.1  # [s] the recorder's chunk flush period in a chaos run: a SIGKILL loses at most about this
 
@@ -44,7 +44,7 @@ def _config(path: Path | None) -> ChaosConfig:
     try:
         return ChaosConfig.model_validate_json(path.read_text())
     except (OSError, ValueError) as err:
-        raise CliError(f"--config {path}: {str(err).splitlines()[0]}") from None
+        raise UsageError(f"--config {path}: {str(err).splitlines()[0]}") from None
 
 
 def _say(text: str) -> None:
@@ -71,10 +71,10 @@ def run_chaos(args: argparse.Namespace) -> int:
             obs = Observer(ZenohSettings(mode="client", connect=(args.endpoint,), namespace=args.namespace))
             try:
                 if not sup.wait_alive(timeout=60.0):
-                    raise CliError(f"services did not come up; see the logs in {log_dir}")
+                    raise UsageError(f"services did not come up; see the logs in {log_dir}")
                 chaos = ChaosRun(sup, obs, config, frame_period=1.0 / scenario.perception.rate_hz, progress=_say)
                 if not chaos.warm_up():
-                    raise CliError(f"no local paths at full rate; see the logs in {log_dir}")
+                    raise UsageError(f"no local paths at full rate; see the logs in {log_dir}")
                 v = args.namespace
                 keys = [topics.channel(v, ch) for ch in topics.Channel] + [topics.diag(v, n) for n in PIPELINE]
                 chaos.run(keys)
@@ -82,7 +82,7 @@ def run_chaos(args: argparse.Namespace) -> int:
                 start = time.monotonic()
                 while not bridge_report.exists():
                     if time.monotonic() - start > budget:
-                        raise CliError(f"no scenario end after {budget:.0f} s; see the logs in {log_dir}")
+                        raise UsageError(f"no scenario end after {budget:.0f} s; see the logs in {log_dir}")
                     time.sleep(0.2)
                 time.sleep(0.3)  # the bridge writes its report atomically, then the plot
                 chaos.measure()
@@ -95,12 +95,12 @@ def run_chaos(args: argparse.Namespace) -> int:
             finally:
                 obs.close()
     except (TransportError, RuntimeError) as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     files = numbered_logs(record)
     try:
         logs = [read_log(f) for f in files]
     except LogError as err:
-        raise CliError(f"the recording is unreadable: {err}") from None
+        raise UsageError(f"the recording is unreadable: {err}") from None
     loss = recorder_loss(stream_messages(m for log in logs for m in log.messages),
                          chaos.killed_windows(FLUSH_PERIOD), final)
     report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cli.commands import CliError
+from cli.commands import UsageError
 from services.recorder.export import SchemaError, export_foxglove
 from services.recorder.log import LogError
 
@@ -21,14 +21,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_export(args: argparse.Namespace) -> int:
     if args.foxglove.resolve() == args.log.resolve():
-        raise CliError(f"{args.foxglove}: would overwrite the log it copies")
+        raise UsageError(f"{args.foxglove}: would overwrite the log it copies")
     if not args.foxglove.parent.is_dir():
-        raise CliError(f"{args.foxglove}: folder {args.foxglove.parent} does not exist")
+        raise UsageError(f"{args.foxglove}: folder {args.foxglove.parent} does not exist")
     try:
         result = export_foxglove(args.log, args.foxglove)
     except (LogError, SchemaError) as err:
         args.foxglove.unlink(missing_ok=True)
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     print(result.describe())
     print(f"wrote {args.foxglove}")
     return 0

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from cli.commands import CliError
+from cli.commands import UsageError
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import describe, plot_summary, summarize
 
@@ -23,7 +23,7 @@ def run_inspect(args: argparse.Namespace) -> int:
     try:
         log = read_log(args.log)
     except LogError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     summary = summarize(log)
     if args.plot:
         plot_summary(log, summary, args.plot)

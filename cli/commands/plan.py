@@ -7,11 +7,11 @@ import json
 
 import numpy as np
 
-from cli.commands import CliError, scenario_arg
+from cli.commands import UsageError, scenario_arg
 from common.geometry import box_corners, convex_overlap
 from common.model import CycleResult
 from common.scenario import Scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.vehicle_bridge.sim import World
 
 
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         planner = Planner.for_scenario(scenario, policy=args.policy)
     except ValueError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     rng = np.random.default_rng(scenario.seed)
     objects = world.perceive(rng) if args.noisy else world.perceive(rng, noise=False)
     cycle = planner.step(objects, world.ego_state())

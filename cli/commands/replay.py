@@ -11,14 +11,14 @@ from pathlib import Path
 
 import zenoh
 
-from cli.commands import CliError
+from cli.commands import UsageError
 from common import topics
 from common.codec import ENCODING
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
-from services.node_common import load_overrides, positive
-from services.pipeline import PlannerConfig
+from runtime.node_common import load_overrides, positive
+from runtime.pipeline import PlannerConfig
 from services.recorder.log import LogError, read_log
-from services.replay import DEFAULT_TOLERANCE, ReplayError, Stage, recorded_messages, replay
+from tools.replay import DEFAULT_TOLERANCE, ReplayError, Stage, recorded_messages, replay
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,11 +42,11 @@ def run_replay(args: argparse.Namespace) -> int:
     try:
         log = read_log(args.log)
     except LogError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     if args.publish:
         return _publish(args, log)
     if args.stage is None:
-        raise CliError("--stage is required (or --publish)")
+        raise UsageError("--stage is required (or --publish)")
     stage = Stage(args.stage)
     overrides = None
     if args.config is not None:
@@ -54,7 +54,7 @@ def run_replay(args: argparse.Namespace) -> int:
         try:
             overrides = {_CONFIG_FIELD[stage]: load_overrides(args.config, model)}
         except (ValueError, OSError) as err:
-            raise CliError(str(err).splitlines()[0]) from None
+            raise UsageError(str(err).splitlines()[0]) from None
     tty = sys.stderr.isatty()
 
     def progress(i: int, n: int) -> None:
@@ -65,7 +65,7 @@ def run_replay(args: argparse.Namespace) -> int:
         result = replay(log, stage, namespace=args.namespace, tolerance=args.tolerance, overrides=overrides,
                         progress=progress)
     except ReplayError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     out = result.to_json() | {"file": str(args.log), "complete_file": log.complete}
     if args.json:
         print(json.dumps(out))
@@ -87,12 +87,12 @@ _CONFIG_FIELD = {Stage.PERCEPTION: "perception", Stage.DECISION: "decision", Sta
 def _publish(args: argparse.Namespace, log) -> int:
     msgs = list(recorded_messages(log, exclude=args.stage))
     if not msgs:
-        raise CliError(f"{args.log}: no data-channel messages to publish")
+        raise UsageError(f"{args.log}: no data-channel messages to publish")
     settings = ZenohSettings.from_args(argparse.Namespace(**{**vars(args), "namespace": args.namespace or "ego"}))
     try:
         session = open_session(settings)
     except TransportError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     encoding, tty = zenoh.Encoding(ENCODING), sys.stderr.isatty()
     keys: set[str] = set()
     sent = 0

@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from cli.commands import CliError, scenario_arg
+from cli.commands import UsageError, scenario_arg
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
@@ -25,9 +25,9 @@ from common.transport import (
     open_session,
     query_status,
 )
+from runtime.supervisor import PIPELINE, RECORDER, SERVICES, ServiceSpec, Supervisor
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import recorded_counts
-from services.supervisor import PIPELINE, RECORDER, SERVICES, ServiceSpec, Supervisor
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
@@ -103,7 +103,7 @@ def run_router(args: argparse.Namespace) -> int:
     try:
         router = open_router(args.listen or ["tcp/127.0.0.1:7447"], args.zenoh_config)
     except TransportError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     print(f"router listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
     try:
         _wait_for_signal()
@@ -150,7 +150,7 @@ def run_up(args: argparse.Namespace) -> int:
                 print(_foxglove_hint(args.foxglove), flush=True)
             _wait_for_signal()
     except TransportError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     return 0
 
 
@@ -211,14 +211,14 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
         with _supervisor(args, tmp_report, plot, record) as sup:
             final = _FinalDiagnostics(sup)
             if not sup.wait_alive(timeout=60.0):
-                raise CliError(f"services did not come up; see the logs in {sup.log_dir}")
+                raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
             if getattr(args, "foxglove", None) is not None:
                 print(_foxglove_hint(args.foxglove), flush=True)
             start = time.monotonic()
             while not tmp_report.exists():
                 elapsed = time.monotonic() - start
                 if elapsed > budget:
-                    raise CliError(f"no scenario end after {budget:.0f} s; see the logs in {sup.log_dir}")
+                    raise UsageError(f"no scenario end after {budget:.0f} s; see the logs in {sup.log_dir}")
                 if sys.stderr.isatty():
                     print(f"\rrun {scenario.name}: {elapsed:5.1f} s", end="", file=sys.stderr)
                 time.sleep(0.2)
@@ -242,7 +242,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
                 for name in PIPELINE
             }
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     if record is not None:
         report["services"][RECORDER] = _recorded(record, pids.get(RECORDER), restarts.get(RECORDER, 0))
     report_path.write_text(json.dumps(report, indent=2))
@@ -255,7 +255,7 @@ def _recorded(record: Path, pid: int | None, restarts: int) -> dict:
     try:
         counts = recorded_counts(read_log(record))
     except LogError as err:
-        raise CliError(f"the recording is unreadable: {err}") from None
+        raise UsageError(f"the recording is unreadable: {err}") from None
     return {"pid": pid, "published": 0, "received": sum(counts.by_key.values()) + counts.rejected,
             "rejected": counts.rejected, "restarts": restarts, "file": str(record),
             "recorded": counts.by_key, "recorded_by_source": counts.by_source}
@@ -299,7 +299,7 @@ def run_status(args: argparse.Namespace) -> int:
     try:
         session = open_session(settings)
     except TransportError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     try:
         alive = list_alive(session, settings.namespace, timeout=args.timeout)
         diags = {(d.service, d.instance): d for d in query_status(session, settings.namespace, timeout=args.timeout)}

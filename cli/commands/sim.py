@@ -8,10 +8,10 @@ import sys
 from pathlib import Path
 
 from bench.baselines import PLANNERS, SAMPLING, make_planner
-from cli.commands import CliError, scenario_arg
+from cli.commands import UsageError, scenario_arg
 from cli.commands.plan import fmt_num
 from common.plotting import plot_run
-from services.closed_loop import run_closed_loop
+from runtime.closed_loop import run_closed_loop
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         seed = args.planner_seed if args.planner_seed is not None else (args.seed if args.seed is not None else 0)
         planner = make_planner(args.planner, scenario, seed=seed, policy=args.policy)
     except ValueError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
 
     def progress(t: float) -> None:
         if not args.quiet and sys.stderr.isatty():

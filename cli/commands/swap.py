@@ -26,7 +26,7 @@ import threading
 import time
 from pathlib import Path
 
-from cli.commands import CliError
+from cli.commands import UsageError
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import PartitionMsg
@@ -73,11 +73,11 @@ def run_swap(args: argparse.Namespace) -> int:
     try:
         settings = ZenohSettings.from_args(args)
     except ValueError as err:
-        raise CliError(str(err).splitlines()[0]) from None
+        raise UsageError(str(err).splitlines()[0]) from None
     try:
         session = open_session(settings)
     except TransportError as err:
-        raise CliError(str(err)) from None
+        raise UsageError(str(err)) from None
     try:
         result = _replace(session, settings, args) if args.replace else _switch(session, settings.namespace, args)
     finally:
@@ -90,7 +90,7 @@ def run_swap(args: argparse.Namespace) -> int:
 def _switch(session, ns: str, args: argparse.Namespace) -> dict:
     ok, errors = _states(session, ns, timeout=min(args.timeout, 5.0), policy=args.policy)
     if not ok:
-        raise CliError(errors[0] if errors else f"no decision governor answered in namespace {ns}")
+        raise UsageError(errors[0] if errors else f"no decision governor answered in namespace {ns}")
     if not args.json:
         for s in ok:
             print(f"decision {s['instance']} ({s['role']}, epoch {s['epoch']}): {s['old']} → {s['new']}")
@@ -175,7 +175,7 @@ def _spawn_supervised(session, ns: str, instance: str, service_args: list[str]) 
     body = json.dumps({"service": SERVICE, "label": instance, "args": service_args}).encode()
     for reply in query_admin(session, topics.admin(ns, "supervisor", "spawn"), payload=body, timeout=10.0):
         if reply.ok is None:
-            raise CliError(f"the supervisor refused: {reply.err.payload.to_bytes().decode(errors='replace')}")
+            raise UsageError(f"the supervisor refused: {reply.err.payload.to_bytes().decode(errors='replace')}")
         return json.loads(reply.ok.payload.to_bytes())
     return None
 
@@ -187,7 +187,7 @@ def _await_publishing(session, ns, instance, proc, seen, lock, deadline, log) ->
     while time.monotonic() < deadline:
         if proc is not None and proc.poll() is not None:
             tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
-            raise CliError(f"the new governor exited with {proc.returncode}: {' '.join(tail) or 'no output'}")
+            raise UsageError(f"the new governor exited with {proc.returncode}: {' '.join(tail) or 'no output'}")
         with lock:
             published = instance in seen
             anyone = bool(seen)
@@ -203,7 +203,7 @@ def _await_publishing(session, ns, instance, proc, seen, lock, deadline, log) ->
         time.sleep(0.05)
     if proc is not None:
         proc.terminate()
-    raise CliError(f"the new governor {instance} did not take over within the timeout; see {log}")
+    raise UsageError(f"the new governor {instance} did not take over within the timeout; see {log}")
 
 
 def _stop_old(session, ns: str, old: dict, deadline: float, args: argparse.Namespace) -> str:
@@ -218,7 +218,7 @@ def _stop_old(session, ns: str, old: dict, deadline: float, args: argparse.Names
             break
         time.sleep(0.05)
     else:
-        raise CliError(f"the old governor {name} did not step down within the timeout")
+        raise UsageError(f"the old governor {name} did not step down within the timeout")
     how = "shutdown"
     replies = query_admin(session, topics.admin(ns, SERVICE, "shutdown"), parameters={"instance": name}, timeout=2.0)
     if not any(r.ok is not None and json.loads(r.ok.payload.to_bytes()).get("stopping") for r in replies):
@@ -226,10 +226,10 @@ def _stop_old(session, ns: str, old: dict, deadline: float, args: argparse.Names
         try:
             os.kill(int(old["pid"]), signal.SIGTERM)
         except (OSError, KeyError, TypeError, ValueError) as err:
-            raise CliError(f"could not stop the old governor {name}: {err}") from None
+            raise UsageError(f"could not stop the old governor {name}: {err}") from None
     while time.monotonic() < deadline:
         if not any(a.service == SERVICE and a.instance == name for a in list_alive(session, ns, timeout=0.5)):
             _progress(f"stopped the old governor {name} ({how})", args)
             return how
         time.sleep(0.05)
-    raise CliError(f"the old governor {name} is still alive after {how}")
+    raise UsageError(f"the old governor {name} is still alive after {how}")

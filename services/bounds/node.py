@@ -34,11 +34,11 @@ from common.model import EgoShape, FrenetScene, Partition
 from common.transport import (
     ServiceRuntime,
 )
+from runtime.config import PlannerConfig
+from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
 from services.bounds.follow import GovernorFollower, Serve, Verdict
-from services.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
-from services.pipeline import PlannerConfig
 
 NAME = "bounds"
 LATE = 2  # newer scenes after which a cycle's partition counts as missing
@@ -95,16 +95,16 @@ class BoundsNode:
         self._publish_all(serves)
 
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
-        for serve in serves:
-            self._publish(serve)
-            if serve.closed:
-                held = "none" if serve.rank is None else serve.rank[1]
+        for one in serves:
+            self._publish(one)
+            if one.closed:
+                held = "none" if one.rank is None else one.rank[1]
                 self._set_mode("closed", f"corridor closed: no partition for "
                                f"{self.follow.silent_for(time.monotonic()):.1f} s (> {self.follow.timeout:g} s) "
                                f"from governor {held}")
-            elif serve.partition_cycle is not None:
-                self._set_mode("holding", f"holding the partition of governor {serve.rank[1]} "
-                               f"(cycle {serve.partition_cycle}) for {self.follow.silent_for(time.monotonic()):.1f} s")
+            elif one.partition_cycle is not None:
+                self._set_mode("holding", f"holding the partition of governor {one.rank[1]} "
+                               f"(cycle {one.partition_cycle}) for {self.follow.silent_for(time.monotonic()):.1f} s")
             else:
                 self._set_mode("", "")
 

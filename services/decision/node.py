@@ -46,12 +46,12 @@ from common import topics
 from common.messages import AdminEventMsg, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import EgoShape
 from common.transport import AdminRequest, ServiceRuntime, query_admin
+from runtime.config import PlannerConfig
+from runtime.node_common import node_parser, serve, with_overrides
 from services.decision import core as decision
 from services.decision.config import DecisionConfig
 from services.decision.cycle import SideKeeper
 from services.decision.handover import Governorship, Role
-from services.node_common import node_parser, serve, with_overrides
-from services.pipeline import PlannerConfig
 
 NAME = "decision"
 POLICIES = get_args(DecisionConfig.model_fields["policy"].annotation)

@@ -29,7 +29,8 @@ from common.model import Path as LocalPath
 from common.transport import (
     ServiceRuntime,
 )
-from services.node_common import (
+from runtime.config import PlannerConfig
+from runtime.node_common import (
     CACHE,
     Waiting,
     node_parser,
@@ -41,7 +42,6 @@ from services.node_common import (
 from services.bounds.config import BoundsConfig
 from services.optimizer import core as optimizer
 from services.optimizer.config import OptimizerConfig
-from services.pipeline import PlannerConfig
 
 NAME = "optimizer"
 

@@ -23,7 +23,8 @@ from common.messages import (
 from common.transport import (
     ServiceRuntime,
 )
-from services.node_common import (
+from runtime.config import PlannerConfig
+from runtime.node_common import (
     Waiting,
     node_parser,
     query_route,
@@ -33,7 +34,6 @@ from services.node_common import (
 from services.perception_proc import core as perception
 from services.perception_proc.config import PerceptionConfig
 from services.perception_proc.smoothing import StaticSmoother
-from services.pipeline import PlannerConfig
 
 NAME = "perception_proc"
 

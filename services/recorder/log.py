@@ -134,7 +134,7 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
                 msgs = [_message(*t) for t in reader.iter_messages(log_time_order=True)]
             except CRCValidationError as err:
                 raise LogError(f"{path}: {err}") from None
-            except Exception:  # noqa: BLE001 — a damaged index or length: read the records linearly
+            except Exception:  # noqa: BLE001, S110 — a damaged index or length: read the records linearly
                 pass
             else:
                 return RecordedLog(path, msgs, complete=True, problem=None)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from common import topics
 from common.transport import AdminRequest, RawSample, ServiceRuntime
-from services.node_common import node_parser, serve
+from runtime.node_common import node_parser, serve
 from services.recorder.config import RecorderConfig
 from services.recorder.core import RecorderCore
 from services.recorder.live import LiveView

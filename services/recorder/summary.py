@@ -162,7 +162,7 @@ def recorded_counts(log: RecordedLog) -> RecordedCounts:
             continue
         try:
             source = msgpack.unpackb(m.data, raw=False)["header"]["source"]
-        except Exception:  # noqa: BLE001 — a valid message always has one; the log may not be ours
+        except Exception:  # noqa: BLE001, S112 — a valid message always has one; the log may not be ours
             continue
         by_source[source] = by_source.get(source, 0) + 1
     return RecordedCounts(dict(sorted(by_key.items())), dict(sorted(by_source.items())), rejected)

@@ -26,7 +26,7 @@ from common.transport import (
     ServiceRuntime,
     TypedPublisher,
 )
-from services.node_common import node_parser, positive, serve, with_overrides
+from runtime.node_common import node_parser, positive, serve, with_overrides
 from services.tracker.config import TrackerConfig
 from services.tracker.core import (
     Controller,

@@ -22,7 +22,7 @@ from common.codec import ENCODING, encode
 from common.messages import CommandMsg, Header, ObjectListMsg, ReferencePathMsg, VehicleParams, VehicleStateMsg
 from common.scenario import Scenario
 from common.transport import ServiceRuntime
-from services.node_common import serve
+from runtime.node_common import serve
 from services.vehicle_bridge.config import MushrConfig
 from services.vehicle_bridge.mushr import (
     DRIVE_STAMPED,
@@ -170,7 +170,7 @@ class MushrNode:
 
 def serve_mushr(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario: Scenario,
                 profile: VehicleProfile, config: MushrConfig) -> int:
-    """Serve the backend until SIGINT/SIGTERM (exit codes as `services.node_common.serve`)."""
+    """Serve the backend until SIGINT/SIGTERM (exit codes as `runtime.node_common.serve`)."""
 
     def build(rt: ServiceRuntime, _: dict[str, object]) -> MushrNode:
         node = MushrNode(rt, scenario, args, profile, config)

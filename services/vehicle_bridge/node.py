@@ -41,7 +41,7 @@ from common.scenario import ScenarioError, load_scenario
 from common.transport import (
     ServiceRuntime,
 )
-from services.node_common import node_parser, positive, serve
+from runtime.node_common import node_parser, positive, serve
 from services.vehicle_bridge.config import MushrConfig, SimConfig
 from services.vehicle_bridge.mushr import PoseSource, RosVersion, ros_name
 from services.vehicle_bridge.mushr_node import serve_mushr

@@ -26,7 +26,7 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.scenario import load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.recorder.core import REJECTED_PREFIX, RecorderCore
 from services.recorder.export import model_schema
 from services.recorder.log import LogWriter

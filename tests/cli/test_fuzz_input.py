@@ -32,8 +32,8 @@ from common import topics
 from common.codec import encode
 from common.messages import Header, LocalPathMsg, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
 from common.scenario import load_scenario
-from services.node_common import load_overrides, with_overrides
-from services.pipeline import Planner, PlannerConfig
+from runtime.node_common import load_overrides, with_overrides
+from runtime.pipeline import Planner, PlannerConfig
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter
 from services.tracker.config import TrackerConfig

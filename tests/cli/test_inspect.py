@@ -13,7 +13,7 @@ from common import topics
 from common.codec import encode
 from common.messages import Header, LocalPathMsg, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
 from common.scenario import load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter, read_log
 from services.recorder.summary import summarize

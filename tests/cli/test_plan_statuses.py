@@ -11,7 +11,7 @@ import pytest
 from cli.commands.plan import cycle_json, describe, fmt_num
 from common.model import PathStatus
 from common.scenario import load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.vehicle_bridge.sim import World
 
 ROOT = Path(__file__).parents[2]

@@ -40,7 +40,7 @@ def free_port() -> int:
 
 def _emulator(endpoint: str, ros: str, report: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "services.vehicle_bridge.mushr_emulator", "--connect", endpoint,
+        [sys.executable, "-m", "tools.mushr_emulator", "--connect", endpoint,
          "--scenario", str(SCENARIO), "--ros", ros, "--car-name", "car", "--obstacle-cars", CARS,
          "--report", str(report), *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,

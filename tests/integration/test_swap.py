@@ -35,7 +35,7 @@ from common.messages import (
     message_for_key,
 )
 from common.transport import TransportError, ZenohSettings, open_session, query_status
-from services.supervisor import PIPELINE, ServiceSpec, Supervisor
+from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 pytestmark = pytest.mark.integration
 

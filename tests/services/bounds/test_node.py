@@ -11,7 +11,7 @@ from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
 from services.bounds import core as bounds
 from services.decision import core as decision
-from services.pipeline import PlannerConfig
+from runtime.pipeline import PlannerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from node_helpers import Harness, Node, scenario_inputs, two_gap_scene

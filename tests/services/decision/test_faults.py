@@ -10,7 +10,7 @@ from common.model import EgoState, ObjectKind, PerceivedObject, RoadLimits, Side
 from common.scenario import ego_shape, load_scenario
 from services.decision.core import make_policy
 from services.perception_proc import core as perception
-from services.pipeline import PlannerConfig
+from runtime.pipeline import PlannerConfig
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
 CONFIG = PlannerConfig.for_vehicle(SCENARIO.ego.vehicle)

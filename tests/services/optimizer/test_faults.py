@@ -9,7 +9,7 @@ import pytest
 from common.model import PathStatus
 from common.scenario import ego_shape, load_scenario
 from services.optimizer import core as optimizer
-from services.pipeline import Planner, PlannerConfig
+from runtime.pipeline import Planner, PlannerConfig
 from services.vehicle_bridge.sim import World
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")

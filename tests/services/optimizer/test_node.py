@@ -9,7 +9,7 @@ import pytest
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, LocalPathMsg, PartitionMsg
 from services.optimizer import core as optimizer
-from services.pipeline import PlannerConfig
+from runtime.pipeline import PlannerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from node_helpers import Harness, Node, scenario_inputs  # noqa: E402

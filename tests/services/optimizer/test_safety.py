@@ -27,6 +27,7 @@ from common.model import (
 )
 from services.bounds.config import BoundsConfig
 from services.optimizer import core
+from services.optimizer import sqp as sqp_module
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
 
@@ -164,7 +165,7 @@ def test_risk_obstacle_that_fits_no_side_blocks():
 # -- solver guarantees ---------------------------------------------------------------------------
 def test_sqp_stops_at_its_cpu_time_limit(monkeypatch):
     ticks = iter(np.arange(0.0, 1e4, 0.1))  # each reading of the clock: another 0.1 s of CPU
-    monkeypatch.setattr(core, "_cpu_clock", lambda: float(next(ticks)))
+    monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
     sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=0.25), CAR, N, DS)
     # Unreachable: d_1 ≥ 3 − ᾱ from d_0 = 0 in 1 m; without a limit it iterates to max_iter.
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))

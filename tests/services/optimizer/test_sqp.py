@@ -22,7 +22,7 @@ from services.optimizer.core import (
     make_solver,
     to_map,
 )
-from services.pipeline import Planner, PlannerConfig
+from runtime.pipeline import Planner, PlannerConfig
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
 CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)

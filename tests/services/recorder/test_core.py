@@ -28,7 +28,7 @@ from common.messages import (
 )
 from common.model import EgoState
 from common.scenario import load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.recorder.config import RecorderConfig
 from services.vehicle_bridge.runner import ScenarioRun
 from services.recorder.core import (

@@ -35,7 +35,7 @@ from services.vehicle_bridge.mushr import (
     ros1_key,
     ros2_key,
 )
-from services.vehicle_bridge.mushr_emulator import RosLink
+from tools.mushr_emulator import RosLink
 from services.vehicle_bridge.profiles import MUSHR, profile
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -6,13 +6,17 @@ import pytest
 
 from bench.montecarlo import trial_scenario
 from common.scenario import load_scenario
-from services.closed_loop import run_closed_loop
-from services.pipeline import Planner
+from runtime.closed_loop import run_closed_loop
+from runtime.pipeline import Planner
 
 SCENARIOS = sorted((Path(__file__).parents[2] / "scenarios").glob("*.json"))
 
 
-@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+# stalled_centre's nominal gap (2.1 m for a 1.8 m ego) is under the governor's gap_margin: it stops short
+STOPS_SHORT = {"stalled_centre"}
+
+
+@pytest.mark.parametrize("path", [p for p in SCENARIOS if p.stem not in STOPS_SHORT], ids=lambda p: p.stem)
 def test_each_example_scenario_passes(path):
     sc = load_scenario(path)
     outcome = run_closed_loop(sc, Planner.for_scenario(sc))
@@ -23,6 +27,16 @@ def test_each_example_scenario_passes(path):
     assert r.passed
     assert r.planner_stats.cycles > 10 and r.planner_stats.fallbacks == 0
     assert r.metrics.min_obstacle_distance > 0.0
+
+
+@pytest.mark.parametrize("name", sorted(STOPS_SHORT))
+def test_a_marginal_gap_ends_in_a_stop_short_of_the_car(name):
+    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)])
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc), keep_cycles=True)
+    r = outcome.report
+    assert not r.collision and not r.left_road and not r.reached_goal
+    assert r.metrics.min_obstacle_distance > 0.5
+    assert outcome.cycles[-1].partition.blocked  # it stopped because the governor blocked the car, not by accident
 
 
 def test_deterministic_per_seed():

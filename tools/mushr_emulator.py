@@ -1,7 +1,7 @@
 """MuSHR car-side emulator: a MuSHR-scale car and the scenario's other cars behind the Zenoh keys
 and ROS encodings of zenoh-bridge-ros1 (`--ros 1`) or zenoh-bridge-ros2dds (`--ros 2`).
 
-    python -m services.vehicle_bridge.mushr_emulator --connect tcp/127.0.0.1:7447 \\
+    python -m tools.mushr_emulator --connect tcp/127.0.0.1:7447 \\
         --scenario scenarios/mushr_track.json --ros 1 --car-name car --obstacle-cars car2,car3,car4 \\
         --duration 60 --report emulator.json
 
@@ -306,7 +306,7 @@ def _cars(text: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.vehicle_bridge.mushr_emulator",
+    parser = argparse.ArgumentParser(prog="python -m tools.mushr_emulator",
                                      description=__doc__.splitlines()[0])
     add_zenoh_args(parser)
     parser.add_argument("--scenario", type=Path, required=True, metavar="FILE")

@@ -118,9 +118,9 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
             for reply in rt.session.get(topics.reference(rt.namespace), timeout=2.0):
                 if reply.ok is not None:
                     msg = decode(reply.ok.payload.to_bytes(), ReferencePathMsg)
-                    rt.call_soon(lambda: deliver(msg))
+                    rt.call_soon(lambda msg=msg: deliver(msg))
                     return
-        except Exception as err:  # no bridge yet, a closing session, a bad reply: the subscription still serves
+        except Exception as err:  # noqa: BLE001 — no bridge yet, a closing session, a bad reply: the subscription still serves
             rt.log.debug("route query: %s", err)
 
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()

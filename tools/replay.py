@@ -1,6 +1,6 @@
 """Replay one FCP stage on the inputs a log recorded and diff its outputs against the recorded ones.
 
-The stage functions are the ones `services/pipeline.py` composes and the nodes call
+The stage functions are the ones `runtime/pipeline.py` composes and the nodes call
 (`perception.process`, the decision policy's `partition`, `bounds.corridor`,
 `optimizer.plan_path`), fed what the node was fed: inputs matched by cycle id, the vehicle
 params of the first VehicleState (which fix the scale of the config, as in the nodes), the
@@ -36,13 +36,13 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.model import Partition, Path
+from runtime.pipeline import PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
 from services.optimizer import core as optimizer
 from services.perception_proc import core as perception
 from services.perception_proc.smoothing import StaticSmoother
-from services.pipeline import PlannerConfig
 from services.recorder.log import LogMessage, RecordedLog
 
 DEFAULT_TOLERANCE = 1e-6

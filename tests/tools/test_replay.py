@@ -1,4 +1,4 @@
-"""services.replay: field diffs, and a log of in-process pipeline cycles replays to its numbers
+"""tools.replay: field diffs, and a log of in-process pipeline cycles replays to its numbers
 (the optimizer's warm start rebuilt from the recorded previous path)."""
 
 import math
@@ -23,10 +23,10 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.scenario import load_scenario
-from services.pipeline import Planner
+from runtime.pipeline import Planner
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter, read_log
-from services.replay import ReplayError, Stage, field_deltas, recorded_messages, replay
+from tools.replay import ReplayError, Stage, field_deltas, recorded_messages, replay
 from services.vehicle_bridge.runner import ScenarioRun
 
 ROOT = Path(__file__).parents[2]

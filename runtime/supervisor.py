@@ -20,6 +20,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 import zenoh
 
@@ -84,7 +85,7 @@ class Supervisor:
         self._spawn_queryable = None
 
     # -- lifecycle -------------------------------------------------------------------
-    def __enter__(self) -> "Supervisor":
+    def __enter__(self) -> Self:
         try:
             self.start()
         except BaseException:
@@ -237,7 +238,7 @@ class Supervisor:
             if s is not None:
                 try:
                     s.close()
-                except Exception:  # noqa: BLE001 — closing at exit must not mask the real error
+                except Exception:  # noqa: BLE001, S110 — closing at exit must not mask the real error
                     pass
         self._session = self._router = None
 

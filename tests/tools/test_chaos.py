@@ -8,7 +8,7 @@ import pytest
 
 from common.codec import DecodeError, decode
 from common.messages import CommandMsg
-from services.chaos import (
+from tools.chaos import (
     CommandEvent,
     StateEvent,
     StreamMessage,

@@ -11,8 +11,6 @@ import time
 from collections.abc import Sequence
 from typing import Self
 
-from pydantic import BaseModel, ConfigDict, Field
-
 from common.frenet import ReferencePath
 from common.model import (
     CycleResult,
@@ -23,40 +21,14 @@ from common.model import (
     RoadLimits,
     StageTimings,
 )
-from common.scenario import Scenario, Vehicle, ego_shape
+from common.scenario import Scenario, ego_shape
+from runtime.config import PlannerConfig
 from services.bounds import core as bounds
-from services.bounds.config import BoundsConfig
 from services.decision import core as decision
-from services.decision.config import DecisionConfig
 from services.decision.cycle import SideKeeper
 from services.optimizer import core as optimizer
-from services.optimizer.config import OptimizerConfig
 from services.perception_proc import core as perception
-from services.perception_proc.config import PerceptionConfig
 from services.perception_proc.smoothing import StaticSmoother
-
-
-class PlannerConfig(BaseModel):
-    """Configuration of the four FCP stages (each stage's own model, defaults in one place)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    perception: PerceptionConfig = Field(default_factory=PerceptionConfig, description="Data Processor")
-    decision: DecisionConfig = Field(default_factory=DecisionConfig, description="Decision Governor")
-    bounds: BoundsConfig = Field(default_factory=BoundsConfig, description="Boundary Generator")
-    optimizer: OptimizerConfig = Field(default_factory=OptimizerConfig, description="Path Optimizer")
-
-    def scaled(self, k: float) -> Self:
-        """Every length scaled by k (a 1/10-scale car: k ≈ 0.1)."""
-        return self.model_copy(update={
-            "perception": self.perception.scaled(k), "decision": self.decision.scaled(k),
-            "bounds": self.bounds.scaled(k), "optimizer": self.optimizer.scaled(k),
-        })
-
-    @classmethod
-    def for_vehicle(cls, vehicle: Vehicle, **overrides: object) -> Self:
-        """Defaults scaled to the vehicle's size (its length against a 4.5 m car)."""
-        base = cls.model_validate(overrides) if overrides else cls()
-        return base if vehicle.scale == 1.0 else base.scaled(vehicle.scale)
 
 
 class Planner:

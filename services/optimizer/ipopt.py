@@ -1,0 +1,151 @@
+"""The PO NLP (services/optimizer/problem.py) in CasADi, solved by IPOPT: the reference solver and the SQP's backup."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from common.model import (
+    Array,
+    EgoShape,
+    PathStatus,
+)
+from services.optimizer.config import OptimizerConfig
+from services.optimizer.problem import (
+    _CONVERGED,
+    SLACK_TOL,
+    FrenetSolution,
+    NlpData,
+    PathProblem,
+    fallback_solution,
+    guarded_solve,
+)
+
+
+class IpoptPathSolver:
+    """The PO NLP in CasADi (SX, exact Hessian) solved by IPOPT; built once, reused per call.
+
+    Variables are interleaved per stage, [u_k, α_{k+1}, d_{k+1}, φ_{k+1}] for k = 0..n−2, and so
+    are the constraints, which keeps the KKT matrix banded for the sparse factorisation.
+    """
+
+    name = "ipopt"
+
+    def __init__(self, config: OptimizerConfig, ego: EgoShape, n: int, ds: float):
+        if n < 2 or not ds > 0:
+            raise ValueError(f"need n ≥ 2 knots and Δs > 0, got n={n}, ds={ds}")
+        self.config = config
+        self.ego = ego
+        self.n = n
+        self.ds = float(ds)
+        m, nk = config.max_risk_terms, n - 1
+
+        x = ca.SX.sym("x", 4 * nk)
+        self._iu = np.arange(nk) * 4
+        self._ia, self._id, self._iphi = self._iu + 1, self._iu + 2, self._iu + 3
+        u, alpha, d_free, phi_free = (x[i.tolist()] for i in (self._iu, self._ia, self._id, self._iphi))
+
+        d0, phi0 = ca.SX.sym("d0"), ca.SX.sym("phi0")
+        centre, prev_d, prev_w = ca.SX.sym("centre", nk), ca.SX.sym("prev_d", nk), ca.SX.sym("prev_w", nk)
+        risk_d, risk_w = ca.SX.sym("risk_d", m, nk), ca.SX.sym("risk_w", m, nk)
+        p = ca.vertcat(d0, phi0, centre, prev_d, prev_w, ca.vec(risk_d), ca.vec(risk_w))
+
+        d_from, phi_from = ca.vertcat(d0, d_free[:-1]), ca.vertcat(phi0, phi_free[:-1])
+        heading = phi_from + u
+        g_d = d_free - (d_from + ca.tan(heading) * self.ds)
+        g_phi = phi_free - (phi_from + self.ds / ego.lr * ca.sin(u) / ca.cos(heading))
+        g = ca.vec(ca.horzcat(g_d, g_phi, d_free + alpha, d_free - alpha).T)
+
+        c = config
+        gap = risk_d - ca.repmat(d_free.T, m, 1)
+        f = (
+            c.q_d * ca.sumsqr(d_free)
+            + c.q_u * ca.sumsqr(u)
+            + c.lambda_curve * ca.sumsqr(ca.tan(u))
+            + c.lambda_risk * ca.sumsqr(d_free - centre)
+            + c.lambda_dyn * ca.sum1(ca.sum2(risk_w / (gap**2 + c.dyn_eps)))
+            + c.lambda_alpha * ca.sumsqr(alpha)
+            + c.lambda_consistency * ca.sum1(prev_w * (d_free - prev_d) ** 2)
+        )
+        opts = {
+            "ipopt.print_level": c.print_level,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": c.max_iter,
+            "ipopt.max_cpu_time": c.max_cpu_time,
+            "print_time": False,
+            "verbose_init": False,
+            "error_on_fail": False,
+        }
+        self._nlp = ca.nlpsol("po_ipopt", "ipopt", {"x": x, "p": p, "f": f, "g": g}, opts)
+
+    # Per-call vectors ------------------------------------------------------------------
+    def _parameters(self, data: NlpData) -> Array:
+        return np.concatenate(
+            [
+                [data.d0, data.phi0],
+                data.centre[1:],
+                data.prev_d[1:],
+                data.prev_w[1:],
+                data.risk_d[:, 1:].ravel(order="F"),
+                data.risk_w[:, 1:].ravel(order="F"),
+            ]
+        )
+
+    def _stage_major(self, u: Array, alpha: Array, d: Array, phi: Array) -> Array:
+        return np.column_stack([u, alpha, d, phi]).ravel()
+
+    def solve(self, problem: PathProblem) -> FrenetSolution:
+        return guarded_solve(self, problem, self._solve)
+
+    def _solve(self, problem: PathProblem, data: NlpData) -> FrenetSolution:
+        c, nk, inf = self.config, self.n - 1, np.inf
+        alpha_max = c.alpha_max
+        lbx = self._stage_major(data.u_lo, np.zeros(nk), np.full(nk, -inf), np.full(nk, -c.phi_max))
+        ubx = self._stage_major(data.u_hi, np.full(nk, alpha_max), np.full(nk, inf), np.full(nk, c.phi_max))
+        lbg = np.column_stack([np.zeros(nk), np.zeros(nk), data.d_lb[1:], np.full(nk, -inf)]).ravel()
+        ubg = np.column_stack([np.zeros(nk), np.zeros(nk), np.full(nk, inf), data.d_ub[1:]]).ravel()
+        alpha0 = np.clip(np.maximum(data.d_lb - data.guess_d, data.guess_d - data.d_ub), 0.0, alpha_max)
+        x0 = self._stage_major(data.guess_u, alpha0[1:], data.guess_d[1:], data.guess_phi[1:])
+
+        t0 = time.perf_counter()
+        sol = self._nlp(x0=x0, p=self._parameters(data), lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solve_ms = 1e3 * (time.perf_counter() - t0)
+        stats = self._nlp.stats()
+        iterations = int(stats.get("iter_count", 0))
+        return_status = str(stats.get("return_status", "unknown"))
+
+        xs = np.asarray(sol["x"], dtype=float).ravel()
+        cost = float(sol["f"])
+        d = np.r_[data.d0, xs[self._id]]
+        phi = np.r_[data.phi0, xs[self._iphi]]
+        u = xs[self._iu]
+        alpha = np.r_[0.0, np.clip(xs[self._ia], 0.0, None)]
+        if return_status not in _CONVERGED or not (np.all(np.isfinite(xs)) and np.isfinite(cost)):
+            return fallback_solution(
+                problem, self.name, f"ipopt: {return_status}", iterations=iterations, solve_ms=solve_ms
+            )
+        # Against the corridor as given, so a blocked knot held at its midpoint counts as slack.
+        cor = problem.corridor
+        excess = np.maximum(np.asarray(cor.d_lb) - d, d - np.asarray(cor.d_ub))[1:]
+        max_slack = float(max(alpha.max(), excess.max(initial=0.0)))
+        status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
+        notes = [return_status]
+        if data.blocked_knots:
+            notes.append(f"{data.blocked_knots} blocked knots at midpoint")
+        return FrenetSolution(
+            status=status,
+            s=data.s,
+            d=d,
+            phi=phi,
+            u=u,
+            alpha=alpha,
+            cost=cost,
+            iterations=iterations,
+            solve_ms=solve_ms,
+            max_slack=max_slack,
+            solver=self.name,
+            message="; ".join(notes),
+        )
+

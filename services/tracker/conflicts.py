@@ -1,0 +1,175 @@
+"""Speed-time conflicts with the dynamic obstacles' predictions: the checks a candidate speed profile
+must pass (after MPQP, Añon et al. 2024). Pure."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.model import Array, FrenetObstacle, Path
+from services.tracker.config import TrackerConfig
+from services.tracker.profile import (
+    _Timeline,
+    _Track,
+)
+
+
+# -- dynamic obstacles ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Mover:
+    """A dynamic obstacle's predicted centre (t, s, d, ṡ) and its half extents in s and d [m]."""
+
+    id: str
+    t: Array
+    s: Array
+    d: Array
+    s_dot: Array
+    half_length: float
+    half_width: float
+
+    @classmethod
+    def of(cls, o: FrenetObstacle, config: TrackerConfig) -> _Mover:
+        shape = next((a for a in (o.footprint, o.outline, o.points) if a is not None and len(a)), None)
+        half_l, half_w = (0.0, 0.0) if shape is None else tuple(0.5 * float(x) for x in np.ptp(shape, axis=0))
+        if o.prediction is not None and len(o.prediction) > 0:
+            p = np.asarray(o.prediction, dtype=float)
+            t, s, d = p[:, 0], p[:, 1], p[:, 2]
+            s_dot = np.gradient(s, t) if len(t) > 1 else np.full(1, o.vs)
+        else:
+            t = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
+            s, d, s_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs)
+        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
+
+    def at(self, tau: Array) -> tuple[Array, Array, Array, Array]:
+        """(valid, s, d, ṡ) at the times τ; valid from the prediction's start on.
+
+        Beyond the prediction's end the obstacle keeps its last ṡ and its last d: a prediction
+        shorter than the check must not read as the obstacle vanishing, and its lateral velocity,
+        noisy for a car that follows its lane, would carry it out of (or into) the ego's band.
+        """
+        valid = tau >= self.t[0] - 1e-9
+        late = np.maximum(tau - self.t[-1], 0.0)
+        s = np.interp(tau, self.t, self.s) + late * float(self.s_dot[-1])
+        return valid, s, np.interp(tau, self.t, self.d), np.interp(tau, self.t, self.s_dot)
+
+
+@dataclass(frozen=True)
+class _Conflicts:
+    """Space-time checks of candidates against the movers on one path."""
+
+    path: Path
+    track: _Track
+    movers: tuple[_Mover, ...]
+    tau: Array
+    ego_half_length: float
+    ego_half_width: float
+    config: TrackerConfig
+    passing: frozenset[str] = frozenset()
+    yielding: frozenset[str] = frozenset()
+
+    def d_path(self, s: Array) -> Array:
+        return np.interp(s, self.path.s, self.path.d)
+
+    def lateral_limit(self, m: _Mover) -> float:
+        # hysteresis: the one yielded to must clear a wider band before the ego stops yielding,
+        # so that lateral noise in its prediction does not flip the decision between cycles
+        wider = self.config.yield_lateral_hysteresis if m.id in self.yielding else 0.0
+        return self.ego_half_width + m.half_width + self.config.lateral_clearance + wider
+
+    def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:
+        """Earliest conflict of the ego's timeline with a mover: the ego's s there [m] and the mover, or None.
+
+        The timeline is checked on past its end (the horizon) with the ego braking at comfort_decel
+        to rest, until rest_horizon: a candidate must leave the ego a safe stop, so that one that
+        ends just short of a conflict the predictions still hold (a crawl into the oncoming car's
+        band, a rest inside it) is not taken for free.
+        """
+        tl = self._with_tail(ego)
+        best: tuple[int, _Mover] | None = None
+        for m in self.movers:
+            valid, so, do, sdo = m.at(tl.tau)
+            half = m.half_length + self.ego_half_length
+            gap = so - tl.s
+            closing = np.maximum(tl.v - sdo, 0.0)
+            # once committed to go first, only a real overlap (no time-gap margin) revokes it
+            margin = 0.0 if m.id in self.passing else self.config.time_gap
+            hit = (
+                valid
+                & (np.abs(self.d_path(tl.s) - do) < self.lateral_limit(m))
+                & (gap > -half)
+                & (gap < half + margin * closing)
+            )
+            idx = np.flatnonzero(hit)
+            if idx.size and (best is None or idx[0] < best[0]):
+                best = (int(idx[0]), m)
+        return None if best is None else (float(tl.s[best[0]]), best[1])
+
+    def _with_tail(self, ego: _Timeline) -> _Timeline:
+        dt, decel = self.config.speed_profile_dt, self.config.comfort_decel
+        n = round(max(self.config.rest_horizon - float(ego.tau[-1]), 0.0) / dt)
+        if n == 0:
+            return ego
+        r = dt * np.arange(1, n + 1)
+        v_end = float(ego.v[-1])
+        r_stop = np.minimum(r, v_end / decel)
+        l_end = float(self.track.l_of(float(ego.s[-1])))
+        l = l_end + v_end * r_stop - 0.5 * decel * r_stop**2
+        return _Timeline(
+            tau=np.r_[ego.tau, ego.tau[-1] + r],
+            s=np.r_[ego.s, self.track.s_of(l)],
+            v=np.r_[ego.v, np.maximum(v_end - decel * r, 0.0)],
+        )
+
+    def entry(self, m: _Mover) -> float | None:
+        """Smallest s ahead where the ego's centre, at rest, would be touched by m within rest_horizon [m];
+        None if m never comes there (or comes from behind: a follower is not the ego's to stop for).
+
+        The ego at rest at s conflicts with m when |s_m − s| < the half-lengths while
+        |d_path(s) − d_m| < the lateral limit, so the conflict is computed on the path: for an
+        obstacle moving along the road (an oncoming car) it starts where the path enters the
+        obstacle's lateral band, taken back to the knot before, not where the obstacle is when the
+        horizon ends.
+        """
+        tr = self.track
+        half = m.half_length + self.ego_half_length
+        tau = np.arange(0.0, self.config.rest_horizon + 0.5 * self.config.speed_profile_dt,
+                        self.config.speed_profile_dt)
+        valid, so, do, _ = m.at(tau)
+        if not valid.any() or so[valid][0] + half <= tr.s_ego:
+            return None
+        so, do = so[valid], do[valid]
+        k = np.arange(tr.k0, len(tr.s))
+        if k.size == 0:
+            return None
+        s_k = tr.s[k]
+        s_prev = tr.s[np.maximum(k - 1, 0)]
+        lateral = np.abs(self.path.d[k][:, None] - do[None, :]) < self.lateral_limit(m)
+        along = np.abs(so[None, :] - s_k[:, None]) < half
+        hit = lateral & along & (so[None, :] + half > tr.s_ego)
+        if not hit.any():
+            return None
+        lower = np.maximum(so[None, :] - half, np.minimum(s_prev, s_k)[:, None])
+        return float(np.min(np.where(hit, lower, np.inf)))
+
+
+    def band_start(self, s_conflict: float, m: _Mover) -> float | None:
+        """The knot before the stretch of path, ending at s_conflict, that lies in m's lateral band
+        (m's d where it comes nearest to s_conflict) [m]; None when that stretch starts at the ego
+        or the conflict is not in the band.
+
+        A stop there lets the ego drive earlier stretches of the band that it clears before m gets
+        there (a detour around a parked car long before the oncoming car arrives), which a stop at
+        the first entry (`entry`) would refuse, with a hard brake, as the ego is already in it.
+        """
+        tr = self.track
+        d_m = float(m.d[int(np.argmin(np.abs(m.s - s_conflict)))])
+        k = np.arange(tr.k0, int(np.searchsorted(tr.s, s_conflict, side="right")))
+        if k.size == 0:
+            return None
+        inside = np.abs(self.path.d[k] - d_m) < self.lateral_limit(m)
+        if not inside[-1]:
+            return None
+        out = np.flatnonzero(~inside)
+        return None if out.size == 0 else float(tr.s[k[out[-1]]])
+

@@ -1,0 +1,318 @@
+"""`plan_speed`: the local path to a speed profile (curvature, stops, fallback, static conflicts, and
+the choice among candidate profiles against the dynamic obstacles). Pure."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from common.geometry import box_corners, convex_overlaps
+from common.model import EgoState, FrenetObstacle, Path, PathResult, PathStatus
+from common.scenario import Vehicle
+from services.tracker.config import TrackerConfig
+from services.tracker.conflicts import (
+    _Conflicts,
+    _Mover,
+)
+from services.tracker.profile import (
+    SpeedDecision,
+    SpeedProfile,
+    _backward,
+    _Candidate,
+    _profile,
+    _sample,
+    _stop,
+    _Timeline,
+    _Track,
+)
+
+
+# -- static obstacles ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StaticHit:
+    """Where the ego, driven along the path, would first touch a static obstacle."""
+
+    s: float  # the ego's s there [m]
+    obstacle_id: str
+
+
+def first_static_hit(
+    path: Path, track: _Track, obstacles: Sequence[FrenetObstacle], length: float, width: float, margin: float
+) -> StaticHit | None:
+    """First knot ahead of the ego where its footprint, grown by `margin` on every side and posed at
+    the knot (s_k, d_k, φ_k), overlaps an obstacle's perceived footprint; None when the path clears them.
+
+    The last safety net behind a wrong decision or a path through an obstacle: the check is in the
+    Frenet frame the path and footprints share. Knots are ≤ Δs apart, far less than the ego's
+    length, so footprints at consecutive knots cover the swept area. A knot whose centre is
+    farther from an obstacle's than the two bounding radii is skipped before the overlap test.
+    """
+    k = np.arange(track.k0, len(track.s))
+    if k.size == 0 or not obstacles:
+        return None
+    s, d = track.s[k], np.asarray(path.d, dtype=float)[k]
+    shapes = [np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
+              for o in obstacles]
+    centres = np.array([sh.mean(axis=0) for sh in shapes])
+    radii = np.array([float(np.hypot(*(sh - c).T).max()) for sh, c in zip(shapes, centres)])
+    reach = 0.5 * math.hypot(length, width) + math.sqrt(2.0) * margin
+    near = np.hypot(s[:, None] - centres[None, :, 0], d[:, None] - centres[None, :, 1]) <= reach + radii[None, :]
+    if not near.any():
+        return None
+    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
+    best: tuple[float, int] | None = None
+    # one overlap batch per outline size: the (knot, obstacle) pairs that passed the prefilter
+    for size in {len(sh) for sh in shapes}:
+        knot, ob = np.nonzero(near & np.array([len(sh) == size for sh in shapes])[None, :])
+        if knot.size == 0:
+            continue
+        hit = convex_overlaps(boxes[knot], np.array([shapes[i] for i in ob]))
+        if hit.any():
+            first = int(np.argmax(hit))  # pairs come knot by knot, so the first hit is the nearest knot
+            if best is None or s[knot[first]] < best[0]:
+                best = (float(s[knot[first]]), int(ob[first]))
+    return None if best is None else StaticHit(s=best[0], obstacle_id=obstacles[best[1]].id)
+
+
+def stop_point(result: PathResult, corridor_stop_s: float | None) -> float | None:
+    """Where the path must end [m]: the corridor's first blocked knot or, for a BLOCKED result, the
+    PO's stop_s, whichever comes first; None when neither closes the path."""
+    stops = [v for v in (corridor_stop_s, result.stop_s if result.status is PathStatus.BLOCKED else None)
+             if v is not None]
+    return min(stops) if stops else None
+
+
+def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
+    """Lost time against cruising over the horizon + comfort_weight·∫a² dt [s] (the MPQP cost, sampled)."""
+    horizon = float(tl.tau[-1])
+    progress = float(tl.s[-1] - tl.s[0])
+    accel = np.diff(tl.v) / config.speed_profile_dt
+    return horizon - progress / cruise + config.comfort_weight * float(np.sum(accel**2) * config.speed_profile_dt)
+
+
+
+def plan_speed(
+    path: Path,
+    status: PathStatus,
+    ego: EgoState,
+    ego_s: float,
+    cruise_speed: float,
+    vehicle: Vehicle,
+    stop_s: float | None = None,
+    dynamic: Sequence[FrenetObstacle] = (),
+    config: TrackerConfig | None = None,
+    yielding_to: frozenset[str] = frozenset(),
+    passing: frozenset[str] = frozenset(),
+    stop_lines: Mapping[str, float] | None = None,
+    static: Sequence[FrenetObstacle] = (),
+) -> SpeedProfile:
+    """Speed profile along `path` from the ego at s = ego_s.
+
+    `yielding_to` holds the ids the ego decided earlier to let go first: while such an obstacle
+    still crosses the path's band ahead, the ego keeps stopping before it instead of re-weighing
+    "go first" (a decision that flips between cycles lets the ego creep into the conflict);
+    for the ids in `passing` (the ego decided to go first) only a real overlap, without the
+    time-gap margin, makes it yield. `stop_lines` holds, per id yielded to, where the ego
+    committed earlier to stop [m]: the stop never moves past it while the yield lasts, since the
+    path's conflict band starts wherever the path leaves the lane, which moves on as the ego
+    creeps; a yielded-to obstacle also counts as conflicting within a band widened by
+    yield_lateral_hysteresis.
+
+    Static limits: v ≤ min(cruise, max_speed, √(lat_accel_max/|κ|)) (from above cruise or a
+    curve's bound, slowing to it at comfort_decel); rest at stop_s − stop_margin when a blocked corridor or a BLOCKED
+    path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
+    ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
+    a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
+    v ≤ fallback_speed_factor·cruise and rest where comfort_decel brings the ego to rest (a
+    fallback is the last path, not a plan: it is followed only to stop on it). A backward pass
+    at comfort_decel (a stop at up to max_decel when it must) and a forward pass at max_accel from
+    the ego's speed make it feasible. Speeds are along the driven
+    curve (arc length of the knots' x, y), the knots are indexed by s.
+
+    Decision: YIELD when a candidate other than the nominal is taken, else FALLBACK, OBSTRUCTED
+    (the static check's stop comes first), STOP, PASS
+    (a dynamic obstacle crosses the path but the nominal clears it), CURVE_LIMITED, CRUISE, in
+    that order.
+
+    Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
+    cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
+    profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`), "stop
+    before where the obstacle crosses" and "stop before the stretch of its band where the
+    conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
+    obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
+    half-widths + lateral_clearance across; the margin counts only the closing speed of an obstacle
+    ahead, since one pulling away or behind is not the ego's to avoid. Cost: lost time + comfort.
+    With no feasible candidate the earliest stop is taken. Predictions are (t, s, d) rows with t
+    counted from now [s]; an obstacle without one moves at its (ṡ, ḋ) for `horizon`.
+    """
+    config = config or TrackerConfig()
+    if len(path.s) < 2:
+        raise ValueError("a path needs at least two knots")
+    track = _Track.of(path, ego_s)
+    v0 = max(float(ego.speed), 0.0)
+    cruise = min(cruise_speed, vehicle.max_speed)
+    if status is PathStatus.FALLBACK:
+        cruise *= config.fallback_speed_factor
+    kappa = np.abs(np.asarray(path.kappa, dtype=float))
+    v_curve = np.where(kappa > 1e-12, np.sqrt(config.lat_accel_max / np.maximum(kappa, 1e-12)), np.inf)
+    # Above cruise (a lowered cruise, a fallback) or a curve's bound (a sharper path from a new
+    # cycle, right at the ego) the ego slows at comfort_decel, not at once: a bound it cannot
+    # reach in comfort would only turn into an emergency brake.
+    ramp = np.sqrt(np.maximum(v0**2 - 2.0 * config.comfort_decel * (track.l - track.l_ego), 0.0))
+    cap = np.minimum(np.minimum(np.maximum(cruise, ramp), vehicle.max_speed), np.maximum(v_curve, ramp))
+    envelope = _backward(cap, track.l, config.comfort_decel)
+
+    stops = [] if stop_s is None else [stop_s - config.stop_margin]
+    if status is PathStatus.BLOCKED and stop_s is None:
+        stops.append(float(track.s[-1]) - config.stop_margin)
+    if status is PathStatus.FALLBACK:
+        # no path was found this cycle: the fallback (the last path) is only followed while braking to
+        # rest at comfort_decel; a stopped ego stays stopped until a cycle plans a path again
+        stops.append(float(track.s_of(track.l_ego + v0**2 / (2.0 * config.comfort_decel))))
+    hit = first_static_hit(path, track, static, vehicle.length, vehicle.width, config.static_margin)
+    if hit is not None:
+        stops.append(hit.s - config.stop_margin)
+    rest: float | None = None
+    for s_stop in stops:
+        st = _stop(track, s_stop, v0, vehicle, config)
+        envelope = np.minimum(envelope, st.envelope)
+        rest = st.s if rest is None else min(rest, st.s)
+
+    if status is PathStatus.FALLBACK:
+        decision = SpeedDecision.FALLBACK
+    elif hit is not None and (stop_s is None or hit.s < stop_s):
+        decision = SpeedDecision.OBSTRUCTED
+    elif stop_s is not None or status is PathStatus.BLOCKED:
+        decision = SpeedDecision.STOP
+    elif np.any(v_curve[track.k0 :] < cruise):
+        decision = SpeedDecision.CURVE_LIMITED
+    else:
+        decision = SpeedDecision.CRUISE
+    static_id = hit.obstacle_id if decision is SpeedDecision.OBSTRUCTED else None
+
+    nominal = _profile(envelope, track, v0, vehicle, rest)
+    tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
+    checks = _Conflicts(
+        path=path,
+        track=track,
+        movers=tuple(_Mover.of(o, config) for o in dynamic),
+        tau=tau,
+        ego_half_length=0.5 * vehicle.length,
+        ego_half_width=0.5 * vehicle.width,
+        config=config,
+        passing=passing,
+        yielding=yielding_to,
+    )
+
+    def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float) -> SpeedProfile:
+        return SpeedProfile(
+            s=track.s.copy(), l=track.l, v=c.v, t=c.t, accel=c.accel, decision=decision,
+            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost,
+        )
+
+    for m in checks.movers:
+        entry = checks.entry(m) if m.id in yielding_to else None
+        if entry is not None:
+            line = entry - config.stop_margin
+            if stop_lines and m.id in stop_lines:
+                line = min(line, stop_lines[m.id])
+            st = _stop(track, line, v0, vehicle, config)
+            held = _profile(np.minimum(envelope, st.envelope), track, v0, vehicle,
+                            st.s if rest is None else min(rest, st.s))
+            held_tl = _sample(held, track, tau)
+            # a stop inside the conflict (the ego already in the band) is no refuge: re-weigh then
+            if checks.first(held_tl) is None:
+                return result(held, SpeedDecision.YIELD, m.id, _cost(held_tl, cruise, config))
+
+    nominal_tl = _sample(nominal, track, tau)
+    nominal_cost = _cost(nominal_tl, cruise, config)
+    conflict = checks.first(nominal_tl)
+    if conflict is None:
+        crossing = next((m.id for m in checks.movers if checks.entry(m) is not None), None)
+        if crossing is not None and decision in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
+            return result(nominal, SpeedDecision.PASS, crossing, nominal_cost)
+        return result(nominal, decision, static_id, nominal_cost)
+
+    # Go after the obstacle: slow down comfortably to a fraction of cruise, or stop before it crosses.
+    candidates: list[_Candidate] = []
+    for f in config.yield_speed_fractions:
+        slow = np.minimum(envelope, np.maximum(f * cruise, ramp))
+        candidates.append(_profile(slow, track, v0, vehicle, rest))
+    stop_candidates: list[_Candidate] = []
+    for m in checks.movers:
+        entry = checks.entry(m)
+        if entry is None:
+            if m is not conflict[1]:
+                continue
+            entry = conflict[0]  # it meets the ego without crossing the path's band
+        st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
+        s_rest = st.s if rest is None else min(rest, st.s)
+        stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+    band = checks.band_start(*conflict)
+    if band is not None:
+        st = _stop(track, band - config.stop_margin, v0, vehicle, config)
+        s_rest = st.s if rest is None else min(rest, st.s)
+        candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+    candidates += stop_candidates
+
+    best: tuple[float, _Candidate] | None = None
+    for c in candidates:
+        tl = _sample(c, track, tau)
+        if checks.first(tl) is None:
+            cost = _cost(tl, cruise, config)
+            if best is None or cost < best[0]:
+                best = (cost, c)
+    if best is None or _brakes_hard(best[1], track, config):
+        # No way to go after it is clear of it, or only with a hard brake (it came into view late,
+        # the ego is in its band already; such a stop may leave the ego at rest in its way). When
+        # the footprints stay apart on the nominal profile (no time-gap margin; half the lateral
+        # clearance, since the obstacle's perceived d is noisy), go first instead.
+        apart = replace(checks, passing=checks.passing | {conflict[1].id},
+                        config=config.model_copy(update={"lateral_clearance": 0.5 * config.lateral_clearance}))
+        if apart.first(nominal_tl) is None:
+            return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
+    if best is None:
+        chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
+        best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
+    return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
+
+
+
+def _brakes_hard(c: _Candidate, track: _Track, config: TrackerConfig) -> bool:
+    """True when the candidate decelerates beyond comfort_decel anywhere ahead of the ego."""
+    return bool(np.any(c.accel[max(track.k0 - 1, 0) :] < -config.comfort_decel - 1e-9))
+
+
+class SpeedPlanner:
+    """`plan_speed` with the memory of whom the ego is yielding to (one per tracker)."""
+
+    def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
+        self.vehicle = vehicle
+        self.config = config or TrackerConfig()
+        self.yielding_to: frozenset[str] = frozenset()
+        self.passing: frozenset[str] = frozenset()
+        self.stop_lines: dict[str, float] = {}  # where the ego committed to stop for each id yielded to [m]
+
+    def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
+             stop_s: float | None, dynamic: Sequence[FrenetObstacle],
+             static: Sequence[FrenetObstacle] = ()) -> SpeedProfile:
+        profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
+                             self.yielding_to, self.passing, self.stop_lines, static)
+        seen = {o.id for o in dynamic}
+        self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
+        kept = {i for i in self.yielding_to if i in seen}
+        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id is not None:
+            kept.add(profile.obstacle_id)
+        elif profile.obstacle_id not in kept:
+            kept = set()  # the obstacle it yielded to no longer crosses the path ahead
+        self.yielding_to = frozenset(kept)
+        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id in kept and profile.stop_s is not None:
+            line = self.stop_lines.get(profile.obstacle_id, math.inf)
+            self.stop_lines = {profile.obstacle_id: min(line, profile.stop_s)}
+        self.stop_lines = {i: s for i, s in self.stop_lines.items() if i in kept}
+        return profile
+
