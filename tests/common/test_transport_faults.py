@@ -10,7 +10,8 @@ import time
 import pytest
 
 from common.messages import CommandMsg, Header
-from common.transport import ServiceRuntime, _Freshness
+from common.transport import ServiceRuntime
+from common.transport.parts import _Freshness
 
 
 def _cmd(stamp_ns: int, seq: int, source: str = "tracker", cycle: int = 0) -> CommandMsg:

@@ -1,412 +1,44 @@
-"""Zenoh sessions from shared flags, and the runtime every service node runs on.
-
-`ServiceRuntime` owns one session for one service instance: typed publishers that stamp
-headers, subscribers whose Zenoh callbacks only park the raw sample and wake a single worker
-thread (which decodes, validates, counts and calls the node), a liveliness token, 1 Hz
-Diagnostics and the admin queryables. Nothing blocks in a Zenoh callback, and every handler
-of a node runs on that one worker thread, so a node needs no locks of its own.
-"""
+"""`ServiceRuntime`: one service instance on Zenoh."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
-import re
 import signal
 import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Generic, Literal, Self, TypeVar
+from typing import Any, Self
 
 import numpy as np
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel
 
 from common import topics
 from common.codec import ENCODING, DecodeError, decode, encode
 from common.messages import DiagnosticsMsg, Header
-
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-_ENDPOINT = re.compile(r"[a-z][a-z0-9+]*/\S+")
-
-M = TypeVar("M", bound=BaseModel)
-
-
-class TransportError(RuntimeError):
-    """A Zenoh session that cannot be opened; str() is a one-line reason."""
-
-
-# -- settings and sessions -------------------------------------------------------------
-class ZenohSettings(BaseModel):
-    """Where and how a process joins the Zenoh network (the shared `--mode/--connect/...` flags)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    mode: Literal["peer", "client", "router"] | None = Field(
-        None, description="session mode; None: the config file's, else client"
-    )
-    connect: tuple[str, ...] = Field(
-        (), description=f"endpoints to connect to; empty: the config file's, else {DEFAULT_ENDPOINT} (not for a router)"
-    )
-    listen: tuple[str, ...] = Field(
-        (), description=f"endpoints to listen on; empty: the config file's, else {DEFAULT_ENDPOINT} for a router, "
-        "tcp/127.0.0.1:0 for a peer, none for a client"
-    )
-    config_file: Path | None = Field(None, description="Zenoh JSON5 config; the other flags override it")
-    namespace: str = Field(topics.DEFAULT_NAMESPACE, description="vehicle namespace <v> of the keys")
-
-    @field_validator("connect", "listen")
-    @classmethod
-    def _endpoints(cls, eps: tuple[str, ...]) -> tuple[str, ...]:
-        for ep in eps:
-            if not _ENDPOINT.fullmatch(ep):
-                raise ValueError(f"endpoint {ep!r} is not <protocol>/<address>, e.g. {DEFAULT_ENDPOINT}")
-        return eps
-
-    @field_validator("namespace")
-    @classmethod
-    def _namespace(cls, v: str) -> str:
-        return topics.chunk(v, "namespace")
-
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> Self:
-        """From the flags `add_zenoh_args` declared."""
-        return cls(
-            mode=args.mode,
-            connect=tuple(args.connect or ()),
-            listen=tuple(args.listen or ()),
-            config_file=args.zenoh_config,
-            namespace=args.namespace,
-        )
-
-    def resolved(self) -> ResolvedSettings:
-        """Mode and endpoints after defaults: what the flags set; the config file's or ours for the rest."""
-        has_file = self.config_file is not None
-        mode = self.mode or (None if has_file else "client")
-        connect = self.connect or (() if has_file or mode == "router" else (DEFAULT_ENDPOINT,))
-        listen = self.listen
-        if not listen and not has_file:
-            listen = {"router": (DEFAULT_ENDPOINT,), "peer": ("tcp/127.0.0.1:0",)}.get(mode or "", ())
-        return ResolvedSettings(mode=mode, connect=connect, listen=listen)
-
-    def zenoh_config(self) -> zenoh.Config:
-        """The session config: the file (if any), then the flags; multicast scouting always off."""
-        if self.config_file is not None:
-            if not self.config_file.is_file():
-                raise TransportError(f"zenoh config {self.config_file}: no such file")
-            try:
-                cfg = zenoh.Config.from_file(str(self.config_file))
-            except zenoh.ZError as err:
-                raise TransportError(f"zenoh config {self.config_file}: {_first_line(err)}") from None
-        else:
-            cfg = zenoh.Config()
-        r = self.resolved()
-        if r.mode:
-            cfg.insert_json5("mode", json.dumps(r.mode))
-        if r.connect:
-            cfg.insert_json5("connect/endpoints", json.dumps(list(r.connect)))
-        if r.listen:
-            cfg.insert_json5("listen/endpoints", json.dumps(list(r.listen)))
-        cfg.insert_json5("scouting/multicast/enabled", "false")
-        if r.mode == "router" and self.config_file is None:
-            # The open delay only serves scouting; a router needs none and would stall 0.5 s.
-            cfg.insert_json5("scouting/delay", "0")
-        return cfg
-
-    def describe(self) -> str:
-        r = self.resolved()
-        return " ".join(
-            [r.mode or "mode from file"]
-            + ([f"connect={','.join(r.connect)}"] if r.connect else [])
-            + ([f"listen={','.join(r.listen)}"] if r.listen else [])
-            + ([f"config={self.config_file}"] if self.config_file else [])
-        )
-
-
-@dataclass(frozen=True)
-class ResolvedSettings:
-    mode: str | None  # None: the config file's
-    connect: tuple[str, ...]
-    listen: tuple[str, ...]
-
-
-def _first_line(err: BaseException) -> str:
-    lines = str(err).strip().splitlines()
-    text = lines[0] if lines else type(err).__name__
-    return re.sub(r"\s+at /\S+$", "", text).strip()[:200]  # drop zenoh's Rust source location
-
-
-def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Declare the shared Zenoh flags; read them back with `ZenohSettings.from_args`."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default=None, help="session mode (default: client)")
-    g.add_argument("--connect", action="append", metavar="EP", default=None,
-                   help=f"endpoint to connect to, repeatable (default: {DEFAULT_ENDPOINT})")
-    g.add_argument("--listen", action="append", metavar="EP", default=None, help="endpoint to listen on, repeatable")
-    g.add_argument("--zenoh-config", type=Path, metavar="FILE", default=None, help="Zenoh JSON5 config file")
-    g.add_argument("--namespace", default=topics.DEFAULT_NAMESPACE, metavar="V",
-                   help="vehicle namespace (default: ego)")
-    return parser
-
-
-def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """A Zenoh session per `settings`; TransportError with a one-line reason if it cannot open."""
-    cfg = settings.zenoh_config()
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as err:
-        raise TransportError(f"cannot open zenoh session ({settings.describe()}): {_first_line(err)}") from None
-
-
-def open_router(listen: Sequence[str] = (DEFAULT_ENDPOINT,), config_file: Path | None = None) -> zenoh.Session:
-    """A router-mode session listening on `listen` (what `fcp router` and the supervisor hold)."""
-    return open_session(ZenohSettings(mode="router", listen=tuple(listen), config_file=config_file))
-
-
-def list_alive(
-    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, timeout: float = 1.0
-) -> list[topics.AliveKey]:
-    """Every live service instance of `namespace` (liveliness tokens), sorted."""
-    found = []
-    for reply in session.liveliness().get(topics.alive_all(namespace), timeout=timeout):
-        if reply.ok is not None:
-            try:
-                found.append(topics.parse_alive(str(reply.ok.key_expr)))
-            except ValueError:
-                continue
-    return sorted(set(found), key=lambda a: (a.service, a.instance))
-
-
-def query_admin(
-    session: zenoh.Session, key: str, *, parameters: Mapping[str, str] | None = None,
-    payload: bytes | None = None, timeout: float = 1.0,
-) -> list[zenoh.Reply]:
-    """Every reply to an admin query. Several instances of a service answer on the same key,
-    so replies are not consolidated (Zenoh's default would keep only one)."""
-    selector = key if not parameters else f"{key}?{';'.join(f'{k}={v}' for k, v in parameters.items())}"
-    return list(session.get(selector, timeout=timeout, payload=payload, consolidation=zenoh.ConsolidationMode.NONE))
-
-
-def query_status(
-    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, service: str | None = None, timeout: float = 1.0
-) -> list[DiagnosticsMsg]:
-    """The status (a Diagnostics snapshot) of every instance of `service` (None: of all services)."""
-    key = topics.admin_any(namespace, "status") if service is None else topics.admin(namespace, service, "status")
-    out = []
-    for reply in query_admin(session, key, timeout=timeout):
-        if reply.ok is not None:
-            try:
-                out.append(decode(reply.ok.payload.to_bytes(), DiagnosticsMsg))
-            except DecodeError:
-                continue
-    return sorted(out, key=lambda d: (d.service, d.instance))
-
-
-# -- the runtime -----------------------------------------------------------------------
-@dataclass(frozen=True)
-class RawSample:
-    """A payload as received, for consumers that store bytes (the recorder)."""
-
-    key: str
-    payload: bytes
-    arrival_ns: int  # time.time_ns() at reception
-
-
-@dataclass(frozen=True)
-class SubscriptionStats:
-    arrived: int  # samples the Zenoh callback parked
-    parked: int  # samples waiting for the worker now
-    dropped: int  # superseded (latest) or evicted (queue) before the worker took them
-
-
-@dataclass(frozen=True)
-class AdminRequest:
-    key: str
-    parameters: dict[str, str]
-    payload: bytes | None
-
-
-AdminHandler = Callable[[AdminRequest], "BaseModel | Mapping[str, Any] | bytes"]
-
-
-class _Throttle:
-    """At most one log line per `period` seconds; counts what it held back."""
-
-    def __init__(self, period: float = 1.0):
-        self.period = period
-        self._last = -float("inf")
-        self._held = 0
-
-    def admit(self) -> int | None:
-        """None to stay quiet; else the number of events held back since the last line."""
-        now = time.monotonic()
-        if now - self._last < self.period:
-            self._held += 1
-            return None
-        held, self._held, self._last = self._held, 0, now
-        return held
-
-
-class TypedPublisher(Generic[M]):
-    """Publishes messages of one type on one key; stamps stamp_ns, seq and source, keeps cycle."""
-
-    def __init__(self, runtime: ServiceRuntime, key: str, model: type[M], zpub: zenoh.Publisher, counted: bool):
-        self.key = key
-        self.model = model
-        self._rt = runtime
-        self._zpub = zpub
-        self._counted = counted
-        self._seq = 0
-        self._lock = threading.Lock()
-        self._encoding = zenoh.Encoding(ENCODING)
-
-    def put(self, msg: M) -> M:
-        """Stamp and publish `msg`; returns the message as sent."""
-        if type(msg) is not self.model:
-            raise TypeError(f"{self.key} carries {self.model.__name__}, got {type(msg).__name__}")
-        with self._lock:
-            seq = self._seq
-            self._seq += 1
-        header = msg.header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service})
-        sent = msg.model_copy(update={"header": header})
-        self._zpub.put(encode(sent), encoding=self._encoding)
-        if self._counted:
-            self._rt._count_published(self.key)
-        return sent
-
-    @property
-    def matched(self) -> bool:
-        """True when at least one subscriber matches the key."""
-        return bool(self._zpub.matching_status.matching)
-
-
-class _Subscription:
-    """A subscription's parked samples and counters; the worker drains it."""
-
-    def __init__(self, rt: ServiceRuntime, key: str, deliver: Callable[[Any], None], maxlen: int | None):
-        self.key = key
-        self._rt = rt
-        self._deliver = deliver
-        self._latest: dict[str, zenoh.Sample] | None = {} if maxlen is None else None
-        self._queue: deque[zenoh.Sample] | None = None if maxlen is None else deque(maxlen=maxlen)
-        self.queued = False  # in the runtime's ready queue
-        self.arrived = 0
-        self.dropped = 0
-        self.zsub: zenoh.Subscriber | None = None
-
-    def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback thread: park the sample, wake the worker, return."""
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        rt = self._rt
-        with rt._cond:
-            self.arrived += 1
-            if self._latest is not None:
-                k = str(sample.key_expr)
-                if k in self._latest:
-                    self.dropped += 1  # superseded before the worker got to it
-                self._latest[k] = sample
-            else:
-                if len(self._queue) == self._queue.maxlen:
-                    self.dropped += 1  # the deque evicts the oldest
-                self._queue.append(sample)
-            if not self.queued:
-                self.queued = True
-                rt._ready.append(self)
-                rt._cond.notify()
-
-    def parked(self) -> int:
-        return len(self._latest) if self._latest is not None else len(self._queue)
-
-    def take(self) -> zenoh.Sample:
-        """Worker, under the runtime lock: the next sample; re-queues itself if more are parked."""
-        if self._latest is not None:
-            sample = self._latest.pop(next(iter(self._latest)))
-            more = bool(self._latest)
-        else:
-            sample = self._queue.popleft()
-            more = bool(self._queue)
-        if more:
-            self._rt._ready.append(self)
-        else:
-            self.queued = False
-        return sample
-
-    def run(self, sample: zenoh.Sample) -> None:
-        self._deliver(sample)
-
-
-class _Freshness:
-    """Which decoded messages of one subscription are stale (DESIGN §3: a stage never acts on an old input).
-
-    Rejected, each counted like a malformed payload: a header stamped more than `max_skew` [s] ahead of
-    this clock (a far-future stamp would otherwise hide every newer message) or behind the newest
-    accepted on the key; a repeat of a recently accepted (source, seq, stamp); and, for a latest-value
-    subscription (`ordered`), a message older than the newest accepted from the same source. A restarted
-    publisher counts seq from 0 again with newer stamps, so it is accepted; a replayed log is
-    consistently old, so it is too.
-    """
-
-    def __init__(self, ordered: bool, max_skew: float = 5.0, window: int = 256):
-        self.ordered = ordered
-        self.max_skew_ns = int(max_skew * 1e9)
-        self.newest = 0
-        self.by_source: dict[str, int] = {}
-        self._recent: deque[tuple[str, int, int]] = deque(maxlen=window)
-        self._recent_set: set[tuple[str, int, int]] = set()
-
-    def stale(self, msg: Any) -> str | None:
-        """Why `msg` is stale, or None to accept (and remember) it."""
-        h = getattr(msg, "header", None)
-        if not isinstance(h, Header):
-            return None
-        now = time.time_ns()
-        if h.stamp_ns > now + self.max_skew_ns:
-            return f"stale: stamped {(h.stamp_ns - now) / 1e9:.3g} s in the future"
-        if h.stamp_ns < self.newest - self.max_skew_ns:
-            return f"stale: stamped {(self.newest - h.stamp_ns) / 1e9:.3g} s before the newest on this key"
-        ident = (h.source, h.seq, h.stamp_ns)
-        if ident in self._recent_set:
-            return f"stale: a repeat of {h.source} seq {h.seq}"
-        if self.ordered and h.stamp_ns < self.by_source.get(h.source, 0):
-            return f"stale: older than the newest from {h.source} (out of order)"
-        if len(self._recent) == self._recent.maxlen:
-            self._recent_set.discard(self._recent[0])
-        self._recent.append(ident)
-        self._recent_set.add(ident)
-        self.newest = max(self.newest, h.stamp_ns)
-        self.by_source[h.source] = max(self.by_source.get(h.source, 0), h.stamp_ns)
-        return None
-
-
-class _Stamped:
-    """A RawSample parked like a zenoh.Sample (what `_Subscription.on_sample` reads of one)."""
-
-    kind = zenoh.SampleKind.PUT
-    __slots__ = ("key_expr", "raw")
-
-    def __init__(self, raw: RawSample):
-        self.raw = raw
-        self.key_expr = raw.key
-
-
-class _Job:
-    """A one-off piece of work for the worker (admin requests, call_soon)."""
-
-    def __init__(self, fn: Callable[[], None]):
-        self.fn = fn
-
-    def take(self) -> None:
-        return None
-
-    def run(self, _: None) -> None:
-        self.fn()
+from common.transport.parts import (
+    AdminHandler,
+    AdminRequest,
+    RawSample,
+    SubscriptionStats,
+    TypedPublisher,
+    _Freshness,
+    _Job,
+    _Stamped,
+    _Subscription,
+    _Throttle,
+)
+from common.transport.settings import (
+    M,
+    ZenohSettings,
+    _positive,
+    _quietly,
+    open_session,
+)
 
 
 class ServiceRuntime:
@@ -812,15 +444,3 @@ class ServiceRuntime:
         finally:
             _quietly(self.session.close)
 
-
-def _quietly(fn: Callable[[], Any]) -> None:
-    try:
-        fn()
-    except Exception as err:  # noqa: BLE001 — best effort while closing
-        logging.getLogger("fcp.transport").debug("during close: %s", err)
-
-
-def _positive(n: int) -> int:
-    if int(n) < 1:
-        raise ValueError(f"maxlen must be ≥ 1, got {n}")
-    return int(n)
