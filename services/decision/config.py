@@ -50,6 +50,11 @@ class DecisionConfig(BaseModel):
     switch_lateral_accel: float = Field(
         3.0, gt=0, description="lateral acceleration a side change may use at the ego's speed, κ ≤ a/v² [m/s²]"
     )
+    switch_confirm_time: float = Field(
+        0.3, ge=0, description="a held side gives way (to the other side, or to BLOCKED) only once the change has been "
+        "proposed this long, while the ego could still stop before the obstacle after waiting it out; one noisy "
+        "frame, before the static smoother has settled, does not flip a side [s]"
+    )
     stop_decel: float = Field(
         2.0, gt=0, description="a side already taken whose gap closes becomes BLOCKED (stop short) only while the "
         "ego can still stop before the obstacle at this deceleration, v²/(2a); later it keeps the side and "

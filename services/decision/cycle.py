@@ -24,6 +24,9 @@ Per cycle:
    - a first decision takes the proposed side if drivable, else the other one if it fits and is
      drivable, else BLOCKED; a RISK proposal (both gaps fit) stands while both sides are still
      drivable and becomes the one drivable side once only one is.
+   A change of a held side (to the other one, or to BLOCKED) is debounced: it is made once it has
+   been proposed for `switch_confirm_time`, or at once when the ego could not wait that long and
+   still stop before the obstacle.
    Drivable: the lateral offset Δd from the ego's d to the gap's feasible interval for its
    reference point is within what a curvature-limited S-manoeuvre gives over the distance Δs
    left to the obstacle, Δd ≤ κ·Δs²/4 + Δs·tan φ (φ towards the gap), with
@@ -55,9 +58,11 @@ class Memory:
 
     side: Side | None  # the last LOWER/UPPER side it was given; None before any
     blocked: bool  # BLOCKED in the last cycle: its gap needs the full margin again to reopen
-    s: float  # centre when last seen [m]
-    d: float  # [m]
-    seen: float  # time last seen [s]
+    pending: Side | None = None  # a change of the held side proposed but not yet confirmed
+    pending_since: float = 0.0  # when it was first proposed [s]
+    s: float = 0.0  # centre when last seen [m]
+    d: float = 0.0  # [m]
+    seen: float = 0.0  # time last seen [s]
 
 
 def switch_curvature(ego: EgoShape, speed: float, config: DecisionConfig) -> float:
@@ -115,8 +120,10 @@ class SideKeeper:
                 continue
             proposed = proposal.side_of(oid)
             reopening = any(self.memory[m].blocked for m in g.group if m in self.memory)
-            side = self.decide(g, Side.BLOCKED if proposed is None else proposed, group_side(g.group, held),
-                               scene.ego, reopening)
+            kept = group_side(g.group, held)
+            side = self.decide(g, Side.BLOCKED if proposed is None else proposed, kept, scene.ego, reopening)
+            if kept is not None and not reopening:
+                side = self._confirmed(g, kept, side, scene.ego, now)
             for member in g.group:
                 sides[member] = side
         for oid, side in sides.items():
@@ -156,6 +163,27 @@ class SideKeeper:
         # a held side is a commitment for every policy: a RISK proposal re-opens nothing by itself
         better = gap_for(gaps, other).cost + self.config.switch_margin < kept.cost
         return other if proposed is not held and better and can[other] else held
+
+    def _confirmed(self, gaps: Gaps, held: Side, side: Side, state: EgoFrenet, now: float) -> Side:
+        """`side` if it keeps `held` or has been proposed for `switch_confirm_time` (or the ego cannot wait
+        that long and still stop before the obstacle), else `held`: a change of side is debounced."""
+        members = [self.memory[m] for m in gaps.group if m in self.memory]
+        if side is held:
+            for m in members:
+                m.pending = None
+            return held
+        if any(m.pending is not side for m in members):
+            for m in members:
+                m.pending, m.pending_since = side, now
+        since = min((m.pending_since for m in members), default=now)
+        room = gaps.s_min - state.s - 0.5 * self.ego.length
+        wait = self.config.switch_confirm_time
+        can_wait = room > state.speed * state.speed / (2.0 * self.config.stop_decel) + max(state.speed, 0.0) * wait
+        if now - since >= wait or not can_wait:
+            for m in members:
+                m.pending = None
+            return side
+        return held
 
     def _can_stop_before(self, gaps: Gaps, state: EgoFrenet) -> bool:
         """Whether the ego's front can stop before the obstacle at `stop_decel`, v²/(2a) [m]."""

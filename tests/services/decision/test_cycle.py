@@ -12,7 +12,8 @@ from services.decision.cycle import SideKeeper, drivable
 
 EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
-CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1)  # the numbers below are for these margins
+CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1, switch_confirm_time=0.0)  # the numbers below are for
+# these margins; changes are made in the frame they are proposed (the debounce has tests of its own, at the end)
 
 
 def box(oid: str, s_min: float, s_max: float, d_min: float, d_max: float) -> FrenetObstacle:
@@ -209,3 +210,36 @@ def test_a_blocked_obstacle_does_not_reopen_on_a_side_the_stopped_ego_cannot_rea
     assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), **stopped), now=0.2)) is Side.BLOCKED
     # from far back the same gap is reached: it reopens on the held side
     assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), ego_s=5.0), now=0.3)) is Side.LOWER
+
+
+# -- a change of the held side is debounced ------------------------------------------------------
+DEBOUNCED = CFG.model_copy(update={"switch_confirm_time": 0.3})
+
+
+def test_one_frame_of_a_closing_held_gap_far_away_changes_nothing():
+    gov = keeper("cost", DEBOUNCED)
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.0)), now=0.0)) is Side.LOWER  # the gap above: 2.25 m
+    # one frame with the gap above at 1.85 m (below the kept margin), 55 m before the car, then it is back
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.4), ego_s=0.5), now=0.1)) is Side.LOWER
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.0), ego_s=1.0), now=0.2)) is Side.LOWER
+    # the same reading again later starts a new wait: still held
+    assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.4), ego_s=1.5), now=0.3)) is Side.LOWER
+
+
+def test_a_change_that_persists_is_made_after_the_confirm_time():
+    gov = keeper("cost", DEBOUNCED)
+    gov.partition(scene(car("o", 60.0, -1.0, 3.0)), now=0.0)  # held: LOWER
+    closed = [side(gov.partition(scene(car("o", 60.0, -1.0, 3.4), ego_s=0.5 * k), now=0.1 * k)) for k in range(1, 6)]
+    assert closed == [Side.LOWER, Side.LOWER, Side.LOWER, Side.BLOCKED, Side.BLOCKED]  # 0.1 s proposed, 0.4 s made
+
+
+def test_near_the_obstacle_a_change_is_made_at_once():
+    # held LOWER (only the gap above fits), then the gap below opens wide and cheap: a switch to UPPER
+    wide_below = car("o", 60.0, 1.2, 3.3)
+    far, near = keeper("cost", DEBOUNCED), keeper("cost", DEBOUNCED)
+    for gov in (far, near):
+        assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.0)), now=0.0)) is Side.LOWER
+    # 52 m before the car the switch waits for its confirmation
+    assert side(far.partition(scene(wide_below, ego_s=5.0), now=0.1)) is Side.LOWER
+    # 8 m before the car's rear at 6 m/s (a stop takes 9 m, the wait 1.8 m more) it is made in the same frame
+    assert side(near.partition(scene(wide_below, ego_s=60.0 - 3.0 - 2.25 - 8.0), now=0.1)) is Side.UPPER
