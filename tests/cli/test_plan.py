@@ -10,6 +10,7 @@ import pytest
 
 ROOT = Path(__file__).parents[2]
 SCENARIOS = sorted((ROOT / "scenarios").glob("*.json"))
+STOPS_SHORT = {"stalled_centre"}  # its nominal gap (2.1 m for a 1.8 m car) is under the governor's gap_margin
 
 
 def fcp(*args: str) -> subprocess.CompletedProcess:
@@ -23,12 +24,17 @@ def test_plan_json_on_each_example(path, tmp_path):
     proc = fcp("plan", "--scenario", str(path), "--json", "--plot", str(png))
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
-    assert out["status"] in ("optimal", "slacked")
     n = len(out["corridor"]["s"])
     assert n == len(out["path"]["d"]) == len(out["corridor"]["d_lb"]) > 10
     d, lb, ub = (np.asarray(x) for x in (out["path"]["d"], out["corridor"]["d_lb"], out["corridor"]["d_ub"]))
+    before = np.ones(n, dtype=bool)
+    if path.stem in STOPS_SHORT:  # its gap is under the governor's margin: the car is blocked, the path stops
+        assert out["status"] == "blocked" and out["partition"]["blocked"] and out["stop_s"] is not None
+        before = np.asarray(out["corridor"]["s"]) < out["stop_s"]
+    else:
+        assert out["status"] in ("optimal", "slacked")
     slack = out["max_slack"] + 1e-6
-    assert np.all(d[1:] >= lb[1:] - slack) and np.all(d[1:] <= ub[1:] + slack)
+    assert np.all((d >= lb - slack)[1:][before[1:]]) and np.all((d <= ub + slack)[1:][before[1:]])
     assert out["checks"]["inside_corridor"] and out["checks"]["footprint_clear"]
     assert np.max(np.abs(out["path"]["kappa"])) <= out["checks"]["kappa_limit"]
     assert set(out["timings_ms"]) == {"dp", "dg", "bg", "po", "total"}
