@@ -176,18 +176,17 @@ class SideKeeper:
             for m in members:
                 m.pending, m.pending_since = side, now
         since = min((m.pending_since for m in members), default=now)
-        room = gaps.s_min - state.s - 0.5 * self.ego.length
         wait = self.config.switch_confirm_time
-        can_wait = room > state.speed * state.speed / (2.0 * self.config.stop_decel) + max(state.speed, 0.0) * wait
-        if now - since >= wait or not can_wait:
+        if now - since >= wait or not self._can_stop_before(gaps, state, after=max(state.speed, 0.0) * wait):
             for m in members:
                 m.pending = None
             return side
         return held
 
-    def _can_stop_before(self, gaps: Gaps, state: EgoFrenet) -> bool:
-        """Whether the ego's front can stop before the obstacle at `stop_decel`, v²/(2a) [m]."""
-        room = gaps.s_min - state.s - 0.5 * self.ego.length
+    def _can_stop_before(self, gaps: Gaps, state: EgoFrenet, after: float = 0.0) -> bool:
+        """Whether the ego's front can stop before the obstacle at `stop_decel`, v²/(2a) [m], after
+        driving on for `after` [m] first."""
+        room = gaps.s_min - state.s - 0.5 * self.ego.length - after
         return room > state.speed * state.speed / (2.0 * self.config.stop_decel)
 
     def _too_late(self, gaps: Gaps, state: EgoFrenet) -> Side:
