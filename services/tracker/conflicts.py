@@ -72,10 +72,16 @@ class _Conflicts:
         return np.interp(s, self.path.s, self.path.d)
 
     def lateral_limit(self, m: _Mover) -> float:
-        # hysteresis: the one yielded to must clear a wider band before the ego stops yielding,
-        # so that lateral noise in its prediction does not flip the decision between cycles
-        wider = self.config.yield_lateral_hysteresis if m.id in self.yielding else 0.0
-        return self.ego_half_width + m.half_width + self.config.lateral_clearance + wider
+        # hysteresis both ways, so that noise in a prediction does not flip the decision between
+        # cycles: the one yielded to must clear a wider band before the ego stops yielding; the one
+        # the ego goes first of keeps only half the clearance (its perceived d is noisy), the
+        # same bound that let the ego go first when yielding would have braked hard
+        clearance = self.config.lateral_clearance
+        if m.id in self.passing:
+            clearance *= 0.5
+        if m.id in self.yielding:
+            clearance += self.config.yield_lateral_hysteresis
+        return self.ego_half_width + m.half_width + clearance
 
     def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:
         """Earliest conflict of the ego's timeline with a mover: the ego's s there [m] and the mover, or None.
@@ -92,7 +98,8 @@ class _Conflicts:
             half = m.half_length + self.ego_half_length
             gap = so - tl.s
             closing = np.maximum(tl.v - sdo, 0.0)
-            # once committed to go first, only a real overlap (no time-gap margin) revokes it
+            # once committed to go first, only a real overlap (no time-gap margin, half the lateral
+            # clearance) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
             hit = (
                 valid

@@ -114,8 +114,8 @@ def plan_speed(
     `yielding_to` holds the ids the ego decided earlier to let go first: while such an obstacle
     still crosses the path's band ahead, the ego keeps stopping before it instead of re-weighing
     "go first" (a decision that flips between cycles lets the ego creep into the conflict);
-    for the ids in `passing` (the ego decided to go first) only a real overlap, without the
-    time-gap margin, makes it yield. `stop_lines` holds, per id yielded to, where the ego
+    for the ids in `passing` (the ego decided to go first) only a real overlap (no
+    time-gap margin, half the lateral clearance) makes it yield. `stop_lines` holds, per id yielded to, where the ego
     committed earlier to stop [m]: the stop never moves past it while the yield lasts, since the
     path's conflict band starts wherever the path leaves the lane, which moves on as the ego
     creeps; a yielded-to obstacle also counts as conflicting within a band widened by
@@ -232,7 +232,10 @@ def plan_speed(
     nominal_cost = _cost(nominal_tl, cruise, config)
     conflict = checks.first(nominal_tl)
     if conflict is None:
-        crossing = next((m.id for m in checks.movers if checks.entry(m) is not None), None)
+        # crossing at the bound of an uncommitted ego: a PASS stays a PASS (and its looser bound
+        # holds) while the obstacle crosses there, instead of lapsing into CRUISE for one cycle
+        strict = replace(checks, passing=frozenset())
+        crossing = next((m.id for m in checks.movers if strict.entry(m) is not None), None)
         if crossing is not None and decision in (SpeedDecision.CRUISE, SpeedDecision.CURVE_LIMITED):
             return result(nominal, SpeedDecision.PASS, crossing, nominal_cost)
         return result(nominal, decision, static_id, nominal_cost)
@@ -269,10 +272,9 @@ def plan_speed(
     if best is None or _brakes_hard(best[1], track, config):
         # No way to go after it is clear of it, or only with a hard brake (it came into view late,
         # the ego is in its band already; such a stop may leave the ego at rest in its way). When
-        # the footprints stay apart on the nominal profile (no time-gap margin; half the lateral
-        # clearance, since the obstacle's perceived d is noisy), go first instead.
-        apart = replace(checks, passing=checks.passing | {conflict[1].id},
-                        config=config.model_copy(update={"lateral_clearance": 0.5 * config.lateral_clearance}))
+        # the footprints stay apart on the nominal profile by the bound that holds a commitment
+        # to go first (`_Conflicts.lateral_limit`), go first instead.
+        apart = replace(checks, passing=checks.passing | {conflict[1].id})
         if apart.first(nominal_tl) is None:
             return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
     if best is None:
@@ -307,6 +309,10 @@ class SpeedPlanner:
         kept = {i for i in self.yielding_to if i in seen}
         if profile.decision is SpeedDecision.YIELD and profile.obstacle_id is not None:
             kept.add(profile.obstacle_id)
+        elif profile.decision is SpeedDecision.PASS:
+            # it goes first now: a yield still held would be taken up again next cycle (its stop
+            # checked against the looser bound of going first), flipping the decision every cycle
+            kept.discard(profile.obstacle_id)
         elif profile.obstacle_id not in kept:
             kept = set()  # the obstacle it yielded to no longer crosses the path ahead
         self.yielding_to = frozenset(kept)

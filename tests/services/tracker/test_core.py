@@ -346,6 +346,37 @@ def test_a_committed_yield_stop_does_not_move_on_with_the_path():
     assert gone.decision is not SpeedDecision.YIELD and gone.v[-1] > 0.0
 
 
+def near_lane_oncoming() -> FrenetObstacle:
+    """A slow oncoming car (a queue crawling by) whose lateral gap to the ego's straight path lies
+    between half the lateral clearance and the whole of it; the ego could stop for it in comfort."""
+    gap = 0.5 * VEHICLE.width + 0.5 * 1.9 + 0.75 * CFG.lateral_clearance
+    return mover("onc", s=80.0, d=gap, vs=-1.5, vd=0.0, length=4.8, width=1.9, kind=ObstacleKind.VEHICLE)
+
+
+def test_a_commitment_to_go_first_holds_within_half_the_lateral_clearance():
+    car = near_lane_oncoming()
+    fresh = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0), 0.0, 5.0, VEHICLE, None, [car], CFG)
+    assert fresh.decision is SpeedDecision.YIELD and fresh.obstacle_id == "onc"
+    held = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0), 0.0, 5.0, VEHICLE, None, [car], CFG,
+                      passing=frozenset({"onc"}))
+    # still PASS (not CRUISE), so that the planner keeps the commitment next cycle
+    assert held.decision is SpeedDecision.PASS and held.obstacle_id == "onc"
+    np.testing.assert_allclose(held.v, 5.0)
+
+
+def test_going_first_ends_the_yield_it_replaces():
+    from services.tracker.core import SpeedPlanner
+
+    planner = SpeedPlanner(VEHICLE, CFG)
+    planner.yielding_to, planner.passing = frozenset({"onc"}), frozenset({"onc"})
+    planner.stop_lines = {"onc": 30.0}
+    for _ in range(3):  # the same frame, three cycles: the decision does not flip
+        p = planner.plan(straight(), PathStatus.OPTIMAL, ego_at(5.0), 0.0, 5.0, None, [near_lane_oncoming()])
+        assert p.decision is SpeedDecision.PASS
+        assert planner.yielding_to == frozenset() and planner.stop_lines == {}
+        assert planner.passing == frozenset({"onc"})
+
+
 # -- the last safety net: static obstacles and BLOCKED paths ----------------------------------------
 def parked(oid: str, s: float, d: float, length: float = 5.0, width: float = 2.0,
            heading: float = 0.0) -> FrenetObstacle:
