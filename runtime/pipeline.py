@@ -23,10 +23,11 @@ from common.model import (
 )
 from common.scenario import Scenario, ego_shape
 from runtime.config import PlannerConfig
-from services.bounds import core as bounds
+from services.bounds.cycle import served_corridor
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
-from services.optimizer import core as optimizer
+from services.optimizer.cycle import WarmStart
+from services.optimizer.problem import PathSolver
 from services.perception_proc import core as perception
 from services.perception_proc.smoothing import StaticSmoother
 
@@ -43,10 +44,28 @@ class Planner:
         self.ref = ref
         self.road = road
         self.governor = SideKeeper(decision.make_policy(config.decision, policy), config.decision, ego)
-        self.solver = optimizer.make_solver(config.optimizer, ego, config.perception.horizon,
-                                            config.perception.ds)
+        self.warm = WarmStart(config.optimizer)
+        self.warm.solver_for(ego, config.perception.horizon, config.perception.ds)  # built now, not in cycle 1
         self.smoother = StaticSmoother(config.perception)
-        self.previous: Path | None = None
+
+    @property
+    def solver(self) -> PathSolver:
+        """The Path Optimizer's solver (of the warm start)."""
+        assert self.warm.solver is not None
+        return self.warm.solver
+
+    @solver.setter
+    def solver(self, solver: PathSolver) -> None:
+        self.warm.solver = solver
+
+    @property
+    def previous(self) -> Path | None:
+        """The previous cycle's path, the next solve's warm start."""
+        return self.warm.previous
+
+    @previous.setter
+    def previous(self, path: Path | None) -> None:
+        self.warm.previous = path
 
     @property
     def policy(self) -> decision.DecisionPolicy:
@@ -74,12 +93,10 @@ class Planner:
         t1 = time.perf_counter()
         partition = self.governor.partition(scene, ego.stamp)
         t2 = time.perf_counter()
-        corridor = bounds.corridor(scene, partition, self.ego, self.config.bounds)
+        corridor = served_corridor(scene, partition, self.ego, self.config.bounds)
         t3 = time.perf_counter()
-        result = optimizer.plan_path(self.solver, scene, partition, corridor, self.ref, self.previous,
-                                     self.config.bounds)
+        result = self.warm.plan(scene, partition, corridor, self.ego, self.ref, self.config.bounds)
         t4 = time.perf_counter()
-        self.previous = result.path
         ms = 1e3
         return CycleResult(scene, partition, corridor, result,
                            StageTimings(dp=(t1 - t0) * ms, dg=(t2 - t1) * ms, bg=(t3 - t2) * ms, po=(t4 - t3) * ms))

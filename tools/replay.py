@@ -14,7 +14,6 @@ it: a new route, a new grid).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -35,12 +34,11 @@ from common.messages import (
     ReferencePathMsg,
     VehicleStateMsg,
 )
-from common.model import Partition, Path
 from runtime.pipeline import PlannerConfig
-from services.bounds import core as bounds
+from services.bounds.cycle import served_corridor
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
-from services.optimizer import core as optimizer
+from services.optimizer.cycle import WarmStart, source_partition
 from services.perception_proc import core as perception
 from services.perception_proc.smoothing import StaticSmoother
 from services.recorder.log import LogMessage, RecordedLog
@@ -181,9 +179,6 @@ class _Recorded:
         return {(m.header.cycle, m.governor, m.epoch): m for _, m in self.all(topics.Channel.PARTITION)}
 
 
-NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
-
-
 def _source_partition(parts: dict[tuple[int, str, int], PartitionMsg], c: CorridorMsg) -> PartitionMsg | None:
     """The partition a corridor was built from, as the corridor names it: its own cycle's or the one
     bounds held (`partition_cycle`), of its governor and epoch."""
@@ -296,13 +291,12 @@ def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
         if scene is None:
             return "no FrenetObstacles of this cycle"
         if _closed(out):
-            c = bounds.corridor(scene.to_scene(), NO_PARTITION, ego, cfg.bounds)
-            c = dataclasses.replace(c, blocked=np.ones_like(c.blocked))
+            c = served_corridor(scene.to_scene(), None, ego, cfg.bounds, closed=True)
             return CorridorMsg.from_corridor(c, out.header, governor="", epoch=out.epoch)
         part = _source_partition(partitions, out)
         if part is None:
             return "no Partition of this cycle (or of the one it held)"
-        c = bounds.corridor(scene.to_scene(), part.to_partition(), ego, cfg.bounds)
+        c = served_corridor(scene.to_scene(), part.to_partition(), ego, cfg.bounds)
         return CorridorMsg.from_corridor(c, out.header, governor=part.governor, epoch=part.epoch,
                                          partition_cycle=out.partition_cycle)
 
@@ -311,38 +305,31 @@ def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
 
 def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
-    partitions = rec.partitions()
+    partitions = {key: m.to_partition() for key, m in rec.partitions().items()}
     corridors = rec.by_cycle(topics.Channel.CORRIDOR)
     routes = _Routes(rec.all(topics.Channel.REFERENCE))
     ego = state.vehicle.ego_shape()
-    solvers: dict[tuple[int, float], optimizer.PathSolver] = {}
-    # What the node holds between cycles: its previous path, and the route and grid it was planned on.
-    held: dict[str, Any] = {"path": None, "waypoints": None, "grid": None}
+    # What the node holds between cycles: its solver and previous path. The warm start is the node's
+    # recorded path, not the replayed one, so that one cycle's difference does not carry into the next.
+    warm = WarmStart(cfg.optimizer)
 
     def step(m: LogMessage, out: LocalPathMsg) -> BaseModel | str:
         c = out.header.cycle
         scene, cor = scenes.get(c), corridors.get(c)
-        part = None if cor is None else _source_partition(partitions, cor)
-        if part is None and cor is not None and all(cor.blocked):
-            part = NO_PARTITION  # a closed corridor: the ego stops, risk terms do not matter
+        part = None if cor is None else source_partition(partitions, c, cor.partition_cycle, cor.governor,
+                                                         cor.epoch, closed=all(cor.blocked))
         route = routes.at(m.log_time)
         missing = [n for n, v in (("FrenetObstacles", scene), ("Partition", part), ("Corridor", cor),
                                   ("route", route)) if v is None]
-        previous: Path | None = held["path"]
-        grid = None if scene is None else (scene.grid.n, scene.grid.ds)
-        if route is not None and held["waypoints"] is not None and route.waypoints.tobytes() != held["waypoints"]:
-            previous = None  # the node drops its warm start on a new route
-        if grid is not None and grid != held["grid"]:
-            previous = None  # ... and on a new solver (ego shape, N, Δs)
-        held.update(path=out.to_path(), grid=grid if grid is not None else held["grid"],
-                    waypoints=route.waypoints.tobytes() if route is not None else held["waypoints"])
+        if route is not None:
+            warm.on_route(route.waypoints.tobytes())
+        if scene is not None:
+            warm.solver_for(ego, scene.grid.n, scene.grid.ds)
         if missing:
+            warm.previous = out.to_path()
             return "no " + ", ".join(missing) + " for this cycle"
-        if grid not in solvers:
-            solvers[grid] = optimizer.make_solver(cfg.optimizer, ego, *grid)
-        partition = part if isinstance(part, Partition) else part.to_partition()
-        result = optimizer.plan_path(solvers[grid], scene.to_scene(), partition, cor.to_corridor(),
-                                     routes.ref(route), previous, cfg.bounds)
+        result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), cfg.bounds)
+        warm.previous = out.to_path()
         return LocalPathMsg.from_result(result, out.header, stop_s=result.stop_s,
                                         governor=cor.governor, epoch=cor.epoch)
 

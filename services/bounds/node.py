@@ -17,10 +17,7 @@ resumes normal corridors.
 
 from __future__ import annotations
 
-import dataclasses
 import time
-
-import numpy as np
 
 from common import topics
 from common.messages import (
@@ -30,19 +27,18 @@ from common.messages import (
     PartitionMsg,
     VehicleStateMsg,
 )
-from common.model import EgoShape, FrenetScene, Partition
+from common.model import EgoShape, FrenetScene
 from common.transport import (
     ServiceRuntime,
 )
 from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
-from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
+from services.bounds.cycle import served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
 
 NAME = "bounds"
 LATE = 2  # newer scenes after which a cycle's partition counts as missing
-NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
 
 
 class BoundsNode:
@@ -114,10 +110,8 @@ class BoundsNode:
         scene = self.scenes[serve.cycle]
         basis = serve.partition
         t0 = time.perf_counter()
-        corridor = bounds.corridor(scene, NO_PARTITION if basis is None else basis.to_partition(), self.ego,
-                                   self.config)
-        if serve.closed:
-            corridor = dataclasses.replace(corridor, blocked=np.ones_like(corridor.blocked))
+        corridor = served_corridor(scene, None if basis is None else basis.to_partition(), self.ego, self.config,
+                                   closed=serve.closed)
         self.rt.observe_latency("bg", (time.perf_counter() - t0) * 1e3)
         header = Header.for_cycle(serve.cycle)
         if serve.closed or basis is None:

@@ -2,9 +2,9 @@
 `optimizer.plan_path` (DESIGN §3).
 
 Scenes and partitions are cached by cycle (the last `CACHE`); a corridor whose scene or
-partition has not arrived yet waits for them. The solver is built once per (ego shape, N, Δs),
-the previous path warm-starts the next solve (reset when the route changes). Waits for the
-route (also queried once at start) and the vehicle params (first VehicleState).
+partition has not arrived yet waits for them. Which partition a corridor names and the warm start
+(solver per size, previous path) are services/optimizer/cycle.py. Waits for the route (also queried
+once at start) and the vehicle params (first VehicleState).
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.model import EgoShape, FrenetScene, Partition
-from common.model import Path as LocalPath
 from common.transport import (
     ServiceRuntime,
 )
@@ -40,8 +39,8 @@ from runtime.node_common import (
     with_overrides,
 )
 from services.bounds.config import BoundsConfig
-from services.optimizer import core as optimizer
 from services.optimizer.config import OptimizerConfig
+from services.optimizer.cycle import PartitionKey, WarmStart, source_partition
 
 NAME = "optimizer"
 
@@ -55,12 +54,9 @@ class OptimizerNode:
         self.ego: EgoShape | None = None
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
-        self.solver: optimizer.PathSolver | None = None
-        self.solver_key: tuple[EgoShape, int, float] | None = None
-        self.previous: LocalPath | None = None
         self.scenes: dict[int, FrenetScene] = {}
-        self.partitions: dict[tuple[int, str, int], Partition] = {}  # by (cycle, governor, epoch): in a
-        # hand-over two governors publish a partition for the same cycle; the corridor says whose it used
+        self.partitions: dict[PartitionKey, Partition] = {}  # the corridor says whose it used
+        self.warm: WarmStart | None = None
         self.pending: dict[int, CorridorMsg] = {}  # corridors still missing their scene or partition
         self.waiting = Waiting(rt)
         ns = rt.namespace
@@ -75,8 +71,9 @@ class OptimizerNode:
     def on_route(self, msg: ReferencePathMsg) -> None:
         if self.route is None or not np.array_equal(self.route.waypoints, msg.waypoints):
             self.ref = msg.to_reference_path()
-            self.previous = None  # a path on another route is no warm start
         self.route = msg
+        if self.warm is not None:
+            self.warm.on_route(msg.waypoints.tobytes())
         self._drain()
 
     def on_state(self, msg: VehicleStateMsg) -> None:
@@ -86,6 +83,9 @@ class OptimizerNode:
             self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
             self.ego = msg.vehicle.ego_shape()
+            self.warm = WarmStart(self.config)
+            if self.route is not None:
+                self.warm.on_route(self.route.waypoints.tobytes())
             self._drain()
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
@@ -108,32 +108,18 @@ class OptimizerNode:
             self._plan(self.pending.pop(cycle))
 
     def _partition_for(self, msg: CorridorMsg) -> Partition | None:
-        """The partition the corridor was built from: its cycle's, or the one bounds held (`partition_cycle`);
-        none is needed for a closed corridor (every knot blocked: the ego stops, risk terms do not matter)."""
-        cycle = msg.header.cycle if msg.partition_cycle is None else msg.partition_cycle
-        found = self.partitions.get((cycle, msg.governor, msg.epoch))
-        if found is None and all(msg.blocked):
-            return Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
-        return found
+        return source_partition(self.partitions, msg.header.cycle, msg.partition_cycle, msg.governor, msg.epoch,
+                                closed=all(msg.blocked))
 
     def _plan(self, msg: CorridorMsg) -> None:
-        cycle = msg.header.cycle
-        scene = self.scenes[cycle]
-        key = (self.ego, scene.grid.n, scene.grid.ds)
-        if key != self.solver_key:
-            self.solver = optimizer.make_solver(self.config, self.ego, scene.grid.n, scene.grid.ds)
-            self.solver_key = key
-            self.previous = None
-        corridor = msg.to_corridor()
+        assert self.warm is not None and self.ref is not None and self.bounds is not None
+        scene = self.scenes[msg.header.cycle]
         t0 = time.perf_counter()
-        result = optimizer.plan_path(self.solver, scene, self._partition_for(msg), corridor, self.ref, self.previous,
-                                     self.bounds)
+        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
-        self.previous = result.path
-        out = LocalPathMsg.from_result(result, Header.for_cycle(cycle), stop_s=result.stop_s,
+        out = LocalPathMsg.from_result(result, Header.for_cycle(msg.header.cycle), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
         self.pub.put(out)
-
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,42 @@
+"""Boundary Generator cycle: the corridor a cycle gets from its own, a held or no partition, open or closed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.model import EgoFrenet, EgoShape, FrenetObstacle, FrenetScene, Grid, ObstacleKind, Partition, RoadLimits
+from services.bounds.config import BoundsConfig
+from services.bounds.cycle import NO_PARTITION, served_corridor
+
+EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+CFG = BoundsConfig()
+
+
+def parked(oid: str, s: float, d: float) -> FrenetObstacle:
+    box = np.array([[s - 2.5, d - 1.0], [s + 2.5, d - 1.0], [s + 2.5, d + 1.0], [s - 2.5, d + 1.0]])
+    return FrenetObstacle(id=oid, kind=ObstacleKind.VEHICLE, members=(oid,), s=s, d=d, heading=0.0, speed=0.0,
+                          vs=0.0, vd=0.0, outline=box, points=box, footprint=box, dynamic=False)
+
+
+SCENE = FrenetScene(ego=EgoFrenet(s=0.0, d=0.0, phi=0.0, speed=5.0), static=(parked("car", 20.0, -1.2),),
+                    dynamic=(), grid=Grid(0.0, 1.0, 40), road=RoadLimits(-2.5, 5.25))
+PASS_LEFT = Partition(lower=("car",), upper=(), risk=(), blocked=(), policy="cost")
+
+
+def test_the_partition_shapes_the_corridor_and_none_leaves_the_road_limits():
+    own = served_corridor(SCENE, PASS_LEFT, EGO, CFG)
+    none = served_corridor(SCENE, None, EGO, CFG)
+    assert not own.blocked.any() and not none.blocked.any()
+    beside = (own.s > 18.0) & (own.s < 22.0)
+    assert np.all(own.d_lb[beside] > none.d_lb[beside] + 1.0)  # lifted above the parked car
+    np.testing.assert_allclose(none.d_lb, none.d_lb[0])  # the road's right limit only
+    none_explicit = served_corridor(SCENE, NO_PARTITION, EGO, CFG)
+    np.testing.assert_array_equal(none.d_lb, none_explicit.d_lb)
+
+
+def test_a_closed_corridor_blocks_every_knot_and_keeps_the_partitions_bounds():
+    own = served_corridor(SCENE, PASS_LEFT, EGO, CFG)
+    closed = served_corridor(SCENE, PASS_LEFT, EGO, CFG, closed=True)
+    assert closed.blocked.all()
+    np.testing.assert_array_equal(closed.d_lb, own.d_lb)
+    np.testing.assert_array_equal(closed.d_ub, own.d_ub)

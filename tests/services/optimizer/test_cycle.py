@@ -1,0 +1,62 @@
+"""Path Optimizer cycle: the partition a corridor names, and the warm start's resets."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.frenet import ReferencePath
+from common.model import Corridor, EgoFrenet, EgoShape, FrenetScene, Grid, Partition, RoadLimits
+from services.bounds.config import BoundsConfig
+from services.bounds.cycle import NO_PARTITION
+from services.optimizer.config import OptimizerConfig
+from services.optimizer.cycle import WarmStart, source_partition
+
+CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+ROUTE = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
+N = 30
+
+
+def part(policy: str) -> Partition:
+    return Partition(lower=(), upper=(), risk=(), blocked=(), policy=policy)
+
+
+PARTS = {(7, "dg-a", 1): part("own"), (5, "dg-a", 1): part("held"), (7, "dg-b", 2): part("other")}
+
+
+def test_a_corridor_names_its_cycles_partition_or_the_held_one_of_its_governor():
+    assert source_partition(PARTS, 7, None, "dg-a", 1, closed=False).policy == "own"
+    assert source_partition(PARTS, 7, 5, "dg-a", 1, closed=False).policy == "held"
+    assert source_partition(PARTS, 7, None, "dg-b", 2, closed=False).policy == "other"
+    assert source_partition(PARTS, 7, None, "dg-b", 1, closed=False) is None  # another epoch: not yet here
+    assert source_partition(PARTS, 8, None, "dg-a", 1, closed=False) is None
+
+
+def test_a_closed_corridor_needs_no_partition():
+    assert source_partition(PARTS, 9, None, "", 1, closed=True) is NO_PARTITION
+    assert source_partition(PARTS, 7, None, "dg-a", 1, closed=True).policy == "own"
+
+
+def _inputs(n: int = N) -> tuple[FrenetScene, Corridor]:
+    scene = FrenetScene(ego=EgoFrenet(s=0.0, d=0.5, phi=0.0, speed=5.0), static=(), dynamic=(),
+                        grid=Grid(0.0, 1.0, n), road=RoadLimits(-2.5, 5.25))
+    s = np.arange(n, dtype=float)
+    return scene, Corridor(s=s, d_lb=np.full(n, -1.5), d_ub=np.full(n, 4.0), blocked=np.zeros(n, dtype=bool))
+
+
+def test_the_previous_path_warm_starts_the_next_solve_until_the_route_or_the_size_changes():
+    warm = WarmStart(OptimizerConfig())
+    scene, corridor = _inputs()
+    warm.on_route(b"route-1")
+    first = warm.plan(scene, NO_PARTITION, corridor, CAR, ROUTE, BoundsConfig())
+    solver = warm.solver
+    assert warm.previous is first.path and first.path is not None
+    warm.on_route(b"route-1")  # the same route again: kept
+    assert warm.previous is first.path
+    assert warm.solver_for(CAR, N, 1.0) is solver  # the same size: the same solver, warm start kept
+    assert warm.previous is first.path
+    warm.on_route(b"route-2")
+    assert warm.previous is None
+    warm.plan(scene, NO_PARTITION, corridor, CAR, ROUTE, BoundsConfig())
+    assert warm.previous is not None
+    assert warm.solver_for(CAR, N + 5, 1.0) is not solver  # a new size: a new solver, no warm start
+    assert warm.previous is None
