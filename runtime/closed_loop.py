@@ -19,7 +19,8 @@ from common.model import CycleResult, EgoState, PathStatus, PerceivedObject
 from common.plotting import RunFrame
 from common.scenario import Scenario
 from services.tracker.config import TrackerConfig
-from services.tracker.core import Controller, SpeedPlanner, SpeedProfile, project, stop_point
+from services.tracker.core import stop_point
+from services.tracker.cycle import STALE_AFTER, TrackerCycle
 from services.vehicle_bridge.sim import ActuatorCommand, World
 
 
@@ -67,11 +68,11 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     world = World(scenario, seed=seed)
     ref = world.ref
     vehicle = scenario.ego.vehicle
-    tracker_cfg = TrackerConfig.for_vehicle(vehicle)
-    controller = Controller(vehicle, tracker_cfg)
-    speed_planner = SpeedPlanner(vehicle, tracker_cfg)
     rng = np.random.default_rng(seed)
     plan_period = 1.0 / scenario.perception.rate_hz
+    # the node's stale limit past the next cycle's due time: a healthy loop never reaches it
+    tracker = TrackerCycle(stale_after=STALE_AFTER + plan_period)
+    tracker.configure(vehicle, TrackerConfig.for_vehicle(vehicle))
     dt = 1.0 / config.control_rate_hz
     steps_per_plan = max(1, round(plan_period / dt))
 
@@ -82,7 +83,6 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     plan_ms: list[float] = []
     fallbacks = 0
     cycle: CycleResult | None = None
-    profile: SpeedProfile | None = None
     next_frame = 0.0
     step = 0
     goal = scenario.goal.s + config.goal_overrun
@@ -94,11 +94,9 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             switches.add(cycle.partition)
-            foot = project(cycle.result.path, ego.x, ego.y)
-            profile = speed_planner.plan(cycle.result.path, cycle.result.status, ego, foot.s,
-                                         scenario.ego.cruise_speed,
-                                         stop_point(cycle.result, cycle.corridor.first_blocked_s),
-                                         cycle.scene.dynamic, cycle.scene.static)
+            tracker.on_path(cycle.result.path, world.t)
+            tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
+                         scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:
@@ -106,8 +104,8 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
                 next_frame += config.frame_period
         log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
                 [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle)
-        control = controller.step(ego, cycle.result.path, profile, dt)
-        world.step(dt, ActuatorCommand(control.accel, control.steer, control.speed_target), now=world.t)
+        command = tracker.command(ego, world.t, dt)
+        world.step(dt, ActuatorCommand(command.accel, command.steer, command.speed), now=world.t)
         step += 1
         if progress and is_cycle:
             progress(world.t)

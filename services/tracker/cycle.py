@@ -1,0 +1,111 @@
+"""The tracker across cycles: the newest path and its speed profile, and the command of every
+control tick — including the stop commanded when there is no path to follow or the newest one is
+stale. Pure, clock injected.
+
+The node (services/tracker/node.py, monotonic clock, a timer tick) and the in-process closed loop
+(runtime/closed_loop.py, simulated clock) both run `TrackerCycle`, so a rule tested in one holds
+in the other.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+
+from common.model import EgoState, FrenetObstacle, Path, PathStatus
+from common.scenario import Vehicle
+from services.tracker.config import TrackerConfig
+from services.tracker.control import Controller, project
+from services.tracker.profile import SpeedDecision, SpeedProfile
+from services.tracker.speed import SpeedPlanner
+
+STALE_AFTER = 0.25
+"""Default: the path is stale, and the car commanded to stop, when the newest is older than this [s]."""
+
+_NOTABLE = (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
+
+
+class StopReason(StrEnum):
+    """Why a tick commands a stop instead of following the profile."""
+
+    NO_PATH = "no path"
+    STALE_PATH = "stale path"
+    NO_STATE = "no vehicle state"
+    NO_PROFILE = "no speed profile"
+
+
+@dataclass(frozen=True)
+class TrackerCommand:
+    """One tick's command: acceleration [m/s²], steering δ [rad], target speed [m/s]; `stop` when the car
+    is to stand (a commanded stop, or a STOP/OBSTRUCTED profile at rest); `reason` a StopReason or a
+    notable speed decision, else ""."""
+
+    accel: float
+    steer: float
+    speed: float
+    stop: bool
+    reason: str
+
+
+class TrackerCycle:
+    """Speed planner and controller for one car, with the newest path and its profile."""
+
+    def __init__(self, stale_after: float = STALE_AFTER):
+        self.stale_after = stale_after  # [s]
+        self.vehicle: Vehicle | None = None
+        self.planner: SpeedPlanner | None = None
+        self.controller: Controller | None = None
+        self.path: Path | None = None
+        self.path_time = -math.inf  # clock time of the newest path [s]
+        self.profile: SpeedProfile | None = None
+        self.last_steer = 0.0  # [rad]: a commanded stop holds the wheel where it was
+
+    def configure(self, vehicle: Vehicle, config: TrackerConfig) -> None:
+        """The car's parameters (once: they never change within a run)."""
+        self.vehicle = vehicle
+        self.planner = SpeedPlanner(vehicle, config)
+        self.controller = Controller(vehicle, config)
+
+    def on_path(self, path: Path, now: float) -> None:
+        """A new path at clock time `now` [s]: its profile is planned by `plan` (none until then)."""
+        self.path, self.path_time, self.profile = path, now, None
+
+    def plan(self, status: PathStatus, stop_s: float | None, ego: EgoState, cruise_speed: float,
+             dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle]) -> SpeedProfile:
+        """The newest path's speed profile from the ego's place on it."""
+        assert self.planner is not None and self.path is not None, "configure and on_path first"
+        self.profile = self.planner.plan(self.path, status, ego, project(self.path, ego.x, ego.y).s, cruise_speed,
+                                         stop_s, dynamic, static)
+        return self.profile
+
+    def stop_reason(self, ego: EgoState | None, now: float) -> StopReason | None:
+        if self.path is None:
+            return StopReason.NO_PATH
+        if now - self.path_time > self.stale_after:
+            return StopReason.STALE_PATH
+        if ego is None or self.controller is None:
+            return StopReason.NO_STATE
+        if self.profile is None:
+            return StopReason.NO_PROFILE
+        return None
+
+    def command(self, ego: EgoState | None, now: float, dt: float) -> TrackerCommand:
+        """The command of the tick at `now` [s], dt [s] after the last."""
+        reason = self.stop_reason(ego, now)
+        if reason is not None:
+            # half the car's braking (or the comfort deceleration's double before its params are known)
+            decel = self.vehicle.max_decel if self.vehicle else 2.0 * TrackerConfig().comfort_decel
+            if self.controller is not None:
+                self.controller.reset()  # no integrator carried over a stop it did not command
+            return TrackerCommand(accel=-0.5 * decel, steer=self.last_steer, speed=0.0, stop=True, reason=reason.value)
+        assert ego is not None and self.controller is not None and self.path is not None and self.profile is not None
+        control = self.controller.step(ego, self.path, self.profile, dt)
+        decision = self.profile.decision
+        self.last_steer = control.steer
+        return TrackerCommand(
+            accel=control.accel, steer=control.steer, speed=control.speed_target,
+            stop=decision in (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED) and control.speed_target <= 1e-3,
+            reason=decision.value if decision in _NOTABLE else "",
+        )
