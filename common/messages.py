@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Annotated, Literal, Self
+from typing import Annotated, Literal, Protocol, Self
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -54,6 +54,12 @@ class Header(WireModel):
 
 
 # -- route and vehicle -----------------------------------------------------------------
+class Stamped(Protocol):
+    """What every message published on a key has: a Header (the typing of `message_for_key`'s types)."""
+
+    header: Header
+
+
 class VehicleParams(WireModel):
     """Same fields as `common.scenario.Vehicle`."""
 
@@ -238,7 +244,7 @@ class FrenetObstacleMsg(WireModel):
         k, v = self.predicted_knots, self.predicted_d
         if (k is None) != (v is None):
             raise ValueError("predicted_knots and predicted_d go together")
-        if k is not None:
+        if k is not None and v is not None:
             if len(k) != len(v):
                 raise ValueError(f"predicted_knots has {len(k)} entries, predicted_d {len(v)}")
             if len(k) > 1 and not (k[1:] > k[:-1]).all():

@@ -67,7 +67,7 @@ class Grid:
 
     @property
     def s(self) -> Array:
-        return self.s0 + self.ds * np.arange(self.n)
+        return self.s0 + self.ds * np.arange(self.n, dtype=np.float64)
 
 
 @dataclass(frozen=True)

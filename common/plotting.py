@@ -5,16 +5,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FilePath
+from typing import Any, Protocol
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 
 from common.frenet import ReferencePath
 from common.geometry import box_corners
-from common.model import Corridor, CycleResult, FrenetObstacle, ObstacleKind, Path
+from common.model import Corridor, CycleResult, FrenetObstacle, ObstacleKind, Path, RoadLimits
 from common.scenario import Scenario
 
 LB, UB, PATH, EGO = "tab:red", "tab:blue", "deepskyblue", "royalblue"
@@ -24,7 +26,19 @@ def _closed(a: np.ndarray) -> np.ndarray:
     return np.vstack([a, a[:1]])
 
 
-def _frenet_panel(ax, obstacles: Sequence[FrenetObstacle], corridor: Corridor, path: Path, road) -> None:
+class _Footprint(Protocol):
+    kind: Any  # an ObstacleKind (a str enum)
+    footprint: np.ndarray
+
+
+class _World(Protocol):
+    """What the map view draws from the simulated world: its obstacles' true footprints."""
+
+    def true_obstacles(self) -> Sequence[_Footprint]: ...
+
+
+def _frenet_panel(ax: Axes, obstacles: Sequence[FrenetObstacle], corridor: Corridor, path: Path,
+                  road: RoadLimits) -> None:
     for ob in obstacles:
         colour = "tab:gray" if ob.kind == ObstacleKind.VEHICLE else "tab:blue"
         if ob.dynamic:
@@ -47,7 +61,8 @@ def _frenet_panel(ax, obstacles: Sequence[FrenetObstacle], corridor: Corridor, p
     ax.legend(loc="upper right", fontsize=7)
 
 
-def plot_cycle(cycle: CycleResult, scenario: Scenario, ref: ReferencePath, world, out: str | FilePath) -> None:
+def plot_cycle(cycle: CycleResult, scenario: Scenario, ref: ReferencePath, world: _World,
+               out: str | FilePath) -> None:
     """Frenet view (obstacle points, boxes, hulls, bounds, path) above a map view (footprints, path)."""
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(11, 7.5), gridspec_kw={"height_ratios": [2, 1]})
     scene, path = cycle.scene, cycle.result.path
@@ -78,8 +93,8 @@ class RunFrame:
 
     t: float
     ego: np.ndarray  # (4, 2) corners
-    obstacles: list  # list of (kind, corners)
-    perceived: list  # list of (4, 2) Frenet outlines of perceived obstacles → mapped
+    obstacles: list[tuple[str, np.ndarray]]  # (kind, corners)
+    perceived: list[np.ndarray]  # (4, 2) Frenet outlines of perceived obstacles → mapped
     path_xy: np.ndarray
     lb_xy: np.ndarray
     ub_xy: np.ndarray

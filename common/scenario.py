@@ -299,8 +299,9 @@ class Scenario(_Model):
                 out.append(o.model_copy(update={"frenet": moved}))
             else:
                 p = o.pose
-                moved = p.model_copy(update={"x": p.x + ds, "y": p.y + dd, "yaw": p.yaw + dh})
-                out.append(o.model_copy(update={"pose": moved}))
+                assert p is not None  # an obstacle is placed by its Frenet pose or its map pose
+                moved_pose = p.model_copy(update={"x": p.x + ds, "y": p.y + dd, "yaw": p.yaw + dh})
+                out.append(o.model_copy(update={"pose": moved_pose}))
         return self.model_copy(update={"obstacles": out})
 
 

@@ -8,13 +8,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic
+from typing import TYPE_CHECKING, Any, Generic, TypeAlias, cast
 
 import zenoh
 from pydantic import BaseModel
 
 from common.codec import ENCODING, encode
-from common.messages import Header
+from common.messages import Header, Stamped
 from common.transport.settings import (
     M,
 )
@@ -24,6 +24,10 @@ if TYPE_CHECKING:  # the runtime owns these parts
 
 
 # -- the runtime -----------------------------------------------------------------------
+ParkedSample: TypeAlias = "zenoh.Sample | _Stamped"
+"""What a subscription parks: a zenoh sample, or a RawSample stamped on arrival (`_Stamped`)."""
+
+
 @dataclass(frozen=True)
 class RawSample:
     """A payload as received, for consumers that store bytes (the recorder)."""
@@ -88,7 +92,7 @@ class TypedPublisher(Generic[M]):
         with self._lock:
             seq = self._seq
             self._seq += 1
-        header = msg.header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service})
+        header = cast(Stamped, msg).header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service})
         sent = msg.model_copy(update={"header": header})
         self._zpub.put(encode(sent), encoding=self._encoding)
         if self._counted:
@@ -98,7 +102,8 @@ class TypedPublisher(Generic[M]):
     @property
     def matched(self) -> bool:
         """True when at least one subscriber matches the key."""
-        return bool(self._zpub.matching_status.matching)
+        status: Any = self._zpub.matching_status  # a MatchingStatus; zenoh's stub says bool
+        return bool(status.matching)
 
 
 class _Subscription:
@@ -108,14 +113,14 @@ class _Subscription:
         self.key = key
         self._rt = rt
         self._deliver = deliver
-        self._latest: dict[str, zenoh.Sample] | None = {} if maxlen is None else None
-        self._queue: deque[zenoh.Sample] | None = None if maxlen is None else deque(maxlen=maxlen)
+        self._latest: dict[str, ParkedSample] | None = {} if maxlen is None else None
+        self._queue: deque[ParkedSample] | None = None if maxlen is None else deque(maxlen=maxlen)
         self.queued = False  # in the runtime's ready queue
         self.arrived = 0
         self.dropped = 0
-        self.zsub: zenoh.Subscriber | None = None
+        self.zsub: zenoh.Subscriber[None] | None = None
 
-    def on_sample(self, sample: zenoh.Sample) -> None:
+    def on_sample(self, sample: ParkedSample) -> None:
         """Zenoh callback thread: park the sample, wake the worker, return."""
         if sample.kind != zenoh.SampleKind.PUT:
             return
@@ -128,6 +133,7 @@ class _Subscription:
                     self.dropped += 1  # superseded before the worker got to it
                 self._latest[k] = sample
             else:
+                assert self._queue is not None  # a queue subscription when not a latest-value one
                 if len(self._queue) == self._queue.maxlen:
                     self.dropped += 1  # the deque evicts the oldest
                 self._queue.append(sample)
@@ -137,14 +143,18 @@ class _Subscription:
                 rt._cond.notify()
 
     def parked(self) -> int:
-        return len(self._latest) if self._latest is not None else len(self._queue)
+        if self._latest is not None:
+            return len(self._latest)
+        assert self._queue is not None
+        return len(self._queue)
 
-    def take(self) -> zenoh.Sample:
+    def take(self) -> ParkedSample:
         """Worker, under the runtime lock: the next sample; re-queues itself if more are parked."""
         if self._latest is not None:
             sample = self._latest.pop(next(iter(self._latest)))
             more = bool(self._latest)
         else:
+            assert self._queue is not None
             sample = self._queue.popleft()
             more = bool(self._queue)
         if more:
@@ -153,7 +163,7 @@ class _Subscription:
             self.queued = False
         return sample
 
-    def run(self, sample: zenoh.Sample) -> None:
+    def run(self, sample: ParkedSample | None) -> None:
         self._deliver(sample)
 
 
@@ -220,6 +230,6 @@ class _Job:
     def take(self) -> None:
         return None
 
-    def run(self, _: None) -> None:
+    def run(self, _: ParkedSample | None) -> None:
         self.fn()
 

@@ -11,7 +11,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Self
+from typing import Any, Self, cast
 
 import numpy as np
 import zenoh
@@ -198,7 +198,7 @@ class ServiceRuntime:
             self._received.setdefault(key, 0)
             self._rejected.setdefault(key, 0)
             self._rate_base.setdefault(key, (0, time.monotonic()))
-        callback = sub.on_sample
+        callback: Callable[[zenoh.Sample], None] = sub.on_sample
         if stamp:
             def callback(sample: zenoh.Sample) -> None:
                 if sample.kind == zenoh.SampleKind.PUT:
@@ -259,7 +259,7 @@ class ServiceRuntime:
         def on_query(query: zenoh.Query) -> None:
             req = AdminRequest(
                 key=str(query.key_expr),
-                parameters=dict(query.parameters),
+                parameters=dict(cast("Mapping[str, str]", query.parameters)),
                 payload=None if query.payload is None else query.payload.to_bytes(),
             )
             with self._cond:
@@ -347,12 +347,12 @@ class ServiceRuntime:
     def diagnostics(self) -> DiagnosticsMsg:
         """A snapshot of the counters, as published on diag(v, service) and answered by status."""
         with self._cond:
-            dropped = {}
+            dropped: dict[str, int] = {}
             for s in self._subs:
                 dropped[s.key] = dropped.get(s.key, 0) + s.dropped
             latency = dict(self._latency)
             windows = {k: list(w) for k, w in self._latency_windows.items() if w}
-            snapshot = dict(  # noqa: C408 — keyword form, the field names read as in the message
+            snapshot: dict[str, Any] = dict(  # noqa: C408 — keyword form, the field names read as in the message
                 service=self.service, instance=self.instance, pid=self.pid, state=self._state,
                 published=self._published, received=sum(self._received.values()),
                 rejected=sum(self._rejected.values()), dropped=sum(dropped.values()), errors=self._errors,

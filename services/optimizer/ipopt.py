@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -69,7 +70,7 @@ class IpoptPathSolver:
             + c.lambda_alpha * ca.sumsqr(alpha)
             + c.lambda_consistency * ca.sum1(prev_w * (d_free - prev_d) ** 2)
         )
-        opts = {
+        opts: dict[str, Any] = {
             "ipopt.print_level": c.print_level,
             "ipopt.sb": "yes",
             "ipopt.max_iter": c.max_iter,

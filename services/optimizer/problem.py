@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, TypeGuard
 
 import numpy as np
 
@@ -171,7 +171,7 @@ def _resample(path: Path, s: Array) -> tuple[Array, Array, Array]:
     return np.interp(s, path.s, path.d), np.interp(s, path.s, path.phi), u
 
 
-def _usable(path: Path | None) -> bool:
+def _usable(path: Path | None) -> TypeGuard[Path]:
     if path is None or len(path.s) < 2:
         return False
     finite = np.isfinite(path.s).all() and np.isfinite(path.d).all() and np.isfinite(path.phi).all()

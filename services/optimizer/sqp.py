@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.linalg import get_lapack_funcs
 
 from common.model import (
@@ -97,7 +98,11 @@ class _Call:
     h_d_base: Array  # Hessian of the quadratic d terms
 
 
-def _box_rule(value: Array, lo: Array | float, hi: Array | float, current: Array, force: Array) -> Array:
+ActiveSet = NDArray[np.int8]
+"""Per stage −1 (at the lower bound), 0 (free) or +1 (at the upper bound)."""
+
+
+def _box_rule(value: Array, lo: Array | float, hi: Array | float, current: ActiveSet, force: Array) -> ActiveSet:
     """Primal-dual active-set update (−1 lower, 0 free, +1 upper): a free variable past a bound
     is fixed there; a fixed one is released when its multiplier (the Lagrangian gradient
     `force`) has the wrong sign."""
@@ -106,7 +111,7 @@ def _box_rule(value: Array, lo: Array | float, hi: Array | float, current: Array
     return np.where(keep, current, new)
 
 
-def _slack_rule(value: Array, lb: Array, ub: Array, current: Array) -> Array:
+def _slack_rule(value: Array, lb: Array, ub: Array, current: ActiveSet) -> ActiveSet:
     """The slack piece is modelled where d is past the corridor bound (held a hair inside it)."""
     hi = (value > ub + np.where(current > 0, -_SET_TOL, _SET_TOL)).view(np.int8)
     return hi - (value < lb - np.where(current < 0, -_SET_TOL, _SET_TOL)).view(np.int8)
@@ -203,7 +208,7 @@ class SqpPathSolver:
         infeas = float(np.abs(c_d).sum() + np.abs(c_p).sum())
         return _Point(u, d, phi, c_d, c_p, phi_from, tan_h, sec_h, sin_u, float(cost), g_u, h_u, g_d, h_d, infeas)
 
-    def _qp(self, x: _Point, b: _Boxes, act: Array) -> tuple[Array, Array] | None:
+    def _qp(self, x: _Point, b: _Boxes, act: ActiveSet) -> tuple[Array, ActiveSet] | None:
         """The SQP step from x: the QP solution (Δu, y_d, y_φ, Δd, Δφ interleaved) and its active
         set (rows u, d, φ, slack piece; −1/0/+1 per stage), starting from `act`."""
         nk = self._nk
@@ -311,6 +316,7 @@ class SqpPathSolver:
             if best is None or (run.converged and (not best.converged or run.x.cost < best.x.cost)):
                 best = run
         tried = len(starts) - 1
+        assert best is not None  # the guess itself is always one of the starts
         solve_ms = 1e3 * (time.perf_counter() - t0)
         x = best.x
         if not best.converged:

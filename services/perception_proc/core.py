@@ -18,7 +18,7 @@ Pure: numpy/scipy in, a `FrenetScene` out. One cycle:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,7 +100,8 @@ def process(
 
     s, d, heading, speed, vs, vd = (a[kept].tolist() for a in (grp.s, grp.d, grp.heading, grp.speed, grp.vs, grp.vd))
     singles, is_ped, foot_boxes = grp.singles.tolist(), obj.is_ped.tolist(), obj.foot.reshape(obj.n, 4, 2)
-    static, dynamic = [], []
+    static: list[FrenetObstacle] = []
+    dynamic: list[FrenetObstacle] = []
     for r, j in enumerate(kept):
         if j in hull_of:
             kind = ObstacleKind.PEDESTRIAN_CLUSTER
@@ -447,8 +448,8 @@ def _monotone_chain(points: Array) -> Array:
     if len(pts) <= 2:
         return np.array(pts, dtype=float).reshape(-1, 2)
 
-    def half(seq) -> list:
-        out: list = []
+    def half(seq: Iterable[tuple[float, ...]]) -> list[tuple[float, ...]]:
+        out: list[tuple[float, ...]] = []
         for q in seq:
             while len(out) >= 2:
                 (ax, ay), (bx, by) = out[-2], out[-1]

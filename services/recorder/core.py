@@ -19,13 +19,13 @@ import base64
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 from pydantic import BaseModel
 
 from common import topics
 from common.codec import DecodeError, decode
-from common.messages import message_for_key
+from common.messages import Stamped, message_for_key
 from services.recorder.config import RecorderConfig
 from services.recorder.scene import SCENE_SCHEMA, SceneBuilder, TelemetryBuilder, ViewMessage
 
@@ -203,7 +203,7 @@ class RecorderCore:
             self.tally.count(self.tally.rejected, key)
             return [Entry(self.channels.rejected(key), log_time, log_time, 0, payload)]
         self.tally.count(self.tally.recorded, key)
-        header = msg.header
+        header = cast(Stamped, msg).header
         out = [Entry(self.channels.message(key), log_time, header.stamp_ns, header.seq & 0xFFFF_FFFF, payload)]
         if self.config.scene or self.config.telemetry:
             for m in self.view(key, msg, log_time):

@@ -234,6 +234,7 @@ class SceneBuilder:
 
     def _obstacles(self, msg: FrenetObstaclesMsg, t_ns: int) -> list[ViewMessage]:
         ref, w = self.ref, self.config.line_width
+        assert ref is not None  # drawn once the route is known
         obs: list[FrenetObstacleMsg] = [*msg.static, *msg.dynamic]
         # One Frenet → map conversion for every vertex of every outline of the cycle.
         parts = [a for o in obs for a in (o.footprint, o.outline)]
@@ -264,6 +265,7 @@ class SceneBuilder:
     def _corridor(self, msg: CorridorMsg, t_ns: int) -> list[ViewMessage]:
         s, w = np.asarray(msg.s), self.config.line_width
         n = len(s)
+        assert self.ref is not None  # drawn once the route is known
         xy = self.ref.to_cartesian(np.r_[s, s], np.r_[msg.d_lb, msg.d_ub])
         ent = _entity("corridor", t_ns, lines=[_line(xy[:n], LOWER, w), _line(xy[n:], UPPER, w)],
                       metadata={"cycle": str(msg.header.cycle), "blocked_knots": str(sum(msg.blocked))})
@@ -344,7 +346,8 @@ class TelemetryBuilder:
     def update(self, msg: BaseModel) -> list[ViewMessage]:
         stage = {ObjectListMsg: "objects", FrenetObstaclesMsg: "frenet", PartitionMsg: "partition",
                  CorridorMsg: "corridor", LocalPathMsg: "path"}.get(type(msg))
-        if stage is not None:
+        if stage is not None and isinstance(msg, (ObjectListMsg, FrenetObstaclesMsg, PartitionMsg, CorridorMsg,
+                                                  LocalPathMsg)):
             self._stamp(msg.header.cycle, stage, msg.header.stamp_ns)
         if isinstance(msg, VehicleStateMsg):
             self.state = msg

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from common.model import Array, FrenetObstacle, Path
 from services.tracker.config import TrackerConfig
@@ -41,7 +42,7 @@ class _Mover:
             s, d, s_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs)
         return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
 
-    def at(self, tau: Array) -> tuple[Array, Array, Array, Array]:
+    def at(self, tau: Array) -> tuple[NDArray[np.bool_], Array, Array, Array]:
         """(valid, s, d, ṡ) at the times τ; valid from the prediction's start on.
 
         Beyond the prediction's end the obstacle keeps its last ṡ and its last d: a prediction

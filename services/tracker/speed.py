@@ -192,7 +192,7 @@ def plan_speed(
         decision = SpeedDecision.CURVE_LIMITED
     else:
         decision = SpeedDecision.CRUISE
-    static_id = hit.obstacle_id if decision is SpeedDecision.OBSTRUCTED else None
+    static_id = hit.obstacle_id if hit is not None and decision is SpeedDecision.OBSTRUCTED else None
 
     nominal = _profile(envelope, track, v0, vehicle, rest)
     tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
@@ -305,14 +305,15 @@ class SpeedPlanner:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
                              self.yielding_to, self.passing, self.stop_lines, static)
         seen = {o.id for o in dynamic}
-        self.passing = frozenset({profile.obstacle_id} if profile.decision is SpeedDecision.PASS else set())
+        passed = profile.obstacle_id if profile.decision is SpeedDecision.PASS else None
+        self.passing = frozenset() if passed is None else frozenset({passed})
         kept = {i for i in self.yielding_to if i in seen}
         if profile.decision is SpeedDecision.YIELD and profile.obstacle_id is not None:
             kept.add(profile.obstacle_id)
-        elif profile.decision is SpeedDecision.PASS:
+        elif passed is not None:
             # it goes first now: a yield still held would be taken up again next cycle (its stop
             # checked against the looser bound of going first), flipping the decision every cycle
-            kept.discard(profile.obstacle_id)
+            kept.discard(passed)
         elif profile.obstacle_id not in kept:
             kept = set()  # the obstacle it yielded to no longer crosses the path ahead
         self.yielding_to = frozenset(kept)
