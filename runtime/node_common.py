@@ -126,6 +126,38 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
 
 
+def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], name: str) -> Callable[[], None]:
+    """Run `tick` on the runtime's worker every `period` [s], from a timer thread that only schedules:
+    one tick pending at most (none piled up behind a slow one), and after a stall (suspended,
+    overloaded) the cadence restarts instead of bursting to catch up. Returns the cleanup."""
+    stop, pending = threading.Event(), threading.Event()
+
+    def run_tick() -> None:
+        pending.clear()
+        tick()
+
+    def run() -> None:
+        deadline = time.monotonic()
+        while not stop.is_set():
+            if not pending.is_set():
+                pending.set()
+                rt.call_soon(run_tick)
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay < -period:
+                deadline, delay = time.monotonic(), 0.0
+            stop.wait(max(delay, 0.0))
+
+    thread = threading.Thread(target=run, name=name, daemon=True)
+    thread.start()
+
+    def cleanup() -> None:
+        stop.set()
+        thread.join(timeout=1.0)
+
+    return cleanup
+
+
 class Waiting:
     """The inputs a node still lacks, kept in its Diagnostics notes and logged when they change."""
 

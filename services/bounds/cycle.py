@@ -15,6 +15,7 @@ import numpy as np
 from common.model import Corridor, EgoShape, FrenetScene, Partition
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
+from services.bounds.follow import Serve
 
 NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
 """No obstacle on either side: the road limits only (a closed corridor's basis when no governor spoke)."""
@@ -28,3 +29,15 @@ def served_corridor(scene: FrenetScene, partition: Partition | None, ego: EgoSha
     if closed:
         corridor = dataclasses.replace(corridor, blocked=np.ones_like(corridor.blocked))
     return corridor
+
+
+def serve_mode(serve: Serve[object], silent_for: float, timeout: float) -> tuple[str, str]:
+    """(mode, note) of a served cycle for the Diagnostics: "" (the governor's own partition), "holding"
+    (one held from an earlier cycle) or "closed"; `silent_for` [s]: since the governor last spoke."""
+    if serve.closed:
+        held = "none" if serve.rank is None else serve.rank[1]
+        return "closed", f"corridor closed: no partition for {silent_for:.1f} s (> {timeout:g} s) from governor {held}"
+    if serve.partition_cycle is not None and serve.rank is not None:
+        return "holding", (f"holding the partition of governor {serve.rank[1]} (cycle {serve.partition_cycle}) "
+                           f"for {silent_for:.1f} s")
+    return "", ""

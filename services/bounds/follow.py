@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 P = TypeVar("P")
 Rank = tuple[int, str]  # (epoch, governor instance)
@@ -47,7 +47,7 @@ class Serve(Generic[P]):
     closed: bool = False
 
 
-def _remember(cache: dict, key: object, value: object, size: int) -> None:
+def _remember(cache: dict[Any, Any], key: object, value: object, size: int) -> None:
     cache.pop(key, None)
     cache[key] = value
     while len(cache) > size:
@@ -108,7 +108,9 @@ class GovernorFollower(Generic[P]):
 
     def reset(self) -> None:
         """Cycle ids restarted (a restarted bridge numbers from 0): forget cycles, keep the governors."""
-        self.scenes.clear(), self.pending.clear(), self.served.clear()
+        self.scenes.clear()
+        self.pending.clear()
+        self.served.clear()
 
     def on_partition(self, epoch: int, governor: str, cycle: int, partition: P, now: float
                      ) -> tuple[Verdict, list[Serve[P]]]:
@@ -149,17 +151,17 @@ class GovernorFollower(Generic[P]):
                 continue
             active = self.active
             if self.expired(now):
-                basis = self.held.get(active)
+                basis = None if active is None else self.held.get(active)
                 out.append(self._serve(Serve(cycle, active, None if basis is None else basis[1],
                                              None if basis is None else basis[0], closed=True)))
                 continue
-            rank = self.governing(cycle)
-            if rank not in self.held:
-                rank = active
-            if rank not in self.held:
+            governing = self.governing(cycle)
+            if governing not in self.held:
+                governing = active
+            if governing is None or governing not in self.held:
                 continue  # the active governor's first partition waits for its scene
-            held_cycle, partition = self.held[rank]
-            out.append(self._serve(Serve(cycle, rank, partition, None if held_cycle == cycle else held_cycle)))
+            held_cycle, partition = self.held[governing]
+            out.append(self._serve(Serve(cycle, governing, partition, None if held_cycle == cycle else held_cycle)))
         return out
 
     def _serve(self, serve: Serve[P]) -> Serve[P]:

@@ -1,18 +1,10 @@
-"""Boundary Generator node: Partition(c) + FrenetObstacles(c) → Corridor(c), via `bounds.corridor` (DESIGN §3).
+"""Boundary Generator node: Partition(c) + FrenetObstacles(c) → Corridor(c) (DESIGN §3).
 
-Scenes are cached by cycle (the last `CACHE` of them); a partition that arrives before its
-scene waits, as long as the scene is not older than the cache. Waits for the vehicle params
-(first VehicleState) that fix the ego shape and config scale.
-
-Governors: which partition builds each cycle's corridor is services/bounds/follow.py (the bounds side
-of the hand-over protocol; the governor side is services/decision/node.py). Each cycle gets at most
-one corridor, from one partition of the governor of that cycle, and the corridor carries that
-partition's governor and epoch. A scene whose partition is still missing when `LATE` newer scenes
-have arrived is served from the newest partition of its governor (held; `partition_cycle` names
-it) while the active governor has been silent for at most `--governor-timeout`; after that the
-corridor is closed (every knot blocked, governor "", the last partition's bounds kept) so the
-tracker stops the car, and the Diagnostics notes say so. The next partition of any governor
-resumes normal corridors.
+Scenes are cached by cycle (the last `CACHE`); a partition that arrives before its scene waits.
+Which partition serves a cycle (its own, one held while the governor is silent for at most
+`--governor-timeout`, or none: closed) is services/bounds/follow.py; the corridor built from it is
+services/bounds/cycle.py. Diagnostics notes say when a corridor is held or closed. Waits for the
+vehicle params (first VehicleState) that fix the ego shape and config scale.
 """
 
 from __future__ import annotations
@@ -20,21 +12,13 @@ from __future__ import annotations
 import time
 
 from common import topics
-from common.messages import (
-    CorridorMsg,
-    FrenetObstaclesMsg,
-    Header,
-    PartitionMsg,
-    VehicleStateMsg,
-)
+from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import EgoShape, FrenetScene
-from common.transport import (
-    ServiceRuntime,
-)
+from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
-from services.bounds.cycle import served_corridor
+from services.bounds.cycle import serve_mode, served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
 
 NAME = "bounds"
@@ -93,16 +77,7 @@ class BoundsNode:
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
         for one in serves:
             self._publish(one)
-            if one.closed:
-                held = "none" if one.rank is None else one.rank[1]
-                self._set_mode("closed", f"corridor closed: no partition for "
-                               f"{self.follow.silent_for(time.monotonic()):.1f} s (> {self.follow.timeout:g} s) "
-                               f"from governor {held}")
-            elif one.partition_cycle is not None:
-                self._set_mode("holding", f"holding the partition of governor {one.rank[1]} "
-                               f"(cycle {one.partition_cycle}) for {self.follow.silent_for(time.monotonic()):.1f} s")
-            else:
-                self._set_mode("", "")
+            self._set_mode(*serve_mode(one, self.follow.silent_for(time.monotonic()), self.follow.timeout))
 
     def _publish(self, serve: Serve[PartitionMsg]) -> None:
         """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot

@@ -25,19 +25,9 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.model import EgoShape, FrenetScene, Partition
-from common.transport import (
-    ServiceRuntime,
-)
+from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
-from runtime.node_common import (
-    CACHE,
-    Waiting,
-    node_parser,
-    query_route,
-    remember,
-    serve,
-    with_overrides,
-)
+from runtime.node_common import CACHE, Waiting, node_parser, query_route, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.cycle import PartitionKey, WarmStart, source_partition

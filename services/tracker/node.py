@@ -3,29 +3,18 @@
 The speed profile is planned once per new path and the timer's tick commands from the latest ego
 state, both by `TrackerCycle` (services/tracker/cycle.py), which also commands the stop for a
 missing or stale path.
-The timer thread only schedules: every tick runs on the runtime's worker, with the handlers.
+The timer (`start_timer`) only schedules: every tick runs on the runtime's worker, with the handlers.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 
 from common import topics
-from common.messages import (
-    CommandMsg,
-    FrenetObstaclesMsg,
-    Header,
-    LocalPathMsg,
-    ReferencePathMsg,
-    VehicleStateMsg,
-)
+from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
 from common.model import FrenetObstacle, PathStatus
-from common.transport import (
-    ServiceRuntime,
-    TypedPublisher,
-)
-from runtime.node_common import node_parser, positive, serve, with_overrides
+from common.transport import ServiceRuntime, TypedPublisher
+from runtime.node_common import node_parser, positive, serve, start_timer, with_overrides
 from services.tracker.config import TrackerConfig
 from services.tracker.cycle import STALE_AFTER, TrackerCycle
 
@@ -46,7 +35,6 @@ class TrackerNode:
         self.dynamic: tuple[FrenetObstacle, ...] = ()
         self.static: tuple[FrenetObstacle, ...] = ()  # for the tracker's last-resort conflict stop
         self.path_msg: LocalPathMsg | None = None
-        self.tick_pending = threading.Event()
 
     # -- inputs (worker thread) ---------------------------------------------------------
     def on_reference(self, msg: ReferencePathMsg) -> None:
@@ -80,7 +68,6 @@ class TrackerNode:
 
     # -- control (worker thread, scheduled by the timer) ---------------------------------
     def tick(self) -> None:
-        self.tick_pending.clear()
         t0 = time.perf_counter()
         cycle = None if self.path_msg is None else self.path_msg.header.cycle
         ego = None if self.state is None else self.state.to_ego()
@@ -88,19 +75,6 @@ class TrackerNode:
         self.pub.put(CommandMsg(header=Header.for_cycle(cycle or 0), speed=cmd.speed, accel=cmd.accel,
                                 steer=cmd.steer, stop=cmd.stop, reason=cmd.reason, path_cycle=cycle))
         self.rt.observe_latency("control", (time.perf_counter() - t0) * 1e3)
-
-    def run_timer(self, stop: threading.Event) -> None:
-        """Timer thread: schedule a tick every period on the worker (one at a time, none piled up)."""
-        deadline = time.monotonic()
-        while not stop.is_set():
-            if not self.tick_pending.is_set():
-                self.tick_pending.set()
-                self.rt.call_soon(self.tick)
-            deadline += self.period
-            delay = deadline - time.monotonic()
-            if delay < -self.period:  # fell behind (suspended, overloaded): don't burst to catch up
-                deadline, delay = time.monotonic(), 0.0
-            stop.wait(max(delay, 0.0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,15 +93,5 @@ def main(argv: list[str] | None = None) -> int:
         rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
         return node
 
-    def start_timer(rt: ServiceRuntime, node: TrackerNode):
-        stop = threading.Event()
-        timer = threading.Thread(target=node.run_timer, args=(stop,), name=f"{SERVICE}-timer", daemon=True)
-        timer.start()
-
-        def cleanup() -> None:
-            stop.set()
-            timer.join(timeout=1.0)
-
-        return cleanup
-
-    return serve(SERVICE, parser, args, build, TrackerConfig, on_start=start_timer)
+    return serve(SERVICE, parser, args, build, TrackerConfig,
+                 on_start=lambda rt, node: start_timer(rt, node.period, node.tick, f"{SERVICE}-timer"))

@@ -40,3 +40,15 @@ def test_a_closed_corridor_blocks_every_knot_and_keeps_the_partitions_bounds():
     assert closed.blocked.all()
     np.testing.assert_array_equal(closed.d_lb, own.d_lb)
     np.testing.assert_array_equal(closed.d_ub, own.d_ub)
+
+
+def test_the_diagnostics_say_when_a_corridor_is_held_or_closed():
+    from services.bounds.cycle import serve_mode
+    from services.bounds.follow import Serve
+
+    assert serve_mode(Serve(7, (1, "dg-a"), PASS_LEFT), 0.1, 1.0) == ("", "")
+    mode, note = serve_mode(Serve(7, (1, "dg-a"), PASS_LEFT, partition_cycle=5), 0.4, 1.0)
+    assert mode == "holding" and "dg-a" in note and "cycle 5" in note and "0.4 s" in note
+    mode, note = serve_mode(Serve(7, (1, "dg-a"), PASS_LEFT, closed=True), 1.3, 1.0)
+    assert mode == "closed" and "1.3 s (> 1 s)" in note and "dg-a" in note
+    assert "governor none" in serve_mode(Serve(7, None, None, closed=True), 2.0, 1.0)[1]
