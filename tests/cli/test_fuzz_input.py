@@ -47,6 +47,8 @@ SIM_EXAMPLES = 200 if SLOW else 8
 LOG_EXAMPLES = 300 if SLOW else 30
 CONFIG_EXAMPLES = 400 if SLOW else 40
 TIME_BOUND = 120.0  # [s] per run: a hang, not a slow machine (2 shared cores)
+# the big numbers run for many minutes in one test: pytest-timeout's 300 s would end them, not a hang
+pytestmark = pytest.mark.timeout(3 * 3600 if SLOW else 300)
 SIM_TIME = 0.3  # [s] simulated: a short sim is a few planning cycles
 
 
