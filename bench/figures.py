@@ -57,7 +57,7 @@ def beta(vehicle: Vehicle, out: str | Path) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    a = vehicle.lr / (vehicle.lf + vehicle.lr)
+    a = vehicle.slip_ratio
     delta = np.linspace(-np.pi / 2 + 1e-3, np.pi / 2 - 1e-3, 801)
     b = np.arctan(a * np.tan(delta))
     lin = a * delta

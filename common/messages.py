@@ -21,7 +21,6 @@ from common.frenet import ReferencePath as FrenetPath
 from common.model import (
     Corridor,
     EgoFrenet,
-    EgoShape,
     EgoState,
     FrenetObstacle,
     FrenetScene,
@@ -61,7 +60,8 @@ class Stamped(Protocol):
 
 
 class VehicleParams(WireModel):
-    """Same fields as `common.scenario.Vehicle`."""
+    """The wire form of `common.scenario.Vehicle` (the one vehicle type): same fields; `from_vehicle` and
+    `to_vehicle` are the conversions."""
 
     length: float = Field(gt=0, description="body length [m]")
     width: float = Field(gt=0, description="body width [m]")
@@ -78,9 +78,6 @@ class VehicleParams(WireModel):
 
     def to_vehicle(self) -> Vehicle:
         return Vehicle(**self.model_dump())
-
-    def ego_shape(self) -> EgoShape:
-        return EgoShape(length=self.length, width=self.width, lf=self.lf, lr=self.lr, max_steer=self.max_steer)
 
 
 class ReferencePathMsg(WireModel):

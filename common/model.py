@@ -70,27 +70,6 @@ class Grid:
         return self.s0 + self.ds * np.arange(self.n, dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class EgoShape:
-    """Ego geometry the planner needs [m], limits [rad]."""
-
-    length: float
-    width: float
-    lf: float
-    lr: float
-    max_steer: float
-
-    @property
-    def slip_ratio(self) -> float:
-        """ℓr/(ℓf+ℓr): u = ℓr/(ℓf+ℓr)·δ."""
-        return self.lr / (self.lf + self.lr)
-
-    @property
-    def u_max(self) -> float:
-        """Input limit u_max = ℓr/(ℓf+ℓr)·δ_max [rad]."""
-        return self.slip_ratio * self.max_steer
-
-
 # -- Data Processor output (Frenet) ----------------------------------------------------
 class ObstacleKind(StrEnum):
     VEHICLE = "vehicle"

@@ -7,14 +7,13 @@ positive to the left of the reference path.
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-
-from common.model import EgoShape
 
 FORMAT = "fcp-scenario/1"
 FULL_SIZE_LENGTH = 4.5  # [m] the car every length default is tuned for
@@ -95,6 +94,9 @@ class FrenetState(FrenetPose):
 
 
 class Vehicle(_Model):
+    """The one vehicle type: the scenario's `ego.vehicle`, the planner's ego geometry and limits, and the
+    kinematic bicycle's relations (`common.messages.VehicleParams` is its wire form)."""
+
     length: float = Field(4.5, ge=0.1, le=30.0, description="body length [m], 0.1 to 30")
     width: float = Field(1.8, ge=0.05, le=5.0, description="body width [m], 0.05 to 5")
     lf: float = Field(1.1, gt=0, le=30.0, description="centre of mass to front axle ℓf [m], ℓf + ℓr < length")
@@ -126,6 +128,20 @@ class Vehicle(_Model):
     def max_curvature(self) -> float:
         """Curvature limit tan(δmax)/(ℓf+ℓr) [1/m]."""
         return float(np.tan(self.max_steer) / self.wheelbase)
+
+    @property
+    def slip_ratio(self) -> float:
+        """ℓr/(ℓf+ℓr): the space-domain input u = ℓr/(ℓf+ℓr)·δ [-]."""
+        return self.lr / self.wheelbase
+
+    @property
+    def u_max(self) -> float:
+        """Input limit u_max = ℓr/(ℓf+ℓr)·δ_max [rad]."""
+        return self.slip_ratio * self.max_steer
+
+    def slip_angle(self, steer: float) -> float:
+        """Kinematic-bicycle slip angle at the centre of mass β = atan(ℓr/(ℓf+ℓr)·tan δ) [rad] for steering δ [rad]."""
+        return math.atan(self.slip_ratio * math.tan(steer))
 
 
 class Ego(_Model):
@@ -337,10 +353,3 @@ def load_scenario(path: str | Path) -> Scenario:
     except RecursionError:
         raise ScenarioError(f"{p}: invalid JSON: nested too deeply") from None
     return parse_scenario(data, str(p))
-
-
-def ego_shape(vehicle: Vehicle) -> EgoShape:
-    """The planner's view of the ego geometry."""
-    return EgoShape(
-        length=vehicle.length, width=vehicle.width, lf=vehicle.lf, lr=vehicle.lr, max_steer=vehicle.max_steer
-    )

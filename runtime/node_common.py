@@ -31,6 +31,7 @@ from common.transport import (
 )
 
 M = TypeVar("M", bound=BaseModel)
+T = TypeVar("T")
 CACHE = 16  # cycles of scenes / partitions / early outputs a node keeps
 
 
@@ -124,6 +125,20 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
             rt.log.debug("route query: %s", err)
 
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
+
+
+def off_worker(rt: ServiceRuntime, collect: Callable[[], T], deliver: Callable[[T], None], *, name: str,
+               min_wait: float = 0.0) -> None:
+    """Run `collect` on a thread of its own (it may block, e.g. on queries), then `deliver` its result on the
+    worker, no sooner than `min_wait` [s] after the start (a window to watch the keys meanwhile)."""
+
+    def run() -> None:
+        t0 = time.monotonic()
+        result = collect()
+        time.sleep(max(0.0, min_wait - (time.monotonic() - t0)))
+        rt.call_soon(lambda: deliver(result))
+
+    threading.Thread(target=run, name=name, daemon=True).start()
 
 
 def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], name: str) -> Callable[[], None]:

@@ -14,14 +14,13 @@ from typing import Self
 from common.frenet import ReferencePath
 from common.model import (
     CycleResult,
-    EgoShape,
     EgoState,
     Path,
     PerceivedObject,
     RoadLimits,
     StageTimings,
 )
-from common.scenario import Scenario, ego_shape
+from common.scenario import Scenario, Vehicle
 from runtime.config import PlannerConfig
 from services.bounds.cycle import served_corridor
 from services.decision import core as decision
@@ -37,7 +36,7 @@ class Planner:
 
     name = "fcp"
 
-    def __init__(self, config: PlannerConfig, ego: EgoShape, ref: ReferencePath, road: RoadLimits,
+    def __init__(self, config: PlannerConfig, ego: Vehicle, ref: ReferencePath, road: RoadLimits,
                  policy: str | None = None):
         self.config = config
         self.ego = ego
@@ -83,7 +82,7 @@ class Planner:
         config = config or PlannerConfig.for_vehicle(scenario.ego.vehicle)
         ref = ReferencePath(scenario.reference_path.waypoints)
         road = RoadLimits(right=scenario.road.right_limit, left=scenario.road.left_limit)
-        return cls(config, ego_shape(scenario.ego.vehicle), ref, road, policy)
+        return cls(config, scenario.ego.vehicle, ref, road, policy)
 
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
         """One planning cycle from perceived objects and the ego state."""

@@ -233,7 +233,7 @@ class Emulator:
         self.seq += 1
         st, veh = self.world.car.state, self.scenario.ego.vehicle
         bx, by = st.x - off * math.cos(st.yaw), st.y - off * math.sin(st.yaw)  # base_link: the rear axle
-        beta = math.atan(veh.lr / veh.wheelbase * math.tan(st.steer))
+        beta = veh.slip_angle(st.steer)
         drop = self.args.drop_pose_after
         if drop is None or self.started_at is None or now - self.started_at < drop:
             self.ego_pose.put(self.link.pose_stamped(bx, by, st.yaw, stamp, seq))

@@ -259,7 +259,7 @@ def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
 
 def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
-    ego = state.vehicle.ego_shape()
+    ego = state.vehicle.to_vehicle()
     # One governor per instance (each keeps its own memory); a live switch starts a fresh policy
     # from the next cycle while the sides already taken stay, as in the node.
     governors: dict[str, SideKeeper] = {}
@@ -283,7 +283,7 @@ def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Ste
 def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
     partitions = rec.partitions()
-    ego = state.vehicle.ego_shape()
+    ego = state.vehicle.to_vehicle()
 
     def step(_: LogMessage, out: CorridorMsg) -> BaseModel | str:
         # Which partition (own, held, none) was the node's timing-dependent choice: the corridor names it.
@@ -308,7 +308,7 @@ def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> St
     partitions = {key: m.to_partition() for key, m in rec.partitions().items()}
     corridors = rec.by_cycle(topics.Channel.CORRIDOR)
     routes = _Routes(rec.all(topics.Channel.REFERENCE))
-    ego = state.vehicle.ego_shape()
+    ego = state.vehicle.to_vehicle()
     # What the node holds between cycles: its solver and previous path. The warm start is the node's
     # recorded path, not the replayed one, so that one cycle's difference does not carry into the next.
     warm = WarmStart(cfg.optimizer)

@@ -31,7 +31,6 @@ from common.model import (
     Array,
     Corridor,
     CycleResult,
-    EgoShape,
     EgoState,
     FrenetScene,
     Partition,
@@ -41,7 +40,7 @@ from common.model import (
     RoadLimits,
     StageTimings,
 )
-from common.scenario import Scenario, ego_shape
+from common.scenario import Scenario, Vehicle
 from runtime.pipeline import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.optimizer.core import to_map
@@ -158,7 +157,7 @@ def inside_polygon(poly: Array, pts: Array) -> NDArray[np.bool_]:
     return (crosses & (x < x_at)).sum(axis=1) % 2 == 1
 
 
-def occupancy(scene: FrenetScene, ego: EgoShape, bounds: BoundsConfig, config: BaselineConfig,
+def occupancy(scene: FrenetScene, ego: Vehicle, bounds: BoundsConfig, config: BaselineConfig,
               s_end: float) -> Occupancy:
     """The scene's obstacles as occupied cells for the reference point over s ∈ [s0, s_end].
 
@@ -307,7 +306,7 @@ class BaselinePlanner:
 
     name = "baseline"
 
-    def __init__(self, config: BaselineConfig, ego: EgoShape, ref: ReferencePath, road: RoadLimits,
+    def __init__(self, config: BaselineConfig, ego: Vehicle, ref: ReferencePath, road: RoadLimits,
                  perception_config: PerceptionConfig, bounds_config: BoundsConfig):
         self.config = config
         self.ego = ego
@@ -326,7 +325,7 @@ class BaselinePlanner:
             config = config.scaled(vehicle.scale)
         ref = ReferencePath(scenario.reference_path.waypoints)
         road = RoadLimits(right=scenario.road.right_limit, left=scenario.road.left_limit)
-        return cls(config, ego_shape(vehicle), ref, road, stages.perception, stages.bounds, **kwargs)
+        return cls(config, vehicle, ref, road, stages.perception, stages.bounds, **kwargs)
 
     @classmethod
     def default_config(cls) -> BaselineConfig:

@@ -38,6 +38,7 @@ from common.transport.settings import (
     _positive,
     _quietly,
     open_session,
+    query_admin,
 )
 
 
@@ -307,6 +308,60 @@ class ServiceRuntime:
             "config": None if self.config is None else self.config.model_dump(mode="json"),
         }
         query.reply(key, json.dumps(body).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    # -- queryables, foreign publishers, liveliness: what a node declares beyond typed pub/sub --------
+    def queryable(self, key: str, answer: Callable[[], BaseModel]) -> None:
+        """Answer every query on `key` with `answer()`, msgpack-encoded, on the Zenoh thread: `answer`
+        must not block (it returns a message built beforehand, so answering never waits on the node)."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                query.reply(key, encode(answer()), encoding=zenoh.Encoding(ENCODING))
+            except Exception as err:  # noqa: BLE001 — a closing session or a gone querier: nothing to answer
+                self.log.debug("query on %s not answered: %s", key, err)
+            finally:
+                _quietly(query.drop)
+
+        self._declare_queryable(key, on_query)
+
+    def raw_publisher(self, key: str, *, express: bool = False) -> Callable[[bytes], None]:
+        """The `put` of a publisher of payloads in a foreign encoding (e.g. ROS messages), sent as given
+        and not counted in `published`; undeclared on close."""
+        zpub = self.session.declare_publisher(key, express=express)
+        self._entities.append(zpub)
+        return lambda payload: zpub.put(payload)
+
+    def on_token_lost(self, service: str, on_lost: Callable[[str], None]) -> None:
+        """Call `on_lost(instance)` on the worker thread whenever an instance of `service` in this
+        namespace loses its liveliness token (it stopped, died or lost the router)."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.DELETE:
+                return
+            try:
+                alive = topics.parse_alive(str(sample.key_expr))
+            except ValueError:
+                return
+            if alive.service == service:
+                self.call_soon(lambda: on_lost(alive.instance))
+
+        sub = self.session.liveliness().declare_subscriber(topics.alive_all(self.namespace), on_token)
+        self._entities.append(sub)
+
+    def query_json(self, key: str, *, timeout: float = 1.0) -> list[dict[str, Any]]:
+        """The JSON-object replies of every instance answering a query on `key` (error replies and
+        payloads that are not a JSON object are skipped). Blocks up to `timeout` [s]: call it off the worker."""
+        out = []
+        for reply in query_admin(self.session, key, timeout=timeout):
+            if reply.ok is None:
+                continue
+            try:
+                value = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(value, dict):
+                out.append(value)
+        return out
 
     # -- diagnostics -------------------------------------------------------------------
     def set_stats(

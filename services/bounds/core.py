@@ -9,13 +9,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
-from common.model import Array, Corridor, EgoShape, FrenetObstacle, FrenetScene, Grid, Partition
+from common.model import Array, Corridor, FrenetObstacle, FrenetScene, Grid, Partition
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 
 _NO_POINTS = np.empty((0, 2))
 
 
-def corridor(scene: FrenetScene, partition: Partition, ego: EgoShape, config: BoundsConfig) -> Corridor:
+def corridor(scene: FrenetScene, partition: Partition, ego: Vehicle, config: BoundsConfig) -> Corridor:
     """Algorithm 1 of the paper: one vectorised pass over the obstacle points, O(N_o).
 
     Starting from the road limits (narrowed by `road_margin`), every edge point p = [p_s, p_d]
@@ -77,7 +78,7 @@ def _raise_bound(bound: Array, points: Array, grid: Grid, op: np.ufunc) -> None:
     op.at(bound, k[corner] + 1, d[corner])
 
 
-def _dilation_knots(ego: EgoShape, grid: Grid, config: BoundsConfig) -> int:
+def _dilation_knots(ego: Vehicle, grid: Grid, config: BoundsConfig) -> int:
     """Knots the ego half-length spans, ⌈(ℓ/2)/Δs⌉; 0 without longitudinal dilation."""
     return int(np.ceil(0.5 * ego.length / grid.ds - 1e-9)) if config.longitudinal_dilation else 0
 

@@ -12,7 +12,8 @@ import dataclasses
 
 import numpy as np
 
-from common.model import Corridor, EgoShape, FrenetScene, Partition
+from common.model import Corridor, FrenetScene, Partition
+from common.scenario import Vehicle
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
 from services.bounds.follow import Serve
@@ -21,7 +22,7 @@ NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
 """No obstacle on either side: the road limits only (a closed corridor's basis when no governor spoke)."""
 
 
-def served_corridor(scene: FrenetScene, partition: Partition | None, ego: EgoShape, config: BoundsConfig,
+def served_corridor(scene: FrenetScene, partition: Partition | None, ego: Vehicle, config: BoundsConfig,
                     *, closed: bool = False) -> Corridor:
     """Corridor(c) of `scene` from `partition` (None: `NO_PARTITION`); `closed` (no governor in time)
     blocks every knot, keeping the partition's bounds so the stopping car keeps clear of what it saw."""

@@ -13,7 +13,8 @@ import time
 
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
-from common.model import EgoShape, FrenetScene
+from common.model import FrenetScene
+from common.scenario import Vehicle
 from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
@@ -30,7 +31,7 @@ class BoundsNode:
         self.rt = rt
         self.overrides = overrides
         self.config: BoundsConfig | None = None
-        self.ego: EgoShape | None = None
+        self.ego: Vehicle | None = None
         self.scenes: dict[int, FrenetScene] = {}
         self.follow: GovernorFollower[PartitionMsg] = GovernorFollower(governor_timeout, late=LATE, cache=CACHE,
                                                                        ready=False)
@@ -48,7 +49,7 @@ class BoundsNode:
             return
         self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).bounds, self.overrides)
         self.rt.config = self.config
-        self.ego = msg.vehicle.ego_shape()
+        self.ego = msg.vehicle.to_vehicle()
         self._set_mode("", "")
         self.follow.ready = True
         self._publish_all(self.follow.flush(time.monotonic()))

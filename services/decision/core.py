@@ -29,7 +29,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from common.model import Array, EgoShape, FrenetObstacle, FrenetScene, Partition, Side
+from common.model import Array, FrenetObstacle, FrenetScene, Partition, Side
+from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 
 
@@ -80,7 +81,7 @@ class Gaps:
         return None
 
 
-def find_gaps(scene: FrenetScene, ego: EgoShape, config: DecisionConfig,
+def find_gaps(scene: FrenetScene, ego: Vehicle, config: DecisionConfig,
               held: Mapping[str, Side] | None = None) -> dict[str, Gaps]:
     """Gaps of every static obstacle with edge points, keyed by obstacle id, in scene order.
 
@@ -230,7 +231,7 @@ class DecisionPolicy(Protocol):
 
     name: str
 
-    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+    def partition(self, scene: FrenetScene, ego: Vehicle, gaps: Mapping[str, Gaps] | None = None) -> Partition:
         """`gaps`: the scene's gaps when already measured (with the held sides' margins), else measured here."""
         ...
 
@@ -243,7 +244,7 @@ class CostPolicy:
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
 
-    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+    def partition(self, scene: FrenetScene, ego: Vehicle, gaps: Mapping[str, Gaps] | None = None) -> Partition:
         gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
         return to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
 
@@ -259,7 +260,7 @@ class RiskPolicy:
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
 
-    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+    def partition(self, scene: FrenetScene, ego: Vehicle, gaps: Mapping[str, Gaps] | None = None) -> Partition:
         gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
         return to_partition({oid: _tree(g, self._both_fit) for oid, g in gaps.items()}, self.name)
 
@@ -291,7 +292,7 @@ class HysteresisPolicy:
         self._memory.clear()
         self._missing.clear()
 
-    def partition(self, scene: FrenetScene, ego: EgoShape, gaps: Mapping[str, Gaps] | None = None) -> Partition:
+    def partition(self, scene: FrenetScene, ego: Vehicle, gaps: Mapping[str, Gaps] | None = None) -> Partition:
         gaps = find_gaps(scene, ego, self.config) if gaps is None else gaps
         sides = {oid: _tree(g, self._both_fit) for oid, g in gaps.items()}
         seen = {o.id for o in scene.static}

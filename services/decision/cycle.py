@@ -39,7 +39,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.model import EgoFrenet, EgoShape, FrenetScene, Partition, Side
+from common.model import EgoFrenet, FrenetScene, Partition, Side
+from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import DecisionPolicy, Gap, Gaps, find_gaps, gap_for, group_side, to_partition
 
@@ -65,20 +66,20 @@ class Memory:
     seen: float = 0.0  # time last seen [s]
 
 
-def switch_curvature(ego: EgoShape, speed: float, config: DecisionConfig) -> float:
+def switch_curvature(ego: Vehicle, speed: float, config: DecisionConfig) -> float:
     """κ a side change may use: a share of the steering limit, and a_lat/v² at the ego's speed [1/m]."""
     kappa_max = math.tan(ego.max_steer) / (ego.lf + ego.lr)
     v = max(abs(speed), _MIN_SPEED)
     return min(config.switch_curvature_fraction * kappa_max, config.switch_lateral_accel / (v * v))
 
 
-def lateral_offset(gap: Gap, ego: EgoShape, d: float) -> float:
+def lateral_offset(gap: Gap, ego: Vehicle, d: float) -> float:
     """Signed offset from the ego's d to the gap's feasible interval [lo + w/2, hi − w/2] [m]; 0 inside."""
     lo, hi = gap.lo + 0.5 * ego.width, gap.hi - 0.5 * ego.width
     return min(max(d, lo), hi) - d if lo <= hi else math.nan
 
 
-def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: EgoShape, config: DecisionConfig) -> bool:
+def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: Vehicle, config: DecisionConfig) -> bool:
     """Whether the ego can still be inside `gap` when its front reaches s_min (S-manoeuvre bound)."""
     if not gap.fits:
         return False
@@ -96,7 +97,7 @@ def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: EgoShape, config: De
 class SideKeeper:
     """The per-cycle memory and switch rule around one policy (see the module docstring)."""
 
-    def __init__(self, policy: DecisionPolicy, config: DecisionConfig, ego: EgoShape):
+    def __init__(self, policy: DecisionPolicy, config: DecisionConfig, ego: Vehicle):
         self.policy = policy  # may be swapped live; the memory of sides stays
         self.config = config
         self.ego = ego

@@ -18,13 +18,13 @@ from common.frenet import ReferencePath, wrap_angle
 from common.model import (
     Array,
     Corridor,
-    EgoShape,
     FrenetScene,
     Partition,
     Path,
     PathResult,
     PathStatus,
 )
+from common.scenario import Vehicle
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
@@ -85,12 +85,12 @@ class BackedUpPathSolver:
                        message=f"{self.primary.name} failed ({first.message}); {second.solver}: {second.message}")
 
 
-SolverFactory = Callable[[OptimizerConfig, EgoShape, int, float], PathSolver]
+SolverFactory = Callable[[OptimizerConfig, Vehicle, int, float], PathSolver]
 SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver, "sqp": SqpPathSolver}
 """PathSolver factories by `OptimizerConfig.solver` name."""
 
 
-def make_solver(config: OptimizerConfig, ego: EgoShape, n: int, ds: float) -> PathSolver:
+def make_solver(config: OptimizerConfig, ego: Vehicle, n: int, ds: float) -> PathSolver:
     """The solver `config.solver` for n knots Δs [m] apart (builds its NLP once)."""
     try:
         factory = SOLVERS[config.solver]
@@ -198,7 +198,7 @@ def plan_path(
     )
 
 
-def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Path | None, ego: EgoShape,
+def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Path | None, ego: Vehicle,
                            config: BoundsConfig) -> Corridor:
     """The corridor with its road-edge bounds pulled in by the ego's yaw: a car at heading φ to the
     path reaches ℓ/2·|sin φ| [m] further sideways with its corners than its half width. φ per knot is
@@ -229,7 +229,7 @@ def _guarded(solver: PathSolver, problem: PathProblem) -> FrenetSolution:
 
 
 def hold_risk_sides(
-    scene: FrenetScene, partition: Partition, corridor: Corridor, sol: FrenetSolution, ego: EgoShape,
+    scene: FrenetScene, partition: Partition, corridor: Corridor, sol: FrenetSolution, ego: Vehicle,
     bounds_config: BoundsConfig,
 ) -> Corridor:
     """The corridor with every static risk obstacle of `partition` bounding it on the side `sol`
@@ -264,7 +264,7 @@ def hold_risk_sides(
     return _held(scene, corridor, lower, upper, ego, bounds_config)
 
 
-def _held(scene: FrenetScene, corridor: Corridor, lower: list[str], upper: list[str], ego: EgoShape,
+def _held(scene: FrenetScene, corridor: Corridor, lower: list[str], upper: list[str], ego: Vehicle,
           bounds_config: BoundsConfig) -> Corridor:
     """`corridor` narrowed by the bounds of the `lower`/`upper` obstacles (Algorithm 1)."""
     extra = bounds.corridor(scene, Partition(tuple(lower), tuple(upper), (), (), "risk-held"), ego, bounds_config)

@@ -10,7 +10,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 from common.frenet import ReferencePath
-from common.model import Corridor, EgoShape, FrenetScene, Partition, Path, PathResult
+from common.model import Corridor, FrenetScene, Partition, Path, PathResult
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION
 from services.optimizer import core as optimizer
@@ -39,7 +40,7 @@ class WarmStart:
         self.config = config
         self.solver: optimizer.PathSolver | None = None
         self.previous: Path | None = None
-        self._size: tuple[EgoShape, int, float] | None = None
+        self._size: tuple[Vehicle, int, float] | None = None
         self._route: bytes | None = None
 
     def on_route(self, route: bytes) -> None:
@@ -48,7 +49,7 @@ class WarmStart:
             self.previous = None
         self._route = route
 
-    def solver_for(self, ego: EgoShape, n: int, ds: float) -> optimizer.PathSolver:
+    def solver_for(self, ego: Vehicle, n: int, ds: float) -> optimizer.PathSolver:
         """The solver for n knots Δs [m] apart (rebuilt, and the warm start dropped, when the size changes)."""
         size = (ego, n, ds)
         if self.solver is None or size != self._size:
@@ -57,7 +58,7 @@ class WarmStart:
             self.previous = None
         return self.solver
 
-    def plan(self, scene: FrenetScene, partition: Partition, corridor: Corridor, ego: EgoShape,
+    def plan(self, scene: FrenetScene, partition: Partition, corridor: Corridor, ego: Vehicle,
              ref: ReferencePath, bounds: BoundsConfig) -> PathResult:
         """`optimizer.plan_path` warm-started from the previous path; the result's path is the next warm start."""
         solver = self.solver_for(ego, scene.grid.n, scene.grid.ds)

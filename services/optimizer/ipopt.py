@@ -10,9 +10,9 @@ import numpy as np
 
 from common.model import (
     Array,
-    EgoShape,
     PathStatus,
 )
+from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.problem import (
     _CONVERGED,
@@ -34,7 +34,7 @@ class IpoptPathSolver:
 
     name = "ipopt"
 
-    def __init__(self, config: OptimizerConfig, ego: EgoShape, n: int, ds: float):
+    def __init__(self, config: OptimizerConfig, ego: Vehicle, n: int, ds: float):
         if n < 2 or not ds > 0:
             raise ValueError(f"need n ≥ 2 knots and Δs > 0, got n={n}, ds={ds}")
         self.config = config

@@ -24,7 +24,8 @@ from common.messages import (
     ReferencePathMsg,
     VehicleStateMsg,
 )
-from common.model import EgoShape, FrenetScene, Partition
+from common.model import FrenetScene, Partition
+from common.scenario import Vehicle
 from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, Waiting, node_parser, query_route, remember, serve, with_overrides
@@ -41,7 +42,7 @@ class OptimizerNode:
         self.overrides = overrides
         self.config: OptimizerConfig | None = None
         self.bounds: BoundsConfig | None = None
-        self.ego: EgoShape | None = None
+        self.ego: Vehicle | None = None
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
         self.scenes: dict[int, FrenetScene] = {}
@@ -72,7 +73,7 @@ class OptimizerNode:
             self.config = with_overrides(planner.optimizer, self.overrides)
             self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
-            self.ego = msg.vehicle.ego_shape()
+            self.ego = msg.vehicle.to_vehicle()
             self.warm = WarmStart(self.config)
             if self.route is not None:
                 self.warm.on_route(self.route.waypoints.tobytes())

@@ -32,10 +32,10 @@ from common.model import (
     Array,
     Corridor,
     EgoFrenet,
-    EgoShape,
     Path,
     PathStatus,
 )
+from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
 
 if TYPE_CHECKING:  # the solvers import this module
@@ -106,7 +106,7 @@ class PathSolver(Protocol):
     """Solves the PO NLP for problems of a fixed size; never raises (failures → FALLBACK)."""
 
     name: str
-    ego: EgoShape
+    ego: Vehicle
     n: int
     ds: float
 
@@ -178,7 +178,7 @@ def _usable(path: Path | None) -> TypeGuard[Path]:
     return bool(finite and np.isfinite(path.u).all() and (np.diff(path.s) > 0).all())
 
 
-def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: EgoShape, n: int, ds: float) -> NlpData:
+def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int, ds: float) -> NlpData:
     """Check a problem against the solver's (n, Δs) and turn it into NLP numbers; raises ProblemError."""
     c = problem.corridor
     s = np.asarray(c.s, dtype=float)

@@ -12,9 +12,9 @@ from scipy.linalg import get_lapack_funcs
 
 from common.model import (
     Array,
-    EgoShape,
     PathStatus,
 )
+from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.problem import (
     SLACK_TOL,
@@ -138,7 +138,7 @@ class SqpPathSolver:
 
     name = "sqp"
 
-    def __init__(self, config: OptimizerConfig, ego: EgoShape, n: int, ds: float):
+    def __init__(self, config: OptimizerConfig, ego: Vehicle, n: int, ds: float):
         if n < 3 or not ds > 0:
             raise ValueError(f"need n ≥ 3 knots and Δs > 0, got n={n}, ds={ds}")
         if config.q_u + config.lambda_curve <= 0:

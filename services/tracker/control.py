@@ -97,8 +97,8 @@ def pure_pursuit_steer(
     dist = max(math.hypot(px - ego.x, py - ego.y), 1e-6)
     alpha0 = math.atan2(py - ego.y, px - ego.x) - ego.yaw
     alpha0 = math.atan2(math.sin(alpha0), math.cos(alpha0))
-    lr, ratio = vehicle.lr, vehicle.lr / vehicle.wheelbase
-    beta_max = math.atan(ratio * math.tan(vehicle.max_steer))
+    lr, ratio = vehicle.lr, vehicle.slip_ratio
+    beta_max = vehicle.slip_angle(vehicle.max_steer)
 
     def residual(beta: float) -> float:
         return math.sin(beta) / lr - 2.0 * math.sin(alpha0 - beta) / dist

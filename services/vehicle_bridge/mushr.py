@@ -366,7 +366,7 @@ class EgoEstimator:
         if p is None:
             return None
         veh = self.profile.vehicle
-        beta = math.atan(veh.lr / veh.wheelbase * math.tan(steer))
+        beta = veh.slip_angle(steer)
         if self.odom is not None and now - self.odom_time <= self.config.odom_timeout:
             rear = self.odom.speed  # the VESC measures the wheels; the centre of mass moves at v_rear / cos β
             speed, accel = rear / math.cos(beta), self.accel

@@ -81,7 +81,7 @@ class CarModel:
         if dt > 0.0:
             a = min(max(a, -v / dt), (veh.max_speed - v) / dt)
 
-        beta = math.atan(veh.lr / veh.wheelbase * math.tan(delta))
+        beta = veh.slip_angle(delta)
         arc = v * dt + 0.5 * a * dt * dt
         turn = arc * math.sin(beta) / veh.lr
         course = st.yaw + beta + 0.5 * turn

@@ -214,7 +214,7 @@ def test_vehicle_state_round_trip(ego):
     msg = wire(m.VehicleStateMsg.from_ego(ego, v, H))
     assert_same(msg.to_ego(), ego)
     assert msg.vehicle.to_vehicle() == v
-    assert msg.vehicle.ego_shape().u_max == pytest.approx(v.lr / (v.lf + v.lr) * v.max_steer)
+    assert msg.vehicle.to_vehicle().u_max == pytest.approx(v.lr / (v.lf + v.lr) * v.max_steer)
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)

@@ -12,7 +12,6 @@ from pydantic import ValidationError
 
 from common.model import (
     EgoFrenet,
-    EgoShape,
     FrenetObstacle,
     FrenetScene,
     Grid,
@@ -20,10 +19,11 @@ from common.model import (
     Partition,
     RoadLimits,
 )
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.core import corridor
 
-EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+EGO = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
 GRID = Grid(s0=10.0, ds=1.0, n=20)
 HALF = 0.5 * EGO.width
@@ -74,7 +74,7 @@ def partition(lower=(), upper=(), risk=(), blocked=()) -> Partition:
 
 
 def reference(
-    lower: list[np.ndarray], upper: list[np.ndarray], road: RoadLimits, grid: Grid, ego: EgoShape, cfg: BoundsConfig
+    lower: list[np.ndarray], upper: list[np.ndarray], road: RoadLimits, grid: Grid, ego: Vehicle, cfg: BoundsConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Algorithm 1 as the paper's sequential loop, point by point.
 

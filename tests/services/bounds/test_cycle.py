@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.model import EgoFrenet, EgoShape, FrenetObstacle, FrenetScene, Grid, ObstacleKind, Partition, RoadLimits
+from common.model import EgoFrenet, FrenetObstacle, FrenetScene, Grid, ObstacleKind, Partition, RoadLimits
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION, served_corridor
 
-EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+EGO = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 CFG = BoundsConfig()
 
 

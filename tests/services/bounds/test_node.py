@@ -9,9 +9,9 @@ import pytest
 
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
+from runtime.pipeline import PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
-from runtime.pipeline import PlannerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from node_helpers import Harness, Node, scenario_inputs, two_gap_scene
@@ -51,7 +51,7 @@ def test_corridor_per_cycle_in_either_arrival_order(zenoh_settings, wait_for):
 
         # Cycle 2: the partition overtakes its scene; the corridor follows once the scene is in.
         scene2 = two_gap_scene(inp, cycle=2)
-        ego = inp.state.vehicle.ego_shape()
+        ego = inp.state.vehicle.to_vehicle()
         config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle)
         p2 = decision.make_policy(config.decision).partition(scene2.to_scene(), ego)
         h.put(topics.partition(ns), PartitionMsg.from_partition(p2, Header.for_cycle(2), "dg-x", 4), wait_for)
@@ -81,7 +81,7 @@ def test_follows_the_highest_governor_holds_then_closes_the_corridor_and_resumes
     h.watch(topics.corridor(ns), CorridorMsg)
     node = Node("bounds", zenoh_settings, "--governor-timeout", str(timeout))
     ego_map = inp.objects.to_ego()
-    ego = inp.state.vehicle.ego_shape()
+    ego = inp.state.vehicle.to_vehicle()
     config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle)
 
     def scene(cycle: int) -> FrenetObstaclesMsg:

@@ -12,7 +12,6 @@ from pydantic import ValidationError
 
 from common.model import (
     EgoFrenet,
-    EgoShape,
     FrenetObstacle,
     FrenetScene,
     Grid,
@@ -21,6 +20,7 @@ from common.model import (
     RoadLimits,
     Side,
 )
+from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import (
     POLICIES,
@@ -33,7 +33,7 @@ from services.decision.core import (
     make_policy,
 )
 
-EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+EGO = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
 CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1)  # the numbers below are for these margins
 NEEDED = EGO.width + CFG.gap_margin  # 2.0 m
@@ -360,7 +360,7 @@ def test_config_is_frozen_strict_and_scales():
 def test_scaled_config_gives_the_same_decisions_on_a_scaled_scene():
     big = scene(car("a", 20.0, -0.3), car("b", 40.0, -1.5), car("c", 60.0, 0.0), road=WIDE)
     k = 0.1
-    small_ego = EgoShape(length=0.45, width=0.18, lf=0.11, lr=0.17, max_steer=0.6)
+    small_ego = Vehicle(length=0.45, width=0.18, lf=0.11, lr=0.17, max_steer=0.6)
     small = scene(
         car("a", 2.0, -0.03, length=0.5, width=0.2),
         car("b", 4.0, -0.15, length=0.5, width=0.2),

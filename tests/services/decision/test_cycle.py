@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.model import EgoFrenet, EgoShape, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits, Side
+from common.model import EgoFrenet, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits, Side
+from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import find_gaps, make_policy
 from services.decision.cycle import SideKeeper, drivable
 
-EGO = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+EGO = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROAD = RoadLimits(right=-2.5, left=5.25)
 CFG = DecisionConfig(gap_margin=0.2, kept_gap_margin=0.1, switch_confirm_time=0.0)  # the numbers below are for
 # these margins; changes are made in the frame they are proposed (the debounce has tests of its own, at the end)

@@ -7,17 +7,17 @@ import numpy as np
 
 from common.frenet import ReferencePath
 from common.model import EgoState, ObjectKind, PerceivedObject, RoadLimits, Side
-from common.scenario import ego_shape, load_scenario
+from common.scenario import load_scenario
+from runtime.pipeline import PlannerConfig
 from services.decision.core import make_policy
 from services.perception_proc import core as perception
-from runtime.pipeline import PlannerConfig
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
 CONFIG = PlannerConfig.for_vehicle(SCENARIO.ego.vehicle)
 REF = ReferencePath(SCENARIO.reference_path.waypoints)
 ROAD = RoadLimits(right=-6.0, left=6.0)  # wide: both gaps beside a car in the middle fit
 EGO = EgoState(x=0.0, y=0.0, yaw=0.0, speed=5.0, steer=0.0, accel=0.0, stamp=0.0)
-SHAPE = ego_shape(SCENARIO.ego.vehicle)
+SHAPE = SCENARIO.ego.vehicle
 
 
 def _scene(d: float, yaw: float = 0.0):

@@ -8,12 +8,12 @@ import pytest
 
 from common import topics
 from common.messages import FrenetObstaclesMsg, Header, PartitionMsg
+from runtime.pipeline import PlannerConfig
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
-from runtime.pipeline import PlannerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from node_helpers import Harness, Node, scenario_inputs, two_gap_scene  # noqa: E402
+from node_helpers import Harness, Node, scenario_inputs, two_gap_scene
 
 pytestmark = pytest.mark.integration
 
@@ -38,7 +38,7 @@ def test_policies_partition_like_in_process_and_survive_garbage(zenoh_settings, 
         for p, h in hs.items():
             h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
 
-        ego = inp.state.vehicle.ego_shape()
+        ego = inp.state.vehicle.to_vehicle()
         config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle).decision
         scenes = {1: FrenetObstaclesMsg.from_scene(inp.expected.scene, Header.for_cycle(1), inp.objects.to_ego()),
                   2: two_gap_scene(inp, cycle=2)}

@@ -14,7 +14,6 @@ from common.frenet import ReferencePath
 from common.model import (
     Corridor,
     EgoFrenet,
-    EgoShape,
     FrenetObstacle,
     FrenetScene,
     Grid,
@@ -23,7 +22,7 @@ from common.model import (
     PathStatus,
     RoadLimits,
 )
-from common.scenario import ego_shape, load_scenario
+from common.scenario import Vehicle, load_scenario
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import (
     SLACK_TOL,
@@ -37,7 +36,7 @@ from services.optimizer.core import (
 )
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
-CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -107,7 +106,7 @@ DENSE_DELTA = np.linspace(-np.pi / 2, np.pi / 2, 20001)[1:-1]
 
 @pytest.mark.parametrize("scenario", ["paper_comparative.json", "curved_road.json", "mushr_track.json"])
 def test_beta_under_approximation_for_example_vehicles(scenario):
-    shape = ego_shape(load_scenario(SCENARIOS / scenario).ego.vehicle)
+    shape = load_scenario(SCENARIOS / scenario).ego.vehicle
     assert np.all(_beta_gap(shape.slip_ratio, DENSE_DELTA) >= -1e-12)
 
 
@@ -159,7 +158,7 @@ def test_resimulated_model_reproduces_solution(solver):
 # -- (d) curved road: curvature-induced input limits ----------------------------------------
 def test_curved_road_respects_curvature_limits():
     sc = load_scenario(SCENARIOS / "curved_road.json")
-    shape = ego_shape(sc.ego.vehicle)
+    shape = sc.ego.vehicle
     ref = ReferencePath(sc.reference_path.waypoints)
     s = 10.0 + S
     lb = np.where((s >= 47.0) & (s <= 57.0), 1.5, sc.road.right_limit + 1.0)
@@ -181,7 +180,7 @@ def test_curved_road_respects_curvature_limits():
 def test_curvature_limit_binds_with_weak_steering():
     # δ_max = 0.12 rad leaves u_max only just above the ū ≈ 0.07 the curve itself needs.
     sc = load_scenario(SCENARIOS / "curved_road.json")
-    shape = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
+    shape = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
     ref = ReferencePath(sc.reference_path.waypoints)
     s = 10.0 + S
     cor = corridor(np.where((s >= 47.0) & (s <= 57.0), 1.5, -1.0), np.full(N, 4.25), s)
@@ -416,7 +415,7 @@ def test_scaled_config_gives_a_similar_path():
     assert small.alpha_max == pytest.approx(k * cfg.alpha_max)
     assert small.q_d == pytest.approx(cfg.q_d / k**2) and small.q_u == cfg.q_u
     assert small.lambda_dyn == pytest.approx(cfg.lambda_dyn * k**2)
-    car = EgoShape(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
+    car = Vehicle(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
     big_cor = parked_car_corridor()
     small_cor = corridor(k * big_cor.d_lb, k * big_cor.d_ub, k * S)
     risk = np.full((1, N), np.nan)

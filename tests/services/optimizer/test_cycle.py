@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from common.frenet import ReferencePath
-from common.model import Corridor, EgoFrenet, EgoShape, FrenetScene, Grid, Partition, RoadLimits
+from common.model import Corridor, EgoFrenet, FrenetScene, Grid, Partition, RoadLimits
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.cycle import WarmStart, source_partition
 
-CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROUTE = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
 N = 30
 

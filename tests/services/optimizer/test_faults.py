@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from common.model import PathStatus
-from common.scenario import ego_shape, load_scenario
-from services.optimizer import core as optimizer
+from common.scenario import load_scenario
 from runtime.pipeline import Planner, PlannerConfig
+from services.optimizer import core as optimizer
 from services.vehicle_bridge.sim import World
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
@@ -26,7 +26,7 @@ def _finite(path) -> bool:
 
 class Raising:
     name = "raising"
-    ego = ego_shape(SCENARIO.ego.vehicle)  # the PathSolver protocol's attributes
+    ego = SCENARIO.ego.vehicle  # the PathSolver protocol's attributes
 
     def solve(self, problem):
         raise RuntimeError("solver crashed")

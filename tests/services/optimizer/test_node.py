@@ -8,11 +8,11 @@ import pytest
 
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, LocalPathMsg, PartitionMsg
-from services.optimizer import core as optimizer
 from runtime.pipeline import PlannerConfig
+from services.optimizer import core as optimizer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from node_helpers import Harness, Node, scenario_inputs  # noqa: E402
+from node_helpers import Harness, Node, scenario_inputs
 
 pytestmark = pytest.mark.integration
 
@@ -51,7 +51,7 @@ def test_local_path_matches_in_process_and_warm_starts(zenoh_settings, wait_for)
         send_cycle(2)
         second = h.await_cycle(topics.local_path(ns), 2, wait_for)
         config = PlannerConfig.for_vehicle(inp.scenario.ego.vehicle)
-        solver = optimizer.make_solver(config.optimizer, inp.state.vehicle.ego_shape(), exp.scene.grid.n,
+        solver = optimizer.make_solver(config.optimizer, inp.state.vehicle.to_vehicle(), exp.scene.grid.n,
                                        exp.scene.grid.ds)
         ref = inp.route.to_reference_path()
         warm = optimizer.plan_path(solver, exp.scene, exp.partition, exp.corridor, ref, exp.result.path)

@@ -16,7 +16,6 @@ from common.messages import Header, LocalPathMsg
 from common.model import (
     Corridor,
     EgoFrenet,
-    EgoShape,
     FrenetObstacle,
     FrenetScene,
     Grid,
@@ -25,13 +24,14 @@ from common.model import (
     PathStatus,
     RoadLimits,
 )
+from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.optimizer import core
 from services.optimizer import sqp as sqp_module
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
 
-CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])

@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from common.frenet import ReferencePath
-from common.model import Corridor, EgoFrenet, EgoShape, PathStatus
-from common.scenario import ego_shape, load_scenario
+from common.model import Corridor, EgoFrenet, PathStatus
+from common.scenario import Vehicle, load_scenario
+from runtime.pipeline import Planner, PlannerConfig
 from services.optimizer import core
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import (
@@ -22,10 +23,9 @@ from services.optimizer.core import (
     make_solver,
     to_map,
 )
-from runtime.pipeline import Planner, PlannerConfig
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
-CAR = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 SAME_PATH = 1e-3  # [m] the acceptance bound on |Δd| against IPOPT
@@ -84,7 +84,7 @@ def test_parked_car_same_path_as_ipopt(pair, ego):
 def test_curvature_limit_active_same_path():
     # Weak steering: the curve itself nearly uses u_max, so the u box is active.
     sc = load_scenario(SCENARIOS / "curved_road.json")
-    shape = EgoShape(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
+    shape = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.12)
     ref_path = ReferencePath(sc.reference_path.waypoints)
     s = 10.0 + S
     problem = PathProblem(EgoFrenet(10.0, 0.0, 0.0, 4.0), corridor(np.where((s >= 47) & (s <= 57), 1.5, -1.0), 4.25, s),
@@ -136,7 +136,7 @@ def test_warm_start_from_shifted_previous_same_path(pair):
 def test_scaled_car_same_path():
     k = 0.1
     cfg = OptimizerConfig().scaled(k)
-    car = EgoShape(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
+    car = Vehicle(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
     big = parked_car()
     problem = PathProblem(EgoFrenet(0.0, k * 0.2, 0.0, 0.5), corridor(k * big.d_lb, k * big.d_ub, k * S), np.zeros(N - 1))
     ref = IpoptPathSolver(cfg, car, N, k * DS).solve(problem)
@@ -151,7 +151,7 @@ def test_planner_corridors_same_path():
     sc = load_scenario(SCENARIOS / "paper_comparative.json")
     cases = make_cases(sc, 4, N, seed=3)
     config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer
-    shape = ego_shape(sc.ego.vehicle)
+    shape = sc.ego.vehicle
     ipopt, sqp = IpoptPathSolver(config, shape, N, DS), SqpPathSolver(config, shape, N, DS)
     for case in cases:
         assert case.problem.previous is not None
@@ -273,7 +273,7 @@ class _FailingSolver:
 
     name = "sqp"
 
-    def __init__(self, ego: EgoShape, n: int, ds: float):
+    def __init__(self, ego: Vehicle, n: int, ds: float):
         self.ego, self.n, self.ds = ego, n, ds
         self.calls = 0
 
