@@ -141,6 +141,28 @@ def off_worker(rt: ServiceRuntime, collect: Callable[[], T], deliver: Callable[[
     threading.Thread(target=run, name=name, daemon=True).start()
 
 
+def start_loop(loop: Callable[[threading.Event], None], name: str, join: float = 2.0) -> Callable[[], None]:
+    """Run `loop(stop)` on a thread of its own; the returned cleanup sets `stop` and joins the thread
+    (up to `join` [s]). For a node's own real-time loop, which must not wait behind the worker."""
+    stop = threading.Event()
+    thread = threading.Thread(target=loop, args=(stop,), name=name, daemon=True)
+    thread.start()
+
+    def cleanup() -> None:
+        stop.set()
+        thread.join(timeout=join)
+
+    return cleanup
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write `data` as indented JSON to `path` through a temporary file and a rename: a reader never sees
+    half a file, so its existence can mean "done" (a run's report)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
 def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], name: str) -> Callable[[], None]:
     """Run `tick` on the runtime's worker every `period` [s], from a timer thread that only schedules:
     one tick pending at most (none piled up behind a slow one), and after a stall (suspended,

@@ -27,9 +27,7 @@ soon after its ego pose stream stops the car is told zero speed; all in `--repor
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import signal
 import sys
 import threading
@@ -44,6 +42,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
 from common.scenario import ScenarioError, load_scenario
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
+from runtime.node_common import write_json_atomic
 from services.vehicle_bridge.config import SimConfig
 from services.vehicle_bridge.profiles import MUSHR
 from services.vehicle_bridge.sim import ActuatorCommand, World
@@ -343,9 +342,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         session.close()
-    tmp = args.report.with_name(f".{args.report.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, args.report)
+    write_json_atomic(args.report, result)
     s = result["emulator"]["command_stream"]
     print(f"mushr_emulator passed={result['passed']} collision={result['collision']} "
           f"completion={result['completion_time']} drives={s['received']} rate={s['rate_hz']:.1f} Hz "

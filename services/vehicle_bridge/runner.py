@@ -119,6 +119,13 @@ class ScenarioRun:
     def observe_scene(self, scene: FrenetScene) -> None:
         self._seen.scene = scene
 
+    def observe(self, seen: Corridor | FrenetScene) -> None:
+        """The planner's latest corridor or scene (for the figure)."""
+        if isinstance(seen, Corridor):
+            self.observe_corridor(seen)
+        else:
+            self.observe_scene(seen)
+
     # -- time -----------------------------------------------------------------------
     @property
     def t(self) -> float:
