@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-from services.vehicle_bridge.runner import ScenarioRun, Tick
-from services.vehicle_bridge.sim import ActuatorCommand
+from typing import Generic, Protocol, TypeVar
 
 MAX_LAG = 0.25  # [s] of simulated time the world may fall behind before it stops trying to catch up
 LAG_WARNING_EVERY = 10.0  # [s] of wall time between two warnings that the world fell behind
@@ -66,21 +64,39 @@ class Cadence:
         return True
 
 
+TickT = TypeVar("TickT")
+CommandT = TypeVar("CommandT")
+TickT_co = TypeVar("TickT_co", covariant=True)
+CommandT_contra = TypeVar("CommandT_contra", contravariant=True)
+
+
+class SteppedRun(Protocol[CommandT_contra, TickT_co]):
+    """What `RealTimeWorld` steps: a `services.vehicle_bridge.runner.ScenarioRun`."""
+
+    dt: float  # [s] of simulated time a step
+    steps: int  # steps so far, frozen or not
+    started: bool  # unfrozen
+
+    def start(self) -> None: ...
+    def apply(self, command: CommandT_contra) -> None: ...
+    def tick(self) -> TickT_co: ...
+
+
 @dataclass(frozen=True)
-class Wake:
+class Wake(Generic[TickT]):
     """What one wake-up of the real-time loop does."""
 
-    ticks: list[Tick]  # the steps run, in order: what each made due is published
+    ticks: list[TickT]  # the steps run, in order: what each made due is published
     route: bool  # re-publish the route
     started_on_timeout: bool  # the start timeout unfroze the world at this wake-up
     lag_warning: int | None  # the times the world fell behind so far, when a (throttled) warning is due
 
 
-class RealTimeWorld:
+class RealTimeWorld(Generic[CommandT, TickT]):
     """A `ScenarioRun` stepped in real time × `scale`: frozen at t = 0 until a command that follows a path
     (or `start_timeout` [s] after `begin`), paced by a `Pacer`, the route re-published every second."""
 
-    def __init__(self, run: ScenarioRun, scale: float, start_timeout: float, begin: float):
+    def __init__(self, run: SteppedRun[CommandT, TickT], scale: float, start_timeout: float, begin: float):
         self.run, self.scale, self.start_timeout = run, scale, start_timeout
         self.begin_at(begin)
 
@@ -91,7 +107,7 @@ class RealTimeWorld:
         self.route = Cadence(ROUTE_PERIOD, begin)
         self._warned = -math.inf
 
-    def command(self, command: ActuatorCommand, follows_path: bool) -> bool:
+    def command(self, command: CommandT, follows_path: bool) -> bool:
         """The newest command; the first one that follows a path unfreezes the world (True then)."""
         self.run.apply(command)
         if self.run.started or not follows_path:
@@ -99,7 +115,7 @@ class RealTimeWorld:
         self.run.start()
         return True
 
-    def wake(self, now: float) -> Wake:
+    def wake(self, now: float) -> Wake[TickT]:
         """Run the steps due at wall time `now` [s]."""
         route = self.route.due(now)
         lags, due = self.pacer.lags, self.pacer.due(now, self.run.steps)
