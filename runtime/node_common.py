@@ -163,6 +163,24 @@ def write_json_atomic(path: Path, data: object) -> None:
     os.replace(tmp, path)
 
 
+def drain(rt: ServiceRuntime, timeout: float) -> bool:
+    """Wait until no subscription of `rt` has samples parked, up to `timeout` [s]; False if some still are."""
+    deadline = time.monotonic() + timeout
+    while any(s.parked for s in rt.subscription_stats().values()):
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def on_worker(rt: ServiceRuntime, fn: Callable[[], None], timeout: float) -> bool:
+    """Run `fn` on the worker, after what is queued there, and wait for it up to `timeout` [s]; False if it
+    has not run by then."""
+    done = threading.Event()
+    rt.call_soon(lambda: (fn(), done.set()))
+    return done.wait(timeout)
+
+
 def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], name: str) -> Callable[[], None]:
     """Run `tick` on the runtime's worker every `period` [s], from a timer thread that only schedules:
     one tick pending at most (none piled up behind a slow one), and after a stall (suspended,

@@ -182,6 +182,17 @@ class Tally:
     def count(self, table: dict[str, int], key: str) -> None:
         table[key] = table.get(key, 0) + 1
 
+    def answer(self, out: str | None, finished: bool) -> dict[str, object]:
+        """The admin `recorded` reply: the file (None: live only), the counts per key, finished or not."""
+        return {"file": out, "recorded": dict(self.recorded), "rejected": dict(self.rejected), "scene": self.scene,
+                "finished": finished}
+
+    def summary(self, out: str | None) -> str:
+        """One line: how much was recorded where (None: live only)."""
+        where = f"to {out}" if out is not None else "live only, no file"
+        return (f"recorded {sum(self.recorded.values())} messages on {len(self.recorded)} keys "
+                f"({sum(self.rejected.values())} rejected, {self.scene} viewer messages) {where}")
+
 
 class RecorderCore:
     """Turns each received payload into the MCAP entries to write (the message, then any scene updates)."""

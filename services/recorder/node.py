@@ -1,26 +1,26 @@
 """Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`), and/or
 the viewer channels (scene, telemetry) live over the Foxglove WebSocket protocol (`--foxglove PORT`).
 
-Samples are queued, never superseded (`subscribe_raw`), each stamped at receipt; the core maps
-them to channels and scene updates, this module writes them. Chunks are zstd-compressed and
-closed and flushed at least every `flush_period` (0.5 s), so a SIGKILL loses at most about that
-much; SIGINT/SIGTERM drain the queue and finish the file (summary, indexes, statistics).
-The admin queryable `recorded` answers the per-key counts.
+Samples are queued, never superseded (`subscribe_raw`), each stamped at receipt; the core maps them to channels
+and scene updates, this module writes them, flushed at least every `flush_period` (services/recorder/cycle.py),
+so a SIGKILL loses at most about that; SIGINT/SIGTERM drain the queue and finish the file. Admin: `recorded`.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from common import topics
 from common.transport import AdminRequest, RawSample, ServiceRuntime
-from runtime.node_common import node_parser, serve
+from runtime.node_common import drain, node_parser, on_worker, serve, start_timer
 from services.recorder.config import RecorderConfig
 from services.recorder.core import RecorderCore
+from services.recorder.cycle import FlushClock
+from services.recorder.flags import add_arguments, check_output, live_view
 from services.recorder.live import LiveView
 from services.recorder.log import LogWriter
 from services.recorder.scene import SCENE_ROOT, view_channels
@@ -35,8 +35,7 @@ class RecorderNode:
         self.file = None if out is None else open(out, "wb")  # noqa: SIM115 — closed by finish()
         self.writer = None if self.file is None else LogWriter(self.file, chunk_size=config.chunk_size,
                                                                compression=config.compression)
-        self.dirty = False
-        self.flushed = time.monotonic()
+        self.clock = FlushClock(config.flush_period, time.monotonic())
         self.finished = False
         rt.config = config
         rt.subscribe_raw(topics.ALL_FCP, self.on_sample, maxlen=config.queue)
@@ -48,7 +47,6 @@ class RecorderNode:
             notes.append(f"foxglove live view on port {live.port}")
         rt.set_stats(notes=notes)
 
-    # -- worker thread ----------------------------------------------------------------------
     def on_sample(self, raw: RawSample) -> None:
         if self.finished:
             return
@@ -57,66 +55,47 @@ class RecorderNode:
                 self.writer.write(entry)
             if self.live is not None and entry.channel.topic.startswith(SCENE_ROOT + "/"):
                 self.live.log(entry)
-        self.dirty = self.writer is not None
-        if time.monotonic() - self.flushed >= self.config.flush_period:
+        if self.writer is not None and self.clock.wrote(time.monotonic()):
             self.flush()
+
+    def on_timer(self, progress: bool) -> None:
+        now = time.monotonic()
+        if self.clock.timer_due(now):
+            self.flush()
+        if progress and self.clock.progress_due(now):
+            print(f"\r{self.summary()}", end="", file=sys.stderr, flush=True)
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS (survives a killed process)."""
-        if self.dirty and not self.finished and self.writer is not None:
+        if self.clock.flushed(time.monotonic()) and not self.finished and self.writer is not None:
             self.writer.flush()
-            self.dirty = False
-        self.flushed = time.monotonic()
 
     def finish(self) -> None:
         if self.finished:
             return
-        self.finished = True
+        self.finished = True  # the worker's last sample, if any, is dropped from here on
         if self.live is not None:
             self.live.close()
-        if self.writer is not None:
+        if self.writer is not None and self.file is not None:
             self.writer.finish()
             self.file.close()
 
-    def on_recorded(self, _: AdminRequest) -> dict:
-        t = self.core.tally
-        return {"file": None if self.out is None else str(self.out), "recorded": dict(t.recorded),
-                "rejected": dict(t.rejected), "scene": t.scene,
-                "finished": self.finished}
+    def on_recorded(self, _: AdminRequest) -> dict[str, object]:
+        return self.core.tally.answer(None if self.out is None else str(self.out), self.finished)
 
     def summary(self) -> str:
-        t = self.core.tally
-        where = f"to {self.out}" if self.out is not None else "live only, no file"
-        return (f"recorded {sum(t.recorded.values())} messages on {len(t.recorded)} keys "
-                f"({sum(t.rejected.values())} rejected, {t.scene} viewer messages) {where}")
+        return self.core.tally.summary(None if self.out is None else str(self.out))
 
 
-def _start(rt: ServiceRuntime, node: RecorderNode):
+def _start(rt: ServiceRuntime, node: RecorderNode) -> Callable[[], None]:
     """Flush timer; at shutdown drain the queue, then finish the file on the worker."""
-    stop = threading.Event()
     progress = sys.stderr.isatty()
-
-    def timer() -> None:
-        last_report = time.monotonic()
-        while not stop.wait(node.config.flush_period / 2):
-            rt.call_soon(lambda: node.flush() if time.monotonic() - node.flushed >= node.config.flush_period / 2
-                         else None)
-            if progress and time.monotonic() - last_report >= 2.0:
-                last_report = time.monotonic()
-                print(f"\r{node.summary()}", end="", file=sys.stderr, flush=True)
-
-    thread = threading.Thread(target=timer, name=f"{NAME}-flush", daemon=True)
-    thread.start()
+    stop_timer = start_timer(rt, node.config.flush_period / 2, lambda: node.on_timer(progress), f"{NAME}-flush")
 
     def cleanup() -> None:
-        stop.set()
-        thread.join(timeout=2.0)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and any(s.parked for s in rt.subscription_stats().values()):
-            time.sleep(0.01)
-        done = threading.Event()
-        rt.call_soon(lambda: (node.finish(), done.set()))
-        if not done.wait(10.0):
+        stop_timer()
+        drain(rt, timeout=5.0)
+        if not on_worker(rt, node.finish, timeout=10.0):
             rt.log.warning("worker busy at shutdown: finishing %s from the main thread", node.out)
             node.finish()
         if progress:
@@ -126,50 +105,12 @@ def _start(rt: ServiceRuntime, node: RecorderNode):
     return cleanup
 
 
-def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The recorder's own arguments (besides the Zenoh flags, --instance and --config)."""
-    p.add_argument("output", type=Path, metavar="L.mcap", nargs="?", default=None,
-                   help="MCAP file to write (replaced if it exists); optional with --foxglove")
-    p.add_argument("--foxglove", type=int, metavar="PORT", default=None,
-                   help="also serve the scene and telemetry live over the Foxglove WebSocket protocol on PORT "
-                   "(0: any free port)")
-    p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
-                   help="interface of the live view (default localhost only)")
-    p.add_argument("--numbered", action="store_true",
-                   help="if L.mcap exists, write the first free L.1.mcap, L.2.mcap, … instead: a restarted "
-                   "recorder keeps what its predecessor wrote")
-    return p
-
-
-def numbered(path: Path) -> Path:
-    """`path` if free, else the first free `<stem>.<i><suffix>`, i = 1, 2, …"""
-    i = 0
-    out = path
-    while out.exists():
-        i += 1
-        out = path.with_name(f"{path.stem}.{i}{path.suffix}")
-    return out
-
-
 def run(args: argparse.Namespace, p: argparse.ArgumentParser) -> int:
     """Record until SIGINT/SIGTERM (what `fcp service recorder` and `fcp record` run)."""
-    if args.output is None and args.foxglove is None:
-        p.error("give L.mcap, --foxglove PORT, or both")
-    if args.output is not None and not args.output.parent.is_dir():
-        p.error(f"{args.output}: folder {args.output.parent} does not exist")
-    if args.output is not None and getattr(args, "numbered", False):
-        args.output = numbered(args.output)
+    check_output(args, p)
 
     def build(rt: ServiceRuntime, overrides: dict[str, object]) -> RecorderNode:
-        config = RecorderConfig.model_validate(overrides)
-        live = None
-        if args.foxglove is not None:
-            try:
-                live = LiveView(args.foxglove_host, args.foxglove)
-            except RuntimeError as err:  # the SDK's error for a port in use
-                p.error(f"--foxglove {args.foxglove}: {err}")
-            print(f"foxglove live view on ws://{args.foxglove_host}:{live.port}", flush=True)
-        return RecorderNode(rt, args.output, config, live)
+        return RecorderNode(rt, args.output, RecorderConfig.model_validate(overrides), live_view(args, p))
 
     return serve(NAME, p, args, build, RecorderConfig, on_start=_start)
 

@@ -18,7 +18,7 @@ from tools.chaos import (
     recorder_loss,
     stop_latency_ms,
 )
-from services.recorder.node import numbered
+from services.recorder.flags import numbered
 
 MS = 1_000_000
 

@@ -265,3 +265,17 @@ def test_wire_jsonable_is_json_serialisable_and_keeps_non_binary_values(value):
     json.dumps(out)
     if not isinstance(value, bytes | list | dict):
         assert out == value
+
+
+def test_tally_answers_and_summarises_what_was_recorded():
+    from services.recorder.core import Tally
+
+    t = Tally()
+    t.count(t.recorded, "fcp/ego/a")
+    t.count(t.recorded, "fcp/ego/a")
+    t.count(t.rejected, "fcp/ego/b")
+    t.scene = 3
+    assert t.answer("L.mcap", finished=True) == {"file": "L.mcap", "recorded": {"fcp/ego/a": 2},
+                                                "rejected": {"fcp/ego/b": 1}, "scene": 3, "finished": True}
+    assert t.summary("L.mcap") == "recorded 2 messages on 1 keys (1 rejected, 3 viewer messages) to L.mcap"
+    assert t.summary(None).endswith("live only, no file")
