@@ -77,7 +77,7 @@ class VehicleParams(WireModel):
         return cls(**{k: float(getattr(v, k)) for k in cls.model_fields})
 
     def to_vehicle(self) -> Vehicle:
-        return Vehicle(**self.model_dump())
+        return Vehicle.model_validate(self.model_dump())
 
 
 class ReferencePathMsg(WireModel):

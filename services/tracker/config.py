@@ -6,6 +6,7 @@ from typing import Annotated, Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.fields import non_negative, positive
 from common.scenario import Vehicle
 
 
@@ -19,64 +20,47 @@ class TrackerConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     # -- speed profile --------------------------------------------------------------
-    lat_accel_max: float = Field(2.0, gt=0, description="lateral acceleration bound v²|κ| ≤ this [m/s²]")
-    stop_margin: float = Field(2.0, ge=0, description="stop this far before a blocked knot or conflict [m]")
-    comfort_decel: float = Field(
-        2.0, gt=0, description="deceleration for curves and slowing; a stop uses up to max_decel if it must [m/s²]"
-    )
-    static_margin: float = Field(
-        0.2, ge=0, description="the static-obstacle check grows the ego footprint by this on every side; less "
-        "than the perception's buffers, so that a path that keeps its corridor never trips it [m]"
-    )
+    lat_accel_max: float = positive(2.0, "lateral acceleration bound v²|κ| ≤ this", "m/s²")
+    stop_margin: float = non_negative(2.0, "stop this far before a blocked knot or conflict", "m")
+    comfort_decel: float = positive(
+        2.0, "deceleration for curves and slowing; a stop uses up to max_decel if it must", "m/s²")
+    static_margin: float = non_negative(
+        0.2, "the static-obstacle check grows the ego footprint by this on every side; less than the perception's "
+        "buffers, so that a path that keeps its corridor never trips it", "m")
     fallback_speed_factor: float = Field(
         0.5, gt=0, le=1, description="on a FALLBACK path, cap the speed at this fraction of cruise [-]"
     )
     # -- dynamic obstacles (speed-time conflicts) ---------------------------------------
-    time_gap: float = Field(
-        1.5, ge=0, description="longitudinal margin per closing speed, margin = time_gap·closing speed [s]"
-    )
-    lateral_clearance: float = Field(
-        0.5, ge=0, description="conflict when |d_path − d_obs| < (ego width + obstacle width)/2 + this [m]"
-    )
-    speed_profile_dt: float = Field(0.1, gt=0, description="time step of the conflict check and the cost [s]")
-    horizon: float = Field(
-        10.0, gt=0, description="time horizon of the conflict check and the candidate cost; also the span of a "
-        "constant-velocity prediction made for a dynamic obstacle that arrives without one [s]"
-    )
-    rest_horizon: float = Field(
-        20.0, gt=0, description="a stop must be safe this long, and a candidate is checked up to this time with "
-        "the ego braking at comfort_decel after the horizon; predictions are extended at their last velocity [s]"
-    )
-    yield_lateral_hysteresis: float = Field(
-        0.0, ge=0, description="while yielding to an obstacle, its lateral conflict band is wider by this [m]"
-    )
+    time_gap: float = non_negative(1.5, "longitudinal margin per closing speed, margin = time_gap·closing speed", "s")
+    lateral_clearance: float = non_negative(
+        0.5, "conflict when |d_path − d_obs| < (ego width + obstacle width)/2 + this", "m")
+    speed_profile_dt: float = positive(0.1, "time step of the conflict check and the cost", "s")
+    horizon: float = positive(
+        10.0, "time horizon of the conflict check and the candidate cost; also the span of a constant-velocity "
+        "prediction made for a dynamic obstacle that arrives without one", "s")
+    rest_horizon: float = positive(
+        20.0, "a stop must be safe this long, and a candidate is checked up to this time with the ego braking at "
+        "comfort_decel after the horizon; predictions are extended at their last velocity", "s")
+    yield_lateral_hysteresis: float = non_negative(
+        0.0, "while yielding to an obstacle, its lateral conflict band is wider by this", "m")
     yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
         (0.75, 0.5, 0.25), description="slow-down candidates, as fractions of the cruise speed [-]"
     )
-    comfort_weight: float = Field(
-        0.1, ge=0, description="candidate cost = lost time + comfort_weight·∫a² dt [s⁴/m²]"
-    )
+    comfort_weight: float = non_negative(0.1, "candidate cost = lost time + comfort_weight·∫a² dt", "s⁴/m²")
     # -- control ----------------------------------------------------------------------
-    lookahead_min: float = Field(3.0, gt=0, description="pure-pursuit lookahead ℓd = max(this, gain·v) [m]")
-    lookahead_gain: float = Field(0.6, ge=0, description="pure-pursuit lookahead per speed [s]")
-    speed_kp: float = Field(1.0, ge=0, description="speed PID proportional gain [1/s]")
-    speed_ki: float = Field(0.1, ge=0, description="speed PID integral gain [1/s²]")
-    jerk_max: float = Field(1.5, gt=0, description="bound on the rise of the commanded acceleration [m/s³]")
-    jerk_min: float = Field(
-        2.5, gt=0, description="bound on the fall of the commanded acceleration, outside emergencies [m/s³]"
-    )
-    emergency_jerk: float = Field(
-        50.0, gt=0, description="bound on the fall of the commanded acceleration in an emergency [m/s³]"
-    )
-    emergency_speed_margin: float = Field(
-        1.0, gt=0, description="an emergency: the ego faster than the profile at its place by more than this [m/s]"
-    )
-    speed_preview: float = Field(
-        0.5, ge=0, description="the controller reads the profile this far ahead of the ego, times its speed [s]"
-    )
-    integral_limit: float = Field(
-        1.0, ge=0, description="bound on the integral term's contribution to the acceleration (anti-windup) [m/s²]"
-    )
+    lookahead_min: float = positive(3.0, "pure-pursuit lookahead ℓd = max(this, gain·v)", "m")
+    lookahead_gain: float = non_negative(0.6, "pure-pursuit lookahead per speed", "s")
+    speed_kp: float = non_negative(1.0, "speed PID proportional gain", "1/s")
+    speed_ki: float = non_negative(0.1, "speed PID integral gain", "1/s²")
+    jerk_max: float = positive(1.5, "bound on the rise of the commanded acceleration", "m/s³")
+    jerk_min: float = positive(2.5, "bound on the fall of the commanded acceleration, outside emergencies", "m/s³")
+    emergency_jerk: float = positive(50.0, "bound on the fall of the commanded acceleration in an emergency", "m/s³")
+    emergency_speed_margin: float = positive(
+        1.0, "an emergency: the ego faster than the profile at its place by more than this", "m/s")
+    speed_preview: float = non_negative(
+        0.5, "the controller reads the profile this far ahead of the ego, times its speed", "s")
+    integral_limit: float = non_negative(
+        1.0, "bound on the integral term's contribution to the acceleration (anti-windup)", "m/s²")
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle) -> Self:

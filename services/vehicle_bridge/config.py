@@ -6,6 +6,8 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.fields import non_negative, positive
+
 
 class SimConfig(BaseModel):
     """Integration and actuator model of the simulated car.
@@ -16,18 +18,13 @@ class SimConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    dt: float = Field(0.01, gt=0, description="integration step of the car and the moving obstacles [s]")
-    steer_rate_max: float = Field(1.0, gt=0, description="steering-angle rate limit |δ̇| [rad/s]")
-    watchdog_timeout: float = Field(
-        0.25, gt=0, description="no command for longer than this → brake at max_decel to a stop, steering held; "
-        "with the tracker's 0.25 s stale limit a stale path ends in a stop within 0.3 s [s]"
-    )
-    speed_lead: float = Field(
-        0.3, gt=0, description="the speed sent stays within max acceleration × this of the measured speed [s]"
-    )
-    accel_time_constant: float = Field(
-        0.0, ge=0, description="first-order lag of the acceleration actuator τ, 0 = none [s]"
-    )
+    dt: float = positive(0.01, "integration step of the car and the moving obstacles", "s")
+    steer_rate_max: float = positive(1.0, "steering-angle rate limit |δ̇|", "rad/s")
+    watchdog_timeout: float = positive(
+        0.25, "no command for longer than this → brake at max_decel to a stop, steering held; with the tracker's "
+        "0.25 s stale limit a stale path ends in a stop within 0.3 s", "s")
+    speed_lead: float = positive(0.3, "the speed sent stays within max acceleration × this of the measured speed", "s")
+    accel_time_constant: float = non_negative(0.0, "first-order lag of the acceleration actuator τ, 0 = none", "s")
 
     def scaled(self, k: float) -> Self:
         """A copy for a car k times the full-size one; no field is a length, so it is unchanged."""
@@ -45,31 +42,17 @@ class MushrConfig(BaseModel):
     command_rate_hz: float = Field(
         50.0, ge=20.0, description="AckermannDriveStamped rate; MuSHR's mux drops an input after 0.2 s [Hz]"
     )
-    command_timeout: float = Field(
-        0.3, gt=0, description="a tracker Command older than this is stale → zero speed [s]"
-    )
-    pose_timeout: float = Field(
-        0.25, gt=0, description="no ego pose for longer than this → zero speed (one command period later at "
-        "most, so within 0.3 s of the last pose) [s]"
-    )
-    odom_timeout: float = Field(
-        0.3, gt=0, description="older odometry is ignored and the speed is taken from the poses [s]"
-    )
-    speed_lead: float = Field(
-        0.3, gt=0, description="the speed sent stays within max acceleration × this of the measured speed [s]"
-    )
-    accel_time_constant: float = Field(
-        0.2, gt=0, description="low-pass time constant of the ego acceleration estimate [s]"
-    )
-    speed_window: float = Field(
-        0.5, gt=0, description="another car's velocity: straight-line fit of its poses over this window [s]"
-    )
-    static_speed: float = Field(
-        1.0, ge=0, description="another car slower than this is reported static, speed 0 [m/s]"
-    )
-    lost_car_after: float = Field(
-        1.0, gt=0, description="another car without a pose for this long is reported static where last seen [s]"
-    )
+    command_timeout: float = positive(0.3, "a tracker Command older than this is stale → zero speed", "s")
+    pose_timeout: float = positive(
+        0.25, "no ego pose for longer than this → zero speed (one command period later at most, so within 0.3 s of "
+        "the last pose)", "s")
+    odom_timeout: float = positive(0.3, "older odometry is ignored and the speed is taken from the poses", "s")
+    speed_lead: float = positive(0.3, "the speed sent stays within max acceleration × this of the measured speed", "s")
+    accel_time_constant: float = positive(0.2, "low-pass time constant of the ego acceleration estimate", "s")
+    speed_window: float = positive(0.5, "another car's velocity: straight-line fit of its poses over this window", "s")
+    static_speed: float = non_negative(1.0, "another car slower than this is reported static, speed 0", "m/s")
+    lost_car_after: float = positive(
+        1.0, "another car without a pose for this long is reported static where last seen", "s")
 
     def scaled(self, k: float) -> Self:
         """A copy for a car k times the full-size one: the speed threshold scales, times do not."""
