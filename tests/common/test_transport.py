@@ -321,6 +321,57 @@ def test_admin_hook_runs_on_the_worker_and_reports_errors(zenoh_settings, wait_f
         probe.close()
 
 
+def test_a_queryable_answers_the_current_message_and_a_raw_publisher_sends_bytes_as_given(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    current = [cmd(cycle=1)]
+    raws = []
+    probe = open_session(zenoh_settings)
+    try:
+        with ServiceRuntime("bridge", zenoh_settings) as rt, ServiceRuntime("rec", zenoh_settings) as rec:
+            rt.queryable(topics.command(v), lambda: current[0])
+            replies = wait_for(lambda: list(probe.get(topics.command(v), timeout=1.0)), what="query reply")
+            assert decode(replies[0].ok.payload.to_bytes(), CommandMsg) == current[0]
+            current[0] = cmd(cycle=2)  # answered as it is at the time of the query
+            (reply,) = list(probe.get(topics.command(v), timeout=1.0))
+            assert decode(reply.ok.payload.to_bytes(), CommandMsg).header.cycle == 2
+            rec.subscribe_raw(f"fcp/{v}/ros/**", raws.append)
+            put = rt.raw_publisher(f"fcp/{v}/ros/drive", express=True)
+            wait_for(lambda: (put(b"\x00ros"), raws)[1], timeout=10.0, what="raw payload")
+            assert raws[0].payload == b"\x00ros" and raws[0].key == f"fcp/{v}/ros/drive"
+            assert rt.diagnostics().published == 0  # foreign payloads are not counted as messages
+    finally:
+        probe.close()
+
+
+def test_token_loss_of_a_service_reaches_the_worker_and_peers_answer_json(zenoh_settings, wait_for):
+    lost, threads = [], []
+
+    def on_lost(instance: str) -> None:
+        lost.append(instance)
+        threads.append(threading.current_thread().name)
+
+    with ServiceRuntime("decision", zenoh_settings, instance="watcher") as rt:
+        rt.add_admin("policy", lambda req: {"instance": rt.instance, "epoch": 1})
+        rt.on_token_lost("decision", on_lost)
+        rt.start()
+        other = ServiceRuntime("decision", zenoh_settings, instance="other")
+        stranger = ServiceRuntime("tracker", zenoh_settings, instance="t1")
+        try:
+            other.add_admin("policy", lambda req: {"instance": "other", "epoch": 2})
+            stranger.add_admin("policy", lambda req: b"not json")
+            other.start()
+            stranger.start()
+            key = topics.admin(rt.namespace, "decision", "policy")
+            states = wait_for(lambda: (s := rt.query_json(key)) and len(s) == 2 and s, what="two JSON states")
+            assert sorted(s["instance"] for s in states) == ["other", "watcher"]
+            assert rt.query_json(topics.admin(rt.namespace, "tracker", "policy")) == []  # not a JSON object
+        finally:
+            stranger.close()
+            other.close()
+        wait_for(lambda: lost, what="token loss")
+        assert lost == ["other"] and threads == ["decision-worker"]  # the tracker's token is not watched
+
+
 def test_spin_returns_on_request_stop(zenoh_settings):
     with ServiceRuntime("svc", zenoh_settings) as rt:
         threading.Timer(0.05, rt.request_stop).start()
