@@ -47,9 +47,9 @@ class BoundsNode:
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is not None:  # vehicle params never change within a run
             return
-        self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).bounds, self.overrides)
-        self.rt.config = self.config
         self.ego = msg.vehicle.to_vehicle()
+        self.config = with_overrides(PlannerConfig.for_vehicle(self.ego).bounds, self.overrides)
+        self.rt.config = self.config
         self._set_mode("", "")
         self.follow.ready = True
         self._publish_all(self.follow.flush(time.monotonic()))

@@ -69,11 +69,11 @@ class OptimizerNode:
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is None:  # vehicle params never change within a run
-            planner = PlannerConfig.for_vehicle(msg.vehicle.to_vehicle())
+            self.ego = msg.vehicle.to_vehicle()
+            planner = PlannerConfig.for_vehicle(self.ego)
             self.config = with_overrides(planner.optimizer, self.overrides)
             self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
-            self.ego = msg.vehicle.to_vehicle()
             self.warm = WarmStart(self.config)
             if self.route is not None:
                 self.warm.on_route(self.route.waypoints.tobytes())
