@@ -141,9 +141,10 @@ def off_worker(rt: ServiceRuntime, collect: Callable[[], T], deliver: Callable[[
     threading.Thread(target=run, name=name, daemon=True).start()
 
 
-def start_loop(loop: Callable[[threading.Event], None], name: str, join: float = 2.0) -> Callable[[], None]:
-    """Run `loop(stop)` on a thread of its own; the returned cleanup sets `stop` and joins the thread
-    (up to `join` [s]). For a node's own real-time loop, which must not wait behind the worker."""
+def start_loop(loop: Callable[[threading.Event], None], name: str, then: Callable[[], None] | None = None,
+               join: float = 2.0) -> Callable[[], None]:
+    """Run `loop(stop)` on a thread of its own; the returned cleanup sets `stop`, joins the thread (up to
+    `join` [s]), then runs `then`. For a node's own real-time loop, which must not wait behind the worker."""
     stop = threading.Event()
     thread = threading.Thread(target=loop, args=(stop,), name=name, daemon=True)
     thread.start()
@@ -151,6 +152,8 @@ def start_loop(loop: Callable[[threading.Event], None], name: str, join: float =
     def cleanup() -> None:
         stop.set()
         thread.join(timeout=join)
+        if then is not None:
+            then()
 
     return cleanup
 

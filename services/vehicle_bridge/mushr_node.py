@@ -113,8 +113,7 @@ def serve_mushr(parser: argparse.ArgumentParser, args: argparse.Namespace, scena
 
     def start(rt: ServiceRuntime, node: MushrNode) -> Callable[[], None]:
         node.out.serve_route()
-        stop_loop = start_loop(node.loop, f"{SERVICE}-mushr")
-        return lambda: (stop_loop(), node.shutdown())
+        return start_loop(node.loop, f"{SERVICE}-mushr", then=node.shutdown)
 
     return serve(SERVICE, parser, args, lambda rt, _: MushrNode(rt, scenario, args, profile, config),
                  on_start=start, config=config)

@@ -87,16 +87,15 @@ class BridgeNode:
             stop.wait(max(self.world.next_wake() - time.monotonic(), 0.001))
 
     def wait_end(self) -> None:
-        if self.end_thread is not None:
-            self.end_thread.join(timeout=5.0)  # a report half written is worse than a late exit
+        if self.end_thread is not None:  # a report half written is worse than a late exit
+            self.end_thread.join(timeout=5.0)
 
     def _end(self) -> None:
         """Score, plot, write the report (atomically, last: its existence means the run is done), announce."""
         run, args, report = self.run, self.args, self.run.finish()
         if args.plot is not None:
-            verdict = "passed" if report.passed else "FAILED"
-            plot_run(run.frames, run.trajectory, run.scenario, run.ref,
-                     f"{run.scenario.name} — {run.planner} (distributed): {verdict}", args.plot)
+            plot_run(run.frames, run.trajectory, run.scenario, run.ref, f"{run.scenario.name} — {run.planner} "
+                     f"(distributed): {'passed' if report.passed else 'FAILED'}", args.plot)
         if args.report is not None:
             write_json_atomic(args.report, report.model_dump())
         self.out.event("scenario_end", self.out.frame, passed=str(report.passed).lower(),
@@ -112,9 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     if isinstance(config, MushrConfig):
         return serve_mushr(parser, args, scenario, MUSHR, config)
 
-    def start(rt: ServiceRuntime, node: BridgeNode) -> Callable[[], None]:
-        stop_loop = start_loop(node.loop, f"{SERVICE}-loop")
-        return lambda: (stop_loop(), node.wait_end())
+    def build(rt: ServiceRuntime, _: dict[str, object]) -> BridgeNode:
+        return BridgeNode(rt, ScenarioRun(scenario, seed=args.seed, config=config), args)
 
-    return serve(SERVICE, parser, args, lambda rt, _: BridgeNode(rt, ScenarioRun(scenario, seed=args.seed,
-                 config=config), args), on_start=start, config=config)
+    def start(rt: ServiceRuntime, node: BridgeNode) -> Callable[[], None]:
+        return start_loop(node.loop, f"{SERVICE}-loop", then=node.wait_end)
+
+    return serve(SERVICE, parser, args, build, on_start=start, config=config)

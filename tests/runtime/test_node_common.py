@@ -44,11 +44,13 @@ def test_start_loop_runs_until_the_cleanup_and_timers_tick_on_the_worker(zenoh_s
             while not stop.wait(0.01):
                 loops.append(threading.current_thread().name)
 
-        stop_loop = start_loop(loop, "svc-loop")
+        after: list[int] = []
+        stop_loop = start_loop(loop, "svc-loop", then=lambda: after.append(len(loops)))
         wait_for(lambda: len(ticks) >= 3 and len(loops) >= 3, what="ticks and loops")
         stop_loop()
         stop_timer()
         n = len(loops)
+        assert after == [n]  # `then` ran once, after the loop ended
         assert not any(t.name == "svc-loop" for t in threading.enumerate())
         assert len(loops) == n and set(loops) == {"svc-loop"} and set(ticks) == {"svc-worker"}
 
