@@ -7,6 +7,17 @@ a long time limit and a cruise speed low enough that the goal is not reached in 
 session in this process subscribes to ObjectList and LocalPath and matches them by cycle id:
 latency = LocalPath receive time − the ObjectList's publish stamp (header.stamp_ns, the same
 machine clock). A cycle published in the window without a LocalPath is dropped.
+
+Where the time goes (`stages_p50_ms`): the tap also takes the Frenet obstacles, partitions and
+corridors, so each stage's share is the difference of the publish stamps on either side of it
+(what arrives → decode → wait for the worker → core → build the message → publish: one hop in and
+the stage's work), and `delivery` is the last hop (LocalPath published → received here);
+`compute_p50_ms` is each service's own core time from its last Diagnostics.
+
+`inprocess_p50_ms`: after the services stop, the same ObjectList frames (from WARMUP_REPLAY_S before the
+window to its end, at the times they were published, so at the same rate) go through one
+`runtime.pipeline.Planner` in this process, and each `Planner.step` is timed: the cycle without hops.
+The whole benchmark runs with BLAS/OpenMP on one thread, as the services do.
 """
 
 from __future__ import annotations
@@ -21,16 +32,32 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from bench.harness import SCENARIOS, percentiles
+from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from common import topics
 from common.codec import DecodeError, decode
-from common.messages import LocalPathMsg, ObjectListMsg
+from common.messages import (
+    CorridorMsg,
+    DiagnosticsMsg,
+    FrenetObstaclesMsg,
+    LocalPathMsg,
+    ObjectListMsg,
+    PartitionMsg,
+)
 from common.scenario import Scenario
 from common.transport import TransportError
+from runtime.pipeline import Planner
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 GRACE_S = 1.0
 """How long after the window a cycle's path may still arrive [s]."""
+WARMUP_REPLAY_S = 3.0
+"""Frames replayed in process before the window, so smoothing, sides and warm start are settled [s]."""
+
+#: The stages between the frame and its path: (name, the message it publishes).
+STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
+          ("optimizer", LocalPathMsg))
+#: Each service's core time in its Diagnostics latency.
+COMPUTE = {"perception_proc": "dp", "decision": "dg", "bounds": "bg", "optimizer": "po"}
 
 
 def register_bench(verbs: argparse._SubParsersAction) -> None:
@@ -63,10 +90,12 @@ def bench_scenario(scenario: Scenario, rate_hz: float, run_s: float) -> Scenario
 
 @dataclass
 class _Tap:
-    """Receive times [ns] and payloads of ObjectList and LocalPath; decoded after the run."""
+    """Receive times [ns] and payloads of ObjectList, the stages' outputs and LocalPath; decoded after the run."""
 
     objects: list[tuple[int, bytes]] = field(default_factory=list)
     paths: list[tuple[int, bytes]] = field(default_factory=list)
+    stages: dict[str, list[tuple[int, bytes]]] = field(default_factory=lambda: {n: [] for n, _ in STAGES[:-1]})
+    diagnostics: dict[str, bytes] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def on_objects(self, sample) -> None:
@@ -78,6 +107,17 @@ class _Tap:
         t = time.time_ns()
         with self.lock:
             self.paths.append((t, sample.payload.to_bytes()))
+
+    def on_stage(self, name: str):
+        def on_sample(sample) -> None:
+            t = time.time_ns()
+            with self.lock:
+                self.stages[name].append((t, sample.payload.to_bytes()))
+        return on_sample
+
+    def on_diag(self, sample) -> None:
+        with self.lock:
+            self.diagnostics[str(sample.key_expr)] = sample.payload.to_bytes()
 
 
 def _headers(items: list[tuple[int, bytes]], model: type) -> list[tuple[int, int, int]]:
@@ -109,22 +149,103 @@ def latency_stats(objects: list[tuple[int, int, int]], paths: list[tuple[int, in
     }
 
 
+def stage_stats(objects: list[tuple[int, int, int]], outputs: dict[str, list[tuple[int, int, int]]],
+                begin_ns: int, end_ns: int) -> dict[str, float]:
+    """p50 [ms] of each stage's share (its output's publish stamp − its input's) and of the last hop
+    (`delivery`: LocalPath stamp → receive), over the cycles of the window that have every message."""
+    first: dict[str, dict[int, tuple[int, int]]] = {}
+    for name, rows in outputs.items():
+        mine = first[name] = {}
+        for c, stamp, t in rows:
+            mine.setdefault(c, (stamp, t))
+    shares: dict[str, list[float]] = {name: [] for name, _ in STAGES} | {"delivery": []}
+    for c, stamp, _ in objects:
+        if not begin_ns <= stamp < end_ns or not all(c in first[name] for name, _ in STAGES):
+            continue
+        before = stamp
+        for name, _ in STAGES:
+            out_stamp, recv = first[name][c]
+            shares[name].append((out_stamp - before) / 1e6)
+            before = out_stamp
+        shares["delivery"].append((recv - before) / 1e6)
+    return {name: percentiles(ms)["p50_ms"] for name, ms in shares.items()}
+
+
+def compute_p50(diagnostics: dict[str, bytes]) -> dict[str, float]:
+    """Each stage's core time p50 [ms] from its last Diagnostics."""
+    out = {}
+    for raw in diagnostics.values():
+        try:
+            diag = decode(raw, DiagnosticsMsg)
+        except DecodeError:
+            continue
+        name = COMPUTE.get(diag.service)
+        if name is not None and f"{name}.p50" in diag.latency_ms:
+            out[diag.service] = diag.latency_ms[f"{name}.p50"]
+    return out
+
+
 def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
     with tap.lock:
         objects, paths = list(tap.objects), list(tap.paths)
-    return latency_stats(_headers(objects, ObjectListMsg), _headers(paths, LocalPathMsg), begin_ns, end_ns)
+        stages = {name: list(rows) for name, rows in tap.stages.items()}
+        diagnostics = dict(tap.diagnostics)
+    heads = _headers(objects, ObjectListMsg)
+    outputs = {name: _headers(stages[name], model) for name, model in STAGES[:-1]}
+    outputs["optimizer"] = _headers(paths, LocalPathMsg)
+    return {**latency_stats(heads, outputs["optimizer"], begin_ns, end_ns),
+            "stages_p50_ms": stage_stats(heads, outputs, begin_ns, end_ns),
+            "compute_p50_ms": compute_p50(diagnostics)}
+
+
+def inprocess_cycles(scenario: Scenario, frames: list[tuple[int, bytes]], begin_ns: int, end_ns: int) -> list[float]:
+    """`Planner.step` times [ms] of the window's frames, replayed in this process at the times they were
+    published (from WARMUP_REPLAY_S before the window; the frames before only settle the planner's state)."""
+    msgs = []
+    for _, raw in frames:
+        try:
+            msg = decode(raw, ObjectListMsg)
+        except DecodeError:
+            continue
+        if begin_ns - WARMUP_REPLAY_S * 1e9 <= msg.header.stamp_ns < end_ns:
+            msgs.append(msg)
+    msgs.sort(key=lambda m: m.header.stamp_ns)
+    if not msgs:
+        return []
+    planner = Planner.for_scenario(scenario)
+    out = []
+    t_start, s_start = time.monotonic(), msgs[0].header.stamp_ns
+    for msg in msgs:
+        delay = (msg.header.stamp_ns - s_start) / 1e9 - (time.monotonic() - t_start)
+        if delay > 0:
+            time.sleep(delay)  # pacing: the frame's rate, as the services saw it
+        objects, ego = msg.to_objects(), msg.to_ego()
+        t0 = time.perf_counter()
+        planner.step(objects, ego)
+        if msg.header.stamp_ns >= begin_ns:
+            out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def _argv(args: argparse.Namespace) -> list[str]:
+    return ["bench", "latency", "--rate", str(args.rate), "--duration", str(args.duration), "--warmup",
+            str(args.warmup), "--scenario", str(args.scenario)] + (
+        ["--log-dir", str(args.log_dir)] if args.log_dir else []) + (["--json"] if args.json else [])
 
 
 def run(args: argparse.Namespace) -> int:
     from common.usage import UsageError, scenario_arg
 
+    if not single_threaded():
+        return rerun_single_threaded(_argv(args))
     if not args.rate > 0 or not args.duration > 0 or args.warmup < 0:
         raise UsageError("need --rate > 0, --duration > 0 and --warmup ≥ 0")
     scenario = scenario_arg(args.scenario)
     tmp = Path(tempfile.mkdtemp(prefix="fcp-latency-"))
     run_s = args.warmup + args.duration + 30.0
     path = tmp / "scenario.json"
-    path.write_text(bench_scenario(scenario, args.rate, run_s).model_dump_json(exclude_none=True))
+    bench = bench_scenario(scenario, args.rate, run_s)
+    path.write_text(bench.model_dump_json(exclude_none=True))
     namespace = f"bench-latency-{os.getpid()}"
     bridge = ["--bridge", "sim", "--scenario", str(path), "--start-timeout", "60"]
     specs = [ServiceSpec(name, bridge if name == "vehicle_bridge" else []) for name in PIPELINE]
@@ -132,8 +253,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         with Supervisor(specs, endpoint=_free_endpoint(), namespace=namespace,
                         log_dir=args.log_dir or tmp / "logs") as sup:
+            stage_keys = {"perception_proc": topics.frenet_obstacles(namespace), "decision": topics.partition(namespace),
+                          "bounds": topics.corridor(namespace)}
             subs = [sup.session.declare_subscriber(topics.objects(namespace), tap.on_objects),
-                    sup.session.declare_subscriber(topics.local_path(namespace), tap.on_path)]
+                    sup.session.declare_subscriber(topics.local_path(namespace), tap.on_path),
+                    sup.session.declare_subscriber(topics.diag_all(namespace), tap.on_diag),
+                    *(sup.session.declare_subscriber(key, tap.on_stage(name)) for name, key in stage_keys.items())]
             if not sup.wait_alive(timeout=90.0):
                 raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
             deadline = time.monotonic() + 90.0
@@ -150,13 +275,20 @@ def run(args: argparse.Namespace) -> int:
                 sub.undeclare()
     except (TransportError, RuntimeError) as err:
         raise UsageError(str(err)) from None
-    out = {"rate_hz": args.rate, "duration_s": args.duration, **measure(tap, begin, end),
-           "scenario": scenario.name, "loadavg_1min": os.getloadavg()[0]}
+    distributed = measure(tap, begin, end)
+    load = os.getloadavg()[0]
+    inprocess = percentiles(inprocess_cycles(bench, tap.objects, begin, end))
+    out = {"rate_hz": args.rate, "duration_s": args.duration, **distributed,
+           "inprocess_p50_ms": inprocess["p50_ms"], "inprocess_p99_ms": inprocess["p99_ms"],
+           "scenario": scenario.name, "loadavg_1min": load}
     if args.json:
         print(json.dumps(out))
         return 0
     print(f"latency at {args.rate:g} Hz over {args.duration:g} s ({out['cycles']} cycles, {out['dropped']} dropped): "
           f"p50 {out['p50_ms']:.2f}  p99 {out['p99_ms']:.2f}  max {out['max_ms']:.2f} ms "
           f"(load average {out['loadavg_1min']:.1f})")
+    print(f"  in one process: p50 {out['inprocess_p50_ms']:.2f}  p99 {out['inprocess_p99_ms']:.2f} ms")
+    print("  per stage p50 [ms]: " + "  ".join(f"{k} {v:.2f}" for k, v in out["stages_p50_ms"].items())
+          + "  (core: " + "  ".join(f"{k} {v:.2f}" for k, v in out["compute_p50_ms"].items()) + ")")
     return 0
 
