@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import THREAD_VARS, percentiles, single_threaded
-from bench.latency import bench_scenario, latency_stats
+from bench.latency import bench_scenario, latency_stats, stage_stats
 from common.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,6 +66,9 @@ def test_latency_bench_json():
     assert 0 < out["cycles"] <= 60  # at most 20 Hz over 2 s (a loaded machine may run fewer)
     assert 0 <= out["dropped"] <= out["cycles"]
     assert 0 < out["p50_ms"] <= out["p99_ms"] <= out["max_ms"]
+    assert 0 < out["inprocess_p50_ms"] <= out["inprocess_p99_ms"]  # the same frames through one Planner
+    assert set(out["stages_p50_ms"]) == {"perception_proc", "decision", "bounds", "optimizer", "delivery"}
+    assert all(v > 0 for v in out["stages_p50_ms"].values())
 
 
 def test_latency_matching_by_cycle():
@@ -77,6 +80,18 @@ def test_latency_matching_by_cycle():
     assert stats["cycles"] == 8 and stats["dropped"] == 1
     assert stats["p50_ms"] == stats["max_ms"] == 4.0
     assert stats["receive_to_path_p50_ms"] == 3.9
+
+
+def test_stage_shares_are_the_differences_of_the_publish_stamps():
+    ms = 1_000_000
+    objects = [(c, 100 * ms * c, 0) for c in range(6)]  # (cycle, stamp, receive) [ns]
+    def after(d_ms: float, skip: int | None = None):
+        return [(c, 100 * ms * c + int(d_ms * ms), 0) for c in range(6) if c != skip]
+    outputs = {"perception_proc": after(2), "decision": after(3, skip=4), "bounds": after(3.5),
+               "optimizer": [(c, 100 * ms * c + 8 * ms, 100 * ms * c + 9 * ms) for c in range(6)]}
+    outputs["optimizer"].append((2, 0, 0))  # a second path of cycle 2 does not count
+    stats = stage_stats(objects, outputs, 100 * ms, 600 * ms)  # cycles 1..5, 4 lacks its partition
+    assert stats == {"perception_proc": 2.0, "decision": 1.0, "bounds": 0.5, "optimizer": 4.5, "delivery": 1.0}
 
 
 def test_bench_scenario_keeps_the_ego_short_of_the_goal():
