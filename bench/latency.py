@@ -12,7 +12,9 @@ Where the time goes (`stages_p50_ms`): the tap also takes the Frenet obstacles, 
 corridors, so each stage's share is the difference of the publish stamps on either side of it
 (what arrives → decode → wait for the worker → core → build the message → publish: one hop in and
 the stage's work), and `delivery` is the last hop (LocalPath published → received here);
-`compute_p50_ms` is each service's own core time from its last Diagnostics.
+`compute_p50_ms` is each service's own core time from its last Diagnostics, and
+`inputs_lost_by_service` the inputs a service dropped (superseded or evicted before its worker took
+them) or rejected over the whole run, by key — where a `dropped` cycle was lost.
 
 `inprocess_p50_ms`: after the services stop, the same ObjectList frames (from WARMUP_REPLAY_S before the
 window to its end, at the times they were published, so at the same rate) go through one
@@ -171,9 +173,11 @@ def stage_stats(objects: list[tuple[int, int, int]], outputs: dict[str, list[tup
     return {name: percentiles(ms)["p50_ms"] for name, ms in shares.items()}
 
 
-def compute_p50(diagnostics: dict[str, bytes]) -> dict[str, float]:
-    """Each stage's core time p50 [ms] from its last Diagnostics."""
-    out = {}
+def from_diagnostics(diagnostics: dict[str, bytes]) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
+    """From each service's last Diagnostics: its stage's core time p50 [ms], and the inputs it dropped
+    (superseded or evicted before its worker took them; whole run) or rejected, by key, where any."""
+    compute: dict[str, float] = {}
+    lost: dict[str, dict[str, int]] = {}
     for raw in diagnostics.values():
         try:
             diag = decode(raw, DiagnosticsMsg)
@@ -181,8 +185,12 @@ def compute_p50(diagnostics: dict[str, bytes]) -> dict[str, float]:
             continue
         name = COMPUTE.get(diag.service)
         if name is not None and f"{name}.p50" in diag.latency_ms:
-            out[diag.service] = diag.latency_ms[f"{name}.p50"]
-    return out
+            compute[diag.service] = diag.latency_ms[f"{name}.p50"]
+        mine = {f"dropped {k}": n for k, n in diag.dropped_by_key.items() if n}
+        mine |= {f"rejected {k}": n for k, n in diag.rejected_by_key.items() if n}
+        if mine:
+            lost[diag.service] = mine
+    return compute, lost
 
 
 def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
@@ -193,9 +201,10 @@ def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
     heads = _headers(objects, ObjectListMsg)
     outputs = {name: _headers(stages[name], model) for name, model in STAGES[:-1]}
     outputs["optimizer"] = _headers(paths, LocalPathMsg)
+    compute, lost = from_diagnostics(diagnostics)
     return {**latency_stats(heads, outputs["optimizer"], begin_ns, end_ns),
             "stages_p50_ms": stage_stats(heads, outputs, begin_ns, end_ns),
-            "compute_p50_ms": compute_p50(diagnostics)}
+            "compute_p50_ms": compute, "inputs_lost_by_service": lost}
 
 
 def inprocess_cycles(scenario: Scenario, frames: list[tuple[int, bytes]], begin_ns: int, end_ns: int) -> list[float]:
