@@ -1,7 +1,10 @@
 # One image for every FCP service and the `fcp` CLI. Build from the repository root:
 #   docker build -f deploy/Dockerfile -t fcp:0.1.0 .
 # (docker compose -f deploy/docker-compose.yml build does the same.)
-FROM python:3.11.11-slim-bookworm
+# BASE_IMAGE: any Debian-based CPython 3.11 image with pip; without registry access,
+# deploy/offline-images.sh makes one under this default name.
+ARG BASE_IMAGE=python:3.11.11-slim-bookworm
+FROM ${BASE_IMAGE}
 
 ARG FCP_UID=1000
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -16,10 +19,16 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /opt/fcp
 # Dependencies first, pinned, in their own layer: a code change does not reinstall them.
 COPY deploy/requirements.lock deploy/requirements.lock
+# Where pip finds packages (a mirror, a proxy): passed on as build arguments when set, unset otherwise.
+ARG PIP_INDEX_URL
+ARG PIP_EXTRA_INDEX_URL
+ARG PIP_TRUSTED_HOST
 RUN pip install --no-deps -r deploy/requirements.lock
 COPY pyproject.toml README.md ./
 COPY common common
 COPY services services
+COPY runtime runtime
+COPY tools tools
 COPY cli cli
 COPY bench bench
 COPY scenarios scenarios

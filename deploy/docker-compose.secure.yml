@@ -8,6 +8,7 @@
 #
 # A host outside this compose project joins with --zenoh-config client-secure.json5 (paths edited)
 # and --connect tls/<router-address>:7447; the router certificate must name that address (--san).
+# FCP_CERTS: the folder make-certs.sh wrote, if not deploy/certs (make-certs.sh --out DIR).
 
 x-secure-client: &secure-client ./zenoh/client-secure.json5:/zenoh/client.json5:ro
 
@@ -15,28 +16,28 @@ services:
   router:
     volumes:
       - ./zenoh/router-secure.json5:/zenoh/router.json5:ro
-      - ./certs/router:/certs/self:ro
+      - ${FCP_CERTS:-./certs}/router:/certs/self:ro
 
   perception-proc:
-    volumes: [*secure-client, "./certs/perception_proc:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/perception_proc:/certs/self:ro"]
 
   decision:
-    volumes: [*secure-client, "./certs/decision:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/decision:/certs/self:ro"]
 
   decision-risk:
-    volumes: [*secure-client, "./certs/decision:/certs/self:ro"]  # same role, same identity
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/decision:/certs/self:ro"]  # same role, same identity
 
   bounds:
-    volumes: [*secure-client, "./certs/bounds:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/bounds:/certs/self:ro"]
 
   optimizer:
-    volumes: [*secure-client, "./certs/optimizer:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/optimizer:/certs/self:ro"]
 
   tracker:
-    volumes: [*secure-client, "./certs/tracker:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/tracker:/certs/self:ro"]
 
   vehicle-bridge:
-    volumes: [*secure-client, "./certs/vehicle_bridge:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/vehicle_bridge:/certs/self:ro"]
 
   recorder:
-    volumes: [*secure-client, "./certs/recorder:/certs/self:ro"]
+    volumes: [*secure-client, "${FCP_CERTS:-./certs}/recorder:/certs/self:ro"]

@@ -9,6 +9,10 @@
 #   docker compose -f deploy/docker-compose.yml --profile handover up -d decision-risk
 #   docker compose -f deploy/docker-compose.yml stop decision
 #
+# Without registry access (python:3.11 and eclipse/zenoh cannot be pulled), deploy/offline-images.sh
+# makes both images locally first. FCP_BASE_IMAGE / FCP_ROUTER_IMAGE name other images; FCP_ROUTER_PORT
+# publishes the router on another host port (default 7447).
+#
 # On several machines, run the router and some services here and the rest elsewhere with
 # `--connect tcp/<router-address>:7447` (README, "Deploying on several machines").
 
@@ -17,6 +21,8 @@ x-fcp: &fcp
   build:
     context: ..
     dockerfile: deploy/Dockerfile
+    args:
+      BASE_IMAGE: ${FCP_BASE_IMAGE:-python:3.11.11-slim-bookworm}
   restart: unless-stopped
   depends_on:
     - router
@@ -28,19 +34,19 @@ x-fcp: &fcp
 
 x-health: &health
   interval: 10s
-  timeout: 8s
+  timeout: 30s  # the check is a Python process: seconds of imports on a loaded 2-core machine
   retries: 3
   start_period: 60s  # the optimizer builds its solver on the first vehicle state
 
 services:
   router:
-    image: eclipse/zenoh:1.10.2
+    image: ${FCP_ROUTER_IMAGE:-eclipse/zenoh:1.10.2}
     restart: unless-stopped
     command: ["-c", "/zenoh/router.json5"]
     environment:
       RUST_LOG: ${FCP_ROUTER_LOG:-info}
     ports:
-      - "7447:7447"
+      - "${FCP_ROUTER_PORT:-7447}:7447"
     volumes:
       - ./zenoh/router.json5:/zenoh/router.json5:ro
 

@@ -41,8 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run_service)
 
     p = sub.add_parser("router", help="a Zenoh router (router-mode session)")
-    p.add_argument("--listen", action="append", metavar="EP", help="endpoint, repeatable (default tcp/127.0.0.1:7447)")
-    p.add_argument("--zenoh-config", type=Path, metavar="FILE")
+    p.add_argument("--listen", action="append", metavar="EP",
+                   help="endpoint, repeatable (default: the config file's, else tcp/127.0.0.1:7447)")
+    # -c as zenohd spells it: the router stand-in image (deploy/offline-images.sh) takes zenohd's arguments
+    p.add_argument("-c", "--zenoh-config", type=Path, metavar="FILE")
     p.set_defaults(run=run_router)
 
     for name, helptext in (("up", "start every service as its own process and supervise them"),
@@ -100,11 +102,14 @@ def _wait_for_signal() -> None:
 
 
 def run_router(args: argparse.Namespace) -> int:
+    # No --listen: a config file's endpoints (router.json5 listens on tcp/[::]:7447), else loopback.
+    listen = args.listen or ([] if args.zenoh_config else ["tcp/127.0.0.1:7447"])
     try:
-        router = open_router(args.listen or ["tcp/127.0.0.1:7447"], args.zenoh_config)
+        router = open_router(listen, args.zenoh_config)
     except TransportError as err:
         raise UsageError(str(err)) from None
-    print(f"router listening on {', '.join(args.listen or ['tcp/127.0.0.1:7447'])}", flush=True)
+    where = ", ".join(listen) if listen else f"the endpoints of {args.zenoh_config}"
+    print(f"router listening on {where}", flush=True)
     try:
         _wait_for_signal()
     finally:
