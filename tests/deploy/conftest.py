@@ -49,6 +49,17 @@ class Deploy:
         out.write_text(str(cfg))
         return out
 
+    @staticmethod
+    def compose_cli() -> list[str]:
+        """`docker compose` where the plugin exists, else `docker-compose`; fails with the install hint."""
+        if shutil.which("docker"):
+            probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=30)
+            if probe.returncode == 0:
+                return ["docker", "compose"]
+        if shutil.which("docker-compose"):
+            return ["docker-compose"]
+        pytest.fail("neither `docker compose` nor `docker-compose` is installed (apt-get install docker-compose)")
+
     def make_certs(self, out: Path, *sans: str) -> Path:
         """Run deploy/make-certs.sh into `out` (extra router SANs like IP:10.0.0.1); returns `out`."""
         cmd = ["bash", str(DEPLOY / "make-certs.sh"), "--out", str(out), "--days", "2"]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib
 import json
 import re
-import shutil
 import subprocess
 import sys
 import tomllib
@@ -34,19 +33,8 @@ STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehi
 FCP_SERVICES = (*STAGES, "recorder")
 
 
-def compose_cli() -> list[str]:
-    """`docker compose` where the plugin exists, else `docker-compose`; fails with the install hint."""
-    if shutil.which("docker"):
-        probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=30)
-        if probe.returncode == 0:
-            return ["docker", "compose"]
-    if shutil.which("docker-compose"):
-        return ["docker-compose"]
-    pytest.fail("neither `docker compose` nor `docker-compose` is installed (apt-get install docker-compose)")
-
-
-def compose_config(*files: Path, profiles: tuple[str, ...] = ()) -> dict:
-    cmd = compose_cli()
+def compose_config(cli: list[str], *files: Path, profiles: tuple[str, ...] = ()) -> dict:
+    cmd = list(cli)
     for f in files:
         cmd += ["-f", str(f)]
     for p in profiles:
@@ -78,18 +66,18 @@ def service_name(command: list[str]) -> str:
 
 
 @pytest.fixture(scope="module")
-def plain() -> dict:
-    return compose_config(COMPOSE, profiles=("handover",))
+def plain(deploy) -> dict:
+    return compose_config(deploy.compose_cli(), COMPOSE, profiles=("handover",))
 
 
 @pytest.fixture(scope="module")
-def secure() -> dict:
-    return compose_config(COMPOSE, SECURE, profiles=("handover",))
+def secure(deploy) -> dict:
+    return compose_config(deploy.compose_cli(), COMPOSE, SECURE, profiles=("handover",))
 
 
-def test_compose_files_validate_with_the_compose_cli():
+def test_compose_files_validate_with_the_compose_cli(deploy):
     for files in ((COMPOSE,), (COMPOSE, SECURE)):
-        cmd = compose_cli()
+        cmd = deploy.compose_cli()
         for f in files:
             cmd += ["-f", str(f)]
         proc = subprocess.run([*cmd, "config", "-q"], capture_output=True, text=True, timeout=60, cwd=DEPLOY)
@@ -234,10 +222,18 @@ def test_the_acl_gives_each_channel_its_one_writer():
     assert set(repliers) == {"fcp/*/admin/**"}
 
 
-def test_image_is_pinned_and_runs_as_a_non_root_user():
+def test_image_is_pinned_and_runs_as_a_non_root_user(plain):
     text = (DEPLOY / "Dockerfile").read_text()
-    base = re.search(r"^FROM\s+(\S+)", text, re.MULTILINE).group(1)
+    # the base is a build argument whose default is a pinned image, the same default the compose file passes
+    assert re.search(r"^FROM\s+\$\{BASE_IMAGE\}\s*$", text, re.MULTILINE), "FROM is not ${BASE_IMAGE}"
+    base = re.search(r"^ARG BASE_IMAGE=(\S+)", text, re.MULTILINE).group(1)
     assert re.fullmatch(r"python:\d+\.\d+\.\d+-slim-\w+", base), base
+    assert all(svc["build"]["args"]["BASE_IMAGE"] == base
+               for svc in plain["services"].values() if "build" in svc)
+    # every package pyproject installs is copied into the image (runtime/ and tools/ once were not)
+    copied = set(re.findall(r"^COPY\s+(\w+)\s+\1\s*$", text, re.MULTILINE))
+    includes = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    assert {pattern.rstrip("*") for pattern in includes} <= copied, copied
     users = re.findall(r"^USER\s+(\S+)", text, re.MULTILINE)
     assert users and users[-1] not in ("root", "0"), users
     assert "-r deploy/requirements.lock" in text
