@@ -83,7 +83,7 @@ def _engine_answers() -> bool:
         return False
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")  # the engine this test started stops before the next module
 def engine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """A container engine that answers: the running one, else a dockerd started here (and stopped after)."""
     if shutil.which("docker") is None:
@@ -119,7 +119,7 @@ def _build_args() -> list[str]:
     return [a for var in BUILD_ARGS if os.environ.get(var) for a in ("--build-arg", f"{var}={os.environ[var]}")]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def images(engine, deploy) -> None:
     """The base and router images (deploy/offline-images.sh: pulled, made or already there), then the
     project image built by compose from this tree (layers cached by the engine, so a run builds once)."""
