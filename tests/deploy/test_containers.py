@@ -33,6 +33,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -355,17 +356,17 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
 
 
 def check_no_cycle_lost(log) -> None:
-    """Every scene the Data Processor made, from the first planned one on, has exactly one corridor, built
-    from a partition of the governor it names (the kill is downstream, the hand-over upstream of it); both
-    governors decided, and the last corridors are decision-risk's. Paths: the optimizer's, like the Data
-    Processor's, newest-only input may skip a superseded corridor, and none come while it is down."""
+    """Every scene the Data Processor made, from the first planned one on, has exactly one corridor (the kill
+    is downstream of the Boundary Generator, the hand-over upstream), built from a partition of the governor
+    it names — or closed, the Boundary Generator's stop when no governor spoke for 1 s (`--governor-timeout`:
+    a starved process on a loaded machine), counted here. The governors change once, from decision-main
+    to decision-risk, and never back. (Paths: the optimizer, like the Data Processor, takes the newest input
+    and may skip a superseded corridor; none come while it is down.)"""
     ns = "ego"
     scenes = sorted({m.header.cycle for _, m in log.decoded(topics.frenet_obstacles(ns), FrenetObstaclesMsg)})
     corridors: dict[int, list[CorridorMsg]] = defaultdict(list)
-    order: list[CorridorMsg] = []
     for _, m in log.decoded(topics.corridor(ns), CorridorMsg):
         corridors[m.header.cycle].append(m)
-        order.append(m)
     partitions: dict[int, set[tuple[str, int]]] = defaultdict(set)
     for _, m in log.decoded(topics.partition(ns), PartitionMsg):
         partitions[m.header.cycle].add((m.governor, m.epoch))
@@ -375,16 +376,22 @@ def check_no_cycle_lost(log) -> None:
     assert len(wanted) > 200, f"{len(wanted)} scenes recorded"
     missing = [c for c in wanted if c not in corridors]
     assert not missing, f"{len(missing)} of {len(wanted)} scenes without a corridor: {missing[:20]}"
+    closed, governors = [], []
     for c in wanted:
         assert len(corridors[c]) == 1, f"cycle {c}: {len(corridors[c])} corridors"
         [corr] = corridors[c]
+        if corr.governor == "" and bool(np.all(corr.to_corridor().blocked)):
+            closed.append(c)
+            continue
         source = c if corr.partition_cycle is None else corr.partition_cycle
         assert (corr.governor, corr.epoch) in partitions[source], f"cycle {c}: a corridor of no partition"
-    governors = [m.governor for m in order]
-    assert {"decision-main", "decision-risk"} <= set(governors), set(governors)
-    assert governors[-1] == "decision-risk" and "decision-main" not in governors[-30:]
+        if not governors or governors[-1] != corr.governor:
+            governors.append(corr.governor)
+    assert governors == ["decision-main", "decision-risk"], governors
+    assert len(closed) <= len(wanted) // 50, f"{len(closed)} closed corridors: {closed[:20]}"
     planned = [c for c in wanted if c in paths]
-    print(f"{len(wanted)} scenes, each with one corridor; {len(planned)} with a local path")
+    print(f"{len(wanted)} scenes, each with one corridor ({len(closed)} closed for a silent governor: {closed}); "
+          f"{len(planned)} with a local path")
 
 
 def test_the_secure_stack_is_healthy_and_refuses_a_client_without_certificate(stack_of, deploy, tmp_path):
