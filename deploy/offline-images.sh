@@ -58,7 +58,7 @@ for var in PIP_INDEX_URL PIP_EXTRA_INDEX_URL PIP_TRUSTED_HOST HTTP_PROXY HTTPS_P
 done
 
 have() { docker image inspect "$1" >/dev/null 2>&1; }
-pulled() { [[ $pull -eq 1 ]] && docker pull -q "$1" >/dev/null 2>&1; }
+pulled() { [[ $pull -eq 1 ]] && timeout 120 docker pull -q "$1" >/dev/null 2>&1; }  # a dropped route hangs
 
 cleanup_rootfs() {  # a failed debootstrap may leave /proc or /sys mounted inside: never delete through them
     local mnt
