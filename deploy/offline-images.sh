@@ -20,6 +20,7 @@
 # NO_PROXY) are passed on from the environment when set.
 set -euo pipefail
 
+PATH="$PATH:/usr/sbin:/sbin"  # debootstrap and chroot live there
 here="$(cd "$(dirname "$0")" && pwd)"
 root="$(dirname "$here")"
 suite="$(. /etc/os-release 2>/dev/null && echo "${VERSION_CODENAME:-}")"

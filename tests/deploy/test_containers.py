@@ -94,7 +94,7 @@ def engine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
         return
     if os.geteuid() != 0:
         pytest.skip("no container engine answers and only root can start dockerd")
-    dockerd = shutil.which("dockerd")
+    dockerd = shutil.which("dockerd", path=f"{os.environ.get('PATH', '')}:/usr/sbin:/sbin")
     if dockerd is None:
         pytest.fail("dockerd is not installed (apt-get install docker.io; .ci/run installs it)")
     log = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
