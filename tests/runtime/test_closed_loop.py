@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench.montecarlo import trial_scenario
@@ -31,21 +32,26 @@ def test_each_example_scenario_passes(path):
 
 @pytest.mark.parametrize("name", sorted(STOPS_SHORT))
 def test_a_marginal_gap_ends_in_a_stop_short_of_the_car(name):
-    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)])
+    # the car is at rest 15 s in; the scenario's 40 s would only add cycles of standing still
+    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index(name)]).model_copy(update={"time_limit": 20.0})
     outcome = run_closed_loop(sc, Planner.for_scenario(sc), keep_cycles=True)
     r = outcome.report
     assert not r.collision and not r.left_road and not r.reached_goal
     assert r.metrics.min_obstacle_distance > 0.5
+    assert outcome.cycles[-1].scene.ego.speed < 0.05  # stopped, not still rolling towards the car
     assert outcome.cycles[-1].partition.blocked  # it stopped because the governor blocked the car, not by accident
 
 
 def test_deterministic_per_seed():
-    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("mushr_track")])
-    a = run_closed_loop(sc, Planner.for_scenario(sc), seed=5).report
-    b = run_closed_loop(sc, Planner.for_scenario(sc), seed=5).report
-    c = run_closed_loop(sc, Planner.for_scenario(sc), seed=6).report
-    assert a.metrics == b.metrics and a.completion_time == b.completion_time
-    assert a.metrics != c.metrics
+    # the first 8 s (80 cycles, past the first obstacles) show it as well as the whole 40 s
+    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("mushr_track")]).model_copy(
+        update={"time_limit": 8.0})
+    a = run_closed_loop(sc, Planner.for_scenario(sc), seed=5)
+    b = run_closed_loop(sc, Planner.for_scenario(sc), seed=5)
+    c = run_closed_loop(sc, Planner.for_scenario(sc), seed=6)
+    assert np.array_equal(a.trajectory, b.trajectory)
+    assert a.report.metrics == b.report.metrics and a.report.completion_time == b.report.completion_time
+    assert a.report.metrics != c.report.metrics and not np.array_equal(a.trajectory, c.trajectory)
 
 
 # Randomized trials of the issue-13 scenarios (noise 0.3 m / 0.05 rad), one policy each: the governor
