@@ -92,6 +92,9 @@ class ReferencePathMsg(WireModel):
     lane_width: float = Field(gt=0, description="[m]")
     goal_s: float = Field(description="goal along the path [m]")
     cruise_speed: float = Field(gt=0, description="desired speed [m/s]")
+    profile: PointArray | None = Field(None, description="road limits varying along s: (m, 2) rows of [right, "
+                                                         "left] d [m] at the stations profile_s; none: constant")
+    profile_s: FloatArray | None = Field(None, description="stations of the profile rows, increasing [m]")
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -99,6 +102,7 @@ class ReferencePathMsg(WireModel):
             raise ValueError("waypoints needs at least 2 points")
         if self.right_limit >= self.left_limit:
             raise ValueError("right_limit must be below left_limit")
+        _check_profile(self.profile, self.profile_s)
         return self
 
     @classmethod
@@ -112,10 +116,11 @@ class ReferencePathMsg(WireModel):
             lane_width=float(scenario.road.lane_width),
             goal_s=float(scenario.goal.s),
             cruise_speed=float(scenario.ego.cruise_speed),
+            **_profile_fields(scenario.road.limits()),
         )
 
     def road(self) -> RoadLimits:
-        return RoadLimits(right=self.right_limit, left=self.left_limit)
+        return _road(self.right_limit, self.left_limit, self.profile, self.profile_s)
 
     def to_reference_path(self) -> FrenetPath:
         """The Frenet frame of the route (builds the spline: cache it, don't call per cycle)."""
@@ -303,12 +308,50 @@ class GridMsg(WireModel):
 class RoadMsg(WireModel):
     right: float = Field(description="lowest drivable d [m]")
     left: float = Field(description="highest drivable d [m]")
+    profile: PointArray | None = Field(None, description="limits varying along s: (m, 2) rows of [right, left] "
+                                                         "d [m] at the stations profile_s; none: constant")
+    profile_s: FloatArray | None = Field(None, description="stations of the profile rows, increasing [m]")
 
     @model_validator(mode="after")
     def _check(self) -> Self:
         if self.right >= self.left:
             raise ValueError("road right must be below left")
+        _check_profile(self.profile, self.profile_s)
         return self
+
+    @classmethod
+    def from_road(cls, road: RoadLimits) -> Self:
+        return cls(right=float(road.right), left=float(road.left), **_profile_fields(road))
+
+    def to_road(self) -> RoadLimits:
+        return _road(self.right, self.left, self.profile, self.profile_s)
+
+
+def _profile_fields(road: RoadLimits) -> dict[str, np.ndarray]:
+    if not road.profile:
+        return {}
+    p = np.asarray(road.profile, dtype=float)
+    return {"profile": np.ascontiguousarray(p[:, 1:]), "profile_s": np.ascontiguousarray(p[:, 0])}
+
+
+def _check_profile(profile: np.ndarray | None, s: np.ndarray | None) -> None:
+    if (profile is None) != (s is None):
+        raise ValueError("profile and profile_s come together")
+    if profile is None or s is None:
+        return
+    if len(profile) != len(s) or len(s) == 0:
+        raise ValueError(f"profile has {len(profile)} rows for {len(s)} stations (at least one)")
+    if np.any(np.diff(s) <= 0):
+        raise ValueError("profile_s must increase strictly")
+    if np.any(profile[:, 0] >= profile[:, 1]):
+        raise ValueError("profile: right must be below left in every row")
+
+
+def _road(right: float, left: float, profile: np.ndarray | None, s: np.ndarray | None) -> RoadLimits:
+    if profile is None or s is None:
+        return RoadLimits(right=right, left=left)
+    return RoadLimits(right=right, left=left, profile=tuple(
+        (float(a), float(b), float(c)) for a, (b, c) in zip(s, profile, strict=True)))
 
 
 class FrenetObstaclesMsg(WireModel):
@@ -341,7 +384,7 @@ class FrenetObstaclesMsg(WireModel):
                 x=float(ego_map.x), y=float(ego_map.y), yaw=float(ego_map.yaw),
             ),
             grid=GridMsg(s0=float(g.s0), ds=float(g.ds), n=int(n)),
-            road=RoadMsg(right=float(scene.road.right), left=float(scene.road.left)),
+            road=RoadMsg.from_road(scene.road),
             static=[FrenetObstacleMsg.from_obstacle(o, n) for o in scene.static],
             dynamic=[FrenetObstacleMsg.from_obstacle(o, n) for o in scene.dynamic],
         )
@@ -353,7 +396,7 @@ class FrenetObstaclesMsg(WireModel):
             static=tuple(o.to_obstacle(n) for o in self.static),
             dynamic=tuple(o.to_obstacle(n) for o in self.dynamic),
             grid=Grid(s0=self.grid.s0, ds=self.grid.ds, n=n),
-            road=RoadLimits(right=self.road.right, left=self.road.left),
+            road=self.road.to_road(),
         )
 
     def ego_map(self) -> EgoState:

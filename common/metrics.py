@@ -153,11 +153,12 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
     s, d = ref.to_frenet(np.c_[x, y]) if t.size else (np.zeros(0), np.zeros(0))
 
     ego = box_corners(x, y, yaw, veh.length, veh.width)  # (T, 4, 2)
-    _, cd = ref.to_frenet(ego) if t.size else (None, np.zeros((0, 4)))
-    left_road = bool(t.size and (cd.min() < scenario.road.right_limit or cd.max() > scenario.road.left_limit))
+    cs, cd = ref.to_frenet(ego) if t.size else (np.zeros((0, 4)), np.zeros((0, 4)))
+    right, left = scenario.road.limits().at(cs)  # the road's limits where each corner is along s
+    left_road = bool(t.size and (np.any(cd < right) or np.any(cd > left)))
     collision, nearest = _obstacle_checks(ego, log.obstacles)
 
-    reached = np.flatnonzero(s >= scenario.goal.s)
+    reached = np.flatnonzero(scenario.goal.reached(s, t - t[0], speed) if t.size else np.zeros(0, dtype=bool))
     completion = float(t[reached[0]] - t[0]) if reached.size else None
     # the simulated clock is a sum of control steps: a goal reached at the limit may read 45.000000000001 s
     reached_goal = completion is not None and completion <= scenario.time_limit + _TIME_TOLERANCE

@@ -7,11 +7,12 @@ vocabulary shared by the cores, the pipeline and the message conversions
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
 
@@ -51,10 +52,42 @@ class EgoState:
 
 @dataclass(frozen=True)
 class RoadLimits:
-    """Drivable lateral range of the road [m] (for the road edge, not the ego's reference point)."""
+    """Drivable lateral range of the road [m] (for the road edge, not the ego's reference point).
+
+    `right`/`left` hold everywhere unless `profile` is given: rows (s [m], right [m], left [m]) with s
+    increasing, linearly interpolated between rows and held beyond the first and last row (a real road
+    narrows and widens along s). With a profile, `right`/`left` are its envelope (lowest right, highest left).
+    """
 
     right: float
     left: float
+    profile: tuple[tuple[float, float, float], ...] = ()
+
+    @classmethod
+    def along(cls, s: Sequence[float], right: Sequence[float], left: Sequence[float]) -> RoadLimits:
+        """Limits varying along s; the envelope as `right`/`left`."""
+        rows = tuple((float(a), float(b), float(c)) for a, b, c in zip(s, right, left, strict=True))
+        if not rows:
+            raise ValueError("a road profile needs at least one row")
+        return cls(right=min(r[1] for r in rows), left=max(r[2] for r in rows), profile=rows)
+
+    def at(self, s: ArrayLike) -> tuple[Array, Array]:
+        """(right, left) limits at the stations s [m], arrays shaped like s."""
+        q = np.asarray(s, dtype=np.float64)
+        if not self.profile:
+            return np.full(q.shape, self.right), np.full(q.shape, self.left)
+        p = np.asarray(self.profile, dtype=np.float64)
+        return np.interp(q, p[:, 0], p[:, 1]), np.interp(q, p[:, 0], p[:, 2])
+
+    def narrowest(self, s_lo: float, s_hi: float) -> tuple[float, float]:
+        """The tightest (right, left) over [s_lo, s_hi] [m]: the highest right limit and the lowest left one."""
+        if not self.profile:
+            return self.right, self.left
+        p = np.asarray(self.profile, dtype=np.float64)
+        inside = p[(p[:, 0] > s_lo) & (p[:, 0] < s_hi)]
+        right, left = self.at(np.array([s_lo, s_hi]))
+        return (float(max(right.max(), inside[:, 1].max(initial=-np.inf))),
+                float(min(left.min(), inside[:, 2].min(initial=np.inf))))
 
 
 @dataclass(frozen=True)

@@ -61,6 +61,12 @@ def _frenet_panel(ax: Axes, obstacles: Sequence[FrenetObstacle], corridor: Corri
     ax.legend(loc="upper right", fontsize=7)
 
 
+def _road_lines(scenario: Scenario, s_line: np.ndarray) -> tuple[tuple[np.ndarray, str], ...]:
+    """The road's right and left edges along s_line (varying along s with a profile) [m]."""
+    right, left = scenario.road.limits().at(s_line)
+    return ((right, "k-"), (left, "k-"))
+
+
 def plot_cycle(cycle: CycleResult, scenario: Scenario, ref: ReferencePath, world: _World,
                out: str | FilePath) -> None:
     """Frenet view (obstacle points, boxes, hulls, bounds, path) above a map view (footprints, path)."""
@@ -70,8 +76,8 @@ def plot_cycle(cycle: CycleResult, scenario: Scenario, ref: ReferencePath, world
     top.set_title(f"{scenario.name}: FCP cycle at t=0 — {cycle.result.status.value}, "
                   f"{cycle.timings.total:.1f} ms (po {cycle.timings.po:.1f} ms)")
     s_line = np.linspace(min(0.0, path.s[0] - 5), max(ref.length, path.s[-1]), 400)
-    for d, style in ((scenario.road.right_limit, "k-"), (scenario.road.left_limit, "k-"), (0.0, "g:")):
-        bottom.plot(*ref.to_cartesian(s_line, np.full_like(s_line, d)).T, style, lw=1)
+    for d, style in (*_road_lines(scenario, s_line), (np.zeros_like(s_line), "g:")):
+        bottom.plot(*ref.to_cartesian(s_line, d).T, style, lw=1)
     for ob in world.true_obstacles():
         bottom.fill(*_closed(ob.footprint).T, color="tab:gray" if ob.kind == "vehicle" else "tab:blue", alpha=0.7)
     v = scenario.ego.vehicle
@@ -118,8 +124,8 @@ def plot_run(frames: Sequence[RunFrame], trajectory: np.ndarray, scenario: Scena
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     for ax, f in zip(axes.flat, frames):
-        for d, style in ((scenario.road.right_limit, "k-"), (scenario.road.left_limit, "k-"), (0.0, "g:")):
-            ax.plot(*ref.to_cartesian(s_line, np.full_like(s_line, d)).T, style, lw=1)
+        for d, style in (*_road_lines(scenario, s_line), (np.zeros_like(s_line), "g:")):
+            ax.plot(*ref.to_cartesian(s_line, d).T, style, lw=1)
         for outline in f.perceived:
             ax.fill(*_closed(outline).T, color="salmon", alpha=0.35, lw=0)
         for kind, corners in f.obstacles:

@@ -1,7 +1,13 @@
-"""Scenario files (`fcp-scenario/1`): the pydantic model of `scenario.schema.json`.
+"""Scenario files (`fcp-scenario/2`, and `fcp-scenario/1` as before): the pydantic model of `scenario.schema.json`.
 
 Field names and defaults follow the schema exactly. SI units, radians; Frenet d is
 positive to the left of the reference path.
+
+Version 2 adds what real roads need (CommonRoad scenarios convert to it, `common/commonroad.py`):
+road limits varying along s (`road.profile`), obstacles following given states over time
+(`motion.type = "trajectory"`), a goal region along s with a time window and a speed interval
+(`goal.s_max`, `goal.time`, `goal.speed`) and where the scenario came from (`source`). A
+`fcp-scenario/1` file loads unchanged; using a version-2 field in one names the field.
 """
 
 from __future__ import annotations
@@ -12,11 +18,13 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from common.model import EgoShape
+from common.model import Array, EgoShape, RoadLimits
 
-FORMAT = "fcp-scenario/1"
+FORMAT = "fcp-scenario/2"
+FORMATS = ("fcp-scenario/1", FORMAT)  # every version that loads
 FULL_SIZE_LENGTH = 4.5  # [m] the car every length default is tuned for
 
 
@@ -70,16 +78,58 @@ class ReferencePathSpec(_Model):
         return float(np.linalg.norm(np.diff(np.asarray(self.waypoints, dtype=float), axis=0), axis=1).sum())
 
 
+Lateral = Annotated[float, Field(ge=-100.0, le=100.0)]
+
+
+class RoadProfile(_Model):
+    """Road limits that vary along s: linear between rows, held beyond the first and last (version 2)."""
+
+    s: list[Annotated[float, Field(ge=-MAX_ROUTE, le=2 * MAX_ROUTE)]] = Field(
+        min_length=1, max_length=MAX_WAYPOINTS,
+        description=f"stations along the reference path [m], strictly increasing, within -{MAX_ROUTE:g} to "
+                    f"{2 * MAX_ROUTE:g}, 1 to {MAX_WAYPOINTS} rows")
+    right: list[Lateral] = Field(description="lowest drivable d at each station [m], within ±100")
+    left: list[Lateral] = Field(description="highest drivable d at each station [m], within ±100, above right")
+
+    @model_validator(mode="after")
+    def _rows(self) -> RoadProfile:
+        if not len(self.s) == len(self.right) == len(self.left):
+            raise ValueError(f"s, right and left need one value per row ({len(self.s)}, {len(self.right)}, "
+                             f"{len(self.left)} given)")
+        bad = np.flatnonzero(np.diff(self.s) <= 0.0)
+        if bad.size:
+            raise ValueError(f"s must increase strictly (row {int(bad[0]) + 1})")
+        narrow = np.flatnonzero(np.asarray(self.right) >= np.asarray(self.left))
+        if narrow.size:
+            raise ValueError(f"row {int(narrow[0])}: right must be below left")
+        return self
+
+
 class Road(_Model):
-    right_limit: float = Field(ge=-100.0, le=100.0, description="lowest drivable d [m], within ±100")
-    left_limit: float = Field(ge=-100.0, le=100.0, description="highest drivable d [m], within ±100")
+    right_limit: float = Field(ge=-100.0, le=100.0, description="lowest drivable d [m], within ±100; with a "
+                                                                 "profile, at most its lowest right value")
+    left_limit: float = Field(ge=-100.0, le=100.0, description="highest drivable d [m], within ±100; with a "
+                                                                "profile, at least its highest left value")
     lane_width: float = Field(3.5, ge=0.05, le=20.0, description="width of one lane [m], 0.05 to 20")
+    profile: RoadProfile | None = Field(None, description="limits varying along s [m] (version 2); "
+                                                          "right_limit/left_limit are then its envelope")
 
     @model_validator(mode="after")
     def _ordered(self) -> Road:
         if self.right_limit >= self.left_limit:
             raise ValueError("right_limit must be below left_limit")
+        p = self.profile
+        if p is not None and (min(p.right) < self.right_limit or max(p.left) > self.left_limit):
+            raise ValueError(f"profile reaches [{min(p.right):g}, {max(p.left):g}] m, beyond right_limit/left_limit "
+                             f"[{self.right_limit:g}, {self.left_limit:g}] m")
         return self
+
+    def limits(self) -> RoadLimits:
+        """The planner's road limits (varying along s with a profile)."""
+        if self.profile is None:
+            return RoadLimits(right=self.right_limit, left=self.left_limit)
+        return RoadLimits(right=self.right_limit, left=self.left_limit,
+                          profile=tuple(zip(self.profile.s, self.profile.right, self.profile.left, strict=True)))
 
 
 class FrenetPose(_Model):
@@ -153,7 +203,50 @@ class FollowLane(_Model):
                          description=f"along the reference path at constant d [m/s], 0 to {MAX_SPEED:g}")
 
 
-Motion = Annotated[ConstantVelocity | FollowLane, Field(discriminator="type")]
+class TrajectoryState(_Model):
+    t: float = Field(ge=0, le=3600.0, description="time [s] of simulated time, 0 to 3600")
+    x: Coordinate = Field(description=f"centre [m], within ±{MAX_COORD:g}")
+    y: Coordinate = Field(description=f"centre [m], within ±{MAX_COORD:g}")
+    yaw: float = Field(ge=-TURN, le=TURN, description="[rad], within ±2π")
+    speed: float = Field(0.0, ge=-MAX_SPEED, le=MAX_SPEED, description=f"along yaw [m/s], within ±{MAX_SPEED:g}")
+
+
+class Trajectory(_Model):
+    """Given states over time (CommonRoad's dynamic obstacles), linear between states (version 2).
+
+    The obstacle is in the scene from the first state's time to the last one's; `pose` is ignored."""
+
+    type: Literal["trajectory"]
+    states: list[TrajectoryState] = Field(min_length=1, max_length=MAX_WAYPOINTS,
+                                          description=f"1 to {MAX_WAYPOINTS} states, t strictly increasing [s]")
+    vanish: bool = Field(True, description="true: gone after the last state (CommonRoad's rule); "
+                                           "false: stays at it [-]")
+
+    @model_validator(mode="after")
+    def _increasing(self) -> Trajectory:
+        t = np.array([s.t for s in self.states])
+        bad = np.flatnonzero(np.diff(t) <= 0.0)
+        if bad.size:
+            raise ValueError(f"states.{int(bad[0]) + 1}.t must be after the state before it")
+        return self
+
+    def at(self, t: float) -> TrajectoryState | None:
+        """The interpolated state at time t [s]; None while the obstacle is not in the scene."""
+        st = self.states
+        if t < st[0].t - 1e-9 or (self.vanish and t > st[-1].t + 1e-9):
+            return None
+        if t >= st[-1].t:
+            return st[-1]
+        times = [s.t for s in st]
+        i = max(0, int(np.searchsorted(times, t, side="right")) - 1)
+        a, b = st[i], st[i + 1]
+        w = (t - a.t) / (b.t - a.t)
+        dyaw = float((b.yaw - a.yaw + np.pi) % TURN - np.pi)
+        return TrajectoryState(t=t, x=a.x + w * (b.x - a.x), y=a.y + w * (b.y - a.y), yaw=a.yaw + w * dyaw,
+                               speed=a.speed + w * (b.speed - a.speed))
+
+
+Motion = Annotated[ConstantVelocity | FollowLane | Trajectory, Field(discriminator="type")]
 
 _DEFAULT_SIZE = {"vehicle": (4.5, 1.8), "pedestrian": (0.5, 0.5)}
 
@@ -184,8 +277,12 @@ class Obstacle(_Model):
 
     @property
     def speed(self) -> float:
-        """Speed of its motion, 0 when static [m/s]."""
-        return 0.0 if self.motion is None else abs(self.motion.speed)
+        """Speed of its motion (a trajectory's first state's), 0 when static [m/s]."""
+        if self.motion is None:
+            return 0.0
+        if isinstance(self.motion, Trajectory):
+            return abs(self.motion.states[0].speed)
+        return abs(self.motion.speed)
 
 
 class Perception(_Model):
@@ -202,13 +299,81 @@ class Randomize(_Model):
     heading: float = Field(0.0, ge=0, le=TURN, description="full width of the uniform heading range [rad], 0 to 2π")
 
 
+class Interval(_Model):
+    lo: float = Field(ge=0, le=3600.0, description="lower end, 0 to 3600 (s for a time, m/s for a speed)")
+    hi: float = Field(ge=0, le=3600.0, description="upper end, at least lo, at most 3600")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Interval:
+        if self.hi < self.lo:
+            raise ValueError(f"hi {self.hi:g} is below lo {self.lo:g}")
+        return self
+
+    def __contains__(self, v: float) -> bool:
+        return self.lo - 1e-9 <= v <= self.hi + 1e-9
+
+
 class Goal(_Model):
     s: float = Field(description="the run succeeds when the ego's s passes this [m]; ahead of the start, "
                                  "at most the route's length")
+    s_max: float | None = Field(None, description="end of the goal region along s [m], above s (version 2; "
+                                                  "default: no end)")
+    time: Interval | None = Field(None, description="the ego must be in the region within this window [s] of "
+                                                    "simulated time (version 2)")
+    speed: Interval | None = Field(None, description="and at a speed within this interval [m/s] (version 2)")
+
+    @model_validator(mode="after")
+    def _region(self) -> Goal:
+        if self.s_max is not None and self.s_max <= self.s:
+            raise ValueError(f"s_max {self.s_max:g} m must be above s {self.s:g} m")
+        return self
+
+    @property
+    def timed(self) -> bool:
+        """True when the goal has a region end, a time window or a speed interval (more than passing s)."""
+        return self.s_max is not None or self.time is not None or self.speed is not None
+
+    def reached(self, s: Array, t: Array, speed: Array) -> NDArray[np.bool_]:
+        """Per sample: the ego's s [m] in the region, t [s] in the window and speed [m/s] in the interval."""
+        s, t, speed = (np.asarray(v, dtype=float) for v in (s, t, speed))
+        ok = s >= self.s
+        if self.s_max is not None:
+            ok &= s <= self.s_max
+        if self.time is not None:
+            ok &= (t >= self.time.lo - 1e-9) & (t <= self.time.hi + 1e-9)
+        if self.speed is not None:
+            ok &= (speed >= self.speed.lo - 1e-9) & (speed <= self.speed.hi + 1e-9)
+        return ok
+
+    def pace(self, s: float, t: float, cruise: float) -> float:
+        """The speed to drive at [m/s] from s [m] at time t [s] to be in the region in the middle of the time
+        window: the cruise speed without a window, and once the window has opened. Kept in the speed interval."""
+        v = cruise
+        if self.time is not None:
+            end = self.s_max if self.s_max is not None else self.s
+            target = 0.5 * (self.s + end)
+            due = 0.5 * (self.time.lo + self.time.hi)
+            if t < due and s < target:
+                v = min(cruise, (target - s) / (due - t))
+        if self.speed is not None:
+            v = min(max(v, self.speed.lo), max(self.speed.hi, 1e-3))
+        return max(v, 0.0)
+
+
+class Source(_Model):
+    """Where a converted scenario came from (version 2): enough to write a solution for it."""
+
+    format: Literal["commonroad"]
+    file: str = Field(min_length=1, max_length=4096, description="the CommonRoad XML file, as given")
+    benchmark_id: str = Field(max_length=200, pattern=ONE_LINE, description="the scenario's id")
+    planning_problem_id: int = Field(ge=0, description="the planning problem driven [-]")
+    dt: float = Field(gt=0, le=10.0, description="the scenario's time step [s], > 0 to 10")
+    vehicle_type: int = Field(ge=1, le=4, description="CommonRoad vehicle type id: 1 Ford Escort, 2 BMW 320i, "
+                                                      "3 VW Vanagon, 4 semi-trailer truck [-]")
 
 
 class Scenario(_Model):
-    format: Literal["fcp-scenario/1"]
+    format: Literal["fcp-scenario/1", "fcp-scenario/2"] = Field(description="the file's version")
     name: str = Field(min_length=1, max_length=200, pattern=ONE_LINE, description="1 to 200 characters on one line")
     description: str = ""
     reference_path: ReferencePathSpec
@@ -220,6 +385,21 @@ class Scenario(_Model):
     goal: Goal
     time_limit: float = Field(60.0, ge=0.01, le=3600.0, description="[s] of simulated time, 0.01 to 3600")
     seed: int = Field(0, ge=0, le=2**63 - 1, description="perception-noise seed, 0 to 2⁶³−1")
+    source: Source | None = Field(None, description="where a converted scenario came from (version 2)")
+
+    @model_validator(mode="after")
+    def _version(self) -> Scenario:
+        if self.format != "fcp-scenario/1":
+            return self
+        used = [name for name, present in (
+            ("road.profile", self.road.profile is not None),
+            ("goal.s_max", self.goal.s_max is not None), ("goal.time", self.goal.time is not None),
+            ("goal.speed", self.goal.speed is not None), ("source", self.source is not None),
+        ) if present]
+        used += [f"obstacles.{i}.motion" for i, o in enumerate(self.obstacles) if isinstance(o.motion, Trajectory)]
+        if used:
+            raise ValueError(f"{used[0]}: needs format {FORMAT!r} (the file says 'fcp-scenario/1')")
+        return self
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Scenario:
@@ -242,6 +422,10 @@ class Scenario(_Model):
         if not start.s < self.goal.s <= length:
             raise ValueError(f"goal.s = {self.goal.s:g} m must be ahead of the start ({start.s:g} m) and on the "
                              f"route (at most {length:.2f} m)")
+        right, left = road.limits().at(np.array([start.s]))
+        if not right[0] <= start.d <= left[0]:
+            raise ValueError(f"ego.start.d = {start.d:g} m is off the road's profile at s = {start.s:g} m "
+                             f"[{right[0]:g}, {left[0]:g}] m")
         return self
 
     def warnings(self) -> list[str]:
@@ -249,9 +433,10 @@ class Scenario(_Model):
         out: list[str] = []
         ego, road, veh = self.ego.start, self.road, self.ego.vehicle
         half = 0.5 * veh.width
-        if ego.d - half < road.right_limit or ego.d + half > road.left_limit:
+        right, left = (float(v[0]) for v in road.limits().at(np.array([ego.s])))
+        if ego.d - half < right or ego.d + half > left:
             out.append(f"ego.start.d: the ego ({veh.width:g} m wide at d = {ego.d:g} m) overhangs the road "
-                       f"[{road.right_limit:g}, {road.left_limit:g}] m")
+                       f"[{right:g}, {left:g}] m")
         if abs((ego.heading + np.pi) % TURN - np.pi) > 0.5 * np.pi:
             out.append(f"ego.start.heading: {ego.heading:g} rad faces against the route")
         if ego.speed > veh.max_speed:

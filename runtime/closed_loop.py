@@ -86,17 +86,20 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     next_frame = 0.0
     step = 0
     goal = scenario.goal.s + config.goal_overrun
+    s_now = float(ref.to_frenet(np.array([world.ego_state().x, world.ego_state().y]))[0])
     while world.t < scenario.time_limit:
         ego = world.ego_state()
         is_cycle = step % steps_per_plan == 0
         if is_cycle:
+            # a goal with a time window sets the pace: in its region in the middle of the window
+            cruise = scenario.goal.pace(s_now, world.t, scenario.ego.cruise_speed)
             cycle = planner.step(world.perceive(rng), ego)
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             switches.add(cycle.partition)
             tracker.on_path(cycle.result.path, world.t)
             tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
-                         scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static)
+                         cruise, cycle.scene.dynamic, cycle.scene.static)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:
@@ -110,8 +113,13 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
         if progress and is_cycle:
             progress(world.t)
         s_now = float(ref.to_frenet(np.array([ego.x, ego.y]))[0])
-        if s_now >= goal:
+        if not scenario.goal.timed and s_now >= goal:
             break
+        if scenario.goal.timed:
+            speed_now = world.ego_state().speed
+            past = scenario.goal.s_max is not None and s_now > scenario.goal.s_max + config.goal_overrun
+            if past or bool(scenario.goal.reached(np.array([s_now]), np.array([world.t]), np.array([speed_now]))[0]):
+                break
     ego = world.ego_state()
     log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
             [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True)

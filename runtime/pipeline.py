@@ -82,7 +82,7 @@ class Planner:
                      policy: str | None = None) -> Self:
         config = config or PlannerConfig.for_vehicle(scenario.ego.vehicle)
         ref = ReferencePath(scenario.reference_path.waypoints)
-        road = RoadLimits(right=scenario.road.right_limit, left=scenario.road.left_limit)
+        road = scenario.road.limits()
         return cls(config, ego_shape(scenario.ego.vehicle), ref, road, policy)
 
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:

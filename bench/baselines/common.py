@@ -325,7 +325,7 @@ class BaselinePlanner:
         if vehicle.scale != 1.0:
             config = config.scaled(vehicle.scale)
         ref = ReferencePath(scenario.reference_path.waypoints)
-        road = RoadLimits(right=scenario.road.right_limit, left=scenario.road.left_limit)
+        road = scenario.road.limits()
         return cls(config, ego_shape(vehicle), ref, road, stages.perception, stages.bounds, **kwargs)
 
     @classmethod

@@ -18,7 +18,7 @@ _NO_POINTS = np.empty((0, 2))
 def corridor(scene: FrenetScene, partition: Partition, ego: EgoShape, config: BoundsConfig) -> Corridor:
     """Algorithm 1 of the paper: one vectorised pass over the obstacle points, O(N_o).
 
-    Starting from the road limits (narrowed by `road_margin`), every edge point p = [p_s, p_d]
+    Starting from the road limits at each knot (narrowed by `road_margin`), every edge point p = [p_s, p_d]
     of an obstacle in 𝒪^lb raises d_lb at knot ind = ⌊(p_s − s0)/Δs⌋ and, for the obstacle
     corner between two knots, at ind + 1; points of 𝒪^ub lower d_ub likewise. Points with
     ind outside 0..N−1 (before s0 or beyond the horizon) are ignored. The road/obstacle
@@ -36,8 +36,9 @@ def corridor(scene: FrenetScene, partition: Partition, ego: EgoShape, config: Bo
     """
     grid = scene.grid
     static = {o.id: o for o in scene.static}
-    d_lb = np.full(grid.n, scene.road.right + config.road_margin)
-    d_ub = np.full(grid.n, scene.road.left - config.road_margin)
+    road_right, road_left = scene.road.at(grid.s)  # the road's limits where each knot lies
+    d_lb = road_right + config.road_margin
+    d_ub = road_left - config.road_margin
     # a blocked obstacle still bounds the corridor on the ego's side, so the path up to the stop
     # never aims through it
     below_ego = tuple(i for i in partition.blocked if i in static and static[i].d < scene.ego.d)

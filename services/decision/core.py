@@ -100,11 +100,14 @@ def find_gaps(scene: FrenetScene, ego: EgoShape, config: DecisionConfig,
     s_overlap = (s_lo[:, None] <= s_hi[None, :]) & (s_hi[:, None] >= s_lo[None, :])
     below = s_overlap & (d_hi[None, :] < d_lo[:, None])
     above = s_overlap & (d_lo[None, :] > d_hi[:, None])
-    below_lo = np.maximum(road.right, np.where(below, d_hi[None, :], -np.inf).max(axis=1))
-    above_hi = np.minimum(road.left, np.where(above, d_lo[None, :], np.inf).min(axis=1))
+    # the road's tightest limits beside each group (a road narrowing along s narrows its gaps)
+    edges = np.array([road.narrowest(lo, hi) for lo, hi in zip(s_lo, s_hi)]).reshape(-1, 2)
+    road_right, road_left = edges[:, 0], edges[:, 1]
+    below_lo = np.maximum(road_right, np.where(below, d_hi[None, :], -np.inf).max(axis=1))
+    above_hi = np.minimum(road_left, np.where(above, d_lo[None, :], np.inf).min(axis=1))
     # an obstacle reaching past a road edge leaves the road itself as the gap on its other side
-    below_hi = np.minimum(d_lo, road.left)
-    above_lo = np.maximum(d_hi, road.right)
+    below_hi = np.minimum(d_lo, road_left)
+    above_lo = np.maximum(d_hi, road_right)
 
     members: dict[int, list[str]] = {}
     for o, g in zip(obstacles, group_of):

@@ -209,8 +209,9 @@ def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Pat
     if previous is None or len(previous.s) < 2:
         return corridor
     half = 0.5 * ego.width + config.ego_margin
-    road_lb = scene.road.right + config.road_margin + half
-    road_ub = scene.road.left - config.road_margin - half
+    road_right, road_left = scene.road.at(corridor.s)
+    road_lb = road_right + config.road_margin + half
+    road_ub = road_left - config.road_margin - half
     reach = 0.5 * ego.length * np.abs(np.sin(np.interp(corridor.s, previous.s, previous.phi)))
     reach[0] = 0.0
     d_lb, d_ub = np.asarray(corridor.d_lb, dtype=float), np.asarray(corridor.d_ub, dtype=float)

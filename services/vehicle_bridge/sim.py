@@ -2,7 +2,8 @@
 
 The ego is a kinematic bicycle at its centre of mass (paper Sec. III-D1, the same model the
 planner assumes); the other road users move as the scenario says (static, constant velocity,
-or following the reference path at constant d). Pure: no transport, no files.
+following the reference path at constant d, or through given states over time — in the scene only
+between its first and last state). Pure: no transport, no files.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from common.frenet import ReferencePath, wrap_angle
 from common.geometry import box_corners
 from common.model import Array, EgoState, ObjectKind, PerceivedObject
-from common.scenario import Obstacle, Scenario, Vehicle
+from common.scenario import Obstacle, Scenario, Trajectory, Vehicle
 from services.vehicle_bridge.config import SimConfig
 
 _EPS_TIME = 1e-9  # [s] so that a step landing exactly on the watchdog timeout does not trip it
@@ -102,6 +103,7 @@ class MotionKind(StrEnum):
     STATIC = "static"
     CONSTANT_VELOCITY = "constant_velocity"
     FOLLOW_LANE = "follow_lane"
+    TRAJECTORY = "trajectory"
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,8 @@ class _Actor:
     s: float = 0.0
     d: float = 0.0
     direction: float = 1.0  # +1 towards increasing s, −1 towards decreasing s
+    trajectory: Trajectory | None = None
+    present: bool = True  # a trajectory's obstacle is in the scene only between its first and last state
 
 
 class World:
@@ -173,6 +177,14 @@ class World:
             heading = float(self.ref.frenet_heading(yaw, s))
         length, width = o.size
         motion = MotionKind.STATIC if o.motion is None else MotionKind(o.motion.type)
+        if isinstance(o.motion, Trajectory):
+            state0 = o.motion.at(0.0)
+            first = o.motion.states[0] if state0 is None else state0
+            trajectory_state = TrueObstacle(
+                id=o.id, kind=ObjectKind(o.kind), x=first.x, y=first.y, yaw=float(wrap_angle(first.yaw)),
+                speed=first.speed, length=length, width=width, motion=motion,
+            )
+            return _Actor(state=trajectory_state, trajectory=o.motion, present=state0 is not None)
         speed = 0.0 if o.motion is None else float(o.motion.speed)
         direction = -1.0 if abs(float(wrap_angle(heading))) > math.pi / 2 else 1.0
         if motion is MotionKind.FOLLOW_LANE:
@@ -226,6 +238,12 @@ class World:
             if actor.state.motion is MotionKind.FOLLOW_LANE:
                 x, y = (float(c) for c in self.ref.to_cartesian(actor.s, actor.d))
                 actor.state = replace(actor.state, x=x, y=y, yaw=self._lane_yaw(actor.s, actor.direction))
+            elif actor.trajectory is not None:
+                given = actor.trajectory.at(self.t)
+                actor.present = given is not None
+                if given is not None:
+                    actor.state = replace(actor.state, x=given.x, y=given.y, yaw=float(wrap_angle(given.yaw)),
+                                          speed=given.speed)
 
     def _advance(self, actor: _Actor, h: float) -> None:
         st = actor.state
@@ -252,8 +270,8 @@ class World:
         return box_corners(st.x, st.y, st.yaw, veh.length, veh.width)
 
     def true_obstacles(self) -> list[TrueObstacle]:
-        """Every obstacle's true state and footprint, in scenario order."""
-        return [a.state for a in self._actors]
+        """Every obstacle in the scene now: true state and footprint, in scenario order."""
+        return [a.state for a in self._actors if a.present]
 
     def perceive(self, rng: np.random.Generator | None = None, noise: bool = True) -> list[PerceivedObject]:
         """Objects whose centre lies within perception.range of the ego, with Gaussian noise.
@@ -271,7 +289,7 @@ class World:
             st = actor.state
             draw = rng.normal(0.0, 1.0, 3) * (p.position_noise_std, p.position_noise_std, p.heading_noise_std)
             err = draw if noise else np.zeros(3)
-            if math.hypot(st.x - ego.x, st.y - ego.y) > p.range:
+            if not actor.present or math.hypot(st.x - ego.x, st.y - ego.y) > p.range:
                 continue
             out.append(
                 PerceivedObject(

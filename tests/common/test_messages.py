@@ -228,6 +228,19 @@ def test_reference_path_from_every_scenario(path):
     assert m.VehicleParams.from_vehicle(sc.ego.vehicle).to_vehicle() == sc.ego.vehicle
 
 
+
+def test_a_road_varying_along_s_crosses_the_wire_on_the_route_and_the_scene():
+    sc = load_scenario(SCENARIOS[0])
+    data = sc.model_dump()
+    data["format"] = "fcp-scenario/2"
+    data["road"]["profile"] = {"s": [0.0, 40.0, 80.0], "right": [-2.5, -1.0, -2.0], "left": [5.25, 3.0, 4.0]}
+    profiled = type(sc).model_validate(data)
+    road = wire(m.ReferencePathMsg.from_scenario(profiled, H)).road()
+    assert road == profiled.road.limits() and road.profile[1] == (40.0, -1.0, 3.0)
+    assert m.RoadMsg.from_road(road).to_road() == road
+    with pytest.raises(ValidationError, match="profile_s must increase"):
+        m.RoadMsg(right=-3, left=3, profile=np.array([[-1.0, 1.0], [-1.0, 1.0]]), profile_s=np.array([1.0, 1.0]))
+
 # -- construction-side validation ------------------------------------------------------
 def test_literals_match_the_model_enums():
     def literal(model, field):

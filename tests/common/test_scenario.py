@@ -48,7 +48,7 @@ def test_defaults_follow_schema():
         (lambda d: d["obstacles"][0].pop("frenet"), "obstacles.0"),
         (lambda d: d["obstacles"][2]["frenet"].update(s="far"), "obstacles.2.frenet.s"),
         (lambda d: d["ego"]["vehicle"].update(width=-1.0), "ego.vehicle.width"),
-        (lambda d: d.update(format="fcp-scenario/2"), "format"),
+        (lambda d: d.update(format="fcp-scenario/3"), "format"),
         (lambda d: d.update(colour="red"), "colour"),
         (lambda d: d["reference_path"].update(waypoints=[[0, 0]]), "reference_path.waypoints"),
         (lambda d: d["obstacles"][3]["motion"].update(type="teleport"), "obstacles.3.motion"),
@@ -173,3 +173,81 @@ def test_commonroad_sized_scenario_validates():
     data["perception"]["range"] = 200.0
     sc = parse_scenario(data)
     assert len(sc.obstacles) == 2000 and sc.reference_path.length > 5000
+
+
+# -- version 2 ------------------------------------------------------------------------------
+def _v2(**update) -> dict:
+    data = _base()
+    data["format"] = "fcp-scenario/2"
+    data.update(update)
+    return data
+
+
+def test_version_2_loads_a_road_profile_a_trajectory_a_timed_goal_and_the_source():
+    data = _v2(goal={"s": 100.0, "s_max": 120.0, "time": {"lo": 10.0, "hi": 14.0}, "speed": {"lo": 5.0, "hi": 9.0}},
+               source={"format": "commonroad", "file": "X.xml", "benchmark_id": "X", "planning_problem_id": 7,
+                       "dt": 0.1, "vehicle_type": 2})
+    data["road"]["profile"] = {"s": [0.0, 50.0, 100.0], "right": [-2.5, -1.0, -2.5], "left": [5.25, 3.0, 5.25]}
+    data["obstacles"].append({"id": "moving", "kind": "vehicle", "pose": {"x": 0, "y": 0}, "motion": {
+        "type": "trajectory", "states": [{"t": 0, "x": 1, "y": 2, "yaw": 0}, {"t": 1, "x": 2, "y": 2, "yaw": 0}]}})
+    sc = parse_scenario(data)
+    road = sc.road.limits()
+    right, left = road.at(np.array([0.0, 25.0, 50.0, 200.0]))
+    np.testing.assert_allclose(right, [-2.5, -1.75, -1.0, -2.5])
+    np.testing.assert_allclose(left, [5.25, 4.125, 3.0, 5.25])
+    assert road.narrowest(40.0, 60.0) == (-1.0, 3.0)
+    assert sc.source.vehicle_type == 2 and sc.goal.timed
+    assert list(sc.goal.reached([99.0, 110.0, 110.0, 110.0, 121.0], [12.0, 12.0, 9.0, 12.0, 12.0],
+                                [6.0, 6.0, 6.0, 10.0, 6.0])) == [False, True, False, False, False]
+
+
+def test_a_version_1_file_still_loads_and_its_goal_is_passing_s():
+    sc = load_scenario(Path(__file__).parents[2] / "scenarios" / "paper_comparative.json")
+    assert not sc.goal.timed and sc.road.profile is None
+    assert sc.road.limits().at(np.array([0.0, 1e4]))[0].tolist() == [sc.road.right_limit] * 2
+    assert list(sc.goal.reached([sc.goal.s - 1, sc.goal.s + 500], [0.0, 1e3], [0.0, 0.0])) == [False, True]
+
+
+def test_goal_pace_arrives_in_the_middle_of_the_window_within_the_speed_interval():
+    goal = parse_scenario(_v2(goal={"s": 100.0, "s_max": 120.0, "time": {"lo": 10.0, "hi": 14.0}})).goal
+    assert goal.pace(0.0, 0.0, 20.0) == pytest.approx(110.0 / 12.0)
+    assert goal.pace(0.0, 0.0, 5.0) == 5.0  # never above the cruise speed
+    assert goal.pace(105.0, 13.0, 8.0) == 8.0  # the window is open: cruise on
+    timed = parse_scenario(_v2(goal={"s": 100.0, "time": {"lo": 50, "hi": 60}, "speed": {"lo": 3, "hi": 4}})).goal
+    assert timed.pace(0.0, 0.0, 10.0) == 3.0
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda d: d["road"].update(profile={"s": [0, 1], "right": [-1, -1], "left": [1, 1]}), "road.profile: needs format"),
+    (lambda d: d["goal"].update(time={"lo": 1, "hi": 2}), "goal.time: needs format"),
+    (lambda d: d["obstacles"][0].update(motion={"type": "trajectory", "states": [{"t": 0, "x": 0, "y": 0, "yaw": 0}]}),
+     "obstacles.0.motion: needs format"),
+])
+def test_a_version_1_file_using_a_version_2_field_names_it(tmp_path, mutate, field):
+    data = _base()
+    mutate(data)
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ScenarioError, match=rf"^{path}: {field} 'fcp-scenario/2'"):
+        load_scenario(path)
+
+
+@pytest.mark.parametrize("profile, field", [
+    ({"s": [0, 0], "right": [-1, -1], "left": [1, 1]}, "road.profile: Value error, s must increase|road.profile: s must"),
+    ({"s": [0, 1], "right": [-1], "left": [1, 1]}, "road.profile: s, right and left need one value per row"),
+    ({"s": [0, 1], "right": [-1, 2], "left": [1, 1]}, "road.profile: row 1: right must be below left"),
+    ({"s": [0, 1], "right": [-9, -1], "left": [1, 1]}, "road: profile reaches"),
+])
+def test_a_bad_road_profile_names_the_field(profile, field):
+    data = _v2()
+    data["road"]["profile"] = profile
+    with pytest.raises(ScenarioError, match=field):
+        parse_scenario(data)
+
+
+def test_a_trajectory_must_go_forward_in_time():
+    data = _v2()
+    data["obstacles"][0]["motion"] = {"type": "trajectory", "states": [{"t": 1, "x": 0, "y": 0, "yaw": 0},
+                                                                       {"t": 1, "x": 1, "y": 0, "yaw": 0}]}
+    with pytest.raises(ScenarioError, match=r"obstacles\.0\.motion\.trajectory: states\.1\.t must be after"):
+        parse_scenario(data)

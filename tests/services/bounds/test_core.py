@@ -323,3 +323,34 @@ def test_longitudinal_dilation_covers_the_ego_half_length():
     np.testing.assert_allclose(wide.d_lb[0:8], 0.7 + HALF)
     blocked = corridor(scene(ped), partition(blocked=["p"]), EGO, BoundsConfig(road_margin=0.0))
     assert np.flatnonzero(blocked.blocked).tolist() == [0, 1, 2, 3, 4, 5, 6, 7]
+
+
+def test_road_limits_varying_along_s_reach_the_corridor():
+    # the road narrows from [-2.5, 5.25] at s = 10 to [-1.0, 2.0] at s = 20, then holds
+    road = RoadLimits.along([10.0, 20.0], [-2.5, -1.0], [5.25, 2.0])
+    cfg = BoundsConfig(road_margin=0.2)
+    result = corridor(scene(road=road), partition(), EGO, cfg)
+    right, left = road.at(GRID.s)
+    np.testing.assert_allclose(right, np.interp(GRID.s, [10.0, 20.0], [-2.5, -1.0]))
+    # the ego's front and rear reach ℓ/2 along s: a knot is bounded by the road where its body is narrowest
+    from scipy.ndimage import maximum_filter1d, minimum_filter1d
+    size = 2 * math.ceil(0.5 * EGO.length / GRID.ds) + 1
+    np.testing.assert_allclose(result.d_lb, maximum_filter1d(right, size, mode="nearest") + cfg.road_margin
+                               + HALF + cfg.ego_margin)
+    np.testing.assert_allclose(result.d_ub, minimum_filter1d(left, size, mode="nearest") - cfg.road_margin
+                               - HALF - cfg.ego_margin)
+    assert result.d_ub[-1] == pytest.approx(2.0 - 0.2 - HALF - cfg.ego_margin)
+    assert result.d_ub[0] - result.d_ub[-1] > 2.0  # not the envelope: the road where each knot is
+
+
+def test_a_road_narrowing_beside_an_obstacle_closes_its_gap():
+    from services.decision.config import DecisionConfig
+    from services.decision.core import find_gaps
+
+    car = box("car", 30.0, 34.5, -0.9, 0.9)
+    wide = scene(car, grid=Grid(s0=0.0, ds=1.0, n=60), road=RoadLimits(right=-5.0, left=5.0))
+    narrow_there = scene(car, grid=Grid(s0=0.0, ds=1.0, n=60),
+                         road=RoadLimits.along([0.0, 25.0, 28.0], [-5.0, -5.0, -1.0], [5.0, 5.0, 5.0]))
+    assert find_gaps(wide, EGO, DecisionConfig())["car"].below.fits
+    assert not find_gaps(narrow_there, EGO, DecisionConfig())["car"].below.fits
+    assert find_gaps(narrow_there, EGO, DecisionConfig())["car"].above.fits

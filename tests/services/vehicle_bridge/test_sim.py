@@ -263,3 +263,41 @@ def test_ego_state_and_time_advance_together():
     assert world.t == pytest.approx(0.25) and ego.stamp == pytest.approx(0.25)
     assert ego.x == pytest.approx(5.0 * 0.25 + 0.5 * 0.25**2) and ego.accel == pytest.approx(1.0)
     assert isinstance(world.ref, ReferencePath)
+
+
+def _v2(data):
+    return parse_scenario({**data.model_dump(), "format": "fcp-scenario/2"})
+
+
+def test_a_trajectory_obstacle_moves_as_given_and_leaves_after_its_last_state():
+    states = [{"t": 1.0, "x": 60.0, "y": 3.5, "yaw": 0.0, "speed": 4.0},
+              {"t": 3.0, "x": 68.0, "y": 3.5, "yaw": 0.5, "speed": 6.0}]
+    sc = _v2(scenario())
+    sc = parse_scenario({**sc.model_dump(), "obstacles": [
+        {"id": "given", "kind": "vehicle", "pose": {"x": 0.0, "y": 0.0}, "motion": {"type": "trajectory", "states": states}}]})
+    world = World(sc)
+    assert world.true_obstacles() == [] and world.perceive(noise=False) == []  # not yet in the scene
+    world.step(1.0)
+    (o,) = world.true_obstacles()
+    assert (o.x, o.y, o.speed, o.motion) == (60.0, 3.5, 4.0, MotionKind.TRAJECTORY)
+    world.step(1.0)
+    (o,) = world.true_obstacles()
+    assert (o.x, o.yaw, o.speed) == (pytest.approx(64.0), pytest.approx(0.25), pytest.approx(5.0))
+    assert [p.id for p in world.perceive(noise=False)] == ["given"]
+    world.step(1.0)
+    assert world.true_obstacles()[0].x == pytest.approx(68.0)
+    world.step(0.5)
+    assert world.true_obstacles() == []  # gone after its last state, as CommonRoad's obstacles are
+
+
+def test_a_trajectory_obstacle_that_does_not_vanish_stays_at_its_last_state():
+    states = [{"t": 0.0, "x": 60.0, "y": 3.5, "yaw": 0.0}, {"t": 1.0, "x": 61.0, "y": 3.5, "yaw": 0.0}]
+    sc = _v2(scenario())
+    sc = parse_scenario({**sc.model_dump(), "obstacles": [
+        {"id": "p", "kind": "pedestrian", "pose": {"x": 0.0, "y": 0.0},
+         "motion": {"type": "trajectory", "states": states, "vanish": False}}]})
+    world = World(sc)
+    assert world.true_obstacles()[0].x == 60.0
+    world.step(5.0)
+    assert world.true_obstacles()[0].x == pytest.approx(61.0)
+    assert world.true_obstacles()[0].kind is ObjectKind.PEDESTRIAN
