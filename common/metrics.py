@@ -38,9 +38,11 @@ class RunLog:
     speed: list[float] = field(default_factory=list)
     obstacles: list[list[ObstacleFootprint]] = field(default_factory=list)
     cycle_sample: list[bool] = field(default_factory=list)
+    steer: list[float] = field(default_factory=list)
 
     def add(self, t: float, x: float, y: float, yaw: float, speed: float,
-            obstacles: list[ObstacleFootprint], cycle_sample: bool) -> None:
+            obstacles: list[ObstacleFootprint], cycle_sample: bool, steer: float = 0.0) -> None:
+        self.steer.append(steer)
         self.t.append(t)
         self.x.append(x)
         self.y.append(y)
@@ -81,6 +83,21 @@ class ServiceStats(BaseModel):
     rejected: int
 
 
+class CommonRoadVerdict(BaseModel):
+    """CommonRoad's own checker on the run's solution file (`fcp sim --solution`)."""
+
+    model_config = ConfigDict(extra="forbid")
+    solution: str = Field(description="the solution file written")
+    valid: bool = Field(description="commonroad_dc valid_solution: goal, start, no collision, on the road, feasible")
+    goal_reached: bool = Field(description="the planning problem's goal reached (position, time, speed, orientation)")
+    collision: bool = Field(description="a collision with an obstacle of the scenario")
+    off_road: bool = Field(description="a collision with the lanelet network's boundary")
+    feasible: bool = Field(description="every KS transition feasible for the vehicle type")
+    cost: float | None = Field(description="the solution's cost (cost function below); null where not evaluated")
+    cost_function: str = Field(description="CommonRoad cost function id")
+    message: str = Field(description="the first check that failed, empty when valid")
+
+
 class RunReport(BaseModel):
     model_config = ConfigDict(extra="forbid")
     scenario: str
@@ -99,6 +116,7 @@ class RunReport(BaseModel):
         description="per static obstacle id given a side: how often its side changed between lower and upper "
         "over the run's partitions (risk and blocked cycles in between do not count) [-]",
     )
+    commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the run's solution")
 
 
 _TIME_TOLERANCE = 1e-6  # [s]

@@ -370,6 +370,8 @@ class Source(_Model):
     dt: float = Field(gt=0, le=10.0, description="the scenario's time step [s], > 0 to 10")
     vehicle_type: int = Field(ge=1, le=4, description="CommonRoad vehicle type id: 1 Ford Escort, 2 BMW 320i, "
                                                       "3 VW Vanagon, 4 semi-trailer truck [-]")
+    steer_rate_max: float | None = Field(None, gt=0, le=10.0, description="the vehicle type's steering-rate limit "
+                                         "|δ̇| [rad/s], > 0 to 10: the simulated car keeps to it")
 
 
 class Scenario(_Model):

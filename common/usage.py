@@ -19,13 +19,30 @@ class UsageError(ValueError):
 
 
 def scenario_arg(path: str | Path) -> Scenario:
-    """The scenario file, validated; its legal-but-unusual values as one warning line each on stderr."""
+    """The scenario file, validated; its legal-but-unusual values as one warning line each on stderr.
+
+    A `.xml` file is a CommonRoad scenario, converted (`common/commonroad.py`, the `[commonroad]` extra);
+    what the conversion could not represent is one warning line each as well."""
     from common.scenario import ScenarioError, load_scenario
 
     try:
-        scenario = load_scenario(path)
+        if Path(path).suffix.lower() == ".xml":
+            scenario, notes = convert_commonroad(path)
+        else:
+            scenario, notes = load_scenario(path), []
     except ScenarioError as err:
         raise UsageError(str(err)) from None
-    for warning in scenario.warnings():
+    for warning in [*notes, *scenario.warnings()]:
         print(f"fcp: warning: {path}: {warning}", file=sys.stderr)
     return scenario
+
+
+def convert_commonroad(path: str | Path) -> tuple[Scenario, list[str]]:
+    """A CommonRoad XML file as a scenario and the conversion's warnings; UsageError without the extra."""
+    try:
+        from common import commonroad
+    except ImportError as err:
+        raise UsageError(f"{path}: a CommonRoad scenario needs the commonroad extra "
+                         f"(pip install -e \".[commonroad]\"): {err}") from None
+    conversion = commonroad.convert(path)
+    return conversion.scenario, conversion.warnings

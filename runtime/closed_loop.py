@@ -45,6 +45,7 @@ class SimOutcome:
     report: RunReport
     frames: list[RunFrame] = field(default_factory=list)
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    states: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # t, x, y, yaw, speed, steer per sample
     cycles: list[CycleResult] = field(default_factory=list)
 
 
@@ -106,7 +107,8 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
                 frames.append(_frame(world, cycle, ref, world.t))
                 next_frame += config.frame_period
         log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
-                [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle)
+                [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle,
+                steer=ego.steer)
         command = tracker.command(ego, world.t, dt)
         world.step(dt, ActuatorCommand(command.accel, command.steer, command.speed), now=world.t)
         step += 1
@@ -122,8 +124,9 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
                 break
     ego = world.ego_state()
     log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
-            [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True)
+            [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True, steer=ego.steer)
     stats = PlannerStats(cycles=len(plan_ms), plan_ms_p50=float(np.median(plan_ms)) if plan_ms else 0.0,
                          plan_ms_max=float(np.max(plan_ms)) if plan_ms else 0.0, fallbacks=int(fallbacks))
     report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed, "side_switches": switches.counts})
-    return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles)
+    return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles,
+                      states=np.c_[log.t, log.x, log.y, log.yaw, log.speed, log.steer])

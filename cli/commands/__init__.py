@@ -16,7 +16,7 @@ from common.usage import UsageError, scenario_arg  # noqa: F401 — the one user
 VERBS = {
     "bench": "bench", "chaos": "chaos", "inspect": "inspect", "plan": "plan", "record": "record",
     "replay": "replay", "service": "runtime", "router": "runtime", "up": "runtime", "run": "runtime",
-    "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap", "export": "export",
+    "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap", "export": "export", "convert": "convert",
 }
 
 

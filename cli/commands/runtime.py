@@ -16,6 +16,7 @@ from cli.commands import UsageError, scenario_arg
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
+from common.scenario import Scenario
 from common.transport import (
     TransportError,
     ZenohSettings,
@@ -50,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                            ("demo", "the main job: paper_comparative over the distributed services")):
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--scenario", default=None if name == "run" else str(DEFAULT_SCENARIO),
-                       required=name == "run", help="scenario JSON file")
+                       required=name == "run", help="scenario JSON file, or a CommonRoad XML file")
         p.add_argument("--bridge", choices=("sim", "mushr") if name == "up" else ("sim",), default="sim",
                        help="vehicle backend")
         p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
@@ -138,8 +139,18 @@ def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None
                       log_dir=log_dir)
 
 
+def _load_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario; a CommonRoad file is converted once here and its JSON handed to the services."""
+    scenario = scenario_arg(args.scenario)
+    if Path(args.scenario).suffix.lower() == ".xml":
+        converted = Path(tempfile.mkdtemp(prefix="fcp-scenario-")) / f"{Path(args.scenario).stem}.json"
+        converted.write_text(scenario.model_dump_json(indent=1, exclude_none=True))
+        args.scenario = str(converted)
+    return scenario
+
+
 def run_up(args: argparse.Namespace) -> int:
-    scenario_arg(args.scenario)
+    _load_scenario(args)
     try:
         with _supervisor(args, None, None) as sup:
             ok = sup.wait_alive(timeout=60.0)
@@ -204,7 +215,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     """Up (the recorder first when recording), wait for the scenario's end (the bridge writes its
     report), stop the pipeline and add each service's final counters, stop the recorder last and
     add what it recorded (per key, and per publishing service to compare with `published`)."""
-    scenario = scenario_arg(args.scenario)
+    scenario = _load_scenario(args)
     tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
     budget = scenario.time_limit / args.time_scale + 90.0
     try:

@@ -11,12 +11,16 @@ from bench.baselines import PLANNERS, SAMPLING, make_planner
 from cli.commands import UsageError, scenario_arg
 from cli.commands.plan import fmt_num
 from common.plotting import plot_run
-from runtime.closed_loop import run_closed_loop
+from common.metrics import CommonRoadVerdict
+from common.scenario import Scenario
+from runtime.closed_loop import SimOutcome, run_closed_loop
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="closed loop in one process, simulated time")
-    p.add_argument("--scenario", required=True, help="scenario JSON file")
+    p.add_argument("--scenario", required=True, help="scenario JSON file, or a CommonRoad XML file")
+    p.add_argument("--solution", metavar="XML", help="CommonRoad scenario: write the driven trajectory as a "
+                   "CommonRoad solution (KS model) and add CommonRoad's verdict to the report")
     p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
     p.add_argument("--planner", default="fcp", choices=tuple(PLANNERS),
                    help="local path planner (everything else stays the same)")
@@ -27,6 +31,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="PNG", help="write the run as a figure (like the paper's Fig. 5)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
+
+
+def solution_verdict(scenario: Scenario, outcome: SimOutcome, path: str) -> CommonRoadVerdict:
+    """Write the run as a CommonRoad solution and score it with CommonRoad's checker."""
+    from common import commonroad
+
+    commonroad.write_solution(scenario, outcome.states, path)
+    assert scenario.source is not None  # checked before the run
+    return CommonRoadVerdict(solution=path, **commonroad.check_solution(scenario.source.file, path))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,9 +54,13 @@ def run(args: argparse.Namespace) -> int:
         if not args.quiet and sys.stderr.isatty():
             print(f"\rsim {scenario.name}: t = {t:5.1f} / {scenario.time_limit:.0f} s", end="", file=sys.stderr)
 
+    if args.solution and scenario.source is None:
+        raise UsageError(f"--solution: {args.scenario} is not a CommonRoad scenario")
     outcome = run_closed_loop(scenario, planner, seed=args.seed, progress=progress)
     if not args.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
+    if args.solution:
+        outcome.report = outcome.report.model_copy(update={"commonroad": solution_verdict(scenario, outcome, args.solution)})
     Path(args.report).write_text(json.dumps(outcome.report.model_dump(), indent=2))
     if args.plot:
         r = outcome.report
@@ -54,4 +71,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"{scenario.name} [{r.planner}]: {'passed' if r.passed else 'FAILED'} collision={r.collision} "
           f"left_road={r.left_road} reached_goal={r.reached_goal} completion={fmt_num(r.completion_time, '.2f')} s "
           f"cycles={st.cycles} fallbacks={st.fallbacks} plan p50={fmt_num(st.plan_ms_p50, '.2f')} ms")
+    if r.commonroad is not None:
+        v = r.commonroad
+        print(f"CommonRoad {args.solution}: valid_solution={v.valid} goal_reached={v.goal_reached} "
+              f"collision={v.collision} off_road={v.off_road} feasible={v.feasible} "
+              f"cost({v.cost_function})={fmt_num(v.cost, '.3f')}" + (f" — {v.message}" if v.message else ""))
     return 0 if r.passed else 1

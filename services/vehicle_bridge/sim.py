@@ -149,6 +149,10 @@ class World:
 
     def __init__(self, scenario: Scenario, seed: int | None = None, config: SimConfig | None = None):
         self.scenario = scenario
+        source = scenario.source
+        if config is None and source is not None and source.steer_rate_max is not None:
+            # a converted scenario's car steers no faster than its vehicle type, so its solution stays feasible
+            config = SimConfig(steer_rate_max=source.steer_rate_max)
         self.config = config or SimConfig()
         self.ref = ReferencePath(scenario.reference_path.waypoints)
         self.t = 0.0
