@@ -187,7 +187,7 @@ def _extended(points: np.ndarray) -> np.ndarray:
     keep = np.r_[True, step > 1e-6]
     points = points[keep]
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
-    n = max(2, int(math.ceil(arc[-1] / RESAMPLE_STEP)) + 1)
+    n = max(2, math.ceil(arc[-1] / RESAMPLE_STEP) + 1)
     stations = np.linspace(0.0, arc[-1], n)
     pts = np.c_[np.interp(stations, arc, points[:, 0]), np.interp(stations, arc, points[:, 1])]
     back = pts[0] - pts[1]
@@ -393,7 +393,7 @@ def ks_states(scenario: Scenario, states: np.ndarray) -> list[Any]:
     if src is None:
         raise ValueError("a CommonRoad solution needs a converted scenario (its source block)")
     t = states[:, 0] - states[0, 0]
-    steps = np.arange(0, int(math.floor(t[-1] / src.dt + 1e-6)) + 1)
+    steps = np.arange(0, math.floor(t[-1] / src.dt + 1e-6) + 1)
     ts = steps * src.dt
     veh = scenario.ego.vehicle
     yaw = np.interp(ts, t, np.unwrap(states[:, 3]))

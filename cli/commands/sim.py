@@ -10,8 +10,8 @@ from pathlib import Path
 from bench.baselines import PLANNERS, SAMPLING, make_planner
 from cli.commands import UsageError, scenario_arg
 from cli.commands.plan import fmt_num
-from common.plotting import plot_run
 from common.metrics import CommonRoadVerdict
+from common.plotting import plot_run
 from common.scenario import Scenario
 from runtime.closed_loop import SimOutcome, run_closed_loop
 

@@ -97,6 +97,10 @@ class _Conflicts:
         for m in self.movers:
             valid, so, do, sdo = m.at(tl.tau)
             half = m.half_length + self.ego_half_length
+            if valid[0] and so[0] + half <= tl.s[0] and sdo[0] >= 0.0:
+                # wholly behind the ego and coming the same way: a follower is not the ego's to stop for
+                # (braking for one that closes in only brings it closer)
+                continue
             gap = so - tl.s
             closing = np.maximum(tl.v - sdo, 0.0)
             # once committed to go first, only a real overlap (no time-gap margin, half the lateral

@@ -1,0 +1,173 @@
+"""CommonRoad import and solutions (`common/commonroad.py`) on a small scenario this test writes with
+commonroad-io's own writer: a known road, obstacles and goal. Runs where the `[commonroad]` extra is
+installed (`.ci/run`: the `.venv-commonroad` venv, since commonroad-io pins protobuf 3.20.2)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("commonroad")
+pytest.importorskip("commonroad_route_planner")
+pytest.importorskip("commonroad_dc")
+
+from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
+from commonroad.common.util import Interval
+from commonroad.geometry.shape import Circle, Rectangle
+from commonroad.planning.goal import GoalRegion
+from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
+from commonroad.prediction.prediction import TrajectoryPrediction
+from commonroad.scenario.lanelet import Lanelet, LaneletNetwork
+from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticObstacle
+from commonroad.scenario.scenario import Scenario as CrScenario
+from commonroad.scenario.scenario import ScenarioID
+from commonroad.scenario.state import CustomState, InitialState
+from commonroad.scenario.trajectory import Trajectory
+
+from cli.main import main
+from common import commonroad
+from common.frenet import ReferencePath
+from common.scenario import ScenarioError, load_scenario
+from runtime.closed_loop import run_closed_loop
+from runtime.pipeline import Planner
+
+DT = 0.1
+BACK = commonroad.EXTEND_BACK
+
+
+def _lanelet(lid: int, x0: float, x1: float, right: float, left: float, **adj) -> Lanelet:
+    x = np.linspace(x0, x1, 21)
+    return Lanelet(left_vertices=np.c_[x, np.full_like(x, left)], right_vertices=np.c_[x, np.full_like(x, right)],
+                   center_vertices=np.c_[x, np.full_like(x, 0.5 * (left + right))], lanelet_id=lid, **adj)
+
+
+def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0) -> None:
+    """Two lanes along x; the left one (1.75 ≤ y ≤ 5.25) ends at x = 100, so the road narrows there.
+    A parked car on the right lane, a car driving the left lane at 10 m/s, a pedestrian at the edge."""
+    cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name="Fcp", map_id=1))
+    net = LaneletNetwork()
+    net.add_lanelet(_lanelet(1, 0.0, 200.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
+    net.add_lanelet(_lanelet(2, 0.0, 100.0, 1.75, 5.25, adjacent_right=1, adjacent_right_same_direction=True))
+    cr.add_objects(net)
+    cr.add_objects(StaticObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PARKED_VEHICLE,
+        obstacle_shape=Rectangle(4.5, 2.0), initial_state=InitialState(
+            position=np.array([parked_x, 0.0]), orientation=0.0, velocity=0.0, time_step=0)))
+    states = [CustomState(position=np.array([10.0 + 1.0 * k, 3.5]), orientation=0.0, velocity=10.0, time_step=k)
+              for k in range(1, 41)]
+    cr.add_objects(DynamicObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.CAR, obstacle_shape=Rectangle(4.5, 1.8),
+        initial_state=InitialState(position=np.array([10.0, 3.5]), orientation=0.0, velocity=10.0, time_step=0),
+        prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), Rectangle(4.5, 1.8))))
+    cr.add_objects(StaticObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PEDESTRIAN, obstacle_shape=Circle(0.3),
+        initial_state=InitialState(position=np.array([150.0, -1.4]), orientation=0.0, velocity=0.0, time_step=0)))
+    goal = GoalRegion([CustomState(position=Rectangle(10.0, 3.5, center=np.array([goal_x, 0.0])),
+                                   time_step=Interval(0, 200), velocity=Interval(0.0, 20.0))])
+    problem = PlanningProblem(7, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=8.0,
+                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
+    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cr") / "ZAM_Fcp-1_1_T-1.xml"
+    write_scenario(path)
+    return path
+
+
+def test_the_known_road_obstacles_and_goal_convert(small):
+    conv = commonroad.convert(small)
+    sc = conv.scenario
+    ref = ReferencePath(sc.reference_path.waypoints)
+    # the reference path: along the route, extended straight before its first point and after its last
+    assert sc.reference_path.waypoints[0] == pytest.approx((-BACK, 0.0), abs=1e-6)
+    assert sc.reference_path.waypoints[-1][0] == pytest.approx(200.0 + commonroad.EXTEND_AHEAD, abs=1e-6)
+    assert (sc.ego.start.s, sc.ego.start.d, sc.ego.start.speed) == (pytest.approx(20.0 + BACK, abs=0.05),
+                                                                    pytest.approx(0.0, abs=0.05), 8.0)
+    # the road limits vary along s: two lanes up to x = 100, one after
+    road = sc.road.limits()
+    right, left = road.at(np.array([50.0, 150.0]) + BACK)
+    np.testing.assert_allclose(right, [-1.75, -1.75], atol=0.05)
+    np.testing.assert_allclose(left, [5.25, 1.75], atol=0.05)
+    by_id = {o.id: o for o in sc.obstacles}  # ids 1 and 2 are the lanelets'
+    parked, car, pedestrian = by_id["3"], by_id["4"], by_id["5"]
+    assert (parked.kind, parked.pose.x, parked.pose.y, parked.size, parked.motion) == ("vehicle", 100.0, 0.0,
+                                                                                        (4.5, 2.0), None)
+    assert car.motion.type == "trajectory" and len(car.motion.states) == 41
+    assert (car.motion.states[0].t, car.motion.states[-1].t) == (0.0, pytest.approx(4.0))
+    assert car.motion.states[-1].x == pytest.approx(50.0) and car.motion.states[5].speed == 10.0
+    assert (pedestrian.kind, pedestrian.size) == ("pedestrian", (0.6, 0.6))
+    s_goal, _ = ref.to_frenet(np.array([[165.0, 0.0], [175.0, 0.0]]))
+    assert (sc.goal.s, sc.goal.s_max) == (pytest.approx(s_goal[0], abs=0.05), pytest.approx(s_goal[1], abs=0.05))
+    assert (sc.goal.time.lo, sc.goal.time.hi, sc.goal.speed.hi) == (0.0, pytest.approx(20.0), 20.0)
+    assert sc.time_limit == pytest.approx(20.0)
+    src = sc.source
+    assert (src.planning_problem_id, src.dt, src.vehicle_type, src.benchmark_id) == (7, DT, 2, "ZAM_Fcp-1")
+    vt = commonroad.vehicle_type(2)
+    assert (sc.ego.vehicle.length, sc.ego.vehicle.lr) == (vt.length, vt.lr)
+    assert conv.warnings == []
+
+
+def test_a_missing_or_broken_file_names_the_file(tmp_path):
+    with pytest.raises(ScenarioError, match=r"nothere\.xml: cannot read"):
+        commonroad.convert(tmp_path / "nothere.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<commonRoad><garbage")
+    with pytest.raises(ScenarioError, match=r"bad\.xml: not a CommonRoad scenario"):
+        commonroad.convert(bad)
+    assert main(["plan", "--scenario", str(bad)]) == 2
+
+
+def test_fcp_convert_writes_a_scenario_that_loads(small, tmp_path, capsys):
+    out = tmp_path / "small.json"
+    assert main(["convert", str(small), "-o", str(out)]) == 0
+    loaded = load_scenario(out)
+    assert loaded == commonroad.convert(small).scenario
+    assert json.loads(out.read_text())["format"] == "fcp-scenario/2"
+    assert "road limits at" in capsys.readouterr().out
+
+
+def test_a_trajectory_obstacle_of_the_file_moves_as_given_in_the_closed_loop(small):
+    from services.vehicle_bridge.sim import World
+
+    world = World(commonroad.convert(small).scenario)
+    world.step(1.0)
+    car = next(o for o in world.true_obstacles() if o.id == "4")
+    assert (car.x, car.y) == (pytest.approx(20.0), pytest.approx(3.5))
+    world.step(3.5)
+    assert "4" not in {o.id for o in world.true_obstacles()}  # its trajectory ended at 4 s
+
+
+def test_the_solution_round_trips_through_commonroads_reader_and_checker(tmp_path):
+    xml = tmp_path / "ZAM_Fcp-1_2_T-1.xml"
+    write_scenario(xml, goal_x=60.0, parked_x=150.0)  # a short drive: the goal before the parked car
+    sc = commonroad.convert(xml).scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    assert outcome.report.reached_goal and not outcome.report.collision
+    sol = tmp_path / "solution.xml"
+    commonroad.write_solution(sc, outcome.states, sol)
+    solution = CommonRoadSolutionReader.open(str(sol))
+    (pps,) = solution.planning_problem_solutions
+    assert (pps.planning_problem_id, pps.vehicle_model, pps.vehicle_type) == (7, VehicleModel.KS,
+                                                                               VehicleType.BMW_320i)
+    steps = [s.time_step for s in pps.trajectory.state_list]
+    assert steps == list(range(len(steps))) and steps[-1] == pytest.approx(outcome.states[-1, 0] / DT, abs=1)
+    assert pps.trajectory.state_list[0].position == pytest.approx([20.0, 0.0], abs=1e-6)
+    verdict = commonroad.check_solution(xml, sol)
+    assert verdict["valid"], verdict["message"]
+    assert verdict["goal_reached"] and verdict["feasible"] and not verdict["collision"]
+
+
+def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):
+    xml = tmp_path / "ZAM_Fcp-1_3_T-1.xml"
+    write_scenario(xml, goal_x=60.0, parked_x=150.0)
+    report, sol = tmp_path / "r.json", tmp_path / "s.xml"
+    assert main(["sim", "--scenario", str(xml), "--report", str(report), "--solution", str(sol), "--quiet"]) == 0
+    verdict = json.loads(report.read_text())["commonroad"]
+    assert verdict["valid"] and verdict["solution"] == str(sol) and sol.is_file()
+    assert "valid_solution=True" in capsys.readouterr().out
