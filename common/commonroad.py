@@ -405,8 +405,10 @@ def ks_states(scenario: Scenario, states: np.ndarray) -> list[Any]:
                     orientation=float(yaw[k]), time_step=int(steps[k])) for k in range(len(steps))]
 
 
-def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, computation_time: float | None = None) -> None:
-    """A CommonRoad solution file (KS model, the scenario's time step, the vehicle type of the ego)."""
+def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, computation_time: float | None = None,
+                   cost_function: str = "JB1") -> None:
+    """A CommonRoad solution file (KS model, the scenario's time step, the vehicle type of the ego); the cost
+    function it is scored with is JB1 (jerk), the reactive planner's, unless named."""
     from commonroad.common.solution import (
         CommonRoadSolutionWriter,
         CostFunction,
@@ -422,7 +424,7 @@ def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, comp
     cr, _ = read(src.file)
     ks = ks_states(scenario, states)
     pps = PlanningProblemSolution(planning_problem_id=src.planning_problem_id, vehicle_model=VehicleModel.KS,
-                                  vehicle_type=CrVehicleType(src.vehicle_type), cost_function=CostFunction.SM1,
+                                  vehicle_type=CrVehicleType(src.vehicle_type), cost_function=CostFunction[cost_function],
                                   trajectory=Trajectory(initial_time_step=ks[0].time_step, state_list=ks))
     solution = Solution(cr.scenario_id, [pps], computation_time=computation_time)
     p = Path(out)

@@ -5,6 +5,8 @@ installed (`.ci/run`: the `.venv-commonroad` venv, since commonroad-io pins prot
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,19 +15,10 @@ pytest.importorskip("commonroad")
 pytest.importorskip("commonroad_route_planner")
 pytest.importorskip("commonroad_dc")
 
-from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
-from commonroad.common.util import Interval
-from commonroad.geometry.shape import Circle, Rectangle
-from commonroad.planning.goal import GoalRegion
-from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
-from commonroad.prediction.prediction import TrajectoryPrediction
-from commonroad.scenario.lanelet import Lanelet, LaneletNetwork
-from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticObstacle
-from commonroad.scenario.scenario import Scenario as CrScenario
-from commonroad.scenario.scenario import ScenarioID
-from commonroad.scenario.state import CustomState, InitialState
-from commonroad.scenario.trajectory import Trajectory
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from commonroad_helpers import DT, write_scenario
 
 from cli.main import main
 from common import commonroad
@@ -34,43 +27,7 @@ from common.scenario import ScenarioError, load_scenario
 from runtime.closed_loop import run_closed_loop
 from runtime.pipeline import Planner
 
-DT = 0.1
 BACK = commonroad.EXTEND_BACK
-
-
-def _lanelet(lid: int, x0: float, x1: float, right: float, left: float, **adj) -> Lanelet:
-    x = np.linspace(x0, x1, 21)
-    return Lanelet(left_vertices=np.c_[x, np.full_like(x, left)], right_vertices=np.c_[x, np.full_like(x, right)],
-                   center_vertices=np.c_[x, np.full_like(x, 0.5 * (left + right))], lanelet_id=lid, **adj)
-
-
-def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0) -> None:
-    """Two lanes along x; the left one (1.75 ≤ y ≤ 5.25) ends at x = 100, so the road narrows there.
-    A parked car on the right lane, a car driving the left lane at 10 m/s, a pedestrian at the edge."""
-    cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name="Fcp", map_id=1))
-    net = LaneletNetwork()
-    net.add_lanelet(_lanelet(1, 0.0, 200.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
-    net.add_lanelet(_lanelet(2, 0.0, 100.0, 1.75, 5.25, adjacent_right=1, adjacent_right_same_direction=True))
-    cr.add_objects(net)
-    cr.add_objects(StaticObstacle(
-        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PARKED_VEHICLE,
-        obstacle_shape=Rectangle(4.5, 2.0), initial_state=InitialState(
-            position=np.array([parked_x, 0.0]), orientation=0.0, velocity=0.0, time_step=0)))
-    states = [CustomState(position=np.array([10.0 + 1.0 * k, 3.5]), orientation=0.0, velocity=10.0, time_step=k)
-              for k in range(1, 41)]
-    cr.add_objects(DynamicObstacle(
-        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.CAR, obstacle_shape=Rectangle(4.5, 1.8),
-        initial_state=InitialState(position=np.array([10.0, 3.5]), orientation=0.0, velocity=10.0, time_step=0),
-        prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), Rectangle(4.5, 1.8))))
-    cr.add_objects(StaticObstacle(
-        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PEDESTRIAN, obstacle_shape=Circle(0.3),
-        initial_state=InitialState(position=np.array([150.0, -1.4]), orientation=0.0, velocity=0.0, time_step=0)))
-    goal = GoalRegion([CustomState(position=Rectangle(10.0, 3.5, center=np.array([goal_x, 0.0])),
-                                   time_step=Interval(0, 200), velocity=Interval(0.0, 20.0))])
-    problem = PlanningProblem(7, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=8.0,
-                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
-    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,237 @@
+"""`fcp bench commonroad`: FCP and CommonRoad's reactive planner on CommonRoad scenarios, scored by CommonRoad.
+
+Both planners drive each scenario's planning problem in one process, headless, and each driven
+trajectory is written as a CommonRoad solution and judged by commonroad-drivability-checker
+(`common.commonroad.check_solution`): goal reached, collision, valid, cost. Plan time is the wall time
+of one planning cycle [ms] (FCP: DP→DG→BG→PO; reactive: one `ReactivePlanner.plan()`), comfort the
+largest |jerk| of the driven speed at the scenario's time step [m/s³].
+
+- FCP runs in `runtime.closed_loop` (perception at 1/dt, the tracker at 50 Hz, the simulated
+  kinematic bicycle, obstacles following their CommonRoad trajectories).
+- The reactive planner (commonroad-reactive-planner 2025.1, a Werling-style sampling planner) runs its
+  own re-planning loop through its API as its examples do: it plans every `replanning_frequency`
+  steps and the ego moves along the planned trajectory, step by step, on the same reference path FCP
+  gets (the route planner's, extended at both ends: the ramp's as shipped crashes its projection).
+
+Needs the `[commonroad]` extra (commonroad-reactive-planner for `reactive`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tempfile
+import time
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+PLANNERS = ("fcp", "reactive")
+
+
+class Row(BaseModel):
+    """One planner on one scenario."""
+
+    model_config = ConfigDict(extra="forbid")
+    scenario: str = Field(description="the CommonRoad file's name")
+    planner: str = Field(description="fcp or reactive")
+    goal_reached: bool = Field(description="CommonRoad's goal check on the solution")
+    collision: bool = Field(description="CommonRoad's obstacle collision check on the solution")
+    off_road: bool = Field(description="CommonRoad's lanelet-boundary check on the solution")
+    valid: bool = Field(description="commonroad_dc valid_solution")
+    feasible: bool = Field(description="every KS transition feasible")
+    cost: float | None = Field(description="the solution's cost (cost_function); null where not evaluated")
+    cost_function: str = Field(description="CommonRoad cost function id")
+    plan_ms_p50: float = Field(description="median wall time of one planning cycle [ms]")
+    plan_ms_max: float = Field(description="largest wall time of one planning cycle [ms]")
+    cycles: int = Field(description="planning cycles run [-]")
+    max_abs_jerk: float = Field(description="largest |jerk| of the driven speed at the scenario's dt [m/s³]")
+    steps: int = Field(description="time steps driven [-]")
+    message: str = Field(description="the first check that failed, or why the run ended early")
+
+
+class Summary(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    planner: str
+    scenarios: int
+    goals: int = Field(description="scenarios whose goal CommonRoad says was reached [-]")
+    valid: int = Field(description="scenarios with a valid solution [-]")
+    collisions: int = Field(description="scenarios with a collision [-]")
+    plan_ms_p50: float = Field(description="median over all cycles of all scenarios [ms]")
+
+
+class BenchResult(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    rows: list[Row]
+    summary: list[Summary]
+    p50_ratio: float | None = Field(description="reactive's plan time p50 over fcp's, same run [-]")
+
+
+def _jerk(speed: np.ndarray, dt: float) -> float:
+    if len(speed) < 3:
+        return 0.0
+    return float(np.abs(np.diff(speed, n=2)).max() / dt**2)
+
+
+def run_fcp(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
+    from common import commonroad
+    from runtime.closed_loop import run_closed_loop
+    from runtime.pipeline import Planner
+
+    scenario = commonroad.convert(xml).scenario
+    assert scenario.source is not None
+    outcome = run_closed_loop(scenario, Planner.for_scenario(scenario), keep_cycles=True)
+    times = [c.timings.total for c in outcome.cycles]
+    solution = out_dir / f"{xml.stem}.fcp.xml"
+    commonroad.write_solution(scenario, outcome.states, solution)
+    verdict = commonroad.check_solution(xml, solution)
+    dt = scenario.source.dt
+    ks = commonroad.ks_states(scenario, outcome.states)
+    return Row(scenario=xml.name, planner="fcp", **verdict, plan_ms_p50=float(np.median(times)),
+               plan_ms_max=float(np.max(times)), cycles=len(times),
+               max_abs_jerk=_jerk(np.array([s.velocity for s in ks]), dt), steps=len(ks)), times
+
+
+def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
+    """The reactive planner's own re-planning loop (its documented example, headless)."""
+    from commonroad.common.solution import CommonRoadSolutionWriter
+    from commonroad_rp.reactive_planner import ReactivePlanner
+    from commonroad_rp.utility.config import ReactivePlannerConfiguration
+    from commonroad_rp.utility.evaluation import create_full_solution_trajectory, create_planning_problem_solution
+    from commonroad_rp.utility.utils_coordinate_system import create_coordinate_system
+
+    from common import commonroad
+
+    logging.getLogger("commonroad_rp").setLevel(logging.ERROR)
+    scenario = commonroad.convert(xml).scenario
+    cr, problems = commonroad.read(xml)
+    problem = problems.planning_problem_dict[scenario.source.planning_problem_id] if scenario.source else None
+    config = ReactivePlannerConfiguration()
+    config.debug.show_plots = config.debug.save_plots = False
+    config.update(scenario=cr, planning_problem=problem)
+    config.planning_problem_set = problems
+    horizon_steps = round(scenario.time_limit / cr.dt)
+    message = ""
+    times: list[float] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        planner = ReactivePlanner(config)
+        planner.set_reference_path(coordinate_system=create_coordinate_system(
+            np.asarray(scenario.reference_path.waypoints, dtype=float)))
+        planner.record_state_and_input(planner.x_0)
+        optimal: Any = None
+        while not planner.goal_reached():
+            count = len(planner.record_state_list) - 1
+            if count >= horizon_steps:
+                message = "time limit: the goal's time window passed"
+                break
+            k = count % config.planning.replanning_frequency
+            if k == 0:
+                planner.set_desired_velocity(current_speed=planner.x_0.velocity)
+                t0 = time.perf_counter()
+                try:
+                    optimal = planner.plan()
+                except Exception as err:  # noqa: BLE001 — the peer's failure is a result of the run, not a crash
+                    optimal, message = None, f"plan raised {type(err).__name__}: {err}"
+                times.append((time.perf_counter() - t0) * 1e3)
+                if not optimal:
+                    message = message or "no feasible trajectory"
+                    break
+            planner.record_state_and_input(optimal[0].state_list[1 + k])
+            planner.reset(initial_state_cart=planner.record_state_list[-1],
+                          initial_state_curv=(optimal[1][1 + k], optimal[2][1 + k]),
+                          collision_checker=planner.collision_checker, coordinate_system=planner.coordinate_system)
+        trajectory = create_full_solution_trajectory(config, planner.record_state_list)
+        solution = create_planning_problem_solution(config, trajectory, cr, problem)
+    path = out_dir / f"{xml.stem}.reactive.xml"
+    CommonRoadSolutionWriter(solution).write_to_file(output_path=str(path.parent), filename=path.name, overwrite=True)
+    verdict = commonroad.check_solution(xml, path)
+    verdict["message"] = verdict["message"] or message
+    speed = np.array([s.velocity for s in trajectory.state_list])
+    return Row(scenario=xml.name, planner="reactive", **verdict,
+               plan_ms_p50=float(np.median(times)) if times else math.nan,
+               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
+               max_abs_jerk=_jerk(speed, cr.dt), steps=len(trajectory.state_list)), times
+
+
+RUNNERS = {"fcp": run_fcp, "reactive": run_reactive}
+
+
+def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None = None) -> BenchResult:
+    unknown = sorted(set(planners) - set(RUNNERS))
+    if unknown:
+        raise ValueError(f"--planners: unknown {unknown} (known: {', '.join(PLANNERS)})")
+    out = out_dir or Path(tempfile.mkdtemp(prefix="fcp-bench-commonroad-"))
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[Row] = []
+    all_times: dict[str, list[float]] = {p: [] for p in planners}
+    for xml in scenarios:
+        for name in planners:
+            row, times = RUNNERS[name](xml, out)
+            rows.append(row)
+            all_times[name] += times
+    summary = [Summary(planner=p, scenarios=len(scenarios),
+                       goals=sum(r.goal_reached for r in rows if r.planner == p),
+                       valid=sum(r.valid for r in rows if r.planner == p),
+                       collisions=sum(r.collision for r in rows if r.planner == p),
+                       plan_ms_p50=float(np.median(all_times[p])) if all_times[p] else math.nan) for p in planners]
+    by = {s.planner: s for s in summary}
+    ratio = (by["reactive"].plan_ms_p50 / by["fcp"].plan_ms_p50) if {"fcp", "reactive"} <= set(by) else None
+    return BenchResult(rows=rows, summary=summary, p50_ratio=ratio)
+
+
+def markdown(result: BenchResult) -> str:
+    def num(v: float | None, fmt: str = ".1f") -> str:
+        return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+    lines = [("| scenario | planner | goal | collision | off road | valid | cost | plan p50 / max [ms] | "
+             "max \\|jerk\\| [m/s³] | note |"), "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in result.rows:
+        lines.append(f"| {r.scenario} | {r.planner} | {'yes' if r.goal_reached else 'no'} | "
+                     f"{'yes' if r.collision else 'no'} | {'yes' if r.off_road else 'no'} | "
+                     f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function}) | "
+                     f"{num(r.plan_ms_p50, '.2f')} / {num(r.plan_ms_max, '.1f')} | {num(r.max_abs_jerk)} | "
+                     f"{r.message[:90].replace('|', '/')} |")
+    lines += ["", "| planner | goals | valid | collisions | plan p50 [ms] |", "| --- | --- | --- | --- | --- |"]
+    for s in result.summary:
+        lines.append(f"| {s.planner} | {s.goals}/{s.scenarios} | {s.valid}/{s.scenarios} | {s.collisions} | "
+                     f"{num(s.plan_ms_p50, '.2f')} |")
+    if result.p50_ratio is not None:
+        lines += ["", f"Plan time p50, reactive / fcp: {result.p50_ratio:.1f}×"]
+    return "\n".join(lines)
+
+
+def register_bench(verbs: Any) -> None:
+    p = verbs.add_parser("commonroad", help="FCP and CommonRoad's reactive planner on CommonRoad scenarios")
+    p.add_argument("--scenarios", required=True, metavar="DIR", help="folder of CommonRoad XML files (*.xml)")
+    p.add_argument("--planners", default="fcp,reactive", help=f"comma-separated of {', '.join(PLANNERS)} "
+                   "[%(default)s]")
+    p.add_argument("--out", metavar="DIR", help="write the solution files here (default: a temporary folder)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
+    p.set_defaults(run=_cli, fail=p.error)
+
+
+def _cli(args: Any) -> int:
+    folder = Path(args.scenarios)
+    files = sorted(folder.glob("*.xml"))
+    if not files:
+        args.fail(f"--scenarios: no CommonRoad file (*.xml) in {folder}")
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    try:
+        from common import commonroad  # noqa: F401 — the extra, checked before any run
+    except ImportError as err:
+        args.fail(f"the commonroad extra is not installed (pip install -e \".[commonroad]\"): {err}")
+    try:
+        result = run(files, planners, Path(args.out) if args.out else None)
+    except ValueError as err:
+        args.fail(str(err))
+    if args.json:
+        print(result.model_dump_json(indent=2))
+    if args.markdown or not args.json:
+        print(markdown(result))
+    return 0
