@@ -347,7 +347,8 @@ class Goal(_Model):
 
     def pace(self, s: float, t: float, cruise: float) -> float:
         """The speed to drive at [m/s] from s [m] at time t [s] to be in the region in the middle of the time
-        window: the cruise speed without a window, and once the window has opened. Kept in the speed interval."""
+        window: the cruise speed without a window, and once the window has opened; above cruise (by 5 %) when
+        cruising would reach the region only after the window closes. Kept in the speed interval."""
         v = cruise
         if self.time is not None:
             end = self.s_max if self.s_max is not None else self.s
@@ -355,6 +356,8 @@ class Goal(_Model):
             due = 0.5 * (self.time.lo + self.time.hi)
             if t < due and s < target:
                 v = min(cruise, (target - s) / (due - t))
+            if s < self.s and t < self.time.hi:
+                v = max(v, 1.05 * (self.s - s) / (self.time.hi - t))
         if self.speed is not None:
             v = min(max(v, self.speed.lo), max(self.speed.hi, 1e-3))
         return max(v, 0.0)

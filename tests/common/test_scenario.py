@@ -211,7 +211,8 @@ def test_a_version_1_file_still_loads_and_its_goal_is_passing_s():
 def test_goal_pace_arrives_in_the_middle_of_the_window_within_the_speed_interval():
     goal = parse_scenario(_v2(goal={"s": 100.0, "s_max": 120.0, "time": {"lo": 10.0, "hi": 14.0}})).goal
     assert goal.pace(0.0, 0.0, 20.0) == pytest.approx(110.0 / 12.0)
-    assert goal.pace(0.0, 0.0, 5.0) == 5.0  # never above the cruise speed
+    assert goal.pace(0.0, 0.0, 8.0) == 8.0  # not above the cruise speed that reaches the region in time
+    assert goal.pace(0.0, 0.0, 5.0) == pytest.approx(1.05 * 100.0 / 14.0)  # cruising would be too late
     assert goal.pace(105.0, 13.0, 8.0) == 8.0  # the window is open: cruise on
     timed = parse_scenario(_v2(goal={"s": 100.0, "time": {"lo": 50, "hi": 60}, "speed": {"lo": 3, "hi": 4}})).goal
     assert timed.pace(0.0, 0.0, 10.0) == 3.0
