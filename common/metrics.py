@@ -38,9 +38,11 @@ class RunLog:
     speed: list[float] = field(default_factory=list)
     obstacles: list[list[ObstacleFootprint]] = field(default_factory=list)
     cycle_sample: list[bool] = field(default_factory=list)
+    steer: list[float] = field(default_factory=list)
 
     def add(self, t: float, x: float, y: float, yaw: float, speed: float,
-            obstacles: list[ObstacleFootprint], cycle_sample: bool) -> None:
+            obstacles: list[ObstacleFootprint], cycle_sample: bool, steer: float = 0.0) -> None:
+        self.steer.append(steer)
         self.t.append(t)
         self.x.append(x)
         self.y.append(y)
@@ -81,6 +83,21 @@ class ServiceStats(BaseModel):
     rejected: int
 
 
+class CommonRoadVerdict(BaseModel):
+    """CommonRoad's own checker on the run's solution file (`fcp sim --solution`)."""
+
+    model_config = ConfigDict(extra="forbid")
+    solution: str = Field(description="the solution file written")
+    valid: bool = Field(description="commonroad_dc valid_solution: goal, start, no collision, on the road, feasible")
+    goal_reached: bool = Field(description="the planning problem's goal reached (position, time, speed, orientation)")
+    collision: bool = Field(description="a collision with an obstacle of the scenario")
+    off_road: bool = Field(description="a collision with the lanelet network's boundary")
+    feasible: bool = Field(description="every KS transition feasible for the vehicle type")
+    cost: float | None = Field(description="the solution's cost (cost function below); null where not evaluated")
+    cost_function: str = Field(description="CommonRoad cost function id")
+    message: str = Field(description="the first check that failed, empty when valid")
+
+
 class RunReport(BaseModel):
     model_config = ConfigDict(extra="forbid")
     scenario: str
@@ -99,6 +116,7 @@ class RunReport(BaseModel):
         description="per static obstacle id given a side: how often its side changed between lower and upper "
         "over the run's partitions (risk and blocked cycles in between do not count) [-]",
     )
+    commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the run's solution")
 
 
 _TIME_TOLERANCE = 1e-6  # [s]
@@ -153,11 +171,12 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
     s, d = ref.to_frenet(np.c_[x, y]) if t.size else (np.zeros(0), np.zeros(0))
 
     ego = box_corners(x, y, yaw, veh.length, veh.width)  # (T, 4, 2)
-    _, cd = ref.to_frenet(ego) if t.size else (None, np.zeros((0, 4)))
-    left_road = bool(t.size and (cd.min() < scenario.road.right_limit or cd.max() > scenario.road.left_limit))
+    cs, cd = ref.to_frenet(ego) if t.size else (np.zeros((0, 4)), np.zeros((0, 4)))
+    right, left = scenario.road.limits().at(cs)  # the road's limits where each corner is along s
+    left_road = bool(t.size and (np.any(cd < right) or np.any(cd > left)))
     collision, nearest = _obstacle_checks(ego, log.obstacles)
 
-    reached = np.flatnonzero(s >= scenario.goal.s)
+    reached = np.flatnonzero(scenario.goal.reached(s, t - t[0], speed) if t.size else np.zeros(0, dtype=bool))
     completion = float(t[reached[0]] - t[0]) if reached.size else None
     # the simulated clock is a sum of control steps: a goal reached at the limit may read 45.000000000001 s
     reached_goal = completion is not None and completion <= scenario.time_limit + _TIME_TOLERANCE

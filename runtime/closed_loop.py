@@ -45,6 +45,7 @@ class SimOutcome:
     report: RunReport
     frames: list[RunFrame] = field(default_factory=list)
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    states: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # t, x, y, yaw, speed, steer per sample
     cycles: list[CycleResult] = field(default_factory=list)
 
 
@@ -86,36 +87,46 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     next_frame = 0.0
     step = 0
     goal = scenario.goal.s + config.goal_overrun
+    s_now = float(ref.to_frenet(np.array([world.ego_state().x, world.ego_state().y]))[0])
     while world.t < scenario.time_limit:
         ego = world.ego_state()
         is_cycle = step % steps_per_plan == 0
         if is_cycle:
+            # a goal with a time window sets the pace: in its region in the middle of the window
+            cruise = scenario.goal.pace(s_now, world.t, scenario.ego.cruise_speed)
             cycle = planner.step(world.perceive(rng), ego)
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             switches.add(cycle.partition)
             tracker.on_path(cycle.result.path, world.t)
             tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
-                         scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static)
+                         cruise, cycle.scene.dynamic, cycle.scene.static)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:
                 frames.append(_frame(world, cycle, ref, world.t))
                 next_frame += config.frame_period
         log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
-                [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle)
+                [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], is_cycle,
+                steer=ego.steer)
         command = tracker.command(ego, world.t, dt)
         world.step(dt, ActuatorCommand(command.accel, command.steer, command.speed), now=world.t)
         step += 1
         if progress and is_cycle:
             progress(world.t)
         s_now = float(ref.to_frenet(np.array([ego.x, ego.y]))[0])
-        if s_now >= goal:
+        if not scenario.goal.timed and s_now >= goal:
             break
+        if scenario.goal.timed:
+            speed_now = world.ego_state().speed
+            past = scenario.goal.s_max is not None and s_now > scenario.goal.s_max + config.goal_overrun
+            if past or bool(scenario.goal.reached(np.array([s_now]), np.array([world.t]), np.array([speed_now]))[0]):
+                break
     ego = world.ego_state()
     log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
-            [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True)
+            [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True, steer=ego.steer)
     stats = PlannerStats(cycles=len(plan_ms), plan_ms_p50=float(np.median(plan_ms)) if plan_ms else 0.0,
                          plan_ms_max=float(np.max(plan_ms)) if plan_ms else 0.0, fallbacks=int(fallbacks))
     report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed, "side_switches": switches.counts})
-    return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles)
+    return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles,
+                      states=np.c_[log.t, log.x, log.y, log.yaw, log.speed, log.steer])
