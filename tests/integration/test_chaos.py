@@ -24,8 +24,14 @@ def free_port() -> int:
 @pytest.mark.integration
 def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp_path):
     report, record = tmp_path / "chaos.json", tmp_path / "rec" / "chaos.mcap"
+    # Each of the six stage kills stops the car until the supervisor's restart is back at full rate (3.5 s a
+    # restart on a quiet machine, up to 10 s on a loaded one): the scenario's 45 s for a 20 s drive would make
+    # the verdict a race with the machine's load. The drive must still reach its goal, on the road, untouched.
+    scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
+    scenario["time_limit"] = 120.0
+    (tmp_path / "paper_comparative.json").write_text(json.dumps(scenario))
     proc = subprocess.run(
-        [sys.executable, "-m", "cli.main", "chaos", "--scenario", str(ROOT / "scenarios" / "paper_comparative.json"),
+        [sys.executable, "-m", "cli.main", "chaos", "--scenario", str(tmp_path / "paper_comparative.json"),
          "--report", str(report), "--record", str(record), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
          "--log-dir", str(tmp_path / "logs")],
         capture_output=True, text=True, cwd=ROOT, timeout=300, check=False,
