@@ -75,11 +75,9 @@ class _Throttle:
 class TypedPublisher(Generic[M]):
     """Publishes messages of one type on one key; stamps stamp_ns, seq and source, keeps cycle."""
 
-    def __init__(self, runtime: ServiceRuntime, key: str, model: type[M], zpub: zenoh.Publisher, counted: bool,
-                 express: bool = True):
+    def __init__(self, runtime: ServiceRuntime, key: str, model: type[M], zpub: zenoh.Publisher, counted: bool):
         self.key = key
         self.model = model
-        self.express = express  # sent at once, never held back for batching
         self._rt = runtime
         self._zpub = zpub
         self._counted = counted

@@ -122,15 +122,8 @@ class ServiceRuntime:
         return self._closed
 
     # -- publishing --------------------------------------------------------------------
-    def publisher(self, key: str, model: type[M], *, express: bool = True) -> TypedPublisher[M]:
-        """The typed publisher of `key` (one per key: asking again returns the same one).
-
-        `express` (the default): each message leaves at once instead of waiting in Zenoh's batch for
-        more; the pipeline's messages are few (≤ 50 Hz a key) and latency-bound, so batching saves
-        nothing and, measured on a loaded 2-core machine (client → router → client and back, 3 kB),
-        cost 0.05-0.2 ms at the median and several ms at p90. It drops nothing: congestion control
-        is unchanged.
-        """
+    def publisher(self, key: str, model: type[M], *, express: bool = False) -> TypedPublisher[M]:
+        """The typed publisher of `key` (one per key: asking again returns the same one)."""
         existing = self._publishers.get(key)
         if existing is not None:
             if existing.model is not model:
@@ -138,10 +131,10 @@ class ServiceRuntime:
             return existing
         return self._declare_publisher(key, model, counted=True, express=express)
 
-    def _declare_publisher(self, key: str, model: type[M], counted: bool, express: bool = True) -> TypedPublisher[M]:
+    def _declare_publisher(self, key: str, model: type[M], counted: bool, express: bool = False) -> TypedPublisher[M]:
         zpub = self.session.declare_publisher(key, express=express)
         self._entities.append(zpub)
-        pub = TypedPublisher(self, key, model, zpub, counted, express)
+        pub = TypedPublisher(self, key, model, zpub, counted)
         if counted:
             self._publishers[key] = pub
         return pub

@@ -60,7 +60,6 @@ def test_typed_pub_sub_delivers_stamped_messages_on_the_worker(zenoh_settings, w
         rx.subscribe_queue(key, CommandMsg, lambda msg: (got.append(msg), threads.append(threading.current_thread().name)))
         pub = tx.publisher(key, CommandMsg)
         assert tx.publisher(key, CommandMsg) is pub
-        assert pub.express  # the pipeline's default: no batching delay
         wait_for(lambda: pub.matched, what="subscriber match")
         sent = [pub.put(cmd(cycle=10 + i)) for i in range(5)]
         wait_for(lambda: len(got) == 5, what="5 messages")
@@ -471,17 +470,3 @@ def test_alive_keys_parse_and_bad_chunks_are_refused():
     assert topics.sanitize_chunk("my host/1") == "my-host-1"
     assert topics.parse_channel("fcp/car2/path/local") == topics.ChannelKey("car2", topics.Channel.LOCAL_PATH)
     assert topics.parse_channel("fcp/car2/diag/x") is None
-
-
-def test_a_batched_publisher_still_delivers_every_message_in_order(zenoh_settings, wait_for):
-    v = zenoh_settings.namespace
-    key = topics.command(v)
-    got = []
-    with ServiceRuntime("tx", zenoh_settings) as tx, ServiceRuntime("rx", zenoh_settings) as rx:
-        rx.subscribe_queue(key, CommandMsg, got.append)
-        pub = tx.publisher(key, CommandMsg, express=False)
-        assert not pub.express
-        wait_for(lambda: pub.matched, what="subscriber match")
-        sent = [pub.put(cmd(cycle=i)) for i in range(20)]
-        wait_for(lambda: len(got) == 20, what="20 messages")
-        assert got == sent
