@@ -46,6 +46,8 @@ class Header(WireModel):
     seq: int = Field(ge=0, description="per-key publish counter of the publisher")
     source: str = Field(description="publishing service")
     cycle: int = Field(ge=0, description="id of the perception frame that started this cycle")
+    run: str = Field("", description="run id of the publishing process (ZenohSettings.run_id); '' outside a run "
+                     "and in logs recorded before run ids")
 
     @classmethod
     def for_cycle(cls, cycle: int) -> Header:

@@ -21,6 +21,10 @@ x-fcp: &fcp
   depends_on:
     - router
   init: true  # forwards SIGTERM to the service, so `docker compose stop` closes sessions cleanly
+  environment:
+    # One run id for every service of this deployment: they reject messages of another run (a stray
+    # `fcp run` or leftover process on the same router). Set FCP_RUN_ID to start a new run.
+    FCP_RUN_ID: ${FCP_RUN_ID:-compose}
   stop_grace_period: 10s
   volumes:
     # The secure override mounts client-secure.json5 here instead, and the service's certificates.

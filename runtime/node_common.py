@@ -118,6 +118,8 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
             for reply in rt.session.get(topics.reference(rt.namespace), timeout=2.0):
                 if reply.ok is not None:
                     msg = decode(reply.ok.payload.to_bytes(), ReferencePathMsg)
+                    if rt.foreign(msg):  # the bridge of another run on the same router
+                        continue
                     rt.call_soon(lambda msg=msg: deliver(msg))
                     return
         except Exception as err:  # noqa: BLE001 — no bridge yet, a closing session, a bad reply: the subscription still serves

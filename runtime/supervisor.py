@@ -5,6 +5,11 @@ connect to as clients, restarts a service that dies (a clean exit, code 0, is no
 a decision governor that handed over to a replacement exits so), and on stop sends SIGTERM, then SIGKILL
 after a grace period, so no process outlives it; a service also ends when the supervisor is killed
 (a parent-death signal, services/node_common.die_with_parent).
+
+Each supervisor is one run with a run id (`run_id`, new by default): its services get it in $FCP_RUN_ID,
+stamp it on every message and reject messages of another run (common/transport ServiceRuntime), so a
+process left from another run on the same router changes nothing here; `runtime/procs.py` finds every
+process of a run by that variable.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -25,7 +31,7 @@ from typing import Self
 import zenoh
 
 from common import topics
-from common.transport import ZenohSettings, list_alive, open_router, open_session
+from common.transport import RUN_ENV, ZenohSettings, list_alive, open_router, open_session, query_status
 
 log = logging.getLogger("fcp.supervisor")
 
@@ -34,6 +40,11 @@ PIPELINE = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "ve
 RECORDER = "recorder"
 #: Every service `fcp service NAME` runs.
 SERVICES = (*PIPELINE, RECORDER)
+
+
+def new_run_id() -> str:
+    """A run id: the UTC start time and 6 random hex digits, e.g. 20261218-141000-3fa9c2 (a key chunk)."""
+    return f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
 
 
 @dataclass
@@ -67,8 +78,9 @@ class Supervisor:
 
     def __init__(self, specs: Sequence[ServiceSpec], endpoint: str = "tcp/127.0.0.1:7447",
                  namespace: str = "ego", log_dir: Path | None = None, restart: bool = True,
-                 own_router: bool = True):
+                 own_router: bool = True, run_id: str | None = None):
         self.specs = list(specs)
+        self.run_id = topics.chunk(run_id, "run id") if run_id else new_run_id()
         self.endpoint = endpoint
         self.namespace = namespace
         self.log_dir = log_dir
@@ -98,7 +110,7 @@ class Supervisor:
 
     @property
     def settings(self) -> ZenohSettings:
-        return ZenohSettings(mode="client", connect=(self.endpoint,), namespace=self.namespace)
+        return ZenohSettings(mode="client", connect=(self.endpoint,), namespace=self.namespace, run_id=self.run_id)
 
     def start(self) -> None:
         if self.own_router:
@@ -131,7 +143,7 @@ class Supervisor:
         # PARENT_ENV: the child ends when this process dies (services/node_common.die_with_parent); spawned from
         # the thread that lives as long as the supervisor (PR_SET_PDEATHSIG follows the spawning thread)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1",
-                   FCP_PARENT_PID=str(os.getpid()))
+                   FCP_PARENT_PID=str(os.getpid()), **{RUN_ENV: self.run_id})
         popen = subprocess.Popen(self._command(spec), stdout=out, stderr=subprocess.STDOUT, env=env,
                                  start_new_session=True)
         if out is not subprocess.DEVNULL:
@@ -197,7 +209,11 @@ class Supervisor:
         want = set(names or [s.name for s in self.specs])
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            alive = {a.service for a in list_alive(self._session, self.namespace, timeout=0.5)}
+            # alive (a liveliness token) and of this run (its status says so): not a leftover of another run
+            ours = {(d.service, d.instance) for d in query_status(self._session, self.namespace, timeout=0.5)
+                    if d.header.run == self.run_id}
+            alive = {a.service for a in list_alive(self._session, self.namespace, timeout=0.5)
+                     if (a.service, a.instance) in ours}
             if want <= alive:
                 return True
             dead = [n for n in want if n in self.procs and self.procs[n].popen.poll() is not None
@@ -227,6 +243,18 @@ class Supervisor:
         self._end(procs, grace)
 
     def stop(self, grace: float = 5.0) -> None:
+        """Stop every service (the recorder last) and close the sessions. SIGINT and SIGTERM are held off
+        meanwhile (on the main thread): a second Ctrl-C must not cut the stop short and orphan a service."""
+        held = {}
+        if threading.current_thread() is threading.main_thread():
+            held = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            self._stop(grace)
+        finally:
+            for sig, handler in held.items():
+                signal.signal(sig, handler)
+
+    def _stop(self, grace: float) -> None:
         self._stopping.set()
         if self._monitor:
             self._monitor.join(timeout=2.0)

@@ -144,7 +144,8 @@ def run_up(args: argparse.Namespace) -> int:
         with _supervisor(args, None, None) as sup:
             ok = sup.wait_alive(timeout=60.0)
             print(("all services up" if ok else "some services did not come up") +
-                  f" on {args.endpoint} (namespace {args.namespace}); logs in {sup.log_dir}; Ctrl-C stops",
+                  f" on {args.endpoint} (namespace {args.namespace}, run {sup.run_id}); logs in {sup.log_dir}; "
+                  "Ctrl-C stops",
                   flush=True)
             if args.foxglove is not None:
                 print(_foxglove_hint(args.foxglove), flush=True)
@@ -159,18 +160,24 @@ def _foxglove_hint(port: int) -> str:
             f"layout: deploy/foxglove/fcp-layout.json)")
 
 
+def _counters(d: DiagnosticsMsg, final: bool) -> dict:
+    """A service's entry of the run report from one Diagnostics (`final`: its last, sent at exit)."""
+    return {"pid": d.pid, "instance": d.instance, "published": d.published, "received": d.received,
+            "rejected": d.rejected, "rejected_by_key": dict(d.rejected_by_key), "final": final}
+
+
 def _service_stats(sup: Supervisor) -> dict[str, dict]:
-    out: dict[str, dict] = {}
-    for d in query_status(sup.session, sup.namespace, timeout=2.0):
-        out[d.service] = {"pid": d.pid, "published": d.published, "received": d.received, "rejected": d.rejected,
-                          "instance": d.instance}
-    return out
+    """Each service's counters now (status queries), of this run only."""
+    return {d.service: _counters(d, final=False) for d in query_status(sup.session, sup.namespace, timeout=2.0)
+            if d.header.run == sup.run_id}
 
 
 class _FinalDiagnostics:
-    """The newest Diagnostics of each service; a service publishes its final counters as it closes."""
+    """The newest Diagnostics of each service of this run; a service publishes its final counters as it
+    closes (state "closing"). Diagnostics of another run on the same router are not taken."""
 
     def __init__(self, sup: Supervisor):
+        self.run_id = sup.run_id
         self.latest: dict[str, DiagnosticsMsg] = {}
         self._lock = threading.Lock()
         self._sub = sup.session.declare_subscriber(topics.diag_all(sup.namespace), self._on)
@@ -179,6 +186,8 @@ class _FinalDiagnostics:
         try:
             d = decode(sample.payload.to_bytes(), DiagnosticsMsg)
         except DecodeError:
+            return
+        if d.header.run != self.run_id:
             return
         with self._lock:
             old = self.latest.get(d.service)
@@ -202,8 +211,9 @@ class _FinalDiagnostics:
 def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None,
                     record: Path | None = None) -> dict:
     """Up (the recorder first when recording), wait for the scenario's end (the bridge writes its
-    report), stop the pipeline and add each service's final counters, stop the recorder last and
-    add what it recorded (per key, and per publishing service to compare with `published`)."""
+    report), stop the pipeline, then the recorder (which drains its queue and finishes the file), and
+    report each service's final counters — its last Diagnostics, sent as it closed — beside what the
+    recorder holds (per key, and per publishing service: equal to that service's `published`)."""
     scenario = scenario_arg(args.scenario)
     tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
     budget = scenario.time_limit / args.time_scale + 90.0
@@ -212,6 +222,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             final = _FinalDiagnostics(sup)
             if not sup.wait_alive(timeout=60.0):
                 raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
+            print(f"run {sup.run_id}: services up on {sup.endpoint} (namespace {sup.namespace})", flush=True)
             if getattr(args, "foxglove", None) is not None:
                 print(_foxglove_hint(args.foxglove), flush=True)
             start = time.monotonic()
@@ -226,39 +237,44 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
                 print(file=sys.stderr)
             time.sleep(0.3)  # let the bridge finish writing (it writes the file atomically, then the plot)
             report = json.loads(tmp_report.read_text())
-            stats = _service_stats(sup)
+            stats = _service_stats(sup)  # the fallback for a service whose last Diagnostics does not come
             pids, restarts = sup.pids(), sup.restarts()
             sup.terminate(PIPELINE)  # nothing publishes any more: the final counters are exact
-            for name, d in final.closed(PIPELINE, timeout=3.0).items():
-                stats[name] = {"pid": d.pid, "published": d.published, "received": d.received,
-                               "rejected": d.rejected}
+            sup.terminate([RECORDER])  # drains what it queued and finishes the file
+            names = (*PIPELINE, RECORDER) if RECORDER in pids else PIPELINE
+            for name, d in final.closed(names, timeout=3.0).items():
+                stats[name] = _counters(d, final=True)
             final.close()
-            report["services"] = {
-                name: {"pid": stats.get(name, {}).get("pid", pids.get(name)),
-                       "published": stats.get(name, {}).get("published", 0),
-                       "received": stats.get(name, {}).get("received", 0),
-                       "rejected": stats.get(name, {}).get("rejected", 0),
-                       "restarts": restarts.get(name, 0)}
-                for name in PIPELINE
-            }
+            run_id = sup.run_id
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
         raise UsageError(str(err)) from None
+    report["run_id"] = run_id
+    report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
+                          for name in PIPELINE}
     if record is not None:
-        report["services"][RECORDER] = _recorded(record, pids.get(RECORDER), restarts.get(RECORDER, 0))
+        rec = {**_entry(stats.get(RECORDER, {}), pids.get(RECORDER), restarts.get(RECORDER, 0)), **_recorded(record)}
+        rec["rejected"] += rec["recorded_rejected"]  # another run's messages, and the invalid kept in the file
+        report["services"][RECORDER] = rec
     report_path.write_text(json.dumps(report, indent=2))
     return report
 
 
-def _recorded(record: Path, pid: int | None, restarts: int) -> dict:
-    """The recorder's entry of the report, from its finished file: messages per key, and per
-    publishing service (which equals that service's `published` when nothing was lost)."""
+def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
+    return {"pid": stats.get("pid", pid), "published": stats.get("published", 0),
+            "received": stats.get("received", 0), "rejected": stats.get("rejected", 0),
+            "rejected_by_key": stats.get("rejected_by_key", {}), "final": stats.get("final", False),
+            "restarts": restarts}
+
+
+def _recorded(record: Path) -> dict:
+    """What the recorder's finished file holds: messages per key, and per publishing service (which
+    equals that service's `published` when nothing was lost)."""
     try:
         counts = recorded_counts(read_log(record))
     except LogError as err:
         raise UsageError(f"the recording is unreadable: {err}") from None
-    return {"pid": pid, "published": 0, "received": sum(counts.by_key.values()) + counts.rejected,
-            "rejected": counts.rejected, "restarts": restarts, "file": str(record),
-            "recorded": counts.by_key, "recorded_by_source": counts.by_source}
+    return {"file": str(record), "recorded": counts.by_key, "recorded_by_source": counts.by_source,
+            "recorded_rejected": counts.rejected}
 
 
 def _summary(report: dict) -> str:
@@ -271,7 +287,18 @@ def _summary(report: dict) -> str:
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m")
 
 
+def _sigterm_interrupts() -> None:
+    """SIGTERM ends `fcp run`/`fcp demo` as Ctrl-C does: the KeyboardInterrupt unwinds the supervisor's
+    `with`, which stops every service of the run (Python's default would exit without stopping them)."""
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def run_run(args: argparse.Namespace) -> int:
+    _sigterm_interrupts()
     record = Path(args.record) if args.record else None
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(_summary(report))
@@ -281,6 +308,7 @@ def run_run(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    _sigterm_interrupts()
     args.out.mkdir(parents=True, exist_ok=True)
     png, report_path, log = args.out / "demo.png", args.out / "demo.json", args.out / "demo.mcap"
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
@@ -309,7 +337,7 @@ def run_status(args: argparse.Namespace) -> int:
     for a in alive:
         d = diags.get((a.service, a.instance))
         services[a.service] = {
-            "pid": d.pid if d else None, "instance": a.instance, "alive": True,
+            "pid": d.pid if d else None, "instance": a.instance, "run_id": d.header.run if d else None, "alive": True,
             "published": d.published if d else 0, "received": d.received if d else 0,
             "rejected": d.rejected if d else 0, "rates_hz": dict(d.rates_hz) if d else {},
         }
@@ -323,6 +351,6 @@ def run_status(args: argparse.Namespace) -> int:
             print(f"no live {what} in namespace {settings.namespace}")
         for name, s in services.items():
             rates = ", ".join(f"{k.split('/')[-1]} {v:.1f} Hz" for k, v in s["rates_hz"].items())
-            print(f"{name:16s} {s['instance']:24s} pid {s['pid']}  pub {s['published']}  rx {s['received']}  "
+            print(f"{name:16s} {s['instance']:24s} run {s['run_id'] or '-'}  pid {s['pid']}  pub {s['published']}  rx {s['received']}  "
                   f"rejected {s['rejected']}  {rates}")
     return 1 if args.service is not None and not services else 0

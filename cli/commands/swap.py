@@ -109,6 +109,8 @@ def _zenoh_flags(args: argparse.Namespace, settings: ZenohSettings) -> list[str]
         flags += ["--listen", ep]
     if args.zenoh_config:
         flags += ["--zenoh-config", str(args.zenoh_config)]
+    if settings.run_id:
+        flags += ["--run-id", settings.run_id]
     return flags
 
 

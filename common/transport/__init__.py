@@ -21,6 +21,7 @@ from common.transport.service import (
 )
 from common.transport.settings import (
     DEFAULT_ENDPOINT,
+    RUN_ENV,
     M,
     ResolvedSettings,
     TransportError,
@@ -35,6 +36,7 @@ from common.transport.settings import (
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "RUN_ENV",
     "AdminHandler",
     "AdminRequest",
     "M",

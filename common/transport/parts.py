@@ -73,7 +73,7 @@ class _Throttle:
 
 
 class TypedPublisher(Generic[M]):
-    """Publishes messages of one type on one key; stamps stamp_ns, seq and source, keeps cycle."""
+    """Publishes messages of one type on one key; stamps stamp_ns, seq, source and run, keeps cycle."""
 
     def __init__(self, runtime: ServiceRuntime, key: str, model: type[M], zpub: zenoh.Publisher, counted: bool):
         self.key = key
@@ -92,7 +92,8 @@ class TypedPublisher(Generic[M]):
         with self._lock:
             seq = self._seq
             self._seq += 1
-        header = cast(Stamped, msg).header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service})
+        header = cast(Stamped, msg).header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service,
+                                                              "run": self._rt.run_id})
         sent = msg.model_copy(update={"header": header})
         self._zpub.put(encode(sent), encoding=self._encoding)
         if self._counted:

@@ -13,6 +13,7 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Self, cast
 
+import msgpack
 import numpy as np
 import zenoh
 from pydantic import BaseModel
@@ -68,6 +69,7 @@ class ServiceRuntime:
         default_instance = f"{topics.sanitize_chunk(socket.gethostname())}-{os.getpid()}"
         self.instance = topics.chunk(instance or default_instance, "instance")
         self.namespace = settings.namespace
+        self.run_id = settings.run_id  # stamped on what it publishes; what another run publishes is rejected
         self.settings = settings
         self.config = config
         self.pid = os.getpid()
@@ -160,6 +162,10 @@ class ServiceRuntime:
         `arrival_ns` is taken in the Zenoh callback, before any queueing."""
 
         def deliver(parked: _Stamped) -> None:
+            why = self._foreign_payload(parked.raw.payload)
+            if why is not None:
+                self._reject(key, parked.raw.key, why)
+                return
             self._count_received(key)
             self._call(key, on_sample, parked.raw)
 
@@ -182,7 +188,7 @@ class ServiceRuntime:
             except DecodeError as err:
                 self._reject(key, str(sample.key_expr), err)
                 return
-            why = fresh.stale(msg)
+            why = self.foreign(msg) or fresh.stale(msg)
             if why is not None:
                 self._reject(key, str(sample.key_expr), why)
                 return
@@ -190,6 +196,27 @@ class ServiceRuntime:
             self._call(key, on_message, msg)
 
         return deliver
+
+    def foreign(self, msg: Any) -> str | None:
+        """Why `msg` is not of this process's run (its header's run id differs), or None to accept it.
+        A process outside any run (run id '') accepts every run; a message without a header is accepted."""
+        h = getattr(msg, "header", None)
+        if not self.run_id or not isinstance(h, Header) or h.run == self.run_id:
+            return None
+        return f"foreign run {h.run or '(none)'} (this run {self.run_id})"
+
+    def _foreign_payload(self, payload: bytes) -> str | None:
+        """`foreign` for an undecoded payload (the recorder's): its header's run id, read with msgpack.
+        A payload that is no message is not judged here (the consumer keeps it as rejected)."""
+        if not self.run_id:
+            return None
+        try:
+            run = msgpack.unpackb(payload, raw=False)["header"].get("run", "")
+        except Exception:  # noqa: BLE001 — garbage of any shape: not this check's to reject
+            return None
+        if not isinstance(run, str) or run == self.run_id:
+            return None
+        return f"foreign run {run or '(none)'} (this run {self.run_id})"
 
     def _subscribe(self, key: str, deliver: Callable[[Any], None], maxlen: int | None, stamp: bool = False) -> None:
         sub = _Subscription(self, key, deliver, maxlen)
@@ -363,7 +390,7 @@ class ServiceRuntime:
             p50, p99 = np.percentile(values, [50, 99])
             latency.update({f"{name}.p50": float(p50), f"{name}.p99": float(p99),
                             f"{name}.max": max(values), f"{name}.last": values[-1]})
-        header = Header(stamp_ns=time.time_ns(), seq=0, source=self.service, cycle=0)
+        header = Header(stamp_ns=time.time_ns(), seq=0, source=self.service, cycle=0, run=self.run_id)
         return DiagnosticsMsg(header=header, latency_ms=latency, **snapshot)
 
     def _update_rates(self) -> None:

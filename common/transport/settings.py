@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -20,6 +21,8 @@ from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: The environment variable a run's supervisor sets for its services (and `--run-id`'s default).
+RUN_ENV = "FCP_RUN_ID"
 _ENDPOINT = re.compile(r"[a-z][a-z0-9+]*/\S+")
 
 M = TypeVar("M", bound=BaseModel)
@@ -47,6 +50,10 @@ class ZenohSettings(BaseModel):
     )
     config_file: Path | None = Field(None, description="Zenoh JSON5 config; the other flags override it")
     namespace: str = Field(topics.DEFAULT_NAMESPACE, description="vehicle namespace <v> of the keys")
+    run_id: str = Field(
+        "", description="the run this process belongs to (no unit): stamped on every message it publishes, and "
+        "a message of another run is rejected; '' outside any run (a hand-started service), which accepts every run"
+    )
 
     @field_validator("connect", "listen")
     @classmethod
@@ -61,15 +68,22 @@ class ZenohSettings(BaseModel):
     def _namespace(cls, v: str) -> str:
         return topics.chunk(v, "namespace")
 
+    @field_validator("run_id")
+    @classmethod
+    def _run_id(cls, v: str) -> str:
+        return v if v == "" else topics.chunk(v, "run id")
+
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Self:
-        """From the flags `add_zenoh_args` declared."""
+        """From the flags `add_zenoh_args` declared; the run id from `--run-id`, else $FCP_RUN_ID, else none."""
+        run_id = getattr(args, "run_id", None)
         return cls(
             mode=args.mode,
             connect=tuple(args.connect or ()),
             listen=tuple(args.listen or ()),
             config_file=args.zenoh_config,
             namespace=args.namespace,
+            run_id=os.environ.get(RUN_ENV, "") if run_id is None else run_id,
         )
 
     def resolved(self) -> ResolvedSettings:
@@ -139,6 +153,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     g.add_argument("--zenoh-config", type=Path, metavar="FILE", default=None, help="Zenoh JSON5 config file")
     g.add_argument("--namespace", default=topics.DEFAULT_NAMESPACE, metavar="V",
                    help="vehicle namespace (default: ego)")
+    g.add_argument("--run-id", default=None, metavar="ID",
+                   help=f"the run this process belongs to: messages of another run are rejected "
+                   f"(default: ${RUN_ENV}, which `fcp run/up/demo` set for their services; none: accept every run)")
     return parser
 
 

@@ -8,7 +8,7 @@ recorder was killed has no summary: its records are then read linearly up to the
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, TypeVar
@@ -25,14 +25,18 @@ from services.recorder.core import PROFILE, ChannelSpec, Entry
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 M = TypeVar("M", bound=BaseModel)
+RUN_METADATA = "fcp.run"  # the MCAP metadata record naming the run: {"run_id", "namespace"}
 
 
 class LogWriter:
     """An MCAP file of `Entry`s: channels and schemas registered on first use, one per topic / name."""
 
-    def __init__(self, stream: BinaryIO, chunk_size: int = 4 * 1024 * 1024, compression: str = "zstd"):
+    def __init__(self, stream: BinaryIO, chunk_size: int = 4 * 1024 * 1024, compression: str = "zstd",
+                 run: Mapping[str, str] | None = None):
         self.writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression])
         self.writer.start(profile=PROFILE, library="fcp-recorder")
+        if run is not None:  # which run the file holds (its run id, namespace): the metadata record RUN_METADATA
+            self.writer.add_metadata(RUN_METADATA, dict(run))
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
 
@@ -149,3 +153,13 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
             problem = f"torn or damaged at a record ({type(err).__name__})"
         msgs.sort(key=lambda m: m.log_time)
         return RecordedLog(path, msgs, complete=False, problem=problem)
+
+
+def run_metadata(path: str | Path) -> dict[str, str] | None:
+    """The run a finished log holds (its RUN_METADATA record: run_id, namespace), None without one."""
+    with open(path, "rb") as f:
+        try:
+            records = list(SeekingReader(f).iter_metadata())
+        except Exception:  # noqa: BLE001 — no summary (a killed recorder) or not MCAP: no record to read
+            return None
+    return next((dict(m.metadata) for m in records if m.name == RUN_METADATA), None)

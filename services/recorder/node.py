@@ -34,7 +34,8 @@ class RecorderNode:
         self.core = RecorderCore(config)
         self.file = None if out is None else open(out, "wb")  # noqa: SIM115 — closed by finish()
         self.writer = None if self.file is None else LogWriter(self.file, chunk_size=config.chunk_size,
-                                                               compression=config.compression)
+                                                               compression=config.compression,
+                                                               run={"run_id": rt.run_id, "namespace": rt.namespace})
         self.dirty = False
         self.flushed = time.monotonic()
         self.finished = False

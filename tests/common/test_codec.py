@@ -363,3 +363,14 @@ def test_non_message_payloads(payload, reason):
 
 def test_decode_error_is_a_value_error():
     assert issubclass(DecodeError, ValueError)
+
+
+def test_a_header_without_a_run_id_decodes_as_outside_any_run():
+    """Logs recorded before run ids: the header's `run` is optional, '' when absent; a run id round-trips."""
+    msg = m.CommandMsg(header=m.Header(stamp_ns=5, seq=1, source="tracker", cycle=2, run="r1"), speed=1.0, accel=0.0,
+                     steer=0.0, stop=False, reason="", path_cycle=None)
+    assert decode(encode(msg), m.CommandMsg).header.run == "r1"
+    old = msgpack.unpackb(encode(msg))
+    del old["header"]["run"]
+    assert decode(msgpack.packb(old), m.CommandMsg).header == m.Header(stamp_ns=5, seq=1, source="tracker", cycle=2)
+    assert decode(msgpack.packb(old), m.CommandMsg).header.run == ""

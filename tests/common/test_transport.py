@@ -241,6 +241,51 @@ def test_raw_subscription_and_call_soon(zenoh_settings, wait_for):
         assert ran == ["rec-worker"]
 
 
+def test_messages_of_another_run_are_rejected_counted_and_never_delivered(zenoh_settings, wait_for):
+    """A runtime of run A stamps A on what it publishes and takes only run A's messages: another run's, or a
+    process outside any run, is rejected per key (queue, latest and raw subscriptions alike); a runtime
+    outside any run takes every run's."""
+    v = zenoh_settings.namespace
+    key, raw_key = topics.command(v), topics.corridor(v)
+    run = {r: zenoh_settings.model_copy(update={"run_id": r}) for r in ("run-a", "run-b", "")}
+    got, latest, raws, anyone = [], [], [], []
+    with ServiceRuntime("rx", run["run-a"]) as rx, ServiceRuntime("obs", run[""]) as obs, \
+            ServiceRuntime("tx", run["run-a"]) as tx_a, ServiceRuntime("tx", run["run-b"]) as tx_b, \
+            ServiceRuntime("tx", run[""]) as tx_none:
+        rx.subscribe_queue(key, CommandMsg, got.append)
+        rx.subscribe_latest(topics.diag(v, "x"), CommandMsg, latest.append)
+        rx.subscribe_raw(raw_key, raws.append)
+        obs.subscribe_queue(key, CommandMsg, anyone.append)
+        pubs = {r: t.publisher(key, CommandMsg) for r, t in (("run-a", tx_a), ("run-b", tx_b), ("", tx_none))}
+        wait_for(lambda: all(p.matched for p in pubs.values()), what="subscriber match")
+        assert pubs["run-b"].put(cmd(cycle=1)).header.run == "run-b"
+        pubs[""].put(cmd(cycle=2))
+        wait_for(lambda: rx.diagnostics().rejected_by_key.get(key) == 2, what="two foreign messages rejected")
+        sent = pubs["run-a"].put(cmd(cycle=3))
+        wait_for(lambda: got, what="the message of its own run")
+        assert [m.header.cycle for m in got] == [3] and got[0] == sent and sent.header.run == "run-a"
+        wait_for(lambda: len(anyone) == 3, what="the observer outside any run takes all three")
+        assert sorted(m.header.run for m in anyone) == ["", "run-a", "run-b"]
+        # latest-value and raw subscriptions reject the same way
+        for t in (tx_b, tx_a):
+            t.publisher(topics.diag(v, "x"), CommandMsg).put(cmd(cycle=4))
+        wait_for(lambda: latest, what="the latest message of its own run")
+        assert [m.header.run for m in latest] == ["run-a"]
+        corridor = CorridorMsg(header=Header.for_cycle(5), s=np.zeros(1), d_lb=np.zeros(1), d_ub=np.ones(1),
+                               blocked=[False], governor="g", epoch=1)
+        for t in (tx_b, tx_a):
+            p = t.publisher(raw_key, CorridorMsg)
+            wait_for(lambda p=p: p.matched, what="raw subscriber match")
+            p.put(corridor)
+        wait_for(lambda: raws, what="the raw payload of its own run")
+        wait_for(lambda: rx.diagnostics().rejected_by_key.get(raw_key) == 1, what="the raw foreign payload")
+        assert [decode(r.payload, CorridorMsg).header.run for r in raws] == ["run-a"]
+        d = rx.diagnostics()
+        assert d.rejected_by_key == {key: 2, topics.diag(v, "x"): 1, raw_key: 1}
+        assert d.received == 3 and d.header.run == "run-a"
+        assert obs.diagnostics().rejected == 0
+
+
 # -- liveliness and admin --------------------------------------------------------------
 def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_settings, wait_for):
     v = zenoh_settings.namespace
@@ -372,6 +417,16 @@ def test_config_file_is_loaded_and_flags_override_it(tmp_path):
     (tmp_path / "bad.json5").write_text("{ mode: ")
     with pytest.raises(TransportError, match="bad.json5"):
         _parse(["--zenoh-config", str(tmp_path / "bad.json5")]).zenoh_config()
+
+
+def test_run_id_comes_from_the_flag_else_the_environment(monkeypatch):
+    monkeypatch.delenv("FCP_RUN_ID", raising=False)
+    assert _parse([]).run_id == ""
+    monkeypatch.setenv("FCP_RUN_ID", "from-env")
+    assert _parse([]).run_id == "from-env"
+    assert _parse(["--run-id", "from-flag"]).run_id == "from-flag"
+    with pytest.raises(ValidationError, match="run id"):
+        _parse(["--run-id", "a/b"])
 
 
 @pytest.mark.parametrize("kwargs", [{"connect": ("127.0.0.1:7447",)}, {"listen": ("tcp",)}, {"namespace": "a/b"},
