@@ -8,12 +8,13 @@ import sys
 import uuid
 from pathlib import Path
 
+import msgpack
 import pytest
 
 from common import topics
 from common.messages import CommandMsg, Header
 from common.transport import ServiceRuntime, ZenohSettings, list_alive, query_admin
-from services.recorder.log import read_log
+from services.recorder.log import read_log, run_metadata
 from services.recorder.summary import recorded_counts
 
 ROOT = Path(__file__).parents[2]
@@ -94,12 +95,19 @@ def _check_recorded(log: Path, report: Path, rate_hz: float, goal_s: float) -> N
     services = r["services"]
     rec = services["recorder"]
     assert set(services) == {*STAGES, "recorder"}
-    # Each publisher's final count equals what the recorder has of it, key by key summed per service.
+    # Each publisher's final count (its last Diagnostics, sent at exit) equals what the recorder has of it,
+    # key by key summed per service.
     for name in STAGES:
+        assert services[name]["final"], name
         assert services[name]["published"] > 0, name
         assert rec["recorded_by_source"].get(name) == services[name]["published"], name
+    assert rec["final"]
     counts = recorded_counts(read_log(log))
     assert counts.by_key == rec["recorded"] and rec["rejected"] == 0
+    # the run id: in the report, the file's metadata and every recorded header
+    assert r["run_id"] and run_metadata(log) == {"run_id": r["run_id"], "namespace": "ego"}
+    runs = {msgpack.unpackb(m.data)["header"]["run"] for m in read_log(log).messages if m.topic.startswith("fcp/")}
+    assert runs == {r["run_id"]}
     frames = counts.by_key[topics.objects("ego")]
     assert frames >= rate_hz * 0.8 * goal_s / 6.0  # the perception rate really was rate_hz
     assert read_log(log).complete
