@@ -59,6 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
         p.add_argument("--namespace", default="ego", help="vehicle namespace")
         p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
+        p.add_argument("--run-id", metavar="ID", default=None,
+                       help="this run's id, given to every service it starts (default: a new one, "
+                       "<UTC start>-<6 hex digits>)")
         if name == "up":  # the mushr backend's flags (see `fcp service vehicle_bridge --help`)
             p.add_argument("--ros", choices=("1", "2"), default="1", help="mushr: ROS 1 or ROS 2 car bridge")
             p.add_argument("--car-name", default="car", help="mushr: the ego car's ROS name")
@@ -134,8 +137,11 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
 def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None,
                 record: Path | None = None) -> Supervisor:
     log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="fcp-logs-"))
-    return Supervisor(_specs(args, report, plot, record), endpoint=args.endpoint, namespace=args.namespace,
-                      log_dir=log_dir)
+    try:
+        return Supervisor(_specs(args, report, plot, record), endpoint=args.endpoint, namespace=args.namespace,
+                          log_dir=log_dir, run_id=args.run_id)
+    except ValueError as err:  # a --run-id that is no key chunk
+        raise UsageError(f"--run-id: {err}") from None
 
 
 def run_up(args: argparse.Namespace) -> int:

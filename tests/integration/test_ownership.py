@@ -1,0 +1,107 @@
+"""Issue 14, ownership: every process a run starts ends with it — Ctrl-C of `fcp up` and `fcp demo` (SIGINT
+to the process group, as a terminal sends it), SIGTERM of `fcp run`, an exception inside the supervisor.
+
+"A process of the run" is any process whose environment carries the run's id (runtime/procs.py), not a
+process name over the whole machine: other runs and other users' services run beside these tests.
+"""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from runtime.procs import processes_of_run, wait_run_ended
+from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).parents[2]
+SCENARIO = ROOT / "scenarios" / "paper_comparative.json"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def start(verb: str, tmp_path: Path, run_id: str, *flags: str) -> subprocess.Popen:
+    """`fcp VERB` as a terminal's foreground job: the leader of its own process group."""
+    cmd = [sys.executable, "-m", "cli.main", verb, "--scenario", str(SCENARIO), "--endpoint",
+           f"tcp/127.0.0.1:{free_port()}", "--namespace", f"own{uuid.uuid4().hex[:6]}", "--run-id", run_id,
+           "--log-dir", str(tmp_path / "logs"), *flags]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def read_until(proc: subprocess.Popen, text: str, timeout: float) -> str:
+    """The first stdout line of `proc` containing `text` (the lines before it are skipped)."""
+    seen = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        seen.append(line)
+        if text in line:
+            return line
+    pytest.fail(f"no line with {text!r} from fcp: {''.join(seen)}")
+
+
+@pytest.mark.parametrize(("verb", "flags", "stop", "when"), [
+    ("up", (), "sigint-group", "all services up"),  # Ctrl-C of a running `fcp up`
+    ("demo", ("--out", "{tmp}"), "sigint-group", None),  # Ctrl-C while `fcp demo` starts its services
+    ("run", ("--report", "{tmp}/r.json"), "sigterm", "services up"),  # SIGTERM of `fcp run` driving
+])
+def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags, stop, when):
+    run_id = f"own-{verb}-{uuid.uuid4().hex[:6]}"
+    proc = start(verb, tmp_path, run_id, *(f.format(tmp=tmp_path) for f in flags))
+    try:
+        if when is not None:
+            assert run_id in read_until(proc, when, 120.0)  # the run id is shown
+        # every service started: the run owns them all (the recorder too for demo)
+        want = len(PIPELINE) + (verb == "demo")
+        pids = wait_for(lambda: (lambda p: p if len(p) >= want else None)(processes_of_run(run_id)), 60.0,
+                        "the run's services")
+        if stop == "sigint-group":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        assert proc.returncode in (0, 130), proc.stdout.read()
+        # the supervisor waits for its services: none is left when it returns
+        assert processes_of_run(run_id) == [], f"left running from {pids}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in processes_of_run(run_id):  # a failed test leaves nothing behind either
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_an_exception_in_the_supervised_block_ends_every_service():
+    run_id = f"own-exc-{uuid.uuid4().hex[:6]}"
+    with pytest.raises(RuntimeError, match="boom"), \
+            Supervisor([ServiceSpec("decision"), ServiceSpec("bounds")], endpoint=f"tcp/127.0.0.1:{free_port()}",
+                       namespace=f"own{uuid.uuid4().hex[:6]}", run_id=run_id) as sup:
+        assert sup.wait_alive(timeout=60.0)
+        assert sorted(processes_of_run(run_id)) == sorted(sup.pids().values())
+        raise RuntimeError("boom")
+    assert wait_run_ended(run_id, timeout=0.0) == []
