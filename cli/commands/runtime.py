@@ -169,7 +169,8 @@ def _foxglove_hint(port: int) -> str:
 def _counters(d: DiagnosticsMsg, final: bool) -> dict:
     """A service's entry of the run report from one Diagnostics (`final`: its last, sent at exit)."""
     return {"pid": d.pid, "instance": d.instance, "published": d.published, "received": d.received,
-            "rejected": d.rejected, "rejected_by_key": dict(d.rejected_by_key), "final": final}
+            "rejected": d.rejected, "rejected_by_key": dict(d.rejected_by_key), "dropped": d.dropped,
+            "dropped_by_key": dict(d.dropped_by_key), "final": final}
 
 
 def _service_stats(sup: Supervisor) -> dict[str, dict]:
@@ -268,7 +269,8 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
 def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
     return {"pid": stats.get("pid", pid), "published": stats.get("published", 0),
             "received": stats.get("received", 0), "rejected": stats.get("rejected", 0),
-            "rejected_by_key": stats.get("rejected_by_key", {}), "final": stats.get("final", False),
+            "rejected_by_key": stats.get("rejected_by_key", {}), "dropped": stats.get("dropped", 0),
+            "dropped_by_key": stats.get("dropped_by_key", {}), "final": stats.get("final", False),
             "restarts": restarts}
 
 

@@ -290,10 +290,12 @@ class ServiceRuntime:
                 payload=None if query.payload is None else query.payload.to_bytes(),
             )
             with self._cond:
-                if self._closing:
-                    return
-                self._ready.append(_Job(lambda: self._answer(query, key, handler, req)))
-                self._cond.notify()
+                closing = self._closing
+                if not closing:
+                    self._ready.append(_Job(lambda: self._answer(query, key, handler, req)))
+                    self._cond.notify()
+            if closing:  # no answer, but no wait either: a dropped query is final for its caller at once
+                _quietly(query.drop)
 
         self._declare_queryable(key, on_query)
         return key
