@@ -290,3 +290,15 @@ def test_status_service_filter_is_the_healthcheck(zenoh_endpoint, wait_for):
         assert set(json.loads(up.stdout)["services"]) == {"tracker"}
         down = status("bounds")
         assert down.returncode == 1 and json.loads(down.stdout) == {"services": {}}
+
+
+def test_every_service_container_shares_one_run_id(plain):
+    """One run for the whole deployment (issue 14): the services reject messages of another run."""
+    runs = set()
+    for cname, svc in plain["services"].items():
+        if cname == "router":
+            continue
+        env = svc.get("environment") or {}
+        env = dict(e.split("=", 1) for e in env) if isinstance(env, list) else env
+        runs.add(env.get("FCP_RUN_ID"))
+    assert len(runs) == 1 and None not in runs and "" not in runs, runs

@@ -5,6 +5,7 @@ to the process group, as a terminal sends it), SIGTERM of `fcp run`, an exceptio
 process name over the whole machine: other runs and other users' services run beside these tests.
 """
 
+import json
 import os
 import signal
 import socket
@@ -42,11 +43,10 @@ def wait_for(pred, timeout: float, what: str):
         time.sleep(0.05)
 
 
-def start(verb: str, tmp_path: Path, run_id: str, *flags: str) -> subprocess.Popen:
+def start(verb: str, tmp_path: Path, run_id: str, endpoint: str, ns: str, *flags: str) -> subprocess.Popen:
     """`fcp VERB` as a terminal's foreground job: the leader of its own process group."""
-    cmd = [sys.executable, "-m", "cli.main", verb, "--scenario", str(SCENARIO), "--endpoint",
-           f"tcp/127.0.0.1:{free_port()}", "--namespace", f"own{uuid.uuid4().hex[:6]}", "--run-id", run_id,
-           "--log-dir", str(tmp_path / "logs"), *flags]
+    cmd = [sys.executable, "-m", "cli.main", verb, "--scenario", str(SCENARIO), "--endpoint", endpoint,
+           "--namespace", ns, "--run-id", run_id, "--log-dir", str(tmp_path / "logs"), *flags]
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
 
@@ -72,14 +72,21 @@ def read_until(proc: subprocess.Popen, text: str, timeout: float) -> str:
 ])
 def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags, stop, when):
     run_id = f"own-{verb}-{uuid.uuid4().hex[:6]}"
-    proc = start(verb, tmp_path, run_id, *(f.format(tmp=tmp_path) for f in flags))
+    endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"own{uuid.uuid4().hex[:6]}"
+    proc = start(verb, tmp_path, run_id, endpoint, ns, *(f.format(tmp=tmp_path) for f in flags))
     try:
         if when is not None:
             assert run_id in read_until(proc, when, 120.0)  # the run id is shown
+        if verb == "up":  # and `fcp status` shows it for every service
+            status = subprocess.run([sys.executable, "-m", "cli.main", "status", "--json", "--connect", endpoint,
+                                     "--namespace", ns, "--timeout", "2"], capture_output=True, text=True, cwd=ROOT,
+                                    timeout=60, check=True)
+            services = json.loads(status.stdout)["services"]
+            assert set(services) == set(PIPELINE) and {s["run_id"] for s in services.values()} == {run_id}
         # every service started: the run owns them all (the recorder too for demo)
         want = len(PIPELINE) + (verb == "demo")
-        pids = wait_for(lambda: (lambda p: p if len(p) >= want else None)(processes_of_run(run_id)), 60.0,
-                        "the run's services")
+        wait_for(lambda: len(processes_of_run(run_id)) >= want, 60.0, "the run's services")
+        pids = processes_of_run(run_id)
         if stop == "sigint-group":
             os.killpg(proc.pid, signal.SIGINT)
         else:
