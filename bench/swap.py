@@ -1,7 +1,7 @@
 """`fcp bench swap`: live decision swaps during a distributed drive on a long road.
 
 `fcp run` drives paper_comparative (perception at 20 Hz) and then an open road long enough for the swaps
-(`long_road`: 50 m, about 8 s of driving, per hand-over and policy switch), every stage its own process.
+(`long_road`: 70 m, about 12 s of driving, per hand-over and policy switch), every stage its own process.
 Meanwhile this process alternates process hand-overs (a new governor started by the run's supervisor, the
 old one stopped: `fcp swap … --replace`) and policy switches (`fcp swap …`), through runtime/swap.py.
 A raw subscription here keeps every ObjectList, scene, partition, corridor, local path, vehicle state and
@@ -56,13 +56,16 @@ from runtime.swap import replace_governor, switch_policy
 ROOT = Path(__file__).resolve().parents[1]
 POLICIES = ("risk", "hysteresis", "cost")  # hand-over i starts POLICIES[i % 3], then switches to the next
 KEPT = (ObjectListMsg, FrenetObstaclesMsg, PartitionMsg, CorridorMsg, LocalPathMsg, VehicleStateMsg, AdminEventMsg)
-ROAD_PER_PAIR_M = 50.0  # [m] of road per hand-over + policy switch: ~8 s at paper_comparative's 6 m/s
+ROAD_PER_PAIR_M = 70.0  # [m] of road per hand-over + policy switch: ~12 s at paper_comparative's 6 m/s; a
+# hand-over took 6.5 s (p50), 13.7 s at most, with a load average of 9 on 2 cores
 
 
 def register_bench(verbs: argparse._SubParsersAction) -> None:
     p = verbs.add_parser("swap", help="process hand-overs and policy switches during a distributed drive")
     p.add_argument("--swaps", type=int, default=100,
                    help="swaps in all, alternately a process hand-over and a policy switch (default 100: 50 + 50)")
+    p.add_argument("--road-per-pair", type=float, default=ROAD_PER_PAIR_M, metavar="M",
+                   help=f"metres of open road per hand-over + switch pair (default {ROAD_PER_PAIR_M:g})")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="the run's folder: scenario, report, service and governor logs (default: a temporary one)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -70,11 +73,11 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
 
 
 # -- the drive's scenario and log --------------------------------------------------------------
-def long_road(out: Path, swaps: int) -> tuple[Path, float]:
-    """paper_comparative with perception at 20 Hz, then an open road of ROAD_PER_PAIR_M per swap pair:
+def long_road(out: Path, swaps: int, per_pair: float = ROAD_PER_PAIR_M) -> tuple[Path, float]:
+    """paper_comparative with perception at 20 Hz, then an open road of `per_pair` [m] per swap pair:
     (the scenario file written to `out`, the road's length [m])."""
     d = json.loads((SCENARIOS / "paper_comparative.json").read_text())
-    road = 150.0 + ROAD_PER_PAIR_M * ((swaps + 1) // 2)
+    road = 150.0 + per_pair * ((swaps + 1) // 2)
     d["name"] = "paper_comparative_long_road"
     d["perception"]["rate_hz"] = 20.0
     d["reference_path"]["waypoints"].append([road + 40.0, 0.0])
@@ -255,12 +258,13 @@ def _wait(pred: Callable[[], object], timeout: float, what: str, run: subprocess
         time.sleep(0.05)
 
 
-def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] = lambda _: None) -> SwapDrive:
-    """`fcp run` on `long_road(swaps)` in `workdir`, `swaps` live swaps alternating hand-over and policy
+def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] = lambda _: None,
+                     road_per_pair: float = ROAD_PER_PAIR_M) -> SwapDrive:
+    """`fcp run` on `long_road(swaps, road_per_pair)` in `workdir`, `swaps` live swaps alternating hand-over and policy
     switch from the first local path on, then the checks. Nothing of the run is left running on return."""
     workdir.mkdir(parents=True, exist_ok=True)
     endpoint, ns, run_id = _free_endpoint(), f"bsw{uuid.uuid4().hex[:8]}", new_run_id()
-    scenario, road = long_road(workdir / "scenario.json", swaps)
+    scenario, road = long_road(workdir / "scenario.json", swaps, road_per_pair)
     drive = SwapDrive(run_id=run_id, scenario=scenario, road_m=road)
     report = workdir / "report.json"
     with open(workdir / "run.log", "w") as out:
@@ -346,15 +350,15 @@ def summary(drive: SwapDrive, asked: int) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.swaps < 1:
-        raise UsageError("--swaps must be at least 1")
+    if args.swaps < 1 or not args.road_per_pair > 0:
+        raise UsageError("--swaps must be at least 1 and --road-per-pair positive")
     workdir = args.log_dir or Path(tempfile.mkdtemp(prefix="fcp-bench-swap-"))
 
     def progress(text: str) -> None:
         if not args.json:
             print(text, file=sys.stderr, flush=True)
 
-    drive = drive_with_swaps(args.swaps, workdir, progress)
+    drive = drive_with_swaps(args.swaps, workdir, progress, args.road_per_pair)
     out = summary(drive, args.swaps)
     if args.json:
         print(json.dumps(out))

@@ -223,10 +223,16 @@ class _Stamped:
 
 
 class _Job:
-    """A one-off piece of work for the worker (admin requests, call_soon)."""
+    """A one-off piece of work for the worker (admin requests, call_soon); `cancel` runs instead when the
+    runtime closes before the worker got to it (an admin query is dropped, so its caller stops waiting)."""
 
-    def __init__(self, fn: Callable[[], None]):
+    def __init__(self, fn: Callable[[], None], cancel: Callable[[], None] | None = None):
         self.fn = fn
+        self._cancel = cancel
+
+    def cancel(self) -> None:
+        if self._cancel is not None:
+            self._cancel()
 
     def take(self) -> None:
         return None

@@ -292,7 +292,8 @@ class ServiceRuntime:
             with self._cond:
                 closing = self._closing
                 if not closing:
-                    self._ready.append(_Job(lambda: self._answer(query, key, handler, req)))
+                    self._ready.append(_Job(lambda: self._answer(query, key, handler, req),
+                                            cancel=lambda: _quietly(query.drop)))
                     self._cond.notify()
             if closing:  # no answer, but no wait either: a dropped query is final for its caller at once
                 _quietly(query.drop)
@@ -458,8 +459,11 @@ class ServiceRuntime:
                 _quietly(self._token.undeclare)
             with self._cond:
                 self._closing = True
+                dropped = [t for t in self._ready if isinstance(t, _Job)]
                 self._ready.clear()
                 self._cond.notify_all()
+            for job in dropped:  # an admin query left unanswered is dropped: final for its caller at once
+                job.cancel()
             me = threading.current_thread()
             for t in (self._diag_thread, getattr(self, "_worker", None)):
                 if t is not None and t is not me:

@@ -267,8 +267,12 @@ def test_messages_of_another_run_are_rejected_counted_and_never_delivered(zenoh_
         wait_for(lambda: len(anyone) == 3, what="the observer outside any run takes all three")
         assert sorted(m.header.run for m in anyone) == ["", "run-a", "run-b"]
         # latest-value and raw subscriptions reject the same way
-        for t in (tx_b, tx_a):
-            t.publisher(topics.diag(v, "x"), CommandMsg).put(cmd(cycle=4))
+        for t, rejected in ((tx_b, 1), (tx_a, 1)):  # one at a time: a latest-value key keeps only the newest
+            p = t.publisher(topics.diag(v, "x"), CommandMsg)
+            wait_for(lambda p=p: p.matched, what="latest subscriber match")
+            p.put(cmd(cycle=4))
+            wait_for(lambda r=rejected: rx.diagnostics().rejected_by_key.get(topics.diag(v, "x")) == r,
+                     what="the foreign latest message rejected")
         wait_for(lambda: latest, what="the latest message of its own run")
         assert [m.header.run for m in latest] == ["run-a"]
         corridor = CorridorMsg(header=Header.for_cycle(5), s=np.zeros(1), d_lb=np.zeros(1), d_ub=np.ones(1),
@@ -303,6 +307,40 @@ def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_setting
         wait_for(lambda: me not in list_alive(probe, v), what="token gone")
         rt.close()  # idempotent
     finally:
+        probe.close()
+
+
+def test_a_closing_runtime_drops_the_admin_queries_it_will_not_answer(zenoh_settings, wait_for):
+    """A query parked behind a busy worker when the runtime closes gets no answer, but its caller is not left
+    waiting out its timeout (a `fcp swap` right after a governor stood down would wait 5 s for it)."""
+    v = zenoh_settings.namespace
+    entered, release = threading.Event(), threading.Event()
+    replies: dict[str, list] = {}
+    probe = open_session(zenoh_settings)
+    rt = ServiceRuntime("svc", zenoh_settings, instance="c")
+    try:
+        rt.add_admin("slow", lambda req: (entered.set(), release.wait(30.0), {"ok": True})[-1])
+        rt.start()
+
+        def ask(name: str) -> None:
+            replies[name] = query_admin(probe, topics.admin(v, "svc", "slow"), timeout=60.0)
+
+        first = threading.Thread(target=ask, args=("first",), daemon=True)
+        first.start()
+        wait_for(entered.is_set, what="the worker busy with the first query")
+        parked = threading.Thread(target=ask, args=("parked",), daemon=True)
+        parked.start()
+        wait_for(lambda: rt._ready, what="the second query parked")
+        closing = threading.Thread(target=rt.close, daemon=True)
+        closing.start()
+        wait_for(lambda: not parked.is_alive(), timeout=20.0, what="the parked query dropped at close")
+        assert replies["parked"] == [] and first.is_alive()  # while the worker is still busy
+        release.set()
+        closing.join(timeout=30.0)
+        first.join(timeout=30.0)
+    finally:
+        release.set()
+        rt.close()
         probe.close()
 
 

@@ -57,7 +57,7 @@ def wait(pred, timeout: float, what: str):
 def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
     """SWAPS hand-overs and SWAPS policy switches alternating (20 + 20 with FCP_SLOW=1) during `fcp run`: the
     drive of `fcp bench swap` (bench/swap.py), whose checks these are, on a road long enough for them."""
-    drive = drive_with_swaps(2 * SWAPS, tmp_path)
+    drive = drive_with_swaps(2 * SWAPS, tmp_path, road_per_pair=50.0)  # ~8 s per pair: 3 pairs fit in 300 m
     assert drive.error is None, f"{drive.error}\n{drive.run_output[-3000:]}"
     assert len(drive.hand_overs) == len(drive.switches) == SWAPS
     for i, out in enumerate(drive.hand_overs):
