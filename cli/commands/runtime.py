@@ -180,12 +180,12 @@ def _service_stats(sup: Supervisor) -> dict[str, dict]:
 
 
 class _FinalDiagnostics:
-    """The newest Diagnostics of each service of this run; a service publishes its final counters as it
-    closes (state "closing"). Diagnostics of another run on the same router are not taken."""
+    """The newest Diagnostics of each service instance of this run; an instance publishes its final counters
+    as it closes (state "closing"), a replaced governor during the run. Another run's are not taken."""
 
     def __init__(self, sup: Supervisor):
         self.run_id = sup.run_id
-        self.latest: dict[str, DiagnosticsMsg] = {}
+        self.latest: dict[tuple[str, str], DiagnosticsMsg] = {}
         self._lock = threading.Lock()
         self._sub = sup.session.declare_subscriber(topics.diag_all(sup.namespace), self._on)
 
@@ -197,22 +197,42 @@ class _FinalDiagnostics:
         if d.header.run != self.run_id:
             return
         with self._lock:
-            old = self.latest.get(d.service)
+            old = self.latest.get((d.service, d.instance))
             if old is None or d.header.stamp_ns >= old.header.stamp_ns:
-                self.latest[d.service] = d
+                self.latest[(d.service, d.instance)] = d
 
-    def closed(self, names: list[str] | tuple[str, ...], timeout: float) -> dict[str, DiagnosticsMsg]:
-        """The final Diagnostics of each of `names` (state "closing"), waiting up to `timeout` [s] for them."""
+    def closed(self, names: list[str] | tuple[str, ...], timeout: float) -> dict[str, list[DiagnosticsMsg]]:
+        """The last Diagnostics of every instance of each of `names`, oldest first, once its newest instance
+        closed (state "closing"; an instance killed earlier sent none, its last is kept) — waiting up to
+        `timeout` [s]; a name whose newest instance did not close is left out."""
         deadline = time.monotonic() + timeout
         while True:
             with self._lock:
-                done = {n: d for n, d in self.latest.items() if n in names and d.state == "closing"}
+                by_name: dict[str, list[DiagnosticsMsg]] = {}
+                for (service, _), d in self.latest.items():
+                    if service in names:
+                        by_name.setdefault(service, []).append(d)
+            ordered = {n: sorted(ds, key=lambda d: d.header.stamp_ns) for n, ds in by_name.items()}
+            done = {n: ds for n, ds in ordered.items() if ds[-1].state == "closing"}
             if len(done) == len(names) or time.monotonic() > deadline:
                 return done
             time.sleep(0.02)
 
     def close(self) -> None:
         self._sub.undeclare()
+
+
+def _summed(ds: list[DiagnosticsMsg]) -> dict:
+    """One service's entry from the final Diagnostics of its instances (a governor and its replacements):
+    the counters summed, the pid and instance of the last one."""
+    entry = _counters(ds[-1], final=all(d.state == "closing" for d in ds))
+    for k in ("published", "received", "rejected", "dropped"):
+        entry[k] = sum(getattr(d, k) for d in ds)
+    for k in ("rejected_by_key", "dropped_by_key"):
+        keys = sorted({key for d in ds for key in getattr(d, k)})
+        entry[k] = {key: sum(getattr(d, k).get(key, 0) for d in ds) for key in keys}
+    entry["instances"] = len(ds)
+    return entry
 
 
 def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None,
@@ -249,8 +269,8 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             sup.terminate(PIPELINE)  # nothing publishes any more: the final counters are exact
             sup.terminate([RECORDER])  # drains what it queued and finishes the file
             names = (*PIPELINE, RECORDER) if RECORDER in pids else PIPELINE
-            for name, d in final.closed(names, timeout=3.0).items():
-                stats[name] = _counters(d, final=True)
+            for name, ds in final.closed(names, timeout=3.0).items():
+                stats[name] = _summed(ds)
             final.close()
             run_id = sup.run_id
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
@@ -271,7 +291,7 @@ def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
             "received": stats.get("received", 0), "rejected": stats.get("rejected", 0),
             "rejected_by_key": stats.get("rejected_by_key", {}), "dropped": stats.get("dropped", 0),
             "dropped_by_key": stats.get("dropped_by_key", {}), "final": stats.get("final", False),
-            "restarts": restarts}
+            "instances": stats.get("instances", 1), "restarts": restarts}
 
 
 def _recorded(record: Path) -> dict:

@@ -70,6 +70,10 @@ def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
     assert drive.during_run, "the swaps did not all happen during the run"
     r = drive.report
     assert r["passed"] and not r["collision"] and r["run_id"] == drive.run_id
+    # the governors' final counters, summed: each one's last Diagnostics, sent as it closed
+    gov = r["services"]["decision"]
+    assert gov["instances"] == SWAPS + 1 and gov["final"]
+    assert gov["published"] >= len({(p.governor, p.header.cycle) for p in drive.log.get(PartitionMsg)})
     print("report:", json.dumps({k: r[k] for k in ("planner_stats", "services", "completion_time")}))
 
     check = drive.check
