@@ -73,7 +73,7 @@ class _Throttle:
 
 
 class TypedPublisher(Generic[M]):
-    """Publishes messages of one type on one key; stamps stamp_ns, seq and source, keeps cycle."""
+    """Publishes messages of one type on one key; stamps stamp_ns, seq, source and run, keeps cycle."""
 
     def __init__(self, runtime: ServiceRuntime, key: str, model: type[M], zpub: zenoh.Publisher, counted: bool):
         self.key = key
@@ -92,7 +92,8 @@ class TypedPublisher(Generic[M]):
         with self._lock:
             seq = self._seq
             self._seq += 1
-        header = cast(Stamped, msg).header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service})
+        header = cast(Stamped, msg).header.model_copy(update={"stamp_ns": time.time_ns(), "seq": seq, "source": self._rt.service,
+                                                              "run": self._rt.run_id})
         sent = msg.model_copy(update={"header": header})
         self._zpub.put(encode(sent), encoding=self._encoding)
         if self._counted:
@@ -222,10 +223,16 @@ class _Stamped:
 
 
 class _Job:
-    """A one-off piece of work for the worker (admin requests, call_soon)."""
+    """A one-off piece of work for the worker (admin requests, call_soon); `cancel` runs instead when the
+    runtime closes before the worker got to it (an admin query is dropped, so its caller stops waiting)."""
 
-    def __init__(self, fn: Callable[[], None]):
+    def __init__(self, fn: Callable[[], None], cancel: Callable[[], None] | None = None):
         self.fn = fn
+        self._cancel = cancel
+
+    def cancel(self) -> None:
+        if self._cancel is not None:
+            self._cancel()
 
     def take(self) -> None:
         return None

@@ -33,8 +33,8 @@ class RecorderNode:
         self.rt, self.out, self.config, self.live = rt, out, config, live
         self.core = RecorderCore(config)
         self.file = None if out is None else open(out, "wb")  # noqa: SIM115 — closed by finish()
-        self.writer = None if self.file is None else LogWriter(self.file, chunk_size=config.chunk_size,
-                                                               compression=config.compression)
+        run = {"run_id": rt.run_id, "namespace": rt.namespace}  # the MCAP metadata record fcp.run
+        self.writer = None if self.file is None else LogWriter(self.file, config.chunk_size, config.compression, run)
         self.clock = FlushClock(config.flush_period, time.monotonic())
         self.finished = False
         rt.config = config

@@ -241,6 +241,55 @@ def test_raw_subscription_and_call_soon(zenoh_settings, wait_for):
         assert ran == ["rec-worker"]
 
 
+def test_messages_of_another_run_are_rejected_counted_and_never_delivered(zenoh_settings, wait_for):
+    """A runtime of run A stamps A on what it publishes and takes only run A's messages: another run's, or a
+    process outside any run, is rejected per key (queue, latest and raw subscriptions alike); a runtime
+    outside any run takes every run's."""
+    v = zenoh_settings.namespace
+    key, raw_key = topics.command(v), topics.corridor(v)
+    run = {r: zenoh_settings.model_copy(update={"run_id": r}) for r in ("run-a", "run-b", "")}
+    got, latest, raws, anyone = [], [], [], []
+    with ServiceRuntime("rx", run["run-a"]) as rx, ServiceRuntime("obs", run[""]) as obs, \
+            ServiceRuntime("tx", run["run-a"]) as tx_a, ServiceRuntime("tx", run["run-b"]) as tx_b, \
+            ServiceRuntime("tx", run[""]) as tx_none:
+        rx.subscribe_queue(key, CommandMsg, got.append)
+        rx.subscribe_latest(topics.diag(v, "x"), CommandMsg, latest.append)
+        rx.subscribe_raw(raw_key, raws.append)
+        obs.subscribe_queue(key, CommandMsg, anyone.append)
+        pubs = {r: t.publisher(key, CommandMsg) for r, t in (("run-a", tx_a), ("run-b", tx_b), ("", tx_none))}
+        wait_for(lambda: all(p.matched for p in pubs.values()), what="subscriber match")
+        assert pubs["run-b"].put(cmd(cycle=1)).header.run == "run-b"
+        pubs[""].put(cmd(cycle=2))
+        wait_for(lambda: rx.diagnostics().rejected_by_key.get(key) == 2, what="two foreign messages rejected")
+        sent = pubs["run-a"].put(cmd(cycle=3))
+        wait_for(lambda: got, what="the message of its own run")
+        assert [m.header.cycle for m in got] == [3] and got[0] == sent and sent.header.run == "run-a"
+        wait_for(lambda: len(anyone) == 3, what="the observer outside any run takes all three")
+        assert sorted(m.header.run for m in anyone) == ["", "run-a", "run-b"]
+        # latest-value and raw subscriptions reject the same way
+        for t, rejected in ((tx_b, 1), (tx_a, 1)):  # one at a time: a latest-value key keeps only the newest
+            p = t.publisher(topics.diag(v, "x"), CommandMsg)
+            wait_for(lambda p=p: p.matched, what="latest subscriber match")
+            p.put(cmd(cycle=4))
+            wait_for(lambda r=rejected: rx.diagnostics().rejected_by_key.get(topics.diag(v, "x")) == r,
+                     what="the foreign latest message rejected")
+        wait_for(lambda: latest, what="the latest message of its own run")
+        assert [m.header.run for m in latest] == ["run-a"]
+        corridor = CorridorMsg(header=Header.for_cycle(5), s=np.zeros(1), d_lb=np.zeros(1), d_ub=np.ones(1),
+                               blocked=[False], governor="g", epoch=1)
+        for t in (tx_b, tx_a):
+            p = t.publisher(raw_key, CorridorMsg)
+            wait_for(lambda p=p: p.matched, what="raw subscriber match")
+            p.put(corridor)
+        wait_for(lambda: raws, what="the raw payload of its own run")
+        wait_for(lambda: rx.diagnostics().rejected_by_key.get(raw_key) == 1, what="the raw foreign payload")
+        assert [decode(r.payload, CorridorMsg).header.run for r in raws] == ["run-a"]
+        d = rx.diagnostics()
+        assert d.rejected_by_key == {key: 2, topics.diag(v, "x"): 1, raw_key: 1}
+        assert d.received == 3 and d.header.run == "run-a"
+        assert obs.diagnostics().rejected == 0
+
+
 # -- liveliness and admin --------------------------------------------------------------
 def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_settings, wait_for):
     v = zenoh_settings.namespace
@@ -258,6 +307,40 @@ def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_setting
         wait_for(lambda: me not in list_alive(probe, v), what="token gone")
         rt.close()  # idempotent
     finally:
+        probe.close()
+
+
+def test_a_closing_runtime_drops_the_admin_queries_it_will_not_answer(zenoh_settings, wait_for):
+    """A query parked behind a busy worker when the runtime closes gets no answer, but its caller is not left
+    waiting out its timeout (a `fcp swap` right after a governor stood down would wait 5 s for it)."""
+    v = zenoh_settings.namespace
+    entered, release = threading.Event(), threading.Event()
+    replies: dict[str, list] = {}
+    probe = open_session(zenoh_settings)
+    rt = ServiceRuntime("svc", zenoh_settings, instance="c")
+    try:
+        rt.add_admin("slow", lambda req: (entered.set(), release.wait(30.0), {"ok": True})[-1])
+        rt.start()
+
+        def ask(name: str) -> None:
+            replies[name] = query_admin(probe, topics.admin(v, "svc", "slow"), timeout=60.0)
+
+        first = threading.Thread(target=ask, args=("first",), daemon=True)
+        first.start()
+        wait_for(entered.is_set, what="the worker busy with the first query")
+        parked = threading.Thread(target=ask, args=("parked",), daemon=True)
+        parked.start()
+        wait_for(lambda: rt._ready, what="the second query parked")
+        closing = threading.Thread(target=rt.close, daemon=True)
+        closing.start()
+        wait_for(lambda: not parked.is_alive(), timeout=20.0, what="the parked query dropped at close")
+        assert replies["parked"] == [] and first.is_alive()  # while the worker is still busy
+        release.set()
+        closing.join(timeout=30.0)
+        first.join(timeout=30.0)
+    finally:
+        release.set()
+        rt.close()
         probe.close()
 
 
@@ -423,6 +506,16 @@ def test_config_file_is_loaded_and_flags_override_it(tmp_path):
     (tmp_path / "bad.json5").write_text("{ mode: ")
     with pytest.raises(TransportError, match="bad.json5"):
         _parse(["--zenoh-config", str(tmp_path / "bad.json5")]).zenoh_config()
+
+
+def test_run_id_comes_from_the_flag_else_the_environment(monkeypatch):
+    monkeypatch.delenv("FCP_RUN_ID", raising=False)
+    assert _parse([]).run_id == ""
+    monkeypatch.setenv("FCP_RUN_ID", "from-env")
+    assert _parse([]).run_id == "from-env"
+    assert _parse(["--run-id", "from-flag"]).run_id == "from-flag"
+    with pytest.raises(ValidationError, match="run id"):
+        _parse(["--run-id", "a/b"])
 
 
 @pytest.mark.parametrize("kwargs", [{"connect": ("127.0.0.1:7447",)}, {"listen": ("tcp",)}, {"namespace": "a/b"},
