@@ -30,34 +30,27 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.metrics import CommonRoadVerdict, PlanTimes
+
 PLANNERS = ("fcp", "reactive")
 
 
-class Row(BaseModel):
-    """One planner on one scenario."""
+class Row(CommonRoadVerdict, PlanTimes):
+    """One planner on one scenario: CommonRoad's verdict on its solution (the `fcp sim --solution` report's
+    `commonroad` block; `message` also says why a run ended early), its plan times and the drive's own figures."""
 
-    model_config = ConfigDict(extra="forbid")
     scenario: str = Field(description="the CommonRoad file's name")
     planner: str = Field(description="fcp or reactive")
-    goal_reached: bool = Field(description="CommonRoad's goal check on the solution")
-    collision: bool = Field(description="CommonRoad's obstacle collision check on the solution")
-    off_road: bool = Field(description="CommonRoad's lanelet-boundary check on the solution")
-    valid: bool = Field(description="commonroad_dc valid_solution")
-    feasible: bool = Field(description="every KS transition feasible")
-    cost: float | None = Field(description="the solution's cost (cost_function); null where not evaluated")
-    cost_function: str = Field(description="CommonRoad cost function id")
-    plan_ms_p50: float = Field(description="median wall time of one planning cycle [ms]")
-    plan_ms_max: float = Field(description="largest wall time of one planning cycle [ms]")
-    cycles: int = Field(description="planning cycles run [-]")
     max_abs_jerk: float = Field(description="largest |jerk| of the driven speed at the scenario's dt [m/s³]")
     steps: int = Field(description="time steps driven [-]")
-    message: str = Field(description="the first check that failed, or why the run ended early")
 
 
 class Summary(BaseModel):
+    """One planner over every scenario of the run."""
+
     model_config = ConfigDict(extra="forbid")
     planner: str
-    scenarios: int
+    scenarios: int = Field(description="scenarios driven [-]")
     goals: int = Field(description="scenarios whose goal CommonRoad says was reached [-]")
     valid: int = Field(description="scenarios with a valid solution [-]")
     collisions: int = Field(description="scenarios with a collision [-]")
@@ -91,8 +84,8 @@ def run_fcp(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
     verdict = commonroad.check_solution(xml, solution)
     dt = scenario.source.dt
     ks = commonroad.ks_states(scenario, outcome.states)
-    return Row(scenario=xml.name, planner="fcp", **verdict, plan_ms_p50=float(np.median(times)),
-               plan_ms_max=float(np.max(times)), cycles=len(times),
+    return Row(scenario=xml.name, planner="fcp", solution=str(solution), **verdict,
+               plan_ms_p50=float(np.median(times)), plan_ms_max=float(np.max(times)), cycles=len(times),
                max_abs_jerk=_jerk(np.array([s.velocity for s in ks]), dt), steps=len(ks)), times
 
 
@@ -152,7 +145,7 @@ def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
     verdict = commonroad.check_solution(xml, path)
     verdict["message"] = verdict["message"] or message
     speed = np.array([s.velocity for s in trajectory.state_list])
-    return Row(scenario=xml.name, planner="reactive", **verdict,
+    return Row(scenario=xml.name, planner="reactive", solution=str(path), **verdict,
                plan_ms_p50=float(np.median(times)) if times else math.nan,
                plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
                max_abs_jerk=_jerk(speed, cr.dt), steps=len(trajectory.state_list)), times

@@ -67,12 +67,17 @@ class Metrics(BaseModel):
     ang_jerk_max: float = Field(description="largest |yaw jerk| [rad/s³]")
 
 
-class PlannerStats(BaseModel):
+class PlanTimes(BaseModel):
+    """How long a drive's planning cycles took (wall clock)."""
+
     model_config = ConfigDict(extra="forbid")
-    cycles: int
-    plan_ms_p50: float
-    plan_ms_max: float
-    fallbacks: int
+    cycles: int = Field(description="planning cycles run [-]")
+    plan_ms_p50: float = Field(description="median wall time of one planning cycle [ms]")
+    plan_ms_max: float = Field(description="largest wall time of one planning cycle [ms]")
+
+
+class PlannerStats(PlanTimes):
+    fallbacks: int = Field(description="cycles that returned the FALLBACK path [-]")
 
 
 class ServiceStats(BaseModel):
