@@ -117,7 +117,11 @@ def test_publish_drives_a_live_stage_with_the_logged_inputs(run_log, zenoh_endpo
             wait_for(lambda: len(got) >= len(recorded) // 2, timeout=TIMEOUT, what="corridors from the live node")
         finally:
             node.stop()
-    assert set(got) <= set(recorded)
+    # the run was stopped at its goal: its last scenes may have no recorded corridor (bounds stopped first),
+    # which the live node, given those scenes, computes; every other cycle it plans is one the run planned
+    extra = set(got) - set(recorded)
+    assert all(c > max(recorded) for c in extra), sorted(extra)
+    got = {c: m for c, m in got.items() if c in recorded}
     for c, msg in got.items():  # the live stage plans what the recorded one did
         np.testing.assert_array_equal(msg.d_lb, recorded[c].d_lb)
         np.testing.assert_array_equal(msg.d_ub, recorded[c].d_ub)
