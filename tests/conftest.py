@@ -52,8 +52,9 @@ def zenoh_settings(zenoh_endpoint: str) -> ZenohSettings:
     return ZenohSettings(mode="client", connect=(zenoh_endpoint,), namespace=f"t{uuid.uuid4().hex[:10]}")
 
 
-def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str = "condition") -> object:
-    """Poll `predicate` until truthy (returned) or fail after `timeout` [s]."""
+def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str = "condition",
+              every: float = 0.002) -> object:
+    """Poll `predicate` every `every` [s] until truthy (returned) or fail after `timeout` [s]."""
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
@@ -61,10 +62,10 @@ def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str 
             return value
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.002)
+        time.sleep(every)
 
 
 @pytest.fixture
 def wait_for() -> Callable[..., object]:
-    """`wait_for(predicate, timeout=5.0, what=...)`: poll until truthy, fail on timeout."""
+    """`wait_for(predicate, timeout=5.0, what=..., every=0.002)`: poll until truthy, fail on timeout."""
     return _wait_for

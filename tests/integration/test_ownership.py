@@ -32,17 +32,6 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(pred, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.05)
-
-
 def start(verb: str, tmp_path: Path, run_id: str, endpoint: str, ns: str, *flags: str) -> subprocess.Popen:
     """`fcp VERB` as a terminal's foreground job: the leader of its own process group."""
     cmd = [sys.executable, "-m", "cli.main", verb, "--scenario", str(SCENARIO), "--endpoint", endpoint,
@@ -70,7 +59,7 @@ def read_until(proc: subprocess.Popen, text: str, timeout: float) -> str:
     ("demo", ("--out", "{tmp}"), "sigint-group", None),  # Ctrl-C while `fcp demo` starts its services
     ("run", ("--report", "{tmp}/r.json"), "sigterm", "services up"),  # SIGTERM of `fcp run` driving
 ])
-def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags, stop, when):
+def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags, stop, when, wait_for):
     run_id = f"own-{verb}-{uuid.uuid4().hex[:6]}"
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"own{uuid.uuid4().hex[:6]}"
     proc = start(verb, tmp_path, run_id, endpoint, ns, *(f.format(tmp=tmp_path) for f in flags))
@@ -85,7 +74,7 @@ def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags,
             assert set(services) == set(PIPELINE) and {s["run_id"] for s in services.values()} == {run_id}
         # every service started: the run owns them all (the recorder too for demo)
         want = len(PIPELINE) + (verb == "demo")
-        wait_for(lambda: len(processes_of_run(run_id)) >= want, 60.0, "the run's services")
+        wait_for(lambda: len(processes_of_run(run_id)) >= want, 60.0, "the run's services", every=0.05)
         pids = processes_of_run(run_id)
         if stop == "sigint-group":
             os.killpg(proc.pid, signal.SIGINT)
