@@ -286,7 +286,7 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
                     result = replace_governor(session, settings, POLICIES[pair % 3], timeout=60.0,
                                               log=workdir / f"gov{pair}.log")
                 else:
-                    result = switch_policy(session, ns, POLICIES[(pair + 1) % 3])
+                    result = switch_policy(session, ns, POLICIES[(pair + 1) % 3], run_id=run_id)
             except UsageError as err:
                 drive.error = f"swap {i + 1}: {err}"
                 break

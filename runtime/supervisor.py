@@ -31,7 +31,7 @@ from typing import Self
 import zenoh
 
 from common import topics
-from common.transport import RUN_ENV, ZenohSettings, list_alive, open_router, open_session, query_status
+from common.transport import RUN_ENV, RUN_PARAMETER, ZenohSettings, list_alive, open_router, open_session, query_status
 
 log = logging.getLogger("fcp.supervisor")
 
@@ -155,7 +155,13 @@ class Supervisor:
 
     def _on_spawn(self, query: zenoh.Query) -> None:
         """Admin `spawn` (Zenoh thread): payload {"service", "label", "args"}; the monitor thread starts the
-        process under supervision (restart policy included) and replies {"key", "pid", "log"}."""
+        process under supervision (restart policy included) and replies {"key", "pid", "log"}. A request
+        of another run (its `run` parameter, `query_admin`'s run_id) is refused: it starts nothing here."""
+        run = query.parameters.get(RUN_PARAMETER)
+        if run and run != self.run_id:
+            query.reply_err(f"foreign run {run} (this run {self.run_id})".encode())
+            query.drop()
+            return
         try:
             req = json.loads(query.payload.to_bytes() if query.payload is not None else b"")
             spec = ServiceSpec(str(req["service"]), [str(a) for a in req.get("args", [])],

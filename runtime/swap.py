@@ -44,12 +44,17 @@ def _quiet(_: str) -> None:
     return None
 
 
-def governor_states(session: zenoh.Session, ns: str, timeout: float = 2.0,
-                    policy: str | None = None) -> tuple[list[dict], list[str]]:
-    """Replies of every governor to the policy admin (switching to `policy` when given): (ok, errors)."""
+def governor_states(session: zenoh.Session, ns: str, timeout: float = 2.0, policy: str | None = None,
+                    run_id: str = "") -> tuple[list[dict], list[str]]:
+    """Replies of every governor of run `run_id` ('': of any run) to the policy admin (switching to `policy`
+    when given): (ok, errors). A governor of another run answers with an error and changes nothing.
+
+    The query ends once every governor holding a liveliness token has answered: a governor that just
+    died (a hand-over's old one) may still be routed to for a while, and would hold it to `timeout`."""
     key = topics.admin(ns, SERVICE, "policy")
     ok, errors = [], []
-    for reply in query_admin(session, key, parameters={"policy": policy} if policy else None, timeout=timeout):
+    for reply in query_admin(session, key, parameters={"policy": policy} if policy else None, timeout=timeout,
+                             run_id=run_id, expect=_alive_governors(session, ns, timeout)):
         if reply.ok is not None:
             try:
                 ok.append(json.loads(reply.ok.payload.to_bytes()))
@@ -60,15 +65,22 @@ def governor_states(session: zenoh.Session, ns: str, timeout: float = 2.0,
     return sorted(ok, key=lambda s: str(s.get("instance"))), errors
 
 
+def _alive_governors(session: zenoh.Session, ns: str, timeout: float) -> int | None:
+    """How many governors hold a liveliness token (of any run: another run's answers too, with an error);
+    None when none does, so that a query waits out its timeout for one that is coming up."""
+    return sum(a.service == SERVICE for a in list_alive(session, ns, timeout=min(timeout, 1.0))) or None
+
+
 def active_governor(states: list[dict]) -> dict | None:
     """The state of the governor that decides now: the active one of the highest epoch."""
     active = [s for s in states if s.get("role") == "active"]
     return max(active, key=lambda s: (int(s.get("epoch", 0)), str(s.get("instance")))) if active else None
 
 
-def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0) -> dict:
-    """Every governor switches to `policy`: {"service", "replace", "policy", "old", "new", "instances"}."""
-    ok, errors = governor_states(session, ns, timeout=min(timeout, 5.0), policy=policy)
+def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = "") -> dict:
+    """Every governor of run `run_id` ('': of any run) switches to `policy`:
+    {"service", "replace", "policy", "old", "new", "instances"}."""
+    ok, errors = governor_states(session, ns, timeout=min(timeout, 5.0), policy=policy, run_id=run_id)
     if not ok:
         raise UsageError(errors[0] if errors else f"no decision governor answered in namespace {ns}")
     active = active_governor(ok) or ok[0]
@@ -99,7 +111,8 @@ def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: st
     "old", "new": {instance, policy, epoch, pid, log, supervised}, "take_over_s", "old_stopped"}."""
     ns = settings.namespace
     deadline = time.monotonic() + timeout
-    before, _ = governor_states(session, ns)
+    run = settings.run_id
+    before, _ = governor_states(session, ns, run_id=run)
     old = active_governor(before)
     instance = f"{topics.sanitize_chunk(socket.gethostname())}-dg-{secrets.token_hex(3)}"
     seen: dict[str, int] = {}  # governor → epoch of its newest partition
@@ -110,13 +123,15 @@ def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: st
             msg = decode(sample.payload.to_bytes(), PartitionMsg)
         except DecodeError:
             return
+        if run and msg.header.run != run:
+            return  # another run's governor
         with lock:
             seen[msg.governor] = msg.epoch
 
     sub = session.declare_subscriber(topics.partition(ns), on_partition)
     proc = None
     try:
-        spawned = _spawn_supervised(session, ns, instance, ["--policy", policy, "--instance", instance])
+        spawned = _spawn_supervised(session, ns, run, instance, ["--policy", policy, "--instance", instance])
         if spawned is not None:
             pid, log = int(spawned["pid"]), Path(spawned["log"]) if spawned.get("log") else None
             progress(f"the supervisor started governor {instance} (pid {pid}, policy {policy}); log {log or 'none'}")
@@ -132,10 +147,10 @@ def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: st
             notice(f"fcp swap: no supervisor answered in namespace {ns}: started governor {instance} detached "
                    f"(pid {pid}, policy {policy}); it outlives this command; log {log}")
         t0 = time.monotonic()
-        new = _await_publishing(session, ns, instance, proc, seen, lock, deadline, log)
+        new = _await_publishing(session, ns, run, instance, proc, seen, lock, deadline, log)
         took_over = time.monotonic() - t0
         progress(f"{instance} governs at epoch {new['epoch']}")
-        stopped = _stop_old(session, ns, old, deadline, progress) if old else None
+        stopped = _stop_old(session, ns, run, old, deadline, progress) if old else None
     finally:
         sub.undeclare()
     return {"service": SERVICE, "replace": True, "policy": policy,
@@ -145,18 +160,25 @@ def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: st
             "take_over_s": round(took_over, 3), "old_stopped": stopped}
 
 
-def _spawn_supervised(session: zenoh.Session, ns: str, instance: str, service_args: list[str]) -> dict | None:
-    """The supervisor's reply {key, pid, log} once it started the governor; None when no supervisor answers."""
+def _spawn_supervised(session: zenoh.Session, ns: str, run: str, instance: str,
+                      service_args: list[str]) -> dict | None:
+    """The supervisor's reply {key, pid, log} once it started the governor; None when no supervisor answers.
+    A supervisor of another run refuses (an error reply); that is final only when no other one answers."""
     body = json.dumps({"service": SERVICE, "label": instance, "args": service_args}).encode()
-    for reply in query_admin(session, topics.admin(ns, "supervisor", "spawn"), payload=body, timeout=10.0):
+    refusals = []
+    for reply in query_admin(session, topics.admin(ns, "supervisor", "spawn"), payload=body, timeout=10.0,
+                             run_id=run):
         if reply.ok is None:
-            raise UsageError(f"the supervisor refused: {reply.err.payload.to_bytes().decode(errors='replace')}")
+            refusals.append(reply.err.payload.to_bytes().decode(errors="replace"))
+            continue
         result: dict = json.loads(reply.ok.payload.to_bytes())
         return result
+    if refusals:
+        raise UsageError(f"the supervisor refused: {refusals[0]}")
     return None
 
 
-def _await_publishing(session: zenoh.Session, ns: str, instance: str, proc: subprocess.Popen | None,
+def _await_publishing(session: zenoh.Session, ns: str, run: str, instance: str, proc: subprocess.Popen | None,
                       seen: dict[str, int], lock: threading.Lock, deadline: float, log: Path | None) -> dict:
     """The new governor's state once it publishes (or governs with no scenes to decide on). `proc`: the
     detached process (None: the supervisor's, which restarts it if it dies)."""
@@ -168,7 +190,7 @@ def _await_publishing(session: zenoh.Session, ns: str, instance: str, proc: subp
         with lock:
             published = instance in seen
             anyone = bool(seen)
-        states, _ = governor_states(session, ns, timeout=1.0)
+        states, _ = governor_states(session, ns, timeout=1.0, run_id=run)
         mine: dict[str, Any] | None = next((s for s in states if s.get("instance") == instance), None)
         if mine and mine.get("role") == "active":
             if published:
@@ -183,11 +205,11 @@ def _await_publishing(session: zenoh.Session, ns: str, instance: str, proc: subp
     raise UsageError(f"the new governor {instance} did not take over within the timeout; see {log}")
 
 
-def _stop_old(session: zenoh.Session, ns: str, old: dict, deadline: float, progress: Say) -> str:
+def _stop_old(session: zenoh.Session, ns: str, run: str, old: dict, deadline: float, progress: Say) -> str:
     """Stop the old governor once it stepped down: a shutdown query, SIGTERM to its pid as the fallback."""
     name = old["instance"]
     while time.monotonic() < deadline:
-        states, _ = governor_states(session, ns, timeout=1.0)
+        states, _ = governor_states(session, ns, timeout=1.0, run_id=run)
         mine = next((s for s in states if s.get("instance") == name), None)
         if mine is None:
             return "gone"
@@ -197,7 +219,8 @@ def _stop_old(session: zenoh.Session, ns: str, old: dict, deadline: float, progr
     else:
         raise UsageError(f"the old governor {name} did not step down within the timeout")
     how = "shutdown"
-    replies = query_admin(session, topics.admin(ns, SERVICE, "shutdown"), parameters={"instance": name}, timeout=2.0)
+    replies = query_admin(session, topics.admin(ns, SERVICE, "shutdown"), parameters={"instance": name}, timeout=2.0,
+                          run_id=run, expect=_alive_governors(session, ns, 1.0))
     if not any(r.ok is not None and json.loads(r.ok.payload.to_bytes()).get("stopping") for r in replies):
         how = "sigterm"
         try:

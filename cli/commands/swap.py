@@ -52,7 +52,7 @@ def run_swap(args: argparse.Namespace) -> int:
         if args.replace:
             result = replace_governor(session, settings, args.policy, args.timeout, args.log, progress, notice)
         else:
-            result = switch_policy(session, settings.namespace, args.policy, args.timeout)
+            result = switch_policy(session, settings.namespace, args.policy, args.timeout, settings.run_id)
     finally:
         session.close()
     if args.json:

@@ -22,6 +22,7 @@ from common.transport.service import (
 from common.transport.settings import (
     DEFAULT_ENDPOINT,
     RUN_ENV,
+    RUN_PARAMETER,
     M,
     ResolvedSettings,
     TransportError,
@@ -37,6 +38,7 @@ from common.transport.settings import (
 __all__ = [
     "DEFAULT_ENDPOINT",
     "RUN_ENV",
+    "RUN_PARAMETER",
     "AdminHandler",
     "AdminRequest",
     "M",

@@ -34,6 +34,7 @@ from common.transport.parts import (
     _Throttle,
 )
 from common.transport.settings import (
+    RUN_PARAMETER,
     M,
     ZenohSettings,
     _positive,
@@ -240,7 +241,7 @@ class ServiceRuntime:
 
     def _reject(self, key: str, sample_key: str, err: DecodeError | str) -> None:
         with self._cond:
-            self._rejected[key] += 1
+            self._rejected[key] = self._rejected.get(key, 0) + 1
             held = self._throttles.setdefault(f"reject:{key}", _Throttle()).admit()
         if held is not None:
             more = f" ({held} more since the last report)" if held else ""
@@ -319,7 +320,24 @@ class ServiceRuntime:
             _quietly(query.drop)
 
     def _declare_queryable(self, key: str, on_query: Callable[[zenoh.Query], None]) -> None:
-        self._entities.append(self.session.declare_queryable(key, on_query))
+        def guarded(query: zenoh.Query) -> None:
+            why = self._foreign_query(query)
+            if why is None:
+                on_query(query)
+                return
+            self._reject(key, str(query.key_expr), why)  # answered, so the querier need not wait for it
+            _quietly(lambda: query.reply_err(why.encode()))
+            _quietly(query.drop)
+
+        self._entities.append(self.session.declare_queryable(key, guarded))
+
+    def _foreign_query(self, query: zenoh.Query) -> str | None:
+        """Why a query is from another run (its `run` parameter differs from this run id), or None to answer
+        it. A query without one (a querier outside any run) is answered, as `foreign` accepts messages."""
+        run = query.parameters.get(RUN_PARAMETER)
+        if not run or not self.run_id or run == self.run_id:
+            return None
+        return f"foreign run {run} (this run {self.run_id})"
 
     def _answer_status(self, query: zenoh.Query) -> None:
         # Answered on the Zenoh thread: a counter snapshot takes the lock briefly and never waits on the node.
@@ -380,9 +398,10 @@ class ServiceRuntime:
 
     def query_json(self, key: str, *, timeout: float = 1.0) -> list[dict[str, Any]]:
         """The JSON-object replies of every instance answering a query on `key` (error replies and
-        payloads that are not a JSON object are skipped). Blocks up to `timeout` [s]: call it off the worker."""
+        payloads that are not a JSON object are skipped), of this run (`query_admin`'s run_id: another run's
+        instances answer with an error). Blocks up to `timeout` [s]: call it off the worker."""
         out = []
-        for reply in query_admin(self.session, key, timeout=timeout):
+        for reply in query_admin(self.session, key, timeout=timeout, run_id=self.run_id):
             if reply.ok is None:
                 continue
             try:

@@ -23,6 +23,7 @@ from common.messages import DiagnosticsMsg
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: The environment variable a run's supervisor sets for its services (and `--run-id`'s default).
 RUN_ENV = "FCP_RUN_ID"
+RUN_PARAMETER = "run"  # an admin query's run id (`query_admin`)
 _ENDPOINT = re.compile(r"[a-z][a-z0-9+]*/\S+")
 
 M = TypeVar("M", bound=BaseModel)
@@ -189,21 +190,35 @@ def list_alive(
 
 def query_admin(
     session: zenoh.Session, key: str, *, parameters: Mapping[str, str] | None = None,
-    payload: bytes | None = None, timeout: float = 1.0,
+    payload: bytes | None = None, timeout: float = 1.0, run_id: str = "", expect: int | None = None,
 ) -> list[zenoh.Reply]:
     """Every reply to an admin query. Several instances of a service answer on the same key,
-    so replies are not consolidated (Zenoh's default would keep only one)."""
-    selector = key if not parameters else f"{key}?{';'.join(f'{k}={v}' for k, v in parameters.items())}"
-    return list(session.get(selector, timeout=timeout, payload=payload, consolidation=zenoh.ConsolidationMode.NONE))
+    so replies are not consolidated (Zenoh's default would keep only one).
+
+    `run_id`: the querier's run (sent as the `run` parameter): a service of another run answers with an
+    error and counts the query as rejected. `expect`: return once that many replies are in, instead of
+    waiting out `timeout` [s] for a queryable whose process died but which the router still routes to."""
+    params = dict(parameters or {})
+    if run_id:
+        params[RUN_PARAMETER] = run_id
+    selector = key if not params else f"{key}?{';'.join(f'{k}={v}' for k, v in params.items())}"
+    replies = []
+    for reply in session.get(selector, timeout=timeout, payload=payload, consolidation=zenoh.ConsolidationMode.NONE):
+        replies.append(reply)
+        if expect is not None and len(replies) >= expect:
+            break
+    return replies
 
 
 def query_status(
-    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, service: str | None = None, timeout: float = 1.0
+    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, service: str | None = None, timeout: float = 1.0,
+    run_id: str = "",
 ) -> list[DiagnosticsMsg]:
-    """The status (a Diagnostics snapshot) of every instance of `service` (None: of all services)."""
+    """The status (a Diagnostics snapshot) of every instance of `service` (None: of all services); with
+    `run_id`, of that run's only."""
     key = topics.admin_any(namespace, "status") if service is None else topics.admin(namespace, service, "status")
     out = []
-    for reply in query_admin(session, key, timeout=timeout):
+    for reply in query_admin(session, key, timeout=timeout, run_id=run_id):
         if reply.ok is not None:
             try:
                 out.append(decode(reply.ok.payload.to_bytes(), DiagnosticsMsg))

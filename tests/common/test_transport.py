@@ -321,6 +321,9 @@ def test_a_closing_runtime_drops_the_admin_queries_it_will_not_answer(zenoh_sett
     try:
         rt.add_admin("slow", lambda req: (entered.set(), release.wait(30.0), {"ok": True})[-1])
         rt.start()
+        # the token is declared after the queryable, on the same link: once the router has it, it routes there
+        wait_for(lambda: ("svc", "c") in {(a.service, a.instance) for a in list_alive(probe, v, timeout=0.5)},
+                 what="the runtime's liveliness token")
 
         def ask(name: str) -> None:
             replies[name] = query_admin(probe, topics.admin(v, "svc", "slow"), timeout=60.0)
@@ -401,6 +404,58 @@ def test_admin_hook_runs_on_the_worker_and_reports_errors(zenoh_settings, wait_f
             (ev,) = wait_for(lambda: get_replies(probe, topics.admin(v, "decision", "event")), what="event reply")
             assert decode(ev.ok.payload.to_bytes(), AdminEventMsg).event == "ping"
     finally:
+        probe.close()
+
+
+def test_an_admin_query_of_another_run_is_refused_and_counted_and_one_of_this_run_answered(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    calls = []
+    ours = zenoh_settings.model_copy(update={"run_id": "ours"})
+    probe = open_session(zenoh_settings)
+    try:
+        with ServiceRuntime("decision", ours) as rt:
+            key = rt.add_admin("policy", lambda req: (calls.append(req.parameters.get("name")), {"ok": True})[-1])
+            wait_for(lambda: query_admin(probe, key, parameters={"name": "any"}), what="a reply")  # no run: answered
+            (refused,) = query_admin(probe, key, parameters={"name": "theirs"}, run_id="theirs")
+            assert refused.ok is None and "foreign run theirs (this run ours)" in refused.err.payload.to_string()
+            (status,) = query_admin(probe, topics.admin(v, "decision", "status"), run_id="theirs")
+            assert status.ok is None
+            assert query_status(probe, v, "decision", run_id="theirs") == []
+            (answered,) = query_admin(probe, key, parameters={"name": "ours"}, run_id="ours")
+            assert json.loads(answered.ok.payload.to_bytes()) == {"ok": True}
+            assert calls[-1] == "ours" and "theirs" not in calls
+            [diag] = query_status(probe, v, "decision", run_id="ours")
+            assert diag.rejected_by_key[key] == 1 and diag.rejected_by_key[topics.admin(v, "decision", "status")] == 2
+    finally:
+        probe.close()
+
+
+def test_an_admin_query_expecting_n_replies_does_not_wait_for_a_queryable_that_never_answers(zenoh_settings,
+                                                                                              wait_for):
+    v = zenoh_settings.namespace
+    key = topics.admin(v, "decision", "policy")
+    held: list[zenoh.Query] = []  # a process that died with the query routed to it: no reply, no drop
+    probe = open_session(zenoh_settings)
+    mute = open_session(zenoh_settings)
+    try:
+        mute_queryable = mute.declare_queryable(key, held.append)
+        with ServiceRuntime("decision", zenoh_settings) as rt:
+            rt.add_admin("policy", lambda req: {"instance": rt.instance})
+            rt.start()
+            wait_for(lambda: ("decision", rt.instance) in {(a.service, a.instance) for a in list_alive(probe, v)},
+                     what="the live runtime's liveliness token (declared after its queryable)")
+            wait_for(lambda: query_admin(probe, key, timeout=0.3) and held, what="the mute queryable routed to")
+            while held:
+                held.pop().drop()
+            t0 = time.monotonic()
+            (reply,) = query_admin(probe, key, timeout=60.0, expect=1)
+            assert json.loads(reply.ok.payload.to_bytes()) == {"instance": rt.instance}
+            assert held and time.monotonic() - t0 < 30.0  # returned with the live reply, not at the timeout
+        mute_queryable.undeclare()
+    finally:
+        for q in held:
+            q.drop()
+        mute.close()
         probe.close()
 
 

@@ -109,6 +109,32 @@ def test_policy_switch_from_the_next_cycle_and_unknown_policy_changes_nothing(ze
         h.close()
 
 
+def test_fcp_swap_of_another_run_changes_no_governor_of_this_run(zenoh_settings, wait_for):
+    ns = zenoh_settings.namespace
+    h = Harness(zenoh_settings)
+    node = Node("decision", zenoh_settings, "--instance", "dg-ours", "--run-id", "ours")
+    try:
+        h.start(node, wait_for=wait_for)
+
+        def swap(policy: str, run: str) -> subprocess.CompletedProcess:
+            return subprocess.run([sys.executable, "-m", "cli.main", "swap", "decision", policy, "--json",
+                                   "--connect", zenoh_settings.connect[0], "--namespace", ns, "--run-id", run],
+                                  capture_output=True, text=True, cwd=REPO, timeout=60, check=False)
+
+        theirs = swap("risk", "theirs")
+        assert theirs.returncode == 2 and "foreign run theirs (this run ours)" in theirs.stderr, theirs.stderr
+        assert [s["policy"] for s in _ok(_policy(h, wait_for))] == ["cost"]
+        [status] = h.statuses("decision")
+        assert status.rejected_by_key[topics.admin(ns, "decision", "policy")] == 1
+        ours = swap("risk", "ours")
+        assert ours.returncode == 0, ours.stderr
+        assert (json.loads(ours.stdout)["old"], json.loads(ours.stdout)["new"]) == ("cost", "risk")
+        assert [s["policy"] for s in _ok(_policy(h, wait_for))] == ["risk"]
+    finally:
+        node.stop()
+        h.close()
+
+
 def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zenoh_settings, wait_for):
     inp = scenario_inputs(cycle=1)
     ns = zenoh_settings.namespace
