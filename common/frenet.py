@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.interpolate import CubicSpline
-from scipy.spatial import cKDTree
 
 Array = NDArray[np.float64]
 
@@ -30,6 +28,11 @@ class ReferencePath:
     _NEWTON_TOL = 1e-7
 
     def __init__(self, waypoints: ArrayLike, sample_spacing: float = 0.25):
+        # scipy takes ~0.4 s to import: loaded with the first path, not with the message models that import
+        # this module (`fcp status`, the containers' healthcheck, decode only)
+        from scipy.interpolate import CubicSpline
+        from scipy.spatial import cKDTree
+
         wp = np.asarray(waypoints, dtype=float)
         if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 2:
             raise ValueError("waypoints must be an (n ≥ 2, 2) array of [x, y]")

@@ -36,3 +36,11 @@ def test_fcp_swap_does_not_import_the_other_verbs():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
                          check=True).stdout
     assert out.strip() == "['cli.commands.swap']"
+
+
+def test_fcp_status_the_containers_healthcheck_loads_no_planning_library():
+    code = ("import sys; from cli.main import build_parser; build_parser(['status']); import cli.commands.runtime; "
+            "print(sorted(m for m in ('scipy', 'casadi', 'matplotlib', 'sklearn') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
+                         check=True).stdout
+    assert out.strip() == "[]"
