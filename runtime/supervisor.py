@@ -42,6 +42,11 @@ RECORDER = "recorder"
 SERVICES = (*PIPELINE, RECORDER)
 
 
+STOP_GRACE = 10.0
+"""[s] a stopped service's time to exit before SIGKILL: its last Diagnostics (the run's final counters) are
+sent on the way out, and a loaded 2-core machine has taken over 5 s to end six services at once."""
+
+
 def new_run_id() -> str:
     """A run id: the UTC start time and 6 random hex digits, e.g. 20261218-141000-3fa9c2 (a key chunk)."""
     return f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
@@ -241,14 +246,14 @@ class Supervisor:
     def session(self):
         return self._session
 
-    def terminate(self, names: Sequence[str], grace: float = 5.0) -> None:
+    def terminate(self, names: Sequence[str], grace: float = STOP_GRACE) -> None:
         """Stop the named services (SIGTERM, SIGKILL after `grace` [s]) and wait for them; no restart."""
         with self._lock:  # a service's name covers its labelled processes too (a replacement governor)
             procs = [p for n, p in self.procs.items() if n in names or p.spec.name in names]
             self._terminated.update(p.spec.key for p in procs)
         self._end(procs, grace)
 
-    def stop(self, grace: float = 5.0) -> None:
+    def stop(self, grace: float = STOP_GRACE) -> None:
         """Stop every service (the recorder last) and close the sessions. SIGINT and SIGTERM are held off
         meanwhile (on the main thread): a second Ctrl-C must not cut the stop short and orphan a service."""
         held = {}

@@ -37,7 +37,7 @@ def test_fcp_record_records_until_sigint(zenoh_endpoint, wait_for, tmp_path):
     try:
         with ServiceRuntime("tester", ZenohSettings(mode="client", connect=(zenoh_endpoint,), namespace=ns)) as rt:
             wait_for(lambda: any(a.service == "recorder" for a in list_alive(rt.session, ns, timeout=0.5)),
-                     timeout=15.0, what="the recorder's liveliness")
+                     timeout=60.0, what="the recorder's liveliness")
             pub = rt.publisher(topics.command(ns), CommandMsg)
             for i in range(50):
                 pub.put(CommandMsg(header=Header.for_cycle(i), speed=0.0, accel=0.0, steer=0.0, stop=True,

@@ -90,7 +90,8 @@ def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wa
             rx.subscribe_latest(key, CommandMsg, got.append)
             rx.start()
             pub = tx.publisher(key, CommandMsg)
-            wait_for(lambda: pub.matched, what="subscriber match")
+            raw = probe.declare_publisher(key)  # the probe's session learns of the subscriber on its own
+            wait_for(lambda: pub.matched and raw.matching_status.matching, what="subscriber match")
             nan = msgpack.unpackb(encode(cmd()))
             nan["speed"] = float("nan")
             bad = [
@@ -101,7 +102,7 @@ def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wa
             with caplog.at_level(logging.WARNING, logger="fcp.rx"):
                 t0 = time.monotonic()
                 for i, payload in enumerate(bad, start=1):
-                    probe.put(key, payload)
+                    raw.put(payload)
                     wait_for(lambda: rx.diagnostics().rejected == i, what=f"rejection {i}")
                 elapsed = time.monotonic() - t0
             pub.put(cmd(cycle=7))
@@ -152,11 +153,13 @@ def test_burst_to_a_slow_latest_subscriber_keeps_one_sample(zenoh_settings, wait
     v = zenoh_settings.namespace
     key = topics.command(v)
     handled, parked = [], []
+    burst_in = threading.Event()  # the first message's handling lasts until the burst has arrived, however slow
     with ServiceRuntime("rx", zenoh_settings) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
 
         def slow(msg: CommandMsg) -> None:
             parked.append(rx.subscription_stats()[key].parked)
             handled.append(msg)
+            burst_in.wait(30.0)
             time.sleep(0.005)  # a 5 ms stage
 
         rx.subscribe_latest(key, CommandMsg, slow)
@@ -166,7 +169,8 @@ def test_burst_to_a_slow_latest_subscriber_keeps_one_sample(zenoh_settings, wait
             pub.put(cmd(cycle=i, reason="burst"))
         # The callback keeps up while the handler can't: arrivals run far ahead of handling.
         wait_for(lambda: rx.subscription_stats()[key].arrived >= 900, what="burst arrival")
-        assert len(handled) < 500
+        assert len(handled) <= 1  # the handler, still on the first, let every later one replace the parked one
+        burst_in.set()
         _send_until_handled(pub, handled, "end")
         stats = rx.subscription_stats()[key]
         d = rx.diagnostics()
@@ -450,7 +454,8 @@ def test_an_admin_query_expecting_n_replies_does_not_wait_for_a_queryable_that_n
             t0 = time.monotonic()
             (reply,) = query_admin(probe, key, timeout=60.0, expect=1)
             assert json.loads(reply.ok.payload.to_bytes()) == {"instance": rt.instance}
-            assert held and time.monotonic() - t0 < 30.0  # returned with the live reply, not at the timeout
+            assert time.monotonic() - t0 < 30.0  # returned with the live reply, not at the timeout
+            wait_for(lambda: held, what="the query routed to the mute queryable too")
         mute_queryable.undeclare()
     finally:
         for q in held:

@@ -194,7 +194,12 @@ def payloads(key: str, base: dict):
 
 
 def _status(session) -> dict[str, object]:
-    return {d.service: d for d in query_status(session, NS, timeout=2.0)}
+    """Every service's status; asked again (up to 30 s) while one has not answered: a loaded machine."""
+    deadline = time.monotonic() + 30.0
+    while True:
+        got = {d.service: d for d in query_status(session, NS, timeout=2.0)}
+        if set(got) >= set(PIPELINE) or time.monotonic() > deadline:
+            return got
 
 
 @pytest.mark.integration

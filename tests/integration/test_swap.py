@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.swap import POLICIES, SwapLog, drive_with_swaps
+from bench.swap import POLICIES, ROAD_PER_PAIR_M, SwapLog, drive_with_swaps
 from common.messages import CorridorMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import query_status
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
@@ -57,7 +57,7 @@ def wait(pred, timeout: float, what: str):
 def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
     """SWAPS hand-overs and SWAPS policy switches alternating (20 + 20 with FCP_SLOW=1) during `fcp run`: the
     drive of `fcp bench swap` (bench/swap.py), whose checks these are, on a road long enough for them."""
-    drive = drive_with_swaps(2 * SWAPS, tmp_path, road_per_pair=50.0)  # ~8 s per pair: 3 pairs fit in 300 m
+    drive = drive_with_swaps(2 * SWAPS, tmp_path, road_per_pair=ROAD_PER_PAIR_M)  # the bench's: ~12 s per pair
     assert drive.error is None, f"{drive.error}\n{drive.run_output[-3000:]}"
     assert len(drive.hand_overs) == len(drive.switches) == SWAPS
     for i, out in enumerate(drive.hand_overs):
@@ -101,7 +101,7 @@ def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
 
 def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_path):
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"kg{uuid.uuid4().hex[:8]}"
-    scenario = scenario_20hz(tmp_path, time_limit=90.0)
+    scenario = scenario_20hz(tmp_path, time_limit=180.0)  # the stop, the detection and a new governor's start
     report = tmp_path / "report.json"
     timeout = 1.0
     specs = [ServiceSpec(n) for n in PIPELINE]

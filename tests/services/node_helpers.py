@@ -107,7 +107,7 @@ class Node:
         if self.proc.poll() is None:
             self.proc.terminate()
             try:
-                self.proc.wait(timeout=5)
+                self.proc.wait(timeout=TIMEOUT)  # a clean stop (exit 0) is asserted: no SIGKILL on a slow machine
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()

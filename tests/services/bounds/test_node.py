@@ -109,17 +109,16 @@ def test_follows_the_highest_governor_holds_then_closes_the_corridor_and_resumes
         assert h.await_cycle(topics.corridor(ns), 2, wait_for).governor == "g1"
         # a higher rank takes over; the old governor's partitions of that cycle and later are ignored
         h.put(topics.frenet_obstacles(ns), scene(3), wait_for)
+        silent_since = time.time_ns()  # g2's last partition goes out now: bounds' silence clock starts later
         h.put(topics.partition(ns), partition(3, "g2", 3), wait_for)
         h.put(topics.partition(ns), partition(3, "g1", 2), wait_for)
         h.put(topics.partition(ns), partition(4, "g1", 2), wait_for)
+        assert h.await_cycle(topics.corridor(ns), 3, wait_for).governor == "g2"
         h.await_status("bounds", lambda d: d.received >= 9, wait_for, "every partition received")
-        assert [(c.governor, c.epoch) for c in corridors(3)] == [("g2", 3)]
-        assert corridors(2) == [corridors(2)[0]]  # one corridor per cycle
 
         # g2 falls silent: cycle 4 onwards are held on g2's partition of cycle 3, then closed
         cycle = 4
         h.put(topics.frenet_obstacles(ns), scene(cycle), wait_for)
-        silent_since = h.got(topics.corridor(ns))[-1].header.stamp_ns
 
         def closed() -> CorridorMsg | None:
             return next((c for c in h.got(topics.corridor(ns)) if c.governor == ""), None)
@@ -131,6 +130,9 @@ def test_follows_the_highest_governor_holds_then_closes_the_corridor_and_resumes
             time.sleep(0.05)
             assert time.monotonic() < give_up, "the corridor never closed"
         first_closed = closed()
+        # by now every corridor of cycles 2 and 3 is in: g1's partitions of cycle 3 and 4 made none
+        assert [(c.governor, c.epoch) for c in corridors(3)] == [("g2", 3)]
+        assert corridors(2) == [corridors(2)[0]]  # one corridor per cycle
         held = [c for c in h.got(topics.corridor(ns)) if 4 <= c.header.cycle < first_closed.header.cycle]
         assert held and all((c.governor, c.epoch, c.partition_cycle) == ("g2", 3, 3) for c in held)
         want = bounds.corridor(inp.expected.scene, inp.expected.partition, ego, config.bounds)

@@ -124,7 +124,7 @@ def test_fcp_swap_of_another_run_changes_no_governor_of_this_run(zenoh_settings,
         theirs = swap("risk", "theirs")
         assert theirs.returncode == 2 and "foreign run theirs (this run ours)" in theirs.stderr, theirs.stderr
         assert [s["policy"] for s in _ok(_policy(h, wait_for))] == ["cost"]
-        [status] = h.statuses("decision")
+        [status] = wait_for(lambda: h.statuses("decision"), timeout=TIMEOUT, what="the governor's status")
         assert status.rejected_by_key[topics.admin(ns, "decision", "policy")] == 1
         ours = swap("risk", "ours")
         assert ours.returncode == 0, ours.stderr
@@ -192,7 +192,7 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
 
         # `fcp swap --replace` starts a governor, it takes over, and the old one is stopped
         cli = subprocess.Popen([sys.executable, "-m", "cli.main", "swap", "decision", "hysteresis", "--replace",
-                                "--json", "--connect", zenoh_settings.connect[0], "--namespace", ns],
+                                "--json", "--timeout", "120", "--connect", zenoh_settings.connect[0], "--namespace", ns],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         # the new governor needs the vehicle params, and publishes once scenes come
         while cli.poll() is None:

@@ -66,7 +66,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         assert commands[-1][1].stop and commands[-1][1].reason == "no path" and commands[-1][1].path_cycle is None
 
         ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
-        ref_pub.put(ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0)))
+        reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
         streaming = threading.Event()
         streaming.set()
         last_path = [0.0]
@@ -74,9 +74,10 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         def stream() -> None:
             cycle = 7
             while streaming.is_set():
+                ref_pub.put(reference)  # every time: the first may go out before the tracker's route is known
                 state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle)))
+                last_path[0] = time.monotonic()  # before the put: the tracker's stale clock starts later
                 path_pub.put(_path_msg(cycle))
-                last_path[0] = time.monotonic()
                 cycle += 1
                 time.sleep(0.05)
 
@@ -85,13 +86,14 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         try:
             wait_for(lambda: any(not c.stop for _, c in commands), timeout=5.0, what="a driving command")
             t_first = next(ts for ts, c in commands if not c.stop)
-            wait_for(lambda: commands[-1][0] - t_first > 0.5, timeout=5.0, what="0.5 s of commands")
+            wait_for(lambda: commands[-1][0] - t_first > 0.5 and sum(not c.stop for _, c in commands) >= 10,
+                     timeout=30.0, what="0.5 s and 10 driving commands")
         finally:
             streaming.clear()
             t.join()
         driving = [(ts, c) for ts, c in commands if ts >= t_first and not c.stop]
         span = driving[-1][0] - driving[0][0]
-        assert len(driving) >= 10 and span > 0.0  # the 50 Hz rate itself is a bench figure, not asserted here
+        assert len(driving) >= 10 and span > 0.5  # the 50 Hz rate itself is a bench figure, not asserted here
         for _, c in driving:
             assert c.path_cycle is not None and c.path_cycle >= 7
             assert c.header.cycle == c.path_cycle
@@ -101,10 +103,10 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         assert driving[-1][1].steer < 0.0
 
         stopped_at = last_path[0]
-        wait_for(lambda: commands[-1][1].stop, timeout=2.0, what="a stop command")
+        wait_for(lambda: commands[-1][1].stop, timeout=30.0, what="a stop command")
         t_stop, stop_cmd = next((ts, c) for ts, c in commands if ts > stopped_at and c.stop)
         # not before the newest path is stale-after (0.25 s) old; how soon after is the machine's load
-        assert t_stop - stopped_at >= 0.25 - 0.03
+        assert t_stop - stopped_at >= 0.25
         assert stop_cmd.reason == "stale path" and stop_cmd.accel < 0.0 and stop_cmd.path_cycle is not None
         assert stop_cmd.steer == pytest.approx(driving[-1][1].steer)
 
@@ -115,7 +117,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
                           timeout=5.0, what="4 rejected payloads")[0]
         assert all(status.rejected_by_key[k] == 1 for k in keys)
         n = len(commands)
-        wait_for(lambda: len(commands) > n + 5, timeout=2.0, what="commands after the malformed payloads")
+        wait_for(lambda: len(commands) > n + 5, timeout=30.0, what="commands after the malformed payloads")
 
 
 def _obstacles_msg(cycle: int, s: float) -> FrenetObstaclesMsg:
@@ -140,20 +142,21 @@ def test_a_static_obstacle_on_the_path_makes_the_commands_stop_short_of_it(track
         path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
         rt.start()
         ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
-        ref_pub.put(ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0)))
+        reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
 
         def publish_until(done, what: str) -> None:
             cycle, last = [20], [-1.0]
 
             def step():
                 if time.monotonic() - last[0] >= 0.05:  # a 20 Hz input stream, checked between messages
+                    ref_pub.put(reference)  # every time: the first may go out before the tracker's route is known
                     state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle[0])))
                     obstacles_pub.put(_obstacles_msg(cycle[0], 1.0))
                     path_pub.put(_path_msg(cycle[0]))
                     cycle[0], last[0] = cycle[0] + 1, time.monotonic()
                 return done()
 
-            wait_for(step, timeout=10.0, what=what)
+            wait_for(step, timeout=30.0, what=what)
 
         def braking() -> bool:
             obstructed = [c for c in commands if c.reason == "obstructed"]
