@@ -84,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             p.add_argument("--out", type=Path, default=Path("."), help="folder for demo.png, demo.json, demo.mcap")
         p.set_defaults(run={"up": run_up, "run": run_run, "demo": run_demo}[name])
 
-    p = sub.add_parser("status", help="live services, pids, rates and counters")
+    p = sub.add_parser("status", help="live services (each instance), pids, rates and counters; of one run with --run-id")
     add_zenoh_args(p)
     p.add_argument("--json", action="store_true")
     p.add_argument("--timeout", type=float, default=1.0, help="query timeout [s]")
@@ -374,27 +374,35 @@ def run_status(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from None
     try:
         alive = list_alive(session, settings.namespace, timeout=args.timeout)
-        diags = {(d.service, d.instance): d for d in query_status(session, settings.namespace, timeout=args.timeout)}
+        diags = {(d.service, d.instance): d
+                 for d in query_status(session, settings.namespace, timeout=args.timeout, run_id=settings.run_id)}
     finally:
         session.close()
-    services: dict[str, dict] = {}
+    instances: list[dict] = []
     for a in alive:
         d = diags.get((a.service, a.instance))
-        services[a.service] = {
-            "pid": d.pid if d else None, "instance": a.instance, "run_id": d.header.run if d else None, "alive": True,
+        if settings.run_id and d is None:
+            continue  # another run's: it refused the status query of this run
+        if args.service is not None and a.service != args.service:
+            continue
+        instances.append({
+            "service": a.service, "instance": a.instance, "pid": d.pid if d else None,
+            "run_id": d.header.run if d else None, "alive": True,
             "published": d.published if d else 0, "received": d.received if d else 0,
             "rejected": d.rejected if d else 0, "rates_hz": dict(d.rates_hz) if d else {},
-        }
-    if args.service is not None:
-        services = {k: v for k, v in services.items() if k == args.service}
+        })
+    # by name, the first instance of each (a replacement governor beside the old one: both in `instances`)
+    services: dict[str, dict] = {}
+    for i in instances:
+        services.setdefault(i["service"], {k: v for k, v in i.items() if k != "service"})
     if args.json:
-        print(json.dumps({"services": services}))
+        print(json.dumps({"services": services, "instances": instances}))
     else:
-        if not services:
+        if not instances:
             what = "services" if args.service is None else f"{args.service} service"
             print(f"no live {what} in namespace {settings.namespace}")
-        for name, s in services.items():
+        for s in instances:
             rates = ", ".join(f"{k.split('/')[-1]} {v:.1f} Hz" for k, v in s["rates_hz"].items())
-            print(f"{name:16s} {s['instance']:24s} run {s['run_id'] or '-'}  pid {s['pid']}  pub {s['published']}  rx {s['received']}  "
-                  f"rejected {s['rejected']}  {rates}")
+            print(f"{s['service']:16s} {s['instance']:24s} run {s['run_id'] or '-'}  pid {s['pid']}  "
+                  f"pub {s['published']}  rx {s['received']}  rejected {s['rejected']}  {rates}")
     return 1 if args.service is not None and not services else 0

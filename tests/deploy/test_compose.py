@@ -285,7 +285,7 @@ def test_status_service_filter_is_the_healthcheck(zenoh_endpoint, wait_for):
         assert up.returncode == 0, up.stdout + up.stderr
         assert set(json.loads(up.stdout)["services"]) == {"tracker"}
         down = status("bounds")
-        assert down.returncode == 1 and json.loads(down.stdout) == {"services": {}}
+        assert down.returncode == 1 and json.loads(down.stdout) == {"services": {}, "instances": []}
 
 
 def test_every_service_container_shares_one_run_id(plain):
