@@ -30,17 +30,18 @@ def test_a_verb_parses_with_only_its_module_registered(verb):
     assert {commands.VERBS[v] for v in sub.choices} == {commands.VERBS[verb]}
 
 
+def _printed_by(code: str) -> str:
+    """What `code` prints in a fresh interpreter (what a command imports shows only there)."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
+                          check=True).stdout.strip()
+
+
 def test_fcp_swap_does_not_import_the_other_verbs():
-    code = ("import sys; from cli.main import build_parser; build_parser(['-v', 'swap', 'decision', 'cost']); "
-            "print(sorted(m for m in sys.modules if m.startswith('cli.commands.')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
-                         check=True).stdout
-    assert out.strip() == "['cli.commands.swap']"
+    assert _printed_by("import sys; from cli.main import build_parser; build_parser(['-v', 'swap', 'decision', 'cost']); "
+                       "print(sorted(m for m in sys.modules if m.startswith('cli.commands.')))") == "['cli.commands.swap']"
 
 
 def test_fcp_status_the_containers_healthcheck_loads_no_planning_library():
-    code = ("import sys; from cli.main import build_parser; build_parser(['status']); import cli.commands.runtime; "
-            "print(sorted(m for m in ('scipy', 'casadi', 'matplotlib', 'sklearn') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
-                         check=True).stdout
-    assert out.strip() == "[]"
+    assert _printed_by("import sys; from cli.main import build_parser; build_parser(['status']); "
+                       "import cli.commands.runtime; "
+                       "print(sorted(m for m in ('scipy', 'casadi', 'matplotlib', 'sklearn') if m in sys.modules))") == "[]"
