@@ -145,15 +145,22 @@ class Controller:
         self._accel = None
         self.emergency = False
 
-    def _range(self, ego: EgoState, v_here: float, dt: float) -> tuple[float, float]:
+    def _range(self, ego: EgoState, v_here: float, a_here: float, dt: float) -> tuple[float, float]:
         """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds."""
         cfg, veh = self.config, self.vehicle
         prev = float(ego.accel) if self._accel is None else self._accel
         prev = min(max(prev, -veh.max_decel), veh.max_accel)
-        self.emergency = ego.speed > v_here + cfg.emergency_speed_margin
-        fall = (cfg.emergency_jerk if self.emergency else cfg.jerk_min) * dt
+        behind = ego.speed > v_here + cfg.emergency_speed_margin
+        # a profile braking beyond comfort here is a stop it must make now (it is replanned from the ego's
+        # speed, so the speed gap stays small): a ramp into it at the comfort jerk would overrun the stop, by
+        # over a metre from 6 m/s with a stop 8 m ahead. The command steps to the profile's braking at once.
+        must = a_here < -cfg.comfort_decel - 1e-6
+        self.emergency = behind or must
+        fall = (cfg.emergency_jerk if behind else cfg.jerk_min) * dt
         lo = max(prev - fall, -veh.max_decel)
-        if not self.emergency:
+        if must:
+            lo = min(lo, max(a_here, -veh.max_decel))
+        if not behind:
             # come to rest at constant jerk: |a| ≤ √(2·jerk_max·v) reaches a = 0 as v reaches 0 (its rise is
             # exactly jerk_max, the bound on rises), instead of the step to 0 a braking car makes when it
             # stops; ≈ 0.15 m more to stop from 2 m/s², well inside stop_margin
@@ -166,13 +173,22 @@ class Controller:
         foot = project(path, ego.x, ego.y)
         s_ref = foot.s + max(ego.speed, 0.0) * cfg.speed_preview
         v_ref = profile.speed_at(s_ref)
-        lo, hi = self._range(ego, profile.speed_at(foot.s), dt)
+        v_here = profile.speed_at(foot.s)
+        lo, hi = self._range(ego, v_here, profile.accel_at(foot.s), dt)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:
             bound = cfg.integral_limit / cfg.speed_ki
             integral = min(max(integral, -bound), bound)
         feedforward = profile.accel_at(s_ref)
+        if profile.stop_s is not None and s_ref >= profile.stop_s:
+            # the preview reaches past the profile's rest (0 m/s² there) and would drop the braking the stop
+            # needs: read it at the ego's own place
+            feedforward = min(feedforward, profile.accel_at(foot.s))
+        if v_here <= 1e-6 < ego.speed:
+            # at rest where the ego is (it reached or overran the stop): brake as hard as the car can, the
+            # jerk bounds shaping it; a profile at rest has no acceleration left to feed forward
+            feedforward = -veh.max_decel
         raw = feedforward + cfg.speed_kp * error + cfg.speed_ki * integral
         accel = min(max(raw, lo), hi)
         if accel == raw or (raw > accel) != (error > 0.0):

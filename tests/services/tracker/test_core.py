@@ -451,29 +451,42 @@ def test_a_blocked_result_stops_before_its_stop_s():
 
 
 # -- comfort: the jerk-limited command stream ---------------------------------------------------------
-def command_stream(events, seconds: float, start_speed: float = 6.0):
+def command_stream(events, seconds: float, start_speed: float = 6.0, vehicle: Vehicle = VEHICLE,
+                   config: TrackerConfig = CFG, cruise=lambda t: 6.0 if t < 4.0 else 9.0, ds: float = 1.0):
     """Commands at 50 Hz on a straight road, the profile replanned at 10 Hz with the blocked s given by
-    `events(t)`; the car integrates them exactly. Rows: t, commanded accel, speed, emergency."""
-    path = straight(401)
-    car = CarModel(VEHICLE, CarState(x=0.0, y=0.0, yaw=0.0, speed=start_speed))
-    ctl = Controller(VEHICLE, CFG)
+    `events(t, x)`; the car integrates them exactly. Rows: t, commanded accel, speed, emergency, x."""
+    path = straight(401, ds=ds)
+    car = CarModel(vehicle, CarState(x=0.0, y=0.0, yaw=0.0, speed=start_speed))
+    ctl = Controller(vehicle, config)
     rows, profile = [], None
     for i in range(int(round(seconds * 50))):
         s = car.state
         ego = EgoState(x=s.x, y=s.y, yaw=s.yaw, speed=s.speed, steer=s.steer, accel=s.accel, stamp=s.t)
         if i % 5 == 0:
             stop = events(s.t, s.x)
-            profile = plan_speed(path, PathStatus.OPTIMAL, ego, s.x, 6.0 if s.t < 4.0 else 9.0, VEHICLE, stop, (), CFG)
+            profile = plan_speed(path, PathStatus.OPTIMAL, ego, s.x, cruise(s.t), vehicle, stop, (), config)
         cmd = ctl.step(ego, path, profile, 0.02)
-        rows.append((s.t, cmd.accel, s.speed, ctl.emergency))
+        rows.append((s.t, cmd.accel, s.speed, ctl.emergency, s.x))
         car.step(cmd.accel, cmd.steer, 0.02)
     return np.array(rows)
+
+
+def sudden_stop(ahead: float):
+    """A blocked s `ahead` [m] of the ego from 1 s on (an obstacle seen late), fixed once seen."""
+    seen: list[float] = []
+
+    def events(t: float, x: float) -> float | None:
+        if t >= 1.0 and not seen:
+            seen.append(x + ahead)
+        return seen[0] if seen else None
+
+    return events, seen
 
 
 def test_the_command_stream_is_jerk_limited_through_speed_changes_and_a_comfortable_stop():
     # cruise 6 m/s, speed up to 9 m/s at 4 s, a blocked corridor 60 m ahead appears at 8 s
     log = command_stream(lambda t, x: None if t < 8.0 else 60.0 + 8.0 * 9.0, 25.0)
-    t, accel, speed, emergency = log.T
+    t, accel, speed, emergency, _ = log.T
     jerk = np.diff(accel) / 0.02
     assert not emergency.any()
     assert jerk.max() <= CFG.jerk_max + 1e-9 and jerk.min() >= -CFG.jerk_min - 1e-9
@@ -483,13 +496,35 @@ def test_the_command_stream_is_jerk_limited_through_speed_changes_and_a_comforta
 
 def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
     log = command_stream(lambda t, x: None if t < 1.0 else 14.0, 6.0)  # 8 m ahead at 6 m/s, from 1 s on
-    t, accel, speed, emergency = log.T
+    t, accel, speed, emergency, x = log.T
     jerk = np.diff(accel) / 0.02
     assert emergency.any()
     assert jerk.min() < -CFG.jerk_min  # it braked harder than comfort allows …
     assert np.all(jerk[~emergency[1:].astype(bool)] >= -CFG.jerk_min - 1e-9)  # … only while in the emergency
     assert jerk.max() <= CFG.jerk_max + 1e-9
     assert speed[-1] < 0.05
+    assert x[-1] < 14.0  # … and rests before the blocked s (it once overran it by 1.1 m)
+
+
+MUSHR = Vehicle(length=0.44, width=0.27, lf=0.15, lr=0.15, max_steer=0.34, max_speed=1.5, max_accel=2.0, max_decel=2.5)
+
+
+@pytest.mark.parametrize(("vehicle", "speed", "ahead"), [
+    (VEHICLE, 6.0, 7.0), (VEHICLE, 6.0, 8.0), (VEHICLE, 6.0, 10.0), (VEHICLE, 6.0, 15.0),
+    (MUSHR, 0.8, 0.3), (MUSHR, 0.8, 0.4), (MUSHR, 0.8, 0.5), (MUSHR, 0.8, 0.8), (MUSHR, 0.8, 1.5),
+])
+def test_a_stop_seen_late_but_within_max_decel_is_made_before_the_blocked_s(vehicle, speed, ahead):
+    # the profile is replanned from the ego's speed every cycle, so the ego never falls 1 m/s behind it: the
+    # profile braking beyond comfort is the emergency. A MuSHR car's whole stop (0.16 m in 0.4 s from 0.8 m/s)
+    # is shorter than a full-size car's jerk ramp: its jerk bounds scale with it (×1/√k)
+    config = TrackerConfig.for_vehicle(vehicle)
+    assert speed**2 / (2.0 * vehicle.max_decel) < ahead  # a stop the car can make
+    events, seen = sudden_stop(ahead)
+    log = command_stream(events, 8.0, speed, vehicle, config, cruise=lambda t: speed, ds=vehicle.scale)
+    t, accel, v, emergency, x = log.T
+    assert v[-1] < 0.05  # at rest, or creeping up to its rest line
+    assert x[-1] < seen[0], f"rests {x[-1] - seen[0]:+.3f} m past the blocked s"
+    assert accel.min() >= -vehicle.max_decel - 1e-9
 
 
 def two_detours(n: int = 121) -> Path:
