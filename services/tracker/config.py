@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Self
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -77,10 +76,5 @@ class TrackerConfig(BaseModel):
                 "lateral_clearance": self.lateral_clearance * k,
                 "yield_lateral_hysteresis": self.yield_lateral_hysteresis * k,
                 "lookahead_min": self.lookahead_min * k,
-                # with lengths ×k and accelerations kept, times scale ×√k (Froude): speeds ×√k, jerks ×1/√k
-                "jerk_max": self.jerk_max / math.sqrt(k),
-                "jerk_min": self.jerk_min / math.sqrt(k),
-                "emergency_jerk": self.emergency_jerk / math.sqrt(k),
-                "emergency_speed_margin": self.emergency_speed_margin * math.sqrt(k),
             }
         )

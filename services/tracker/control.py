@@ -12,8 +12,13 @@ from common.model import EgoState, Path
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.profile import (
+    SpeedDecision,
     SpeedProfile,
 )
+
+MUST_BRAKE = 1.25
+"""A profile braking beyond this many times comfort_decel at the ego's place is a stop it must make now
+(`_stop` goes beyond comfort only where it must, and a knot's snapping adds up to ~1/8 to a comfortable one)."""
 
 
 # -- control ---------------------------------------------------------------------------------
@@ -130,7 +135,9 @@ class Controller:
     centres the lag on the profile's steps. Emergency: when the ego is faster than the profile
     at its own place by more than emergency_speed_margin (a stop or a yield it cannot make
     within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
-    instead, so the ego brakes up to max_decel at once.
+    instead, so the ego brakes up to max_decel at once; when the profile itself brakes beyond
+    MUST_BRAKE·comfort_decel (or at max_decel) there, the command steps to that braking at once.
+    Past the profile's rest point the braking is fed forward from the ego's own place.
     """
 
     def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
@@ -154,7 +161,7 @@ class Controller:
         # a profile braking beyond comfort here is a stop it must make now (it is replanned from the ego's
         # speed, so the speed gap stays small): a ramp into it at the comfort jerk would overrun the stop, by
         # over a metre from 6 m/s with a stop 8 m ahead. The command steps to the profile's braking at once.
-        must = a_here < -cfg.comfort_decel - 1e-6
+        must = a_here < -min(MUST_BRAKE * cfg.comfort_decel, veh.max_decel) + 1e-6
         self.emergency = behind or must
         fall = (cfg.emergency_jerk if behind else cfg.jerk_min) * dt
         lo = max(prev - fall, -veh.max_decel)
@@ -174,7 +181,9 @@ class Controller:
         s_ref = foot.s + max(ego.speed, 0.0) * cfg.speed_preview
         v_ref = profile.speed_at(s_ref)
         v_here = profile.speed_at(foot.s)
-        lo, hi = self._range(ego, v_here, profile.accel_at(foot.s), dt)
+        # a fallback brakes at comfort_decel, a little beyond it where its rest snaps back to a knot: not a must
+        a_here = 0.0 if profile.decision is SpeedDecision.FALLBACK else profile.accel_at(foot.s)
+        lo, hi = self._range(ego, v_here, a_here, dt)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:
