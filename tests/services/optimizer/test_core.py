@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from common.frenet import ReferencePath
 from common.model import (
@@ -399,9 +400,9 @@ def test_plan_path_guards_a_raising_solver():
 # -- config ------------------------------------------------------------------------------------------
 def test_config_is_frozen_and_strict():
     cfg = OptimizerConfig()
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError, match="frozen"):
         cfg.q_d = 2.0  # type: ignore[misc]
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError, match="extra"):
         OptimizerConfig(q_dd=1.0)  # type: ignore[call-arg]
     for name, info in OptimizerConfig.model_fields.items():
         assert info.description, name
