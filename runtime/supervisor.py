@@ -31,7 +31,7 @@ from typing import Self
 import zenoh
 
 from common import topics
-from common.transport import RUN_ENV, RUN_PARAMETER, ZenohSettings, list_alive, open_router, open_session, query_status
+from common.transport import RUN_ENV, ZenohSettings, foreign_query, list_alive, open_router, open_session, query_status
 
 log = logging.getLogger("fcp.supervisor")
 
@@ -162,9 +162,9 @@ class Supervisor:
         """Admin `spawn` (Zenoh thread): payload {"service", "label", "args"}; the monitor thread starts the
         process under supervision (restart policy included) and replies {"key", "pid", "log"}. A request
         of another run (its `run` parameter, `query_admin`'s run_id) is refused: it starts nothing here."""
-        run = query.parameters.get(RUN_PARAMETER)
-        if run and run != self.run_id:
-            query.reply_err(f"foreign run {run} (this run {self.run_id})".encode())
+        why = foreign_query(query, self.run_id)
+        if why is not None:
+            query.reply_err(why.encode())
             query.drop()
             return
         try:

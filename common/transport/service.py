@@ -34,11 +34,11 @@ from common.transport.parts import (
     _Throttle,
 )
 from common.transport.settings import (
-    RUN_PARAMETER,
     M,
     ZenohSettings,
     _positive,
     _quietly,
+    foreign_query,
     open_session,
     query_admin,
 )
@@ -321,7 +321,7 @@ class ServiceRuntime:
 
     def _declare_queryable(self, key: str, on_query: Callable[[zenoh.Query], None]) -> None:
         def guarded(query: zenoh.Query) -> None:
-            why = self._foreign_query(query)
+            why = foreign_query(query, self.run_id)
             if why is None:
                 on_query(query)
                 return
@@ -330,14 +330,6 @@ class ServiceRuntime:
             _quietly(query.drop)
 
         self._entities.append(self.session.declare_queryable(key, guarded))
-
-    def _foreign_query(self, query: zenoh.Query) -> str | None:
-        """Why a query is from another run (its `run` parameter differs from this run id), or None to answer
-        it. A query without one (a querier outside any run) is answered, as `foreign` accepts messages."""
-        run = query.parameters.get(RUN_PARAMETER)
-        if not run or not self.run_id or run == self.run_id:
-            return None
-        return f"foreign run {run} (this run {self.run_id})"
 
     def _answer_status(self, query: zenoh.Query) -> None:
         # Answered on the Zenoh thread: a counter snapshot takes the lock briefly and never waits on the node.

@@ -210,6 +210,15 @@ def query_admin(
     return replies
 
 
+def foreign_query(query: zenoh.Query, run_id: str) -> str | None:
+    """Why a query is of another run than `run_id` (its `run` parameter, `query_admin`'s, differs), or None to
+    answer it. A query without one (a querier outside any run), or a process outside any run, answers."""
+    run = query.parameters.get(RUN_PARAMETER)
+    if not run or not run_id or run == run_id:
+        return None
+    return f"foreign run {run} (this run {run_id})"
+
+
 def query_status(
     session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, service: str | None = None, timeout: float = 1.0,
     run_id: str = "",
