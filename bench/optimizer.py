@@ -69,7 +69,7 @@ def _cycle_problem(planner: Planner, world: World) -> PathProblem:
     scene = perception.process(objects, ego, planner.ref, planner.road, planner.config.perception)
     partition = planner.policy.partition(scene, planner.ego)
     corridor = bounds.corridor(scene, partition, planner.ego, planner.config.bounds)
-    return optimizer.path_problem(scene, partition, corridor, planner.ref, planner.previous)
+    return optimizer.path_problem(scene, partition, corridor, planner.ref, planner.previous, planner.ego)
 
 
 def _drive(world: World, planner: Planner, jump: float, speed: float) -> None:

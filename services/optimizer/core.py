@@ -18,7 +18,9 @@ from common.frenet import ReferencePath, wrap_angle
 from common.model import (
     Array,
     Corridor,
+    FrenetObstacle,
     FrenetScene,
+    ObstacleKind,
     Partition,
     Path,
     PathResult,
@@ -123,12 +125,23 @@ def to_map(s: Array, d: Array, phi: Array, u: Array, ref: ReferencePath) -> Path
     return Path(s=s, d=d, phi=phi, u=u, x=xy[:, 0], y=xy[:, 1], yaw=yaw, kappa=kappa)
 
 
-def risk_rows(scene: FrenetScene, partition: Partition, s: Array) -> Array:
+def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle | None = None) -> Array:
     """Risk rows d̂_ik [m] at knots s (NaN = no weight): each dynamic obstacle's prediction,
-    then each static obstacle the Decision Governor left as a risk, at its centre d over its s-span."""
+    then each static obstacle the Decision Governor left as a risk, at its centre d over its s-span.
+
+    A vehicle going the ego's way (`_goes_along`) weighs only at the knots where the ego, at its
+    present speed, is alongside it (`_alongside_rows`); every other mover at each knot its prediction
+    reaches (the DP's d̂_k). A lead car at the ego's speed, or a faster one closing from behind,
+    would otherwise push the path sideways over the whole stretch its prediction sweeps, although
+    the ego never meets it there, and the speed planner then slows for that swerve's curvature.
+    """
     n = len(s)
     rows: list[Array] = []
+    half_ego = 0.0 if ego is None else 0.5 * ego.length
     for ob in scene.dynamic:
+        if _goes_along(ob) and ob.prediction is not None and len(ob.prediction):
+            rows.append(_alongside_rows(ob, scene.ego.s, scene.ego.speed, half_ego, s))
+            continue
         if ob.predicted_d is None:
             continue
         row = np.full(n, np.nan)
@@ -142,16 +155,40 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array) -> Array:
     return np.array(rows) if rows else np.empty((0, n))
 
 
+def _goes_along(ob: FrenetObstacle) -> bool:
+    """A vehicle moving forward along the path (ṡ > 0 and ṡ ≥ |ḋ|), as the ego does."""
+    return ob.kind is ObstacleKind.VEHICLE and ob.vs > 0.0 and ob.vs >= abs(ob.vd)
+
+
+def _alongside_rows(ob: FrenetObstacle, s_ego: float, v_ego: float, half_ego: float, s: Array) -> Array:
+    """d̂_k [m] at the knots s_k where the ego, reaching s_k at t_k = (s_k − s_ego)/v_ego [s], overlaps
+    the obstacle along s there (centres within its buffered half-length + half_ego [m]); NaN elsewhere,
+    past the prediction's end and for an ego at rest."""
+    row = np.full(len(s), np.nan)
+    if v_ego <= 1e-3:
+        return row
+    pred = np.asarray(ob.prediction, dtype=float)
+    t_k = (np.asarray(s, dtype=float) - s_ego) / v_ego
+    known = (t_k >= pred[0, 0]) & (t_k <= pred[-1, 0])
+    s_ob = np.interp(t_k, pred[:, 0], pred[:, 1])
+    half = 0.5 * float(np.ptp(ob.outline[:, 0])) + half_ego
+    meet = known & (np.abs(s_ob - s) <= half)
+    row[meet] = np.interp(t_k[meet], pred[:, 0], pred[:, 2])
+    return row
+
+
 def path_problem(
-    scene: FrenetScene, partition: Partition, corridor: Corridor, ref: ReferencePath, previous: Path | None = None
+    scene: FrenetScene, partition: Partition, corridor: Corridor, ref: ReferencePath, previous: Path | None = None,
+    ego: Vehicle | None = None,
 ) -> PathProblem:
-    """The PO call of a cycle: ū from the reference at the corridor's knots, risk rows from the scene."""
+    """The PO call of a cycle: ū from the reference at the corridor's knots, risk rows from the scene
+    (`risk_rows`; `ego` gives the ego's length for a vehicle going its way)."""
     s = np.asarray(corridor.s, dtype=float)
     return PathProblem(
         ego=scene.ego,
         corridor=corridor,
         delta_psi_ref=ref.heading_changes(s),
-        risk_d=risk_rows(scene, partition, s),
+        risk_d=risk_rows(scene, partition, s, ego),
         previous=previous,
     )
 
@@ -176,7 +213,7 @@ def plan_path(
     """
     bounds_config = bounds_config or BoundsConfig()
     corridor = road_heading_allowance(scene, corridor, previous, solver.ego, bounds_config)
-    problem = path_problem(scene, partition, corridor, ref, previous)
+    problem = path_problem(scene, partition, corridor, ref, previous, solver.ego)
     sol = _guarded(solver, problem)
     if sol.status is not PathStatus.FALLBACK and partition.risk:
         held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config)

@@ -15,16 +15,21 @@ from common.frenet import ReferencePath
 from common.model import (
     Corridor,
     EgoFrenet,
+    EgoState,
     FrenetObstacle,
     FrenetScene,
     Grid,
+    ObjectKind,
     ObstacleKind,
     Partition,
     PathStatus,
+    PerceivedObject,
     RoadLimits,
 )
 from common.scenario import Vehicle, load_scenario
 from services.optimizer.config import OptimizerConfig
+from services.perception_proc.config import PerceptionConfig
+from services.perception_proc.core import process
 from services.optimizer.core import (
     SLACK_TOL,
     IpoptPathSolver,
@@ -430,3 +435,35 @@ def test_scaled_config_gives_a_similar_path():
     assert big.status is tiny.status is PathStatus.OPTIMAL
     np.testing.assert_allclose(tiny.d, k * big.d, atol=k * 1e-4)
     np.testing.assert_allclose(tiny.u, big.u, atol=1e-4)
+
+
+def _risk_rows_of(*objects: PerceivedObject, ego_speed: float = 20.0) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The PO's risk rows of real DP output: the ego at s = 0 on STRAIGHT, one row per dynamic obstacle id."""
+    ego = EgoState(x=0.0, y=0.0, yaw=0.0, speed=ego_speed)
+    sc = process(list(objects), ego, STRAIGHT, RoadLimits(-1.75, 5.25), PerceptionConfig())
+    rows = risk_rows(sc, NO_PARTITION, sc.grid.s, Vehicle())
+    return {ob.id: row for ob, row in zip(sc.dynamic, rows, strict=True)}, sc.grid.s
+
+
+def _car(oid: str, x: float, y: float, speed: float, yaw: float = 0.0) -> PerceivedObject:
+    return PerceivedObject(id=oid, kind=ObjectKind.VEHICLE, x=x, y=y, yaw=yaw, speed=speed, length=4.5, width=1.8)
+
+
+def test_a_car_going_the_ego_way_weighs_only_where_the_ego_meets_it():
+    rows, s = _risk_rows_of(
+        _car("lead_same_speed", 30.0, 0.0, 20.0),  # the ego never closes in: no weight anywhere
+        _car("follower", -8.0, 0.0, 20.5),  # closes at 0.5 m/s: would meet the ego ~110 m on, past the grid
+        _car("lead_slower", 30.0, 3.5, 10.0),  # caught at s ≈ 60 m
+        _car("oncoming", 80.0, 3.5, 10.0, yaw=np.pi),  # every knot its prediction sweeps (the paper's d̂_k)
+    )
+    assert np.all(np.isnan(rows["lead_same_speed"]))
+    assert np.all(np.isnan(rows["follower"]))
+    met = s[np.isfinite(rows["lead_slower"])]
+    assert met.size > 0 and met.min() > 45.0 and met.max() < 75.0, met
+    np.testing.assert_allclose(rows["lead_slower"][np.isfinite(rows["lead_slower"])], 3.5, atol=1e-6)
+    assert np.isfinite(rows["oncoming"]).sum() > 60  # from the ego out to where it is now
+
+
+def test_an_ego_at_rest_meets_no_car_going_its_way():
+    rows, _ = _risk_rows_of(_car("lead_slower", 30.0, 0.0, 5.0), ego_speed=0.0)
+    assert np.all(np.isnan(rows["lead_slower"]))
