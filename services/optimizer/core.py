@@ -130,7 +130,8 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle |
     then each static obstacle the Decision Governor left as a risk, at its centre d over its s-span.
 
     A vehicle going the ego's way (`_goes_along`) weighs only at the knots where the ego, at its
-    present speed, is alongside it (`_alongside_rows`); every other mover at each knot its prediction
+    present speed, is alongside it (`_alongside_rows`), and not at all with its centre behind the
+    ego's (the tracker does not stop for a follower either); every other mover at each knot its prediction
     reaches (the DP's d̂_k). A lead car at the ego's speed, or a faster one closing from behind,
     would otherwise push the path sideways over the whole stretch its prediction sweeps, although
     the ego never meets it there, and the speed planner then slows for that swerve's curvature.
@@ -140,7 +141,8 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle |
     half_ego = 0.0 if ego is None else 0.5 * ego.length
     for ob in scene.dynamic:
         if _goes_along(ob) and ob.prediction is not None and len(ob.prediction):
-            rows.append(_alongside_rows(ob, scene.ego.s, scene.ego.speed, half_ego, s))
+            if ob.s >= scene.ego.s:  # a follower is not the ego's to avoid: a swerve would only slow it
+                rows.append(_alongside_rows(ob, scene.ego.s, scene.ego.speed, half_ego, s))
             continue
         if ob.predicted_d is None:
             continue

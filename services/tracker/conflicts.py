@@ -97,9 +97,9 @@ class _Conflicts:
         for m in self.movers:
             valid, so, do, sdo = m.at(tl.tau)
             half = m.half_length + self.ego_half_length
-            if valid[0] and so[0] + half <= tl.s[0] and sdo[0] >= 0.0:
-                # wholly behind the ego and coming the same way: a follower is not the ego's to stop for
-                # (braking for one that closes in only brings it closer)
+            if valid[0] and so[0] < tl.s[0] and sdo[0] >= 0.0:
+                # behind the ego's centre and coming the same way: a follower (or one drawing level to
+                # overtake) is not the ego's to stop for; braking for one that closes in only brings it closer
                 continue
             gap = so - tl.s
             closing = np.maximum(tl.v - sdo, 0.0)
@@ -135,7 +135,8 @@ class _Conflicts:
 
     def entry(self, m: _Mover) -> float | None:
         """Smallest s ahead where the ego's centre, at rest, would be touched by m within rest_horizon [m];
-        None if m never comes there (or comes from behind: a follower is not the ego's to stop for).
+        None if m never comes there (or comes from behind, or follows with its centre behind the ego's: a
+        follower is not the ego's to stop for).
 
         The ego at rest at s conflicts with m when |s_m − s| < the half-lengths while
         |d_path(s) − d_m| < the lateral limit, so the conflict is computed on the path: for an
@@ -147,8 +148,8 @@ class _Conflicts:
         half = m.half_length + self.ego_half_length
         tau = np.arange(0.0, self.config.rest_horizon + 0.5 * self.config.speed_profile_dt,
                         self.config.speed_profile_dt)
-        valid, so, do, _ = m.at(tau)
-        if not valid.any() or so[valid][0] + half <= tr.s_ego:
+        valid, so, do, sdo = m.at(tau)
+        if not valid.any() or so[valid][0] + half <= tr.s_ego or (so[valid][0] < tr.s_ego and sdo[valid][0] >= 0.0):
             return None
         so, do = so[valid], do[valid]
         k = np.arange(tr.k0, len(tr.s))

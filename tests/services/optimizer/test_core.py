@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path as FilePath
 
 import casadi
@@ -441,8 +442,11 @@ def _risk_rows_of(*objects: PerceivedObject, ego_speed: float = 20.0) -> tuple[d
     """The PO's risk rows of real DP output: the ego at s = 0 on STRAIGHT, one row per dynamic obstacle id."""
     ego = EgoState(x=0.0, y=0.0, yaw=0.0, speed=ego_speed)
     sc = process(list(objects), ego, STRAIGHT, RoadLimits(-1.75, 5.25), PerceptionConfig())
-    rows = risk_rows(sc, NO_PARTITION, sc.grid.s, Vehicle())
-    return {ob.id: row for ob, row in zip(sc.dynamic, rows, strict=True)}, sc.grid.s
+    rows = {}
+    for ob in sc.dynamic:  # one obstacle at a time: an obstacle of no weight has no row
+        alone = risk_rows(replace(sc, dynamic=(ob,)), NO_PARTITION, sc.grid.s, Vehicle())
+        rows[ob.id] = alone[0] if len(alone) else np.full(len(sc.grid.s), np.nan)
+    return rows, sc.grid.s
 
 
 def _car(oid: str, x: float, y: float, speed: float, yaw: float = 0.0) -> PerceivedObject:
@@ -453,11 +457,13 @@ def test_a_car_going_the_ego_way_weighs_only_where_the_ego_meets_it():
     rows, s = _risk_rows_of(
         _car("lead_same_speed", 30.0, 0.0, 20.0),  # the ego never closes in: no weight anywhere
         _car("follower", -8.0, 0.0, 20.5),  # closes at 0.5 m/s: would meet the ego ~110 m on, past the grid
+        _car("overtaker", -6.0, 0.0, 25.0),  # a follower meets the ego on the grid, but is not the ego's to avoid
         _car("lead_slower", 30.0, 3.5, 10.0),  # caught at s ≈ 60 m
         _car("oncoming", 80.0, 3.5, 10.0, yaw=np.pi),  # every knot its prediction sweeps (the paper's d̂_k)
     )
     assert np.all(np.isnan(rows["lead_same_speed"]))
     assert np.all(np.isnan(rows["follower"]))
+    assert np.all(np.isnan(rows["overtaker"]))
     met = s[np.isfinite(rows["lead_slower"])]
     assert met.size > 0 and met.min() > 45.0 and met.max() < 75.0, met
     np.testing.assert_allclose(rows["lead_slower"][np.isfinite(rows["lead_slower"])], 3.5, atol=1e-6)

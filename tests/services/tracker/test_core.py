@@ -432,6 +432,19 @@ def test_a_static_obstacle_behind_the_ego_or_beyond_the_path_is_no_reason_to_sto
     assert p.decision is SpeedDecision.CRUISE
 
 
+def test_a_car_drawing_level_from_behind_in_the_lane_is_no_reason_to_brake():
+    # its centre 3 m behind the ego's (the bodies overlap along s), 2 m/s faster, merging into the
+    # ego's lane: braking would only let it run into the ego, so the profile keeps cruising
+    merger = mover("merger", s=17.0, d=1.0, vs=7.0, vd=-0.5, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0, x=20.0), 20.0, 5.0, VEHICLE, None, [merger], CFG)
+    assert p.decision is SpeedDecision.CRUISE and p.stop_s is None
+    assert np.all(p.accel >= -1e-9)
+    # the same car ahead of the ego is one to yield to
+    ahead = mover("merger", s=23.0, d=1.0, vs=3.0, vd=-0.5, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0, x=20.0), 20.0, 5.0, VEHICLE, None, [ahead], CFG)
+    assert p.decision is SpeedDecision.YIELD
+
+
 def test_a_blocked_result_stops_before_its_stop_s():
     from common.model import PathResult
     from services.tracker.core import stop_point
