@@ -31,7 +31,8 @@ class TrackerConfig(BaseModel):
         0.5, gt=0, le=1, description="on a FALLBACK path, cap the speed at this fraction of cruise [-]"
     )
     # -- dynamic obstacles (speed-time conflicts) ---------------------------------------
-    time_gap: float = non_negative(1.5, "longitudinal margin per closing speed, margin = time_gap·closing speed", "s")
+    time_gap: float = non_negative(
+        1.5, "margin per closing speed, time_gap·closing speed: along s, and across for a crosser closing in sideways", "s")
     lateral_clearance: float = non_negative(
         0.5, "conflict when |d_path − d_obs| < (ego width + obstacle width)/2 + this", "m")
     speed_profile_dt: float = positive(0.1, "time step of the conflict check and the cost", "s")

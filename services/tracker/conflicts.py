@@ -42,6 +42,13 @@ class _Mover:
             s, d, s_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs)
         return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
 
+    def d_dot_at(self, tau: Array) -> Array:
+        """ḋ [m/s] at the times τ; 0 past the prediction's end (`at` holds its last d there)."""
+        if len(self.t) < 2:
+            return np.zeros_like(tau)
+        rate = np.interp(tau, self.t, np.gradient(self.d, self.t))
+        return np.where(tau > self.t[-1], 0.0, rate)
+
     def at(self, tau: Array) -> tuple[NDArray[np.bool_], Array, Array, Array]:
         """(valid, s, d, ṡ) at the times τ; valid from the prediction's start on.
 
@@ -106,9 +113,12 @@ class _Conflicts:
             # once committed to go first, only a real overlap (no time-gap margin, half the lateral
             # clearance) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
+            offset = self.d_path(tl.s) - do
+            # a crosser closing in on the path sideways is in the way time_gap before it gets there
+            toward = np.maximum(np.sign(offset) * m.d_dot_at(tl.tau), 0.0)
             hit = (
                 valid
-                & (np.abs(self.d_path(tl.s) - do) < self.lateral_limit(m))
+                & (np.abs(offset) < self.lateral_limit(m) + margin * toward)
                 & (gap > -half)
                 & (gap < half + margin * closing)
             )

@@ -144,8 +144,9 @@ def plan_speed(
     before where the obstacle crosses" and "stop before the stretch of its band where the
     conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
     obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
-    half-widths + lateral_clearance across; the margin counts only the closing speed of an obstacle
-    ahead, since one pulling away or behind is not the ego's to avoid. Cost: lost time + comfort.
+    half-widths + lateral_clearance (+ time_gap·its speed towards the path, for a crosser) across; the
+    margin counts only the closing speed of an obstacle ahead, since one pulling away or behind is not
+    the ego's to avoid. Cost: lost time + comfort.
     With no feasible candidate the earliest stop is taken. Predictions are (t, s, d) rows with t
     counted from now [s]; an obstacle without one moves at its (ṡ, ḋ) for `horizon`.
     """

@@ -445,6 +445,23 @@ def test_a_car_drawing_level_from_behind_in_the_lane_is_no_reason_to_brake():
     assert p.decision is SpeedDecision.YIELD
 
 
+def test_a_crosser_that_enters_the_band_just_after_the_ego_clears_it_is_yielded_to():
+    # a car crossing the path at s = 30 at 4 m/s sideways reaches the ego's band 0.5 s after the ego's
+    # tail has passed it: "go first" needs time_gap (1.5 s) of it, laterally as along s, so the ego yields
+    car_l, car_w, v = 4.6, 1.9, 5.0
+    half_s = 0.5 * VEHICLE.length + 0.5 * car_w  # the car crosses sideways: its width lies along s
+    limit = 0.5 * VEHICLE.width + 0.5 * car_l + CFG.lateral_clearance
+    t_clear = (30.0 + half_s) / v
+    d0 = -(limit + 4.0 * (t_clear + 0.5))
+    crosser = mover("crosser", s=30.0, d=d0, vs=0.0, vd=4.0, length=car_w, width=car_l, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(v), 0.0, v, VEHICLE, None, [crosser], CFG)
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "crosser"
+    # 3 s later it is no conflict any more: the same car reaching the band 3.5 s after the ego cleared it
+    late = mover("crosser", s=30.0, d=d0 - 12.0, vs=0.0, vd=4.0, length=car_w, width=car_l, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(v), 0.0, v, VEHICLE, None, [late], CFG)
+    assert p.decision in (SpeedDecision.CRUISE, SpeedDecision.PASS)
+
+
 def test_a_blocked_result_stops_before_its_stop_s():
     from common.model import PathResult
     from services.tracker.core import stop_point
