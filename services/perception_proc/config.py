@@ -52,6 +52,10 @@ class PerceptionConfig(BaseModel):
     rear_range: float = Field(
         10.0, ge=0, description="obstacles entirely more than this behind the ego's s are dropped [m]"
     )
+    rear_closing_time: float = Field(
+        5.0, ge=0, description="one faster than the ego coming from behind is kept as long as it would close "
+        "in to rear_range within this; a car in the next lane must be seen before the ego moves over [s]"
+    )
     max_obstacles: int = Field(
         64, ge=1, description="keep at most this many obstacles, nearest to the ego first (bounds cycle time)"
     )

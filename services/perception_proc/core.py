@@ -300,10 +300,13 @@ def _group(obj: _Projected, config: PerceptionConfig) -> _Groups:
 def _select(grp: _Groups, s0: float, ego: EgoState, config: PerceptionConfig) -> list[int]:
     """Indices of the candidates kept, sorted by (s, id).
 
-    Those reaching into [s0 − rear_range, s0 + N·Δs + longitudinal_buffer], then the nearest
-    `max_obstacles` of them by map-frame centre distance to the ego (ties by id).
+    Those reaching into [s0 − rear_range, s0 + N·Δs + longitudinal_buffer] (behind, further by
+    rear_closing_time·(ṡ − v_ego) for one closing in from behind), then the nearest `max_obstacles`
+    of them by map-frame centre distance to the ego (ties by id).
     """
-    in_range = (grp.box_smax >= s0 - config.rear_range) & (
+    closing = np.maximum(grp.vs - max(float(ego.speed), 0.0), 0.0)
+    rear = config.rear_range + config.rear_closing_time * closing
+    in_range = (grp.box_smax >= s0 - rear) & (
         grp.box_smin <= s0 + config.horizon * config.ds + config.longitudinal_buffer
     )
     kept = np.flatnonzero(in_range)

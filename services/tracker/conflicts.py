@@ -91,6 +91,15 @@ class _Conflicts:
             clearance += self.config.yield_lateral_hysteresis
         return self.ego_half_width + m.half_width + clearance
 
+    def follows(self, m: _Mover, s: float, d: float, s_dot: float) -> bool:
+        """m, at (s, d) with ṡ now, follows the ego: its centre behind the ego's, coming the same way,
+        its body across from the ego's on the path (half-widths, no clearance). Not the ego's to stop for:
+        braking for one that closes in only brings it closer. One behind in the next lane, or the lane
+        the ego is moving into, is the ego's to let by before it moves over."""
+        s_ego = self.track.s_ego
+        across = abs(float(self.d_path(np.array([s_ego]))[0]) - d)
+        return s < s_ego and s_dot >= 0.0 and across < self.ego_half_width + m.half_width
+
     def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:
         """Earliest conflict of the ego's timeline with a mover: the ego's s there [m] and the mover, or None.
 
@@ -104,9 +113,7 @@ class _Conflicts:
         for m in self.movers:
             valid, so, do, sdo = m.at(tl.tau)
             half = m.half_length + self.ego_half_length
-            if valid[0] and so[0] < tl.s[0] and sdo[0] >= 0.0:
-                # behind the ego's centre and coming the same way: a follower (or one drawing level to
-                # overtake) is not the ego's to stop for; braking for one that closes in only brings it closer
+            if valid[0] and self.follows(m, so[0], do[0], sdo[0]):
                 continue
             gap = so - tl.s
             closing = np.maximum(tl.v - sdo, 0.0)
@@ -145,8 +152,7 @@ class _Conflicts:
 
     def entry(self, m: _Mover) -> float | None:
         """Smallest s ahead where the ego's centre, at rest, would be touched by m within rest_horizon [m];
-        None if m never comes there (or comes from behind, or follows with its centre behind the ego's: a
-        follower is not the ego's to stop for).
+        None if m never comes there (or comes from behind, or `follows` the ego).
 
         The ego at rest at s conflicts with m when |s_m − s| < the half-lengths while
         |d_path(s) − d_m| < the lateral limit, so the conflict is computed on the path: for an
@@ -159,7 +165,8 @@ class _Conflicts:
         tau = np.arange(0.0, self.config.rest_horizon + 0.5 * self.config.speed_profile_dt,
                         self.config.speed_profile_dt)
         valid, so, do, sdo = m.at(tau)
-        if not valid.any() or so[valid][0] + half <= tr.s_ego or (so[valid][0] < tr.s_ego and sdo[valid][0] >= 0.0):
+        if not valid.any() or so[valid][0] + half <= tr.s_ego or self.follows(m, so[valid][0], do[valid][0],
+                                                                               sdo[valid][0]):
             return None
         so, do = so[valid], do[valid]
         k = np.arange(tr.k0, len(tr.s))

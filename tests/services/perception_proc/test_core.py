@@ -530,6 +530,19 @@ def test_range_limits(s, kept):
     assert len(scene.obstacles) == int(kept)
 
 
+def test_a_car_closing_in_from_behind_is_kept_while_it_would_reach_the_rear_range_in_rear_closing_time():
+    # ego at 20 m/s; a car 8 m/s faster is kept out to rear_range + rear_closing_time·8 behind its box,
+    # one at the ego's speed (or a parked one) only within rear_range
+    ego = EgoState(x=100.0, y=0.0, yaw=0.0, speed=20.0)
+    reach = CFG.rear_range + CFG.rear_closing_time * 8.0
+    half = 0.5 * 4.5 + CFG.longitudinal_buffer  # the box's half-length along s
+    near = run([obj("fast", 100.0 - reach - half + 0.5, 3.5, speed=28.0)], ego=ego)
+    far = run([obj("fast", 100.0 - reach - half - 0.5, 3.5, speed=28.0)], ego=ego)
+    same = run([obj("same", 100.0 - CFG.rear_range - half - 0.5, 3.5, speed=20.0)], ego=ego)
+    assert [o.id for o in near.obstacles] == ["fast"]
+    assert far.obstacles == () and same.obstacles == ()
+
+
 def test_max_obstacles_keeps_the_nearest():
     cars = [obj(f"c{i}", 10.0 + 7.0 * i, 3.5 * (i % 2)) for i in range(10)]
     peds = [ped("pa", 12.0, -2.0), ped("pb", 12.6, -2.0)]  # one cluster, centre 12.3 ahead

@@ -462,6 +462,19 @@ def test_a_crosser_that_enters_the_band_just_after_the_ego_clears_it_is_yielded_
     assert p.decision in (SpeedDecision.CRUISE, SpeedDecision.PASS)
 
 
+def test_a_faster_car_behind_in_the_lane_the_path_moves_into_is_let_by():
+    # the path leaves the lane for d = 1.75 at s = 40; a car in the next lane (d = 3.5), its centre 6 m
+    # behind the ego, 1 m/s faster, would be beside the ego where it moves over: not a follower of the
+    # ego's lane, the ego lets it by first
+    car = mover("next_lane", s=14.0, d=3.5, vs=6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(detour(), PathStatus.OPTIMAL, ego_at(5.0, x=20.0), 20.0, 5.0, VEHICLE, None, [car], CFG)
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "next_lane"
+    # behind in the ego's own lane, the same car is a follower: no reason to brake
+    own = mover("own_lane", s=14.0, d=0.0, vs=6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0, x=20.0), 20.0, 5.0, VEHICLE, None, [own], CFG)
+    assert p.decision is SpeedDecision.CRUISE
+
+
 def test_a_blocked_result_stops_before_its_stop_s():
     from common.model import PathResult
     from services.tracker.core import stop_point
