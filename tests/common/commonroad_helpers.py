@@ -54,3 +54,42 @@ def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0) -> None
                                               time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
     CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
                          tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+
+
+def _car_along(cr: CrScenario, x0: float, v: float, y_of, steps: int) -> None:
+    """A car driving along x at v [m/s], its y(t) [m] given, for `steps` steps of DT."""
+    t = DT * np.arange(steps + 1)
+    x, y = x0 + v * t, np.array([y_of(tt) for tt in t])
+    yaw = np.arctan2(np.gradient(y), np.gradient(x))
+    speed = np.hypot(np.gradient(x), np.gradient(y)) / DT
+    states = [CustomState(position=np.array([x[k], y[k]]), orientation=float(yaw[k]), velocity=float(speed[k]),
+                          time_step=k) for k in range(1, steps + 1)]
+    cr.add_objects(DynamicObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.CAR, obstacle_shape=Rectangle(4.6, 1.9),
+        initial_state=InitialState(position=np.array([x[0], y[0]]), orientation=float(yaw[0]),
+                                   velocity=float(speed[0]), time_step=0),
+        prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), Rectangle(4.6, 1.9))))
+
+
+def write_merge_scenario(path) -> None:
+    """A two-lane road along x; the ego at x = 20 in the right lane at 25 m/s; a car 60 m ahead in its lane at
+    the same speed, and one in the left lane 15 m behind, at the same speed, that merges in behind the ego
+    over 3 s from t = 0.5 s (a recorded car does not react to the ego: slowing would be rear-ended)."""
+    cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name="FcpMerge", map_id=1))
+    net = LaneletNetwork()
+    net.add_lanelet(_lanelet(1, 0.0, 400.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
+    net.add_lanelet(_lanelet(2, 0.0, 400.0, 1.75, 5.25, adjacent_right=1, adjacent_right_same_direction=True))
+    cr.add_objects(net)
+
+    def merge(t: float) -> float:
+        u = min(max((t - 0.5) / 3.0, 0.0), 1.0)
+        return 3.5 * (1.0 - (10 * u**3 - 15 * u**4 + 6 * u**5))
+
+    _car_along(cr, 80.0, 25.0, lambda t: 0.0, 100)
+    _car_along(cr, 5.0, 25.0, merge, 100)
+    goal = GoalRegion([CustomState(position=Rectangle(20.0, 3.5, center=np.array([250.0, 0.0])),
+                                   time_step=Interval(0, 100))])
+    problem = PlanningProblem(3, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=25.0,
+                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
+    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)

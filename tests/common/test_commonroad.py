@@ -18,7 +18,7 @@ pytest.importorskip("commonroad_dc")
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import DT, write_scenario
+from commonroad_helpers import DT, write_merge_scenario, write_scenario
 
 from cli.main import main
 from common import commonroad
@@ -118,6 +118,18 @@ def test_the_solution_round_trips_through_commonroads_reader_and_checker(tmp_pat
     verdict = commonroad.check_solution(xml, sol)
     assert verdict["valid"], verdict["message"]
     assert verdict["goal_reached"] and verdict["feasible"] and not verdict["collision"]
+
+
+def test_a_car_merging_in_behind_and_a_lead_car_at_the_ego_speed_leave_the_ego_at_its_speed(tmp_path):
+    # neither is met on the way (the lead car stays 60 m ahead, the merger behind): no swerve, no slowing,
+    # so the merger that does not react to the ego never runs into it
+    xml = tmp_path / "ZAM_FcpMerge-1_1_T-1.xml"
+    write_merge_scenario(xml)
+    sc = commonroad.convert(xml).scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    assert not outcome.report.collision and outcome.report.reached_goal
+    speed, y = outcome.states[:, 4], outcome.states[:, 2]
+    assert speed.min() > 24.0 and np.abs(y).max() < 0.3, (speed.min(), np.abs(y).max())
 
 
 def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):
