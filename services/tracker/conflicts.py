@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from common.model import Array, FrenetObstacle, Path
+from common.model import Array, FrenetObstacle, ObstacleKind, Path
 from services.tracker.config import TrackerConfig
 from services.tracker.profile import (
     _Timeline,
@@ -33,6 +33,11 @@ class _Mover:
     def of(cls, o: FrenetObstacle, config: TrackerConfig) -> _Mover:
         shape = next((a for a in (o.footprint, o.outline, o.points) if a is not None and len(a)), None)
         half_l, half_w = (0.0, 0.0) if shape is None else tuple(0.5 * float(x) for x in np.ptp(shape, axis=0))
+        if o.kind is ObstacleKind.VEHICLE and half_w > half_l:
+            # a car across the path: along s it counts its whole extent across, as it may be turning
+            # towards the ego (a constant-velocity prediction does not turn), and beyond a bend of the
+            # path its Frenet image is squeezed along s (all of it projects onto the bend)
+            half_l = 2.0 * half_w
         if o.prediction is not None and len(o.prediction) > 0:
             p = np.asarray(o.prediction, dtype=float)
             t, s, d = p[:, 0], p[:, 1], p[:, 2]
@@ -120,14 +125,16 @@ class _Conflicts:
             # once committed to go first, only a real overlap (no time-gap margin, half the lateral
             # clearance) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
-            offset = self.d_path(tl.s) - do
-            # a crosser closing in on the path sideways is in the way time_gap before it gets there
-            toward = np.maximum(np.sign(offset) * m.d_dot_at(tl.tau), 0.0)
-            hit = (
-                valid
-                & (np.abs(offset) < self.lateral_limit(m) + margin * toward)
-                & (gap > -half)
-                & (gap < half + margin * closing)
+            offset = np.abs(self.d_path(tl.s) - do)
+            # a crosser closing in on the path sideways is in the way time_gap before it gets there; each
+            # margin on its own axis (the ego nearing the crossing point along s, the crosser nearing the
+            # path across), or a stop short of a crossing would conflict with the crosser still far off
+            toward = np.maximum(np.sign(self.d_path(tl.s) - do) * m.d_dot_at(tl.tau), 0.0)
+            limit = self.lateral_limit(m)
+            overlap_s = (gap > -half) & (gap < half)
+            hit = valid & (
+                ((offset < limit) & (gap > -half) & (gap < half + margin * closing))
+                | ((offset < limit + margin * toward) & overlap_s)
             )
             idx = np.flatnonzero(hit)
             if idx.size and (best is None or idx[0] < best[0]):

@@ -44,6 +44,7 @@ class SpeedProfile:
     stop_s: float | None = None  # where the profile comes to rest [m]
     obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed, the static one OBSTRUCTED by
     cost: float = 0.0  # lost time against cruising + comfort [s]
+    stop_line: float | None = None  # a yield's stop line before snapping to a knot (else stop_s) [m]
 
     def speed_at(self, s: float) -> float:
         """Planned speed at s [m/s] (held beyond the ends)."""

@@ -209,10 +209,12 @@ def plan_speed(
         yielding=yielding_to,
     )
 
+    lines: dict[int, float] = {}  # id(candidate) → the yield's stop line it aims at, before snapping to a knot
+
     def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float) -> SpeedProfile:
         return SpeedProfile(
             s=track.s.copy(), l=track.l, v=c.v, t=c.t, accel=c.accel, decision=decision,
-            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost,
+            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost, stop_line=lines.get(id(c), c.stop_s),
         )
 
     for m in checks.movers:
@@ -224,6 +226,7 @@ def plan_speed(
             st = _stop(track, line, v0, vehicle, config)
             held = _profile(np.minimum(envelope, st.envelope), track, v0, vehicle,
                             st.s if rest is None else min(rest, st.s))
+            lines[id(held)] = line
             held_tl = _sample(held, track, tau)
             # a stop inside the conflict (the ego already in the band) is no refuge: re-weigh then
             if checks.first(held_tl) is None:
@@ -256,11 +259,13 @@ def plan_speed(
         st = _stop(track, entry - config.stop_margin, v0, vehicle, config)
         s_rest = st.s if rest is None else min(rest, st.s)
         stop_candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+        lines[id(stop_candidates[-1])] = entry - config.stop_margin
     band = checks.band_start(*conflict)
     if band is not None:
         st = _stop(track, band - config.stop_margin, v0, vehicle, config)
         s_rest = st.s if rest is None else min(rest, st.s)
         candidates.append(_profile(np.minimum(envelope, st.envelope), track, v0, vehicle, s_rest))
+        lines[id(candidates[-1])] = band - config.stop_margin
     candidates += stop_candidates
 
     best: tuple[float, _Candidate] | None = None
@@ -318,9 +323,11 @@ class SpeedPlanner:
         elif profile.obstacle_id not in kept:
             kept = set()  # the obstacle it yielded to no longer crosses the path ahead
         self.yielding_to = frozenset(kept)
-        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id in kept and profile.stop_s is not None:
+        if profile.decision is SpeedDecision.YIELD and profile.obstacle_id in kept and profile.stop_line is not None:
+            # the line aimed at, not the knot the profile rests at: the knots move on with the ego every
+            # cycle, and the rest point (the last knot before the line) would walk the line back each time
             line = self.stop_lines.get(profile.obstacle_id, math.inf)
-            self.stop_lines = {profile.obstacle_id: min(line, profile.stop_s)}
+            self.stop_lines = {profile.obstacle_id: min(line, profile.stop_line)}
         self.stop_lines = {i: s for i, s in self.stop_lines.items() if i in kept}
         return profile
 

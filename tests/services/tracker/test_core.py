@@ -346,6 +346,42 @@ def test_a_committed_yield_stop_does_not_move_on_with_the_path():
     assert gone.decision is not SpeedDecision.YIELD and gone.v[-1] > 0.0
 
 
+def test_a_committed_yield_stop_does_not_walk_back_as_the_knots_move_with_the_ego():
+    # each cycle's path has its knots 1 m apart from where the ego is (as the PO's grid has), so the
+    # rest point, the last knot before the line, lies up to 1 m short of it; keeping that rest point as
+    # the committed line walked the stop back each cycle (0.4 m a cycle here), towards a hard brake
+    from services.tracker.core import SpeedPlanner
+
+    planner = SpeedPlanner(VEHICLE, CFG)
+    stops = []
+    for i in range(15):
+        ego_s = 15.0 + 0.37 * i  # the ego crawls on; the oncoming car is still far off
+        base = detour()
+        s = ego_s + base.s
+        d = np.interp(s, base.s, base.d)
+        path = Path(s=s, d=d, phi=base.phi, u=base.u, x=s.copy(), y=d.copy(), yaw=base.yaw, kappa=base.kappa)
+        p = planner.plan(path, PathStatus.OPTIMAL, ego_at(5.0, x=ego_s), ego_s, 5.0, None, [oncoming()])
+        assert p.decision is SpeedDecision.YIELD and p.stop_s is not None
+        stops.append(p.stop_s)
+    # the line and the conflict's entry each snap to a knot: within two knot spacings, and no walk
+    assert max(stops) - min(stops) <= 2.0 + 1e-9, np.round(stops, 2)
+    assert min(stops[5:]) >= stops[0] - 2.0 and stops[-1] >= stops[5] - 1.0, np.round(stops, 2)
+
+
+def test_a_car_across_the_path_is_kept_off_by_its_whole_extent_across():
+    # a car seen beyond a bend of the path: its Frenet image is 0.4 m along s and 5.1 m across (all of
+    # it projects onto the bend), and a car across the path may be turning towards the ego: while it is
+    # in the ego's band the ego stays its whole extent across plus its own half-length away along s
+    across = mover("beyond_bend", s=30.0, d=-4.0, vs=0.0, vd=0.5, length=0.4, width=5.1,
+                   kind=ObstacleKind.VEHICLE)
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0), 0.0, 5.0, VEHICLE, None, [across], CFG)
+    assert p.decision is SpeedDecision.YIELD
+    reached = np.isfinite(p.t) & (p.t <= 8.0)  # the crosser's prediction
+    in_band = np.abs(-4.0 + 0.5 * p.t) < 0.5 * VEHICLE.width + 0.5 * 5.1 + CFG.lateral_clearance
+    near = np.abs(p.s - 30.0) < 5.1 + 0.5 * VEHICLE.length
+    assert not np.any(reached & in_band & near), p.s[reached & in_band & near]
+
+
 def near_lane_oncoming() -> FrenetObstacle:
     """A slow oncoming car (a queue crawling by) whose lateral gap to the ego's straight path lies
     between half the lateral clearance and the whole of it; the ego could stop for it in comfort."""
