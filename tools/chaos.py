@@ -534,12 +534,26 @@ class ChaosRun:
                 f.stop_latency_ms = round(f.stop_latency_ms, 1)
 
     def killed_windows(self, flush_period: float) -> list[tuple[int, int]]:
-        """Where a recorder loss is excused: from `flush_period` × 2 before the recorder was killed (what
-        a killed recorder had not yet written, by its design) until the restarted one recorded again.
-        The killed publishers need no window: what an instance sent after its last recorded message is
-        only counted for the last instance of each service."""
-        return [(f.t_ns - int(2e9 * flush_period), f.t_recovered_ns or f.t_back_ns or time.time_ns())
-                for f in self.faults if f.kind == "kill" and f.target == "recorder"]
+        """`excused_windows` of this run's faults."""
+        return excused_windows(self.faults, flush_period)
+
+
+def excused_windows(faults: Sequence[Fault], flush_period: float) -> list[tuple[int, int]]:
+    """Where a recorder loss is excused [ns]:
+    - a recorder kill: from `flush_period` × 2 before it (what a killed recorder had not yet written, by
+      its design) until the restarted one recorded again;
+    - a garbage burst on every key: from its start until the services are at full rate again, plus
+      `flush_period` × 2. The flood fills the transport's queues, and Zenoh drops a message rather than block
+      its publisher (congestion control DROP, the default): a message that never reached the recorder is not
+      one the recorder lost (seen: one tracker command 0.15 s into a burst).
+    The killed publishers need no window: what an instance sent after its last recorded message is only
+    counted for the last instance of each service."""
+    now = time.time_ns()
+    windows = [(f.t_ns - int(2e9 * flush_period), f.t_recovered_ns or f.t_back_ns or now)
+               for f in faults if f.kind == "kill" and f.target == "recorder"]
+    windows += [(f.t_ns, (f.t_recovered_ns or f.t_back_ns or now) + int(2e9 * flush_period))
+                for f in faults if f.kind == "garbage"]
+    return windows
 
 
 def numbered_logs(path: Path) -> list[Path]:

@@ -10,8 +10,10 @@ from common.codec import DecodeError, decode
 from common.messages import CommandMsg
 from tools.chaos import (
     CommandEvent,
+    Fault,
     StateEvent,
     StreamMessage,
+    excused_windows,
     full_rate_since,
     garbage_payloads,
     numbered_logs,
@@ -64,6 +66,20 @@ def test_a_gap_in_a_killed_window_is_excused_and_a_restart_starts_a_new_segment(
     loss = recorder_loss(old + new, [(25 * MS, 45 * MS)], {"a": 2})
     assert loss.lost == 0 and loss.excused == 2
     assert recorder_loss(old + new, [], {"a": 2}).lost == 2
+
+
+def test_a_recorder_kill_and_a_garbage_burst_excuse_their_windows_and_nothing_else_does():
+    kill = Fault(kind="kill", target="recorder", t=1.0, t_ns=1000 * MS, t_back_ns=1100 * MS, t_recovered_ns=1200 * MS)
+    burst = Fault(kind="garbage", target="all keys", t=2.0, t_ns=2000 * MS, t_back_ns=2050 * MS,
+                  t_recovered_ns=2100 * MS)
+    other = Fault(kind="kill", target="tracker", t=3.0, t_ns=3000 * MS, t_back_ns=3100 * MS)
+    windows = excused_windows([kill, burst, other], flush_period=0.1)
+    assert windows == [(800 * MS, 1200 * MS), (2000 * MS, 2300 * MS)]
+    # a tracker command dropped 150 ms into the burst is excused; the same gap outside every window is lost
+    s = [StreamMessage("k", "a", 0, 2000 * MS), StreamMessage("k", "a", 2, 2200 * MS)]
+    assert recorder_loss(s, windows, {"a": 3}).lost == 0
+    late = [StreamMessage("k", "a", 0, 2400 * MS), StreamMessage("k", "a", 2, 2500 * MS)]
+    assert recorder_loss(late, windows, {"a": 3}).lost == 1
 
 
 def test_duplicates_across_the_two_files_are_not_segments():
