@@ -26,7 +26,7 @@ from common.transport import (
     open_session,
     query_status,
 )
-from runtime.supervisor import PIPELINE, RECORDER, SERVICES, ServiceSpec, Supervisor
+from runtime.supervisor import PIPELINE, RECORDER, SERVICES, STOP_GRACE, ServiceSpec, Supervisor
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import recorded_counts
 
@@ -285,7 +285,9 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             sup.terminate(PIPELINE)  # nothing publishes any more: the final counters are exact
             sup.terminate([RECORDER])  # drains what it queued and finishes the file
             names = (*PIPELINE, RECORDER) if RECORDER in pids else PIPELINE
-            for name, ds in final.closed(names, timeout=3.0).items():
+            # the wait ends as soon as every service's last Diagnostics says closing; 3 s missed a governor's
+            # in a clean-clone CI (its report fell back to the live counters, `final` false)
+            for name, ds in final.closed(names, timeout=STOP_GRACE).items():
                 stats[name] = _summed(ds)
             final.close()
             run_id = sup.run_id
