@@ -19,13 +19,14 @@ from services.tracker.profile import (
 # -- dynamic obstacles ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Mover:
-    """A dynamic obstacle's predicted centre (t, s, d, ṡ) and its half extents in s and d [m]."""
+    """A dynamic obstacle's predicted centre (t, s, d, ṡ, ḋ) and its half extents in s and d [m]."""
 
     id: str
     t: Array
     s: Array
     d: Array
     s_dot: Array
+    d_dot: Array
     half_length: float
     half_width: float
 
@@ -41,18 +42,19 @@ class _Mover:
         if o.prediction is not None and len(o.prediction) > 0:
             p = np.asarray(o.prediction, dtype=float)
             t, s, d = p[:, 0], p[:, 1], p[:, 2]
-            s_dot = np.gradient(s, t) if len(t) > 1 else np.full(1, o.vs)
+            many = len(t) > 1
+            s_dot = np.gradient(s, t) if many else np.full(1, o.vs)
+            d_dot = np.gradient(d, t) if many else np.zeros(1)
         else:
             t = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
-            s, d, s_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs)
-        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, half_length=half_l, half_width=half_w)
+            s, d, s_dot, d_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs), np.full_like(t, o.vd)
+        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, d_dot=d_dot, half_length=half_l, half_width=half_w)
 
     def d_dot_at(self, tau: Array) -> Array:
         """ḋ [m/s] at the times τ; 0 past the prediction's end (`at` holds its last d there)."""
         if len(self.t) < 2:
             return np.zeros_like(tau)
-        rate = np.interp(tau, self.t, np.gradient(self.d, self.t))
-        return np.where(tau > self.t[-1], 0.0, rate)
+        return np.where(tau > self.t[-1], 0.0, np.interp(tau, self.t, self.d_dot))
 
     def at(self, tau: Array) -> tuple[NDArray[np.bool_], Array, Array, Array]:
         """(valid, s, d, ṡ) at the times τ; valid from the prediction's start on.
@@ -115,6 +117,7 @@ class _Conflicts:
         """
         tl = self._with_tail(ego)
         best: tuple[int, _Mover] | None = None
+        d_path = self.d_path(tl.s)
         for m in self.movers:
             valid, so, do, sdo = m.at(tl.tau)
             half = m.half_length + self.ego_half_length
@@ -125,11 +128,11 @@ class _Conflicts:
             # once committed to go first, only a real overlap (no time-gap margin, half the lateral
             # clearance) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
-            offset = np.abs(self.d_path(tl.s) - do)
+            offset = np.abs(d_path - do)
             # a crosser closing in on the path sideways is in the way time_gap before it gets there; each
             # margin on its own axis (the ego nearing the crossing point along s, the crosser nearing the
             # path across), or a stop short of a crossing would conflict with the crosser still far off
-            toward = np.maximum(np.sign(self.d_path(tl.s) - do) * m.d_dot_at(tl.tau), 0.0)
+            toward = np.maximum(np.sign(d_path - do) * m.d_dot_at(tl.tau), 0.0)
             limit = self.lateral_limit(m)
             overlap_s = (gap > -half) & (gap < half)
             hit = valid & (
