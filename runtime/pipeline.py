@@ -27,8 +27,7 @@ from services.decision import core as decision
 from services.decision.cycle import SideKeeper
 from services.optimizer.cycle import WarmStart
 from services.optimizer.problem import PathSolver
-from services.perception_proc import core as perception
-from services.perception_proc.smoothing import StaticSmoother
+from services.perception_proc.smoothing import FrameMemory
 
 
 class Planner:
@@ -45,7 +44,7 @@ class Planner:
         self.governor = SideKeeper(decision.make_policy(config.decision, policy), config.decision, ego)
         self.warm = WarmStart(config.optimizer)
         self.warm.solver_for(ego, config.perception.horizon, config.perception.ds)  # built now, not in cycle 1
-        self.smoother = StaticSmoother(config.perception)
+        self.frames = FrameMemory(config.perception)
 
     @property
     def solver(self) -> PathSolver:
@@ -87,8 +86,7 @@ class Planner:
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
         """One planning cycle from perceived objects and the ego state."""
         t0 = time.perf_counter()
-        objects = self.smoother.smooth(objects, ego.stamp)
-        scene = perception.process(objects, ego, self.ref, self.road, self.config.perception)
+        scene = self.frames.process(objects, ego, self.ref, self.road)
         t1 = time.perf_counter()
         partition = self.governor.partition(scene, ego.stamp)
         t2 = time.perf_counter()

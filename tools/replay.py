@@ -39,8 +39,7 @@ from services.bounds.cycle import served_corridor
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
 from services.optimizer.cycle import WarmStart, source_partition
-from services.perception_proc import core as perception
-from services.perception_proc.smoothing import StaticSmoother
+from services.perception_proc.smoothing import FrameMemory
 from services.recorder.log import LogMessage, RecordedLog
 
 DEFAULT_TOLERANCE = 1e-6
@@ -242,7 +241,7 @@ Step = Callable[[LogMessage, Any], "BaseModel | str"]  # a replayed output, or w
 def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
     objects = rec.by_cycle(topics.Channel.OBJECTS)
     routes = _Routes(rec.all(topics.Channel.REFERENCE))
-    smoother = StaticSmoother(cfg.perception)  # frames replay in order, as the node saw them
+    frames = FrameMemory(cfg.perception)  # frames replay in order, as the node saw them
 
     def step(m: LogMessage, out: FrenetObstaclesMsg) -> BaseModel | str:
         frame: ObjectListMsg | None = objects.get(out.header.cycle)
@@ -250,8 +249,7 @@ def _perception(rec: _Recorded, cfg: PlannerConfig, _: VehicleStateMsg) -> Step:
         if frame is None or route is None:
             return "no ObjectList of this cycle" if frame is None else "no route before it"
         ego = frame.to_ego()
-        smoothed = smoother.smooth(frame.to_objects(), ego.stamp)
-        scene = perception.process(smoothed, ego, routes.ref(route), route.road(), cfg.perception)
+        scene = frames.process(frame.to_objects(), ego, routes.ref(route), route.road())
         return FrenetObstaclesMsg.from_scene(scene, out.header, ego)
 
     return step

@@ -47,8 +47,18 @@ class PerceptionConfig(BaseModel):
     prediction_horizon: float = Field(10.0, ge=0, description="constant-velocity prediction horizon [s]")
     prediction_dt: float = Field(0.1, gt=0, description="prediction time step [s]")
     lane_alignment_tolerance: float = Field(
-        0.15, ge=0, description="a vehicle within this of the lane direction (either way) is predicted at "
-        "constant d, its lateral speed taken as perception noise [rad]")
+        0.15, ge=0, description="a vehicle within this of the lane direction (either way) follows its lane: "
+        "one frame's heading says too little of its lateral speed, which is measured over frames instead "
+        "(lateral_window) [rad]")
+    lateral_window: float = Field(
+        1.0, gt=0, description="a lane-following vehicle's lateral speed ḋ is measured as the least-squares "
+        "slope of its d over the frames of this long a window, not from one frame's heading [s]")
+    lateral_speed_threshold: float = Field(
+        0.5, ge=0, description="a lane-following vehicle whose measured ḋ is below this is predicted at "
+        "constant d (position noise σ = 0.1 m gives σ ≈ 0.11 m/s on ḋ over a 1 s window at 10 Hz) [m/s]")
+    lane_change_width: float = Field(
+        3.5, ge=0, description="a lane-following vehicle that moves sideways is predicted to stop after this "
+        "much lateral travel (one lane change), not to carry on across the road [m]")
     rear_range: float = Field(
         10.0, ge=0, description="obstacles entirely more than this behind the ego's s are dropped [m]"
     )

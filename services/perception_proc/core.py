@@ -13,12 +13,14 @@ Pure: numpy/scipy in, a `FrenetScene` out. One cycle:
 3. Obstacles outside [s0 − rear_range, s0 + N·Δs + longitudinal_buffer] are dropped, then the
    `max_obstacles` nearest to the ego kept.
 4. The edge points 𝒪_t are interpolated linearly in Frenet along each outline.
-5. Dynamic obstacles get a constant-velocity prediction in Frenet and d̂_k at the knots.
+5. Dynamic obstacles get a constant-velocity prediction in Frenet and d̂_k at the knots. A vehicle
+   heading along its lane moves sideways at the ḋ measured over recent frames (`lateral_rates`,
+   from `LateralRates`), by at most one lane change; one frame's heading is too noisy for that.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,13 +66,16 @@ def process(
     ref: ReferencePath,
     road: RoadLimits,
     config: PerceptionConfig,
+    lateral_rates: Mapping[str, float] | None = None,
 ) -> FrenetScene:
     """One DP cycle: perceived objects in the map frame → the Frenet scene for DG, BG and PO.
 
     The ego's (s, d, φ) and the planning grid s_k = s + k·Δs come from the same projection as
-    the obstacles. Static and dynamic obstacles each come sorted by (s, id).
+    the obstacles. Static and dynamic obstacles each come sorted by (s, id). `lateral_rates`:
+    ḋ [m/s] by object id, measured over recent frames (`LateralRates`); a lane-following vehicle
+    without one is predicted at constant d.
     """
-    obj = _project(objects, ego, ref, config)
+    obj = _project(objects, ego, ref, config, lateral_rates or {})
     grid = Grid(s0=obj.ego.s, ds=config.ds, n=config.horizon)
     if obj.n == 0:
         return FrenetScene(ego=obj.ego, static=(), dynamic=(), grid=grid, road=road)
@@ -94,7 +99,8 @@ def process(
     dyn = [j for j in kept if grp.dynamic[j]]
     gs = grp.s[dyn]
     prediction, predicted_d = predict(
-        gs, grp.d[dyn], grp.vs[dyn], grp.vd[dyn], gs - grp.foot_smin[dyn], grp.foot_smax[dyn] - gs, grid.s, config
+        gs, grp.d[dyn], grp.vs[dyn], grp.vd[dyn], gs - grp.foot_smin[dyn], grp.foot_smax[dyn] - gs, grid.s, config,
+        travel=grp.travel[dyn],
     )
     row_of = {j: r for r, j in enumerate(dyn)}
 
@@ -149,6 +155,7 @@ class _Projected:
     theta: Array  # heading relative to the tangent [rad]
     vs: Array  # ṡ [m/s]
     vd: Array  # ḋ [m/s]
+    travel: Array  # bound on the predicted lateral travel |d(t) − d| [m], inf for none
     box: Array  # buffered-box vertices [s, d], object i's rows box_off[i]:box_off[i+1]
     box_off: NDArray[np.intp]
     corners: Array  # (n, 4, 2) buffered-box corners
@@ -157,7 +164,11 @@ class _Projected:
 
 
 def _project(
-    objects: Sequence[PerceivedObject], ego: EgoState, ref: ReferencePath, config: PerceptionConfig
+    objects: Sequence[PerceivedObject],
+    ego: EgoState,
+    ref: ReferencePath,
+    config: PerceptionConfig,
+    lateral_rates: Mapping[str, float],
 ) -> _Projected:
     """Boxes in the map frame, then the ego, centres and all vertices to Frenet in one call."""
     n = len(objects)
@@ -197,6 +208,9 @@ def _project(
     arc_scale = np.maximum(1.0 - ref.curvature(centre[:, 0]) * centre[:, 1], _MIN_ARC_SCALE)
     corners = box[corner_idx].reshape(n, 4, 2)
     corners.flags.writeable = False
+    keeps_lane = _keeps_lane(theta, is_ped, config)
+    measured = np.array([lateral_rates.get(o.id, 0.0) for o in objects], dtype=float).reshape(n)
+    measured = np.where(np.abs(measured) >= config.lateral_speed_threshold, measured, 0.0)
     return _Projected(
         ego=EgoFrenet(s=float(fs[0]), d=float(fd[0]), phi=float(phi[0]), speed=float(ego.speed)),
         n=n,
@@ -209,7 +223,8 @@ def _project(
         centre=centre,
         theta=theta,
         vs=speed * np.cos(theta) / arc_scale,
-        vd=np.where(_keeps_lane(theta, is_ped, config), 0.0, speed * np.sin(theta)),
+        vd=np.where(keeps_lane, measured, speed * np.sin(theta)),
+        travel=np.where(keeps_lane, config.lane_change_width, np.inf),
         box=box,
         box_off=box_off,
         corners=corners,
@@ -234,6 +249,7 @@ class _Groups:
     speed: Array
     vs: Array
     vd: Array
+    travel: Array
     box_smin: Array
     box_smax: Array
     foot_smin: Array
@@ -289,6 +305,7 @@ def _group(obj: _Projected, config: PerceptionConfig) -> _Groups:
         speed=speed,
         vs=mean(obj.vs),
         vd=mean(obj.vd),
+        travel=np.r_[obj.travel[singles], np.full(len(clusters), np.inf)],
         box_smin=extreme(np.minimum, np.minimum.reduceat(box_s, obj.box_off[:-1])),
         box_smax=extreme(np.maximum, np.maximum.reduceat(box_s, obj.box_off[:-1])),
         foot_smin=extreme(np.minimum, foot_s.min(axis=1)),
@@ -326,11 +343,12 @@ def predict(
     ahead: Array,
     knots: Array,
     config: PerceptionConfig,
+    travel: Array | None = None,
 ) -> tuple[Array, Array]:
     """Constant-velocity predictions in Frenet for M obstacles.
 
-    Obstacle i is at (s_i + ṡ_i·t, d_i + ḋ_i·t) at t_j = j·Δt ∈ [0, prediction_horizon] and
-    covers s ∈ [s_i(t) − behind_i, s_i(t) + ahead_i]. Returns the (M, T, 3) trajectories
+    Obstacle i is at (s_i + ṡ_i·t, d_i + clip(ḋ_i·t, ±travel_i)) at t_j = j·Δt ∈ [0, prediction_horizon]
+    (travel: lateral travel bounds [m], none by default) and covers s ∈ [s_i(t) − behind_i, s_i(t) + ahead_i]. Returns the (M, T, 3) trajectories
     (t [s], s, d [m]) and the (M, N) d̂ [m]: at knot s_k, d_i at the earliest t_j whose extent
     covers s_k, NaN if none does. Closed form per knot, O(M·N), no search over t.
     """
@@ -340,7 +358,8 @@ def predict(
     prediction = np.empty((m, steps + 1, 3))
     prediction[:, :, 0] = t
     prediction[:, :, 1] = s[:, None] + vs[:, None] * t
-    prediction[:, :, 2] = d[:, None] + vd[:, None] * t
+    bound = np.full(m, np.inf) if travel is None else travel
+    prediction[:, :, 2] = d[:, None] + np.clip(vd[:, None] * t, -bound[:, None], bound[:, None])
 
     rel = knots[None, :] - s[:, None]  # knot relative to the centre at t = 0
     # Covered at t ⇔ −behind ≤ rel − ṡ·t ≤ ahead: a t-interval [lo, hi].
@@ -353,7 +372,7 @@ def predict(
     first = np.ceil(np.maximum(lo, 0.0) / config.prediction_dt - 1e-9)
     reached = (first <= steps) & (np.minimum(first, steps) * config.prediction_dt <= hi + 1e-9)
     at = np.minimum(first, steps) * config.prediction_dt
-    predicted_d = np.where(reached, d[:, None] + vd[:, None] * at, np.nan)
+    predicted_d = np.where(reached, d[:, None] + np.clip(vd[:, None] * at, -bound[:, None], bound[:, None]), np.nan)
     prediction.flags.writeable = False
     predicted_d.flags.writeable = False
     return prediction, predicted_d
@@ -403,10 +422,11 @@ def convex_hull(points: Array) -> Array:
 
 # -- helpers ------------------------------------------------------------------------------
 def _keeps_lane(theta: Array, is_ped: NDArray[np.bool_], config: PerceptionConfig) -> NDArray[np.bool_]:
-    """Vehicles heading along the lane (either way, within the tolerance) are predicted to keep their d.
+    """Vehicles heading along the lane (either way, within the tolerance): their ḋ is measured over frames.
 
     A single frame's heading is noisy: 0.02 rad of noise on a car at 7 m/s reads as 0.14 m/s of
-    lateral speed, 1.4 m of drift over a 10 s prediction, enough to fake a conflict.
+    lateral speed, 1.4 m of drift over a 10 s prediction, enough to fake a conflict; 0.05 rad on
+    one at 25 m/s reads as 1.25 m/s, a lane change's.
     """
     along = np.minimum(np.abs(theta), np.pi - np.abs(theta))
     return ~is_ped & (along < config.lane_alignment_tolerance)

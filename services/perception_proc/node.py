@@ -1,5 +1,5 @@
-"""Data Processor node: ObjectList(c) → FrenetObstacles(c), via `StaticSmoother.smooth` and
-`perception.process` (DESIGN §3).
+"""Data Processor node: ObjectList(c) → FrenetObstacles(c), via `FrameMemory.process`
+(`StaticSmoother`, `LateralRates`, `perception.process`) (DESIGN §3).
 
 Waits for the route (ReferencePath, also queried once at start for a late join) and the
 vehicle params (first VehicleState: they fix the scale of the stage config).
@@ -31,9 +31,8 @@ from runtime.node_common import (
     serve,
     with_overrides,
 )
-from services.perception_proc import core as perception
 from services.perception_proc.config import PerceptionConfig
-from services.perception_proc.smoothing import StaticSmoother
+from services.perception_proc.smoothing import FrameMemory
 
 NAME = "perception_proc"
 
@@ -47,7 +46,7 @@ class PerceptionNode:
         self.rt = rt
         self.overrides = overrides
         self.config: PerceptionConfig | None = None
-        self.smoother: StaticSmoother | None = None  # static objects averaged across frames
+        self.frames: FrameMemory | None = None  # static poses averaged, lateral speeds measured across frames
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
         self.waiting = Waiting(rt)
@@ -68,7 +67,7 @@ class PerceptionNode:
             self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).perception,
                                          self.overrides)
             self.rt.config = self.config
-            self.smoother = StaticSmoother(self.config)
+            self.frames = FrameMemory(self.config)
         self._missing()
 
     def on_objects(self, msg: ObjectListMsg) -> None:
@@ -76,8 +75,7 @@ class PerceptionNode:
             return
         ego = msg.to_ego()
         t0 = time.perf_counter()
-        objects = self.smoother.smooth(msg.to_objects(), ego.stamp)
-        scene = perception.process(objects, ego, self.ref, self.route.road(), self.config)
+        scene = self.frames.process(msg.to_objects(), ego, self.ref, self.route.road())
         self.rt.observe_latency("dp", (time.perf_counter() - t0) * 1e3)
         self.pub.put(FrenetObstaclesMsg.from_scene(scene, Header.for_cycle(msg.header.cycle), ego))
 

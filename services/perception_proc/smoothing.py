@@ -1,6 +1,7 @@
-"""Static obstacles associated and smoothed across frames (Data Processor, issue 13).
+"""What the Data Processor keeps across frames: static obstacles associated and smoothed (issue 13),
+moving vehicles' lateral speeds measured (`LateralRates`), both around `process` (`FrameMemory`).
 
-Pure and clock-injected: perceived objects and the time in, the same objects out with the pose
+Pure and clock-injected. `StaticSmoother`: perceived objects and the time in, the same objects out with the pose
 of every static one averaged over the last frames. White perception noise σ on a parked car's
 pose shrinks to ≈ σ/√n after n frames, so a marginal gap beside it stops flickering between
 fitting and not. Honest about motion:
@@ -16,12 +17,16 @@ in the frame (the id changed). Tracks not seen for `static_forget` are dropped.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from common.frenet import wrap_angle
-from common.model import ObjectKind, PerceivedObject
+import numpy as np
+
+from common.frenet import ReferencePath, wrap_angle
+from common.model import EgoState, FrenetScene, ObjectKind, PerceivedObject, RoadLimits
 from services.perception_proc.config import PerceptionConfig
+from services.perception_proc.core import process
 
 
 @dataclass
@@ -93,3 +98,76 @@ class StaticSmoother:
             track.seen = now
         self.tracks[o.id] = track
         return replace(o, x=track.x, y=track.y, yaw=track.yaw)
+
+
+class LateralRates:
+    """Each moving vehicle's lateral speed ḋ [m/s] on the reference path, measured over frames.
+
+    A least-squares slope of its centre's d over the most recent frames, as few as the noise allows:
+    n frames Δt apart give σ_ḋ = σ / (Δt·√(n(n²−1)/12)) for position noise σ (0.11 m/s for 0.1 m over
+    10 frames at 10 Hz), and the slope lags the present by half their span. σ is estimated from the
+    second differences of d over the last `lateral_window` (white noise gives them variance 6σ²; a lane
+    change's own curvature adds only a·Δt², 0.015 m at 1.5 m/s² and 10 Hz), and the frames used are the
+    fewest (at least 3) whose σ_ḋ ≤ lateral_speed_threshold / 6: with clean positions (CommonRoad's
+    recorded traffic) 3 frames, with σ = 0.1 m the whole window. σ is taken from twice the window, and
+    a slope within 4·σ_ḋ of 0 is reported as 0 (noisier sensors: σ = 0.3 m gives σ_ḋ ≈ 0.29 m/s). One frame's heading is no measure of ḋ: its noise
+    σ_θ reads as v·σ_θ (1.25 m/s for 0.05 rad at 25 m/s). A vehicle seen over less than the window
+    has no rate yet. Pedestrians and static objects have none: their motion comes from heading and speed.
+    """
+
+    def __init__(self, config: PerceptionConfig):
+        self.config = config
+        self.history: dict[str, deque[tuple[float, float]]] = {}
+
+    def update(self, objects: Sequence[PerceivedObject], ref: ReferencePath, now: float) -> dict[str, float]:
+        """Add the frame at time `now` [s]; the rates of the vehicles it holds, by id [m/s]."""
+        cfg = self.config
+        movers = [o for o in objects if o.kind != ObjectKind.PEDESTRIAN and o.speed >= cfg.static_speed_threshold]
+        oldest = now - 2.0 * cfg.lateral_window - 1e-9
+        self.history = {oid: h for oid, h in self.history.items() if h[-1][0] >= oldest}
+        if not movers:
+            return {}
+        _, d = ref.to_frenet(np.array([(o.x, o.y) for o in movers], dtype=float))
+        rates = {}
+        for o, d_now in zip(movers, d.tolist(), strict=True):
+            h = self.history.setdefault(o.id, deque())
+            if not h or h[-1][0] < now:  # a frame repeated or out of order is not added twice
+                h.append((now, d_now))
+            while h[0][0] < oldest:
+                h.popleft()
+            if h[-1][0] - h[0][0] >= cfg.lateral_window - 1e-9 and len(h) >= 4:
+                rates[o.id] = self._rate(np.array(h), now)
+        return rates
+
+    def _rate(self, h: np.ndarray, now: float) -> float:
+        t, d = h.T
+        dt = (t[-1] - t[0]) / (len(t) - 1)
+        sigma = math.sqrt(float(np.mean(np.diff(d, 2) ** 2)) / 6.0)
+        n = int(np.count_nonzero(t >= now - self.config.lateral_window - 1e-9))
+
+        def noise(k: int) -> float:  # σ_ḋ of a slope over the last k frames [m/s]
+            return sigma / (dt * math.sqrt(k * (k * k - 1) / 12.0))
+
+        k = 3
+        while k < n and noise(k) > self.config.lateral_speed_threshold / 6.0:
+            k += 1
+        t, d = t[-k:] - t[-k:].mean(), d[-k:]
+        slope = float(np.dot(t, d - d.mean()) / np.dot(t, t))
+        return slope if abs(slope) >= 4.0 * noise(k) else 0.0
+
+
+class FrameMemory:
+    """What the Data Processor keeps across frames, around one pure `process` call per frame:
+    static objects' poses averaged (`StaticSmoother`), vehicles' lateral speeds measured (`LateralRates`)."""
+
+    def __init__(self, config: PerceptionConfig):
+        self.config = config
+        self.smoother = StaticSmoother(config)
+        self.lateral = LateralRates(config)
+
+    def process(self, objects: Sequence[PerceivedObject], ego: EgoState, ref: ReferencePath,
+                road: RoadLimits) -> FrenetScene:
+        """The Frenet scene of the frame at ego.stamp [s] (`perception_proc.core.process`)."""
+        smoothed = self.smoother.smooth(objects, ego.stamp)
+        rates = self.lateral.update(smoothed, ref, ego.stamp)
+        return process(smoothed, ego, ref, road, self.config, lateral_rates=rates)

@@ -108,7 +108,8 @@ def test_scaled_multiplies_lengths_and_speeds_only():
     small = CFG.scaled(0.1)
     scaled = {
         "ds", "longitudinal_buffer", "lateral_buffer", "pedestrian_buffer", "edge_spacing", "vertex_spacing",
-        "dbscan_eps", "rear_range", "static_speed_threshold", "static_gate",
+        "dbscan_eps", "rear_range", "static_speed_threshold", "static_gate", "lateral_speed_threshold",
+        "lane_change_width",
     }  # fmt: skip
     for name in PerceptionConfig.model_fields:
         want = 0.1 * getattr(CFG, name) if name in scaled else getattr(CFG, name)
@@ -634,3 +635,23 @@ def test_a_vehicle_along_the_lane_keeps_its_d_in_the_prediction_despite_heading_
     turning = obj("turning", 60.0, 1.0, heading=0.6, speed=7.0)
     (t,) = run([turning], config=CFG).dynamic
     assert t.vd == pytest.approx(7.0 * math.sin(0.6), rel=1e-6)
+
+
+def test_a_lane_following_vehicle_moves_sideways_at_its_measured_rate_by_at_most_one_lane_change():
+    car = obj("car", 40.0, 3.5, heading=0.03, speed=20.0)  # a lane change's heading, within the tolerance
+    cfg = DEFAULTS.model_copy(update={"prediction_horizon": 6.0})
+    # no measured rate: one frame's heading is not trusted, the car keeps its d
+    still = by_id(process([car], EGO, STRAIGHT, ROAD, cfg))["car"]
+    assert still.vd == 0.0 and np.allclose(still.prediction[:, 2], 3.5)
+    # a measured −1 m/s: it moves over, and stops after lane_change_width
+    moving = by_id(process([car], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"car": -1.0}))["car"]
+    assert moving.vd == -1.0
+    d = moving.prediction[:, 2]
+    assert d[10] == pytest.approx(2.5) and d[-1] == pytest.approx(3.5 - cfg.lane_change_width)
+    # below lateral_speed_threshold the rate is taken as noise
+    slow = by_id(process([car], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"car": -0.3}))["car"]
+    assert slow.vd == 0.0
+    # a crossing car (heading beyond the tolerance) moves at v·sin θ, without the bound
+    crosser = obj("crosser", 40.0, 8.0, heading=-math.pi / 2, speed=2.0)
+    across = by_id(process([crosser], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"crosser": -9.0}))["crosser"]
+    assert across.vd == pytest.approx(-2.0) and across.prediction[-1, 2] == pytest.approx(8.0 - 12.0)

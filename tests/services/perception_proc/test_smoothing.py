@@ -1,4 +1,5 @@
-"""Static obstacles associated and smoothed across frames (services/perception_proc/smoothing.py)."""
+"""What the Data Processor keeps across frames: static obstacles smoothed, lateral speeds measured
+(services/perception_proc/smoothing.py)."""
 
 from __future__ import annotations
 
@@ -82,3 +83,28 @@ def test_window_of_one_turns_smoothing_off():
     smoother = StaticSmoother(CFG.model_copy(update={"static_window": 1}))
     frames = [[seen("car", 40.0 + 0.3 * (-1) ** k, 1.0)] for k in range(5)]
     assert [smoother.smooth(f, now=k * DT) for k, f in enumerate(frames)] == frames
+
+
+def test_lateral_rates_measure_a_lane_change_and_not_position_noise():
+    from common.frenet import ReferencePath
+    from services.perception_proc.smoothing import LateralRates
+
+    ref = ReferencePath([[0.0, 0.0], [1000.0, 0.0]])
+    rng = np.random.default_rng(1)
+    rates = LateralRates(CFG)
+    quiet = []
+    for k in range(200):  # 20 s of a car keeping its lane, σ = 0.1 m on its position
+        ex, ey = rng.normal(0.0, 0.1, 2)
+        out = rates.update([seen("car", 10.0 + 25.0 * k * DT + ex, 3.5 + ey, yaw=0.0, speed=25.0)], ref, k * DT)
+        if k < 10:
+            assert out == {}  # seen over less than the window: no rate yet
+        else:
+            quiet.append(abs(out["car"]))
+    assert max(quiet) < CFG.lateral_speed_threshold
+    change = LateralRates(CFG)
+    for k in range(15):  # moving over at 1 m/s
+        out = change.update([seen("car", 10.0 + 25.0 * k * DT, 3.5 - 1.0 * k * DT, yaw=0.0, speed=25.0)], ref, k * DT)
+    assert out["car"] == pytest.approx(-1.0)
+    # pedestrians and static objects get none
+    assert change.update([seen("p", 5.0, 1.0, speed=1.0, kind=ObjectKind.PEDESTRIAN), seen("s", 5.0, 1.0)], ref,
+                         2.0) == {}
