@@ -164,6 +164,11 @@ class FrenetObstacle:
     def d_max(self) -> float:
         return float(self.points[:, 1].max())
 
+    @property
+    def goes_along(self) -> bool:
+        """A vehicle moving forward along the path (ṡ > 0 and ṡ ≥ |ḋ|), as the ego does."""
+        return self.kind is ObstacleKind.VEHICLE and self.vs > 0.0 and self.vs >= abs(self.vd)
+
 
 @dataclass(frozen=True)
 class FrenetScene:

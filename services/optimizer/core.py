@@ -20,7 +20,6 @@ from common.model import (
     Corridor,
     FrenetObstacle,
     FrenetScene,
-    ObstacleKind,
     Partition,
     Path,
     PathResult,
@@ -129,7 +128,7 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle |
     """Risk rows d̂_ik [m] at knots s (NaN = no weight): each dynamic obstacle's prediction,
     then each static obstacle the Decision Governor left as a risk, at its centre d over its s-span.
 
-    A vehicle going the ego's way (`_goes_along`) weighs only at the knots where the ego, at its
+    A vehicle going the ego's way (`FrenetObstacle.goes_along`) weighs only at the knots where the ego, at its
     present speed, is alongside it (`_alongside_rows`), and not at all with its centre behind the
     ego's (the tracker does not stop for a follower either); every other mover at each knot its prediction
     reaches (the DP's d̂_k). A lead car at the ego's speed, or a faster one closing from behind,
@@ -140,7 +139,7 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle |
     rows: list[Array] = []
     half_ego = 0.0 if ego is None else 0.5 * ego.length
     for ob in scene.dynamic:
-        if _goes_along(ob) and ob.prediction is not None and len(ob.prediction):
+        if ob.goes_along and ob.prediction is not None and len(ob.prediction):
             if ob.s >= scene.ego.s:  # a follower is not the ego's to avoid: a swerve would only slow it
                 rows.append(_alongside_rows(ob, scene.ego.s, scene.ego.speed, half_ego, s))
             continue
@@ -155,11 +154,6 @@ def risk_rows(scene: FrenetScene, partition: Partition, s: Array, ego: Vehicle |
         if ob.id in risky and len(ob.points):
             rows.append(np.where((s >= ob.s_min) & (s <= ob.s_max), ob.d, np.nan))
     return np.array(rows) if rows else np.empty((0, n))
-
-
-def _goes_along(ob: FrenetObstacle) -> bool:
-    """A vehicle moving forward along the path (ṡ > 0 and ṡ ≥ |ḋ|), as the ego does."""
-    return ob.kind is ObstacleKind.VEHICLE and ob.vs > 0.0 and ob.vs >= abs(ob.vd)
 
 
 def _alongside_rows(ob: FrenetObstacle, s_ego: float, v_ego: float, half_ego: float, s: Array) -> Array:

@@ -47,6 +47,9 @@ class TrackerConfig(BaseModel):
     yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
         (0.75, 0.5, 0.25), description="slow-down candidates, as fractions of the cruise speed [-]"
     )
+    follow_headway: float = non_negative(
+        1.5, "a car going the ego's way ahead is followed at its speed only from this time gap behind it on "
+        "(bumpers apart by follow_headway·its speed); closer, the ego falls back at a slow-down fraction", "s")
     comfort_weight: float = non_negative(0.1, "candidate cost = lost time + comfort_weight·∫a² dt", "s⁴/m²")
     # -- control ----------------------------------------------------------------------
     lookahead_min: float = positive(3.0, "pure-pursuit lookahead ℓd = max(this, gain·v)", "m")
@@ -56,6 +59,9 @@ class TrackerConfig(BaseModel):
     jerk_max: float = positive(1.5, "bound on the rise of the commanded acceleration", "m/s³")
     jerk_min: float = positive(2.5, "bound on the fall of the commanded acceleration, outside emergencies", "m/s³")
     emergency_jerk: float = positive(50.0, "bound on the fall of the commanded acceleration in an emergency", "m/s³")
+    brake_release_jerk: float = positive(
+        10.0, "bound on the rise of a braking command beyond comfort_decel that the profile no longer needs, "
+        "up to comfort_decel (at jerk_max, a release from max_decel would take seconds)", "m/s³")
     emergency_speed_margin: float = positive(
         1.0, "an emergency: the ego faster than the profile at its place by more than this", "m/s")
     speed_preview: float = non_negative(

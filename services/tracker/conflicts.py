@@ -19,7 +19,8 @@ from services.tracker.profile import (
 # -- dynamic obstacles ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _Mover:
-    """A dynamic obstacle's predicted centre (t, s, d, ṡ, ḋ) and its half extents in s and d [m]."""
+    """A dynamic obstacle's predicted centre (t, s, d, ṡ, ḋ) and its half extents in s and d [m];
+    `along`: a vehicle going the ego's way (`FrenetObstacle.goes_along`)."""
 
     id: str
     t: Array
@@ -29,6 +30,7 @@ class _Mover:
     d_dot: Array
     half_length: float
     half_width: float
+    along: bool = False
 
     @classmethod
     def of(cls, o: FrenetObstacle, config: TrackerConfig) -> _Mover:
@@ -48,7 +50,8 @@ class _Mover:
         else:
             t = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
             s, d, s_dot, d_dot = o.s + o.vs * t, o.d + o.vd * t, np.full_like(t, o.vs), np.full_like(t, o.vd)
-        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, d_dot=d_dot, half_length=half_l, half_width=half_w)
+        return cls(id=o.id, t=t, s=s, d=d, s_dot=s_dot, d_dot=d_dot, half_length=half_l, half_width=half_w,
+                   along=o.goes_along)
 
     def d_dot_at(self, tau: Array) -> Array:
         """ḋ [m/s] at the times τ; 0 past the prediction's end (`at` holds its last d there)."""
@@ -100,11 +103,14 @@ class _Conflicts:
 
     def follows(self, m: _Mover, s: float, d: float, s_dot: float) -> bool:
         """m, at (s, d) with ṡ now, follows the ego: its centre behind the ego's, coming the same way,
-        its body across from the ego's on the path (half-widths, no clearance). Not the ego's to stop for:
+        its body across from the ego's on the path (half-widths, no clearance), now or where its
+        prediction ends. Not the ego's to stop for:
         braking for one that closes in only brings it closer. One behind in the next lane, or the lane
         the ego is moving into, is the ego's to let by before it moves over."""
         s_ego = self.track.s_ego
-        across = abs(float(self.d_path(np.array([s_ego]))[0]) - d)
+        d_ego = float(self.d_path(np.array([s_ego]))[0])
+        # a car merging in behind the ego (where its prediction ends) follows it as well
+        across = min(abs(d_ego - d), abs(d_ego - float(m.d[-1])))
         return s < s_ego and s_dot >= 0.0 and across < self.ego_half_width + m.half_width
 
     def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:

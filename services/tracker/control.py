@@ -137,7 +137,9 @@ class Controller:
     within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
     instead, so the ego brakes up to max_decel at once; when the profile itself brakes beyond
     MUST_BRAKE·comfort_decel (or at max_decel) there, the command steps to that braking at once.
-    Past the profile's rest point the braking is fed forward from the ego's own place.
+    Past the profile's rest point the braking is fed forward from the ego's own place. A brake
+    beyond comfort_decel that a profile without a stop no longer needs is let off at brake_release_jerk, down to
+    comfort_decel.
     """
 
     def __init__(self, vehicle: Vehicle, config: TrackerConfig | None = None):
@@ -152,7 +154,8 @@ class Controller:
         self._accel = None
         self.emergency = False
 
-    def _range(self, ego: EgoState, v_here: float, a_here: float, dt: float) -> tuple[float, float]:
+    def _range(self, ego: EgoState, v_here: float, a_here: float, dt: float,
+               stopping: bool = False) -> tuple[float, float]:
         """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds."""
         cfg, veh = self.config, self.vehicle
         prev = float(ego.accel) if self._accel is None else self._accel
@@ -172,7 +175,14 @@ class Controller:
             # exactly jerk_max, the bound on rises), instead of the step to 0 a braking car makes when it
             # stops; ≈ 0.15 m more to stop from 2 m/s², well inside stop_margin
             lo = max(lo, -math.sqrt(2.0 * cfg.jerk_max * max(ego.speed, 0.0)))
-        return lo, min(prev + cfg.jerk_max * dt, veh.max_accel)
+        rise = prev + cfg.jerk_max * dt
+        if not stopping and prev < -cfg.comfort_decel and a_here > -cfg.comfort_decel and ego.speed <= v_here + 1e-6:
+            # a brake harder than comfort, once a profile that does not stop no longer needs it (the ego is not
+            # faster than the profile here and the profile brakes within comfort), is let off at brake_release_jerk,
+            # down to comfort_decel: at the comfort jerk, braking from max_decel would go
+            # on for seconds (a cut-in braked for, then followed); on the way to rest the comfort jerk holds
+            rise = max(rise, min(prev + cfg.brake_release_jerk * dt, -cfg.comfort_decel))
+        return lo, min(rise, veh.max_accel)
 
     def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
         """One control step of dt [s] for the ego on `path` with `profile`."""
@@ -183,7 +193,7 @@ class Controller:
         v_here = profile.speed_at(foot.s)
         # a fallback brakes at comfort_decel, a little beyond it where its rest snaps back to a knot: not a must
         a_here = 0.0 if profile.decision is SpeedDecision.FALLBACK else profile.accel_at(foot.s)
-        lo, hi = self._range(ego, v_here, a_here, dt)
+        lo, hi = self._range(ego, v_here, a_here, dt, stopping=profile.stop_s is not None)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:

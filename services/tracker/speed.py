@@ -140,7 +140,8 @@ def plan_speed(
     Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
     cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
     profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
-    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`), "stop
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`, or the speed of a car going the
+    ego's way that is follow_headway ahead), "stop
     before where the obstacle crosses" and "stop before the stretch of its band where the
     conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
     obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
@@ -218,7 +219,9 @@ def plan_speed(
         )
 
     for m in checks.movers:
-        entry = checks.entry(m) if m.id in yielding_to else None
+        # a car going the ego's way does not clear a stop line ahead of it: the ego goes after it by
+        # slowing, re-weighed every cycle, and a committed stop behind it would halt the ego for good
+        entry = checks.entry(m) if m.id in yielding_to and not m.along else None
         if entry is not None:
             line = entry - config.stop_margin
             if stop_lines and m.id in stop_lines:
@@ -246,8 +249,14 @@ def plan_speed(
 
     # Go after the obstacle: slow down comfortably to a fraction of cruise, or stop before it crosses.
     candidates: list[_Candidate] = []
-    for f in config.yield_speed_fractions:
-        slow = np.minimum(envelope, np.maximum(f * cruise, ramp))
+    # behind a car going the ego's way (a cut-in, a slower car the path closes on), its speed: follow it,
+    # once it is follow_headway ahead (at its speed the gap would stay as short as it is)
+    half_ego = 0.5 * vehicle.length
+    follow = [float(m.s_dot[0]) for m in checks.movers
+              if m.along and 0.0 < float(m.s_dot[0]) < cruise
+              and float(m.s[0]) - m.half_length - half_ego - track.s_ego >= config.follow_headway * float(m.s_dot[0])]
+    for v_slow in [f * cruise for f in config.yield_speed_fractions] + follow:
+        slow = np.minimum(envelope, np.maximum(v_slow, ramp))
         candidates.append(_profile(slow, track, v0, vehicle, rest))
     stop_candidates: list[_Candidate] = []
     for m in checks.movers:

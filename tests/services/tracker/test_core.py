@@ -1,5 +1,6 @@
 """Tracker: speed-profile limits, stops, fallback, dynamic-obstacle decisions, and closed-loop control."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -628,3 +629,59 @@ def test_an_ego_in_the_first_detour_waits_for_the_oncoming_car_before_the_second
     assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "onc"
     assert p.stop_s is None or 30.0 < p.stop_s <= 60.0 - CFG.stop_margin + 1e-9  # rests in its own lane
     assert np.min(knot_accels(p, path, 15)) >= -CFG.comfort_decel - 1e-9
+
+
+def test_a_car_that_cut_in_ahead_is_followed_at_its_speed_not_stopped_behind():
+    # a slower car in the ego's lane ahead, going its way (a cut-in that has ended): the ego slows to its
+    # speed; the yield held on the next cycle must not turn into a stop behind where the car is now
+    from services.tracker.core import SpeedPlanner
+
+    planner = SpeedPlanner(VEHICLE, CFG)
+    lead = mover("lead", s=18.0, d=0.0, vs=6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE,
+                 horizon=10.0)
+    for _ in range(3):
+        p = planner.plan(straight(), PathStatus.OPTIMAL, ego_at(10.0), 0.0, 10.0, None, [lead])
+        assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "lead"
+        assert p.stop_s is None  # the committed yield once rested behind the car's present place
+        assert p.speed_at(60.0) == pytest.approx(6.0, abs=0.05)  # its speed, among the slow-down candidates
+    # closer than follow_headway behind it, its speed would keep the gap that short: the ego falls back
+    close = mover("lead", s=10.0, d=0.0, vs=6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE,
+                  horizon=10.0)
+    assert 10.0 - 2.3 - 0.5 * VEHICLE.length < CFG.follow_headway * 6.0
+    p = SpeedPlanner(VEHICLE, CFG).plan(straight(), PathStatus.OPTIMAL, ego_at(10.0), 0.0, 10.0, None, [close])
+    assert p.decision is SpeedDecision.YIELD and p.speed_at(60.0) < 6.0 - 0.5
+
+
+def test_a_car_merging_in_behind_the_ego_is_a_follower():
+    # centre 6 m behind the ego's, 1 m/s faster, in the next lane now and in the ego's lane where its
+    # prediction ends (a lane change of 3.5 m): braking would only let it run into the ego
+    t = np.arange(0.0, 10.0 + 1e-9, 0.1)
+    merger = mover("merger", s=14.0, d=3.5, vs=11.0, vd=-1.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    merger = dataclasses.replace(merger, prediction=np.c_[t, 14.0 + 11.0 * t, np.maximum(3.5 - 1.0 * t, 0.0)])
+    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 10.0, VEHICLE, None, [merger], CFG)
+    assert p.decision is SpeedDecision.CRUISE and np.all(p.accel >= -1e-9)
+    # the same car staying in the next lane, with the path moving over into it, is still one to let by
+    stays = dataclasses.replace(merger, vd=0.0, prediction=np.c_[t, 14.0 + 11.0 * t, np.full_like(t, 3.5)])
+    over = straight()
+    d = np.interp(over.s, [25.0, 45.0], [0.0, 3.5])
+    over = dataclasses.replace(over, d=d, y=d.copy())
+    p = plan_speed(over, PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 10.0, VEHICLE, None, [stays], CFG)
+    assert p.decision is SpeedDecision.YIELD
+
+
+def test_a_hard_brake_the_profile_no_longer_needs_is_let_off_quickly():
+    # braking at max_decel, then the profile cruises again (the cut-in braked for is followed): the command
+    # rises at brake_release_jerk to comfort_decel, then at jerk_max
+    ctrl = Controller(VEHICLE, CFG)
+    cruise = plan(speed=10.0, cruise=10.0)
+    ctrl._accel = -VEHICLE.max_decel
+    accel = [ctrl.step(ego_at(10.0), straight(), cruise, 0.02).accel for _ in range(60)]
+    rise = np.diff([-VEHICLE.max_decel, *accel]) / 0.02
+    assert rise.max() == pytest.approx(CFG.brake_release_jerk, rel=1e-6)
+    assert accel[-1] > -CFG.comfort_decel  # in 1.2 s; at jerk_max alone it would still brake at −6.2 m/s²
+    # on the way to a stop it stays shaped by the comfort jerk
+    ctrl = Controller(VEHICLE, CFG)
+    stop = plan(speed=10.0, cruise=10.0, stop_s=60.0)
+    ctrl._accel = -VEHICLE.max_decel
+    accel = [ctrl.step(ego_at(10.0), straight(), stop, 0.02).accel for _ in range(10)]
+    assert np.diff([-VEHICLE.max_decel, *accel]).max() / 0.02 <= CFG.jerk_max + 1e-9
