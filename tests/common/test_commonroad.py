@@ -18,7 +18,7 @@ pytest.importorskip("commonroad_dc")
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import DT, write_merge_scenario, write_scenario
+from commonroad_helpers import DT, write_cut_in_scenario, write_merge_scenario, write_scenario
 
 from cli.main import main
 from common import commonroad
@@ -130,6 +130,19 @@ def test_a_car_merging_in_behind_and_a_lead_car_at_the_ego_speed_leave_the_ego_a
     assert not outcome.report.collision and outcome.report.reached_goal
     speed, y = outcome.states[:, 4], outcome.states[:, 2]
     assert speed.min() > 24.0 and np.abs(y).max() < 0.3, (speed.min(), np.abs(y).max())
+
+
+def test_a_car_cutting_in_ahead_is_braked_for_in_time_and_then_followed(tmp_path):
+    # its heading stays within the lane-alignment tolerance: the lateral speed measured over frames shows
+    # the lane change (before, the ego saw it only once the car was in its lane, and it collided); once in
+    # the lane the car is followed, not stopped behind (before, the yield held turned into a stop to rest)
+    xml = tmp_path / "ZAM_FcpCutIn-1_1_T-1.xml"
+    write_cut_in_scenario(xml)
+    sc = commonroad.convert(xml).scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    assert not outcome.report.collision and outcome.report.reached_goal
+    speed = outcome.states[:, 4]
+    assert speed.min() > 10.0, speed.min()
 
 
 def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):
