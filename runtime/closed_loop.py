@@ -93,14 +93,14 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
         is_cycle = step % steps_per_plan == 0
         if is_cycle:
             # a goal with a time window sets the pace: in its region in the middle of the window
-            cruise = scenario.goal.pace(s_now, world.t, scenario.ego.cruise_speed)
+            pace = scenario.goal.pace(s_now, world.t, scenario.ego.cruise_speed)
             cycle = planner.step(world.perceive(rng), ego)
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             switches.add(cycle.partition)
             tracker.on_path(cycle.result.path, world.t)
             tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
-                         cruise, cycle.scene.dynamic, cycle.scene.static)
+                         scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static, pace)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:

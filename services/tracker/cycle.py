@@ -73,11 +73,12 @@ class TrackerCycle:
         self.path, self.path_time, self.profile = path, now, None
 
     def plan(self, status: PathStatus, stop_s: float | None, ego: EgoState, cruise_speed: float,
-             dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle]) -> SpeedProfile:
-        """The newest path's speed profile from the ego's place on it."""
+             dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle],
+             pace: float | None = None) -> SpeedProfile:
+        """The newest path's speed profile from the ego's place on it (`pace`: see `plan_speed`)."""
         assert self.planner is not None and self.path is not None, "configure and on_path first"
         self.profile = self.planner.plan(self.path, status, ego, project(self.path, ego.x, ego.y).s, cruise_speed,
-                                         stop_s, dynamic, static)
+                                         stop_s, dynamic, static, pace)
         return self.profile
 
     def stop_reason(self, ego: EgoState | None, now: float) -> StopReason | None:

@@ -108,8 +108,12 @@ def plan_speed(
     passing: frozenset[str] = frozenset(),
     stop_lines: Mapping[str, float] | None = None,
     static: Sequence[FrenetObstacle] = (),
+    pace: float | None = None,
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
+
+    `pace` [m/s]: the speed wished for instead of cruise (a goal's time window sets it, above or below
+    cruise); with a car following the ego (`_Conflicts.follows`), never below that car's speed up to cruise.
 
     `yielding_to` holds the ids the ego decided earlier to let go first: while such an obstacle
     still crosses the path's band ahead, the ego keeps stopping before it instead of re-weighing
@@ -156,7 +160,23 @@ def plan_speed(
         raise ValueError("a path needs at least two knots")
     track = _Track.of(path, ego_s)
     v0 = max(float(ego.speed), 0.0)
+    tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
+    checks = _Conflicts(
+        path=path,
+        track=track,
+        movers=tuple(_Mover.of(o, config) for o in dynamic),
+        tau=tau,
+        ego_half_length=0.5 * vehicle.length,
+        ego_half_width=0.5 * vehicle.width,
+        config=config,
+        passing=passing,
+        yielding=yielding_to,
+    )
     cruise = min(cruise_speed, vehicle.max_speed)
+    if pace is not None:
+        # with a car following, the pace does not take the ego below the follower's speed (up to cruise): a
+        # car behind that does not brake for it (recorded traffic) would run into it
+        cruise = min(max(pace, min(checks.follower_speed(), cruise)), vehicle.max_speed)
     if status is PathStatus.FALLBACK:
         cruise *= config.fallback_speed_factor
     kappa = np.abs(np.asarray(path.kappa, dtype=float))
@@ -197,18 +217,6 @@ def plan_speed(
     static_id = hit.obstacle_id if hit is not None and decision is SpeedDecision.OBSTRUCTED else None
 
     nominal = _profile(envelope, track, v0, vehicle, rest)
-    tau = np.arange(0.0, config.horizon + 0.5 * config.speed_profile_dt, config.speed_profile_dt)
-    checks = _Conflicts(
-        path=path,
-        track=track,
-        movers=tuple(_Mover.of(o, config) for o in dynamic),
-        tau=tau,
-        ego_half_length=0.5 * vehicle.length,
-        ego_half_width=0.5 * vehicle.width,
-        config=config,
-        passing=passing,
-        yielding=yielding_to,
-    )
 
     lines: dict[int, float] = {}  # id(candidate) → the yield's stop line it aims at, before snapping to a knot
 
@@ -316,9 +324,9 @@ class SpeedPlanner:
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
              stop_s: float | None, dynamic: Sequence[FrenetObstacle],
-             static: Sequence[FrenetObstacle] = ()) -> SpeedProfile:
+             static: Sequence[FrenetObstacle] = (), pace: float | None = None) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing, self.stop_lines, static)
+                             self.yielding_to, self.passing, self.stop_lines, static, pace)
         seen = {o.id for o in dynamic}
         passed = profile.obstacle_id if profile.decision is SpeedDecision.PASS else None
         self.passing = frozenset() if passed is None else frozenset({passed})

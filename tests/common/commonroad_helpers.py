@@ -79,9 +79,10 @@ def _lane_change(t0: float, duration: float, d0: float, d1: float):
     return y_of
 
 
-def _write_two_lane(path, name: str, cars: list[tuple[float, float, object]], steps: int) -> None:
+def _write_two_lane(path, name: str, cars: list[tuple[float, float, object]], steps: int,
+                    window: tuple[int, int] | None = None) -> None:
     """A two-lane road along x (the right lane at y = 0, the left at 3.5 m), cars given as (x0, v, y(t)),
-    the ego at x = 20 in the right lane at 25 m/s, the goal at x = 250 within `steps` steps."""
+    the ego at x = 20 in the right lane at 25 m/s, the goal at x = 250 within `steps` steps (or `window`)."""
     cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name=name, map_id=1))
     net = LaneletNetwork()
     net.add_lanelet(_lanelet(1, 0.0, 400.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
@@ -90,7 +91,7 @@ def _write_two_lane(path, name: str, cars: list[tuple[float, float, object]], st
     for x0, v, y_of in cars:
         _car_along(cr, x0, v, y_of, steps)
     goal = GoalRegion([CustomState(position=Rectangle(20.0, 3.5, center=np.array([250.0, 0.0])),
-                                   time_step=Interval(0, steps))])
+                                   time_step=Interval(*(window or (0, steps))))])
     problem = PlanningProblem(3, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=25.0,
                                               time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
     CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
@@ -110,3 +111,9 @@ def write_cut_in_scenario(path) -> None:
     ahead at 21 m/s changes into the ego's lane over 3.5 s from t = 0.5 s (heading ≤ 0.09 rad, within the
     lane-alignment tolerance: a lane change one frame's heading would not show), and drives on there."""
     _write_two_lane(path, "FcpCutIn", [(30.0, 21.0, _lane_change(0.5, 3.5, 3.5, 0.0))], 150)
+
+
+def write_late_window_scenario(path) -> None:
+    """A two-lane road along x; the ego at x = 20 at 25 m/s with a car 20 m behind it at the same speed, and a
+    goal window (12-16 s) that cruising would reach 6 s early: slowing for it, the ego would be rear-ended."""
+    _write_two_lane(path, "FcpLate", [(0.0, 25.0, lambda t: 0.0), (80.0, 25.0, lambda t: 0.0)], 200, (120, 160))

@@ -18,7 +18,7 @@ pytest.importorskip("commonroad_dc")
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import DT, write_cut_in_scenario, write_merge_scenario, write_scenario
+from commonroad_helpers import DT, write_cut_in_scenario, write_late_window_scenario, write_merge_scenario, write_scenario
 
 from cli.main import main
 from common import commonroad
@@ -143,6 +143,17 @@ def test_a_car_cutting_in_ahead_is_braked_for_in_time_and_then_followed(tmp_path
     assert not outcome.report.collision and outcome.report.reached_goal
     speed = outcome.states[:, 4]
     assert speed.min() > 10.0, speed.min()
+
+
+def test_a_goal_window_does_not_slow_the_ego_below_the_speed_of_a_car_following_it(tmp_path):
+    # the pace of a late window (12-16 s, 6 s after cruising would arrive) would slow the ego to about 15 m/s;
+    # the car 20 m behind at 25 m/s does not brake (recorded traffic): once it closes in, the ego keeps its speed
+    xml = tmp_path / "ZAM_FcpLate-1_1_T-1.xml"
+    write_late_window_scenario(xml)
+    sc = commonroad.convert(xml).scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    assert not outcome.report.collision
+    assert outcome.states[:, 4].min() > 20.0, outcome.states[:, 4].min()
 
 
 def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):

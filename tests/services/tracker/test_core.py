@@ -685,3 +685,15 @@ def test_a_hard_brake_the_profile_no_longer_needs_is_let_off_quickly():
     ctrl._accel = -VEHICLE.max_decel
     accel = [ctrl.step(ego_at(10.0), straight(), stop, 0.02).accel for _ in range(10)]
     assert np.diff([-VEHICLE.max_decel, *accel]).max() / 0.02 <= CFG.jerk_max + 1e-9
+
+
+def test_a_pace_below_cruise_does_not_slow_the_ego_below_a_car_following_it():
+    # a goal window's pace of 5 m/s; a car 6 m behind the ego's centre in its lane at 10 m/s
+    follower = mover("behind", s=14.0, d=0.0, vs=10.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE,
+                     horizon=10.0)
+    alone = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 12.0, VEHICLE, None, [], CFG,
+                       pace=5.0)
+    assert alone.speed_at(90.0) == pytest.approx(5.0)
+    followed = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 12.0, VEHICLE, None,
+                          [follower], CFG, pace=5.0)
+    assert followed.speed_at(90.0) == pytest.approx(10.0)  # the follower's speed, not cruise (12 m/s)
