@@ -18,6 +18,8 @@ from commonroad.scenario.scenario import ScenarioID
 from commonroad.scenario.state import CustomState, InitialState
 from commonroad.scenario.trajectory import Trajectory
 
+from tools import traffic_scenarios as ts
+
 DT = 0.1
 
 
@@ -56,64 +58,26 @@ def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0) -> None
                          tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
 
 
-def _car_along(cr: CrScenario, x0: float, v: float, y_of, steps: int) -> None:
-    """A car driving along x at v [m/s], its y(t) [m] given, for `steps` steps of DT."""
-    t = DT * np.arange(steps + 1)
-    x, y = x0 + v * t, np.array([y_of(tt) for tt in t])
-    yaw = np.arctan2(np.gradient(y), np.gradient(x))
-    speed = np.hypot(np.gradient(x), np.gradient(y)) / DT
-    states = [CustomState(position=np.array([x[k], y[k]]), orientation=float(yaw[k]), velocity=float(speed[k]),
-                          time_step=k) for k in range(1, steps + 1)]
-    cr.add_objects(DynamicObstacle(
-        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.CAR, obstacle_shape=Rectangle(4.6, 1.9),
-        initial_state=InitialState(position=np.array([x[0], y[0]]), orientation=float(yaw[0]),
-                                   velocity=float(speed[0]), time_step=0),
-        prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), Rectangle(4.6, 1.9))))
-
-
-def _lane_change(t0: float, duration: float, d0: float, d1: float):
-    """y(t) [m] of a smooth (quintic) lane change from d0 to d1 over `duration` [s] from t0 [s]."""
-    def y_of(t: float) -> float:
-        u = min(max((t - t0) / duration, 0.0), 1.0)
-        return d0 + (d1 - d0) * (10 * u**3 - 15 * u**4 + 6 * u**5)
-    return y_of
-
-
-def _write_two_lane(path, name: str, cars: list[tuple[float, float, object]], steps: int,
-                    window: tuple[int, int] | None = None) -> None:
-    """A two-lane road along x (the right lane at y = 0, the left at 3.5 m), cars given as (x0, v, y(t)),
-    the ego at x = 20 in the right lane at 25 m/s, the goal at x = 250 within `steps` steps (or `window`)."""
-    cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name=name, map_id=1))
-    net = LaneletNetwork()
-    net.add_lanelet(_lanelet(1, 0.0, 400.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
-    net.add_lanelet(_lanelet(2, 0.0, 400.0, 1.75, 5.25, adjacent_right=1, adjacent_right_same_direction=True))
-    cr.add_objects(net)
-    for x0, v, y_of in cars:
-        _car_along(cr, x0, v, y_of, steps)
-    goal = GoalRegion([CustomState(position=Rectangle(20.0, 3.5, center=np.array([250.0, 0.0])),
-                                   time_step=Interval(*(window or (0, steps))))])
-    problem = PlanningProblem(3, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=25.0,
-                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
-    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
-
-
 def write_merge_scenario(path) -> None:
     """A two-lane road along x; the ego at x = 20 in the right lane at 25 m/s; a car 60 m ahead in its lane at
     the same speed, and one in the left lane 15 m behind, at the same speed, that merges in behind the ego
     over 3 s from t = 0.5 s (a recorded car does not react to the ego: slowing would be rear-ended)."""
-    _write_two_lane(path, "FcpMerge", [(80.0, 25.0, lambda t: 0.0), (5.0, 25.0, _lane_change(0.5, 3.0, 3.5, 0.0))],
-                    100)
+    ts.write(path, "FcpMerge", ts.Spec([ts.Car(80.0, ts.constant(25.0), ts.constant(0.0)),
+                                        ts.Car(5.0, ts.constant(25.0), ts.lane_change(0.5, 3.0, 3.5, 0.0))],
+                                       ego_speed=25.0, goal_x=250.0, window=(0, 100), lanes=2, steps=100))
 
 
 def write_cut_in_scenario(path) -> None:
     """A two-lane road along x; the ego at x = 20 in the right lane at 25 m/s; a car in the left lane 10 m
     ahead at 21 m/s changes into the ego's lane over 3.5 s from t = 0.5 s (heading ≤ 0.09 rad, within the
     lane-alignment tolerance: a lane change one frame's heading would not show), and drives on there."""
-    _write_two_lane(path, "FcpCutIn", [(30.0, 21.0, _lane_change(0.5, 3.5, 3.5, 0.0))], 150)
+    ts.write(path, "FcpCutIn", ts.Spec([ts.Car(30.0, ts.constant(21.0), ts.lane_change(0.5, 3.5, 3.5, 0.0))],
+                                       ego_speed=25.0, goal_x=250.0, window=(0, 150), lanes=2, steps=150))
 
 
 def write_late_window_scenario(path) -> None:
     """A two-lane road along x; the ego at x = 20 at 25 m/s with a car 20 m behind it at the same speed, and a
     goal window (12-16 s) that cruising would reach 6 s early: slowing for it, the ego would be rear-ended."""
-    _write_two_lane(path, "FcpLate", [(0.0, 25.0, lambda t: 0.0), (80.0, 25.0, lambda t: 0.0)], 200, (120, 160))
+    ts.write(path, "FcpLate", ts.Spec([ts.Car(0.0, ts.constant(25.0), ts.constant(0.0)),
+                                       ts.Car(80.0, ts.constant(25.0), ts.constant(0.0))],
+                                      ego_speed=25.0, goal_x=250.0, window=(120, 160), lanes=2))
