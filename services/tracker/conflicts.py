@@ -136,8 +136,7 @@ class _Conflicts:
             if valid[0] and self.follows(m, so[0], do[0], sdo[0]):
                 continue
             gap = so - tl.s
-            closing = np.maximum(tl.v - sdo, 0.0)  # one ahead slower than the ego
-            catching = np.maximum(sdo - tl.v, 0.0)  # one behind faster than the ego (in the lane it moves into)
+            closing = np.maximum(tl.v - sdo, 0.0)
             # once committed to go first, only a real overlap (no time-gap margin, half the lateral
             # clearance) revokes it
             margin = 0.0 if m.id in self.passing else self.config.time_gap
@@ -149,7 +148,7 @@ class _Conflicts:
             limit = self.lateral_limit(m)
             overlap_s = (gap > -half) & (gap < half)
             hit = valid & (
-                ((offset < limit) & (gap > -half - margin * catching) & (gap < half + margin * closing))
+                ((offset < limit) & (gap > -half) & (gap < half + margin * closing))
                 | ((offset < limit + margin * toward) & overlap_s)
             )
             idx = np.flatnonzero(hit)

@@ -148,12 +148,10 @@ def plan_speed(
     ego's way that is follow_headway ahead), "stop
     before where the obstacle crosses" and "stop before the stretch of its band where the
     conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
-    obstacle within half-lengths (+ time_gap·closing speed) along s and within half-widths +
-    lateral_clearance (+ time_gap·its speed towards the path, for a crosser) across; the closing speed
-    is the ego's excess over one ahead and the excess of one behind over the ego's (a faster car coming
-    up the lane the path moves into: the ego goes in time_gap ahead of it, or after it), never that of
-    one pulling away; a car behind in the ego's own lane is no conflict (`_Conflicts.follows`).
-    Cost: lost time + comfort.
+    obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
+    half-widths + lateral_clearance (+ time_gap·its speed towards the path, for a crosser) across; the
+    margin counts only the closing speed of an obstacle ahead, since one pulling away or behind is not
+    the ego's to avoid. Cost: lost time + comfort.
     With no feasible candidate the earliest stop is taken. Predictions are (t, s, d) rows with t
     counted from now [s]; an obstacle without one moves at its (ṡ, ḋ) for `horizon`.
     """

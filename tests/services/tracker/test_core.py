@@ -697,20 +697,3 @@ def test_a_pace_below_cruise_does_not_slow_the_ego_below_a_car_following_it():
     followed = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 12.0, VEHICLE, None,
                           [follower], CFG, pace=5.0)
     assert followed.speed_at(90.0) == pytest.approx(10.0)  # the follower's speed, not cruise (12 m/s)
-
-
-def test_a_faster_car_coming_up_the_lane_the_path_swerves_into_is_given_time_gap_too():
-    # the path swerves into the left lane between s = 45 and 100 (around something in the ego's lane); a car in
-    # that lane 52 m behind the ego at 16 m/s (the ego at 10) would come within its half-lengths only as the
-    # ego leaves the lane, but within time_gap·(16 − 10) m of it while the ego is still in: the ego waits
-    path = straight(n=141)
-    d = np.interp(path.s, [45.0, 65.0, 80.0, 100.0], [0.0, 3.5, 3.5, 0.0])
-    path = dataclasses.replace(path, d=d, y=d.copy())
-    car = mover("fast", s=-32.0, d=3.5, vs=16.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE,
-                horizon=12.0)
-    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 10.0, VEHICLE, None, [car], CFG)
-    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "fast"
-    # 15 m further back it passes long after the ego has left its lane
-    far = dataclasses.replace(car, s=-47.0, prediction=car.prediction + [0.0, -15.0, 0.0])
-    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 10.0, VEHICLE, None, [far], CFG)
-    assert p.decision is not SpeedDecision.YIELD
