@@ -103,16 +103,19 @@ class StaticSmoother:
 class LateralRates:
     """Each moving vehicle's lateral speed ḋ [m/s] on the reference path, measured over frames.
 
-    A least-squares slope of its centre's d over the most recent frames, as few as the noise allows:
-    n frames Δt apart give σ_ḋ = σ / (Δt·√(n(n²−1)/12)) for position noise σ (0.11 m/s for 0.1 m over
-    10 frames at 10 Hz), and the slope lags the present by half their span. σ is estimated from the
-    second differences of d over the last `lateral_window` (white noise gives them variance 6σ²; a lane
-    change's own curvature adds only a·Δt², 0.015 m at 1.5 m/s² and 10 Hz), and the frames used are the
-    fewest (at least 3) whose σ_ḋ ≤ lateral_speed_threshold / 6: with clean positions (CommonRoad's
-    recorded traffic) 3 frames, with σ = 0.1 m the whole window. σ is taken from twice the window, and
-    a slope within 4·σ_ḋ of 0 is reported as 0 (noisier sensors: σ = 0.3 m gives σ_ḋ ≈ 0.29 m/s). One frame's heading is no measure of ḋ: its noise
-    σ_θ reads as v·σ_θ (1.25 m/s for 0.05 rad at 25 m/s). A vehicle seen over less than the window
-    has no rate yet. Pedestrians and static objects have none: their motion comes from heading and speed.
+    One frame's heading is no measure of ḋ: its noise σ_θ reads as v·σ_θ (1.25 m/s for 0.05 rad at
+    25 m/s). ḋ is the least-squares slope of the vehicle's d over its most recent k frames instead, k as
+    small as the position noise allows, since the slope lags the present by half their span:
+    - k frames Δt apart give σ_ḋ = σ / (Δt·√(k(k²−1)/12)) for position noise σ (0.11 m/s for 0.1 m over
+      10 frames at 10 Hz);
+    - σ is estimated from the second differences of d over the last 2·`lateral_window` (white noise
+      gives them variance 6σ²; a lane change's own curvature adds only a·Δt², 0.015 m at 1.5 m/s²);
+    - k is the least (at least 3, at most the frames of the last `lateral_window`) with
+      σ_ḋ ≤ lateral_speed_threshold / 6: 3 with clean positions (CommonRoad's recorded traffic), the
+      whole window at σ = 0.1 m;
+    - a slope within 4·σ_ḋ of 0 is reported as 0 (σ = 0.3 m gives σ_ḋ ≈ 0.29 m/s over the window).
+    A vehicle seen over less than the window has no rate yet. Pedestrians and static objects have none:
+    their motion comes from heading and speed.
     """
 
     def __init__(self, config: PerceptionConfig):

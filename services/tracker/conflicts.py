@@ -115,9 +115,12 @@ class _Conflicts:
 
     def follower_speed(self) -> float:
         """The highest ṡ now of the movers that `follows` the ego [m/s], 0 when none does."""
-        speeds = [float(sdo[0]) for m in self.movers
-                  for valid, so, do, sdo in [m.at(self.tau[:1])] if valid[0] and self.follows(m, so[0], do[0], sdo[0])]
-        return max(speeds, default=0.0)
+        speed = 0.0
+        for m in self.movers:
+            valid, s, d, s_dot = m.at(self.tau[:1])
+            if valid[0] and self.follows(m, s[0], d[0], s_dot[0]):
+                speed = max(speed, float(s_dot[0]))
+        return speed
 
     def first(self, ego: _Timeline) -> tuple[float, _Mover] | None:
         """Earliest conflict of the ego's timeline with a mover: the ego's s there [m] and the mover, or None.

@@ -144,10 +144,10 @@ def plan_speed(
     Dynamic obstacles, after MPQP (Añon et al. 2024), which solves one QP per gap and keeps the
     cheapest feasible: here each candidate is closed-form — the time-optimal forward/backward
     profile under its own bound — instead of a QP, and the gaps are "go first" (the nominal
-    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`, or the speed of a car going the
-    ego's way that is follow_headway ahead), "stop
-    before where the obstacle crosses" and "stop before the stretch of its band where the
-    conflict lies" (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
+    profile), "go after by slowing" (cruise scaled by each `yield_speed_fractions`, or the speed
+    of a car going the ego's way that is follow_headway ahead), "stop before where the obstacle
+    crosses" and "stop before the stretch of its band where the conflict lies"
+    (`_Conflicts.band_start`). A candidate is feasible when no sample in time has the
     obstacle within half-lengths (+ time_gap·closing speed, ahead of the ego) along s and within
     half-widths + lateral_clearance (+ time_gap·its speed towards the path, for a crosser) across; the
     margin counts only the closing speed of an obstacle ahead, since one pulling away or behind is not
