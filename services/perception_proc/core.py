@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -348,7 +349,8 @@ def predict(
     """Constant-velocity predictions in Frenet for M obstacles.
 
     Obstacle i is at (s_i + ṡ_i·t, d_i + clip(ḋ_i·t, ±travel_i)) at t_j = j·Δt ∈ [0, prediction_horizon]
-    (travel: lateral travel bounds [m], none by default) and covers s ∈ [s_i(t) − behind_i, s_i(t) + ahead_i]. Returns the (M, T, 3) trajectories
+    (travel: lateral travel bounds [m], none by default) and covers s ∈ [s_i(t) − behind_i,
+    s_i(t) + ahead_i]. Returns the (M, T, 3) trajectories
     (t [s], s, d [m]) and the (M, N) d̂ [m]: at knot s_k, d_i at the earliest t_j whose extent
     covers s_k, NaN if none does. Closed form per knot, O(M·N), no search over t.
     """
@@ -358,8 +360,12 @@ def predict(
     prediction = np.empty((m, steps + 1, 3))
     prediction[:, :, 0] = t
     prediction[:, :, 1] = s[:, None] + vs[:, None] * t
-    bound = np.full(m, np.inf) if travel is None else travel
-    prediction[:, :, 2] = d[:, None] + np.clip(vd[:, None] * t, -bound[:, None], bound[:, None])
+    bound = (np.full(m, np.inf) if travel is None else travel)[:, None]
+
+    def d_at(tt: NDArray[np.floating[Any]]) -> Array:  # d_i at the times tt [s], (M, ·) or broadcast
+        return d[:, None] + np.clip(vd[:, None] * tt, -bound, bound)
+
+    prediction[:, :, 2] = d_at(t)
 
     rel = knots[None, :] - s[:, None]  # knot relative to the centre at t = 0
     # Covered at t ⇔ −behind ≤ rel − ṡ·t ≤ ahead: a t-interval [lo, hi].
@@ -372,7 +378,7 @@ def predict(
     first = np.ceil(np.maximum(lo, 0.0) / config.prediction_dt - 1e-9)
     reached = (first <= steps) & (np.minimum(first, steps) * config.prediction_dt <= hi + 1e-9)
     at = np.minimum(first, steps) * config.prediction_dt
-    predicted_d = np.where(reached, d[:, None] + np.clip(vd[:, None] * at, -bound[:, None], bound[:, None]), np.nan)
+    predicted_d = np.where(reached, d_at(at), np.nan)
     prediction.flags.writeable = False
     predicted_d.flags.writeable = False
     return prediction, predicted_d
