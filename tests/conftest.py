@@ -21,6 +21,52 @@ settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=No
 settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
 
 
+# xdist scheduling (pyproject's addopts: -n auto --dist loadfile). A work unit is a file, or one of these groups
+# of files. "drives": the closed-loop drives of a whole distributed run in real time (a Zenoh router, seven
+# processes, up to a minute each), kept on one worker one after the other, so no two of them share the
+# cores; "recorded": the files that share the session's recorded run (tests/cli/conftest.py), built once.
+# Units run longest first (seconds measured on a quiet 2-core machine, December 2026) and the other
+# files after them in collection order, so the short ones fill in at the end and the workers end together.
+UNITS: dict[str, tuple[str, ...]] = {
+    "drives": ("tests/integration/test_swap.py",  # 105 s
+               "tests/integration/test_mushr_loop.py",  # 70 s
+               "tests/integration/test_chaos.py",  # 55 s
+               "tests/integration/test_run.py",  # 20 s
+               "tests/integration/test_isolation.py",  # 15 s
+               "tests/integration/test_ownership.py"),  # 15 s
+    "tests/deploy/test_containers.py": ("tests/deploy/test_containers.py",),  # 75 s; 140 s with no image yet
+    "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 35 s
+    "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 35 s
+    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 40 s
+}
+_UNIT_OF = {path: unit for unit, paths in UNITS.items() for path in paths}
+_RANK = {unit: i for i, unit in enumerate(UNITS)}
+
+
+def work_unit(nodeid: str) -> str:
+    """The xdist work unit of a test: its file's group in UNITS, else its file."""
+    path = nodeid.split("::", 1)[0]
+    return _UNIT_OF.get(path, path)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The long units first, in UNITS' order; every other file after them as collected."""
+    order = {id(item): i for i, item in enumerate(items)}
+    items.sort(key=lambda item: (_RANK.get(work_unit(item.nodeid), len(_RANK)), order[id(item)]))
+
+
+@pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown to pytest without the plugin
+def pytest_xdist_make_scheduler(config: pytest.Config, log: object) -> object:
+    """loadfile, with the groups of UNITS as one unit each."""
+    from xdist.scheduler import LoadFileScheduling
+
+    class Units(LoadFileScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return work_unit(nodeid)
+
+    return Units(config, log)
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
