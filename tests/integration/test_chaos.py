@@ -51,11 +51,13 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
         assert f["new_pid"] != f["pid"], f  # really killed and restarted
     assert r["restarts"] == {name: 1 for name in KILLED}  # nothing else crashed
 
-    # every stage kill and the dropout starve the tracker of paths (the tracker kill: the bridge of commands);
-    # on a loaded machine another fault (the garbage burst, the recorder's restart) may delay a path past the
-    # staleness limit too — allowed, as long as that stale path also ended in a stop (checked below)
+    # every kill of a stage on the path's way and the dropout starve the tracker of paths (the tracker kill: the
+    # bridge of commands). A killed governor need not: bounds holds its last partition for its governor timeout
+    # (1 s), then closes the corridor, and paths keep coming (a CI run restarted it in 1.4 s: no stale path).
+    # On a loaded machine another fault (the garbage burst, the recorder's restart, the governor's kill) may delay
+    # a path past the staleness limit too — allowed, as long as that stale path also ended in a stop (below)
     stale = {f["target"] for f in r["faults"] if f["stale_event"]}
-    assert stale >= {"perception_proc", "decision", "bounds", "optimizer", "tracker"}
+    assert stale >= {"perception_proc", "bounds", "optimizer", "tracker"}
     assert not r["collision"]
     assert all(f["stop_latency_ms"] is not None for f in r["faults"] if f["stale_event"])
     # the figures (stop within 300 ms, recovery within 1 s) are the chaos report's, not this test's: wall-clock
