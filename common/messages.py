@@ -47,11 +47,14 @@ class Header(WireModel):
     cycle: int = Field(ge=0, description="id of the perception frame that started this cycle")
     run: str = Field("", description="run id of the publishing process (ZenohSettings.run_id); '' outside a run "
                      "and in logs recorded before run ids")
+    frame_ns: int = Field(0, ge=0, description="publish time of the perception frame (ObjectList) that started this "
+                          "cycle, time.time_ns() [ns]; 0: not known (the frame itself, a message outside a cycle, "
+                          "logs recorded before it)")
 
     @classmethod
-    def for_cycle(cls, cycle: int) -> Header:
-        """A header carrying only the cycle id; the publisher stamps the rest on put."""
-        return cls(stamp_ns=0, seq=0, source="", cycle=int(cycle))
+    def for_cycle(cls, cycle: int, frame_ns: int = 0) -> Header:
+        """A header carrying only the cycle id and its frame's time [ns]; the publisher stamps the rest on put."""
+        return cls(stamp_ns=0, seq=0, source="", cycle=int(cycle), frame_ns=int(frame_ns))
 
 
 # -- route and vehicle -----------------------------------------------------------------

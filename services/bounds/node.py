@@ -33,6 +33,7 @@ class BoundsNode:
         self.config: BoundsConfig | None = None
         self.ego: Vehicle | None = None
         self.scenes: dict[int, FrenetScene] = {}
+        self.frame_ns: dict[int, int] = {}  # each scene's perception frame time [ns], carried to its corridor
         self.follow: GovernorFollower[PartitionMsg] = GovernorFollower(governor_timeout, late=LATE, cache=CACHE,
                                                                        ready=False)
         self.ignored = 0
@@ -60,8 +61,10 @@ class BoundsNode:
             # A restarted bridge numbers its frames from 0 again: the old cycles would mark new ones served.
             self.rt.log.info("cycle ids restarted (%d after %d): forgetting the old cycles", cycle, max(self.scenes))
             self.scenes.clear()
+            self.frame_ns.clear()
             self.follow.reset()
         remember(self.scenes, cycle, msg.to_scene())
+        remember(self.frame_ns, cycle, msg.header.frame_ns)
         self._publish_all(self.follow.on_scene(cycle, time.monotonic()))
 
     def on_partition(self, msg: PartitionMsg) -> None:
@@ -89,7 +92,7 @@ class BoundsNode:
         corridor = served_corridor(scene, None if basis is None else basis.to_partition(), self.ego, self.config,
                                    closed=serve.closed)
         self.rt.observe_latency("bg", (time.perf_counter() - t0) * 1e3)
-        header = Header.for_cycle(serve.cycle)
+        header = Header.for_cycle(serve.cycle, self.frame_ns.get(serve.cycle, 0))
         if serve.closed or basis is None:
             epoch = 0 if serve.rank is None else serve.rank[0]
             out = CorridorMsg.from_corridor(corridor, header, governor="", epoch=epoch)

@@ -77,7 +77,10 @@ class PerceptionNode:
         t0 = time.perf_counter()
         scene = self.frames.process(msg.to_objects(), ego, self.ref, self.route.road())
         self.rt.observe_latency("dp", (time.perf_counter() - t0) * 1e3)
-        self.pub.put(FrenetObstaclesMsg.from_scene(scene, Header.for_cycle(msg.header.cycle), ego))
+        # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
+        # a frame older than its limit
+        header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns)
+        self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
 
     def _missing(self) -> list[str]:
         return self.waiting.check(route=self.route, vehicle_params=self.config)

@@ -1,6 +1,6 @@
 """The tracker across cycles: the newest path and its speed profile, and the command of every
-control tick — including the stop commanded when there is no path to follow or the newest one is
-stale. Pure, clock injected.
+control tick — including the stop commanded when there is no path to follow, the newest one is stale, or
+it was planned from a perception frame too old. Pure, clock injected.
 
 The node (services/tracker/node.py, monotonic clock, a timer tick) and the in-process closed loop
 (runtime/closed_loop.py, simulated clock) both run `TrackerCycle`, so a rule tested in one holds
@@ -23,6 +23,9 @@ from services.tracker.speed import SpeedPlanner
 
 STALE_AFTER = 0.25
 """Default: the path is stale, and the car commanded to stop, when the newest is older than this [s]."""
+MAX_FRAME_AGE = 0.5
+"""Default: the path is stale, and the car commanded to stop, once the perception frame it was planned from is
+older than this [s] — also when paths keep coming, each planned from a frame the pipeline took too long over."""
 
 _NOTABLE = (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
 
@@ -32,6 +35,7 @@ class StopReason(StrEnum):
 
     NO_PATH = "no path"
     STALE_PATH = "stale path"
+    OLD_FRAME = "path of an old perception frame"
     NO_STATE = "no vehicle state"
     NO_PROFILE = "no speed profile"
 
@@ -52,13 +56,15 @@ class TrackerCommand:
 class TrackerCycle:
     """Speed planner and controller for one car, with the newest path and its profile."""
 
-    def __init__(self, stale_after: float = STALE_AFTER):
+    def __init__(self, stale_after: float = STALE_AFTER, max_frame_age: float = MAX_FRAME_AGE):
         self.stale_after = stale_after  # [s]
+        self.max_frame_age = max_frame_age  # [s]
         self.vehicle: Vehicle | None = None
         self.planner: SpeedPlanner | None = None
         self.controller: Controller | None = None
         self.path: Path | None = None
         self.path_time = -math.inf  # clock time of the newest path [s]
+        self.frame_time = -math.inf  # clock time of the perception frame it was planned from [s]
         self.profile: SpeedProfile | None = None
         self.last_steer = 0.0  # [rad]: a commanded stop holds the wheel where it was
 
@@ -68,9 +74,11 @@ class TrackerCycle:
         self.planner = SpeedPlanner(vehicle, config)
         self.controller = Controller(vehicle, config)
 
-    def on_path(self, path: Path, now: float) -> None:
-        """A new path at clock time `now` [s]: its profile is planned by `plan` (none until then)."""
+    def on_path(self, path: Path, now: float, frame_age: float = 0.0) -> None:
+        """A new path at clock time `now` [s], planned from a perception frame `frame_age` [s] old by then (0:
+        not known): its profile is planned by `plan` (none until then)."""
         self.path, self.path_time, self.profile = path, now, None
+        self.frame_time = now - max(frame_age, 0.0)  # < 0: this host's clock behind the bridge's; counts as 0
 
     def plan(self, status: PathStatus, stop_s: float | None, ego: EgoState, cruise_speed: float,
              dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle],
@@ -86,6 +94,8 @@ class TrackerCycle:
             return StopReason.NO_PATH
         if now - self.path_time > self.stale_after:
             return StopReason.STALE_PATH
+        if now - self.frame_time > self.max_frame_age:
+            return StopReason.OLD_FRAME
         if ego is None or self.controller is None:
             return StopReason.NO_STATE
         if self.profile is None:

@@ -54,6 +54,31 @@ def test_a_fresh_path_is_followed_and_a_stale_one_stops_the_car():
     assert not tc.command(EGO, 10.32, 0.02).stop
 
 
+def test_a_path_planned_from_a_frame_older_than_the_limit_stops_the_car_though_paths_keep_coming():
+    """An overloaded pipeline delivers every path in time but each from a frame ever older: the age counts."""
+    tc = ready(0.25)
+    tc.max_frame_age = 0.5
+    tc.on_path(straight(), 10.0, frame_age=0.45)  # 0.45 s from the perception frame to the tracker
+    tc.plan(PathStatus.OPTIMAL, None, EGO, 5.0, (), ())
+    assert not tc.command(EGO, 10.04, 0.02).stop  # the frame 0.49 s old
+    old = tc.command(EGO, 10.06, 0.02)  # 0.51 s: the path itself only 0.06 s old
+    assert old.stop and old.reason == StopReason.OLD_FRAME
+    tc.on_path(straight(), 10.1, frame_age=0.6)  # a new path, planned from a frame already too old
+    tc.plan(PathStatus.OPTIMAL, None, EGO, 5.0, (), ())
+    assert tc.command(EGO, 10.1, 0.02).reason == StopReason.OLD_FRAME
+    tc.on_path(straight(), 10.2, frame_age=0.02)
+    tc.plan(PathStatus.OPTIMAL, None, EGO, 5.0, (), ())
+    assert not tc.command(EGO, 10.22, 0.02).stop
+
+
+def test_a_frame_stamped_ahead_of_this_clock_counts_as_fresh_not_as_younger_than_its_path():
+    tc = ready(0.25)
+    tc.on_path(straight(), 10.0, frame_age=-3.0)  # the bridge's clock ahead of this host's
+    tc.plan(PathStatus.OPTIMAL, None, EGO, 5.0, (), ())
+    assert not tc.command(EGO, 10.2, 0.02).stop
+    assert tc.command(EGO, 10.3, 0.02).reason == StopReason.STALE_PATH  # no later than the arrival rule
+
+
 def test_a_new_path_has_no_profile_until_it_is_planned():
     tc = ready()
     tc.on_path(straight(), 0.0)

@@ -23,11 +23,11 @@ ROOT = Path(__file__).resolve().parents[3]
 SCENARIO = load_scenario(ROOT / "scenarios" / "mushr_track.json")
 
 
-def _path_msg(cycle: int) -> LocalPathMsg:
+def _path_msg(cycle: int, frame_ns: int = 0) -> LocalPathMsg:
     s = np.linspace(0.0, 6.0, 31)
     z = np.zeros_like(s)
     return LocalPathMsg(
-        header=Header.for_cycle(cycle), status="optimal", s=s, d=z, phi=z, u=z[:-1], x=s, y=z, yaw=z, kappa=z,
+        header=Header.for_cycle(cycle, frame_ns), status="optimal", s=s, d=z, phi=z, u=z[:-1], x=s, y=z, yaw=z, kappa=z,
         cost=0.0, iterations=1, solve_ms=1.0, max_slack=0.0, solver="test", message="", stop_s=None,
         governor="g", epoch=1,
     )
@@ -173,3 +173,44 @@ def test_a_static_obstacle_on_the_path_makes_the_commands_stop_short_of_it(track
         pairs = [(a.accel, b.accel) for a, b in zip(commands, commands[1:])
                  if a.reason == b.reason == "obstructed"]
         assert all(b <= a + 1e-9 for a, b in pairs), pairs
+
+
+def test_paths_planned_from_frames_older_than_the_limit_are_never_driven(tracker, zenoh_settings, wait_for):
+    """Paths at 20 Hz, each stamped with a perception frame 0.8 s old (the default limit is 0.5 s): the tracker
+    commands a stop for that reason every tick, and its Diagnostics carry the frame age."""
+    v = zenoh_settings.namespace
+    commands: list[CommandMsg] = []
+    with ServiceRuntime("tracker_test", zenoh_settings) as rt:
+        rt.subscribe_queue(topics.command(v), CommandMsg, commands.append, 1000)
+        ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
+        state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
+        path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
+        rt.start()
+        ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
+        reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
+        streaming = threading.Event()
+        streaming.set()
+
+        def stream() -> None:
+            cycle = 7
+            while streaming.is_set():
+                ref_pub.put(reference)
+                state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle)))
+                path_pub.put(_path_msg(cycle, frame_ns=time.time_ns() - 800_000_000))
+                cycle += 1
+                time.sleep(0.05)
+
+        t = threading.Thread(target=stream, daemon=True)
+        t.start()
+        try:
+            wait_for(lambda: sum(c.path_cycle is not None for c in commands) >= 20, timeout=30.0,
+                     what="20 commands with a path")
+            status = wait_for(lambda: [d for d in query_status(rt.session, v, "tracker")
+                                       if "frame_age.p50" in d.latency_ms], timeout=30.0, what="the frame age")[0]
+        finally:
+            streaming.clear()
+            t.join()
+        with_path = [c for c in commands if c.path_cycle is not None]
+        assert all(c.stop and c.reason == "path of an old perception frame" for c in with_path), \
+            {c.reason for c in with_path}
+        assert status.latency_ms["frame_age.p50"] >= 800.0
