@@ -24,8 +24,8 @@ settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("F
 # xdist scheduling (pyproject's addopts: -n auto --dist loadfile). A work unit is a file, or one of these groups
 # of files. "drives": the runs of a whole distributed stack in real time (a Zenoh router and seven processes or
 # containers, up to two minutes each), kept on one worker one after the other: two of them at once on two cores
-# overload the machine (seen: a planning cycle's p50 at 171 ms and a collision in the containers' drive), one
-# beside the unit tests does not. "recorded": the files that share the session's recorded run
+# overload the machine (seen with three workers: a planning cycle's p50 at 171 ms and a collision in the
+# containers' drive); one beside the unit tests does not. "recorded": the files that share the session's recorded run
 # (tests/cli/conftest.py), built once. Units run longest first (seconds measured on a quiet 2-core machine,
 # December 2026), the other files after them in collection order, so the short ones fill in at the end.
 UNITS: dict[str, tuple[str, ...]] = {
@@ -35,8 +35,8 @@ UNITS: dict[str, tuple[str, ...]] = {
                "tests/integration/test_chaos.py",  # 55 s
                "tests/deploy/test_multihost.py",  # 20 s
                "tests/integration/test_run.py",  # 20 s
-               "tests/integration/test_isolation.py",  # 15 s
-               "tests/integration/test_ownership.py"),  # 15 s
+               "tests/integration/test_isolation.py"),  # 15 s
+    # (test_ownership starts stacks and ends them at once: no drive, no verdict; it runs beside the drives)
     "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 35 s
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 35 s
     "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 40 s
