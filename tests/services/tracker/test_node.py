@@ -131,32 +131,40 @@ def _obstacles_msg(cycle: int, s: float) -> FrenetObstaclesMsg:
     return FrenetObstaclesMsg.from_scene(scene, Header.for_cycle(cycle), EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3))
 
 
+def _publish_until(rt: ServiceRuntime, wait_for, done, what: str, path_for, obstacles_for=None) -> None:
+    """The tracker's inputs as a 20 Hz stream (route, state, obstacles when `obstacles_for`, `path_for(cycle)`),
+    published between the polls of `done` until it holds (30 s at most)."""
+    v = rt.namespace
+    ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
+    state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
+    obstacles_pub = rt.publisher(topics.frenet_obstacles(v), FrenetObstaclesMsg)
+    path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
+    ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
+    reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
+    cycle, last = [20], [-1.0]
+
+    def step():
+        if time.monotonic() - last[0] >= 0.05:  # a 20 Hz input stream, checked between messages
+            ref_pub.put(reference)  # every time: the first may go out before the tracker's route is known
+            state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle[0])))
+            if obstacles_for is not None:
+                obstacles_pub.put(obstacles_for(cycle[0]))
+            path_pub.put(path_for(cycle[0]))
+            cycle[0], last[0] = cycle[0] + 1, time.monotonic()
+        return done()
+
+    wait_for(step, timeout=30.0, what=what)
+
+
 def test_a_static_obstacle_on_the_path_makes_the_commands_stop_short_of_it(tracker, zenoh_settings, wait_for):
     v = zenoh_settings.namespace
     commands: list[CommandMsg] = []
     with ServiceRuntime("tracker_test", zenoh_settings) as rt:
         rt.subscribe_queue(topics.command(v), CommandMsg, commands.append, 1000)
-        ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
-        state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
-        obstacles_pub = rt.publisher(topics.frenet_obstacles(v), FrenetObstaclesMsg)
-        path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
         rt.start()
-        ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
-        reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
 
         def publish_until(done, what: str) -> None:
-            cycle, last = [20], [-1.0]
-
-            def step():
-                if time.monotonic() - last[0] >= 0.05:  # a 20 Hz input stream, checked between messages
-                    ref_pub.put(reference)  # every time: the first may go out before the tracker's route is known
-                    state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle[0])))
-                    obstacles_pub.put(_obstacles_msg(cycle[0], 1.0))
-                    path_pub.put(_path_msg(cycle[0]))
-                    cycle[0], last[0] = cycle[0] + 1, time.monotonic()
-                return done()
-
-            wait_for(step, timeout=30.0, what=what)
+            _publish_until(rt, wait_for, done, what, _path_msg, lambda c: _obstacles_msg(c, 1.0))
 
         def braking() -> bool:
             obstructed = [c for c in commands if c.reason == "obstructed"]
@@ -182,35 +190,20 @@ def test_paths_planned_from_frames_older_than_the_limit_are_never_driven(tracker
     commands: list[CommandMsg] = []
     with ServiceRuntime("tracker_test", zenoh_settings) as rt:
         rt.subscribe_queue(topics.command(v), CommandMsg, commands.append, 1000)
-        ref_pub = rt.publisher(topics.reference(v), ReferencePathMsg)
-        state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
-        path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
         rt.start()
-        ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
-        reference = ReferencePathMsg.from_scenario(SCENARIO, Header.for_cycle(0))
-        streaming = threading.Event()
-        streaming.set()
+        status: list = []
 
-        def stream() -> None:
-            cycle = 7
-            while streaming.is_set():
-                ref_pub.put(reference)
-                state_pub.put(VehicleStateMsg.from_ego(ego, SCENARIO.ego.vehicle, Header.for_cycle(cycle)))
-                path_pub.put(_path_msg(cycle, frame_ns=time.time_ns() - 800_000_000))
-                cycle += 1
-                time.sleep(0.05)
+        def done() -> bool:
+            if sum(c.path_cycle is not None for c in commands) < 20:
+                return False
+            status[:] = [d for d in query_status(rt.session, v, "tracker", timeout=0.5)
+                         if "frame_age.p50" in d.latency_ms]
+            return bool(status)
 
-        t = threading.Thread(target=stream, daemon=True)
-        t.start()
-        try:
-            wait_for(lambda: sum(c.path_cycle is not None for c in commands) >= 20, timeout=30.0,
-                     what="20 commands with a path")
-            status = wait_for(lambda: [d for d in query_status(rt.session, v, "tracker")
-                                       if "frame_age.p50" in d.latency_ms], timeout=30.0, what="the frame age")[0]
-        finally:
-            streaming.clear()
-            t.join()
+        _publish_until(rt, wait_for, done, "20 commands with a path and the frame age in the Diagnostics",
+                       lambda c: _path_msg(c, frame_ns=time.time_ns() - 800_000_000))
         with_path = [c for c in commands if c.path_cycle is not None]
-        assert all(c.stop and c.reason == "path of an old perception frame" for c in with_path), \
+        assert all(c.stop for c in with_path)  # never driven (a query's pause may make one stale as well)
+        assert sum(c.reason == "path of an old perception frame" for c in with_path) >= 20, \
             {c.reason for c in with_path}
-        assert status.latency_ms["frame_age.p50"] >= 800.0
+        assert status[0].latency_ms["frame_age.p50"] >= 800.0
