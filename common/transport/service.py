@@ -43,6 +43,9 @@ from common.transport.settings import (
     query_admin,
 )
 
+FINAL_LINGER = 0.1
+"""[s] the session stays open this long after the final Diagnostics, for it to leave the process."""
+
 
 class ServiceRuntime:
     """One service instance on Zenoh: session, publishers, subscribers, liveliness, diagnostics, admin.
@@ -106,7 +109,10 @@ class ServiceRuntime:
             self._worker = threading.Thread(target=self._work, name=f"{service}-worker", daemon=True)
             self._worker.start()
             diag_key = topics.diag(self.namespace, self.service)
-            self._diag_pub = self._declare_publisher(diag_key, DiagnosticsMsg, counted=False)
+            # blocking, unbatched: the final Diagnostics at close (the run's report counts on it) is never
+            # dropped on a congested link nor left in a batch when the session closes
+            self._diag_pub = self._declare_publisher(diag_key, DiagnosticsMsg, counted=False, express=True,
+                                                     block=True)
             self._declare_queryable(topics.admin(self.namespace, self.service, "status"), self._answer_status)
             self._declare_queryable(topics.admin(self.namespace, self.service, "config"), self._answer_config)
         except BaseException:
@@ -134,8 +140,10 @@ class ServiceRuntime:
             return existing
         return self._declare_publisher(key, model, counted=True, express=express)
 
-    def _declare_publisher(self, key: str, model: type[M], counted: bool, express: bool = False) -> TypedPublisher[M]:
-        zpub = self.session.declare_publisher(key, express=express)
+    def _declare_publisher(self, key: str, model: type[M], counted: bool, express: bool = False,
+                           block: bool = False) -> TypedPublisher[M]:
+        congestion = zenoh.CongestionControl.BLOCK if block else None
+        zpub = self.session.declare_publisher(key, express=express, congestion_control=congestion)
         self._entities.append(zpub)
         pub = TypedPublisher(self, key, model, zpub, counted)
         if counted:
@@ -537,7 +545,13 @@ class ServiceRuntime:
             if self._token is not None:
                 # The final counters, once nothing publishes any more: a run's report and the
                 # recorder (stopped last) see what each service published in all.
-                _quietly(self.publish_diagnostics)
+                try:
+                    self.publish_diagnostics()
+                    # a put returns once queued: a loaded machine's clean-clone CI lost a governor's final
+                    # Diagnostics (its counters left out of the run's report) when the session closed at once
+                    time.sleep(FINAL_LINGER)
+                except Exception as err:  # noqa: BLE001 — a session already gone: nothing more to send
+                    self.log.warning("final diagnostics not published: %s", err)
             for ent in reversed(self._entities):
                 _quietly(ent.undeclare)
         finally:
