@@ -21,7 +21,7 @@ settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=No
 settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
 
 
-# xdist scheduling (pyproject's addopts: -n auto --dist loadfile). A work unit is a file, or one of these groups
+# xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (CI runs in one process). A work unit is a file, or one of these groups
 # of files. "drives": the runs of a whole distributed stack in real time (a Zenoh router and seven processes or
 # containers, up to two minutes each), kept on one worker one after the other: two of them at once on two cores
 # overload the machine (seen with three workers: a planning cycle's p50 at 171 ms and a collision in the
@@ -51,8 +51,11 @@ def work_unit(nodeid: str) -> str:
     return _UNIT_OF.get(path, path)
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """The long units first, in UNITS' order; every other file after them as collected."""
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """On xdist workers: the long units first, in UNITS' order; every other file after them as collected.
+    One process keeps pytest's order."""
+    if not getattr(config.option, "numprocesses", None):
+        return
     order = {id(item): i for i, item in enumerate(items)}
     items.sort(key=lambda item: (_RANK.get(work_unit(item.nodeid), len(_RANK)), order[id(item)]))
 
