@@ -56,6 +56,11 @@ class Header(WireModel):
         """A header carrying only the cycle id and its frame's time [ns]; the publisher stamps the rest on put."""
         return cls(stamp_ns=0, seq=0, source="", cycle=int(cycle), frame_ns=int(frame_ns))
 
+    @classmethod
+    def after(cls, upstream: Header) -> Header:
+        """The header of a message a stage computes from `upstream`'s: its cycle and its frame's time."""
+        return cls.for_cycle(upstream.cycle, upstream.frame_ns)
+
 
 # -- route and vehicle -----------------------------------------------------------------
 class Stamped(Protocol):

@@ -32,8 +32,7 @@ class BoundsNode:
         self.overrides = overrides
         self.config: BoundsConfig | None = None
         self.ego: Vehicle | None = None
-        self.scenes: dict[int, FrenetScene] = {}
-        self.frame_ns: dict[int, int] = {}  # each scene's perception frame time [ns], carried to its corridor
+        self.scenes: dict[int, tuple[FrenetScene, Header]] = {}  # with its header: the corridor's cycle and frame
         self.follow: GovernorFollower[PartitionMsg] = GovernorFollower(governor_timeout, late=LATE, cache=CACHE,
                                                                        ready=False)
         self.ignored = 0
@@ -61,10 +60,8 @@ class BoundsNode:
             # A restarted bridge numbers its frames from 0 again: the old cycles would mark new ones served.
             self.rt.log.info("cycle ids restarted (%d after %d): forgetting the old cycles", cycle, max(self.scenes))
             self.scenes.clear()
-            self.frame_ns.clear()
             self.follow.reset()
-        remember(self.scenes, cycle, msg.to_scene())
-        remember(self.frame_ns, cycle, msg.header.frame_ns)
+        remember(self.scenes, cycle, (msg.to_scene(), msg.header))
         self._publish_all(self.follow.on_scene(cycle, time.monotonic()))
 
     def on_partition(self, msg: PartitionMsg) -> None:
@@ -86,13 +83,13 @@ class BoundsNode:
     def _publish(self, serve: Serve[PartitionMsg]) -> None:
         """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot
         blocked, the bounds still those of the last partition so the stopping car keeps clear."""
-        scene = self.scenes[serve.cycle]
+        scene, scene_header = self.scenes[serve.cycle]
         basis = serve.partition
         t0 = time.perf_counter()
         corridor = served_corridor(scene, None if basis is None else basis.to_partition(), self.ego, self.config,
                                    closed=serve.closed)
         self.rt.observe_latency("bg", (time.perf_counter() - t0) * 1e3)
-        header = Header.for_cycle(serve.cycle, self.frame_ns.get(serve.cycle, 0))
+        header = Header.after(scene_header)
         if serve.closed or basis is None:
             epoch = 0 if serve.rank is None else serve.rank[0]
             out = CorridorMsg.from_corridor(corridor, header, governor="", epoch=epoch)

@@ -60,8 +60,7 @@ class DecisionNode:
         partition = self.gov.decide(msg.to_scene(), msg.header.stamp_ns * 1e-9, msg.header.cycle)
         if partition is not None:
             self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
-            header = Header.for_cycle(msg.header.cycle, msg.header.frame_ns)
-            self.pub.put(PartitionMsg.from_partition(partition, header, governor=self.rt.instance,
+            self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,
                                                      epoch=self.gov.ship.epoch))
 
     def peers(self) -> list[Peer]:

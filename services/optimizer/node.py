@@ -108,7 +108,7 @@ class OptimizerNode:
         t0 = time.perf_counter()
         result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
-        out = LocalPathMsg.from_result(result, Header.for_cycle(msg.header.cycle, msg.header.frame_ns), stop_s=result.stop_s,
+        out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
         self.pub.put(out)
 
