@@ -85,9 +85,14 @@ class _Conflicts:
     config: TrackerConfig
     passing: frozenset[str] = frozenset()
     yielding: frozenset[str] = frozenset()
+    ego_offset: float = 0.0  # the ego's offset to the left of the path at s_ego [m]: a fallback path it drifted from
 
     def d_path(self, s: Array) -> Array:
         return np.interp(s, self.path.s, self.path.d)
+
+    def d_ego(self) -> float:
+        """The ego's d now [m]: the path's at s_ego plus the ego's offset from it."""
+        return float(self.d_path(np.array([self.track.s_ego]))[0]) + self.ego_offset
 
     def lateral_limit(self, m: _Mover) -> float:
         # hysteresis both ways, so that noise in a prediction does not flip the decision between
@@ -101,14 +106,38 @@ class _Conflicts:
             clearance += self.config.yield_lateral_hysteresis
         return self.ego_half_width + m.half_width + clearance
 
+    def side_bounds(self, m: _Mover) -> tuple[float, float] | None:
+        """(d_lo, d_hi) [m]: the path within these stays out of m's lateral band (`lateral_limit`) for as long as
+        m is predicted (to rest_horizon), when m keeps to one side of the path at the ego (a car in the next
+        lane); None when it does not (a crosser). The path at the ego may lie in the band already (a swerve
+        begun): the bounds then take the ego back out of it."""
+        dt = self.config.speed_profile_dt
+        valid, _, d, _ = m.at(np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt))
+        if not valid.any():
+            return None
+        d = d[valid]
+        d_ego = self.d_ego()
+        limit = self.lateral_limit(m)
+        if float(d.min()) > d_ego:
+            return (-np.inf, float(d.min()) - limit)
+        if float(d.max()) < d_ego:
+            return (float(d.max()) + limit, np.inf)
+        return None
+
+    def comes_alongside(self, m: _Mover) -> bool:
+        """m's body is alongside the ego's where it stands now (half-lengths), now or later in its prediction
+        (to rest_horizon): it has not yet passed the ego standing here."""
+        dt = self.config.speed_profile_dt
+        valid, s, _, _ = m.at(np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt))
+        return bool(np.any(valid & (np.abs(s - self.track.s_ego) < m.half_length + self.ego_half_length)))
+
     def follows(self, m: _Mover, s: float, d: float, s_dot: float) -> bool:
         """m, at (s, d) with ṡ now, follows the ego: its centre behind the ego's, coming the same way,
-        its body across from the ego's on the path (half-widths, no clearance), now or where its
+        its body across from the ego's where the ego is (`d_ego`; half-widths, no clearance), now or where its
         prediction ends. Not the ego's to stop for:
         braking for one that closes in only brings it closer. One behind in the next lane, or the lane
         the ego is moving into, is the ego's to let by before it moves over."""
-        s_ego = self.track.s_ego
-        d_ego = float(self.d_path(np.array([s_ego]))[0])
+        s_ego, d_ego = self.track.s_ego, self.d_ego()
         # a car merging in behind the ego (where its prediction ends) follows it as well
         across = min(abs(d_ego - d), abs(d_ego - float(m.d[-1])))
         return s < s_ego and s_dot >= 0.0 and across < self.ego_half_width + m.half_width

@@ -112,7 +112,7 @@ class TrackerCycle:
                 self.controller.reset()  # no integrator carried over a stop it did not command
             return TrackerCommand(accel=-0.5 * decel, steer=self.last_steer, speed=0.0, stop=True, reason=reason.value)
         assert ego is not None and self.controller is not None and self.path is not None and self.profile is not None
-        control = self.controller.step(ego, self.path, self.profile, dt)
+        control = self.controller.step(ego, self.profile.held_path or self.path, self.profile, dt)
         decision = self.profile.decision
         self.last_steer = control.steer
         return TrackerCommand(

@@ -45,6 +45,10 @@ class SpeedProfile:
     obstacle_id: str | None = None  # the dynamic obstacle yielded to or passed, the static one OBSTRUCTED by
     cost: float = 0.0  # lost time against cruising + comfort [s]
     stop_line: float | None = None  # a yield's stop line before snapping to a knot (else stop_s) [m]
+    # the path to follow instead of the one planned on: it, held out of the lane of the car yielded to
+    # (`plan_speed`, keep-out); None: the path given
+    held_path: Path | None = None
+    held_for: str | None = None  # the car held_path keeps the ego out of the band of
 
     def speed_at(self, s: float) -> float:
         """Planned speed at s [m/s] (held beyond the ends)."""

@@ -10,13 +10,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from common.geometry import box_corners, convex_overlaps
-from common.model import EgoState, FrenetObstacle, Path, PathResult, PathStatus
+from common.model import EgoState, FrenetObstacle, ObstacleKind, Path, PathResult, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.conflicts import (
     _Conflicts,
     _Mover,
 )
+from services.tracker.control import project
 from services.tracker.profile import (
     SpeedDecision,
     SpeedProfile,
@@ -109,6 +110,7 @@ def plan_speed(
     stop_lines: Mapping[str, float] | None = None,
     static: Sequence[FrenetObstacle] = (),
     pace: float | None = None,
+    keeping_out: str | None = None,
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
 
@@ -154,8 +156,105 @@ def plan_speed(
     the ego's to avoid. Cost: lost time + comfort.
     With no feasible candidate the earliest stop is taken. Predictions are (t, s, d) rows with t
     counted from now [s]; an obstacle without one moves at its (ṡ, ḋ) for `horizon`.
+
+    Keep-out: a yield to a car that keeps to one side of the path (`_Conflicts.side_bounds`: one coming up
+    the next lane) by a stop that the ego cannot make before the path enters that car's band (a swerve round
+    a parked car into its lane) is made in the ego's lane instead: the profile is planned again on
+    the path held out of the band (`_held_out`), which `held_path` carries for the controller to follow,
+    and its static check stops the ego short of what the swerve went round. Taken only when the ego can
+    still stop at max_decel before that. `keeping_out`, the car held out of last cycle (`held_for`), is held
+    out again while it has still to come alongside the ego, whatever the decision: a yield that turns into
+    "go first" as the ego comes to rest must not take it back into the car's band as the car passes.
     """
     config = config or TrackerConfig()
+    profile = _plan_on(path, status, ego, ego_s, cruise_speed, vehicle, stop_s, dynamic, config, yielding_to, passing,
+                       stop_lines, static, pace)
+    held = _keep_out(path, profile, ego, ego_s, vehicle, dynamic, static, config, yielding_to, passing, keeping_out)
+    if held is None:
+        return profile
+    path_held, car = held
+    again = _plan_on(path_held, status, ego, ego_s, cruise_speed, vehicle, stop_s, dynamic, config, yielding_to,
+                     passing, stop_lines, static, pace)
+    if again.decision is not SpeedDecision.YIELD:  # a yield to another car on the held path is kept as it is
+        again = replace(again, decision=SpeedDecision.YIELD, obstacle_id=car,
+                        stop_line=profile.stop_line if profile.obstacle_id == car else None)
+    return replace(again, held_path=path_held, held_for=car)
+
+
+def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, vehicle: Vehicle,
+              dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle], config: TrackerConfig,
+              yielding_to: frozenset[str], passing: frozenset[str],
+              keeping_out: str | None) -> tuple[Path, str] | None:
+    """The path held out of a car's band, and that car's id: the car a YIELD profile yields to, when the
+    profile comes to rest only past where the path enters that band, or `keeping_out` while it has still to
+    come alongside; only while a stop at max_decel short of the static obstacles on the held path is still
+    possible. Else None (see `plan_speed`)."""
+    # a yield without a stop lets the car by while slowing: the path as planned
+    yielded = profile.obstacle_id if profile.decision is SpeedDecision.YIELD and profile.stop_s is not None else None
+    if keeping_out is None and yielded is None:
+        return None
+    cars = {o.id: _Mover.of(o, config) for o in dynamic  # a pedestrian keeps to no lane
+            if o.kind is ObstacleKind.VEHICLE and o.id in (keeping_out, yielded)}
+    track = _Track.of(path, ego_s)
+    checks = _Conflicts(path=path, track=track, movers=(), tau=np.zeros(1), ego_half_length=0.5 * vehicle.length,
+                        ego_half_width=0.5 * vehicle.width, config=config, passing=passing, yielding=yielding_to,
+                        ego_offset=project(path, ego.x, ego.y).offset)
+    if keeping_out in cars and checks.comes_alongside(cars[keeping_out]):
+        car = keeping_out
+    elif yielded in cars:
+        car = yielded
+    else:
+        return None
+    bounds = checks.side_bounds(cars[car])
+    if bounds is None:
+        return None
+    d = np.asarray(path.d, dtype=float)[track.k0 :]
+    outside = np.flatnonzero((d < bounds[0]) | (d > bounds[1]))
+    if outside.size == 0:
+        return None  # the path stays out of the band
+    if car != keeping_out and profile.stop_s is not None and profile.stop_s < float(track.s[track.k0 + outside[0]]):
+        return None  # the yield rests before the band
+    held = _held_out(path, *bounds)
+    hit = first_static_hit(held, _Track.of(held, ego_s), static, vehicle.length, vehicle.width, config.static_margin)
+    if hit is not None and max(float(ego.speed), 0.0) ** 2 / (2.0 * vehicle.max_decel) > hit.s - ego_s:
+        return None  # too late to stop short of what the swerve goes round: the swerve it is
+    return held, car
+
+
+def _held_out(path: Path, d_lo: float, d_hi: float) -> Path:
+    """`path` with d clipped to [d_lo, d_hi] [m]: the clipped knots move along the reference's normal
+    (θ_ref = yaw − φ) and run parallel to the reference there (φ = 0); κ from the new heading along the arc
+    at and next to them."""
+    d = np.asarray(path.d, dtype=float)
+    held = np.clip(d, d_lo, d_hi)
+    moved = held != d
+    theta_ref = np.asarray(path.yaw, dtype=float) - np.asarray(path.phi, dtype=float)
+    x = np.asarray(path.x, dtype=float) - (held - d) * np.sin(theta_ref)
+    y = np.asarray(path.y, dtype=float) + (held - d) * np.cos(theta_ref)
+    yaw = np.where(moved, theta_ref, path.yaw)
+    arc = np.r_[0.0, np.cumsum(np.maximum(np.hypot(np.diff(x), np.diff(y)), 1e-9))]
+    near = moved | np.r_[moved[1:], False] | np.r_[False, moved[:-1]]
+    kappa = np.where(near, np.gradient(np.unwrap(yaw), arc), path.kappa)
+    return replace(path, d=held, phi=np.where(moved, 0.0, path.phi), x=x, y=y, yaw=yaw, kappa=kappa)
+
+
+def _plan_on(
+    path: Path,
+    status: PathStatus,
+    ego: EgoState,
+    ego_s: float,
+    cruise_speed: float,
+    vehicle: Vehicle,
+    stop_s: float | None,
+    dynamic: Sequence[FrenetObstacle],
+    config: TrackerConfig,
+    yielding_to: frozenset[str],
+    passing: frozenset[str],
+    stop_lines: Mapping[str, float] | None,
+    static: Sequence[FrenetObstacle],
+    pace: float | None,
+) -> SpeedProfile:
+    """`plan_speed` without the keep-out rule."""
     if len(path.s) < 2:
         raise ValueError("a path needs at least two knots")
     track = _Track.of(path, ego_s)
@@ -171,6 +270,7 @@ def plan_speed(
         config=config,
         passing=passing,
         yielding=yielding_to,
+        ego_offset=project(path, ego.x, ego.y).offset,
     )
     cruise = min(cruise_speed, vehicle.max_speed)
     if pace is not None:
@@ -321,12 +421,14 @@ class SpeedPlanner:
         self.yielding_to: frozenset[str] = frozenset()
         self.passing: frozenset[str] = frozenset()
         self.stop_lines: dict[str, float] = {}  # where the ego committed to stop for each id yielded to [m]
+        self.keeping_out: str | None = None  # the car the path was last held out of the band of
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
              stop_s: float | None, dynamic: Sequence[FrenetObstacle],
              static: Sequence[FrenetObstacle] = (), pace: float | None = None) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing, self.stop_lines, static, pace)
+                             self.yielding_to, self.passing, self.stop_lines, static, pace, self.keeping_out)
+        self.keeping_out = profile.held_for
         seen = {o.id for o in dynamic}
         passed = profile.obstacle_id if profile.decision is SpeedDecision.PASS else None
         self.passing = frozenset() if passed is None else frozenset({passed})

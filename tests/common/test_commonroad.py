@@ -156,6 +156,23 @@ def test_a_goal_window_does_not_slow_the_ego_below_the_speed_of_a_car_following_
     assert outcome.states[:, 4].min() > 20.0, outcome.states[:, 4].min()
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_parked_car_with_a_faster_car_coming_up_the_next_lane_is_not_swerved_into_it_under_noise(tmp_path, seed):
+    # the ego at 20 m/s, a parked car 40 m ahead in its lane, a car at 26 m/s 34 m behind in the next lane
+    # (tools/traffic_scenarios' stalled_S60_34_26), perception noise σ 0.1 m / 0.02 rad: the yield to that car
+    # comes too late to stop before the swerve round the parked car enters its lane; before, the ego braked
+    # along the swerve into the car's side in both seeds, now it brakes in its lane (`plan_speed`, keep-out)
+    from tools import traffic_scenarios
+
+    xml = tmp_path / "ZAM_stalledS603426-1_1_T-1.xml"
+    traffic_scenarios.write(xml, "stalledS603426", traffic_scenarios.families()["stalled_S60_34_26"])
+    sc = commonroad.convert(xml).scenario
+    noise = {"position_noise_std": 0.1, "heading_noise_std": 0.02}
+    sc = sc.model_copy(update={"perception": sc.perception.model_copy(update=noise)})
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc), seed=seed)
+    assert not outcome.report.collision
+
+
 def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):
     xml = tmp_path / "ZAM_Fcp-1_3_T-1.xml"
     write_scenario(xml, goal_x=60.0, parked_x=150.0)

@@ -94,3 +94,52 @@ def test_a_stop_profile_at_rest_reads_as_a_stop():
     tc.plan(PathStatus.OPTIMAL, 1.0, at_rest, 5.0, (), ())  # the path ends 1 m ahead: within the stop margin
     cmd = tc.command(at_rest, 0.02, 0.02)
     assert cmd.stop and cmd.reason == "stop" and cmd.speed == 0.0
+
+
+def test_a_yield_stop_that_cannot_end_before_the_swerve_is_driven_in_the_ego_lane():
+    """The cycle steers along the profile's held path: a car at 23 m/s whose path swerves round a parked car
+    into the next lane, where a car at 30 m/s comes up from 20 m behind, brakes in its lane while that car
+    passes, then goes round the parked car (a car model at 100 Hz, the cycle planning at 10 Hz as the car
+    moves on)."""
+    from common.geometry import box_corners, convex_overlap
+    from common.model import FrenetObstacle, ObstacleKind
+    from services.vehicle_bridge.sim import CarModel, CarState
+
+    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
+    s = np.arange(101.0)
+    d = np.interp(s, [0.0, 20.0, 40.0, 55.0, 65.0, 100.0], [0.0, 0.0, 2.8, 2.8, 0.0, 0.0])
+    phi = np.arctan(np.gradient(d, s))
+    swerve = Path(s=s, d=d, phi=phi, u=np.zeros(100), x=s.copy(), y=d.copy(), yaw=phi.copy(), kappa=np.zeros(101))
+    box = np.array([[2.5, -1.0], [2.5, 1.0], [-2.5, 1.0], [-2.5, -1.0]])
+    parked = FrenetObstacle(id="parked", kind=ObstacleKind.VEHICLE, members=("parked",), s=47.0, d=0.0, heading=0.0,
+                            speed=0.0, vs=0.0, vd=0.0, outline=box + (47.0, 0.0), points=box + (47.0, 0.0),
+                            footprint=box + (47.0, 0.0), dynamic=False)
+
+    def next_lane(t: float) -> FrenetObstacle:
+        s0 = -20.0 + 30.0 * t
+        body = np.array([[2.3, -0.95], [2.3, 0.95], [-2.3, 0.95], [-2.3, -0.95]]) + (s0, 3.5)
+        tt = np.arange(0.0, 8.0, 0.1)
+        return FrenetObstacle(id="next_lane", kind=ObstacleKind.VEHICLE, members=("next_lane",), s=s0, d=3.5,
+                              heading=0.0, speed=30.0, vs=30.0, vd=0.0, outline=body, points=body, footprint=body,
+                              dynamic=True, prediction=np.c_[tt, s0 + 30.0 * tt, np.full_like(tt, 3.5)])
+
+    tc = TrackerCycle(0.25)
+    tc.configure(vehicle, TrackerConfig())
+    car = CarModel(vehicle, CarState(x=0.0, y=0.0, yaw=0.0, speed=23.0))
+    limit = 0.5 * vehicle.width + 0.5 * 1.9 + TrackerConfig().lateral_clearance
+    worst = -np.inf  # the ego's largest y while the car is alongside [m]
+    for i in range(400):
+        t, st = 0.01 * i, car.state
+        ego = EgoState(x=st.x, y=st.y, yaw=st.yaw, speed=st.speed, steer=st.steer, accel=st.accel, stamp=t)
+        if i % 10 == 0:
+            tc.on_path(swerve, t)
+            tc.plan(PathStatus.OPTIMAL, None, ego, 23.0, [next_lane(t)], [parked])
+        cmd = tc.command(ego, t, 0.01)
+        other = next_lane(t)
+        if abs(other.s - st.x) < 0.5 * vehicle.length + 2.3:
+            worst = max(worst, st.y)
+        body = box_corners(st.x, st.y, st.yaw, vehicle.length, vehicle.width)
+        assert not convex_overlap(body, parked.footprint) and not convex_overlap(body, other.footprint), t
+        car.step(cmd.accel, cmd.steer, 0.01)
+    assert np.isfinite(worst) and worst <= 3.5 - limit + 0.1  # 0.1 m: pure pursuit's overshoot
+    assert car.state.x > 47.0  # past the parked car by the end
