@@ -7,7 +7,9 @@ of one planning cycle [ms] (FCP: DP→DG→BG→PO; reactive: one `ReactivePlann
 largest |jerk| of the driven speed at the scenario's time step [m/s³].
 
 - FCP runs in `runtime.closed_loop` (perception at 1/dt, the tracker at 50 Hz, the simulated
-  kinematic bicycle, obstacles following their CommonRoad trajectories).
+  kinematic bicycle, obstacles following their CommonRoad trajectories); with `Trials`, each scenario is
+  driven once per decision policy and seed, under perception noise of the given σ (the reactive planner
+  reads the scenario's exact future, so it is driven once).
 - The reactive planner (commonroad-reactive-planner 2025.1, a Werling-style sampling planner) runs its
   own re-planning loop through its API as its examples do: it plans every `replanning_frequency`
   steps and the ego moves along the planned trajectory, step by step, on the same reference path FCP
@@ -28,8 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from bench.runs import Progress
 from common.metrics import CommonRoadVerdict, PlanTimes
 
 PLANNERS = ("fcp", "reactive")
@@ -41,6 +44,8 @@ class Row(CommonRoadVerdict, PlanTimes):
 
     scenario: str = Field(description="the CommonRoad file's name")
     planner: str = Field(description="fcp or reactive")
+    policy: str | None = Field(None, description="FCP's decision policy; null: its default (and the reactive planner)")
+    seed: int = Field(0, description="the seed of the perception noise [-]")
     max_abs_jerk: float = Field(description="largest |jerk| of the driven speed at the scenario's dt [m/s³]")
     steps: int = Field(description="time steps driven [-]")
 
@@ -51,14 +56,29 @@ class Summary(BaseModel):
     model_config = ConfigDict(extra="forbid")
     planner: str
     scenarios: int = Field(description="scenarios driven [-]")
-    goals: int = Field(description="scenarios whose goal CommonRoad says was reached [-]")
-    valid: int = Field(description="scenarios with a valid solution [-]")
-    collisions: int = Field(description="scenarios with a collision [-]")
+    drives: int = Field(description="drives: scenarios × policies × seeds for FCP, scenarios for the reactive planner [-]")
+    goals: int = Field(description="drives whose goal CommonRoad says was reached [-]")
+    valid: int = Field(description="drives with a valid solution [-]")
+    collisions: int = Field(description="drives with a collision [-]")
     plan_ms_p50: float = Field(description="median over all cycles of all scenarios [ms]")
+
+
+class Trials(BaseModel):
+    """How often FCP drives each scenario: once per policy and seed, under perception noise of these σ."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    position_noise: float = Field(0.0, ge=0.0, le=5.0, description="σ of the perceived positions [m], 0 to 5")
+    heading_noise: float = Field(0.0, ge=0.0, le=1.0, description="σ of the perceived headings [rad], 0 to 1")
+    seeds: int = Field(1, ge=1, le=1000, description="seeds 0 … seeds−1 of the noise, 1 to 1000 [-]")
+    policies: tuple[str, ...] = Field((), description="decision policies; empty: the default one")
+
+
+NO_TRIALS = Trials()  # each scenario once, the default policy, no noise
 
 
 class BenchResult(BaseModel):
     model_config = ConfigDict(extra="forbid")
+    trials: Trials = NO_TRIALS
     rows: list[Row]
     summary: list[Summary]
     p50_ratio: float | None = Field(description="reactive's plan time p50 over fcp's, same run [-]")
@@ -70,21 +90,26 @@ def _jerk(speed: np.ndarray, dt: float) -> float:
     return float(np.abs(np.diff(speed, n=2)).max() / dt**2)
 
 
-def run_fcp(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
+def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | None = None,
+            seed: int = 0) -> tuple[Row, list[float]]:
     from common import commonroad
     from runtime.closed_loop import run_closed_loop
     from runtime.pipeline import Planner
 
     scenario = commonroad.convert(xml).scenario
     assert scenario.source is not None
-    outcome = run_closed_loop(scenario, Planner.for_scenario(scenario), keep_cycles=True)
+    if trials.position_noise or trials.heading_noise:
+        noise = {"position_noise_std": trials.position_noise, "heading_noise_std": trials.heading_noise}
+        scenario = scenario.model_copy(update={"perception": scenario.perception.model_copy(update=noise)})
+    outcome = run_closed_loop(scenario, Planner.for_scenario(scenario, policy=policy), seed=seed, keep_cycles=True)
     times = [c.timings.total for c in outcome.cycles]
-    solution = out_dir / f"{xml.stem}.fcp.xml"
+    several = trials.seeds > 1 or len(trials.policies) > 1
+    solution = out_dir / (f"{xml.stem}.fcp.{policy or 'default'}.{seed}.xml" if several else f"{xml.stem}.fcp.xml")
     commonroad.write_solution(scenario, outcome.states, solution)
     verdict = commonroad.check_solution(xml, solution)
     dt = scenario.source.dt
     ks = commonroad.ks_states(scenario, outcome.states)
-    return Row(scenario=xml.name, planner="fcp", solution=str(solution), **verdict,
+    return Row(scenario=xml.name, planner="fcp", policy=policy, seed=seed, solution=str(solution), **verdict,
                plan_ms_p50=float(np.median(times)), plan_ms_max=float(np.max(times)), cycles=len(times),
                max_abs_jerk=_jerk(np.array([s.velocity for s in ks]), dt), steps=len(ks)), times
 
@@ -151,30 +176,44 @@ def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
                max_abs_jerk=_jerk(speed, cr.dt), steps=len(trajectory.state_list)), times
 
 
-RUNNERS = {"fcp": run_fcp, "reactive": run_reactive}
-
-
-def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None = None) -> BenchResult:
-    unknown = sorted(set(planners) - set(RUNNERS))
+def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None = None,
+        trials: Trials = NO_TRIALS, progress: bool = False) -> BenchResult:
+    unknown = sorted(set(planners) - set(PLANNERS))
     if unknown:
         raise ValueError(f"--planners: unknown {unknown} (known: {', '.join(PLANNERS)})")
+    if trials.policies:
+        from services.decision.core import POLICIES
+
+        unknown = sorted(set(trials.policies) - set(POLICIES))
+        if unknown:
+            raise ValueError(f"--policies: unknown {unknown} (known: {', '.join(POLICIES)})")
     out = out_dir or Path(tempfile.mkdtemp(prefix="fcp-bench-commonroad-"))
     out.mkdir(parents=True, exist_ok=True)
+    drives: list[tuple[str, Any]] = []
+    for name in planners:
+        if name == "fcp":
+            drives += [("fcp", (policy, seed)) for policy in (trials.policies or (None,)) for seed in range(trials.seeds)]
+        else:
+            drives.append((name, None))
+    bar = Progress(len(scenarios) * len(drives), "commonroad", enabled=progress)
     rows: list[Row] = []
     all_times: dict[str, list[float]] = {p: [] for p in planners}
     for xml in scenarios:
-        for name in planners:
-            row, times = RUNNERS[name](xml, out)
+        for name, how in drives:
+            row, times = run_fcp(xml, out, trials, *how) if name == "fcp" else run_reactive(xml, out)
             rows.append(row)
             all_times[name] += times
-    summary = [Summary(planner=p, scenarios=len(scenarios),
+            which = "" if how is None else f" {how[0] or 'default'}/{how[1]}"
+            bar.advance(f"{xml.name} {name}{which}{' collision' if row.collision else ''}")
+    bar.close()
+    summary = [Summary(planner=p, scenarios=len(scenarios), drives=sum(r.planner == p for r in rows),
                        goals=sum(r.goal_reached for r in rows if r.planner == p),
                        valid=sum(r.valid for r in rows if r.planner == p),
                        collisions=sum(r.collision for r in rows if r.planner == p),
                        plan_ms_p50=float(np.median(all_times[p])) if all_times[p] else math.nan) for p in planners]
     by = {s.planner: s for s in summary}
     ratio = (by["reactive"].plan_ms_p50 / by["fcp"].plan_ms_p50) if {"fcp", "reactive"} <= set(by) else None
-    return BenchResult(rows=rows, summary=summary, p50_ratio=ratio)
+    return BenchResult(trials=trials, rows=rows, summary=summary, p50_ratio=ratio)
 
 
 def markdown(result: BenchResult) -> str:
@@ -183,16 +222,23 @@ def markdown(result: BenchResult) -> str:
 
     lines = [("| scenario | planner | goal | collision | off road | valid | cost | plan p50 / max [ms] | "
              "max \\|jerk\\| [m/s³] | note |"), "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    t = result.trials
+    several = t.seeds > 1 or len(t.policies) > 1
     for r in result.rows:
-        lines.append(f"| {r.scenario} | {r.planner} | {'yes' if r.goal_reached else 'no'} | "
+        who = f"{r.planner} {r.policy or 'default'}/{r.seed}" if several and r.planner == "fcp" else r.planner
+        lines.append(f"| {r.scenario} | {who} | {'yes' if r.goal_reached else 'no'} | "
                      f"{'yes' if r.collision else 'no'} | {'yes' if r.off_road else 'no'} | "
                      f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function}) | "
                      f"{num(r.plan_ms_p50, '.2f')} / {num(r.plan_ms_max, '.1f')} | {num(r.max_abs_jerk)} | "
                      f"{r.message[:90].replace('|', '/')} |")
     lines += ["", "| planner | goals | valid | collisions | plan p50 [ms] |", "| --- | --- | --- | --- | --- |"]
     for s in result.summary:
-        lines.append(f"| {s.planner} | {s.goals}/{s.scenarios} | {s.valid}/{s.scenarios} | {s.collisions} | "
+        lines.append(f"| {s.planner} | {s.goals}/{s.drives} | {s.valid}/{s.drives} | {s.collisions} | "
                      f"{num(s.plan_ms_p50, '.2f')} |")
+    if t.position_noise or t.heading_noise or several:
+        note = (f"FCP's drives: perception noise σ {t.position_noise:g} m, {t.heading_noise:g} rad; "
+                f"seeds 0–{t.seeds - 1}; policies {', '.join(t.policies) or 'default'}")
+        lines += ["", note]
     if result.p50_ratio is not None:
         lines += ["", f"Plan time p50, reactive / fcp: {result.p50_ratio:.1f}×"]
     return "\n".join(lines)
@@ -204,8 +250,17 @@ def register_bench(verbs: Any) -> None:
     p.add_argument("--planners", default="fcp,reactive", help=f"comma-separated of {', '.join(PLANNERS)} "
                    "[%(default)s]")
     p.add_argument("--out", metavar="DIR", help="write the solution files here (default: a temporary folder)")
+    p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
+                   help="FCP's perceived positions get Gaussian noise of this σ [m] [%(default)s]")
+    p.add_argument("--heading-noise", type=float, default=0.0, metavar="RAD",
+                   help="FCP's perceived headings get Gaussian noise of this σ [rad] [%(default)s]")
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="FCP drives each scenario with noise seeds "
+                   "0 … N−1 [%(default)s]")
+    p.add_argument("--policies", default="", help="comma-separated decision policies FCP drives each scenario with "
+                   "(default: the default policy)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_cli, fail=p.error)
 
 
@@ -220,7 +275,13 @@ def _cli(args: Any) -> int:
     except ImportError as err:
         args.fail(f"the commonroad extra is not installed (pip install -e \".[commonroad]\"): {err}")
     try:
-        result = run(files, planners, Path(args.out) if args.out else None)
+        trials = Trials(position_noise=args.position_noise, heading_noise=args.heading_noise, seeds=args.seeds,
+                        policies=tuple(p.strip() for p in args.policies.split(",") if p.strip()))
+    except ValidationError as err:
+        first = err.errors()[0]
+        args.fail(f"--{str(first['loc'][0]).replace('_', '-')}: {first['msg']}")
+    try:
+        result = run(files, planners, Path(args.out) if args.out else None, trials, progress=not args.quiet)
     except ValueError as err:
         args.fail(str(err))
     if args.json:

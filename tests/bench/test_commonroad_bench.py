@@ -40,3 +40,24 @@ def test_an_unknown_planner_or_an_empty_folder_is_one_line(tmp_path, capsys):
     with pytest.raises(SystemExit) as unknown:
         main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "astar"])
     assert unknown.value.code == 2 and "unknown ['astar']" in capsys.readouterr().err
+
+
+def test_fcp_is_driven_once_per_policy_and_seed_under_the_noise_asked_for(tmp_path, capsys):
+    write_scenario(tmp_path / "ZAM_Fcp-1_6_T-1.xml", goal_x=60.0, parked_x=150.0)
+    assert main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--json", "--quiet",
+                 "--position-noise", "0.1", "--heading-noise", "0.02", "--seeds", "2", "--policies", "cost,risk",
+                 "--out", str(tmp_path / "solutions")]) == 0
+    result = bench_cr.BenchResult.model_validate(json.loads(capsys.readouterr().out))
+    assert sorted((r.policy, r.seed) for r in result.rows) == [("cost", 0), ("cost", 1), ("risk", 0), ("risk", 1)]
+    assert (result.trials.position_noise, result.trials.heading_noise) == (0.1, 0.02)
+    # the noise reaches the drives: the two seeds of one policy drive differently
+    by = {(r.policy, r.seed): r for r in result.rows}
+    assert by[("cost", 0)].cost != by[("cost", 1)].cost or by[("cost", 0)].steps != by[("cost", 1)].steps
+    assert result.summary[0].drives == 4 and result.summary[0].scenarios == 1
+    assert len(list((tmp_path / "solutions").glob("*.xml"))) == 4
+    with pytest.raises(SystemExit) as bad:
+        main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--policies", "coin"])
+    assert bad.value.code == 2 and "--policies: unknown ['coin']" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as negative:
+        main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--seeds", "0"])
+    assert negative.value.code == 2 and "--seeds" in capsys.readouterr().err
