@@ -170,10 +170,12 @@ class Controller:
         lo = max(prev - fall, -veh.max_decel)
         if must:
             lo = min(lo, max(a_here, -veh.max_decel))
-        if not behind:
+        if not behind and not must:
             # come to rest at constant jerk: |a| ≤ √(2·jerk_max·v) reaches a = 0 as v reaches 0 (its rise is
             # exactly jerk_max, the bound on rises), instead of the step to 0 a braking car makes when it
-            # stops; ≈ 0.15 m more to stop from 2 m/s², well inside stop_margin
+            # stops; ≈ 0.15 m more to stop from 2 m/s², well inside stop_margin. Not in a stop that must brake
+            # beyond comfort: the bound binds below v = a²/(2·jerk_max), 14 m/s at 6.5 m/s², and would
+            # overrun such a stop by metres (5 m from 15 m/s)
             lo = max(lo, -math.sqrt(2.0 * cfg.jerk_max * max(ego.speed, 0.0)))
         rise = prev + cfg.jerk_max * dt
         if not stopping and prev < -cfg.comfort_decel and a_here > -cfg.comfort_decel and ego.speed <= v_here + 1e-6:

@@ -586,6 +586,7 @@ def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
     assert x[-1] < 14.0  # … and rests before the blocked s (it once overran it by 1.1 m)
 
 
+HARD_BRAKING = Vehicle(max_speed=30.0, max_decel=8.0)  # a CommonRoad car's braking
 MUSHR = Vehicle(length=0.44, width=0.27, lf=0.15, lr=0.15, max_steer=0.34, max_speed=1.5, max_accel=2.0, max_decel=2.5)
 
 
@@ -609,6 +610,19 @@ def test_a_stop_seen_late_but_within_max_decel_is_made_before_the_blocked_s(vehi
     assert v[-1] < 0.05  # at rest, or creeping up to its rest line
     assert x[-1] < seen[0], f"rests {x[-1] - seen[0]:+.3f} m past the blocked s"
     assert accel.min() >= -vehicle.max_decel - 1e-9
+
+
+@pytest.mark.parametrize(("speed", "ahead"), [(15.0, 19.0), (20.0, 30.0)])
+def test_a_hard_stop_at_speed_is_made_before_the_blocked_s(speed, ahead):
+    # about 6.5 m/s² from 15 m/s, 8 m/s² the car's limit: the bound that brings the car to rest at constant jerk,
+    # |a| ≤ √(2·jerk_max·v), binds below v = a²/(2·jerk_max), 14 m/s here, and overran these stops by 1.9 and
+    # 0.4 m; a stop that must brake beyond comfort now brakes as its profile does, to rest
+    config = TrackerConfig.for_vehicle(HARD_BRAKING)
+    events, seen = sudden_stop(ahead)
+    log = command_stream(events, 5.0, speed, HARD_BRAKING, config, cruise=lambda t: speed)
+    t, accel, v, emergency, x = log.T
+    assert v.min() < 0.05 and x.max() < seen[0], f"reaches {x.max() - seen[0]:+.3f} m past the blocked s"
+    assert accel.min() >= -HARD_BRAKING.max_decel - 1e-9
 
 
 def two_detours(n: int = 121) -> Path:

@@ -128,7 +128,7 @@ def test_a_yield_stop_that_cannot_end_before_the_swerve_is_driven_in_the_ego_lan
     car = CarModel(vehicle, CarState(x=0.0, y=0.0, yaw=0.0, speed=23.0))
     limit = 0.5 * vehicle.width + 0.5 * 1.9 + TrackerConfig().lateral_clearance
     worst = -np.inf  # the ego's largest y while the car is alongside [m]
-    for i in range(400):
+    for i in range(600):
         t, st = 0.01 * i, car.state
         ego = EgoState(x=st.x, y=st.y, yaw=st.yaw, speed=st.speed, steer=st.steer, accel=st.accel, stamp=t)
         if i % 10 == 0:
