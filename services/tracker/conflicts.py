@@ -108,20 +108,22 @@ class _Conflicts:
 
     def side_bounds(self, m: _Mover) -> tuple[float, float] | None:
         """(d_lo, d_hi) [m]: the path within these stays out of m's lateral band (`lateral_limit`) for as long as
-        m is predicted (to rest_horizon), when m keeps to one side of the path at the ego (a car in the next
-        lane); None when it does not (a crosser). The path at the ego may lie in the band already (a swerve
-        begun): the bounds then take the ego back out of it."""
+        m is predicted (to rest_horizon), when m keeps to one side of the ego, its body clear of the ego's across
+        all along (a car in the next lane); None when it does not (a crosser, a car in the ego's lane). A bound
+        never lies beyond the ego's own d (`d_ego`): it stops the ego moving on into the band, it never moves
+        the ego sideways."""
         dt = self.config.speed_profile_dt
         valid, _, d, _ = m.at(np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt))
         if not valid.any():
             return None
         d = d[valid]
         d_ego = self.d_ego()
+        apart = self.ego_half_width + m.half_width
         limit = self.lateral_limit(m)
-        if float(d.min()) > d_ego:
-            return (-np.inf, float(d.min()) - limit)
-        if float(d.max()) < d_ego:
-            return (float(d.max()) + limit, np.inf)
+        if float(d.min()) - apart >= d_ego:
+            return (-np.inf, max(float(d.min()) - limit, d_ego))
+        if float(d.max()) + apart <= d_ego:
+            return (min(float(d.max()) + limit, d_ego), np.inf)
         return None
 
     def comes_alongside(self, m: _Mover) -> bool:

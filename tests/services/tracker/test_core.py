@@ -777,3 +777,15 @@ def test_the_car_held_out_of_last_cycle_is_held_out_until_it_has_come_alongside(
     assert float(np.max(coming.held_path.d)) <= 3.5 - limit + 1e-9
     assert planned(40.0, "next_lane").held_path is None  # past the ego
     assert planned(-20.0, None).held_path is None  # never held out: the decision alone counts
+
+
+def test_a_car_ahead_in_the_ego_lane_is_never_a_reason_to_hold_the_path_beside_it():
+    # the ego 0.2 m left of its lane's centre, a slow car ahead on the centre line, the yield a stop behind it:
+    # the car is not beside the ego's lane, so no bound may take the path sideways past it (a bound that did
+    # turned the stop into a lane change round a braking lead car)
+    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
+    lead = mover("lead", s=30.0, d=0.0, vs=2.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(lane_change_swerve(), PathStatus.OPTIMAL, ego_at(20.0, y=0.2), 0.0, 20.0, vehicle, None, [lead],
+                   CFG, static=[parked("parked", s=47.0, d=0.0)], keeping_out="lead")
+    assert p.decision is SpeedDecision.YIELD and p.stop_s is not None
+    assert p.held_path is None and p.held_for is None
