@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -88,7 +89,13 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     step = 0
     goal = scenario.goal.s + config.goal_overrun
     s_now = float(ref.to_frenet(np.array([world.ego_state().x, world.ego_state().y]))[0])
+    # a CommonRoad solution holds the states at the scenario's time steps: once the goal is reached, the drive
+    # goes on to the next step, or the solution may end just before the region with no state inside it
+    src_dt = scenario.source.dt if scenario.source is not None else None
+    end_at: float | None = None
     while world.t < scenario.time_limit:
+        if end_at is not None and world.t >= end_at - 1e-9:
+            break
         ego = world.ego_state()
         is_cycle = step % steps_per_plan == 0
         if is_cycle:
@@ -115,13 +122,21 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
         if progress and is_cycle:
             progress(world.t)
         s_now = float(ref.to_frenet(np.array([ego.x, ego.y]))[0])
+        if end_at is not None:
+            continue
         if not scenario.goal.timed and s_now >= goal:
-            break
-        if scenario.goal.timed:
+            reached = True
+        elif scenario.goal.timed:
             speed_now = world.ego_state().speed
-            past = scenario.goal.s_max is not None and s_now > scenario.goal.s_max + config.goal_overrun
-            if past or bool(scenario.goal.reached(np.array([s_now]), np.array([world.t]), np.array([speed_now]))[0]):
+            if scenario.goal.s_max is not None and s_now > scenario.goal.s_max + config.goal_overrun:
+                break  # past the region
+            reached = bool(scenario.goal.reached(np.array([s_now]), np.array([world.t]), np.array([speed_now]))[0])
+        else:
+            reached = False
+        if reached:
+            if src_dt is None:
                 break
+            end_at = math.ceil(world.t / src_dt - 1e-6) * src_dt
     ego = world.ego_state()
     log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
             [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True, steer=ego.steer)

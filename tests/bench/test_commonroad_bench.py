@@ -51,8 +51,8 @@ def test_fcp_is_driven_once_per_policy_and_seed_under_the_noise_asked_for(tmp_pa
     assert sorted((r.policy, r.seed) for r in result.rows) == [("cost", 0), ("cost", 1), ("risk", 0), ("risk", 1)]
     assert (result.trials.position_noise, result.trials.heading_noise) == (0.1, 0.02)
     # the noise reaches the drives: the two seeds of one policy drive differently
-    by = {(r.policy, r.seed): r for r in result.rows}
-    assert by[("cost", 0)].cost != by[("cost", 1)].cost or by[("cost", 0)].steps != by[("cost", 1)].steps
+    by = {(r.policy, r.seed): Path(r.solution).read_text() for r in result.rows}
+    assert by[("cost", 0)] != by[("cost", 1)]
     assert result.summary[0].drives == 4 and result.summary[0].scenarios == 1
     assert len(list((tmp_path / "solutions").glob("*.xml"))) == 4
     with pytest.raises(SystemExit) as bad:

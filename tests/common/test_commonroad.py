@@ -120,6 +120,22 @@ def test_the_solution_round_trips_through_commonroads_reader_and_checker(tmp_pat
     assert verdict["goal_reached"] and verdict["feasible"] and not verdict["collision"]
 
 
+def test_the_drive_ends_on_a_time_step_of_the_scenario_with_a_state_in_the_goal(tmp_path):
+    # the solution holds the states at the scenario's steps (0.1 s): a drive that ended the moment the goal was
+    # reached, between two steps, could leave no state inside the region (tools/traffic_scenarios'
+    # cutin_G24_15_2.5: goal reached at 18.42 s, the last state at 18.4 s 0.3 m short of it, not valid)
+    xml = tmp_path / "ZAM_Fcp-1_7_T-1.xml"
+    write_scenario(xml, goal_x=60.0, parked_x=150.0)
+    sc = commonroad.convert(xml).scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    t_end = float(outcome.states[-1, 0])
+    assert t_end / DT == pytest.approx(round(t_end / DT), abs=1e-6), t_end
+    last = commonroad.ks_states(sc, outcome.states)[-1]
+    cr, problems = commonroad.read(xml)
+    (problem,) = problems.planning_problem_dict.values()
+    assert problem.goal.is_reached(last), (last.position, last.time_step)
+
+
 def test_a_car_merging_in_behind_and_a_lead_car_at_the_ego_speed_leave_the_ego_at_its_speed(tmp_path):
     # neither is met on the way (the lead car stays 60 m ahead, the merger behind): no swerve, no slowing,
     # so the merger that does not react to the ego never runs into it
