@@ -49,6 +49,7 @@ class SpeedProfile:
     # (`plan_speed`, keep-out); None: the path given
     held_path: Path | None = None
     held_for: str | None = None  # the car held_path keeps the ego out of the band of
+    clear: bool = True  # the profile clears the dynamic obstacles' predictions; False: a YIELD's earliest stop, none did
 
     def speed_at(self, s: float) -> float:
         """Planned speed at s [m/s] (held beyond the ends)."""

@@ -186,11 +186,11 @@ def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, ve
               yielding_to: frozenset[str], passing: frozenset[str],
               keeping_out: str | None) -> tuple[Path, str] | None:
     """The path held out of a car's band, and that car's id: the car a YIELD profile yields to, when the
-    profile comes to rest only past where the path enters that band, or `keeping_out` while it has still to
-    come alongside; only while a stop at max_decel short of the static obstacles on the held path is still
-    possible. Else None (see `plan_speed`)."""
-    # a yield without a stop lets the car by while slowing: the path as planned
-    yielded = profile.obstacle_id if profile.decision is SpeedDecision.YIELD and profile.stop_s is not None else None
+    profile is the earliest stop taken for want of one that clears the car (`SpeedProfile.clear`) and it comes
+    to rest only past where the path enters that band, or `keeping_out` while it has still to come alongside;
+    only while a stop at max_decel short of the static obstacles on the held path is still possible. Else
+    None (see `plan_speed`)."""
+    yielded = profile.obstacle_id if profile.decision is SpeedDecision.YIELD else None
     if keeping_out is None and yielded is None:
         return None
     cars = {o.id: _Mover.of(o, config) for o in dynamic  # a pedestrian keeps to no lane
@@ -212,8 +212,11 @@ def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, ve
     outside = np.flatnonzero((d < bounds[0]) | (d > bounds[1]))
     if outside.size == 0:
         return None  # the path stays out of the band
-    if car != keeping_out and profile.stop_s is not None and profile.stop_s < float(track.s[track.k0 + outside[0]]):
-        return None  # the yield rests before the band
+    if car != keeping_out and (profile.clear or profile.stop_s is None
+                               or profile.stop_s < float(track.s[track.k0 + outside[0]])):
+        # the yield clears the car by the conflict checks (resting inside its band is then the profile's
+        # choice: the car is far off, `band_start`), or it rests before the band
+        return None
     held = _held_out(path, *bounds)
     hit = first_static_hit(held, _Track.of(held, ego_s), static, vehicle.length, vehicle.width, config.static_margin)
     if hit is not None and max(float(ego.speed), 0.0) ** 2 / (2.0 * vehicle.max_decel) > hit.s - ego_s:
@@ -320,10 +323,11 @@ def _plan_on(
 
     lines: dict[int, float] = {}  # id(candidate) → the yield's stop line it aims at, before snapping to a knot
 
-    def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float) -> SpeedProfile:
+    def result(c: _Candidate, decision: SpeedDecision, obstacle_id: str | None, cost: float,
+               clear: bool = True) -> SpeedProfile:
         return SpeedProfile(
             s=track.s.copy(), l=track.l, v=c.v, t=c.t, accel=c.accel, decision=decision,
-            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost, stop_line=lines.get(id(c), c.stop_s),
+            stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost, stop_line=lines.get(id(c), c.stop_s), clear=clear,
         )
 
     for m in checks.movers:
@@ -402,7 +406,8 @@ def _plan_on(
             return result(nominal, SpeedDecision.PASS, conflict[1].id, nominal_cost)
     if best is None:
         chosen = min(stop_candidates, key=lambda c: c.stop_s if c.stop_s is not None else math.inf)
-        best = (_cost(_sample(chosen, track, tau), cruise, config), chosen)
+        return result(chosen, SpeedDecision.YIELD, conflict[1].id, _cost(_sample(chosen, track, tau), cruise, config),
+                      clear=False)
     return result(best[1], SpeedDecision.YIELD, conflict[1].id, best[0])
 
 

@@ -723,15 +723,17 @@ def lane_change_swerve(n: int = 101) -> Path:
 
 
 def test_a_yield_to_a_car_in_the_next_lane_that_cannot_end_before_the_swerve_ends_in_the_ego_lane():
-    # the path swerves round a parked car into the next lane, where a faster car comes up from 10 m behind;
-    # at 23 m/s the ego cannot stop before the path enters that car's band, even at max_decel: it must not
-    # follow the swerve into the car's side while braking, but brake in its lane short of the parked car
+    # the path swerves round a parked car into the next lane, where a car at 16 m/s is 3 m behind the ego at
+    # 18 m/s: no stop nor slow-down clears that car (it is alongside wherever the ego could rest in the
+    # band), so the yield is the earliest stop, which rests inside the band; the ego must not follow the swerve
+    # into the car's side while braking, but brake in its lane short of the parked car
     vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
     path, parked_car = lane_change_swerve(), parked("parked", s=47.0, d=0.0)
-    car = mover("next_lane", s=-10.0, d=3.5, vs=26.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    car = mover("next_lane", s=15.0, d=3.5, vs=16.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
     limit = 0.5 * vehicle.width + 0.5 * 1.9 + CFG.lateral_clearance
-    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(23.0), 0.0, 23.0, vehicle, None, [car], CFG, static=[parked_car])
-    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "next_lane"
+    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(18.0, x=18.0), 18.0, 18.0, vehicle, None, [car], CFG,
+                   static=[parked_car])
+    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "next_lane" and p.held_for == "next_lane"
     assert p.held_path is not None and float(np.max(p.held_path.d)) <= 3.5 - limit + 1e-9
     assert p.stop_s is not None and not ego_box_overlaps(p.held_path, p.stop_s, parked_car)
     assert float(np.min(p.accel)) >= -vehicle.max_decel - 1e-9
@@ -740,11 +742,21 @@ def test_a_yield_to_a_car_in_the_next_lane_that_cannot_end_before_the_swerve_end
     t = np.arange(0.0, 8.0, 0.05)
     fin = np.isfinite(p.t)
     s = np.interp(t, p.t[fin], p.s[fin])
-    alongside = np.abs(-10.0 + 26.0 * t - s) < 0.5 * vehicle.length + 0.5 * 4.6
+    alongside = np.abs(15.0 + 16.0 * t - s) < 0.5 * vehicle.length + 0.5 * 4.6
     assert alongside.any()
     band_edge = 3.5 - limit
     assert np.all(np.interp(s[alongside], p.held_path.s, p.held_path.d) <= band_edge + 1e-9)
     assert np.any(np.interp(s[alongside], path.s, path.d) > band_edge)
+
+
+def test_a_yield_that_clears_the_next_lane_car_follows_the_path_as_planned():
+    # 10 m behind at 26 m/s, the car passes before the ego, stopping in time, gets into its band: the yield
+    # clears it, and the path is not held
+    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
+    car = mover("next_lane", s=-10.0, d=3.5, vs=26.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
+    p = plan_speed(lane_change_swerve(), PathStatus.OPTIMAL, ego_at(23.0), 0.0, 23.0, vehicle, None, [car], CFG,
+                   static=[parked("parked", s=47.0, d=0.0)])
+    assert p.decision is SpeedDecision.YIELD and p.clear and p.held_path is None
 
 
 def test_a_yield_that_rests_before_the_next_lane_car_band_follows_the_path_as_planned():
