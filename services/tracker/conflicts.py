@@ -90,6 +90,11 @@ class _Conflicts:
     def d_path(self, s: Array) -> Array:
         return np.interp(s, self.path.s, self.path.d)
 
+    def rest_tau(self) -> Array:
+        """The check's times from now to rest_horizon, speed_profile_dt apart [s]."""
+        dt = self.config.speed_profile_dt
+        return np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt)
+
     def d_ego(self) -> float:
         """The ego's d now [m]: the path's at s_ego plus the ego's offset from it."""
         return float(self.d_path(np.array([self.track.s_ego]))[0]) + self.ego_offset
@@ -112,8 +117,7 @@ class _Conflicts:
         all along (a car in the next lane); None when it does not (a crosser, a car in the ego's lane). A bound
         never lies beyond the ego's own d (`d_ego`): it stops the ego moving on into the band, it never moves
         the ego sideways."""
-        dt = self.config.speed_profile_dt
-        valid, _, d, _ = m.at(np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt))
+        valid, _, d, _ = m.at(self.rest_tau())
         if not valid.any():
             return None
         d = d[valid]
@@ -129,8 +133,7 @@ class _Conflicts:
     def comes_alongside(self, m: _Mover) -> bool:
         """m's body is alongside the ego's where it stands now (half-lengths), now or later in its prediction
         (to rest_horizon): it has not yet passed the ego standing here."""
-        dt = self.config.speed_profile_dt
-        valid, s, _, _ = m.at(np.arange(0.0, self.config.rest_horizon + 0.5 * dt, dt))
+        valid, s, _, _ = m.at(self.rest_tau())
         return bool(np.any(valid & (np.abs(s - self.track.s_ego) < m.half_length + self.ego_half_length)))
 
     def follows(self, m: _Mover, s: float, d: float, s_dot: float) -> bool:
@@ -218,8 +221,7 @@ class _Conflicts:
         """
         tr = self.track
         half = m.half_length + self.ego_half_length
-        tau = np.arange(0.0, self.config.rest_horizon + 0.5 * self.config.speed_profile_dt,
-                        self.config.speed_profile_dt)
+        tau = self.rest_tau()
         valid, so, do, sdo = m.at(tau)
         if not valid.any() or so[valid][0] + half <= tr.s_ego or self.follows(m, so[valid][0], do[valid][0],
                                                                                sdo[valid][0]):

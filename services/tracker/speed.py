@@ -190,9 +190,12 @@ def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, ve
     to rest only past where the path enters that band, or `keeping_out` while it has still to come alongside;
     only while a stop at max_decel short of the static obstacles on the held path is still possible. Else
     None (see `plan_speed`)."""
-    yielded = profile.obstacle_id if profile.decision is SpeedDecision.YIELD else None
+    # a yield that clears the car by the conflict checks may rest inside its band (the car is far off,
+    # `band_start`); one without a stop lets it by while slowing: the path as planned, either way
+    earliest = profile.decision is SpeedDecision.YIELD and not profile.clear and profile.stop_s is not None
+    yielded = profile.obstacle_id if earliest else None
     if keeping_out is None and yielded is None:
-        return None
+        return None  # most cycles: nothing to hold, nothing built
     cars = {o.id: _Mover.of(o, config) for o in dynamic  # a pedestrian keeps to no lane
             if o.kind is ObstacleKind.VEHICLE and o.id in (keeping_out, yielded)}
     track = _Track.of(path, ego_s)
@@ -212,11 +215,8 @@ def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, ve
     outside = np.flatnonzero((d < bounds[0]) | (d > bounds[1]))
     if outside.size == 0:
         return None  # the path stays out of the band
-    if car != keeping_out and (profile.clear or profile.stop_s is None
-                               or profile.stop_s < float(track.s[track.k0 + outside[0]])):
-        # the yield clears the car by the conflict checks (resting inside its band is then the profile's
-        # choice: the car is far off, `band_start`), or it rests before the band
-        return None
+    if car != keeping_out and profile.stop_s is not None and profile.stop_s < float(track.s[track.k0 + outside[0]]):
+        return None  # the earliest stop rests before the band
     held = _held_out(path, *bounds)
     hit = first_static_hit(held, _Track.of(held, ego_s), static, vehicle.length, vehicle.width, config.static_margin)
     if hit is not None and max(float(ego.speed), 0.0) ** 2 / (2.0 * vehicle.max_decel) > hit.s - ego_s:
