@@ -227,7 +227,7 @@ def markdown(result: BenchResult) -> str:
     for r in result.rows:
         who = f"{r.planner} {r.policy or 'default'}/{r.seed}" if several and r.planner == "fcp" else r.planner
         lines.append(f"| {r.scenario} | {who} | {'yes' if r.goal_reached else 'no'} | "
-                     f"{'yes' if r.collision else 'no'} | {'yes' if r.off_road else 'no'} | "
+                     f"{'yes' if r.collision else 'no'} | {'n/a' if r.off_road is None else 'yes' if r.off_road else 'no'} | "
                      f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function}) | "
                      f"{num(r.plan_ms_p50, '.2f')} / {num(r.plan_ms_max, '.1f')} | {num(r.max_abs_jerk)} | "
                      f"{r.message[:90].replace('|', '/')} |")

@@ -6,10 +6,15 @@ loads it for a `.xml` scenario, `fcp convert` and `fcp bench commonroad` when th
 
 One planning problem becomes one drive along one reference path:
 
-- the reference path is commonroad-route-planner's through the lanelet network, extended straight at
-  both ends (`EXTEND_BACK`, `EXTEND_AHEAD`) so the start never sits on its first point;
+- the reference path is commonroad-route-planner's through the lanelet network, its kinks rounded to a
+  radius of at least `MIN_RADIUS` (lanelet centre lines of real maps jog where a lane widens or a bay
+  starts, down to radii under 1 m), extended straight at both ends (`EXTEND_BACK`, `EXTEND_AHEAD`) so the
+  start never sits on its first point;
 - the road limits along s are where the normal to the path at each station leaves the union of the
-  route's lanelets and their neighbours in either direction (same- and opposite-direction lanes);
+  route's lanelets and their neighbours in either direction (same- and opposite-direction lanes), and on
+  the inside of a bend at most `CENTRE_FRACTION` of the way to its centre of curvature: beyond it the
+  normals cross, a point has no single (s, d), and a corridor there lets the ego overlap what it sees
+  beside it in Frenet coordinates;
 - static obstacles keep their pose and box, dynamic ones their given states over time (CommonRoad's
   rule: in the scene from the first to the last state); pedestrians stay pedestrians;
 - the goal is the s-range its position covers on the path, its time window and speed interval.
@@ -22,7 +27,11 @@ one line each, in `Conversion.warnings`.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import warnings as _warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +53,9 @@ EXTEND_BACK = 30.0  # [m] of straight reference path added before the route's fi
 EXTEND_AHEAD = 60.0  # [m] added after its last point
 STATION_STEP = 1.0  # [m] between the stations of the road profile
 RESAMPLE_STEP = 1.0  # [m] between the waypoints written
+MIN_RADIUS = 8.0  # [m] the reference path's least radius of curvature, about a tight urban corner's
+CENTRE_FRACTION = 0.8  # [-] of the radius 1/κ inside a bend the road limits reach at most
+BEND_WINDOW = 5.0  # [m] along s either side of a station whose sharpest bend sets that station's limit
 DOMAIN_MARGIN = 30.0  # [m] |d| beyond which an obstacle state lies outside the path's projection domain
 DEFAULT_VEHICLE_TYPE = 2  # BMW 320i, the type of most CommonRoad benchmark ids (KS2, ST2, …)
 PEDESTRIAN_TYPES = {ObstacleType.PEDESTRIAN}
@@ -189,7 +201,7 @@ def _extended(points: np.ndarray) -> np.ndarray:
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
     n = max(2, math.ceil(arc[-1] / RESAMPLE_STEP) + 1)
     stations = np.linspace(0.0, arc[-1], n)
-    pts = np.c_[np.interp(stations, arc, points[:, 0]), np.interp(stations, arc, points[:, 1])]
+    pts = _rounded(np.c_[np.interp(stations, arc, points[:, 0]), np.interp(stations, arc, points[:, 1])])
     back = pts[0] - pts[1]
     ahead = pts[-1] - pts[-2]
     back /= np.linalg.norm(back)
@@ -197,6 +209,26 @@ def _extended(points: np.ndarray) -> np.ndarray:
     before = [pts[0] + back * k for k in np.arange(EXTEND_BACK, 0.0, -RESAMPLE_STEP * 5)]
     after = [pts[-1] + ahead * k for k in np.arange(RESAMPLE_STEP * 5, EXTEND_AHEAD + 1e-9, RESAMPLE_STEP * 5)]
     return np.vstack([*before, pts, *after])
+
+
+def _rounded(pts: np.ndarray, max_iterations: int = 3000) -> np.ndarray:
+    """`pts` (evenly spaced [m]) with every bend sharper than 1/MIN_RADIUS rounded off: each point there and
+    its neighbours move halfway to their neighbours' midpoint (Laplacian smoothing, the ends fixed) until no
+    bend is sharper. Gentle stretches keep their points."""
+    pts = pts.copy()
+    for _ in range(max_iterations):
+        if len(pts) < 3:
+            break
+        seg = np.diff(pts, axis=0)
+        length = np.linalg.norm(seg, axis=1)
+        turn = np.abs(np.diff(np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))))
+        sharp = turn > 0.5 * (length[1:] + length[:-1]) / MIN_RADIUS
+        if not sharp.any():
+            break
+        near = np.convolve(sharp, np.ones(5), mode="same") > 0  # the sharp points and two either side
+        move = 0.5 * (0.5 * (pts[:-2] + pts[2:]) - pts[1:-1])
+        pts[1:-1] += np.where(near[:, None], move, 0.0)
+    return pts
 
 
 def _road_lanelets(network: Any, route_ids: list[int]) -> list[Any]:
@@ -224,15 +256,16 @@ def _profile(ref: ReferencePath, lanelets: list[Any]) -> tuple[list[float], list
     area = unary_union([ShapelyPolygon(lanelet.polygon.vertices).buffer(0.01) for lanelet in lanelets])
     stations = np.arange(0.0, ref.length, STATION_STEP)
     reach = 60.0
+    right_reach, left_reach = _bend_reach(ref, stations, reach)
     rows: list[tuple[float, float, float]] = []
-    for s in stations:
-        a = ref.to_cartesian(s, -reach)
-        b = ref.to_cartesian(s, reach)
+    for s, to_right, to_left in zip(stations, right_reach, left_reach, strict=True):
+        a = ref.to_cartesian(s, -to_right)
+        b = ref.to_cartesian(s, to_left)
         cut = LineString([tuple(a), tuple(b)]).intersection(area)
         pieces = [g for g in getattr(cut, "geoms", [cut]) if not g.is_empty and g.length > 0]
         for piece in pieces:
             coords = np.asarray(piece.coords, dtype=float)
-            d = (np.linalg.norm(coords - a, axis=1) - reach)
+            d = (np.linalg.norm(coords - a, axis=1) - to_right)
             lo, hi = float(d.min()), float(d.max())
             if lo <= 0.0 <= hi and hi - lo > 0.5:
                 rows.append((float(s), max(lo, -99.0), min(hi, 99.0)))
@@ -241,6 +274,21 @@ def _profile(ref: ReferencePath, lanelets: list[Any]) -> tuple[list[float], list
         raise ScenarioError("road: the reference path runs outside every lanelet of the route")
     s_out, right, left = (list(v) for v in zip(*rows, strict=True))
     return s_out, right, left
+
+
+def _bend_reach(ref: ReferencePath, stations: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """How far [m] to the right and to the left of each station the road may reach: `reach`, or on the
+    inside of a bend within ±BEND_WINDOW `CENTRE_FRACTION`/κ, short of where the normals cross (1 − κd = 0)."""
+    fine = np.arange(0.0, ref.length + 0.25, 0.25)
+    kappa = ref.curvature(fine)
+    half = round(BEND_WINDOW / 0.25)
+    padded = np.pad(kappa, half, mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)
+    idx = np.clip(np.searchsorted(fine, stations), 0, len(fine) - 1)
+    left_bend = np.maximum(windows.max(axis=1)[idx], 0.0)  # κ > 0: the centre lies to the left
+    right_bend = np.maximum(-windows.min(axis=1)[idx], 0.0)
+    with np.errstate(divide="ignore"):
+        return (np.minimum(reach, CENTRE_FRACTION / right_bend), np.minimum(reach, CENTRE_FRACTION / left_bend))
 
 
 def _lane_width(cr: Any, route: Any) -> float:
@@ -434,7 +482,9 @@ def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, comp
 def check_solution(scenario_file: str | Path, solution_file: str | Path) -> dict[str, Any]:
     """CommonRoad's own verdict on a solution file: `valid_solution`, and which check failed.
 
-    Keys: valid, goal_reached, collision (with an obstacle), off_road (a lanelet-boundary collision),
+    Keys: valid, goal_reached, collision (with an obstacle), off_road (a lanelet-boundary collision; None where
+    the checker cannot build the road boundary of the map, see `endless_lane_section`, or fails building it,
+    and then valid is False),
     feasible (the KS transitions), cost (the solution's cost function, None where it cannot be
     evaluated), cost_function, message (the first failure, empty when valid)."""
     from commonroad.common.solution import CommonRoadSolutionReader
@@ -445,28 +495,80 @@ def check_solution(scenario_file: str | Path, solution_file: str | Path) -> dict
     out: dict[str, Any] = {"valid": False, "goal_reached": False, "collision": False, "off_road": False,
                            "feasible": False, "cost": None, "cost_function": solution.cost_ids[0], "message": ""}
     messages: list[str] = []
+    raised: dict[str, Exception] = {}
 
     def check(name: str, fn: Any) -> Any:
         try:
-            with _warnings.catch_warnings():
+            with _warnings.catch_warnings(), _stdout_to_stderr():
                 _warnings.simplefilter("ignore")
                 return fn()
         except Exception as err:  # noqa: BLE001 — the checker raises its exceptions instead of returning False
             messages.append(f"{name}: {type(err).__name__}: {err}".replace("\n", " "))
+            raised[name] = err
             return None
 
     out["goal_reached"] = bool(check("goal_reached", lambda: sc.goal_reached(cr, problems, solution)))
     out["collision"] = check("obstacle_collision", lambda: sc.obstacle_collision(cr, problems, solution)) is None
-    out["off_road"] = check("boundary_collision", lambda: sc.boundary_collision(cr, problems, solution)) is None
+    looping = endless_lane_section(cr.lanelet_network)
+    if looping is None:
+        out["off_road"] = check("boundary_collision", lambda: sc.boundary_collision(cr, problems, solution)) is None
+        if out["off_road"] and not isinstance(raised["boundary_collision"], sc.CollisionException):
+            out["off_road"] = None  # the checker failed on the map (e.g. its triangulation), it found no collision
+    else:  # the checker's road boundary would never be built (valid_solution builds it too)
+        out["off_road"] = None
+        messages.append(f"boundary_collision: not checked: lanelet {looping}'s neighbours form a loop, on which "
+                        "commonroad-drivability-checker's road boundary construction does not end")
     feasible = check("feasibility", lambda: sc.solution_feasible(solution, cr.dt, problems))
     out["feasible"] = bool(feasible) and all(r[0] for r in feasible.values())
     if feasible is not None and not out["feasible"]:
         messages.append("feasibility: a KS transition is not feasible")
-    valid = check("valid_solution", lambda: sc.valid_solution(cr, problems, solution))
-    out["valid"] = bool(valid and valid[0])
+    if looping is None:
+        valid = check("valid_solution", lambda: sc.valid_solution(cr, problems, solution))
+        out["valid"] = bool(valid and valid[0])
     out["cost"] = _cost(cr, problems, solution)
     out["message"] = messages[0] if messages else ""
     return out
+
+
+@contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """File descriptor 1 onto 2 for a while: the road-boundary triangulation (the C library `triangle`) prints
+    its internal errors to stdout, into a `--json` result."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def endless_lane_section(network: Any) -> int | None:
+    """A lanelet from which commonroad-drivability-checker's lane-section walk (boundary/lanelet_bounds.py:
+    to the rightmost neighbour, then leftwards, each step turning round where the neighbour runs the other way)
+    never ends, because the neighbours form a loop (seen on rounD's DEU_Neuweiler map); None if none does."""
+    for lanelet in network.lanelets:
+        current, direction = lanelet, True
+        for rightwards in (True, False):
+            seen: set[tuple[int, bool]] = set()
+            while True:
+                to_right = rightwards == direction  # the walk's side, in this lanelet's own direction
+                nxt = current.adj_right if to_right else current.adj_left
+                if nxt is None:
+                    break
+                if (current.lanelet_id, direction) in seen:
+                    return int(lanelet.lanelet_id)
+                seen.add((current.lanelet_id, direction))
+                same = current.adj_right_same_direction if to_right else current.adj_left_same_direction
+                direction = direction == same
+                current = network.find_lanelet_by_id(nxt)
+                if current is None:  # a dangling id: the checker fails there, it does not loop
+                    break
+            if current is None:
+                break
+    return None
 
 
 def _cost(cr: Any, problems: Any, solution: Any) -> float | None:

@@ -96,7 +96,8 @@ class CommonRoadVerdict(BaseModel):
     valid: bool = Field(description="commonroad_dc valid_solution: goal, start, no collision, on the road, feasible")
     goal_reached: bool = Field(description="the planning problem's goal reached (position, time, speed, orientation)")
     collision: bool = Field(description="a collision with an obstacle of the scenario")
-    off_road: bool = Field(description="a collision with the lanelet network's boundary")
+    off_road: bool | None = Field(description="a collision with the lanelet network's boundary; null: not checked "
+                                               "(the checker cannot build this map's boundary, see message)")
     feasible: bool = Field(description="every KS transition feasible for the vehicle type")
     cost: float | None = Field(description="the solution's cost (cost function below); null where not evaluated")
     cost_function: str = Field(description="CommonRoad cost function id")

@@ -25,6 +25,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -81,19 +82,68 @@ def braking(v0: float, t0: float, decel: float, v_min: float = 0.0, t_go: float 
     return v_of
 
 
-def write(path: Path, name: str, spec: Spec) -> None:
-    """One scenario file, `name` its map name (letters and digits)."""
+def trajectory_obstacle(cr: Any, xy: np.ndarray, obstacle_type: str = "CAR") -> None:
+    """Add to scenario `cr` a car (4.6 × 1.9 m) at positions `xy` [m], one row per time step from 0; its
+    orientation and speed follow from the positions."""
+    from commonroad.geometry.shape import Rectangle
+    from commonroad.prediction.prediction import TrajectoryPrediction
+    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType
+    from commonroad.scenario.state import CustomState, InitialState
+    from commonroad.scenario.trajectory import Trajectory
+
+    xs, ys = xy[:, 0], xy[:, 1]
+    dx, dy = np.gradient(xs), np.gradient(ys)
+    speed = np.hypot(dx, dy) / cr.dt
+    yaw = np.arctan2(dy, dx)
+    for k in range(1, len(yaw)):  # at rest the heading is kept, not arctan2(0, 0)
+        if speed[k] < 1e-3:
+            yaw[k] = yaw[k - 1]
+    shape = Rectangle(4.6, 1.9)
+    states = [CustomState(position=xy[k].copy(), orientation=float(yaw[k]), velocity=float(speed[k]), time_step=k)
+              for k in range(1, len(xy))]
+    cr.add_objects(DynamicObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType[obstacle_type], obstacle_shape=shape,
+        initial_state=InitialState(position=xy[0].copy(), orientation=float(yaw[0]), velocity=float(speed[0]),
+                                   time_step=0),
+        prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), shape)))
+
+
+def parked_car(cr: Any, xy: np.ndarray, yaw: float) -> None:
+    """Add to scenario `cr` a parked car (4.6 × 1.9 m) at `xy` [m] heading `yaw` [rad]."""
+    from commonroad.geometry.shape import Rectangle
+    from commonroad.scenario.obstacle import ObstacleType, StaticObstacle
+    from commonroad.scenario.state import InitialState
+
+    cr.add_objects(StaticObstacle(
+        obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PARKED_VEHICLE,
+        obstacle_shape=Rectangle(4.6, 1.9),
+        initial_state=InitialState(position=np.asarray(xy, dtype=float), orientation=float(yaw), velocity=0.0,
+                                   time_step=0)))
+
+
+def write_problem(path: Path, cr: Any, start: np.ndarray, yaw: float, speed: float, goal_center: np.ndarray,
+                  goal_yaw: float, goal_size: tuple[float, float], window: tuple[int, int], author: str) -> None:
+    """Write `cr` with one planning problem: the ego at `start` [m] heading `yaw` [rad] at `speed` [m/s], its goal
+    a box `goal_size` (length, width) [m] at `goal_center` heading `goal_yaw`, within `window` [steps]."""
     from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
     from commonroad.common.util import Interval
     from commonroad.geometry.shape import Rectangle
     from commonroad.planning.goal import GoalRegion
     from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
-    from commonroad.prediction.prediction import TrajectoryPrediction
-    from commonroad.scenario.lanelet import Lanelet, LaneletNetwork
-    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticObstacle
-    from commonroad.scenario.scenario import Scenario, ScenarioID
     from commonroad.scenario.state import CustomState, InitialState
-    from commonroad.scenario.trajectory import Trajectory
+
+    box = Rectangle(goal_size[0], goal_size[1], center=np.asarray(goal_center, dtype=float), orientation=goal_yaw)
+    goal = GoalRegion([CustomState(position=box, time_step=Interval(*window))])
+    problem = PlanningProblem(1, InitialState(position=np.asarray(start, dtype=float), orientation=float(yaw),
+                                              velocity=float(speed), time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
+    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author=author, affiliation="", source="synthetic",
+                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+
+
+def write(path: Path, name: str, spec: Spec) -> None:
+    """One scenario file, `name` its map name (letters and digits)."""
+    from commonroad.scenario.lanelet import Lanelet, LaneletNetwork
+    from commonroad.scenario.scenario import Scenario, ScenarioID
 
     cr = Scenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name=name, map_id=1))
     net = LaneletNetwork()
@@ -110,31 +160,15 @@ def write(path: Path, name: str, spec: Spec) -> None:
             left_vertices=np.c_[x, np.full_like(x, left)], right_vertices=np.c_[x, np.full_like(x, right)],
             center_vertices=np.c_[x, np.full_like(x, 0.5 * (left + right))], lanelet_id=i + 1, **adjacent))
     cr.add_objects(net)
-    shape = Rectangle(4.6, 1.9)
+    t = DT * np.arange(steps + 1)
     for car in spec.cars:
-        t = DT * np.arange(steps + 1)
         v = np.array([car.v(tt) for tt in t])
         xs = car.x0 + np.r_[0.0, np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)]
-        ys = np.array([car.y(tt) for tt in t])
-        yaw = np.arctan2(np.gradient(ys), np.gradient(xs))
-        speed = np.hypot(np.gradient(xs), np.gradient(ys)) / DT
-        states = [CustomState(position=np.array([xs[k], ys[k]]), orientation=float(yaw[k]), velocity=float(speed[k]),
-                              time_step=k) for k in range(1, steps + 1)]
-        cr.add_objects(DynamicObstacle(
-            obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.CAR, obstacle_shape=shape,
-            initial_state=InitialState(position=np.array([xs[0], ys[0]]), orientation=float(yaw[0]),
-                                       velocity=float(speed[0]), time_step=0),
-            prediction=TrajectoryPrediction(Trajectory(initial_time_step=1, state_list=states), shape)))
+        trajectory_obstacle(cr, np.c_[xs, [car.y(tt) for tt in t]])
     for px in spec.parked_x:
-        cr.add_objects(StaticObstacle(
-            obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PARKED_VEHICLE, obstacle_shape=shape,
-            initial_state=InitialState(position=np.array([px, 0.0]), orientation=0.0, velocity=0.0, time_step=0)))
-    goal = GoalRegion([CustomState(position=Rectangle(20.0, LANE, center=np.array([spec.goal_x, 0.0])),
-                                   time_step=Interval(*spec.window))])
-    problem = PlanningProblem(1, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=spec.ego_speed,
-                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
-    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tools.traffic_scenarios", affiliation="",
-                         source="synthetic", tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+        parked_car(cr, np.array([px, 0.0]), 0.0)
+    write_problem(path, cr, np.array([20.0, 0.0]), 0.0, spec.ego_speed, np.array([spec.goal_x, 0.0]), 0.0,
+                  (20.0, LANE), spec.window, "fcp tools.traffic_scenarios")
 
 
 def families() -> dict[str, Spec]:

@@ -81,3 +81,25 @@ def write_late_window_scenario(path) -> None:
     ts.write(path, "FcpLate", ts.Spec([ts.Car(0.0, ts.constant(25.0), ts.constant(0.0)),
                                        ts.Car(80.0, ts.constant(25.0), ts.constant(0.0))],
                                       ego_speed=25.0, goal_x=250.0, window=(120, 160), lanes=2))
+
+
+def write_corner_scenario(path) -> None:
+    """One 7 m wide lanelet that turns left through a right angle at (50, 0) with a sharp corner in its centre
+    line, as lanelets of real maps have where a lane widens: the ego at x = 10 at 5 m/s, the goal at (50, 45)."""
+    def polyline(corner: tuple[float, float], y0: float, x_end: float) -> np.ndarray:
+        leg1 = np.c_[np.linspace(0.0, corner[0], 26), np.full(26, y0)]
+        leg2 = np.c_[np.full(26, x_end), np.linspace(corner[1], 60.0, 26)]
+        return np.vstack([leg1, leg2[1:]])
+
+    left, centre, right = polyline((46.5, 3.5), 3.5, 46.5), polyline((50.0, 0.0), 0.0, 50.0), \
+        polyline((53.5, -3.5), -3.5, 53.5)
+    cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name="FcpCorner", map_id=1))
+    net = LaneletNetwork()
+    net.add_lanelet(Lanelet(left_vertices=left, right_vertices=right, center_vertices=centre, lanelet_id=1))
+    cr.add_objects(net)
+    goal = GoalRegion([CustomState(position=Rectangle(6.0, 6.0, center=np.array([50.0, 45.0]), orientation=np.pi / 2),
+                                   time_step=Interval(0, 300))])
+    problem = PlanningProblem(1, InitialState(position=np.array([10.0, 0.0]), orientation=0.0, velocity=5.0,
+                                              time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
+    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)

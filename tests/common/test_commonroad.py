@@ -18,7 +18,8 @@ pytest.importorskip("commonroad_dc")
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import DT, write_cut_in_scenario, write_late_window_scenario, write_merge_scenario, write_scenario
+from commonroad_helpers import (DT, write_corner_scenario, write_cut_in_scenario, write_late_window_scenario,
+                                write_merge_scenario, write_scenario)
 
 from cli.main import main
 from common import commonroad
@@ -68,6 +69,29 @@ def test_the_known_road_obstacles_and_goal_convert(small):
     vt = commonroad.vehicle_type(2)
     assert (sc.ego.vehicle.length, sc.ego.vehicle.lr) == (vt.length, vt.lr)
     assert conv.warnings == []
+
+
+def test_a_sharp_corner_of_the_lane_centre_is_rounded_and_the_road_stops_short_of_the_bends_centre(tmp_path):
+    # a centre line that turns through 90° in one vertex (radius 0) as real maps' lanelets do where a lane
+    # widens: followed as it is, the inside of the corner has no single (s, d), and the ego, seen beside a car
+    # there in Frenet coordinates, drove into it (inD's DEU_AachenUniTemplergraben, tools/map_scenarios)
+    xml = tmp_path / "ZAM_FcpCorner-1_1_T-1.xml"
+    write_corner_scenario(xml)
+    sc = commonroad.convert(xml).scenario
+    ref = ReferencePath(sc.reference_path.waypoints)
+    kappa = ref.curvature(np.arange(0.0, ref.length, 0.1))
+    assert 1.0 / np.abs(kappa).max() > 0.6 * commonroad.MIN_RADIUS
+    profile = sc.road.profile
+    s, right, left = (np.asarray(v) for v in (profile.s, profile.right, profile.left))
+    for d in (right, left):  # every point of the road's edge has one (s, d): mapped there and back, it stays
+        back_s, back_d = ref.to_frenet(ref.to_cartesian(s, d))
+        np.testing.assert_allclose(np.c_[back_s, back_d], np.c_[s, d], atol=1e-3)
+    corner_s = float(ref.to_frenet(np.array([50.0, 0.0]))[0])
+    at_corner = np.abs(s - corner_s) < 2.0
+    assert (left[at_corner] < commonroad.CENTRE_FRACTION / kappa.max() + 1e-6).all()  # the inside, held short
+    assert (right[at_corner] < -3.4).all()  # the outside keeps the lane
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    assert outcome.report.reached_goal and not outcome.report.collision
 
 
 def test_a_missing_or_broken_file_names_the_file(tmp_path):
@@ -197,3 +221,25 @@ def test_fcp_sim_writes_the_solution_and_commonroads_verdict(tmp_path, capsys):
     verdict = json.loads(report.read_text())["commonroad"]
     assert verdict["valid"] and verdict["solution"] == str(sol) and sol.is_file()
     assert "valid_solution=True" in capsys.readouterr().out
+
+
+def test_a_map_whose_neighbours_loop_is_named_and_its_solution_checked_without_the_road_boundary(tmp_path):
+    from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
+
+    plain = tmp_path / "ZAM_Fcp-1_3_T-1.xml"
+    write_scenario(plain, goal_x=60.0, parked_x=150.0)  # a solution of it is valid (the test above)
+    cr, problems = commonroad.read(plain)
+    assert commonroad.endless_lane_section(cr.lanelet_network) is None
+    cr.lanelet_network.find_lanelet_by_id(2).adj_left = 1  # lane 2's left is lane 1 again: a loop, as on DEU_Neuweiler
+    cr.lanelet_network.find_lanelet_by_id(2).adj_left_same_direction = True
+    assert commonroad.endless_lane_section(cr.lanelet_network) == 1
+    looped = tmp_path / "ZAM_Loop-1_1_T-1.xml"
+    CommonRoadFileWriter(cr, problems, author="test", affiliation="", source="test",
+                         tags=set()).write_to_file(str(looped), OverwriteExistingFile.ALWAYS)
+    sc = commonroad.convert(looped).scenario
+    sol = tmp_path / "solution.xml"
+    commonroad.write_solution(sc, run_closed_loop(sc, Planner.for_scenario(sc)).states, sol)
+    verdict = commonroad.check_solution(looped, sol)  # the checker's own boundary construction would never return
+    assert verdict["goal_reached"] and not verdict["collision"] and verdict["feasible"]
+    assert verdict["off_road"] is None and not verdict["valid"]
+    assert verdict["message"].startswith("boundary_collision: not checked: lanelet 1's neighbours form a loop")
