@@ -173,11 +173,13 @@ def test_sqp_stops_at_its_cpu_time_limit(monkeypatch):
     assert sol.iterations == 3  # the clock passed 0.25 s after the third
 
 
-def test_sqp_unreachable_corridor_is_a_timely_fallback():
-    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=0.02), CAR, N, DS)
+def test_sqp_unreachable_corridor_is_a_fallback_with_the_default_limits():
+    # which limit ends it (the CPU time or the iteration cap) depends on the machine: a fast one ran all 30
+    # iterations inside 20 ms; the two tests beside this one pin each limit with the other out of the way
+    sqp = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK
-    assert sol.iterations < sqp.config.sqp_max_iter  # stopped by the limit, not by running out of iterations
+    assert sol.status is PathStatus.FALLBACK and "fallback" in sol.message
+    assert sol.iterations <= sqp.config.sqp_max_iter
 
 
 def test_sqp_hands_over_after_its_iteration_limit():
