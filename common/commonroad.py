@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from common.frenet import ReferencePath
+from common.frenet import ReferencePath, wrap_angle
 from common.scenario import FORMAT, Scenario, ScenarioError, parse_scenario
 
 with _warnings.catch_warnings():
@@ -216,12 +216,10 @@ def _rounded(pts: np.ndarray, max_iterations: int = 3000) -> np.ndarray:
     its neighbours move halfway to their neighbours' midpoint (Laplacian smoothing, the ends fixed) until no
     bend is sharper. Gentle stretches keep their points."""
     pts = pts.copy()
-    for _ in range(max_iterations):
-        if len(pts) < 3:
-            break
+    for _ in range(max_iterations if len(pts) >= 3 else 0):
         seg = np.diff(pts, axis=0)
         length = np.linalg.norm(seg, axis=1)
-        turn = np.abs(np.diff(np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))))
+        turn = np.abs(wrap_angle(np.diff(np.arctan2(seg[:, 1], seg[:, 0]))))
         sharp = turn > 0.5 * (length[1:] + length[:-1]) / MIN_RADIUS
         if not sharp.any():
             break

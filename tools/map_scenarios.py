@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from common.frenet import wrap_angle
 from tools.traffic_scenarios import parked_car, trajectory_obstacle, write_problem
 
 DURATION = 40.0  # [s] scenario length: a 160 m route at 4 m/s, behind a lead car that stops
@@ -89,7 +90,7 @@ def _folds(xy: np.ndarray) -> bool:
     would reverse on the spot into whatever follows it."""
     seg = np.diff(xy, axis=0)
     heading = np.arctan2(seg[:, 1], seg[:, 0])
-    turn = np.abs((np.diff(heading) + np.pi) % (2.0 * np.pi) - np.pi)
+    turn = np.abs(wrap_angle(np.diff(heading)))
     return bool((turn > MAX_TURN).any())
 
 
