@@ -287,7 +287,7 @@ def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespac
     try:
         with ServiceRuntime(service, settings, instance=args.instance, config=config) as rt:
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: rt.request_stop())
+                signal.signal(sig, rt.stop_on_signal)
             node = build(rt, overrides)
             rt.start()
             cleanup = on_start(rt, node) if on_start else None

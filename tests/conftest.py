@@ -21,25 +21,30 @@ settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=No
 settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
 
 
-# xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (CI runs in one process). A work unit is a file, or one of these groups
-# of files. "drives": the runs of a whole distributed stack in real time (a Zenoh router and seven processes or
-# containers, up to two minutes each), kept on one worker one after the other: two of them at once on two cores
-# overload the machine (seen with three workers: a planning cycle's p50 at 171 ms and a collision in the
-# containers' drive); one beside the unit tests does not. "recorded": the files that share the session's recorded run
-# (tests/cli/conftest.py), built once. Units run longest first (seconds measured on a quiet 2-core machine,
-# December 2026), the other files after them in collection order, so the short ones fill in at the end.
+# xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (what .ci/run runs). A work unit is
+# a file, or one of these groups of files. "drives-a" and "drives-b": the runs of a whole distributed stack in real
+# time (a Zenoh router and seven processes or containers, up to a minute each), each group one after the other on
+# one worker, the two groups side by side. A drive is mostly waiting on the clock: the swap drive used 23 s of CPU
+# in 64 s (0.36 of a core), so two drives at once load the machine less than a drive beside the unit tests, which
+# keep a core busy. Both groups are handed out first, so no drive runs beside a third thing until they end (with
+# three workers, two drives and the image build at once put a planning cycle's p50 at 171 ms). "recorded": the
+# files that share the session's recorded run (tests/cli/conftest.py), built once. Units run longest first
+# (seconds measured serially on a quiet 2-core machine, December 2026), the other files after them in collection
+# order, so the short ones fill in at the end.
 UNITS: dict[str, tuple[str, ...]] = {
-    "drives": ("tests/integration/test_swap.py",  # 105 s
-               "tests/deploy/test_containers.py",  # 75 s; 140 s with no image yet
-               "tests/integration/test_mushr_loop.py",  # 70 s
-               "tests/integration/test_chaos.py",  # 55 s
-               "tests/deploy/test_multihost.py",  # 20 s
-               "tests/integration/test_run.py",  # 20 s
-               "tests/integration/test_isolation.py"),  # 15 s
-    # (test_ownership starts stacks and ends them at once: no drive, no verdict; it runs beside the drives)
-    "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 35 s
-    "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 35 s
-    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 40 s
+    "drives-a": ("tests/integration/test_swap.py",  # 85 s
+                 "tests/integration/test_chaos.py",  # 47 s
+                 "tests/integration/test_isolation.py",  # 7 s
+                 "tests/runtime/test_supervisor.py"),  # 11 s
+    "drives-b": ("tests/deploy/test_containers.py",  # 55 s; more with no image yet, so it starts first
+                 "tests/integration/test_mushr_loop.py",  # 61 s
+                 "tests/deploy/test_multihost.py",  # 15 s
+                 "tests/integration/test_run.py"),  # 12 s
+    "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
+    "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
+    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s
+    "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 15 s
+    "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 12 s
 }
 _UNIT_OF = {path: unit for unit, paths in UNITS.items() for path in paths}
 _RANK = {unit: i for i, unit in enumerate(UNITS)}

@@ -41,6 +41,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
 from common.scenario import ScenarioError, load_scenario
+from common.signals import StopRequest
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
 from runtime.node_common import write_json_atomic
 from services.vehicle_bridge.config import SimConfig
@@ -252,7 +253,7 @@ class Emulator:
             x, y = o.x + ex - off * math.cos(yaw), o.y + ey - off * math.sin(yaw)
             self.other_pose[o.id].put(self.link.pose_stamped(x, y, yaw, stamp, seq))
 
-    def run(self, stop: threading.Event) -> dict:
+    def run(self, stop: StopRequest) -> dict:
         args = self.args
         begin = time.monotonic()
         next_pose = begin
@@ -330,9 +331,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TransportError) as err:
         print(f"mushr_emulator: {err}", file=sys.stderr)
         return 1
-    stop = threading.Event()
+    stop = StopRequest()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, stop.on_signal)
     try:
         emulator = Emulator(args, session)
         print("ready mushr_emulator", flush=True)

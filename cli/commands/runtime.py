@@ -17,6 +17,7 @@ from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
 from common.scenario import Scenario
+from common.signals import StopRequest
 from common.transport import (
     TransportError,
     ZenohSettings,
@@ -98,11 +99,10 @@ def run_service(args: argparse.Namespace) -> int:
 
 
 def _wait_for_signal() -> None:
-    done = threading.Event()
+    done = StopRequest()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
-    while not done.wait(0.5):
-        pass
+        signal.signal(sig, done.on_signal)
+    done.wait()
 
 
 def run_router(args: argparse.Namespace) -> int:

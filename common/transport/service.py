@@ -21,6 +21,7 @@ from pydantic import BaseModel
 from common import topics
 from common.codec import ENCODING, DecodeError, decode, encode
 from common.messages import DiagnosticsMsg, Header
+from common.signals import StopRequest
 from common.transport.parts import (
     AdminHandler,
     AdminRequest,
@@ -85,7 +86,7 @@ class ServiceRuntime:
         self._ready: deque[_Subscription | _Job] = deque()
         self._closing = False
         self._closed = False
-        self._stop = threading.Event()  # request_stop / close
+        self._stop = StopRequest()  # request_stop, a signal (stop_on_signal), close
         self._entities: list[Any] = []  # undeclared in reverse order on close
         self._subs: list[_Subscription] = []
         self._publishers: dict[str, TypedPublisher[Any]] = {}
@@ -506,15 +507,19 @@ class ServiceRuntime:
         self._diag_thread.start()
 
     def request_stop(self) -> None:
-        """Make `spin` return (safe from signal handlers and any thread)."""
+        """Make `spin` return (from any thread; a signal handler calls `stop_on_signal`)."""
         self._stop.set()
+
+    def stop_on_signal(self, *_: object) -> None:
+        """`request_stop` for a signal handler: takes no lock (common/signals.py says why)."""
+        self._stop.on_signal()
 
     def spin(self, timeout: float | None = None) -> None:
         """Block until `request_stop`, SIGINT/SIGTERM (when called on the main thread) or `timeout` [s]."""
         restore = {}
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                restore[sig] = signal.signal(sig, lambda *_: self.request_stop())
+                restore[sig] = signal.signal(sig, self.stop_on_signal)
         try:
             self._stop.wait(timeout)
         finally:

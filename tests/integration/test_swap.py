@@ -24,7 +24,7 @@ from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).parents[2]
-SWAPS = 20 if os.environ.get("FCP_SLOW") == "1" else 3  # process hand-overs, each followed by a policy switch
+SWAPS = 20 if os.environ.get("FCP_SLOW") == "1" else 2  # process hand-overs, each followed by a policy switch (2: every policy met)
 
 
 def free_port() -> int:
