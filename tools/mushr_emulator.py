@@ -182,6 +182,7 @@ class Emulator:
         self.pose_last = -math.inf  # monotonic time of the last ego pose sent
         self.started_at: float | None = None
         self.scored = False
+        self.scored_at: float | None = None  # monotonic time the scenario was scored (goal or time limit)
 
     # -- zenoh callback ----------------------------------------------------------------------
     def on_drive(self, sample: zenoh.Sample) -> None:
@@ -268,12 +269,16 @@ class Emulator:
             else:
                 if now - self.started_at >= args.duration:
                     break
+                if args.after_end is not None and self.scored_at is not None and now - self.scored_at >= args.after_end:
+                    break
                 due = base_steps + int((now - base) / DT) - steps
                 if due * DT > MAX_LAG:
                     base, base_steps, due = now, steps, 1
                 for _ in range(max(due, 0)):
                     self.step(now)
                     steps += 1
+                if self.scored and self.scored_at is None:
+                    self.scored_at = now
             if now >= next_pose:
                 self.publish(now)
                 next_pose = max(next_pose + 1.0 / args.pose_rate, now)
@@ -317,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pose-source", choices=("particle_filter", "sim"), default="particle_filter")
     parser.add_argument("--ros-bridge-namespace", default=None, metavar="NS")
     parser.add_argument("--duration", type=float, default=60.0, help="run this long after the start [s] (default 60)")
+    parser.add_argument("--after-end", type=float, default=None, metavar="S",
+                        help="end the run S [s] after the scenario is scored (goal or time limit), before --duration")
     parser.add_argument("--start-timeout", type=float, default=120.0,
                         help="start without a moving drive after this long [s]")
     parser.add_argument("--pose-rate", type=float, default=40.0, help="pose and odometry rate [Hz] (default 40)")

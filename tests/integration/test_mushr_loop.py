@@ -2,8 +2,8 @@
 
 `fcp up --bridge mushr` runs every stage; the car-side emulator (rosbags only, its own keys) is
 the car and the other cars, scores the run on its ground truth and measures the command stream.
-The drive here is FCP_MUSHR_SECONDS long (default 25 s, enough for the goal); the full 60 s
-check of the command stream is
+The drive here ends 1 s after the emulator scored the scenario (the goal, about 15 s in); a drive of
+FCP_MUSHR_SECONDS whatever the goal, e.g. the full 60 s check of the command stream, is
 
     FCP_MUSHR_SECONDS=60 pytest tests/integration/test_mushr_loop.py -k closed_loop
 """
@@ -78,7 +78,9 @@ def _wait_line(proc: subprocess.Popen, prefix: str, timeout: float) -> str:
 @pytest.mark.integration
 @pytest.mark.parametrize("ros", ["1", "2"])
 def test_closed_loop_over_the_emulated_car_passes_mushr_track(ros, tmp_path):
-    seconds = float(os.environ.get("FCP_MUSHR_SECONDS", "25"))
+    fixed = os.environ.get("FCP_MUSHR_SECONDS")  # a run this long; by default it ends 1 s after the goal
+    seconds = float(fixed or 60.0)
+    length = ("--duration", str(seconds)) if fixed else ("--duration", str(seconds), "--after-end", "1")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen(
         [sys.executable, "-m", "cli.main", "up", "--bridge", "mushr", "--scenario", str(SCENARIO), "--ros", ros,
@@ -89,7 +91,7 @@ def test_closed_loop_over_the_emulated_car_passes_mushr_track(ros, tmp_path):
     report = tmp_path / "emulator.json"
     try:
         assert "all services up" in _wait_line(up, "all services up", 90.0)
-        emulator = _emulator(endpoint, ros, report, "--duration", str(seconds))
+        emulator = _emulator(endpoint, ros, report, *length)
         out, err = emulator.communicate(timeout=seconds + 150.0)
         assert emulator.returncode == 0, out + err
     finally:
@@ -101,7 +103,8 @@ def test_closed_loop_over_the_emulated_car_passes_mushr_track(ros, tmp_path):
     print(f"ros {ros}: completion {r['completion_time']} s, min distance {r['metrics']['min_obstacle_distance']:.3f} m,"
           f" stream {emu['command_stream']}")
     assert r["passed"] and not r["collision"] and not r["left_road"] and r["reached_goal"], r
-    assert emu["started"] and emu["scenario_ended"] and emu["run_s"] >= seconds - 0.5
+    assert emu["started"] and emu["scenario_ended"]
+    assert emu["run_s"] >= seconds - 0.5 if fixed else emu["run_s"] < seconds  # by default ended by the goal
     stream = emu["command_stream"]
     assert stream["rejected"] == 0
     assert stream["rate_hz"] > 0.0, stream  # rate and gaps are figures of the report, not limits of a test
