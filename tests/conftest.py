@@ -58,8 +58,8 @@ def work_unit(nodeid: str) -> str:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """On xdist workers: the long units first, in UNITS' order; every other file after them as collected.
-    One process keeps pytest's order."""
-    if not getattr(config.option, "numprocesses", None):
+    One process keeps pytest's order. (A worker is told numprocesses None: `workerinput` is what marks one.)"""
+    if not hasattr(config, "workerinput"):
         return
     order = {id(item): i for i, item in enumerate(items)}
     items.sort(key=lambda item: (_RANK.get(work_unit(item.nodeid), len(_RANK)), order[id(item)]))
