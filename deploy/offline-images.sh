@@ -13,8 +13,9 @@
 #      with the same arguments (`-c /zenoh/router.json5`), config files and port (7447). It is a
 #      stand-in, labelled fcp.offline-standin=true; `docker rmi` it once the registry is reachable.
 #
-# Idempotent: an image that already exists is kept; one that can be pulled is pulled (--no-pull:
-# never try). Needs root (debootstrap, chroot), docker and, for step 1, debootstrap
+# Idempotent, one run at a time (a second waits for the first): an image that already exists is kept;
+# one that can be pulled is pulled (--no-pull: never try). Needs root (debootstrap, chroot), docker and,
+# for step 1, debootstrap
 # (apt-get install debootstrap). FCP_BASE_IMAGE / FCP_ROUTER_IMAGE name other tags, as in compose.
 # Build arguments for pip (PIP_INDEX_URL, PIP_EXTRA_INDEX_URL, PIP_TRUSTED_HOST, HTTP(S)_PROXY,
 # NO_PROXY) are passed on from the environment when set.
@@ -40,6 +41,10 @@ done
 
 say() { echo "offline-images.sh: $*" >&2; }
 die() { say "$*"; exit 1; }
+# One run at a time: another one (.ci/run makes the images in the background while the tests start, and the
+# containers test calls this too) waits here for the first, then finds the images made.
+exec 9>"${TMPDIR:-/tmp}/fcp-offline-images.lock"
+flock 9
 command -v docker >/dev/null || die "docker not found (apt-get install docker.io)"
 docker info >/dev/null 2>&1 || die "no docker engine answers (start one: dockerd --storage-driver=overlay2 &)"
 

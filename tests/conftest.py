@@ -36,9 +36,9 @@ UNITS: dict[str, tuple[str, ...]] = {
                  "tests/integration/test_chaos.py",  # 47 s
                  "tests/integration/test_isolation.py",  # 7 s
                  "tests/runtime/test_supervisor.py"),  # 11 s
-    "drives-b": ("tests/deploy/test_containers.py",  # 55 s; more with no image yet, so it starts first
-                 "tests/integration/test_mushr_loop.py",  # 61 s
+    "drives-b": ("tests/integration/test_mushr_loop.py",  # 53 s
                  "tests/deploy/test_multihost.py",  # 15 s
+                 "tests/deploy/test_containers.py",  # 60 s; its images are made meanwhile (.ci/run)
                  "tests/integration/test_run.py"),  # 12 s
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
     "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
@@ -48,6 +48,7 @@ UNITS: dict[str, tuple[str, ...]] = {
 }
 _UNIT_OF = {path: unit for unit, paths in UNITS.items() for path in paths}
 _RANK = {unit: i for i, unit in enumerate(UNITS)}
+_PLACE = {path: i for paths in UNITS.values() for i, path in enumerate(paths)}  # a file's turn in its group
 
 
 def work_unit(nodeid: str) -> str:
@@ -57,12 +58,18 @@ def work_unit(nodeid: str) -> str:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """On xdist workers: the long units first, in UNITS' order; every other file after them as collected.
-    One process keeps pytest's order. (A worker is told numprocesses None: `workerinput` is what marks one.)"""
+    """On xdist workers: the long units first, in UNITS' order, the files of a group in its order; every other
+    file after them as collected. One process keeps pytest's order. (xdist tells a worker numprocesses None:
+    `workerinput` is what marks one.)"""
     if not hasattr(config, "workerinput"):
         return
     order = {id(item): i for i, item in enumerate(items)}
-    items.sort(key=lambda item: (_RANK.get(work_unit(item.nodeid), len(_RANK)), order[id(item)]))
+
+    def turn(item: pytest.Item) -> tuple[int, int, int]:
+        path = item.nodeid.split("::", 1)[0]
+        return _RANK.get(work_unit(item.nodeid), len(_RANK)), _PLACE.get(path, 0), order[id(item)]
+
+    items.sort(key=turn)
 
 
 @pytest.hookimpl(optionalhook=True)  # xdist's hook: unknown to pytest without the plugin
