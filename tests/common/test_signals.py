@@ -10,6 +10,15 @@ from pathlib import Path
 from common.signals import StopRequest
 
 ROOT = Path(__file__).resolve().parents[2]
+CHILD = """
+import signal
+from common.signals import StopRequest
+stop = StopRequest()
+signal.signal(signal.SIGTERM, stop.on_signal)
+print("waiting", flush=True)
+stop.wait()
+print("stopped", flush=True)
+"""
 
 
 def test_a_stop_from_a_signal_handler_takes_no_lock_and_ends_a_wait():
@@ -28,11 +37,7 @@ def test_wait_times_out_until_set_from_a_thread():
 
 
 def test_a_burst_of_sigterms_ends_the_waiting_process():
-    child = subprocess.Popen(
-        [sys.executable, "-c", "import signal; from common.signals import StopRequest\n"
-         "stop = StopRequest()\nsignal.signal(signal.SIGTERM, stop.on_signal)\nprint('waiting', flush=True)\n"
-         "stop.wait()\nprint('stopped', flush=True)"],
-        cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", CHILD], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout.readline().strip() == "waiting"
         for _ in range(50):  # a supervisor's death sends two; more make a handler land inside another's work
