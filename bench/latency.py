@@ -16,6 +16,10 @@ the stage's work), and `delivery` is the last hop (LocalPath published → recei
 `inputs_lost_by_service` the inputs a service dropped (superseded or evicted before its worker took
 them) or rejected over the whole run, by key — where a `dropped` cycle was lost.
 
+`hop_p50_ms`: right after the window, with the services still running, the floor of one hop on the same router
+(bench/hop.py: a bare Zenoh put to another process's callback and back, halved, HOP_PINGS at the same rate);
+`hop_floor_ms` is HOPS of them, what the hops between a frame and its path cost whatever the stages do.
+
 `inprocess_p50_ms`: after the services stop, the same ObjectList frames (from WARMUP_REPLAY_S before the
 window to its end, at the times they were published, so at the same rate) go through one
 `runtime.pipeline.Planner` in this process, and each `Planner.step` is timed: the cycle without hops.
@@ -35,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
+from bench.hop import measure_hop
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import (
@@ -54,6 +59,11 @@ GRACE_S = 1.0
 """How long after the window a cycle's path may still arrive [s]."""
 WARMUP_REPLAY_S = 3.0
 """Frames replayed in process before the window, so smoothing, sides and warm start are settled [s]."""
+
+HOP_PINGS = 100
+"""Pings of the hop floor measurement (at the bench's rate: 5 s at 20 Hz)."""
+HOPS = 5
+"""Hops from a frame to its path: bridge → DP → DG → BG → PO → this process."""
 
 #: The stages between the frame and its path: (name, the message it publishes).
 STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
@@ -282,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(GRACE_S)
             for sub in subs:
                 sub.undeclare()
+            hop = measure_hop(sup.endpoint, namespace, args.rate, HOP_PINGS)
     except (TransportError, RuntimeError) as err:
         raise UsageError(str(err)) from None
     distributed = measure(tap, begin, end)
@@ -289,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
     inprocess = percentiles(inprocess_cycles(bench, tap.objects, begin, end))
     out = {"rate_hz": args.rate, "duration_s": args.duration, **distributed,
            "inprocess_p50_ms": inprocess["p50_ms"], "inprocess_p99_ms": inprocess["p99_ms"],
+           "hop_p50_ms": hop["p50_ms"], "hop_floor_ms": HOPS * hop["p50_ms"],
            "scenario": scenario.name, "loadavg_1min": load}
     if args.json:
         print(json.dumps(out))
@@ -297,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
           f"p50 {out['p50_ms']:.2f}  p99 {out['p99_ms']:.2f}  max {out['max_ms']:.2f} ms "
           f"(load average {out['loadavg_1min']:.1f})")
     print(f"  in one process: p50 {out['inprocess_p50_ms']:.2f}  p99 {out['inprocess_p99_ms']:.2f} ms")
+    print(f"  one bare hop: p50 {out['hop_p50_ms']:.3f} ms, so {HOPS} hops at least {out['hop_floor_ms']:.2f} ms")
     print("  per stage p50 [ms]: " + "  ".join(f"{k} {v:.2f}" for k, v in out["stages_p50_ms"].items())
           + "  (core: " + "  ".join(f"{k} {v:.2f}" for k, v in out["compute_p50_ms"].items()) + ")")
     return 0

@@ -110,6 +110,11 @@ def events(v: str, service: str) -> str:
     return f"{diag(v, service)}/events"
 
 
+def bench_hop(v: str, leg: str) -> str:
+    """The hop-floor measurement's keys (bench/hop.py), `leg` "ping" or "pong": bare payloads, no message."""
+    return f"{_ns(v)}/bench/hop/{chunk(leg, 'leg')}"
+
+
 def admin(v: str, service: str, what: str) -> str:
     """Queryable `what` (e.g. "status", "config", "policy") of a service."""
     return f"{_ns(v)}/admin/{chunk(service, 'service')}/{chunk(what, 'admin name')}"

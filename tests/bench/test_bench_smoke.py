@@ -69,6 +69,7 @@ def test_latency_bench_json():
     assert 0 < out["inprocess_p50_ms"] <= out["inprocess_p99_ms"]  # the same frames through one Planner
     assert set(out["stages_p50_ms"]) == {"perception_proc", "decision", "bounds", "optimizer", "delivery"}
     assert all(v > 0 for v in out["stages_p50_ms"].values())
+    assert 0 < out["hop_p50_ms"] and out["hop_floor_ms"] == 5 * out["hop_p50_ms"]  # a bare hop, echoed and halved
 
 
 def test_latency_matching_by_cycle():
