@@ -32,14 +32,14 @@ settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("F
 # (seconds measured serially on a quiet 2-core machine, December 2026), the other files after them in collection
 # order, so the short ones fill in at the end.
 UNITS: dict[str, tuple[str, ...]] = {
-    "drives-a": ("tests/integration/test_swap.py",  # 85 s
-                 "tests/integration/test_chaos.py",  # 47 s
-                 "tests/integration/test_isolation.py",  # 7 s
-                 "tests/runtime/test_supervisor.py"),  # 11 s
+    "drives-a": ("tests/integration/test_swap.py",  # 107 s
+                 "tests/integration/test_chaos.py",  # 40 s
+                 "tests/runtime/test_supervisor.py"),  # 1 s
     "drives-b": ("tests/integration/test_mushr_loop.py",  # 53 s
                  "tests/deploy/test_multihost.py",  # 15 s
                  "tests/deploy/test_containers.py",  # 60 s; its images are made meanwhile (.ci/run)
-                 "tests/integration/test_run.py"),  # 12 s
+                 "tests/integration/test_run.py",  # 12 s
+                 "tests/integration/test_isolation.py"),  # 8 s
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
     "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
     "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s

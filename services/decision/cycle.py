@@ -39,7 +39,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.model import EgoFrenet, FrenetScene, Partition, Side
+import numpy as np
+
+from common.model import Corridor, EgoFrenet, FrenetScene, Partition, Side
 from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import DecisionPolicy, Gap, Gaps, find_gaps, gap_for, group_side, to_partition
@@ -106,6 +108,35 @@ class SideKeeper:
     def reset(self) -> None:
         """Forget every remembered obstacle."""
         self.memory.clear()
+
+    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float) -> dict[str, Side]:
+        """Take as held the sides another governor's corridor (the one bounds serves) gives the scene's static
+        obstacles this keeper has no side for: LOWER where the corridor's open knots along the obstacle all lie
+        above it (d_lb ≥ its d_max), UPPER where they all lie below (d_ub ≤ its d_min); nothing where the
+        corridor overlaps it, is blocked or does not reach it. Returns the sides taken.
+
+        A governor that starts mid-drive (restarted after a crash while bounds holds the old partition, or
+        joining for a hand-over) thus keeps the sides the car is already taking. Deciding afresh, it may find
+        neither gap drivable from where the ego is, beside the obstacle mid-manoeuvre: a first decision is then
+        BLOCKED, the ego stops short of the obstacle and, standing too close to steer into either gap, never
+        starts again (seen in `fcp chaos`: the governor killed as the ego was passing a parked car)."""
+        taken: dict[str, Side] = {}
+        for o in scene.static:
+            m = self.memory.get(o.id)
+            if m is not None and (m.side is not None or m.blocked):
+                continue
+            along = (corridor.s >= o.s_min) & (corridor.s <= o.s_max) & ~corridor.blocked
+            if not along.any():
+                continue
+            if np.all(corridor.d_lb[along] >= o.d_max):
+                side = Side.LOWER
+            elif np.all(corridor.d_ub[along] <= o.d_min):
+                side = Side.UPPER
+            else:
+                continue
+            self.memory[o.id] = Memory(side=side, blocked=False, s=o.s, d=o.d, seen=now)
+            taken[o.id] = side
+        return taken
 
     def partition(self, scene: FrenetScene, now: float) -> Partition:
         """One cycle's partition at time `now` [s] (any clock, used only for forgetting)."""

@@ -36,7 +36,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-from common.model import FrenetScene, Partition
+from common.model import Corridor, FrenetScene, Partition, Side
 from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import make_policy
@@ -219,6 +219,10 @@ class Governor:
         if self.keeper is None or not self.ship.publishes(cycle):
             return None
         return self.keeper.partition(scene, now)
+
+    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float) -> dict[str, Side]:
+        """The sides another governor's corridor gives obstacles this one has none for (`SideKeeper.adopt`)."""
+        return {} if self.keeper is None else self.keeper.adopt(scene, corridor, now)
 
     def saw_corridor(self, epoch: int, governor: str, cycle: int) -> Event | None:
         successor = self.ship.saw_corridor(epoch, governor, cycle)

@@ -42,8 +42,8 @@ class DecisionNode:
                            maxlen=64)
         # the latest is enough: bounds never goes back to a lower rank, so any corridor of the new rank makes this
         # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
-        rt.subscribe_latest(topics.corridor(ns), CorridorMsg,
-                            lambda m: self.announce(self.gov.saw_corridor(m.epoch, m.governor, m.header.cycle)))
+        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
+        self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
         rt.set_stats(notes=self.gov.notes())
@@ -55,9 +55,21 @@ class DecisionNode:
             self.rt.config = self.gov.shown_config
             self.rt.set_stats(notes=self.gov.notes())
 
+    def on_corridor(self, msg: CorridorMsg) -> None:
+        if msg.governor and msg.governor != self.rt.instance:
+            self.foreign = msg
+        self.announce(self.gov.saw_corridor(msg.epoch, msg.governor, msg.header.cycle))
+
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         t0 = time.perf_counter()
-        partition = self.gov.decide(msg.to_scene(), msg.header.stamp_ns * 1e-9, msg.header.cycle)
+        scene, now = msg.to_scene(), msg.header.stamp_ns * 1e-9
+        if self.foreign is not None:  # hold the sides the car is taking under another governor (SideKeeper.adopt)
+            taken = self.gov.adopt(scene, self.foreign.to_corridor(), now)
+            if taken:
+                self.rt.log.warning("holding the sides of %s's corridor: %s", self.foreign.governor,
+                                 ", ".join(f"{oid} {side}" for oid, side in taken.items()))
+            self.foreign = None
+        partition = self.gov.decide(scene, now, msg.header.cycle)
         if partition is not None:
             self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
             self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.model import EgoFrenet, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits, Side
+from common.model import Corridor, EgoFrenet, FrenetObstacle, FrenetScene, Grid, ObstacleKind, RoadLimits, Side
 from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import find_gaps, make_policy
@@ -244,3 +244,41 @@ def test_near_the_obstacle_a_change_is_made_at_once():
     assert side(far.partition(scene(wide_below, ego_s=5.0), now=0.1)) is Side.LOWER
     # 8 m before the car's rear at 6 m/s (a stop takes 9 m, the wait 1.8 m more) it is made in the same frame
     assert side(near.partition(scene(wide_below, ego_s=60.0 - 3.0 - 2.25 - 8.0), now=0.1)) is Side.UPPER
+
+
+# -- a governor that starts mid-drive (adopt) ----------------------------------------------------------
+def corridor_over(d_lb: float, d_ub: float, blocked_from: float | None = None) -> Corridor:
+    s = np.arange(0.0, 40.0, 1.0)
+    return Corridor(s=s, d_lb=np.full_like(s, d_lb), d_ub=np.full_like(s, d_ub),
+                    blocked=np.zeros(s.shape, bool) if blocked_from is None else s >= blocked_from)
+
+
+# The ego stands 1.75 m short of a parked car (its front at s 5.25, the car from s 7), 0.5 m below the gap above
+# it: from a standstill that close neither gap can be reached before the car (the S-manoeuvre bound).
+STUCK = scene(car("o", 10.0, -1.0, 1.2), ego_s=3.0, ego_d=1.6, speed=0.0)
+
+
+def test_a_fresh_governor_beside_a_parked_car_blocks_it_for_good():
+    gov = keeper("cost")
+    assert [side(gov.partition(STUCK, now=0.1 * k)) for k in range(5)] == [Side.BLOCKED] * 5
+
+
+def test_a_governor_started_mid_pass_holds_the_side_of_the_corridor_it_finds():
+    gov = keeper("cost")
+    assert gov.adopt(STUCK, corridor_over(2.1, 5.0), now=0.0) == {"o": Side.LOWER}  # the corridor passes above it
+    assert [side(gov.partition(STUCK, now=0.1 * k)) for k in range(5)] == [Side.LOWER] * 5
+    below = keeper("cost")
+    assert below.adopt(STUCK, corridor_over(-2.4, -1.1), now=0.0) == {"o": Side.UPPER}
+
+
+@pytest.mark.parametrize("corridor", [corridor_over(-2.4, 5.0), corridor_over(2.1, 5.0, blocked_from=0.0)],
+                         ids=["overlapping", "blocked"])
+def test_a_corridor_that_says_no_side_is_not_adopted(corridor):
+    assert keeper("cost").adopt(STUCK, corridor, now=0.0) == {}
+
+
+def test_a_side_already_held_is_not_replaced_by_another_governors_corridor():
+    gov = keeper("cost")
+    gov.adopt(STUCK, corridor_over(-2.4, -1.1), now=0.0)
+    assert gov.adopt(STUCK, corridor_over(2.1, 5.0), now=0.1) == {}
+    assert side(gov.partition(STUCK, now=0.2)) is not Side.LOWER
