@@ -61,7 +61,7 @@ WARMUP_REPLAY_S = 3.0
 """Frames replayed in process before the window, so smoothing, sides and warm start are settled [s]."""
 
 HOP_PINGS = 100
-"""Pings of the hop floor measurement (at the bench's rate: 5 s at 20 Hz)."""
+"""Pings of the hop floor measurement at most (at the bench's rate: 5 s at 20 Hz); fewer for a shorter window."""
 HOPS = 5
 """Hops from a frame to its path: bridge → DP → DG → BG → PO → this process."""
 
@@ -292,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(GRACE_S)
             for sub in subs:
                 sub.undeclare()
-            hop = measure_hop(sup.endpoint, namespace, args.rate, HOP_PINGS)
+            hop = measure_hop(sup.endpoint, namespace, args.rate, min(HOP_PINGS, max(20, round(args.rate * args.duration))))
     except (TransportError, RuntimeError) as err:
         raise UsageError(str(err)) from None
     distributed = measure(tap, begin, end)
