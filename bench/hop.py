@@ -25,9 +25,14 @@ PAYLOAD_BYTES = 2000  # about a partition or corridor message
 WARMUP = 10  # pings left out of the figures (connections and routes settle)
 
 
+def _keys(namespace: str) -> tuple[str, str]:
+    """The ping and pong keys of `namespace`."""
+    return topics.bench_hop(namespace, "ping"), topics.bench_hop(namespace, "pong")
+
+
 def measure_hop(endpoint: str, namespace: str, rate_hz: float, count: int) -> dict[str, float]:
     """One-hop latency [ms] (round trip / 2) of `count` pings at `rate_hz` through the router at `endpoint`."""
-    ping_key, pong_key = topics.bench_hop(namespace, "ping"), topics.bench_hop(namespace, "pong")
+    ping_key, pong_key = _keys(namespace)
     echo = subprocess.Popen([sys.executable, "-m", "bench.hop", endpoint, namespace], cwd=ROOT,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     session = open_session(ZenohSettings(mode="client", connect=(endpoint,)))
@@ -62,7 +67,7 @@ def measure_hop(endpoint: str, namespace: str, rate_hz: float, count: int) -> di
 
 def echo_main(endpoint: str, namespace: str) -> int:
     """The echo side: put every ping straight back from the Zenoh callback; end at EOF on stdin."""
-    ping_key, pong_key = topics.bench_hop(namespace, "ping"), topics.bench_hop(namespace, "pong")
+    ping_key, pong_key = _keys(namespace)
     session = open_session(ZenohSettings(mode="client", connect=(endpoint,)))
     pub = session.declare_publisher(pong_key)
     sub = session.declare_subscriber(ping_key, lambda sample: pub.put(sample.payload.to_bytes()))

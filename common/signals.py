@@ -34,6 +34,11 @@ class StopRequest:
     def is_set(self) -> bool:
         return self._signalled or self._event.is_set()
 
+    def wait_set(self, timeout: float | None = None) -> bool:
+        """Block until `set` or `timeout` [s], without polling: for a thread that ends on the `set` a signal leads
+        to (the main thread's `wait` sees the signal, and the shutdown it starts calls `set`)."""
+        return self._event.wait(timeout)
+
     def wait(self, timeout: float | None = None) -> bool:
         """Block until the stop is requested or `timeout` [s] passed (None: no limit); True once requested."""
         deadline = None if timeout is None else time.monotonic() + timeout

@@ -489,7 +489,7 @@ class ServiceRuntime:
         return self._diag_pub.put(self.diagnostics())
 
     def _diag_loop(self) -> None:
-        while not self._stop.wait(self._diag_period):
+        while not self._stop.wait_set(self._diag_period):  # no 50 ms polling: close() sets it
             try:
                 self.publish_diagnostics()
             except Exception as err:  # noqa: BLE001 — a closing session must not kill the process with a traceback

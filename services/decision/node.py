@@ -42,8 +42,8 @@ class DecisionNode:
                            maxlen=64)
         # the latest is enough: bounds never goes back to a lower rank, so any corridor of the new rank makes this
         # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
-        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
+        rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
         rt.set_stats(notes=self.gov.notes())
@@ -67,7 +67,7 @@ class DecisionNode:
             taken = self.gov.adopt(scene, self.foreign.to_corridor(), now)
             if taken:
                 self.rt.log.warning("holding the sides of %s's corridor: %s", self.foreign.governor,
-                                 ", ".join(f"{oid} {side}" for oid, side in taken.items()))
+                                    ", ".join(f"{oid} {side}" for oid, side in taken.items()))
             self.foreign = None
         partition = self.gov.decide(scene, now, msg.header.cycle)
         if partition is not None:

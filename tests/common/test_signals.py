@@ -47,3 +47,11 @@ def test_a_burst_of_sigterms_ends_the_waiting_process():
     finally:
         if child.poll() is None:
             child.kill()
+
+
+def test_wait_set_ends_on_set_only():
+    stop = StopRequest()
+    stop.on_signal()
+    assert not stop.wait_set(0.05)  # a signal alone: the shutdown it starts calls set
+    stop.set()
+    assert stop.wait_set(0)
