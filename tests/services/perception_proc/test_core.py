@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 from scipy.spatial import ConvexHull, QhullError
@@ -332,6 +332,10 @@ def test_every_pedestrian_footprint_lies_inside_its_obstacle(peds, curved):
             assert o.id == p.id and o.members == (p.id,)
     # clusters are DBSCAN's on the Frenet centres
     centres = np.c_[ref.to_frenet(np.array([[p.x, p.y] for p in objects]))]
+    # at a distance of ε to within rounding, whether two are neighbours depends on how the distance is
+    # computed (sklearn's and ours differ in the last bit: (s 5, d 0) and (s 5, d 1.5) on the curve)
+    gaps = np.hypot(*(centres[:, None, :] - centres[None, :, :]).transpose(2, 0, 1))
+    assume(not np.any(np.abs(gaps - CFG.dbscan_eps) < 1e-9))
     if len(objects) >= CFG.dbscan_min_samples:
         labels = DBSCAN(eps=CFG.dbscan_eps, min_samples=CFG.dbscan_min_samples).fit(centres).labels_
     else:
