@@ -12,7 +12,9 @@ Where the time goes (`stages_p50_ms`): the tap also takes the Frenet obstacles, 
 corridors, so each stage's share is the difference of the publish stamps on either side of it
 (what arrives → decode → wait for the worker → core → build the message → publish: one hop in and
 the stage's work), and `delivery` is the last hop (LocalPath published → received here);
-`compute_p50_ms` is each service's own core time from its last Diagnostics, and
+`compute_p50_ms` is each service's own core time from its last Diagnostics, `breakdown_p50_ms` each stage's
+share taken apart from the runtime's own windows in its Diagnostics (hop in, wait for the worker, decode,
+core, glue, send: `breakdown`), and
 `inputs_lost_by_service` the inputs a service dropped (superseded or evicted before its worker took
 them) or rejected over the whole run, by key — where a `dropped` cycle was lost.
 
@@ -38,10 +40,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bench.chain import measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
 from common import topics
-from common.codec import DecodeError, decode
+from common.codec import DecodeError, decode, header_of
 from common.messages import (
     CorridorMsg,
     DiagnosticsMsg,
@@ -70,6 +73,10 @@ STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), (
           ("optimizer", LocalPathMsg))
 #: Each service's core time in its Diagnostics latency.
 COMPUTE = {"perception_proc": "dp", "decision": "dg", "bounds": "bg", "optimizer": "po"}
+#: Each stage's input on the critical path and its output, as the runtime's latency windows name them
+#: (`ServiceRuntime.leaf`: the key without the namespace).
+CHAIN = {"perception_proc": ("perception/objects", "frenet/obstacles"), "decision": ("frenet/obstacles", "decision/partition"),
+         "bounds": ("decision/partition", "corridor"), "optimizer": ("corridor", "path/local")}
 
 
 def register_bench(verbs: argparse._SubParsersAction) -> None:
@@ -144,6 +151,26 @@ def _headers(items: list[tuple[int, bytes]], model: type) -> list[tuple[int, int
     return out
 
 
+def recorded_cycle(tap: _Tap) -> tuple[bytes, dict[str, bytes]]:
+    """The frame and every stage's output of one cycle the whole pipeline carried (the middle one of those):
+    what `bench.chain`'s relays send on."""
+    with tap.lock:
+        feeds = {"objects": list(tap.objects), "optimizer": list(tap.paths),
+                 **{name: list(tap.stages[name]) for name, _ in STAGES[:-1]}}
+    by_cycle: dict[str, dict[int, bytes]] = {}
+    for name, items in feeds.items():
+        by_cycle[name] = {}
+        for _, raw in items:
+            header = header_of(raw)  # the relays decode it in full, as the stages do
+            if header is not None and isinstance(header.get("cycle"), int):
+                by_cycle[name].setdefault(header["cycle"], raw)
+    common = sorted(set.intersection(*(set(c) for c in by_cycle.values())))
+    if not common:
+        raise RuntimeError("no cycle went through every stage")
+    cycle = common[len(common) // 2]
+    return by_cycle["objects"][cycle], {name: by_cycle[name][cycle] for name, _ in STAGES}
+
+
 def latency_stats(objects: list[tuple[int, int, int]], paths: list[tuple[int, int, int]],
                   begin_ns: int, end_ns: int) -> dict:
     """Latency per cycle whose ObjectList was published in [begin, end): (cycle, stamp, receive) rows."""
@@ -183,11 +210,33 @@ def stage_stats(objects: list[tuple[int, int, int]], outputs: dict[str, list[tup
     return {name: percentiles(ms)["p50_ms"] for name, ms in shares.items()}
 
 
-def from_diagnostics(diagnostics: dict[str, bytes]) -> tuple[dict[str, float], dict[str, dict[str, int]]]:
-    """From each service's last Diagnostics: its stage's core time p50 [ms], and the inputs it dropped
-    (superseded or evicted before its worker took them; whole run) or rejected, by key, where any."""
+def breakdown(diag: DiagnosticsMsg) -> dict[str, float] | None:
+    """A stage's critical path from its Diagnostics, p50 of each part over the runtime's windows (the last 500
+    messages) [ms]: `hop` (the input's publish stamp → this process's Zenoh callback), `wait` (→ its worker
+    takes it), `decode`, `core`, `glue` (the rest of the handler: inputs, message building) and `send` (the
+    output's stamping, encoding and put). None for a service not on the chain, or one without the windows yet."""
+    if diag.service not in CHAIN:
+        return None
+    src, out = CHAIN[diag.service]
+    lat = diag.latency_ms
+    names = {"hop": f"{src}.hop", "wait": f"{src}.wait", "decode": f"{src}.decode", "handle": f"{src}.handle",
+             "core": f"{COMPUTE[diag.service]}", "send": f"{out}.send"}
+    if any(f"{n}.p50" not in lat for n in names.values()):
+        return None
+    parts = {k: lat[f"{n}.p50"] for k, n in names.items()}
+    handle = parts.pop("handle")
+    return {"hop": parts["hop"], "wait": parts["wait"], "decode": parts["decode"], "core": parts["core"],
+            "glue": max(handle - parts["core"] - parts["send"], 0.0), "send": parts["send"]}
+
+
+def from_diagnostics(diagnostics: dict[str, bytes]
+                     ) -> tuple[dict[str, float], dict[str, dict[str, int]], dict[str, dict[str, float]]]:
+    """From each service's last Diagnostics: its stage's core time p50 [ms], the inputs it dropped
+    (superseded or evicted before its worker took them; whole run) or rejected, by key, where any, and its
+    stage's `breakdown`."""
     compute: dict[str, float] = {}
     lost: dict[str, dict[str, int]] = {}
+    parts: dict[str, dict[str, float]] = {}
     for raw in diagnostics.values():
         try:
             diag = decode(raw, DiagnosticsMsg)
@@ -196,11 +245,13 @@ def from_diagnostics(diagnostics: dict[str, bytes]) -> tuple[dict[str, float], d
         name = COMPUTE.get(diag.service)
         if name is not None and f"{name}.p50" in diag.latency_ms:
             compute[diag.service] = diag.latency_ms[f"{name}.p50"]
+        if (stage := breakdown(diag)) is not None:
+            parts[diag.service] = stage
         mine = {f"dropped {k}": n for k, n in diag.dropped_by_key.items() if n}
         mine |= {f"rejected {k}": n for k, n in diag.rejected_by_key.items() if n}
         if mine:
             lost[diag.service] = mine
-    return compute, lost
+    return compute, lost, {k: parts[k] for k in CHAIN if k in parts}
 
 
 def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
@@ -211,10 +262,10 @@ def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
     heads = _headers(objects, ObjectListMsg)
     outputs = {name: _headers(stages[name], model) for name, model in STAGES[:-1]}
     outputs["optimizer"] = _headers(paths, LocalPathMsg)
-    compute, lost = from_diagnostics(diagnostics)
+    compute, lost, parts = from_diagnostics(diagnostics)
     return {**latency_stats(heads, outputs["optimizer"], begin_ns, end_ns),
             "stages_p50_ms": stage_stats(heads, outputs, begin_ns, end_ns),
-            "compute_p50_ms": compute, "inputs_lost_by_service": lost}
+            "compute_p50_ms": compute, "breakdown_p50_ms": parts, "inputs_lost_by_service": lost}
 
 
 def inprocess_cycles(scenario: Scenario, frames: list[tuple[int, bytes]], begin_ns: int, end_ns: int) -> list[float]:
@@ -292,7 +343,10 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(GRACE_S)
             for sub in subs:
                 sub.undeclare()
-            hop = measure_hop(sup.endpoint, namespace, args.rate, min(HOP_PINGS, max(20, round(args.rate * args.duration))))
+            pings = min(HOP_PINGS, max(20, round(args.rate * args.duration)))
+            hop = measure_hop(sup.endpoint, namespace, args.rate, pings)
+            frame, outputs = recorded_cycle(tap)
+            chain = measure_chain(sup.endpoint, f"{namespace}-chain", args.rate, pings, frame, outputs)
     except (TransportError, RuntimeError) as err:
         raise UsageError(str(err)) from None
     distributed = measure(tap, begin, end)
@@ -301,6 +355,7 @@ def run(args: argparse.Namespace) -> int:
     out = {"rate_hz": args.rate, "duration_s": args.duration, **distributed,
            "inprocess_p50_ms": inprocess["p50_ms"], "inprocess_p99_ms": inprocess["p99_ms"],
            "hop_p50_ms": hop["p50_ms"], "hop_floor_ms": HOPS * hop["p50_ms"],
+           "chain_p50_ms": chain["p50_ms"], "chain_p99_ms": chain["p99_ms"], "chain_lost": chain["lost"],
            "scenario": scenario.name, "loadavg_1min": load}
     if args.json:
         print(json.dumps(out))
@@ -310,7 +365,11 @@ def run(args: argparse.Namespace) -> int:
           f"(load average {out['loadavg_1min']:.1f})")
     print(f"  in one process: p50 {out['inprocess_p50_ms']:.2f}  p99 {out['inprocess_p99_ms']:.2f} ms")
     print(f"  one bare hop: p50 {out['hop_p50_ms']:.3f} ms, so {HOPS} hops at least {out['hop_floor_ms']:.2f} ms")
+    print(f"  the stages as relays without their work (bench/chain.py): p50 {out['chain_p50_ms']:.2f}  "
+          f"p99 {out['chain_p99_ms']:.2f} ms ({out['chain_lost']} lost)")
     print("  per stage p50 [ms]: " + "  ".join(f"{k} {v:.2f}" for k, v in out["stages_p50_ms"].items())
           + "  (core: " + "  ".join(f"{k} {v:.2f}" for k, v in out["compute_p50_ms"].items()) + ")")
+    for stage, parts in out["breakdown_p50_ms"].items():
+        print(f"    {stage:<16}" + "  ".join(f"{k} {v:.3f}" for k, v in parts.items()))
     return 0
 

@@ -159,3 +159,14 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
             return model.model_validate(obj, context=_WIRE)
     except ValidationError as err:
         raise DecodeError(_reason(err)[:300]) from None
+
+
+def header_of(data: bytes) -> dict[str, Any] | None:
+    """The header mapping of a payload, read without decoding or checking the rest (whose run it is, which
+    cycle); None for a payload that is no message with a header."""
+    try:
+        obj = msgpack.unpackb(data, raw=False)
+    except Exception:  # noqa: BLE001 — garbage of any shape has no header
+        return None
+    header = obj.get("header") if isinstance(obj, dict) else None
+    return header if isinstance(header, dict) else None

@@ -89,6 +89,7 @@ class TypedPublisher(Generic[M]):
         """Stamp and publish `msg`; returns the message as sent."""
         if type(msg) is not self.model:
             raise TypeError(f"{self.key} carries {self.model.__name__}, got {type(msg).__name__}")
+        t0 = time.perf_counter()
         with self._lock:
             seq = self._seq
             self._seq += 1
@@ -98,6 +99,7 @@ class TypedPublisher(Generic[M]):
         self._zpub.put(encode(sent), encoding=self._encoding)
         if self._counted:
             self._rt._count_published(self.key)
+            self._rt.observe_latency(f"{self._rt.leaf(self.key)}.send", (time.perf_counter() - t0) * 1e3)
         return sent
 
     @property
@@ -114,8 +116,9 @@ class _Subscription:
         self.key = key
         self._rt = rt
         self._deliver = deliver
-        self._latest: dict[str, ParkedSample] | None = {} if maxlen is None else None
-        self._queue: deque[ParkedSample] | None = None if maxlen is None else deque(maxlen=maxlen)
+        # each sample with its arrival time (time.time_ns() in the Zenoh callback)
+        self._latest: dict[str, tuple[ParkedSample, int]] | None = {} if maxlen is None else None
+        self._queue: deque[tuple[ParkedSample, int]] | None = None if maxlen is None else deque(maxlen=maxlen)
         self.queued = False  # in the runtime's ready queue
         self.arrived = 0
         self.dropped = 0
@@ -126,18 +129,19 @@ class _Subscription:
         if sample.kind != zenoh.SampleKind.PUT:
             return
         rt = self._rt
+        parked = (sample, time.time_ns())
         with rt._cond:
             self.arrived += 1
             if self._latest is not None:
                 k = str(sample.key_expr)
                 if k in self._latest:
                     self.dropped += 1  # superseded before the worker got to it
-                self._latest[k] = sample
+                self._latest[k] = parked
             else:
                 assert self._queue is not None  # a queue subscription when not a latest-value one
                 if len(self._queue) == self._queue.maxlen:
                     self.dropped += 1  # the deque evicts the oldest
-                self._queue.append(sample)
+                self._queue.append(parked)
             if not self.queued:
                 self.queued = True
                 rt._ready.append(self)
@@ -149,22 +153,24 @@ class _Subscription:
         assert self._queue is not None
         return len(self._queue)
 
-    def take(self) -> ParkedSample:
-        """Worker, under the runtime lock: the next sample; re-queues itself if more are parked."""
+    def take(self) -> tuple[ParkedSample, int]:
+        """Worker, under the runtime lock: the next sample and its arrival [ns]; re-queues itself if more are parked."""
         if self._latest is not None:
-            sample = self._latest.pop(next(iter(self._latest)))
+            parked = self._latest.pop(next(iter(self._latest)))
             more = bool(self._latest)
         else:
             assert self._queue is not None
-            sample = self._queue.popleft()
+            parked = self._queue.popleft()
             more = bool(self._queue)
         if more:
             self._rt._ready.append(self)
         else:
             self.queued = False
-        return sample
+        return parked
 
-    def run(self, sample: ParkedSample | None) -> None:
+    def run(self, parked: tuple[ParkedSample, int] | None) -> None:
+        assert parked is not None  # take() gives every subscription's run a sample
+        sample, self._rt.arrival_ns = parked
         self._deliver(sample)
 
 
@@ -237,6 +243,6 @@ class _Job:
     def take(self) -> None:
         return None
 
-    def run(self, _: ParkedSample | None) -> None:
+    def run(self, _: tuple[ParkedSample, int] | None) -> None:
         self.fn()
 

@@ -13,13 +13,12 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Self, cast
 
-import msgpack
 import numpy as np
 import zenoh
 from pydantic import BaseModel
 
 from common import topics
-from common.codec import ENCODING, DecodeError, decode, encode
+from common.codec import ENCODING, DecodeError, decode, encode, header_of
 from common.messages import DiagnosticsMsg, Header
 from common.signals import StopRequest
 from common.transport.parts import (
@@ -83,6 +82,7 @@ class ServiceRuntime:
         self._diag_period = diag_period
 
         self._cond = threading.Condition(threading.Lock())
+        self.arrival_ns = 0  # the worker's current sample: when the Zenoh callback parked it [ns]
         self._ready: deque[_Subscription | _Job] = deque()
         self._closing = False
         self._closed = False
@@ -193,7 +193,10 @@ class ServiceRuntime:
         parse = model if not isinstance(model, type) else (lambda payload: decode(payload, model))
         fresh = _Freshness(ordered)
 
+        leaf = self.leaf(key)
+
         def deliver(sample: zenoh.Sample) -> None:
+            arrival, taken = self.arrival_ns, time.time_ns()
             try:
                 msg = parse(sample.payload.to_bytes())
             except DecodeError as err:
@@ -204,9 +207,27 @@ class ServiceRuntime:
                 self._reject(key, str(sample.key_expr), why)
                 return
             self._count_received(key)
+            decoded = time.time_ns()
             self._call(key, on_message, msg)
+            self._observe_receipt(leaf, msg, arrival, taken, decoded, time.time_ns())
 
         return deliver
+
+    def leaf(self, key: str) -> str:
+        """A key without this namespace's prefix (`frenet/obstacles`): how latency names call it."""
+        prefix = f"{topics.ROOT}/{self.namespace}/"
+        return key.removeprefix(prefix)
+
+    def _observe_receipt(self, leaf: str, msg: Any, arrival: int, taken: int, decoded: int, handled: int) -> None:
+        """One received message's times [ns] as latency windows `<leaf>.hop` (its publish stamp → the Zenoh
+        callback: on one machine, whose clock both read), `.wait` (→ the worker takes it), `.decode` (decode and
+        checks) and `.handle` (the handler, whatever it publishes included)."""
+        h = getattr(msg, "header", None)
+        spans = {"wait": taken - arrival, "decode": decoded - taken, "handle": handled - decoded}
+        if isinstance(h, Header) and h.stamp_ns:
+            spans["hop"] = arrival - h.stamp_ns
+        for what, ns in spans.items():
+            self.observe_latency(f"{leaf}.{what}", max(ns, 0) / 1e6)
 
     def foreign(self, msg: Any) -> str | None:
         """Why `msg` is not of this process's run (its header's run id differs), or None to accept it.
@@ -217,14 +238,14 @@ class ServiceRuntime:
         return f"foreign run {h.run or '(none)'} (this run {self.run_id})"
 
     def _foreign_payload(self, payload: bytes) -> str | None:
-        """`foreign` for an undecoded payload (the recorder's): its header's run id, read with msgpack.
-        A payload that is no message is not judged here (the consumer keeps it as rejected)."""
+        """`foreign` for an undecoded payload (the recorder's): its header's run id (`header_of`). A payload
+        that is no message is not judged here (the consumer keeps it as rejected)."""
         if not self.run_id:
             return None
-        try:
-            run = msgpack.unpackb(payload, raw=False)["header"].get("run", "")
-        except Exception:  # noqa: BLE001 — garbage of any shape: not this check's to reject
+        header = header_of(payload)
+        if header is None:
             return None
+        run = header.get("run", "")
         if not isinstance(run, str) or run == self.run_id:
             return None
         return f"foreign run {run or '(none)'} (this run {self.run_id})"

@@ -8,9 +8,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from bench.harness import THREAD_VARS, percentiles, single_threaded
-from bench.latency import bench_scenario, latency_stats, stage_stats
+from bench.latency import _Tap, bench_scenario, breakdown, latency_stats, recorded_cycle, stage_stats
+from common.codec import encode
+from common.messages import DiagnosticsMsg, Header
 from common.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,6 +73,14 @@ def test_latency_bench_json():
     assert set(out["stages_p50_ms"]) == {"perception_proc", "decision", "bounds", "optimizer", "delivery"}
     assert all(v > 0 for v in out["stages_p50_ms"].values())
     assert 0 < out["hop_p50_ms"] and out["hop_floor_ms"] == 5 * out["hop_p50_ms"]  # a bare hop, echoed and halved
+    # the stages as relays of a recorded cycle: every frame came through them
+    assert out["chain_lost"] == 0 and 0 < out["chain_p50_ms"] <= out["chain_p99_ms"]
+    parts = out["breakdown_p50_ms"]
+    assert list(parts) == ["perception_proc", "decision", "bounds", "optimizer"]
+    for stage in parts.values():
+        assert list(stage) == ["hop", "wait", "decode", "core", "glue", "send"]
+        assert stage["hop"] > 0 and stage["decode"] > 0 and stage["core"] > 0 and stage["send"] > 0
+        assert min(stage.values()) >= 0
 
 
 def test_latency_matching_by_cycle():
@@ -108,3 +119,40 @@ def test_thread_limit_is_read_from_the_environment(monkeypatch):
     assert single_threaded()
     monkeypatch.setenv(THREAD_VARS[0], "4")
     assert not single_threaded()
+
+
+def _diag(service: str, latency: dict[str, float]) -> DiagnosticsMsg:
+    return DiagnosticsMsg(header=Header.for_cycle(0), service=service, instance="i", pid=1, state="running",
+                          published=0, received=0, rejected=0, dropped=0, errors=0, rejected_by_key={},
+                          dropped_by_key={}, rates_hz={}, latency_ms=latency, notes=[])
+
+
+def test_a_stage_breakdown_takes_its_input_core_and_output_windows_apart():
+    lat = {"frenet/obstacles.hop.p50": 0.4, "frenet/obstacles.wait.p50": 0.05, "frenet/obstacles.decode.p50": 0.15,
+           "frenet/obstacles.handle.p50": 0.8, "dg.p50": 0.5, "decision/partition.send.p50": 0.1,
+           "vehicle/state.hop.p50": 9.0}
+    parts = breakdown(_diag("decision", lat))
+    assert parts == pytest.approx({"hop": 0.4, "wait": 0.05, "decode": 0.15, "core": 0.5, "glue": 0.2, "send": 0.1})
+    assert breakdown(_diag("tracker", lat)) is None  # not on the chain
+    del lat["decision/partition.send.p50"]
+    assert breakdown(_diag("decision", lat)) is None  # a window not there yet
+
+
+def _payload(cycle: int, source: str) -> bytes:
+    """A payload with a header of `cycle` (recorded_cycle reads the header only)."""
+    return encode(_diag(source, {}).model_copy(update={"header": Header.for_cycle(cycle)}))
+
+
+def test_the_chain_floor_relays_the_middle_cycle_every_stage_carried():
+    tap = _Tap()
+    tap.objects = [(0, _payload(c, "bridge")) for c in range(1, 6)] + [(0, b"no message")]
+    for name in ("perception_proc", "decision", "bounds"):
+        tap.stages[name] = [(0, _payload(c, name)) for c in range(2, 6)]
+    tap.paths = [(0, _payload(c, "optimizer")) for c in (2, 3, 4)]  # cycle 5 lost its path
+    frame, outputs = recorded_cycle(tap)
+    assert frame == _payload(3, "bridge")  # cycles 2, 3 and 4 went all the way: the middle one
+    assert list(outputs) == ["perception_proc", "decision", "bounds", "optimizer"]
+    assert outputs["bounds"] == _payload(3, "bounds")
+    tap.paths = []
+    with pytest.raises(RuntimeError, match="no cycle"):
+        recorded_cycle(tap)

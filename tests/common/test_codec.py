@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from common import messages as m
-from common.codec import DecodeError, decode, encode
+from common.codec import DecodeError, decode, encode, header_of
 
 FINITE = st.floats(allow_nan=False, allow_infinity=False)  # includes ±0, subnormals, ±max
 TEXT = st.text(max_size=12)
@@ -191,6 +191,17 @@ def test_decoding_as_another_type_fails(msg):
     other = m.CommandMsg if not isinstance(msg, m.CommandMsg) else m.AdminEventMsg
     with pytest.raises(DecodeError):
         decode(encode(msg), other)
+
+
+def test_a_header_is_read_without_the_rest_of_the_message():
+    msg = m.CorridorMsg(header=m.Header(stamp_ns=5, seq=1, source="bounds", cycle=42, run="r1"), s=np.arange(3.0),
+                        d_lb=-np.ones(3), d_ub=np.ones(3), blocked=[False] * 3, governor="g", epoch=0)
+    raw = encode(msg)
+    assert header_of(raw) == {"stamp_ns": 5, "seq": 1, "source": "bounds", "cycle": 42, "run": "r1", "frame_ns": 0}
+    broken = msgpack.packb({"header": {"cycle": 7}, "s": "not an array"})
+    assert header_of(broken) == {"cycle": 7}  # the rest is not checked
+    for garbage in (b"\xc1", msgpack.packb([1, 2]), msgpack.packb({"header": 3}), msgpack.packb({"x": 1})):
+        assert header_of(garbage) is None
 
 
 def test_negative_zero_and_extremes_survive():

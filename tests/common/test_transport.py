@@ -79,6 +79,35 @@ def test_typed_pub_sub_delivers_stamped_messages_on_the_worker(zenoh_settings, w
             tx.publisher(key, CorridorMsg)
 
 
+def test_each_message_received_and_sent_is_timed_in_the_diagnostics(zenoh_settings, wait_for):
+    """The runtime's own windows: per input key its hop, wait, decode and handler times; per output its send."""
+    v = zenoh_settings.namespace
+    got = []
+
+    def slow(msg: CommandMsg) -> None:
+        time.sleep(0.05)  # a handler taking 50 ms
+        got.append(msg)
+
+    with ServiceRuntime("tx", zenoh_settings) as tx, ServiceRuntime("rx", zenoh_settings) as rx:
+        rx.subscribe_queue(topics.command(v), CommandMsg, slow)
+        pub = tx.publisher(topics.command(v), CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        for i in range(3):
+            pub.put(cmd(cycle=i))
+        wait_for(lambda: len(got) == 3, what="3 messages")
+        received = rx.diagnostics().latency_ms
+        sent = tx.diagnostics().latency_ms
+    leaf = rx.leaf(topics.command(v))
+    assert leaf == "control/command" and rx.leaf("elsewhere/key") == "elsewhere/key"
+    for what in ("hop", "wait", "decode", "handle"):
+        assert 0 <= received[f"{leaf}.{what}.p50"] <= received[f"{leaf}.{what}.max"], what
+    assert received[f"{leaf}.handle.p50"] >= 50.0  # the handler's sleep [ms]
+    # the second and third, put right after the first, waited for its handler on the worker
+    assert received[f"{leaf}.wait.max"] >= 20.0
+    assert received[f"{leaf}.decode.p50"] < received[f"{leaf}.handle.p50"]
+    assert sent[f"{leaf}.send.p50"] > 0 and f"{leaf}.hop.p50" not in sent
+
+
 def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wait_for, caplog):
     v = zenoh_settings.namespace
     key = topics.command(v)
