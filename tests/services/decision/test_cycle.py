@@ -207,7 +207,7 @@ def test_a_blocked_obstacle_does_not_reopen_on_a_side_the_stopped_ego_cannot_rea
     assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.4), ego_s=40.0), now=0.1)) is Side.BLOCKED
     # the ego stopped 5 m before the car at d = -0.5; the gap above fits fully again, but reaching d >= 4.1
     # in the 2.75 m left before the car's rear is beyond any steering: it stays BLOCKED
-    stopped = dict(ego_s=52.0, ego_d=-0.5, speed=0.0)
+    stopped = {"ego_s": 52.0, "ego_d": -0.5, "speed": 0.0}
     assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), **stopped), now=0.2)) is Side.BLOCKED
     # from far back the same gap is reached: it reopens on the held side
     assert side(gov.partition(scene(car("o", 60.0, -1.0, 3.2), ego_s=5.0), now=0.3)) is Side.LOWER
