@@ -109,11 +109,13 @@ class SideKeeper:
         """Forget every remembered obstacle."""
         self.memory.clear()
 
-    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float) -> dict[str, Side]:
+    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float, *, closed: bool = False) -> dict[str, Side]:
         """Take as held the sides another governor's corridor (the one bounds serves) gives the scene's static
         obstacles this keeper has no side for: LOWER where the corridor's open knots along the obstacle all lie
         above it (d_lb ≥ its d_max), UPPER where they all lie below (d_ub ≤ its d_min); nothing where the
-        corridor overlaps it, is blocked or does not reach it. Returns the sides taken.
+        corridor overlaps it, is blocked or does not reach it. Returns the sides taken. `closed`: a corridor
+        bounds closed for want of a governor (every knot blocked, the bounds those of the partition it held
+        last): its knots with room (d_lb ≤ d_ub) count as open.
 
         A governor that starts mid-drive (restarted after a crash while bounds holds the old partition, or
         joining for a hand-over) thus keeps the sides the car is already taking. Deciding afresh, it may find
@@ -121,11 +123,12 @@ class SideKeeper:
         BLOCKED, the ego stops short of the obstacle and, standing too close to steer into either gap, never
         starts again (seen in `fcp chaos`: the governor killed as the ego was passing a parked car)."""
         taken: dict[str, Side] = {}
+        open_knots = corridor.d_lb <= corridor.d_ub if closed else ~corridor.blocked
         for o in scene.static:
             m = self.memory.get(o.id)
             if m is not None and (m.side is not None or m.blocked):
                 continue
-            along = (corridor.s >= o.s_min) & (corridor.s <= o.s_max) & ~corridor.blocked
+            along = (corridor.s >= o.s_min) & (corridor.s <= o.s_max) & open_knots
             if not along.any():
                 continue
             if np.all(corridor.d_lb[along] >= o.d_max):

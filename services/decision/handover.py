@@ -220,9 +220,9 @@ class Governor:
             return None
         return self.keeper.partition(scene, now)
 
-    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float) -> dict[str, Side]:
+    def adopt(self, scene: FrenetScene, corridor: Corridor, now: float, *, closed: bool = False) -> dict[str, Side]:
         """The sides another governor's corridor gives obstacles this one has none for (`SideKeeper.adopt`)."""
-        return {} if self.keeper is None else self.keeper.adopt(scene, corridor, now)
+        return {} if self.keeper is None else self.keeper.adopt(scene, corridor, now, closed=closed)
 
     def saw_corridor(self, epoch: int, governor: str, cycle: int) -> Event | None:
         successor = self.ship.saw_corridor(epoch, governor, cycle)

@@ -43,6 +43,7 @@ class DecisionNode:
         # the latest is enough: bounds never goes back to a lower rank, so any corridor of the new rank makes this
         # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
         self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
+        self.published = 0  # partitions this instance published
         rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
@@ -58,15 +59,21 @@ class DecisionNode:
     def on_corridor(self, msg: CorridorMsg) -> None:
         if msg.governor and msg.governor != self.rt.instance:
             self.foreign = msg
+        elif not msg.governor and not self.published and all(msg.blocked):
+            # bounds closed the corridor, no governor having spoken in time (the old one died longer ago than
+            # bounds' governor timeout): its bounds are still those of the partition it held last
+            self.foreign = msg
         self.announce(self.gov.saw_corridor(msg.epoch, msg.governor, msg.header.cycle))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         t0 = time.perf_counter()
         scene, now = msg.to_scene(), msg.header.stamp_ns * 1e-9
         if self.foreign is not None:  # hold the sides the car is taking under another governor (SideKeeper.adopt)
-            taken = self.gov.adopt(scene, self.foreign.to_corridor(), now)
+            closed = not self.foreign.governor
+            taken = self.gov.adopt(scene, self.foreign.to_corridor(), now, closed=closed)
             if taken:
-                self.rt.log.warning("holding the sides of %s's corridor: %s", self.foreign.governor,
+                whose = "the corridor bounds closed" if closed else f"{self.foreign.governor}'s corridor"
+                self.rt.log.warning("holding the sides of %s: %s", whose,
                                     ", ".join(f"{oid} {side}" for oid, side in taken.items()))
             self.foreign = None
         partition = self.gov.decide(scene, now, msg.header.cycle)
@@ -74,6 +81,7 @@ class DecisionNode:
             self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
             self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,
                                                      epoch=self.gov.ship.epoch))
+            self.published += 1
 
     def peers(self) -> list[Peer]:
         """Off the worker: the other decision instances' states (none when the query fails)."""

@@ -277,6 +277,18 @@ def test_a_corridor_that_says_no_side_is_not_adopted(corridor):
     assert keeper("cost").adopt(STUCK, corridor, now=0.0) == {}
 
 
+def test_a_corridor_bounds_closed_gives_the_sides_of_the_partition_it_held_last():
+    """Closed for want of a governor: every knot blocked, the bounds still the last partition's."""
+    closed = corridor_over(2.1, 5.0, blocked_from=0.0)
+    assert keeper("cost").adopt(STUCK, closed, now=0.0) == {}  # read as open, it says nothing
+    gov = keeper("cost")
+    assert gov.adopt(STUCK, closed, now=0.0, closed=True) == {"o": Side.LOWER}
+    assert side(gov.partition(STUCK, now=0.1)) is Side.LOWER
+    # knots without room (d_lb > d_ub) say nothing, closed or not
+    no_room = corridor_over(2.1, 1.0, blocked_from=0.0)
+    assert keeper("cost").adopt(STUCK, no_room, now=0.0, closed=True) == {}
+
+
 def test_a_side_already_held_is_not_replaced_by_another_governors_corridor():
     gov = keeper("cost")
     gov.adopt(STUCK, corridor_over(-2.4, -1.1), now=0.0)

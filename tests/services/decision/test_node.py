@@ -4,10 +4,12 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common import topics
-from common.messages import FrenetObstaclesMsg, Header, PartitionMsg
+from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
+from common.model import Corridor
 from runtime.pipeline import PlannerConfig
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
@@ -69,6 +71,70 @@ def test_policies_partition_like_in_process_and_survive_garbage(zenoh_settings, 
             node.stop()
         for h in hs.values():
             h.close()
+
+
+def _over(scene, d_lb: float, d_ub: float, cycle: int, governor: str, blocked: bool) -> CorridorMsg:
+    s = scene.grid.s0 + scene.grid.ds * np.arange(scene.grid.n)
+    corridor = Corridor(s=s, d_lb=np.full_like(s, d_lb), d_ub=np.full_like(s, d_ub), blocked=np.full(s.shape, blocked))
+    # epoch 0: a governor ranked below the new one (epoch 1), which would otherwise stand down for it
+    return CorridorMsg.from_corridor(corridor, Header.for_cycle(cycle), governor=governor, epoch=0)
+
+
+@pytest.mark.parametrize("closed", [True, False], ids=["closed by bounds", "another governor's"])
+def test_a_governor_started_after_another_holds_the_sides_of_the_corridor_it_finds(zenoh_settings, wait_for,
+                                                                                   closed):
+    """Deciding afresh the cost policy passes the pedestrian of the two-gap scene on its right (UPPER); a
+    corridor that passes above it, of another governor or closed by bounds after the old governor fell
+    silent (bounds keeps the last partition's bounds), makes the new governor hold LOWER."""
+    inp = scenario_inputs(cycle=1)
+    ns = zenoh_settings.namespace
+    h = Harness(zenoh_settings)
+    h.watch(topics.partition(ns), PartitionMsg)
+    node = Node("decision", zenoh_settings, "--instance", "dg-new")
+    try:
+        h.start(node, wait_for=wait_for)
+        h.put(topics.vehicle_state(ns), inp.state, wait_for)
+        h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
+        scene_msg = two_gap_scene(inp, cycle=2)
+        ped = scene_msg.to_scene().static[0]
+        road = scene_msg.to_scene().road
+        corridor = _over(scene_msg.to_scene(), ped.d_max + 0.2, road.left, 1, "" if closed else "dg-old", closed)
+        h.put(topics.corridor(ns), corridor, wait_for)
+        h.await_status("decision", lambda d: d.received >= 2, wait_for, "the corridor received")
+        h.put(topics.frenet_obstacles(ns), scene_msg, wait_for)
+        got = h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-new")
+        assert (got.lower, got.upper) == (["ped"], [])
+        assert node.stop() == 0
+    finally:
+        node.stop()
+        h.close()
+
+
+def test_a_running_governor_takes_no_side_from_a_closed_corridor(zenoh_settings, wait_for):
+    inp = scenario_inputs(cycle=1)
+    ns = zenoh_settings.namespace
+    h = Harness(zenoh_settings)
+    h.watch(topics.partition(ns), PartitionMsg)
+    node = Node("decision", zenoh_settings, "--instance", "dg-on")
+    try:
+        h.start(node, wait_for=wait_for)
+        h.put(topics.vehicle_state(ns), inp.state, wait_for)
+        h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
+        # a first partition (of a scene without the pedestrian), then a closed corridor passing above it
+        h.put(topics.frenet_obstacles(ns), FrenetObstaclesMsg.from_scene(inp.expected.scene, Header.for_cycle(1),
+                                                                         inp.objects.to_ego()), wait_for)
+        h.await_cycle(topics.partition(ns), 1, wait_for, governor="dg-on")
+        scene_msg = two_gap_scene(inp, cycle=2)
+        ped, road = scene_msg.to_scene().static[0], scene_msg.to_scene().road
+        h.put(topics.corridor(ns), _over(scene_msg.to_scene(), ped.d_max + 0.2, road.left, 1, "", True), wait_for)
+        h.await_status("decision", lambda d: d.received >= 3, wait_for, "the corridor received")
+        h.put(topics.frenet_obstacles(ns), scene_msg, wait_for)
+        got = h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-on")
+        assert got.upper == ["ped"]  # its own decision: a closed corridor only speaks to a governor yet to decide
+        assert node.stop() == 0
+    finally:
+        node.stop()
+        h.close()
 
 
 def test_unknown_policy_is_a_usage_error():
