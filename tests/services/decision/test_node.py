@@ -73,19 +73,26 @@ def test_policies_partition_like_in_process_and_survive_garbage(zenoh_settings, 
             h.close()
 
 
-def _over(scene, d_lb: float, d_ub: float, cycle: int, governor: str, blocked: bool) -> CorridorMsg:
+def _over_the_pedestrian(scene_msg: FrenetObstaclesMsg, governor: str, closed: bool) -> CorridorMsg:
+    """A corridor passing above the two-gap scene's pedestrian, from its d_max + 0.2 m to the road's left edge:
+    of `governor`, or ("") closed by bounds (every knot blocked)."""
+    scene = scene_msg.to_scene()
     s = scene.grid.s0 + scene.grid.ds * np.arange(scene.grid.n)
-    corridor = Corridor(s=s, d_lb=np.full_like(s, d_lb), d_ub=np.full_like(s, d_ub), blocked=np.full(s.shape, blocked))
+    d_lb, d_ub = np.full_like(s, scene.static[0].d_max + 0.2), np.full_like(s, scene.road.left)
+    corridor = Corridor(s=s, d_lb=d_lb, d_ub=d_ub, blocked=np.full(s.shape, closed))
     # epoch 0: a governor ranked below the new one (epoch 1), which would otherwise stand down for it
-    return CorridorMsg.from_corridor(corridor, Header.for_cycle(cycle), governor=governor, epoch=0)
+    return CorridorMsg.from_corridor(corridor, Header.for_cycle(1), governor=governor, epoch=0)
 
 
-@pytest.mark.parametrize("closed", [True, False], ids=["closed by bounds", "another governor's"])
-def test_a_governor_started_after_another_holds_the_sides_of_the_corridor_it_finds(zenoh_settings, wait_for,
-                                                                                   closed):
+@pytest.mark.parametrize(("corridor_of", "decided_before", "side"), [
+    ("", False, "lower"), ("dg-old", False, "lower"), ("", True, "upper")],
+    ids=["closed by bounds", "another governor's", "closed, once deciding"])
+def test_a_governor_started_after_another_holds_the_sides_of_the_corridor_it_finds(
+        zenoh_settings, wait_for, corridor_of, decided_before, side):
     """Deciding afresh the cost policy passes the pedestrian of the two-gap scene on its right (UPPER); a
     corridor that passes above it, of another governor or closed by bounds after the old governor fell
-    silent (bounds keeps the last partition's bounds), makes the new governor hold LOWER."""
+    silent (bounds keeps the last partition's bounds), makes a new governor hold LOWER. A closed corridor
+    speaks only to a governor yet to decide: one that has published a partition keeps to its own rule."""
     inp = scenario_inputs(cycle=1)
     ns = zenoh_settings.namespace
     h = Harness(zenoh_settings)
@@ -95,42 +102,18 @@ def test_a_governor_started_after_another_holds_the_sides_of_the_corridor_it_fin
         h.start(node, wait_for=wait_for)
         h.put(topics.vehicle_state(ns), inp.state, wait_for)
         h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
+        received = 1
+        if decided_before:  # a first partition, of a scene without the pedestrian
+            h.put(topics.frenet_obstacles(ns), FrenetObstaclesMsg.from_scene(
+                inp.expected.scene, Header.for_cycle(1), inp.objects.to_ego()), wait_for)
+            h.await_cycle(topics.partition(ns), 1, wait_for, governor="dg-new")
+            received += 1
         scene_msg = two_gap_scene(inp, cycle=2)
-        ped = scene_msg.to_scene().static[0]
-        road = scene_msg.to_scene().road
-        corridor = _over(scene_msg.to_scene(), ped.d_max + 0.2, road.left, 1, "" if closed else "dg-old", closed)
-        h.put(topics.corridor(ns), corridor, wait_for)
-        h.await_status("decision", lambda d: d.received >= 2, wait_for, "the corridor received")
+        h.put(topics.corridor(ns), _over_the_pedestrian(scene_msg, corridor_of, closed=not corridor_of), wait_for)
+        h.await_status("decision", lambda d: d.received > received, wait_for, "the corridor received")
         h.put(topics.frenet_obstacles(ns), scene_msg, wait_for)
         got = h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-new")
-        assert (got.lower, got.upper) == (["ped"], [])
-        assert node.stop() == 0
-    finally:
-        node.stop()
-        h.close()
-
-
-def test_a_running_governor_takes_no_side_from_a_closed_corridor(zenoh_settings, wait_for):
-    inp = scenario_inputs(cycle=1)
-    ns = zenoh_settings.namespace
-    h = Harness(zenoh_settings)
-    h.watch(topics.partition(ns), PartitionMsg)
-    node = Node("decision", zenoh_settings, "--instance", "dg-on")
-    try:
-        h.start(node, wait_for=wait_for)
-        h.put(topics.vehicle_state(ns), inp.state, wait_for)
-        h.await_status("decision", lambda d: d.notes == [], wait_for, "vehicle params, governing")
-        # a first partition (of a scene without the pedestrian), then a closed corridor passing above it
-        h.put(topics.frenet_obstacles(ns), FrenetObstaclesMsg.from_scene(inp.expected.scene, Header.for_cycle(1),
-                                                                         inp.objects.to_ego()), wait_for)
-        h.await_cycle(topics.partition(ns), 1, wait_for, governor="dg-on")
-        scene_msg = two_gap_scene(inp, cycle=2)
-        ped, road = scene_msg.to_scene().static[0], scene_msg.to_scene().road
-        h.put(topics.corridor(ns), _over(scene_msg.to_scene(), ped.d_max + 0.2, road.left, 1, "", True), wait_for)
-        h.await_status("decision", lambda d: d.received >= 3, wait_for, "the corridor received")
-        h.put(topics.frenet_obstacles(ns), scene_msg, wait_for)
-        got = h.await_cycle(topics.partition(ns), 2, wait_for, governor="dg-on")
-        assert got.upper == ["ped"]  # its own decision: a closed corridor only speaks to a governor yet to decide
+        assert {"lower": got.lower, "upper": got.upper}[side] == ["ped"]
         assert node.stop() == 0
     finally:
         node.stop()
