@@ -149,6 +149,9 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
             wait(report.exists, 30.0, "the report")  # written atomically
             r = json.loads(report.read_text())
             assert r["passed"] and not r["collision"], r
+            # it took the sides of the closed corridor, the bounds of the partition bounds held last
+            took = [line for line in (tmp_path / "gov.log").read_text().splitlines() if "holding the sides of" in line]
+            assert took and "the corridor bounds closed" in took[0] and "parked_2 lower" in took[0], took
             partitions = [m for m in log.get(PartitionMsg) if m.governor == "dg-late"]
             assert partitions and partitions[0].epoch >= 2  # above the epoch the corridors carried
         finally:
@@ -158,19 +161,15 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
                 gov.wait(timeout=10)
 
 
-@pytest.mark.parametrize("silent_s", [0.0, 2.5], ids=["killed", "hung then killed"])
-def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its_side(tmp_path, silent_s):
+def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its_side(tmp_path):
     """The governor SIGKILLed as the car passes parked_1 on its left, parked_2 8 m ahead (s 30.5–35.5, d −1): the
     supervisor restarts it within a second, while bounds holds the last partition. Deciding parked_2 afresh from
     2 m short of it, neither gap was drivable (the S-manoeuvre bound), so it was BLOCKED and the car, stopped that
     close, never started again (a `fcp chaos` run on a loaded machine). The new governor takes the sides of the
     corridor bounds serves (SideKeeper.adopt) and the drive reaches its goal. (Whether a fresh decision would
     have blocked depends on the car's speed and place at the restart; tests/services/decision/test_cycle.py pins
-    that case. Here: the restarted governor says which sides it took, and the drive passes.)
-
-    "hung then killed": the governor stopped (SIGSTOP) for `silent_s`, longer than bounds' governor timeout
-    (1 s), before the kill: bounds has closed the corridor and the car stops; the new governor takes the sides
-    from the closed corridor, whose bounds are still those of the partition bounds held last."""
+    that case. Here: the restarted governor says which sides it took, and the drive passes. A governor started
+    after bounds closed the corridor: test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive.)"""
     at_x = 24.0
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"kp{uuid.uuid4().hex[:8]}"
     scenario = scenario_20hz(tmp_path, time_limit=60.0)
@@ -185,13 +184,6 @@ def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its
             assert sup.wait_alive(timeout=90.0)
             wait(lambda: any(m.x >= at_x for m in log.get(VehicleStateMsg)), 90.0, f"the car at x {at_x} m")
             killed = sup.pids()["decision"]
-            if silent_s:
-                os.kill(killed, signal.SIGSTOP)
-                stopped_at = time.monotonic()
-                # bounds closes the corridor once the governor has been silent for its timeout
-                wait(lambda: any(all(c.blocked) and not c.governor for c in log.get(CorridorMsg)), 30.0,
-                     "a closed corridor")
-                time.sleep(max(0.0, stopped_at + silent_s - time.monotonic()))
             os.kill(killed, signal.SIGKILL)
             wait(lambda: sup.pids().get("decision") not in (None, killed), 30.0, "the governor restarted")
             wait(report.exists, 120.0, "the report")  # written atomically at the scenario's end
@@ -201,6 +193,5 @@ def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its
             held = [line for line in (tmp_path / "logs" / "decision.log").read_text().splitlines()
                     if "holding the sides of" in line]
             assert held and "parked_2 lower" in held[0], held  # passed on its left, as the old governor had it
-            assert ("the corridor bounds closed" in held[0]) == bool(silent_s), held
         finally:
             log.close()
