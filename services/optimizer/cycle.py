@@ -32,6 +32,13 @@ def source_partition(partitions: Mapping[PartitionKey, Partition], cycle: int, p
     return found
 
 
+def skipped(frame_ns: int, now_ns: int, newer_waiting: bool, skip_behind: float) -> bool:
+    """Whether a corridor is skipped for a newer one: one waits behind it and its perception frame (stamped
+    `frame_ns`, 0: not known) is older than `skip_behind` [s] at `now_ns`. Its path would be superseded within
+    the next solve; a hiccup's short queue (a frame younger than the limit) is still planned, every cycle."""
+    return newer_waiting and frame_ns > 0 and now_ns - frame_ns > skip_behind * 1e9
+
+
 class WarmStart:
     """The solver for the current (ego shape, N, Δs) — built once per size — and the previous path,
     which warm-starts the next solve; the previous path is dropped on a new size or a new route."""
