@@ -49,6 +49,7 @@ from common.messages import (
 )
 from common.transport import TransportError, ZenohSettings, open_session
 from common.usage import UsageError
+from runtime.node_common import PARENT_ENV
 from runtime.procs import processes_of_run, wait_run_ended
 from runtime.supervisor import new_run_id
 from runtime.swap import replace_governor, switch_policy
@@ -268,10 +269,12 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
     drive = SwapDrive(run_id=run_id, scenario=scenario, road_m=road)
     report = workdir / "report.json"
     with open(workdir / "run.log", "w") as out:
+        # PARENT_ENV: the run ends with this process however it ends (runtime/node_common.die_with_parent)
         run = subprocess.Popen(
             [sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--report", str(report),
              "--endpoint", endpoint, "--namespace", ns, "--run-id", run_id, "--log-dir", str(workdir / "logs")],
-            stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
+            stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
+            env=dict(os.environ, **{PARENT_ENV: str(os.getpid())}))
     settings = ZenohSettings(mode="client", connect=(endpoint,), namespace=ns, run_id=run_id)
     session = log = None
     try:

@@ -92,6 +92,46 @@ def test_no_process_of_the_run_outlives_ctrl_c_or_sigterm(tmp_path, verb, flags,
             os.kill(pid, signal.SIGKILL)
 
 
+def _child_run(parent: int) -> tuple[int, str] | None:
+    """(pid, run id) of the `fcp run` that process `parent` started, None before it has."""
+    for d in Path("/proc").iterdir():
+        try:
+            if not d.name.isdigit() or int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) != parent:
+                continue
+            argv = (d / "cmdline").read_bytes().decode().split("\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        if "run" in argv and "--run-id" in argv:
+            return int(d.name), argv[argv.index("--run-id") + 1]
+    return None
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
+def test_no_process_of_the_run_a_bench_started_outlives_the_bench(tmp_path, sig, wait_for):
+    """`fcp bench swap` drives an `fcp run` of its own: SIGTERM ends the bench as Ctrl-C does (its cleanup stops
+    the run), and a SIGKILLed bench takes its run with it (the run's parent-death signal)."""
+    # a road long enough that the drive would go on for minutes: the run must end with the bench, not its road
+    bench = subprocess.Popen([sys.executable, "-m", "cli.main", "bench", "swap", "--swaps", "2", "--road-per-pair",
+                              "1000", "--log-dir", str(tmp_path)], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, start_new_session=True)
+    run_pid, run_id = None, None
+    try:
+        run_pid, run_id = wait_for(lambda: _child_run(bench.pid), 60.0, "the bench's fcp run", every=0.05)
+        wait_for(lambda: len(processes_of_run(run_id)) >= len(PIPELINE), 60.0, "the run's services", every=0.05)
+        os.kill(bench.pid, sig)
+        bench.wait(timeout=60)
+        wait_for(lambda: not processes_of_run(run_id) and not Path(f"/proc/{run_pid}").exists(), 30.0,
+                 "the run and its services to end", every=0.1)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.wait()
+        # a failed test leaves nothing behind either
+        for pid in [*(processes_of_run(run_id) if run_id else []), *([run_pid] if run_pid else [])]:
+            if Path(f"/proc/{pid}").exists():
+                os.kill(pid, signal.SIGKILL)
+
+
 def test_an_exception_in_the_supervised_block_ends_every_service():
     run_id = f"own-exc-{uuid.uuid4().hex[:6]}"
     with pytest.raises(RuntimeError, match="boom"), \
