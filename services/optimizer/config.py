@@ -69,9 +69,9 @@ class OptimizerConfig(BaseModel):
     )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
     skip_behind: float = Field(
-        0.1, gt=0, description="a corridor that has waited for the optimizer longer than this while a newer one "
-        "waits behind it is skipped for it, counted as dropped: a load the optimizer cannot keep up with then costs "
-        "cycles, not a queue of ever older paths [s]"
+        0.1, gt=0, description="a corridor whose perception frame is older than this when a newer corridor already "
+        "waits is skipped for it, counted as dropped: a load the optimizer cannot keep up with then costs cycles, "
+        "not a queue of ever older paths [s]"
     )
 
     def scaled(self, k: float) -> Self:

@@ -87,7 +87,7 @@ class OptimizerNode:
 
     def on_corridor(self, msg: CorridorMsg) -> None:
         limit, key = (self.config or OptimizerConfig()).skip_behind, topics.corridor(self.rt.namespace)
-        if not skipped(self.rt.arrival_ns, time.time_ns(), self.rt.parked(key) > 0, limit):
+        if not skipped(msg.header.frame_ns, time.time_ns(), self.rt.parked(key) > 0, limit):
             remember(self.pending, msg.header.cycle, msg)
             self._drain()
         else:

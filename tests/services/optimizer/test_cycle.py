@@ -63,10 +63,11 @@ def test_the_previous_path_warm_starts_the_next_solve_until_the_route_or_the_siz
     assert warm.previous is None
 
 
-def test_a_corridor_left_behind_by_a_newer_one_is_skipped_once_it_has_waited_long():
+def test_a_corridor_left_behind_by_a_newer_one_is_skipped_once_its_frame_is_old():
     now, ms = 10_000_000_000, 1_000_000
     limit = OptimizerConfig().skip_behind
     assert limit == 0.1
     assert skipped(now - 150 * ms, now, newer_waiting=True, skip_behind=limit)
     assert not skipped(now - 150 * ms, now, newer_waiting=False, skip_behind=limit)  # the newest is always planned
     assert not skipped(now - 60 * ms, now, newer_waiting=True, skip_behind=limit)  # a hiccup's short queue
+    assert not skipped(0, now, newer_waiting=True, skip_behind=limit)  # frame time not known
