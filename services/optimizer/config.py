@@ -68,11 +68,6 @@ class OptimizerConfig(BaseModel):
         "is below this with an unchanged active set and the model rows hold [-]",
     )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
-    skip_behind: float = Field(
-        0.1, gt=0, description="a corridor whose perception frame is older than this when a newer corridor already "
-        "waits is skipped for it, counted as dropped: a load the optimizer cannot keep up with then costs cycles, "
-        "not a queue of ever older paths [s]"
-    )
 
     def scaled(self, k: float) -> Self:
         """A copy for a vehicle and world scaled by k (k = 0.1 for the 1/10 MuSHR car).

@@ -32,18 +32,6 @@ def source_partition(partitions: Mapping[PartitionKey, Partition], cycle: int, p
     return found
 
 
-def skipped(frame_ns: int, now_ns: int, newer_waiting: bool, skip_behind: float) -> bool:
-    """Whether a corridor is skipped for a newer one: one waits behind it and its perception frame (stamped
-    `frame_ns`, 0: not known) is older than `skip_behind` [s] at `now_ns`. Its path would be superseded within
-    the next solve; a hiccup's short queue (a frame younger than the limit) is still planned, every cycle.
-
-    The frame's age, as the tracker's old-frame stop reads it, not the corridor's wait in this process: a starved
-    process parks what arrived while it was frozen only when it runs again, so its wait looks short (a 50 Hz
-    drive with the optimizer held to 8 % of a CPU: p50 perception → path 191 ms judged by the wait, 162 ms by the
-    frame's age)."""
-    return newer_waiting and frame_ns > 0 and now_ns - frame_ns > skip_behind * 1e9
-
-
 class WarmStart:
     """The solver for the current (ego shape, N, Δs) — built once per size — and the previous path,
     which warm-starts the next solve; the previous path is dropped on a new size or a new route."""

@@ -1,9 +1,10 @@
 """Path Optimizer node: Corridor(c) + FrenetObstacles(c) + Partition(c) → LocalPath(c), via
 `optimizer.plan_path` (DESIGN §3).
 
-Scenes and partitions are cached by cycle (the last `CACHE`); a corridor whose scene or partition has not arrived
-yet waits for them; one left behind by a newer is skipped (`skipped`). Which partition a corridor names and the warm
-start are services/optimizer/cycle.py. Waits for the route (also queried at start) and the vehicle params.
+Scenes and partitions are cached by cycle (the last `CACHE`); a corridor whose scene or
+partition has not arrived yet waits for them. Which partition a corridor names and the warm start
+(solver per size, previous path) are services/optimizer/cycle.py. Waits for the route (also queried
+once at start) and the vehicle params (first VehicleState).
 """
 
 from __future__ import annotations
@@ -30,14 +31,15 @@ from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, Waiting, node_parser, query_route, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import PartitionKey, WarmStart, skipped, source_partition
+from services.optimizer.cycle import PartitionKey, WarmStart, source_partition
 
 NAME = "optimizer"
 
 
 class OptimizerNode:
     def __init__(self, rt: ServiceRuntime, overrides: dict[str, object]):
-        self.rt, self.overrides = rt, overrides
+        self.rt = rt
+        self.overrides = overrides
         self.config: OptimizerConfig | None = None
         self.bounds: BoundsConfig | None = None
         self.ego: Vehicle | None = None
@@ -54,7 +56,7 @@ class OptimizerNode:
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
         rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=2 * CACHE)
-        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=CACHE)  # all, unless behind
+        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=CACHE)  # every cycle counts
         self.waiting.check(route=self.route, vehicle_params=self.config)
 
     def on_route(self, msg: ReferencePathMsg) -> None:
@@ -86,12 +88,8 @@ class OptimizerNode:
         self._drain()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
-        limit, key = (self.config or OptimizerConfig()).skip_behind, topics.corridor(self.rt.namespace)
-        if not skipped(msg.header.frame_ns, time.time_ns(), self.rt.parked(key) > 0, limit):
-            remember(self.pending, msg.header.cycle, msg)
-            self._drain()
-        else:
-            self.rt.skip(key)  # counted as dropped
+        remember(self.pending, msg.header.cycle, msg)
+        self._drain()
 
     def _drain(self) -> None:
         """Plan every waiting corridor whose inputs are all here, oldest first."""
@@ -110,8 +108,9 @@ class OptimizerNode:
         t0 = time.perf_counter()
         result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
-        self.pub.put(LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
-                                              governor=msg.governor, epoch=msg.epoch))
+        out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
+                                       governor=msg.governor, epoch=msg.epoch)
+        self.pub.put(out)
 
 
 def main(argv: list[str] | None = None) -> int:

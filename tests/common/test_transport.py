@@ -108,33 +108,6 @@ def test_each_message_received_and_sent_is_timed_in_the_diagnostics(zenoh_settin
     assert sent[f"{leaf}.send.p50"] > 0 and f"{leaf}.hop.p50" not in sent
 
 
-def test_a_handler_sees_what_waits_behind_it_and_a_message_it_skips_counts_as_dropped(zenoh_settings, wait_for):
-    v = zenoh_settings.namespace
-    key = topics.command(v)
-    behind: list[int] = []
-    release = threading.Event()
-
-    with ServiceRuntime("tx", zenoh_settings) as tx, ServiceRuntime("rx", zenoh_settings) as rx:
-        def handle(msg: CommandMsg) -> None:
-            if msg.header.cycle == 0:
-                release.wait(10.0)  # the worker held on the first while the others arrive
-            behind.append(rx.parked(key))
-            if rx.parked(key):
-                rx.skip(key)
-
-        rx.subscribe_queue(key, CommandMsg, handle)
-        pub = tx.publisher(key, CommandMsg)
-        wait_for(lambda: pub.matched, what="subscriber match")
-        for i in range(4):
-            pub.put(cmd(cycle=i))
-        wait_for(lambda: rx.subscription_stats()[key].arrived == 4, what="4 arrived")
-        release.set()
-        wait_for(lambda: len(behind) == 4, what="4 handled")
-        assert behind == [3, 2, 1, 0]
-        assert rx.diagnostics().dropped_by_key[key] == 3  # the three it skipped
-        assert rx.parked("no/such/key") == 0
-
-
 def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wait_for, caplog):
     v = zenoh_settings.namespace
     key = topics.command(v)

@@ -10,7 +10,7 @@ from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import WarmStart, skipped, source_partition
+from services.optimizer.cycle import WarmStart, source_partition
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROUTE = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -61,13 +61,3 @@ def test_the_previous_path_warm_starts_the_next_solve_until_the_route_or_the_siz
     assert warm.previous is not None
     assert warm.solver_for(CAR, N + 5, 1.0) is not solver  # a new size: a new solver, no warm start
     assert warm.previous is None
-
-
-def test_a_corridor_left_behind_by_a_newer_one_is_skipped_once_its_frame_is_old():
-    now, ms = 10_000_000_000, 1_000_000
-    limit = OptimizerConfig().skip_behind
-    assert limit == 0.1
-    assert skipped(now - 150 * ms, now, newer_waiting=True, skip_behind=limit)
-    assert not skipped(now - 150 * ms, now, newer_waiting=False, skip_behind=limit)  # the newest is always planned
-    assert not skipped(now - 60 * ms, now, newer_waiting=True, skip_behind=limit)  # a hiccup's short queue
-    assert not skipped(0, now, newer_waiting=True, skip_behind=limit)  # frame time not known
