@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 from collections.abc import Callable
 
@@ -27,17 +26,6 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _sigterm_interrupts() -> None:
-    """SIGTERM ends every command as Ctrl-C does: the KeyboardInterrupt unwinds its `with` and `finally` blocks,
-    which stop what it started (a supervisor's services, a bench's `fcp run`); Python's default would exit
-    without. A command that stops on a signal in its own way (`fcp up`, `fcp service`) sets its own handler."""
-
-    def interrupt(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupt)
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
@@ -45,7 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     run: Callable[[argparse.Namespace], int] = args.run
-    _sigterm_interrupts()
     try:
         return run(args)
     except commands.UsageError as err:

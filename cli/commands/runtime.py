@@ -334,8 +334,19 @@ def _summary(report: dict) -> str:
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m")
 
 
+def _sigterm_interrupts() -> None:
+    """SIGTERM ends `fcp run`/`fcp demo` as Ctrl-C does: the KeyboardInterrupt unwinds the supervisor's
+    `with`, which stops every service of the run (Python's default would exit without stopping them)."""
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 def run_run(args: argparse.Namespace) -> int:
-    die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, even a SIGKILLed one
+    _sigterm_interrupts()
+    die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
     record = Path(args.record) if args.record else None
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(_summary(report))
@@ -345,6 +356,7 @@ def run_run(args: argparse.Namespace) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    _sigterm_interrupts()
     args.out.mkdir(parents=True, exist_ok=True)
     png, report_path, log = args.out / "demo.png", args.out / "demo.json", args.out / "demo.mcap"
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "

@@ -108,8 +108,8 @@ def _child_run(parent: int) -> tuple[int, str] | None:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "sigkill"])
 def test_no_process_of_the_run_a_bench_started_outlives_the_bench(tmp_path, sig, wait_for):
-    """`fcp bench swap` drives an `fcp run` of its own: SIGTERM ends the bench as Ctrl-C does (its cleanup stops
-    the run), and a SIGKILLed bench takes its run with it (the run's parent-death signal)."""
+    """`fcp bench swap` drives an `fcp run` of its own: the run ends with the bench however the bench ends (the
+    run's parent-death signal and watchdog, `die_with_parent`), SIGTERMed or SIGKILLed."""
     # a road long enough that the drive would go on for minutes: the run must end with the bench, not its road
     bench = subprocess.Popen([sys.executable, "-m", "cli.main", "bench", "swap", "--swaps", "2", "--road-per-pair",
                               "1000", "--log-dir", str(tmp_path)], cwd=ROOT, stdout=subprocess.DEVNULL,
