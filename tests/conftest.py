@@ -6,7 +6,7 @@ import os
 import socket
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 import pytest
 from hypothesis import settings
@@ -132,3 +132,21 @@ def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str 
 def wait_for() -> Callable[..., object]:
     """`wait_for(predicate, timeout=5.0, what=..., every=0.002)`: poll until truthy, fail on timeout."""
     return _wait_for
+
+
+def _check_recorded_all_published(services: dict[str, dict], names: Iterable[str]) -> None:
+    """A run report's `services`: each named service's final `published` count is in the recording, but for
+    the few messages Zenoh dropped on the way (seq gaps the recorder's file shows, at most 1 % of a service's
+    and never its last), and the recorder itself dropped none."""
+    rec = services["recorder"]
+    assert rec["dropped"] == 0, rec
+    for name in names:
+        published, missing = services[name]["published"], rec["missing_by_source"].get(name)
+        assert missing is not None and missing <= max(2, published // 100), (name, missing, published)
+        assert rec["recorded_by_source"].get(name, 0) + missing == published, (name, missing, rec)
+
+
+@pytest.fixture
+def recorded_all_published() -> Callable[[dict[str, dict], Iterable[str]], None]:
+    """`recorded_all_published(report["services"], names)`: see _check_recorded_all_published."""
+    return _check_recorded_all_published

@@ -315,13 +315,14 @@ def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
 
 def _recorded(record: Path) -> dict:
     """What the recorder's finished file holds: messages per key, and per publishing service (which
-    equals that service's `published` when nothing was lost)."""
+    equals that service's `published` when nothing was lost), and per service the messages missing between
+    those recorded (`RecordedCounts.missing_by_source`: dropped on the way)."""
     try:
         counts = recorded_counts(read_log(record))
     except LogError as err:
         raise UsageError(f"the recording is unreadable: {err}") from None
     return {"file": str(record), "recorded": counts.by_key, "recorded_by_source": counts.by_source,
-            "recorded_rejected": counts.rejected}
+            "missing_by_source": counts.missing_by_source, "recorded_rejected": counts.rejected}
 
 
 def _summary(report: dict) -> str:
@@ -352,7 +353,16 @@ def run_run(args: argparse.Namespace) -> int:
     print(_summary(report))
     if record is not None:
         print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
+        _warn_missing(report)
     return 0 if report["passed"] else 1
+
+
+def _warn_missing(report: dict) -> None:
+    """One line when messages were dropped between their publisher and the recorder (seq gaps)."""
+    missing = {name: n for name, n in report["services"][RECORDER]["missing_by_source"].items() if n}
+    if missing:
+        print("fcp: warning: the recording misses messages dropped on the way to the recorder (gaps in their "
+              f"seq): {', '.join(f'{name} {n}' for name, n in missing.items())}", file=sys.stderr)
 
 
 def run_demo(args: argparse.Namespace) -> int:
@@ -366,6 +376,7 @@ def run_demo(args: argparse.Namespace) -> int:
     for name, s in report["services"].items():
         print(f"  {name:16s} pid {s['pid']:>7}  published {s['published']:>6}  received {s['received']:>6}  "
               f"rejected {s['rejected']}")
+    _warn_missing(report)
     print(f"wrote {png}, {report_path} and {log} (open it in Foxglove; `fcp inspect {log}`)")
     return 0 if report["passed"] else 1
 

@@ -147,11 +147,17 @@ class RecordedCounts:
     by_key: dict[str, int]
     by_source: dict[str, int]
     rejected: int  # payloads that failed validation (kept on the rejected channels)
+    # Per service, the messages that never reached the recorder although a later one of the same key did:
+    # the gaps in each key's header.seq below the highest recorded (Zenoh drops a sample on a congested
+    # link by design). None where a key's seqs repeat (a restarted or second instance): gaps cannot be
+    # told there. The lost tail of a key (after its last recorded message) is no gap and is not counted.
+    missing_by_source: dict[str, int | None] = field(default_factory=dict)
 
 
 def recorded_counts(log: RecordedLog) -> RecordedCounts:
     by_key: dict[str, int] = {}
     by_source: dict[str, int] = {}
+    seqs: dict[tuple[str, str], list[int]] = {}
     rejected = 0
     for m in log.messages:
         if not m.topic.startswith(f"{topics.ROOT}/"):
@@ -161,11 +167,19 @@ def recorded_counts(log: RecordedLog) -> RecordedCounts:
         if message_for_key(m.topic) in (None, DiagnosticsMsg):
             continue
         try:
-            source = msgpack.unpackb(m.data, raw=False)["header"]["source"]
+            header = msgpack.unpackb(m.data, raw=False)["header"]
+            source, seq = header["source"], int(header["seq"])
         except Exception:  # noqa: BLE001, S112 — a valid message always has one; the log may not be ours
             continue
         by_source[source] = by_source.get(source, 0) + 1
-    return RecordedCounts(dict(sorted(by_key.items())), dict(sorted(by_source.items())), rejected)
+        seqs.setdefault((source, m.topic), []).append(seq)
+    missing: dict[str, int | None] = {}
+    for (source, _), seen in sorted(seqs.items()):
+        distinct = set(seen)
+        gaps = max(distinct) + 1 - len(distinct) if len(distinct) == len(seen) else None
+        before = missing.get(source, 0)
+        missing[source] = None if before is None or gaps is None else before + gaps
+    return RecordedCounts(dict(sorted(by_key.items())), dict(sorted(by_source.items())), rejected, missing)
 
 
 def describe(s: LogSummary) -> str:

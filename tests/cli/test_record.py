@@ -68,11 +68,12 @@ def test_fcp_record_rejects_a_missing_folder(tmp_path):
     assert proc.returncode == 2 and "does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_run_record_has_every_published_message_at_10_hz(recorded_run):
-    _check_recorded(recorded_run.log, recorded_run.report, recorded_run.rate_hz, recorded_run.goal_s)
+def test_run_record_has_every_published_message_at_10_hz(recorded_run, recorded_all_published):
+    _check_recorded(recorded_run.log, recorded_run.report, recorded_run.rate_hz, recorded_run.goal_s,
+                    recorded_all_published)
 
 
-def test_run_record_has_every_published_message_at_50_hz(tmp_path):
+def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_published):
     rate_hz, goal_s = 50.0, 50.0
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["perception"]["rate_hz"] = rate_hz
@@ -87,20 +88,20 @@ def test_run_record_has_every_published_message_at_50_hz(tmp_path):
         capture_output=True, text=True, cwd=ROOT, timeout=300,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    _check_recorded(log, report, rate_hz, goal_s)
+    _check_recorded(log, report, rate_hz, goal_s, recorded_all_published)
 
 
-def _check_recorded(log: Path, report: Path, rate_hz: float, goal_s: float) -> None:
+def _check_recorded(log: Path, report: Path, rate_hz: float, goal_s: float, recorded_all_published) -> None:
     r = json.loads(report.read_text())
     services = r["services"]
     rec = services["recorder"]
     assert set(services) == {*STAGES, "recorder"}
     # Each publisher's final count (its last Diagnostics, sent at exit) equals what the recorder has of it,
-    # key by key summed per service.
+    # key by key summed per service, with what Zenoh dropped on the way (seq gaps) counted.
     for name in STAGES:
         assert services[name]["final"], name
         assert services[name]["published"] > 0, name
-        assert rec["recorded_by_source"].get(name) == services[name]["published"], name
+    recorded_all_published(services, STAGES)
     assert rec["final"]
     counts = recorded_counts(read_log(log))
     assert counts.by_key == rec["recorded"] and rec["rejected"] == 0

@@ -47,7 +47,7 @@ def wait_for(pred, timeout: float, what: str):
         time.sleep(0.05)
 
 
-def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path):
+def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path, recorded_all_published):
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"iso{uuid.uuid4().hex[:6]}"
     run_id, other = f"iso-{uuid.uuid4().hex[:6]}", f"other-{uuid.uuid4().hex[:6]}"
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
@@ -100,8 +100,7 @@ def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path):
     # the recording is this run's alone, and each service's final count is what it holds of it
     runs = {msgpack.unpackb(m.data)["header"]["run"] for m in read_log(log).messages if m.topic.startswith("fcp/")}
     assert runs == {run_id}
-    for name in ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge"):
-        assert s["recorder"]["recorded_by_source"][name] == s[name]["published"], name
+    recorded_all_published(s, ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge"))
     assert processes_of_run(run_id) == []
     for pid in processes_of_run(other):  # the foreign ones ended with their SIGTERM
         os.kill(pid, signal.SIGKILL)
