@@ -25,7 +25,7 @@ import math
 import tempfile
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,8 @@ class Summary(BaseModel):
     scenarios: int = Field(description="scenarios driven [-]")
     drives: int = Field(description="drives: scenarios × policies × seeds for FCP, scenarios for the reactive planner [-]")
     goals: int = Field(description="drives whose goal CommonRoad says was reached [-]")
+    feasible_goals: int = Field(description="of those, the drives whose every KS transition CommonRoad finds "
+                                "feasible for the vehicle: goals a car could have driven to [-]")
     valid: int = Field(description="drives with a valid solution [-]")
     collisions: int = Field(description="drives with a collision [-]")
     plan_ms_p50: float = Field(description="median over all cycles of all scenarios [ms]")
@@ -206,14 +208,22 @@ def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None
             which = "" if how is None else f" {how[0] or 'default'}/{how[1]}"
             bar.advance(f"{xml.name} {name}{which}{' collision' if row.collision else ''}")
     bar.close()
-    summary = [Summary(planner=p, scenarios=len(scenarios), drives=sum(r.planner == p for r in rows),
-                       goals=sum(r.goal_reached for r in rows if r.planner == p),
-                       valid=sum(r.valid for r in rows if r.planner == p),
-                       collisions=sum(r.collision for r in rows if r.planner == p),
-                       plan_ms_p50=float(np.median(all_times[p])) if all_times[p] else math.nan) for p in planners]
+    summary = summarize(rows, all_times, len(scenarios))
     by = {s.planner: s for s in summary}
     ratio = (by["reactive"].plan_ms_p50 / by["fcp"].plan_ms_p50) if {"fcp", "reactive"} <= set(by) else None
     return BenchResult(trials=trials, rows=rows, summary=summary, p50_ratio=ratio)
+
+
+def summarize(rows: Sequence[Row], times: Mapping[str, Sequence[float]], scenarios: int) -> list[Summary]:
+    """Each planner's counts over `rows`; `times`: its plan times of every cycle [ms]."""
+    def count(p: str, what: Callable[[Row], bool]) -> int:
+        return sum(what(r) for r in rows if r.planner == p)
+
+    return [Summary(planner=p, scenarios=scenarios, drives=count(p, lambda r: True),
+                    goals=count(p, lambda r: r.goal_reached),
+                    feasible_goals=count(p, lambda r: r.goal_reached and r.feasible),
+                    valid=count(p, lambda r: r.valid), collisions=count(p, lambda r: r.collision),
+                    plan_ms_p50=float(np.median(times[p])) if times[p] else math.nan) for p in times]
 
 
 def markdown(result: BenchResult) -> str:
@@ -231,10 +241,11 @@ def markdown(result: BenchResult) -> str:
                      f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function}) | "
                      f"{num(r.plan_ms_p50, '.2f')} / {num(r.plan_ms_max, '.1f')} | {num(r.max_abs_jerk)} | "
                      f"{r.message[:90].replace('|', '/')} |")
-    lines += ["", "| planner | goals | valid | collisions | plan p50 [ms] |", "| --- | --- | --- | --- | --- |"]
+    lines += ["", "| planner | goals | goals, feasible trajectory | valid | collisions | plan p50 [ms] |",
+              "| --- | --- | --- | --- | --- | --- |"]
     for s in result.summary:
-        lines.append(f"| {s.planner} | {s.goals}/{s.drives} | {s.valid}/{s.drives} | {s.collisions} | "
-                     f"{num(s.plan_ms_p50, '.2f')} |")
+        lines.append(f"| {s.planner} | {s.goals}/{s.drives} | {s.feasible_goals}/{s.drives} | {s.valid}/{s.drives} | "
+                     f"{s.collisions} | {num(s.plan_ms_p50, '.2f')} |")
     if t.position_noise or t.heading_noise or several:
         note = (f"FCP's drives: perception noise σ {t.position_noise:g} m, {t.heading_noise:g} rad; "
                 f"seeds 0–{t.seeds - 1}; policies {', '.join(t.policies) or 'default'}")

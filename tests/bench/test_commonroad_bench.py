@@ -28,8 +28,18 @@ def test_the_bench_scores_fcp_with_commonroads_checker(tmp_path, capsys):
     assert (row.planner, row.goal_reached, row.valid, row.collision) == ("fcp", True, True, False)
     assert row.cycles > 10 and 0 < row.plan_ms_p50 <= row.plan_ms_max
     assert (tmp_path / "solutions" / "ZAM_Fcp-1_4_T-1.fcp.xml").is_file()
-    assert result.summary[0].goals == 1 and result.p50_ratio is None
-    assert "| fcp | 1/1 | 1/1 | 0 |" in bench_cr.markdown(result)
+    assert result.summary[0].goals == result.summary[0].feasible_goals == 1 and result.p50_ratio is None
+    assert "| fcp | 1/1 | 1/1 | 1/1 | 0 |" in bench_cr.markdown(result)
+
+
+def test_a_goal_reached_by_an_infeasible_trajectory_is_not_a_feasible_goal():
+    row = dict(scenario="S.xml", solution="S.sol.xml", max_abs_jerk=0.0, steps=10, cycles=10, plan_ms_p50=1.0, plan_ms_max=1.0,
+               valid=False, goal_reached=True, collision=False, off_road=False, cost=1.0, cost_function="JB1",
+               message="")
+    rows = [bench_cr.Row(planner="reactive", feasible=False, **row), bench_cr.Row(planner="fcp", feasible=True, **row)]
+    summary = {s.planner: s for s in bench_cr.summarize(rows, {"fcp": [1.0], "reactive": [9.0]}, 1)}
+    assert (summary["reactive"].goals, summary["reactive"].feasible_goals) == (1, 0)
+    assert (summary["fcp"].goals, summary["fcp"].feasible_goals) == (1, 1)
 
 
 def test_an_unknown_planner_or_an_empty_folder_is_one_line(tmp_path, capsys):
