@@ -226,8 +226,7 @@ class ServiceRuntime:
         spans = {"wait": taken - arrival, "decode": decoded - taken, "handle": handled - decoded}
         if isinstance(h, Header) and h.stamp_ns:
             spans["hop"] = arrival - h.stamp_ns
-        for what, ns in spans.items():
-            self.observe_latency(f"{leaf}.{what}", max(ns, 0) / 1e6)
+        self._observe_latencies({f"{leaf}.{what}": max(ns, 0) / 1e6 for what, ns in spans.items()})
 
     def foreign(self, msg: Any) -> str | None:
         """Why `msg` is not of this process's run (its header's run id differs), or None to accept it.
@@ -453,11 +452,16 @@ class ServiceRuntime:
 
     def observe_latency(self, name: str, ms: float, window: int = 500) -> None:
         """Record one latency sample; Diagnostics carries `<name>.p50/.p99/.max/.last` of the last `window`."""
+        self._observe_latencies({name: ms}, window)
+
+    def _observe_latencies(self, samples: Mapping[str, float], window: int = 500) -> None:
+        """`observe_latency` for each (name, ms), under one hold of the lock (a received message has four)."""
         with self._cond:
-            w = self._latency_windows.get(name)
-            if w is None:
-                w = self._latency_windows[name] = deque(maxlen=window)
-            w.append(float(ms))
+            for name, ms in samples.items():
+                w = self._latency_windows.get(name)
+                if w is None:
+                    w = self._latency_windows[name] = deque(maxlen=window)
+                w.append(float(ms))
 
     def subscription_stats(self) -> dict[str, SubscriptionStats]:
         """Per subscribed key: samples arrived, parked now, dropped (summed over subscriptions of a key)."""
