@@ -22,6 +22,7 @@ from common.transport.service import (
 from common.transport.settings import (
     DEFAULT_ENDPOINT,
     RUN_ENV,
+    TX_QUEUE_DATA,
     M,
     ResolvedSettings,
     TransportError,
@@ -38,6 +39,7 @@ from common.transport.settings import (
 __all__ = [
     "DEFAULT_ENDPOINT",
     "RUN_ENV",
+    "TX_QUEUE_DATA",
     "AdminHandler",
     "AdminRequest",
     "M",

@@ -463,6 +463,16 @@ class ServiceRuntime:
                     w = self._latency_windows[name] = deque(maxlen=window)
                 w.append(float(ms))
 
+    def parked(self, key: str) -> int:
+        """Samples of `key`'s subscriptions waiting for the worker now: newer than the one it is handling."""
+        with self._cond:
+            return sum(s.parked() for s in self._subs if s.key == key)
+
+    def skip(self, key: str) -> None:
+        """Count a delivered message of `key` that its handler skips for a newer one as dropped (`dropped_by_key`)."""
+        with self._cond:
+            next(s for s in self._subs if s.key == key).dropped += 1
+
     def subscription_stats(self) -> dict[str, SubscriptionStats]:
         """Per subscribed key: samples arrived, parked now, dropped (summed over subscriptions of a key)."""
         out: dict[str, SubscriptionStats] = {}

@@ -24,6 +24,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: The environment variable a run's supervisor sets for its services (and `--run-id`'s default).
 RUN_ENV = "FCP_RUN_ID"
 RUN_PARAMETER = "run"  # an admin query's run id (`query_admin`)
+#: Batches a link queues for data-priority samples (Zenoh's default: 2). When a process's transmit task is not
+#: scheduled for a moment (a loaded machine), a sample finds no free batch, waits wait_before_drop (1 ms) and is
+#: dropped; 8 measured: 0 of 16 drives missing a message at the recorder against 3 of 16 (bench/RESULTS.md).
+#: Set where no --zenoh-config is given; deploy/zenoh/*.json5 set the same.
+TX_QUEUE_DATA = 8
 _ENDPOINT = re.compile(r"[a-z][a-z0-9+]*/\S+")
 
 M = TypeVar("M", bound=BaseModel)
@@ -116,6 +121,8 @@ class ZenohSettings(BaseModel):
         if r.listen:
             cfg.insert_json5("listen/endpoints", json.dumps(list(r.listen)))
         cfg.insert_json5("scouting/multicast/enabled", "false")
+        if self.config_file is None:
+            cfg.insert_json5("transport/link/tx/queue/size/data", str(TX_QUEUE_DATA))
         if r.mode == "router" and self.config_file is None:
             # The open delay only serves scouting; a router needs none and would stall 0.5 s.
             cfg.insert_json5("scouting/delay", "0")

@@ -68,6 +68,15 @@ class OptimizerConfig(BaseModel):
         "is below this with an unchanged active set and the model rows hold [-]",
     )
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
+    backlog_depth: float = Field(
+        3.0, gt=0, description="the node plans only the newest of the corridors waiting while, on average over "
+        "the last backlog_smoothing corridors it took, at least this many newer ones waited behind each (a starved "
+        "process); a shorter backlog (a hiccup) it plans in order, every corridor [-]",
+    )
+    backlog_smoothing: float = Field(
+        20.0, ge=1, description="the corridors taken the backlog's average reaches back over: an exponential "
+        "average, each corridor weighing 1/this [-]",
+    )
 
     def scaled(self, k: float) -> Self:
         """A copy for a vehicle and world scaled by k (k = 0.1 for the 1/10 MuSHR car).

@@ -1,5 +1,6 @@
-"""The Path Optimizer across cycles: which partition belongs to a corridor, and the warm start (the
-solver of the current problem size and the previous path). Pure.
+"""The Path Optimizer across cycles: which partition belongs to a corridor, the warm start (the
+solver of the current problem size and the previous path), and when the node has fallen behind for
+good (`Backlog`). Pure.
 
 The node (services/optimizer/node.py), the in-process pipeline (runtime/pipeline.py) and the replay
 (tools/replay.py) all use these, so the warm-start resets hold alike in each.
@@ -8,6 +9,7 @@ The node (services/optimizer/node.py), the in-process pipeline (runtime/pipeline
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 from common.frenet import ReferencePath
 from common.model import Corridor, FrenetScene, Partition, Path, PathResult
@@ -65,3 +67,30 @@ class WarmStart:
         result = optimizer.plan_path(solver, scene, partition, corridor, ref, self.previous, bounds)
         self.previous = result.path
         return result
+
+
+@dataclass
+class Backlog:
+    """Whether the node skips a corridor that newer ones wait behind (`skip`).
+
+    Every corridor counts (a cycle without a path is one the tracker goes without), so a backlog is planned
+    in order: a hiccup — the process paused, a governor starting beside it on the same cores — leaves a few
+    corridors waiting, planned in turn within a few cycles. A node that cannot keep up (a starved process)
+    has a queue that stays long, up to the subscription's length, and each path it plans comes that many
+    plans late; a path of a frame the tracker no longer takes (tracker max_frame_age) is only a stop. So
+    while the number of corridors waiting behind each one taken is, on average over the last `smoothing`
+    taken, at least `depth`, a corridor a newer one waits behind is skipped: the node plans the newest.
+    """
+
+    depth: float  # corridors [-]
+    smoothing: float  # corridors [-]
+    mean_waiting: float = 0.0  # the exponential average of the corridors waiting behind each taken [-]
+
+    @property
+    def behind(self) -> bool:
+        return self.mean_waiting >= self.depth
+
+    def skip(self, waiting: int) -> bool:
+        """For a corridor just taken with `waiting` newer ones behind it: True to skip it."""
+        self.mean_waiting += (waiting - self.mean_waiting) / self.smoothing
+        return waiting > 0 and self.behind

@@ -2,9 +2,10 @@
 `optimizer.plan_path` (DESIGN §3).
 
 Scenes and partitions are cached by cycle (the last `CACHE`); a corridor whose scene or
-partition has not arrived yet waits for them. Which partition a corridor names and the warm start
-(solver per size, previous path) are services/optimizer/cycle.py. Waits for the route (also queried
-once at start) and the vehicle params (first VehicleState).
+partition has not arrived yet waits for them. Which partition a corridor names, the warm start
+(solver per size, previous path) and when a node that has fallen behind for good plans only the
+newest corridor (`Backlog`) are services/optimizer/cycle.py. Waits for the route (also queried once
+at start) and the vehicle params (first VehicleState).
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ from runtime.config import PlannerConfig
 from runtime.node_common import CACHE, Waiting, node_parser, query_route, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import PartitionKey, WarmStart, source_partition
+from services.optimizer.cycle import Backlog, PartitionKey, WarmStart, source_partition
 
 NAME = "optimizer"
+BEHIND_LOG_PERIOD = 10.0  # at most one "behind" log line this often [s]: a starved node goes in and out
 
 
 class OptimizerNode:
@@ -50,13 +52,17 @@ class OptimizerNode:
         self.warm: WarmStart | None = None
         self.pending: dict[int, CorridorMsg] = {}  # corridors still missing their scene or partition
         self.waiting = Waiting(rt)
+        defaults = with_overrides(OptimizerConfig(), overrides)  # not lengths: the vehicle's scale does not touch them
+        self.backlog = Backlog(defaults.backlog_depth, defaults.backlog_smoothing)
+        self.behind_logged = -BEHIND_LOG_PERIOD  # when the last "behind" line was logged (monotonic) [s]
+        self.skipped = 0  # corridors skipped since that line
         ns = rt.namespace
         self.pub = rt.publisher(topics.local_path(ns), LocalPathMsg)
         rt.subscribe_latest(topics.reference(ns), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
         rt.subscribe_queue(topics.partition(ns), PartitionMsg, self.on_partition, maxlen=2 * CACHE)
-        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=CACHE)  # every cycle counts
+        rt.subscribe_queue(topics.corridor(ns), CorridorMsg, self.on_corridor, maxlen=CACHE)  # each, unless behind
         self.waiting.check(route=self.route, vehicle_params=self.config)
 
     def on_route(self, msg: ReferencePathMsg) -> None:
@@ -88,6 +94,16 @@ class OptimizerNode:
         self._drain()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
+        key = topics.corridor(self.rt.namespace)
+        if self.backlog.skip(self.rt.parked(key)):
+            self.rt.skip(key)  # counted as dropped
+            self.skipped += 1
+            now = time.monotonic()
+            if now - self.behind_logged >= BEHIND_LOG_PERIOD:
+                self.rt.log.warning("behind: %.1f corridors waiting on average, planning only the newest "
+                                    "(%d skipped)", self.backlog.mean_waiting, self.skipped)
+                self.behind_logged, self.skipped = now, 0
+            return
         remember(self.pending, msg.header.cycle, msg)
         self._drain()
 

@@ -11,6 +11,7 @@ import logging
 import os
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -23,6 +24,7 @@ from common.codec import decode, encode
 from common.messages import AdminEventMsg, CommandMsg, CorridorMsg, DiagnosticsMsg, Header
 from common.transport import (
     DEFAULT_ENDPOINT,
+    TX_QUEUE_DATA,
     ServiceRuntime,
     TransportError,
     ZenohSettings,
@@ -234,6 +236,34 @@ def test_burst_to_a_slow_queue_subscriber_is_bounded_and_in_order(zenoh_settings
         cycles = [m.header.cycle for m in handled if m.reason == "burst"]
         assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
         assert cycles[-1] == 299  # overflow evicts the oldest, the newest survive
+
+
+def test_a_handler_sees_how_many_wait_behind_and_a_skip_counts_as_dropped(zenoh_settings, wait_for):
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    release, behind, handled = threading.Event(), [], []
+    with ServiceRuntime("rx", zenoh_settings) as rx, ServiceRuntime("tx", zenoh_settings) as tx:
+
+        def handle(msg: CommandMsg) -> None:
+            if msg.reason == "first":
+                release.wait(5.0)  # the others arrive meanwhile
+            behind.append(rx.parked(key))
+            if msg.reason == "skip":
+                rx.skip(key)
+            handled.append(msg)
+
+        rx.subscribe_queue(key, CommandMsg, handle, maxlen=10)
+        pub = tx.publisher(key, CommandMsg)
+        wait_for(lambda: pub.matched, what="subscriber match")
+        pub.put(cmd(cycle=0, reason="first"))
+        wait_for(lambda: rx.subscription_stats()[key].arrived == 1, what="the first one taken")
+        for i, reason in enumerate(("skip", "skip", "last"), start=1):
+            pub.put(cmd(cycle=i, reason=reason))
+        wait_for(lambda: rx.subscription_stats()[key].parked == 3, what="three waiting")
+        release.set()
+        wait_for(lambda: len(handled) == 4, what="all four handled")
+        assert behind == [3, 2, 1, 0]
+        assert rx.subscription_stats()[key].dropped == 2 and rx.diagnostics().dropped_by_key[key] == 2
 
 
 def test_handler_exceptions_are_counted_and_delivery_continues(zenoh_settings, wait_for, caplog):
@@ -568,6 +598,8 @@ def test_default_settings_are_a_loopback_client_without_multicast():
     assert _cfg(s, "connect/endpoints") == [DEFAULT_ENDPOINT] == ["tcp/127.0.0.1:7447"]
     assert _cfg(s, "scouting/multicast/enabled") is False
     assert s.namespace == "ego"
+    # more batches queued per link than Zenoh's 2, so a loaded machine drops fewer samples
+    assert _cfg(s, "transport/link/tx/queue/size/data") == TX_QUEUE_DATA == 8
 
 
 def test_flags_are_parsed_and_repeatable():
@@ -588,6 +620,7 @@ def test_config_file_is_loaded_and_flags_override_it(tmp_path):
     s = _parse(["--zenoh-config", str(f)])
     assert _cfg(s, "mode") == "peer" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:9"]
     assert _cfg(s, "scouting/multicast/enabled") is False  # always off
+    assert _cfg(s, "transport/link/tx/queue/size/data") == 2  # the file's (here Zenoh's default), not ours
     s = _parse(["--zenoh-config", str(f), "--mode", "client", "--connect", "tcp/127.0.0.1:8"])
     assert _cfg(s, "mode") == "client" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:8"]
     with pytest.raises(TransportError, match="no such file"):
@@ -595,6 +628,12 @@ def test_config_file_is_loaded_and_flags_override_it(tmp_path):
     (tmp_path / "bad.json5").write_text("{ mode: ")
     with pytest.raises(TransportError, match="bad.json5"):
         _parse(["--zenoh-config", str(tmp_path / "bad.json5")]).zenoh_config()
+
+
+def test_every_deploy_profile_queues_as_many_batches_as_a_session_without_one():
+    for profile in sorted((Path(__file__).resolve().parents[2] / "deploy" / "zenoh").glob("*.json5")):
+        cfg = ZenohSettings(config_file=profile).zenoh_config()
+        assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) == TX_QUEUE_DATA, profile.name
 
 
 def test_run_id_comes_from_the_flag_else_the_environment(monkeypatch):

@@ -10,7 +10,7 @@ from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import WarmStart, source_partition
+from services.optimizer.cycle import Backlog, WarmStart, source_partition
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROUTE = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -61,3 +61,24 @@ def test_the_previous_path_warm_starts_the_next_solve_until_the_route_or_the_siz
     assert warm.previous is not None
     assert warm.solver_for(CAR, N + 5, 1.0) is not solver  # a new size: a new solver, no warm start
     assert warm.previous is None
+
+
+def test_a_hiccup_is_planned_in_order():
+    backlog = Backlog(depth=3.0, smoothing=20.0)
+    # a pause left 10 corridors waiting: taken one by one, none is skipped, and the average decays after
+    assert [backlog.skip(w) for w in range(9, -1, -1)] == [False] * 10
+    assert backlog.mean_waiting < 3.0
+    for _ in range(40):
+        backlog.skip(0)
+    assert backlog.mean_waiting < 0.5
+
+
+def test_a_queue_that_stays_long_skips_to_the_newest_and_plans_in_order_again_when_short():
+    backlog = Backlog(depth=3.0, smoothing=20.0)
+    taken = [backlog.skip(12) for _ in range(20)]  # a starved node: 12 waiting at each, corridor after corridor
+    assert not taken[0] and taken[-1]
+    assert not backlog.skip(0)  # the newest, none behind it: planned
+    # the queue short again for long enough: every corridor planned
+    for _ in range(60):
+        backlog.skip(0)
+    assert not backlog.behind and not backlog.skip(2)

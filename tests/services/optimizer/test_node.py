@@ -1,6 +1,10 @@
 """Path Optimizer node over real Zenoh: Corridor(c) + scene + partition → LocalPath(c), warm-started."""
 
+import json
+import os
+import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +68,69 @@ def test_local_path_matches_in_process_and_warm_starts(zenoh_settings, wait_for)
         send_cycle(3)
         assert h.await_cycle(topics.local_path(ns), 3, wait_for).header.source == "optimizer"
         assert node.stop() == 0
+    finally:
+        node.stop()
+        h.close()
+
+
+def test_a_paused_optimizer_plans_every_corridor_and_a_starved_one_skips_to_the_newest(zenoh_settings, wait_for,
+                                                                                      tmp_path):
+    inp = scenario_inputs(cycle=1)
+    ns, exp = zenoh_settings.namespace, inp.expected
+    config = tmp_path / "optimizer.json"
+    config.write_text(json.dumps({"solver": "ipopt"}))  # IPOPT: several times slower a plan than the test sends
+    h = Harness(zenoh_settings)
+    h.watch(topics.local_path(ns), LocalPathMsg)
+    node = Node("optimizer", zenoh_settings, "--instance", "po2", "--config", str(config))
+    ego_map = inp.objects.to_ego()
+    corridor_key = topics.corridor(ns)
+
+    def send_cycle(cycle: int) -> None:
+        hdr = Header.for_cycle(cycle)
+        h.put(topics.frenet_obstacles(ns), FrenetObstaclesMsg.from_scene(exp.scene, hdr, ego_map), wait_for)
+        h.put(topics.partition(ns), PartitionMsg.from_partition(exp.partition, hdr, "dg-x", 2), wait_for)
+        h.put(corridor_key, CorridorMsg.from_corridor(exp.corridor, hdr, "dg-x", 2), wait_for)
+
+    def dropped() -> int:
+        return h.await_status("optimizer", lambda d: True, wait_for, "answering").dropped_by_key.get(corridor_key, 0)
+
+    try:
+        h.start(node, wait_for=wait_for)
+        h.put(topics.reference(ns), inp.route, wait_for)
+        h.put(topics.vehicle_state(ns), inp.state, wait_for)
+        h.await_status("optimizer", lambda d: d.notes == [], wait_for, "inputs complete")
+        # A hiccup: the process paused while eight cycles come at 50 Hz; on waking it plans each of them
+        os.kill(node.proc.pid, signal.SIGSTOP)
+        try:
+            for cycle in range(1, 9):
+                send_cycle(cycle)
+                time.sleep(0.02)
+            time.sleep(0.5)
+        finally:
+            os.kill(node.proc.pid, signal.SIGCONT)
+        for cycle in range(1, 9):
+            h.await_cycle(topics.local_path(ns), cycle, wait_for)
+        assert dropped() == 0
+        # Starved: 200 cycles a second for 3 s, several times what it plans
+        cycle, start = 8, time.monotonic()
+        while time.monotonic() < start + 3.0:
+            cycle += 1
+            send_cycle(cycle)
+            time.sleep(max(0.0, start + 0.005 * (cycle - 8) - time.monotonic()))
+        last = cycle
+        wait_for(lambda: any(m.header.cycle >= last - 3 for m in h.got(topics.local_path(ns))), timeout=10.0,
+                 what="a path of one of the newest cycles")
+        assert dropped() > 0
+        # at 20 Hz again it keeps up: every cycle planned
+        before = dropped()
+        for c in range(last + 1, last + 6):
+            send_cycle(c)
+            h.await_cycle(topics.local_path(ns), c, wait_for)
+            time.sleep(0.05)
+        assert dropped() == before
+        assert node.stop() == 0
+        log = node.proc.stderr.read()
+        assert "planning only the newest" in log, log
     finally:
         node.stop()
         h.close()
