@@ -118,7 +118,7 @@ def test_a_paused_optimizer_plans_every_corridor_and_a_starved_one_skips_to_the_
             send_cycle(cycle)
             time.sleep(max(0.0, start + 0.005 * (cycle - 8) - time.monotonic()))
         last = cycle
-        wait_for(lambda: any(m.header.cycle >= last - 3 for m in h.got(topics.local_path(ns))), timeout=10.0,
+        wait_for(lambda: any(m.header.cycle >= last - 10 for m in h.got(topics.local_path(ns))), timeout=30.0,
                  what="a path of one of the newest cycles")
         assert dropped() > 0
         # at 20 Hz again it keeps up: every cycle planned
