@@ -105,8 +105,9 @@ def run_chaos(args: argparse.Namespace) -> int:
                          chaos.killed_windows(FLUSH_PERIOD), final)
     report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final)
     Path(args.report).write_text(json.dumps(report, indent=2))
-    if args.log_dir is None and args.record is None:
-        shutil.rmtree(work, ignore_errors=True)
+    # the run went through: what is left in the work folder (the bridge's report, the recorder's config, and the
+    # recording and logs unless --record / --log-dir put them elsewhere) is in the report or nobody's
+    shutil.rmtree(work, ignore_errors=True)
     print(_summary(report))
     return 0 if report["passed"] else 1
 

@@ -7,6 +7,7 @@ import json
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,7 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["time_limit"] = 120.0
     (tmp_path / "paper_comparative.json").write_text(json.dumps(scenario))
+    work_folders = set(Path(tempfile.gettempdir()).glob("fcp-chaos-*"))
     proc = subprocess.run(
         [sys.executable, "-m", "cli.main", "chaos", "--scenario", str(tmp_path / "paper_comparative.json"),
          "--report", str(report), "--record", str(record), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
@@ -39,6 +41,8 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
         capture_output=True, text=True, cwd=ROOT, timeout=300, check=False,
     )
     assert report.exists(), proc.stdout + proc.stderr
+    # its work folder (the bridge's report, the recorder's config) is gone with the run
+    assert set(Path(tempfile.gettempdir()).glob("fcp-chaos-*")) <= work_folders
     r = json.loads(report.read_text())
     assert set(r) >= {"scenario", "passed", "collision", "faults", "max_stop_latency_ms", "max_recovery_s",
                       "recorder_lost"}

@@ -143,6 +143,7 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
     h.watch(topics.events(ns, "decision"), AdminEventMsg)
     a = Node("decision", zenoh_settings, "--instance", "dg-a")
     b = None
+    detached_log: Path | None = None
     try:
         h.start(a, wait_for=wait_for)
         h.put(topics.vehicle_state(ns), inp.state, wait_for)
@@ -207,6 +208,8 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
         assert (out["old"]["instance"], out["new"]["epoch"], out["new"]["policy"]) == ("dg-a", 4, "hysteresis")
         assert out["old_stopped"] == "shutdown"
         assert not out["new"]["supervised"] and "started governor" in cli_err and "detached" in cli_err
+        detached_log = Path(out["new"]["log"])
+        assert detached_log.read_text().startswith(f"ready decision {out['new']['instance']}")
         assert a.proc.wait(timeout=TIMEOUT) == 0
         alive = {x.instance for x in list_alive(h.rt.session, ns) if x.service == "decision"}
         assert alive == {out["new"]["instance"]}
@@ -221,4 +224,6 @@ def test_second_governor_takes_over_and_the_first_stands_by_then_fails_over(zeno
         for d in h.statuses("decision"):  # the governor `fcp swap --replace` started, detached
             if d.instance not in ("dg-a", "dg-b"):
                 os.kill(d.pid, signal.SIGTERM)
+        if detached_log is not None:
+            detached_log.unlink(missing_ok=True)  # its log, in the system's temp folder
         h.close()
