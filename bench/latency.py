@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import socket
 import tempfile
 import threading
@@ -349,6 +350,7 @@ def run(args: argparse.Namespace) -> int:
             chain = measure_chain(sup.endpoint, f"{namespace}-chain", args.rate, pings, frame, outputs)
     except (TransportError, RuntimeError) as err:
         raise UsageError(str(err)) from None
+    shutil.rmtree(tmp, ignore_errors=True)  # the bench's scenario, and its logs unless --log-dir: kept on a failure
     distributed = measure(tap, begin, end)
     load = os.getloadavg()[0]
     inprocess = percentiles(inprocess_cycles(bench, tap.objects, begin, end))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import shutil
 import signal
 import sys
 import tempfile
@@ -294,6 +295,8 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             run_id = sup.run_id
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
         raise UsageError(str(err)) from None
+    finally:
+        shutil.rmtree(tmp_report.parent, ignore_errors=True)  # the bridge's report only: read, or never written
     report["run_id"] = run_id
     report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
                           for name in PIPELINE}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,9 +20,9 @@ from common.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def fcp(*argv: str, timeout: float = 120.0) -> dict:
+def fcp(*argv: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> dict:
     done = subprocess.run([sys.executable, "-m", "cli.main", *argv], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
+                          timeout=timeout, cwd=ROOT, env=env)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -63,8 +64,10 @@ def test_cycle_bench_json():
     assert out["objects_perceived_min"] == 50 and out["solver"] == "sqp"
 
 
-def test_latency_bench_json():
-    out = fcp("bench", "latency", "--rate", "20", "--duration", "2", "--warmup", "0.5", "--json", timeout=150)
+def test_latency_bench_json(tmp_path):
+    out = fcp("bench", "latency", "--rate", "20", "--duration", "2", "--warmup", "0.5", "--json", timeout=150,
+              env={**os.environ, "TMPDIR": str(tmp_path)})
+    assert list(tmp_path.iterdir()) == []  # its scenario and logs went with it
     assert out["rate_hz"] == 20 and out["duration_s"] == 2
     assert 0 < out["cycles"] <= 60  # at most 20 Hz over 2 s (a loaded machine may run fewer)
     assert 0 <= out["dropped"] <= out["cycles"]

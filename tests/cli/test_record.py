@@ -1,6 +1,7 @@
 """`fcp record` and `fcp run --record`: every published message is in the log (10 Hz and 50 Hz cycles)."""
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -78,6 +79,7 @@ def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["perception"]["rate_hz"] = rate_hz
     scenario["goal"]["s"] = goal_s  # a shorter drive: the 50 Hz run is real time
+    (tmp_path / "tmp").mkdir()
     sc = tmp_path / "scenario.json"
     sc.write_text(json.dumps(scenario))
     log, report = tmp_path / "L.mcap", tmp_path / "R.json"
@@ -85,9 +87,10 @@ def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
          str(report), "--time-scale", "1", "--endpoint", f"tcp/127.0.0.1:{free_port()}",
          "--log-dir", str(tmp_path / "logs")],
-        capture_output=True, text=True, cwd=ROOT, timeout=300,
+        capture_output=True, text=True, cwd=ROOT, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path / "tmp")},
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert list((tmp_path / "tmp").iterdir()) == []  # the run's temporary folder (the bridge's report) went with it
     _check_recorded(log, report, rate_hz, goal_s, recorded_all_published)
 
 
