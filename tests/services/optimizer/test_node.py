@@ -121,9 +121,13 @@ def test_a_paused_optimizer_plans_every_corridor_and_a_starved_one_skips_to_the_
         wait_for(lambda: any(m.header.cycle >= last - 10 for m in h.got(topics.local_path(ns))), timeout=30.0,
                  what="a path of one of the newest cycles")
         assert dropped() > 0
-        # at 20 Hz again it keeps up: every cycle planned
+        # at 20 Hz again it keeps up: every cycle planned. First the flood's last corridors drain (one more cycle,
+        # sent once they have, comes back), so that what is counted from here is the 20 Hz cycles' alone
+        time.sleep(1.0)
+        send_cycle(last + 1)
+        h.await_cycle(topics.local_path(ns), last + 1, wait_for)
         before = dropped()
-        for c in range(last + 1, last + 6):
+        for c in range(last + 2, last + 7):
             send_cycle(c)
             h.await_cycle(topics.local_path(ns), c, wait_for)
             time.sleep(0.05)
