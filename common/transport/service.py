@@ -463,11 +463,6 @@ class ServiceRuntime:
                     w = self._latency_windows[name] = deque(maxlen=window)
                 w.append(float(ms))
 
-    def parked(self, key: str) -> int:
-        """Samples of `key`'s subscriptions waiting for the worker now: newer than the one it is handling."""
-        with self._cond:
-            return sum(s.parked() for s in self._subs if s.key == key)
-
     def skip(self, key: str) -> None:
         """Count a delivered message of `key` that its handler skips for a newer one as dropped (`dropped_by_key`)."""
         with self._cond:

@@ -95,7 +95,7 @@ class OptimizerNode:
 
     def on_corridor(self, msg: CorridorMsg) -> None:
         key = topics.corridor(self.rt.namespace)
-        if self.backlog.skip(self.rt.parked(key)):
+        if self.backlog.skip(self.rt.subscription_stats()[key].parked):  # newer ones waiting behind it
             self.rt.skip(key)  # counted as dropped
             self.skipped += 1
             now = time.monotonic()

@@ -247,7 +247,7 @@ def test_a_handler_sees_how_many_wait_behind_and_a_skip_counts_as_dropped(zenoh_
         def handle(msg: CommandMsg) -> None:
             if msg.reason == "first":
                 release.wait(5.0)  # the others arrive meanwhile
-            behind.append(rx.parked(key))
+            behind.append(rx.subscription_stats()[key].parked)
             if msg.reason == "skip":
                 rx.skip(key)
             handled.append(msg)
