@@ -23,7 +23,7 @@ from bench.baselines import make_planner
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
-from runtime.closed_loop import LocalPlanner, run_closed_loop
+from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, run_closed_loop
 
 
 @dataclass(frozen=True)
@@ -37,6 +37,7 @@ class Job:
     tag: int = 0  # the run or trial index
     keep_trajectory: bool = False
     policy: str | None = None  # FCP's decision policy (None: the config's)
+    outage: PathOutage | None = None  # the paths withheld for a while (`ClosedLoopConfig.path_outage`)
 
     @property
     def label(self) -> str:
@@ -68,10 +69,15 @@ class _Timed:
         self.times.append(time.perf_counter() - t0)
         return out
 
+    def restart_optimizer(self) -> None:
+        if isinstance(self.planner, Restartable):
+            self.planner.restart_optimizer()
+
 
 def run_job(job: Job) -> RunResult:
     planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
-    outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed)
+    outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed,
+                              config=ClosedLoopConfig(path_outage=job.outage))
     times = np.asarray(planner.times) if planner.times else np.zeros(1)
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),

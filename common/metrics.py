@@ -104,12 +104,29 @@ class CommonRoadVerdict(BaseModel):
     message: str = Field(description="the first check that failed, empty when valid")
 
 
+class CollisionEvent(BaseModel):
+    """The first recorded sample at which the ego's footprint touches another road user's."""
+
+    model_config = ConfigDict(extra="forbid")
+    t: float = Field(description="time since the run's first sample [s]")
+    obstacle: str = Field(description="the obstacle's id")
+    kind: str = Field(description="the obstacle's kind (vehicle, pedestrian, static, ...)")
+    s: float = Field(description="the ego's arc length along the reference path [m]")
+    d: float = Field(description="the ego's lateral offset from the reference path [m]")
+    speed: float = Field(description="the ego's speed [m/s] (0: it stood, the other ran into it)")
+
+    def describe(self) -> str:
+        return (f"first collision at t={self.t:.2f} s with {self.obstacle} ({self.kind}): ego at s={self.s:.1f} m "
+                f"d={self.d:+.2f} m, {self.speed:.2f} m/s")
+
+
 class RunReport(BaseModel):
     model_config = ConfigDict(extra="forbid")
     scenario: str
     planner: str
     passed: bool
     collision: bool
+    first_collision: CollisionEvent | None = Field(None, description="when, where and with what; null: none")
     left_road: bool
     reached_goal: bool
     completion_time: float | None = Field(description="time the ego's s passed goal.s [s]; null if never")
@@ -150,22 +167,25 @@ def _extremes(series: np.ndarray) -> tuple[float, float]:
     return (float(series.min()), float(series.max())) if series.size else (0.0, 0.0)
 
 
-def _obstacle_checks(ego: np.ndarray, obstacles: list[list[ObstacleFootprint]]) -> tuple[bool, list[float]]:
-    """Whether the ego footprints (T, 4, 2) touch any obstacle, and per sample with a vehicle the
-    footprint distance to the nearest one [m]: all (sample, obstacle) pairs in one batch per
-    outline size, since a run has thousands of samples."""
+def _obstacle_checks(ego: np.ndarray, obstacles: list[list[ObstacleFootprint]]
+                     ) -> tuple[tuple[int, ObstacleFootprint] | None, list[float]]:
+    """The first (sample, obstacle) at which the ego footprints (T, 4, 2) touch an obstacle (None: never),
+    and per sample with a vehicle the footprint distance to the nearest one [m]: all (sample, obstacle)
+    pairs in one batch per outline size, since a run has thousands of samples."""
     rows = [(i, ob) for i, obs in enumerate(obstacles) for ob in obs]
     nearest = np.full(len(obstacles), np.inf)
-    collision = False
+    first: tuple[int, ObstacleFootprint] | None = None
     for size in {len(ob.corners) for _, ob in rows}:
         group = [(i, ob) for i, ob in rows if len(ob.corners) == size]
         idx = np.array([i for i, _ in group], dtype=int)
         corners = np.array([ob.corners for _, ob in group], dtype=float)
-        collision = collision or bool(convex_overlaps(ego[idx], corners).any())
+        hits = np.flatnonzero(convex_overlaps(ego[idx], corners))
+        if hits.size and (first is None or group[hits[0]][0] < first[0]):  # rows are in sample order
+            first = group[hits[0]]
         vehicle = np.array([ob.kind == "vehicle" for _, ob in group], dtype=bool)
         if vehicle.any():
             np.minimum.at(nearest, idx[vehicle], convex_distances(ego[idx[vehicle]], corners[vehicle]))
-    return collision, [float(v) for v in nearest if np.isfinite(v)]
+    return first, [float(v) for v in nearest if np.isfinite(v)]
 
 
 def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
@@ -180,7 +200,11 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
     cs, cd = ref.to_frenet(ego) if t.size else (np.zeros((0, 4)), np.zeros((0, 4)))
     right, left = scenario.road.limits().at(cs)  # the road's limits where each corner is along s
     left_road = bool(t.size and (np.any(cd < right) or np.any(cd > left)))
-    collision, nearest = _obstacle_checks(ego, log.obstacles)
+    hit, nearest = _obstacle_checks(ego, log.obstacles)
+    collision = hit is not None
+    first_collision = None if hit is None else CollisionEvent(
+        t=float(t[hit[0]] - t[0]), obstacle=hit[1].id, kind=hit[1].kind, s=float(s[hit[0]]), d=float(d[hit[0]]),
+        speed=float(speed[hit[0]]))
 
     reached = np.flatnonzero(scenario.goal.reached(s, t - t[0], speed) if t.size else np.zeros(0, dtype=bool))
     completion = float(t[reached[0]] - t[0]) if reached.size else None
@@ -221,6 +245,6 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
     return RunReport(
         scenario=scenario.name, planner=planner,
         passed=bool(reached_goal and not collision and not left_road),
-        collision=collision, left_road=left_road, reached_goal=bool(reached_goal),
+        collision=collision, first_collision=first_collision, left_road=left_road, reached_goal=bool(reached_goal),
         completion_time=completion, metrics=metrics, planner_stats=planner_stats, seed=scenario.seed,
     )

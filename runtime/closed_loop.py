@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -34,11 +34,32 @@ class LocalPlanner(Protocol):
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult: ...
 
 
+@runtime_checkable
+class Restartable(Protocol):
+    """A planner whose path stage can be restarted, as a crashed Path Optimizer process is: its state is lost."""
+
+    def restart_optimizer(self) -> None: ...
+
+
+class PathOutage(BaseModel):
+    """The paths withheld from the tracker for a while, as when the Path Optimizer dies and is restarted."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    start: float = Field(ge=0, allow_inf_nan=False, description="simulated time the last path comes before [s]")
+    duration: float = Field(gt=0, allow_inf_nan=False, description="how long no path comes [s]")
+
+    def covers(self, t: float) -> bool:
+        return self.start <= t < self.start + self.duration
+
+
 class ClosedLoopConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     control_rate_hz: float = Field(50.0, gt=0, description="tracker/command rate [Hz]")
     frame_period: float = Field(3.0, gt=0, description="simulated time between figure frames [s]")
     goal_overrun: float = Field(0.0, ge=0, description="keep driving this far past goal.s [m]")
+    path_outage: PathOutage | None = Field(None, description="no path reaches the tracker within it, and the "
+                                           "planner's optimizer is restarted after it (a `Restartable` planner); "
+                                           "null: none")
 
 
 @dataclass
@@ -85,6 +106,8 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     plan_ms: list[float] = []
     fallbacks = 0
     cycle: CycleResult | None = None
+    outage = config.path_outage
+    was_out = False
     next_frame = 0.0
     step = 0
     goal = scenario.goal.s + config.goal_overrun
@@ -97,6 +120,10 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
         if end_at is not None and world.t >= end_at - 1e-9:
             break
         ego = world.ego_state()
+        out = outage is not None and outage.covers(world.t)
+        if was_out and not out and isinstance(planner, Restartable):
+            planner.restart_optimizer()
+        was_out = out
         is_cycle = step % steps_per_plan == 0
         if is_cycle:
             # a goal with a time window sets the pace: in its region in the middle of the window
@@ -105,9 +132,10 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
             plan_ms.append(cycle.timings.total)
             fallbacks += cycle.result.status == PathStatus.FALLBACK
             switches.add(cycle.partition)
-            tracker.on_path(cycle.result.path, world.t)
-            tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
-                         scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static, pace)
+            if not out:  # in an outage the stages upstream of the tracker go on, their paths lost
+                tracker.on_path(cycle.result.path, world.t)
+                tracker.plan(cycle.result.status, stop_point(cycle.result, cycle.corridor.first_blocked_s), ego,
+                             scenario.ego.cruise_speed, cycle.scene.dynamic, cycle.scene.static, pace)
             if keep_cycles:
                 cycles.append(cycle)
             if world.t >= next_frame:

@@ -65,6 +65,10 @@ class Planner:
     def previous(self, path: Path | None) -> None:
         self.warm.previous = path
 
+    def restart_optimizer(self) -> None:
+        """The Path Optimizer restarted (`runtime.closed_loop.Restartable`): a new process has no warm start."""
+        self.warm.previous = None
+
     @property
     def policy(self) -> decision.DecisionPolicy:
         """The decision policy (inside the governor's memory and switch rule)."""

@@ -17,6 +17,7 @@ from cli.commands import UsageError, scenario_arg
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
+from common.metrics import CollisionEvent
 from common.scenario import Scenario
 from common.signals import StopRequest
 from common.transport import (
@@ -335,7 +336,9 @@ def _summary(report: dict) -> str:
             f"collision={report['collision']} left_road={report['left_road']} "
             f"completion={report['completion_time']} s  cycles={ps['cycles']} "
             f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
-            f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m")
+            f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m"
+            + (f"\n  {CollisionEvent.model_validate(report['first_collision']).describe()}"
+               if report.get("first_collision") else ""))
 
 
 def _sigterm_interrupts() -> None:

@@ -13,7 +13,7 @@ from cli.commands.plan import fmt_num
 from common.metrics import CommonRoadVerdict
 from common.plotting import plot_run
 from common.scenario import Scenario
-from runtime.closed_loop import SimOutcome, run_closed_loop
+from runtime.closed_loop import ClosedLoopConfig, PathOutage, SimOutcome, run_closed_loop
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,8 +29,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner-seed", type=int,
                    help=f"seed of a sampling planner ({', '.join(sorted(SAMPLING))}; default: --seed, else 0)")
     p.add_argument("--plot", metavar="PNG", help="write the run as a figure (like the paper's Fig. 5)")
+    p.add_argument("--path-outage", metavar="START:DURATION", type=path_outage,
+                   help="no path reaches the tracker from START for DURATION [s], the optimizer restarted after "
+                        "(a crashed Path Optimizer; `fcp bench outage` sweeps START)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
+
+
+def path_outage(text: str) -> PathOutage:
+    """`START:DURATION` [s] → PathOutage (argparse reports the error in one line)."""
+    try:
+        start, duration = (float(v) for v in text.split(":"))
+        return PathOutage(start=start, duration=duration)
+    except ValueError:  # pydantic's ValidationError is a ValueError
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected START:DURATION in seconds, START ≥ 0 and DURATION > 0 (e.g. 3.5:2.2)") from None
 
 
 def solution_verdict(scenario: Scenario, outcome: SimOutcome, path: str) -> CommonRoadVerdict:
@@ -56,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.solution and scenario.source is None:
         raise UsageError(f"--solution: {args.scenario} is not a CommonRoad scenario")
-    outcome = run_closed_loop(scenario, planner, seed=args.seed, progress=progress)
+    outcome = run_closed_loop(scenario, planner, seed=args.seed, progress=progress,
+                              config=ClosedLoopConfig(path_outage=args.path_outage))
     if not args.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
     if args.solution:
@@ -71,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{scenario.name} [{r.planner}]: {'passed' if r.passed else 'FAILED'} collision={r.collision} "
           f"left_road={r.left_road} reached_goal={r.reached_goal} completion={fmt_num(r.completion_time, '.2f')} s "
           f"cycles={st.cycles} fallbacks={st.fallbacks} plan p50={fmt_num(st.plan_ms_p50, '.2f')} ms")
+    if r.first_collision is not None:
+        print(f"  {r.first_collision.describe()}")
     if r.commonroad is not None:
         v = r.commonroad
         print(f"CommonRoad {args.solution}: valid_solution={v.valid} goal_reached={v.goal_reached} "

@@ -17,7 +17,7 @@ from enum import StrEnum
 from common.model import EgoState, FrenetObstacle, Path, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
-from services.tracker.control import Controller, project
+from services.tracker.control import Controller, project, pure_pursuit_steer
 from services.tracker.profile import SpeedDecision, SpeedProfile
 from services.tracker.speed import SpeedPlanner
 
@@ -66,11 +66,12 @@ class TrackerCycle:
         self.path_time = -math.inf  # clock time of the newest path [s]
         self.frame_time = -math.inf  # clock time of the perception frame it was planned from [s]
         self.profile: SpeedProfile | None = None
-        self.last_steer = 0.0  # [rad]: a commanded stop holds the wheel where it was
+        self.config: TrackerConfig | None = None
+        self.last_steer = 0.0  # [rad]: a stop without a path to steer along holds the wheel where it was
 
     def configure(self, vehicle: Vehicle, config: TrackerConfig) -> None:
         """The car's parameters (once: they never change within a run)."""
-        self.vehicle = vehicle
+        self.vehicle, self.config = vehicle, config
         self.planner = SpeedPlanner(vehicle, config)
         self.controller = Controller(vehicle, config)
 
@@ -102,6 +103,16 @@ class TrackerCycle:
             return StopReason.NO_PROFILE
         return None
 
+    def _stop_steer(self, ego: EgoState | None) -> float:
+        """The steering of a commanded stop [rad]: along the newest path (the one held out of a car's band when
+        its profile held one) while there is one, so the car brakes on the line planned clear of the obstacles —
+        a wheel held where it was runs the car off that line, into a parked car's margin or the next lane,
+        within the metres a stop takes (9 m from 6 m/s at half max_decel); else where it was."""
+        if self.path is not None and ego is not None and self.vehicle is not None and self.config is not None:
+            held = self.profile.held_path if self.profile is not None else None
+            self.last_steer = pure_pursuit_steer(ego, held or self.path, self.vehicle, self.config)
+        return self.last_steer
+
     def command(self, ego: EgoState | None, now: float, dt: float) -> TrackerCommand:
         """The command of the tick at `now` [s], dt [s] after the last."""
         reason = self.stop_reason(ego, now)
@@ -110,7 +121,8 @@ class TrackerCycle:
             decel = self.vehicle.max_decel if self.vehicle else 2.0 * TrackerConfig().comfort_decel
             if self.controller is not None:
                 self.controller.reset()  # no integrator carried over a stop it did not command
-            return TrackerCommand(accel=-0.5 * decel, steer=self.last_steer, speed=0.0, stop=True, reason=reason.value)
+            return TrackerCommand(accel=-0.5 * decel, steer=self._stop_steer(ego), speed=0.0, stop=True,
+                                  reason=reason.value)
         assert ego is not None and self.controller is not None and self.path is not None and self.profile is not None
         control = self.controller.step(ego, self.profile.held_path or self.path, self.profile, dt)
         decision = self.profile.decision

@@ -136,6 +136,29 @@ def test_lateral_gap_distance_and_collision():
     assert r.metrics.avg_obstacle_distance == pytest.approx((0.5 + 0.0 + 1.0) / 3)
 
 
+def test_the_first_collision_is_reported_with_what_and_where_whatever_the_outline():
+    # a pentagon (another outline size: its own batch) touches the ego at t = 2, a car at t = 3 and 4; a car
+    # clear at t = 1; the ego drives 1 m/s along d = 0.3 — the first is the pentagon's, then without it the car's
+    t = np.arange(5.0)
+    pentagon = ObstacleFootprint("ped", "pedestrian", np.array([[2.0, 0.0], [2.6, 0.4], [2.4, 1.0], [1.6, 1.0],
+                                                                [1.4, 0.4]]))
+    car = ObstacleFootprint("car_1", "vehicle", box_corners(6.0, 2.0, 0.0, 4.0, 2.0))
+    far = ObstacleFootprint("car_1", "vehicle", box_corners(30.0, 0.0, 0.0, 4.0, 2.0))
+    obstacles = [[far], [far], [far, pentagon], [car], [car]]
+    x = t.copy()
+    log = _log(t, x, np.full(5, 0.3), np.zeros(5), np.ones(5), obstacles)
+    hit = evaluate(log, _scenario(goal=100.0), REF, "x", STATS).first_collision
+    assert hit is not None and (hit.t, hit.obstacle, hit.kind) == (2.0, "ped", "pedestrian")
+    assert hit.s == pytest.approx(2.0) and hit.d == pytest.approx(0.3) and hit.speed == 1.0
+    obstacles[2] = [far]
+    hit = evaluate(_log(t, x, np.full(5, 0.3), np.zeros(5), np.ones(5), obstacles), _scenario(goal=100.0), REF, "x",
+                   STATS).first_collision
+    assert hit is not None and (hit.t, hit.obstacle, hit.kind) == (3.0, "car_1", "vehicle")
+    assert "t=3.00 s with car_1 (vehicle)" in hit.describe()
+    assert evaluate(_log(t, x, np.zeros(5), np.zeros(5), np.ones(5), [[far]] * 5), _scenario(goal=100.0), REF, "x",
+                    STATS).first_collision is None
+
+
 def test_left_road_when_a_corner_crosses_a_limit():
     # the ego is 2 m wide: at y = 4.0 its left edge is at 5.0 = left limit (touching, inside); at 4.1 outside
     t = np.arange(2.0)

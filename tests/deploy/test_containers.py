@@ -345,7 +345,9 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
     until(lambda: _in_volume(stack, "/data/report.json"), 120.0, "the report in the fcp-data volume", every=1.0,
           detail=stack.detail)
     report = json.loads(copy_out(stack, "vehicle-bridge", "/data/report.json", tmp_path / "report.json").read_text())
-    assert report["passed"] and report["reached_goal"] and not report["collision"], report
+    verdict = {k: report[k] for k in ("passed", "reached_goal", "completion_time", "collision", "first_collision",
+                                      "left_road")}
+    assert report["passed"] and report["reached_goal"] and not report["collision"], (verdict, stack.logs(60))
     stack.compose("stop", "recorder")  # closes the MCAP file (summary and index written)
     log = read_log(copy_out(stack, "recorder", "/data/run.mcap", tmp_path / "run.mcap"))
     check_no_cycle_lost(log)

@@ -69,3 +69,22 @@ def test_noisy_trials_never_collide_nor_flip_sides(name, policy, trial):
     assert all(n <= 1 for n in r.side_switches.values()), r.side_switches
     if not r.reached_goal:  # stopped short of a blocked road: clear of the car, not touching it
         assert r.metrics.min_obstacle_distance > 0.5
+
+
+def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path_and_the_drive_goes_on():
+    """No path for 2.2 s from t = 3.5 s (the containers test's SIGKILLed optimizer, back 1.1–2.2 s later), as
+    the ego swerves round parked_1: the tracker's stop follows the last path, and the restarted optimizer (no
+    warm start) plans on from where the car stands. The wheel held where it was ran the car 0.26 m towards
+    parked_2 (0.10 m from it), where no path cleared the margin again: it stood there to the time limit."""
+    from runtime.closed_loop import ClosedLoopConfig, PathOutage, Restartable
+
+    sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("paper_comparative")])
+    planner = Planner.for_scenario(sc)
+    assert isinstance(planner, Restartable)
+    outcome = run_closed_loop(sc, planner, config=ClosedLoopConfig(path_outage=PathOutage(start=3.5, duration=2.2)))
+    r = outcome.report
+    t, speed = outcome.states[:, 0], outcome.states[:, 4]
+    before = speed[np.searchsorted(t, 3.5)]
+    assert speed[(t > 3.5) & (t < 5.7)].min() < before - 3.0  # it braked for the outage (2 m/s² from 6 m/s)
+    assert r.passed and not r.collision, (r.first_collision, r.completion_time)
+    assert r.metrics.min_obstacle_distance > 0.3

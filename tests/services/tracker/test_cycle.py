@@ -48,10 +48,43 @@ def test_a_fresh_path_is_followed_and_a_stale_one_stops_the_car():
     assert not follow.stop and follow.reason == "" and follow.speed == pytest.approx(5.0)
     stale = tc.command(EGO, 10.3, 0.02)
     assert stale.stop and stale.reason == StopReason.STALE_PATH
-    assert stale.steer == follow.steer  # the wheel held where it was
+    assert stale.steer == pytest.approx(follow.steer)  # on the path, as it was followed
     tc.on_path(straight(), 10.3)
     tc.plan(PathStatus.OPTIMAL, None, EGO, 5.0, (), ())
     assert not tc.command(EGO, 10.32, 0.02).stop
+
+
+def test_a_commanded_stop_brakes_along_the_newest_path_not_with_the_wheel_held():
+    """A car model at 100 Hz follows a path that swerves 2.5 m left round a parked car; the paths stop coming in
+    the middle of the swerve (the optimizer dies): the stop is braked along the path, not on the arc of the
+    wheel held where it was, which takes the car 0.9 m off the path (across the next lane's edge) before it
+    stands."""
+    from services.vehicle_bridge.sim import CarModel, CarState
+
+    s = np.arange(0.0, 80.0, 0.5)
+    d = 1.25 * (1.0 - np.cos(np.pi * np.clip((s - 10.0) / 14.0, 0.0, 1.0)))
+    phi = np.arctan(np.gradient(d, s))
+    swerve = Path(s=s, d=d, phi=phi, u=np.zeros(len(s) - 1), x=s.copy(), y=d.copy(), yaw=phi.copy(),
+                  kappa=np.gradient(phi, s))
+    tc = ready(0.25)
+    car = CarModel(VEHICLE, CarState(x=0.0, y=0.0, yaw=0.0, speed=8.0))
+    off, stops, steers = [], 0, set()
+    for i in range(800):
+        t, st = 0.01 * i, car.state
+        ego = EgoState(x=st.x, y=st.y, yaw=st.yaw, speed=st.speed, steer=st.steer, accel=st.accel, stamp=t)
+        if i % 10 == 0 and t <= 2.6 + 1e-9:  # the last path at 2.6 s, the car at s ≈ 20, turning back right
+            tc.on_path(swerve, t)
+            tc.plan(PathStatus.OPTIMAL, None, ego, 8.0, (), ())
+        cmd = tc.command(ego, t, 0.01)
+        if cmd.stop:
+            assert cmd.reason == StopReason.STALE_PATH
+            stops += 1
+            steers.add(round(cmd.steer, 4))
+        car.step(cmd.accel, cmd.steer, 0.01)
+        off.append(abs(st.y - float(np.interp(st.x, s, d))))
+    assert car.state.speed == pytest.approx(0.0, abs=1e-3) and stops > 100  # it stood, stopped by the cycle
+    assert max(off) < 0.25, max(off)  # pure pursuit's corner cut: 0.13 m
+    assert len(steers) > 10  # steered through the stop
 
 
 def test_a_path_planned_from_a_frame_older_than_the_limit_stops_the_car_though_paths_keep_coming():
