@@ -113,14 +113,15 @@ def plot(out: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
+    failed = 0
     for name, row in out["scenarios"].items():
         t = np.array([d["start"] for d in row["sweep"]], dtype=float)
         dist = np.array([d["min_obstacle_distance"] for d in row["sweep"]], dtype=float)
         ok = np.array([d["passed"] for d in row["sweep"]], dtype=bool)
         ax.plot(t, dist, marker=".", label=name)
-        if (~ok).any():
-            ax.plot(t[~ok], dist[~ok], "x", color="red", markersize=9)
-    ax.plot([], [], "x", color="red", label="failed (collision, stopped short or off the road)")
+        ax.plot(t[~ok], dist[~ok], "x", color="red", markersize=9)
+        failed += int((~ok).sum())
+    ax.plot([], [], "x", color="red", label=f"failed: {failed} (collision, stopped short or off the road)")
     ax.set_xlabel("outage start [s]")
     ax.set_ylabel("smallest obstacle distance of the drive [m]")
     ax.set_title(f"No path for {out['duration']:g} s, the optimizer restarted after")
