@@ -17,7 +17,7 @@ import json
 import numpy as np
 
 from bench.baselines import PLANNERS, SAMPLING
-from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
+from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 
@@ -125,11 +125,8 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", required=True, help="scenario JSON file")
     p.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated planners [%(default)s]")
     p.add_argument("--runs", type=int, default=10, help="seeds per sampling planner (the paper: 1000) [%(default)s]")
-    p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
-    p.add_argument("--json", action="store_true", help="print the table as JSON")
-    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    add_run_flags(p)
     p.add_argument("--plot", metavar="PNG", help="write the executed trajectories (first run of each planner)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run, fail=p.error)
 
 

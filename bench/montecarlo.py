@@ -24,7 +24,7 @@ import json
 import numpy as np
 
 from bench.compare import parse_planners
-from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
+from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from services.decision.core import POLICIES
@@ -127,10 +127,7 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--planners", default="fcp,astar", help="comma-separated planners [%(default)s]")
     p.add_argument("--policies", help="comma-separated FCP decision policies, one row each "
                    f"({', '.join(POLICIES)}; default: the config's)")
-    p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
-    p.add_argument("--json", action="store_true", help="print the table as JSON")
-    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_run_flags(p)
     p.set_defaults(run=run, fail=p.error)
 
 

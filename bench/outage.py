@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.runs import Job, RunResult, machine, markdown_table, run_jobs
+from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from runtime.closed_loop import PathOutage
@@ -141,11 +141,8 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--from", dest="first", type=float, default=0.5, help="first outage start [s] [%(default)s]")
     p.add_argument("--to", dest="last", type=float, help="last outage start [s] (default: up to the completion)")
     p.add_argument("--policy", help="FCP's decision policy (default: the config's)")
-    p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
+    add_run_flags(p)
     p.add_argument("--plot", metavar="PNG", help="write the smallest obstacle distance against the outage start")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run, fail=p.error)
 
 

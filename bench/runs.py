@@ -8,6 +8,7 @@ runtime is the same measurement for FCP and the baselines.
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing as mp
 import os
 import platform
@@ -161,6 +162,14 @@ def machine() -> dict:
         "python": platform.python_version(), "platform": platform.platform(),
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
     }
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    """The flags every bench of closed-loop runs has: --jobs, --json, --markdown, --quiet."""
+    p.add_argument("--jobs", type=int, help="parallel processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
