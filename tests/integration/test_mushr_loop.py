@@ -139,30 +139,35 @@ def test_bridge_counts_malformed_ros_payloads_and_stops_a_car_that_loses_its_pos
                     pub.put(CommandMsg(header=Header.for_cycle(1), speed=0.4, accel=0.5, steer=0.0, stop=False,
                                        reason="", path_cycle=1))
 
-            threading.Thread(target=command, daemon=True).start()
-            emulator = _emulator(zenoh_endpoint, "1", report, "--duration", "5", "--drop-pose-after", "3.5",
-                                 "--start-timeout", "60")
-            wait_for(lambda: len(states) > 20, timeout=30.0, what="vehicle states from the emulated car")
+            commander = threading.Thread(target=command, daemon=True)
+            commander.start()
+            try:
+                emulator = _emulator(zenoh_endpoint, "1", report, "--duration", "5", "--drop-pose-after", "3.5",
+                                     "--start-timeout", "60")
+                wait_for(lambda: len(states) > 20, timeout=30.0, what="vehicle states from the emulated car")
 
-            junk_keys = [codec.key(CarTopics.of("car").pose, POSE_STAMPED), codec.key(CarTopics.of("car").odom, ODOMETRY),
-                         codec.key(CarTopics.of("car3").pose, POSE_STAMPED)]
-            for key in junk_keys:
-                for junk in (b"", b"\x01\x02\x03", os.urandom(200)):
-                    rt.session.put(key, junk)
+                junk_keys = [codec.key(CarTopics.of("car").pose, POSE_STAMPED), codec.key(CarTopics.of("car").odom, ODOMETRY),
+                             codec.key(CarTopics.of("car3").pose, POSE_STAMPED)]
+                for key in junk_keys:
+                    for junk in (b"", b"\x01\x02\x03", os.urandom(200)):
+                        rt.session.put(key, junk)
 
-            def rejected() -> int:
-                diag = [d for d in query_status(rt.session, ns, "vehicle_bridge") if d.instance == "b1"]
-                return diag[0].rejected if diag else 0
+                def rejected() -> int:
+                    diag = [d for d in query_status(rt.session, ns, "vehicle_bridge") if d.instance == "b1"]
+                    return diag[0].rejected if diag else 0
 
-            wait_for(lambda: rejected() >= 9, timeout=10.0, what="9 rejected ROS payloads")
-            seen = len(states)
-            wait_for(lambda: len(states) > seen + 10, timeout=10.0, what="vehicle states after the junk")
-            out, err = emulator.communicate(timeout=90.0)
-            assert emulator.returncode == 0, out + err
-            diag = next(d for d in query_status(rt.session, ns, "vehicle_bridge") if d.instance == "b1")
-            assert diag.rejected == 9 and diag.errors == 0
-            for key in junk_keys:
-                assert diag.rejected_by_key[key] == 3
+                wait_for(lambda: rejected() >= 9, timeout=10.0, what="9 rejected ROS payloads")
+                seen = len(states)
+                wait_for(lambda: len(states) > seen + 10, timeout=10.0, what="vehicle states after the junk")
+                out, err = emulator.communicate(timeout=90.0)
+                assert emulator.returncode == 0, out + err
+                diag = next(d for d in query_status(rt.session, ns, "vehicle_bridge") if d.instance == "b1")
+                assert diag.rejected == 9 and diag.errors == 0
+                for key in junk_keys:
+                    assert diag.rejected_by_key[key] == 3
+            finally:  # before the runtime undeclares the publisher the thread puts on
+                stop.set()
+                commander.join(timeout=5.0)
     finally:
         stop.set()
         if emulator is not None:
