@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from cli.commands import UsageError, scenario_arg
+from cli.commands.plan import fmt_num
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
@@ -329,12 +330,13 @@ def _recorded(record: Path) -> dict:
             "missing_by_source": counts.missing_by_source, "recorded_rejected": counts.rejected}
 
 
-def _summary(report: dict) -> str:
+def summary_line(report: dict) -> str:
+    """The run report (`RunReport` as JSON) as the summary `fcp run`/`fcp demo` print."""
     m = report["metrics"]
     ps = report["planner_stats"]
     return (f"{report['scenario']} [{report['planner']}, distributed]: {'passed' if report['passed'] else 'FAILED'} "
             f"collision={report['collision']} left_road={report['left_road']} "
-            f"completion={report['completion_time']} s  cycles={ps['cycles']} "
+            f"completion={fmt_num(report['completion_time'], '.2f')} s  cycles={ps['cycles']} "
             f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m"
             + (f"\n  {CollisionEvent.model_validate(report['first_collision']).describe()}"
@@ -356,7 +358,7 @@ def run_run(args: argparse.Namespace) -> int:
     die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
     record = Path(args.record) if args.record else None
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
-    print(_summary(report))
+    print(summary_line(report))
     if record is not None:
         print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
         _warn_missing(report)
@@ -378,7 +380,7 @@ def run_demo(args: argparse.Namespace) -> int:
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
           f"({args.endpoint}), simulated car, real time ×{args.time_scale:g}", flush=True)
     report = distributed_run(args, report_path, png, log)
-    print(_summary(report))
+    print(summary_line(report))
     for name, s in report["services"].items():
         print(f"  {name:16s} pid {s['pid']:>7}  published {s['published']:>6}  received {s['received']:>6}  "
               f"rejected {s['rejected']}")
