@@ -39,7 +39,7 @@ import zenoh
 
 from common import topics
 from common.codec import DecodeError, decode
-from common.messages import CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg
+from common.messages import CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import TransportError, ZenohSettings, list_alive, open_session
 from services.recorder.log import read_log
 
@@ -229,14 +229,32 @@ def stack_of(images, deploy, tmp_path) -> Iterator[Callable[..., Stack]]:
 
 
 class Traffic:
-    """Corridors and local paths seen from the host through the published router port (cycle, governor)."""
+    """Corridors and local paths seen from the host through the published router port (cycle, governor), and
+    the car's newest state."""
 
     def __init__(self, session: zenoh.Session, ns: str = "ego"):
         self.lock = threading.Lock()
         self.corridors: list[tuple[int, str]] = []
         self.paths: list[int] = []
+        self.state: VehicleStateMsg | None = None
         self._subs = [session.declare_subscriber(topics.corridor(ns), self._on_corridor),
-                      session.declare_subscriber(topics.local_path(ns), self._on_path)]
+                      session.declare_subscriber(topics.local_path(ns), self._on_path),
+                      session.declare_subscriber(topics.vehicle_state(ns), self._on_state)]
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            m = decode(sample.payload.to_bytes(), VehicleStateMsg)
+        except DecodeError:
+            return
+        with self.lock:
+            self.state = m
+
+    def where(self) -> str:
+        """The car's newest state, as a line."""
+        with self.lock:
+            st = self.state
+        return "no vehicle state yet" if st is None else (
+            f"drive t={st.stamp:.1f} s, car at ({st.x:.1f}, {st.y:.1f}) m, {st.speed:.2f} m/s")
 
     def _on_corridor(self, sample: zenoh.Sample) -> None:
         try:
@@ -317,6 +335,7 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
         before = traffic.last_path()
         os.kill(opt["State"]["Pid"], signal.SIGKILL)
         killed = time.monotonic()
+        at = traffic.where()  # where in the drive the kill came: as late as the stack took to be healthy
         until(lambda: stack.containers()["optimizer"]["RestartCount"] > opt["RestartCount"], 30.0,
               "the restart policy to restart the optimizer", detail=stack.detail)
         until(lambda: traffic.last_path() > before + 5, RECOVERED_WITHIN, "local paths again after the kill",
@@ -324,7 +343,8 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
         resumed = time.monotonic() - killed
         until(lambda: stack.health().get("optimizer") == "healthy", RECOVERED_WITHIN - (time.monotonic() - killed),
               "the optimizer container healthy again", every=0.5, detail=stack.detail)
-        print(f"optimizer killed: paths again after {resumed:.1f} s, healthy after {time.monotonic() - killed:.1f} s")
+        print(f"optimizer killed at {at}: paths again after {resumed:.1f} s, healthy after "
+              f"{time.monotonic() - killed:.1f} s")
 
         # The governor hand-over of the compose file's `handover` profile.
         stack.compose("--profile", "handover", "up", "-d", "decision-risk")
@@ -348,6 +368,8 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
     verdict = {k: report[k] for k in ("passed", "reached_goal", "completion_time", "collision", "first_collision",
                                       "left_road")}
     assert report["passed"] and report["reached_goal"] and not report["collision"], (verdict, stack.logs(60))
+    print(f"the drive: completion {report['completion_time']:.2f} s, min obstacle distance "
+          f"{report['metrics']['min_obstacle_distance']:.3f} m")
     stack.compose("stop", "recorder")  # closes the MCAP file (summary and index written)
     log = read_log(copy_out(stack, "recorder", "/data/run.mcap", tmp_path / "run.mcap"))
     check_no_cycle_lost(log)
