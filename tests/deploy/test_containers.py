@@ -32,6 +32,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -228,6 +229,9 @@ def stack_of(images, deploy, tmp_path) -> Iterator[Callable[..., Stack]]:
             stack.down()
 
 
+M = TypeVar("M")
+
+
 class Traffic:
     """Corridors and local paths seen from the host through the published router port (cycle, governor), and
     the car's newest state."""
@@ -237,17 +241,23 @@ class Traffic:
         self.corridors: list[tuple[int, str]] = []
         self.paths: list[int] = []
         self.state: VehicleStateMsg | None = None
-        self._subs = [session.declare_subscriber(topics.corridor(ns), self._on_corridor),
-                      session.declare_subscriber(topics.local_path(ns), self._on_path),
-                      session.declare_subscriber(topics.vehicle_state(ns), self._on_state)]
+        self._subs = [self._subscribe(session, topics.corridor(ns), CorridorMsg,
+                                      lambda m: self.corridors.append((m.header.cycle, m.governor))),
+                      self._subscribe(session, topics.local_path(ns), LocalPathMsg,
+                                      lambda m: self.paths.append(m.header.cycle)),
+                      self._subscribe(session, topics.vehicle_state(ns), VehicleStateMsg,
+                                      lambda m: setattr(self, "state", m))]
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), VehicleStateMsg)
-        except DecodeError:
-            return
-        with self.lock:
-            self.state = m
+    def _subscribe(self, session: zenoh.Session, key: str, model: type[M], keep: Callable[[M], object]
+                   ) -> zenoh.Subscriber:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                m = decode(sample.payload.to_bytes(), model)
+            except DecodeError:
+                return
+            with self.lock:
+                keep(m)
+        return session.declare_subscriber(key, on_sample)
 
     def where(self) -> str:
         """The car's newest state, as a line."""
@@ -255,22 +265,6 @@ class Traffic:
             st = self.state
         return "no vehicle state yet" if st is None else (
             f"drive t={st.stamp:.1f} s, car at ({st.x:.1f}, {st.y:.1f}) m, {st.speed:.2f} m/s")
-
-    def _on_corridor(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), CorridorMsg)
-        except DecodeError:
-            return
-        with self.lock:
-            self.corridors.append((m.header.cycle, m.governor))
-
-    def _on_path(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), LocalPathMsg)
-        except DecodeError:
-            return
-        with self.lock:
-            self.paths.append(m.header.cycle)
 
     def last_path(self) -> int:
         with self.lock:
