@@ -20,6 +20,11 @@ VERBS = {
 }
 
 
+def fmt_num(value: float | None, fmt: str) -> str:
+    """A number for the text output; a missing one (a fallback's cost, a goal never reached) as '—'."""
+    return "—" if value is None else format(value, fmt)
+
+
 def registry(verb: str | None = None) -> list:
     """`register` of the module owning `verb`; of every command module, in name order, when `verb` is
     None or unknown (so help and the error for a wrong verb list them all). A new verb is a new module

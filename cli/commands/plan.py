@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 
-from cli.commands import UsageError, scenario_arg
+from cli.commands import UsageError, fmt_num, scenario_arg
 from common.geometry import box_corners, convex_overlap
 from common.model import CycleResult
 from common.scenario import Scenario
@@ -80,11 +80,6 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
             "kappa_limit": scenario.ego.vehicle.max_curvature,
         },
     })
-
-
-def fmt_num(value: float | None, fmt: str) -> str:
-    """A number for the text output; a missing one (a fallback's cost) as '—'."""
-    return "—" if value is None else format(value, fmt)
 
 
 def describe(out: dict) -> list[str]:

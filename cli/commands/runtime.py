@@ -13,8 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from cli.commands import UsageError, scenario_arg
-from cli.commands.plan import fmt_num
+from cli.commands import UsageError, fmt_num, scenario_arg
 from common import topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg

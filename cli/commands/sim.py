@@ -8,8 +8,7 @@ import sys
 from pathlib import Path
 
 from bench.baselines import PLANNERS, SAMPLING, make_planner
-from cli.commands import UsageError, scenario_arg
-from cli.commands.plan import fmt_num
+from cli.commands import UsageError, fmt_num, scenario_arg
 from common.metrics import CommonRoadVerdict
 from common.plotting import plot_run
 from common.scenario import Scenario

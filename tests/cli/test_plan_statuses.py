@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli.commands.plan import cycle_json, describe, fmt_num
+from cli.commands import fmt_num
+from cli.commands.plan import cycle_json, describe
 from common.model import PathStatus
 from common.scenario import load_scenario
 from runtime.pipeline import Planner
