@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
         p.add_argument("--namespace", default="ego", help="vehicle namespace")
-        p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
+        p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder, which `fcp run`/`fcp demo` remove after a drive that passed)")
         p.add_argument("--run-id", metavar="ID", default=None,
                        help="this run's id, given to every service it starts (default: a new one, "
                        "<UTC start>-<6 hex digits>)")
@@ -293,7 +293,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             for name, ds in final.closed(names, timeout=STOP_GRACE).items():
                 stats[name] = _summed(ds)
             final.close()
-            run_id = sup.run_id
+            run_id, log_dir = sup.run_id, sup.log_dir
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
         raise UsageError(str(err)) from None
     finally:
@@ -301,6 +301,12 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     report["run_id"] = run_id
     report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
                           for name in PIPELINE}
+    # the services' logs in a temporary folder (no --log-dir) go with a drive that passed; a failed one keeps them
+    if args.log_dir is None and report["passed"]:
+        shutil.rmtree(log_dir, ignore_errors=True)
+        report["logs"] = None
+    else:
+        report["logs"] = str(log_dir)
     if record is not None:
         rec = {**_entry(stats.get(RECORDER, {}), pids.get(RECORDER), restarts.get(RECORDER, 0)), **_recorded(record)}
         rec["rejected"] += rec["recorded_rejected"]  # another run's messages, and the invalid kept in the file
@@ -339,7 +345,8 @@ def summary_line(report: dict) -> str:
             f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m"
             + (f"\n  {CollisionEvent.model_validate(report['first_collision']).describe()}"
-               if report.get("first_collision") else ""))
+               if report.get("first_collision") else "")
+            + (f"\n  the services' logs: {report['logs']}" if report.get("logs") else ""))
 
 
 def _sigterm_interrupts() -> None:

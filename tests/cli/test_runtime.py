@@ -21,3 +21,9 @@ def test_a_collision_is_described_on_a_second_line():
     first, second = summary_line(_report(None, hit)).split("\n")
     assert "collision=True" in first
     assert second == "  first collision at t=7.25 s with parked_2 (static): ego at s=31.0 m d=+0.80 m, 2.50 m/s"
+
+
+def test_the_logs_of_a_run_that_keeps_them_are_named_last():
+    kept = {**_report(None), "logs": "/tmp/fcp-logs-x"}
+    assert summary_line(kept).split("\n")[-1] == "  the services' logs: /tmp/fcp-logs-x"
+    assert "logs" not in summary_line({**_report(20.2), "logs": None})
