@@ -25,16 +25,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
+def driven(cycle: CycleResult) -> np.ndarray:
+    """The knots the car may be driven to: before the path's stop (a blocked corridor, where a FALLBACK leaves
+    its corridor) when it has one, else all."""
+    s = np.asarray(cycle.result.path.s)
+    stop = cycle.result.stop_s
+    return np.ones(len(s), dtype=bool) if stop is None else s < stop
+
+
 def footprint_clear(cycle: CycleResult, scenario: Scenario, world: World) -> bool:
-    """True when the ego footprint at every knot of the path touches no true obstacle footprint."""
+    """True when the ego footprint at every knot of the path the car may be driven to (`driven`) touches no true
+    obstacle footprint."""
     veh = scenario.ego.vehicle
     path = cycle.result.path
+    reach = driven(cycle)
     obstacles = [ob.footprint for ob in world.true_obstacles()]
     # bounding circles first: the separating-axis test runs only for pairs that may touch
     centres = [ob.mean(axis=0) for ob in obstacles]
     radii = [float(np.max(np.linalg.norm(ob - c, axis=1))) for ob, c in zip(obstacles, centres)]
     ego_r = 0.5 * float(np.hypot(veh.length, veh.width))
-    for x, y, yaw in zip(path.x, path.y, path.yaw):
+    for x, y, yaw in zip(path.x[reach], path.y[reach], path.yaw[reach]):
         ego = box_corners(x, y, yaw, veh.length, veh.width)
         if any(np.hypot(x - c[0], y - c[1]) <= r + ego_r and convex_overlap(ego, ob)
                for ob, c, r in zip(obstacles, centres, radii)):
@@ -56,7 +66,9 @@ def finite_or_none(value: object) -> object:
 def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
     res, path, corridor, part = cycle.result, cycle.result.path, cycle.corridor, cycle.partition
     slack = max(res.max_slack, 0.0) + 1e-6 if np.isfinite(res.max_slack) else 1e-6
-    inside = bool(np.all(path.d[1:] >= corridor.d_lb[1:] - slack) and np.all(path.d[1:] <= corridor.d_ub[1:] + slack))
+    reach = driven(cycle)[1:]
+    inside = bool(np.all((path.d[1:] >= corridor.d_lb[1:] - slack)[reach])
+                  and np.all((path.d[1:] <= corridor.d_ub[1:] + slack)[reach]))
     t = cycle.timings
     return finite_or_none({
         "scenario": scenario.name,
@@ -74,6 +86,7 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
                       "blocked": list(part.blocked), "policy": part.policy},
         "timings_ms": {"dp": t.dp, "dg": t.dg, "bg": t.bg, "po": t.po, "total": t.total},
         "checks": {
+            "checked_before_s": None if res.stop_s is None else float(res.stop_s),
             "inside_corridor": inside,
             "footprint_clear": footprint_clear(cycle, scenario, world),
             "max_abs_kappa": float(np.max(np.abs(path.kappa), initial=0.0)),

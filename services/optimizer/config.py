@@ -25,8 +25,20 @@ class OptimizerConfig(BaseModel):
         "sqp", description="registered PathSolver that solves the NLP: sqp (banded SQP, fast) or ipopt (reference)"
     )
     backup_solver: Literal["ipopt", "none"] = Field(
-        "ipopt", description="solver tried on the same problem when `solver` fails (its FALLBACK), before the "
-        "previous path is kept; none: no second try [-]"
+        "ipopt", description="solver tried on the same problem, started from the failed one's last iterate, when "
+        "`solver` fails (its FALLBACK) within the first half of time_budget, with the other half as its CPU-time "
+        "limit; none: no second try [-]"
+    )
+    time_budget: float = Field(
+        0.02, gt=0, description="the deadline of one PO call, in this thread's CPU time: the sqp solver returns its "
+        "best safe answer by then (plus at most one iteration and the checks), a converged path or a FALLBACK it "
+        "is not driven past where it leaves the corridor; a fifth of a 10 Hz planning period [s]"
+    )
+    kappa_margin: float = Field(
+        0.5, gt=0, lt=1, description="the curvature rows keep the map path's curvature this share of the model's "
+        "headroom below the vehicle's max_curvature κ_max: of the way from κ_max to sin(u_max)/ℓr, the model's steady "
+        "turn at full steering (7 % below κ_max for the full-size car, 2 % for the MuSHR car), for what the rows "
+        "approximate of the map frame [-]"
     )
     q_d: float = Field(1.0, ge=0, description="deviation weight Q_d on Σ d_k² [1/m²]")
     q_u: float = Field(150.0, ge=0, description="steering effort weight Q_u on Σ u_k² [1/rad²]")
@@ -43,7 +55,8 @@ class OptimizerConfig(BaseModel):
         gt=0,
         description="slack penalty λ_α on Σ α_k² [1/m²]; ≫ 0 so α stays ≲ 1e-5 m where a bound is only active",
     )
-    alpha_max: float = Field(0.3, ge=0, description="slack bound ᾱ: 0 ≤ α_k ≤ ᾱ [m]")
+    alpha_max: float = Field(0.3, ge=0, description="slack allowance ᾱ: a path within ᾱ of its corridor is SLACKED; "
+                             "one that needs more at a knot (an infeasible corridor) is not driven past it [m]")
     lambda_consistency: float = Field(
         0.1, ge=0, description="weight on Σ (d_k − d_prev(s_k))² against the previous path, 0 disables [1/m²]"
     )
@@ -56,10 +69,10 @@ class OptimizerConfig(BaseModel):
     max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
     sqp_max_iter: int = Field(
         30, ge=1, description="sqp: iteration limit per start (it converges in ≤ 7 on the scenarios; a start "
-        "that has not converged by then rarely does within the time limit, so it hands over to backup_solver "
-        "early, IPOPT taking ~20 iterations) [-]"
+        "that has not converged by then rarely does within the time budget) [-]"
     )
-    max_cpu_time: float = Field(0.25, gt=0, description="solver CPU-time limit per call [s]")
+    max_cpu_time: float = Field(0.25, gt=0, description="ipopt as the solver (the reference): its CPU-time limit "
+                                "per call [s]")
     step_tol: float = Field(
         1e-5, gt=0, description="sqp: a step below this is taken without line search [m, rad]"
     )

@@ -9,6 +9,7 @@ numpy/casadi in, a `PathResult` out.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -18,6 +19,7 @@ from common.frenet import ReferencePath, wrap_angle
 from common.model import (
     Array,
     Corridor,
+    EgoFrenet,
     FrenetObstacle,
     FrenetScene,
     Partition,
@@ -67,19 +69,26 @@ __all__ = [
 
 
 class BackedUpPathSolver:
-    """`primary`, and `backup` on the same problem when the primary fails (FALLBACK): the SQP's
-    rare slow convergence (hundreds of iterations, past its CPU-time limit) costs one IPOPT call,
-    not a cycle on the previous path. The result names the solver that produced it."""
+    """`primary`, and `backup` on the same problem, started from the primary's last iterate, when the primary
+    fails (FALLBACK) within the first half of the time budget: a solve the SQP gives up on early (a singular
+    KKT matrix, its iteration cap) costs at most one bounded IPOPT call (its CPU-time limit is the other half),
+    not a cycle on the previous path — and never a second solve past the deadline. The result names the
+    solver that produced it."""
 
-    def __init__(self, primary: PathSolver, backup: PathSolver):
+    def __init__(self, primary: PathSolver, backup: PathSolver, time_budget: float):
         self.primary, self.backup = primary, backup
-        self.name, self.ego, self.n, self.ds = primary.name, primary.ego, primary.n, primary.ds
+        self.time_budget = time_budget  # [s] CPU time, the cycle's
+        self.name, self.ego, self.n, self.ds, self.config = primary.name, primary.ego, primary.n, primary.ds, primary.config
 
     def solve(self, problem: PathProblem) -> FrenetSolution:
+        t0 = time.thread_time()
         first = self.primary.solve(problem)
         if first.status is not PathStatus.FALLBACK:
             return first
-        second = self.backup.solve(problem)
+        budget = self.time_budget if problem.time_budget is None else problem.time_budget
+        if time.thread_time() - t0 > 0.5 * budget:
+            return first
+        second = self.backup.solve(replace(problem, start=first))
         if second.status is PathStatus.FALLBACK:
             return first
         return replace(second, solve_ms=first.solve_ms + second.solve_ms,
@@ -92,15 +101,30 @@ SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver, "sqp": SqpPathSol
 
 
 def make_solver(config: OptimizerConfig, ego: Vehicle, n: int, ds: float) -> PathSolver:
-    """The solver `config.solver` for n knots Δs [m] apart (builds its NLP once)."""
+    """The solver `config.solver` for n knots Δs [m] apart (builds its NLP once), with its backup; each has
+    solved one problem, so the first cycle's call pays no first-call costs."""
     try:
         factory = SOLVERS[config.solver]
     except KeyError:
         raise ValueError(f"unknown path solver {config.solver!r}; known: {sorted(SOLVERS)}") from None
-    primary = factory(config, ego, n, ds)
-    if config.backup_solver in ("none", config.solver):
-        return primary
-    return BackedUpPathSolver(primary, SOLVERS[config.backup_solver](config, ego, n, ds))
+    solver = factory(config, ego, n, ds)
+    if config.backup_solver not in ("none", config.solver):
+        # the backup's own limit: the half of the budget the primary leaves it
+        bounded = config.model_copy(update={"max_cpu_time": 0.5 * config.time_budget})
+        solver = BackedUpPathSolver(solver, SOLVERS[config.backup_solver](bounded, ego, n, ds), config.time_budget)
+        warm_up(solver.backup)
+    warm_up(solver)
+    return solver
+
+
+def warm_up(solver: PathSolver) -> None:
+    """One solve of a straight open corridor: the first call into numpy's, LAPACK's and IPOPT's code pays for
+    their lazy set-up (tens of milliseconds), which is the build's cost, not a cycle's."""
+    s = np.arange(solver.n, dtype=float) * solver.ds
+    width = solver.ego.width
+    corridor = Corridor(s=s, d_lb=np.full(solver.n, -width), d_ub=np.full(solver.n, width),
+                        blocked=np.zeros(solver.n, dtype=bool))
+    solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 1.0), corridor, np.zeros(solver.n - 1)))
 
 
 # -- the stage --------------------------------------------------------------------------------
@@ -197,38 +221,68 @@ def plan_path(
     ref: ReferencePath,
     previous: Path | None = None,
     bounds_config: BoundsConfig | None = None,
+    time_budget: float | None = None,
 ) -> PathResult:
     """The PO stage: ū from the reference, risk rows from the scene, a solve, map-frame path.
 
     A static obstacle the Decision Governor left as a risk is never driven through: after the
     first solve it bounds the corridor (Algorithm 1, `bounds_config`) on the side the path
     passes it, and the path is solved again in that corridor from the first one
-    (`hold_risk_sides`). Risk rows beyond the solver's M keep the nearest to the ego. Never
-    raises for a solver failure: the result is then FALLBACK with a safe path and the reason in
-    `message`; on a blocked corridor it is BLOCKED with `stop_s` (or FALLBACK with `stop_s`).
+    (`hold_risk_sides`), within what the first left of `time_budget` [s] of CPU time (default: the
+    solver's). Risk rows beyond the solver's M keep the nearest to the ego. Never raises for a solver
+    failure: the result is then FALLBACK with a safe path and the reason in `message`; on a blocked
+    corridor it is BLOCKED with `stop_s` (or FALLBACK with `stop_s`). A path whose map-frame curvature
+    exceeds the vehicle's max_curvature at a knot (`curvature_stop`) is a FALLBACK stopped before it.
     """
+    t0 = time.thread_time()
     bounds_config = bounds_config or BoundsConfig()
     corridor = road_heading_allowance(scene, corridor, previous, solver.ego, bounds_config)
     problem = path_problem(scene, partition, corridor, ref, previous, solver.ego)
+    problem = replace(problem, time_budget=time_budget)
     sol = _guarded(solver, problem)
     if sol.status is not PathStatus.FALLBACK and partition.risk:
         held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config)
         if held is not corridor:
             held = road_heading_allowance(scene, held, previous, solver.ego, bounds_config)
-            again = _guarded(solver, replace(problem, corridor=held, start=sol))
+            budget = _budget_of(solver) if time_budget is None else time_budget
+            left = max(budget - (time.thread_time() - t0), 0.0)
+            again = _guarded(solver, replace(problem, corridor=held, start=sol, time_budget=left))
             sol = replace(again, solve_ms=sol.solve_ms + again.solve_ms, iterations=sol.iterations + again.iterations,
                           message=f"{again.message}; risk obstacles held on their side")
+    path = to_map(sol.s, sol.d, sol.phi, sol.u, ref)
+    status, stop_s, message = sol.status, sol.stop_s, sol.message
+    bend = curvature_stop(path, solver.ego.max_curvature)
+    if bend is not None:
+        status, stop_s = PathStatus.FALLBACK, min(bend, stop_s) if stop_s is not None else bend
+        message += f"; curvature above the car's {solver.ego.max_curvature:.3g} 1/m at s = {bend:.2f} m"
     return PathResult(
-        status=sol.status,
-        path=to_map(sol.s, sol.d, sol.phi, sol.u, ref),
+        status=status,
+        path=path,
         cost=sol.cost,
         iterations=sol.iterations,
         solve_ms=sol.solve_ms,
         max_slack=sol.max_slack,
         solver=sol.solver,
-        message=sol.message,
-        stop_s=sol.stop_s,
+        message=message,
+        stop_s=stop_s,
     )
+
+
+KAPPA_TOL = 1e-6
+"""Relative excess of a path's |κ| over the vehicle's max_curvature that still counts as within it [-]."""
+
+
+def curvature_stop(path: Path, max_curvature: float) -> float | None:
+    """s of the first knot where the map path bends harder than `max_curvature` [1/m] allows (the car could
+    not follow it), None when it never does."""
+    over = np.flatnonzero(np.abs(path.kappa) > max_curvature * (1.0 + KAPPA_TOL))
+    return None if over.size == 0 else float(path.s[over[0]])
+
+
+def _budget_of(solver: PathSolver) -> float:
+    """The solver's time budget [s] (a stand-in solver without a config: the default)."""
+    config = getattr(solver, "config", None)
+    return config.time_budget if isinstance(config, OptimizerConfig) else OptimizerConfig().time_budget
 
 
 def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Path | None, ego: Vehicle,

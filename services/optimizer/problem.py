@@ -4,19 +4,30 @@ Decision variables, k = knot index, n knots Δs apart:
     d_k, φ_k (k = 1..n−1; d_0 = d̂, φ_0 = φ̂ are parameters), u_k (k = 0..n−2), α_k (k = 1..n−1).
 Constraints (multiple shooting, space-domain bicycle model):
     d_{k+1} = d_k + tan(φ_k + u_k)·Δs,   φ_{k+1} = φ_k + Δs/ℓr · sin u_k / cos(φ_k + u_k),
-    d_lb,k − α_k ≤ d_k ≤ d_ub,k + α_k as two rows of g (d_k + α_k ≥ d_lb,k, d_k − α_k ≤ d_ub,k),
-    u_min − ū_k ≤ u_k ≤ u_max − ū_k, ū_k = atan(ℓr/Δs · Δψ̄_k), |φ_k| ≤ φ_max, 0 ≤ α_k ≤ ᾱ as
-    variable bounds; the u bounds are also clipped to |u_k| ≤ π/2 − φ_max − 0.1 so φ + u never
-    reaches the model's singularity. Blocked knots (d_lb > d_ub) are held at their midpoint.
-The corridor enters only through lbg/ubg and the curvature limits only through lbx/ubx, so a
-solver is built once for (n, Δs, ego, config) and each call only sets numbers.
+    d_lb,k − α_k ≤ d_k ≤ d_ub,k + α_k as two rows of g (d_k + α_k ≥ d_lb,k, d_k − α_k ≤ d_ub,k), α_k ≥ 0:
+    elastic, the penalty λ_α α² alone keeps α small, so every corridor has a solution; one that needs α_k > ᾱ
+    leaves the corridor at knot k and is not driven past it (`honest_status`);
+    u_min − ū_k ≤ u_k ≤ u_max − ū_k, ū_k = atan(ℓr/Δs · Δψ̄_k), |φ_k| ≤ φ_max as variable bounds; the u bounds
+    are also clipped to |u_k| ≤ π/2 − φ_max − 0.1 so φ + u never reaches the model's singularity;
+    the curvature rows (k = 1..n−2): h_k = φ_k + u_k is the heading of segment k against the reference, which
+    at d_k runs r_k = Δs − ψ̄m_k·d_k per Δs (1 − κ_ref·d_k; ψ̄m_k = (Δψ̄_{k−1} + Δψ̄_k)/2 its turn at knot k), so
+    the knot polyline turns there by ψ̄m_k + (h_k − h_{k−1})·Δs/r_k over a mean segment length
+    r_k·(sec h_{k−1} + sec h_k)/2; the rows |ψ̄m_k·r_k + (h_k − h_{k−1})·Δs| ≤ κ_lim·r_k²·(sec h_{k−1} + sec h_k)/2
+    keep the map path's curvature (`core.to_map`) within κ_lim (`curvature_limit`); the u bounds alone bound
+    the model's turn rate, not the kink a jump of u makes.
+A closed corridor (blocked from knot k_b on) is a short problem: the knots from k_b on constrain nothing the
+car drives, so they have no corridor rows and no state or risk cost — only the steering cost, the model and
+the curvature rows, so the path goes on past the stop as the car would, straight on at its heading there.
+The corridor enters only through lbg/ubg and the curvature limits only through lbx/ubx and the curvature
+rows' numbers, so a solver is built once for (n, Δs, ego, config) and each call only sets numbers.
 
 Two PathSolvers solve this NLP: `ipopt` (CasADi + IPOPT, the reference) and `sqp` (the
 default: SQP on the banded KKT system of the stage-ordered problem, numpy + LAPACK; same
 optimum, `fcp bench optimizer` compares them).
 
 A solve is a pure function of its PathProblem (the warm start comes from `problem.previous`, not
-from solver state), so a recorded cycle replays to the same path.
+from solver state), so a recorded cycle replays to the same path — as long as it ends within its time
+budget (`OptimizerConfig.time_budget`, CPU time), the one input from outside the problem.
 """
 
 from __future__ import annotations
@@ -62,7 +73,8 @@ class PathProblem:
     lateral position d̂_ik [m] of risk i at knot k, NaN where it has no weight (shape (m, n),
     any m ≥ 0); `previous` is the last published path (warm start and consistency term);
     `start`, when given, replaces the warm start only (a re-solve from an earlier solution on
-    the same knots), not the consistency term.
+    the same knots), not the consistency term; `time_budget` [s], when given, replaces the solver's
+    `OptimizerConfig.time_budget` for this call (what is left of a cycle's budget).
     """
 
     ego: EgoFrenet
@@ -71,6 +83,7 @@ class PathProblem:
     risk_d: Array = field(default_factory=lambda: np.empty((0, 0)))
     previous: Path | None = None
     start: FrenetSolution | None = None
+    time_budget: float | None = None
 
     @property
     def n(self) -> int:
@@ -81,10 +94,10 @@ class PathProblem:
 class FrenetSolution:
     """A solver's answer in the Frenet frame: s, d [m], φ [rad] at n knots, u [rad] at n−1, α [m] at n (α_0 = 0).
 
-    `max_slack` [m] is the largest α_k or violation of the corridor as given, so a blocked knot
-    held at its midpoint shows as slack; OPTIMAL needs it ≤ SLACK_TOL. `stop_s` [m] is the s of
-    the corridor's first blocked knot (None when open); a converged solve on such a corridor is
-    BLOCKED, whatever its slack: the path is drivable only before stop_s.
+    `max_slack` [m] is the largest excess of d over the corridor before its first blocked knot; OPTIMAL needs
+    it ≤ SLACK_TOL, SLACKED ≤ ᾱ. `stop_s` [m] is where the path may be driven to: the corridor's first blocked
+    knot (a converged solve there is BLOCKED, whatever its slack), or for a FALLBACK the first knot where its
+    path leaves the corridor, whichever comes first; None when neither.
     """
 
     status: PathStatus
@@ -109,6 +122,7 @@ class PathSolver(Protocol):
     ego: Vehicle
     n: int
     ds: float
+    config: OptimizerConfig
 
     def solve(self, problem: PathProblem) -> FrenetSolution: ...
 
@@ -118,10 +132,12 @@ class PathSolver(Protocol):
 class NlpData:
     """Per-call values of the NLP, per-knot arrays of length n (entries at k = 0 unused) [m, rad].
 
-    `d_lb`/`d_ub` have blocked knots (d_lb > d_ub) replaced by their midpoint; `u_lo`/`u_hi`
-    (n−1) are the bounds on u_k from u_k + ū_k ∈ [u_min, u_max]; `risk_d`/`risk_w` are (M, n)
-    with zeros where a row has no value; `prev_d`/`prev_w` the previous path on this grid and
-    where it covers it; `guess_*` the initial point.
+    `open_knots` = k_b, the first blocked knot (n when the corridor is open): knots 1..k_b−1 carry the
+    corridor and the state costs, the tail from k_b on has `d_lb`/`d_ub` = ∓inf, `centre` 0 and `w_open` 0;
+    `u_lo`/`u_hi` (n−1) are the bounds on u_k from u_k + ū_k ∈ [u_min, u_max]; `curv_psi` (n−2, knots 1..n−2) is ψ̄m_k [rad]
+    and `curv_kappa` κ_lim [1/m] of the curvature rows; `risk_d`/`risk_w` are (M, n) with zeros where a row has no
+    value (and in the tail); `prev_d`/`prev_w` the previous path on this grid and where it covers the open
+    knots; `guess_*` the initial point.
     """
 
     s: Array
@@ -130,9 +146,12 @@ class NlpData:
     d_lb: Array
     d_ub: Array
     centre: Array
+    w_open: Array
     u_bar: Array
     u_lo: Array
     u_hi: Array
+    curv_psi: Array
+    curv_kappa: float
     risk_d: Array
     risk_w: Array
     prev_d: Array
@@ -141,17 +160,8 @@ class NlpData:
     guess_phi: Array
     guess_u: Array
     blocked_knots: int
+    open_knots: int
     n_risk: int = 0  # rows of risk_d/risk_w in use
-
-
-def _open_corridor(d_lb: Array, d_ub: Array) -> tuple[Array, Array]:
-    """Bounds with blocked knots (d_lb > d_ub) collapsed to their midpoint [m].
-
-    The tracker stops before such knots, but the path through them must still exist.
-    """
-    mid = 0.5 * (d_lb + d_ub)
-    blocked = d_lb > d_ub
-    return np.where(blocked, mid, d_lb), np.where(blocked, mid, d_ub)
 
 
 def nearest_risk_rows(risk_d: Array, s: Array, ego: EgoFrenet, m: int) -> Array:
@@ -178,6 +188,20 @@ def _usable(path: Path | None) -> TypeGuard[Path]:
     return bool(finite and np.isfinite(path.u).all() and (np.diff(path.s) > 0).all())
 
 
+def open_knots(corridor: Corridor) -> int:
+    """k_b: the index of the corridor's first blocked knot, at least 1 (knot 0 is the ego); len(s) when open."""
+    idx = np.flatnonzero(np.asarray(corridor.blocked, dtype=bool))
+    return len(corridor.s) if idx.size == 0 else max(int(idx[0]), 1)
+
+
+def curvature_limit(ego: Vehicle, config: OptimizerConfig) -> float:
+    """κ_lim [1/m], the curvature rows' bound: kappa_margin of the way from the vehicle's max_curvature κ_max
+    down to the model's own steady turn at full steering, sin(u_max)/ℓr (always below κ_max), so a steady turn
+    at full steering keeps within the rows and every path within κ_max."""
+    steady = math.sin(ego.u_max) / ego.lr
+    return ego.max_curvature - config.kappa_margin * max(ego.max_curvature - steady, 0.0)
+
+
 def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int, ds: float) -> NlpData:
     """Check a problem against the solver's (n, Δs) and turn it into NLP numbers; raises ProblemError."""
     c = problem.corridor
@@ -202,14 +226,17 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int
     if risk.ndim != 2 or risk.shape[1] != n:
         raise ProblemError(f"risk_d has shape {risk.shape}, expected (m, {n})")
 
-    d_lb, d_ub = _open_corridor(d_lb_in, d_ub_in)
+    k_b = open_knots(c)
+    tail = np.arange(n) >= k_b
+    d_lb = np.where(tail, -np.inf, d_lb_in)
+    d_ub = np.where(tail, np.inf, d_ub_in)
     u_bar = np.arctan(ego.lr / ds * dpsi)
     # Bounded away from the singularity |φ + u| = π/2 given |φ| ≤ φ_max.
     u_abs = np.pi / 2 - config.phi_max - _SINGULARITY_MARGIN
     u_hi = np.clip(ego.u_max - u_bar, -u_abs, u_abs)
     u_lo = np.minimum(np.clip(-ego.u_max - u_bar, -u_abs, u_abs), u_hi)
 
-    rows = nearest_risk_rows(risk, s, e, config.max_risk_terms)
+    rows = nearest_risk_rows(np.where(tail, np.nan, risk), s, e, config.max_risk_terms)
     risk_d = np.zeros((config.max_risk_terms, n))
     risk_w = np.zeros((config.max_risk_terms, n))
     valued = np.isfinite(rows)
@@ -219,33 +246,34 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int
     prev = problem.previous if _usable(problem.previous) else None
     if prev is not None:
         prev_d, guess_phi, guess_u = _resample(prev, s)
-        prev_w = ((s >= prev.s[0]) & (s <= prev.s[-1])).astype(float)
+        prev_w = ((s >= prev.s[0]) & (s <= prev.s[-1]) & ~tail).astype(float)
         guess_d = prev_d.copy()
         guess_d[0] = e.d
     else:
         prev_d, prev_w = np.zeros(n), np.zeros(n)
     start = problem.start
+    cold = given = False
     if (start is not None and len(start.d) == n and len(start.u) == n - 1
             and np.isfinite(start.d).all() and np.isfinite(start.u).all()):
+        given = True
         guess_d, guess_phi, guess_u = start.d.copy(), start.phi.copy(), start.u.copy()
         guess_d[0] = e.d
     elif prev is None:
-        # Straight along the ego heading, kept in the corridor.
-        guess_d = np.clip(e.d + np.tan(np.clip(e.phi, -config.phi_max, config.phi_max)) * (s - s[0]), d_lb, d_ub)
-        guess_d[0] = e.d
-        slope = np.arctan(np.diff(guess_d) / ds)
-        guess_phi = np.r_[e.phi, slope[1:], slope[-1]]
-        guess_u = np.zeros(n - 1)
-    return NlpData(
+        cold = True  # below: straight along the ego heading, kept in the corridor
+        guess_d, guess_phi, guess_u = np.zeros(n), np.zeros(n), np.zeros(n - 1)
+    data = NlpData(
         s=s,
         d0=float(e.d),
         phi0=float(e.phi),
         d_lb=d_lb,
         d_ub=d_ub,
-        centre=0.5 * (d_lb + d_ub),
+        centre=np.where(tail, 0.0, 0.5 * (d_lb_in + d_ub_in)),
+        w_open=(~tail).astype(float),
         u_bar=u_bar,
         u_lo=u_lo,
         u_hi=u_hi,
+        curv_psi=0.5 * (dpsi[:-1] + dpsi[1:]),
+        curv_kappa=curvature_limit(ego, config),
         risk_d=risk_d,
         risk_w=risk_w,
         prev_d=prev_d,
@@ -253,39 +281,125 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int
         guess_d=guess_d,
         guess_phi=np.clip(guess_phi, -config.phi_max, config.phi_max),
         guess_u=np.clip(guess_u, u_lo, u_hi),
-        blocked_knots=int(np.count_nonzero(d_lb_in > d_ub_in)),
+        blocked_knots=int(np.count_nonzero(c.blocked)),
+        open_knots=k_b,
         n_risk=len(rows),
     )
+    if given:
+        return data
+    # The guess a solve starts from: the previous path (or, with none, the line along the ego heading) clipped into
+    # the corridor and tracked from the ego's own state (`tracked`), so that it satisfies the model rows. The
+    # previous path's own u and φ, resampled onto knots that moved on by the ego's progress and started from
+    # where the ego is rather than where the path put it, do not; from such a start (one leaving a corridor that
+    # moved or narrowed, most of all) the first QPs swing the inputs from box to box.
+    line = e.d + np.tan(np.clip(e.phi, -config.phi_max, config.phi_max)) * (s - s[0]) if cold else guess_d
+    u, d, phi = tracked(float(e.d), float(e.phi), np.clip(line, d_lb, d_ub), data, ego, config, ds)
+    return replace(data, guess_d=d, guess_phi=np.clip(phi, -config.phi_max, config.phi_max), guess_u=u)
+
+
+def rollout(d0: float, phi0: float, u: Array, ds: float, lr: float) -> tuple[Array, Array]:
+    """d, φ at the n knots the model reaches from (d0, φ0) with the inputs u (n−1) [m, rad]."""
+    n = len(u) + 1
+    d, phi = np.empty(n), np.empty(n)
+    d[0], phi[0] = d0, phi0
+    for k, uk in enumerate(u):
+        h = phi[k] + uk
+        d[k + 1] = d[k] + math.tan(h) * ds
+        phi[k + 1] = phi[k] + ds / lr * math.sin(uk) / math.cos(h)
+    return d, phi
+
+
+def tracked(d0: float, phi0: float, target: Array, data: NlpData, ego: Vehicle, config: OptimizerConfig,
+            ds: float) -> tuple[Array, Array, Array]:
+    """(u, d, φ): the model driven from (d0, φ0) along `target` d (n knots) [m] by pure pursuit — each segment
+    aimed at the target `lookahead` ≈ two wheelbases ahead, within the u boxes, nine tenths of the curvature
+    rows' allowance (their straight-road form) and |h| ≤ φ_max. A start the SQP only refines: it satisfies the
+    model rows, where a target's jumps (a guess clipped into the corridor, pushed clear of a risk row) with
+    u = 0 would leave them far from holding, and the first steps would swing the inputs from box to box."""
+    n = len(target)
+    lookahead = max(2, round(2.0 * ego.wheelbase / ds))
+    turn = 0.9 * data.curv_kappa * ds
+    phi_max, step = config.phi_max, ds / ego.lr
+    goal, psi_mid = [float(v) for v in target], [0.0] + [float(v) for v in data.curv_psi]
+    u_lo, u_hi = data.u_lo.tolist(), data.u_hi.tolist()
+    u, d, phi = [0.0] * (n - 1), [float(d0)] + [0.0] * (n - 1), [float(phi0)] + [0.0] * (n - 1)
+    h_prev = float(phi0)
+    for k in range(n - 1):
+        j = min(k + lookahead, n - 1)
+        h = min(max(math.atan2(goal[j] - d[k], (j - k) * ds), -phi_max), phi_max)
+        if k >= 1:  # the polyline's turn at knot k: (h_k − h_{k−1}) + ψ̄m_k within ±κ_lim·Δs
+            h = min(max(h, h_prev - turn - psi_mid[k]), h_prev + turn - psi_mid[k])
+        uk = min(max(h - phi[k], u_lo[k]), u_hi[k])
+        h = phi[k] + uk
+        u[k] = uk
+        d[k + 1] = d[k] + math.tan(h) * ds
+        phi[k + 1] = phi[k] + step * math.sin(uk) / math.cos(h)
+        h_prev = h
+    return np.array(u), np.array(d), np.array(phi)
+
+
+def corridor_excess(corridor: Corridor, d: Array) -> Array:
+    """How far d leaves the corridor at each knot before the first blocked one [m] (≤ 0 inside; 0 at knot 0 and
+    from the first blocked knot on, where the car never drives)."""
+    k_b = open_knots(corridor)
+    excess = np.zeros(len(corridor.s))
+    lb, ub = np.asarray(corridor.d_lb, dtype=float), np.asarray(corridor.d_ub, dtype=float)
+    excess[1:k_b] = np.maximum(lb[1:k_b] - d[1:k_b], d[1:k_b] - ub[1:k_b])
+    return excess
+
+
+def first_left_s(corridor: Corridor, d: Array, tolerance: float) -> float | None:
+    """s of the first knot where d leaves the corridor by more than `tolerance` [m], before the first blocked
+    knot; None when it does not."""
+    out = np.flatnonzero(corridor_excess(corridor, d) > tolerance)
+    return None if out.size == 0 else float(corridor.s[out[0]])
+
+
+def earliest(*stops: float | None) -> float | None:
+    """The smallest of the given stops [m], None when there is none."""
+    known = [v for v in stops if v is not None]
+    return min(known) if known else None
 
 
 def fallback_solution(
-    problem: PathProblem, solver: str, message: str, iterations: int = 0, solve_ms: float = 0.0
+    problem: PathProblem, solver: str, message: str, iterations: int = 0, solve_ms: float = 0.0,
+    alpha_max: float = 0.0, candidate: tuple[Array, Array, Array] | None = None,
 ) -> FrenetSolution:
-    """The safe path when a solve fails: the previous path resampled onto the new knots if there
-    is one, else d held at the ego's d clipped into the corridor, φ = u = 0. Always finite."""
+    """The safe path when a solve fails: of `candidate` (d, φ, u: a solver's last iterate, driven through the
+    model) and the previous path resampled onto the new knots, the one that stays in the corridor (within
+    `alpha_max` [m]) the furthest; with neither, the lane held at the ego's d (φ = u = 0), parallel to the
+    reference. `stop_s` is the first blocked knot or where the path leaves the corridor, whichever comes first:
+    the car is not driven past it. Always finite."""
     c = problem.corridor
     s = np.asarray(c.s, dtype=float)
     n = len(s)
-    if n < 2 or not np.all(np.isfinite(s)):
+    well_formed = n >= 2 and bool(np.all(np.isfinite(s))) and np.shape(c.blocked) == (n,) \
+        and np.shape(c.d_lb) == np.shape(c.d_ub) == (n,)
+    if not well_formed:
         # No usable knots: a 1 m grid from the ego so the result is still a well-formed path.
         s0 = problem.ego.s if np.isfinite(problem.ego.s) else 0.0
         n = max(n, 2)
         s = s0 + np.arange(n, dtype=float)
+    options: list[tuple[str, Array, Array, Array]] = []
+    if candidate is not None and well_formed and all(len(a) == m and np.all(np.isfinite(a))
+                                                     for a, m in zip(candidate, (n, n, n - 1))):
+        options.append(("; fallback: last iterate", *candidate))
     if _usable(problem.previous):
-        d, phi, u = _resample(problem.previous, s)
-        message += "; fallback: previous path"
-    else:
+        options.append(("; fallback: previous path", *_resample(problem.previous, s)))
+    if not options:
         d_hat = problem.ego.d if np.isfinite(problem.ego.d) else 0.0
-        lb = np.asarray(c.d_lb, dtype=float)
-        ub = np.asarray(c.d_ub, dtype=float)
-        if lb.shape == ub.shape == (n,):
-            lb, ub = _open_corridor(lb, ub)
-            # fmax/fmin ignore NaN bounds.
-            d = np.fmin(np.fmax(np.full(n, d_hat), lb), ub)
-        else:
-            d = np.full(n, d_hat)
-        phi, u = np.zeros(n), np.zeros(n - 1)
-        message += "; fallback: hold clipped ego d"
+        options.append(("; fallback: lane held at the ego's d", np.full(n, d_hat), np.zeros(n), np.zeros(n - 1)))
+    tolerance = max(alpha_max, SLACK_TOL)
+
+    def reach(option: tuple[str, Array, Array, Array]) -> float:
+        left = first_left_s(c, option[1], tolerance) if well_formed else None
+        return math.inf if left is None else left
+
+    note, d, phi, u = max(options, key=reach)  # the first of equals: the newer plan
+    blocked_s = c.first_blocked_s if well_formed else None
+    left_s = first_left_s(c, d, tolerance) if well_formed else None
+    if left_s is not None:
+        note += f", leaves the corridor at s = {left_s:.2f} m"
     return FrenetSolution(
         status=PathStatus.FALLBACK,
         s=s,
@@ -298,8 +412,8 @@ def fallback_solution(
         solve_ms=solve_ms,
         max_slack=0.0,
         solver=solver,
-        message=message,
-        stop_s=c.first_blocked_s if np.shape(c.blocked) == np.shape(c.s) else None,
+        message=message + note,
+        stop_s=earliest(blocked_s, left_s),
     )
 
 
@@ -309,32 +423,45 @@ def guarded_solve(
 ) -> FrenetSolution:
     """`solve(problem, data)` behind the PathSolver contract: a problem the NLP cannot take or
     any exception inside the solver becomes a FALLBACK solution with the reason."""
+    alpha_max = solver.config.alpha_max
     try:
         data = nlp_data(problem, solver.config, solver.ego, solver.n, solver.ds)
     except ProblemError as err:
-        return fallback_solution(problem, solver.name, f"rejected: {err}")
+        return fallback_solution(problem, solver.name, f"rejected: {err}", alpha_max=alpha_max)
     try:
         solution = solve(problem, data)
     except Exception as err:  # noqa: BLE001 — a solver failure must never leave the core
-        return fallback_solution(problem, solver.name, f"solver error: {type(err).__name__}: {err}")
+        return fallback_solution(problem, solver.name, f"solver error: {type(err).__name__}: {err}",
+                                 alpha_max=alpha_max)
     if solution.status is not PathStatus.FALLBACK and not all(
         np.all(np.isfinite(a)) for a in (solution.d, solution.phi, solution.u)
     ):
-        return fallback_solution(problem, solver.name, "solver returned a non-finite path")
-    return honest_status(problem, solution)
+        return fallback_solution(problem, solver.name, "solver returned a non-finite path", alpha_max=alpha_max)
+    return honest_status(problem, solution, alpha_max)
 
 
-def honest_status(problem: PathProblem, solution: FrenetSolution) -> FrenetSolution:
-    """A converged solution on a corridor blocked anywhere (`Corridor.blocked`) is BLOCKED at the
-    first blocked knot, never OPTIMAL or SLACKED through it; every solution carries that stop_s."""
-    stop_s = problem.corridor.first_blocked_s
-    if stop_s is None:
+def honest_status(problem: PathProblem, solution: FrenetSolution, alpha_max: float) -> FrenetSolution:
+    """The status a converged solve (OPTIMAL from its solver) has earned, and the stop of every solution.
+
+    Up to the first blocked knot (the knots past it constrain nothing, `NlpData`) the path's excess over the
+    corridor is its `max_slack`: OPTIMAL within SLACK_TOL, SLACKED within ᾱ = `alpha_max` [m]; where it needs
+    more (an infeasible corridor: the elastic NLP still has a solution, the one that leaves the corridor
+    least) it is a FALLBACK stopped before the first such knot. On a corridor blocked anywhere it is BLOCKED at
+    the first blocked knot, never OPTIMAL or SLACKED through it. A FALLBACK keeps its own stop_s."""
+    if solution.status is PathStatus.FALLBACK:
         return solution
-    if solution.status in (PathStatus.OPTIMAL, PathStatus.SLACKED):
-        c = problem.corridor
-        before = np.asarray(c.s) < stop_s
-        excess = np.maximum(np.asarray(c.d_lb) - solution.d, solution.d - np.asarray(c.d_ub))[before][1:]
-        note = f"blocked at s = {stop_s:.2f} m, slack {max(excess.max(initial=0.0), 0.0):.2g} m before it"
-        return replace(solution, status=PathStatus.BLOCKED, stop_s=stop_s, message=f"{solution.message}; {note}")
-    return replace(solution, stop_s=stop_s)
-
+    c = problem.corridor
+    excess = corridor_excess(c, solution.d)
+    max_slack = float(max(excess.max(initial=0.0), 0.0))
+    stop_s = c.first_blocked_s
+    left_s = first_left_s(c, solution.d, alpha_max + 1e-9)
+    if left_s is not None:
+        note = f"leaves the corridor by {max_slack:.2g} m at s = {left_s:.2f} m (> ᾱ = {alpha_max:g} m): infeasible"
+        return replace(solution, status=PathStatus.FALLBACK, max_slack=max_slack, stop_s=earliest(stop_s, left_s),
+                       message=f"{solution.message}; {note}")
+    status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
+    if stop_s is None:
+        return replace(solution, status=status, max_slack=max_slack)
+    note = f"blocked at s = {stop_s:.2f} m, slack {max_slack:.2g} m before it"
+    return replace(solution, status=PathStatus.BLOCKED, max_slack=max_slack, stop_s=stop_s,
+                   message=f"{solution.message}; {note}")

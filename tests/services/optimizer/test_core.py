@@ -213,30 +213,38 @@ def test_to_map_curvature_of_a_circle_offset():
 
 
 # -- (e) infeasible corridors never raise ------------------------------------------------------
-def test_blocked_span_is_blocked_through_its_midpoint(solver):
+def test_blocked_span_is_the_short_problem_up_to_it(solver):
     lb, ub = np.full(N, -0.8), np.full(N, 4.25)
     span = (S >= 40.0) & (S < 50.0)
     lb[span], ub[span] = 2.5, -0.5  # lb > ub by 3 m
-    sol = solver.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1)))
-    # The midpoint makes it solvable; the status says where the road is closed.
+    ego = EgoFrenet(0.0, 0.3, 0.05, 5.0)
+    sol = solver.solve(PathProblem(ego, corridor(lb, ub), np.zeros(N - 1)))
+    # The status says where the road is closed; up to there the path keeps its corridor, no slack.
     assert sol.status is PathStatus.BLOCKED and sol.stop_s == 40.0
-    np.testing.assert_allclose(sol.d[span], 1.0, atol=1e-3)
-    assert sol.max_slack == pytest.approx(1.5, abs=1e-3)
-    assert "blocked" in sol.message
+    assert sol.max_slack <= SLACK_TOL and "blocked" in sol.message
+    # The knots from the stop on constrain nothing: the path and cost are the open problem's on the 40 knots
+    # before it (the tail costs only its steering, which it does not need: straight on at its heading)
+    short = IpoptPathSolver(OptimizerConfig(), CAR, 40, DS).solve(
+        PathProblem(ego, corridor(lb[:40], ub[:40], S[:40]), np.zeros(39)))
+    assert short.status is PathStatus.OPTIMAL
+    np.testing.assert_allclose(sol.d[:40], short.d, atol=1e-5)
+    assert sol.cost == pytest.approx(short.cost, rel=1e-6, abs=1e-8)
+    np.testing.assert_allclose(sol.u[40:], 0.0, atol=1e-6)
+    np.testing.assert_allclose(np.diff(sol.d[40:], 2), 0.0, atol=1e-6)
 
 
 @pytest.mark.parametrize("lb_value", [0.5, 1.0, 3.0])
 def test_ego_outside_corridor(solver, lb_value):
     cor = corridor(np.full(N, lb_value), np.full(N, 4.25))
     result = plan_path(solver, scene(EgoFrenet(0.0, 0.0, 0.0, 5.0)), NO_PARTITION, cor, STRAIGHT)
-    assert result.status in (PathStatus.SLACKED, PathStatus.FALLBACK)
     assert np.all(np.isfinite(result.path.d)) and np.all(np.isfinite(result.path.kappa))
-    if result.status is PathStatus.FALLBACK:
-        assert result.message
-        np.testing.assert_allclose(result.path.d, lb_value)  # ego d clipped into the corridor
-        np.testing.assert_allclose(result.path.phi, 0.0)
-    else:
-        assert result.max_slack > SLACK_TOL
+    assert np.max(np.abs(result.path.kappa)) <= CAR.max_curvature * (1 + 1e-6)  # drivable, whatever its status
+    if lb_value == 0.5:  # within ᾱ of one knot's reach: slack
+        assert result.status is PathStatus.SLACKED and result.max_slack > SLACK_TOL
+    else:  # beyond it: the elastic path heads for the corridor as hard as the car can; not driven past knot 1
+        assert result.status is PathStatus.FALLBACK and "leaves the corridor" in result.message
+        assert result.stop_s == 1.0
+        assert np.all(np.diff(result.path.d[:4]) > 0.3) and np.all(result.path.d[6:] >= lb_value - 1e-3)
 
 
 _SMALL: list[IpoptPathSolver] = []
@@ -269,10 +277,12 @@ def test_never_raises_and_status_matches_feasibility(lb, ub, bump_start, bump_le
     sol = _small_solver().solve(PathProblem(EgoFrenet(0.0, d0, phi0, 5.0), cor, np.zeros(n - 1)))
     assert np.all(np.isfinite(sol.d)) and len(sol.d) == n and len(sol.u) == n - 1
     if sol.status is PathStatus.FALLBACK:
-        assert sol.message
+        assert sol.message and sol.stop_s is not None  # never driven past where it leaves the corridor
         return
     tol = SLACK_TOL if sol.status is PathStatus.OPTIMAL else sol.max_slack + 1e-6
-    assert np.all(sol.d[1:] >= cor.d_lb[1:] - tol) and np.all(sol.d[1:] <= cor.d_ub[1:] + tol)
+    before = s < (cor.first_blocked_s if cor.blocked.any() else np.inf)  # past a stop nothing is constrained
+    assert np.all(sol.d[1:][before[1:]] >= cor.d_lb[1:][before[1:]] - tol)
+    assert np.all(sol.d[1:][before[1:]] <= cor.d_ub[1:][before[1:]] + tol)
     if cor.blocked.any():
         assert sol.status is PathStatus.BLOCKED and sol.stop_s == cor.first_blocked_s
     else:
@@ -372,7 +382,9 @@ def test_nan_input_falls_back(solver):
     assert result.status is PathStatus.FALLBACK
     assert "non-finite" in result.message
     assert np.all(np.isfinite(result.path.d)) and np.all(np.isfinite(result.path.x))
-    assert np.all((result.path.d >= cor.d_lb) & (result.path.d <= cor.d_ub))
+    # the lane held (d = 0, parallel to the reference), driven only up to where it meets the parked car's bound
+    np.testing.assert_allclose(result.path.d, 0.0)
+    assert result.stop_s == 20.0
 
 
 def test_solver_exception_falls_back_to_previous_path(solver, monkeypatch):

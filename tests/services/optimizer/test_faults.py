@@ -108,8 +108,9 @@ def test_a_corridor_just_out_of_reach_is_slacked_and_one_far_out_is_a_fallback()
     assert slacked.status is PathStatus.SLACKED
     assert 0.0 < slacked.max_slack <= planner.config.optimizer.alpha_max + 1e-9
     assert _finite(slacked.path)
-    _, far = _step_corridor(1, 2.0)  # more than ᾱ out of reach: infeasible
-    assert far.status is PathStatus.FALLBACK and "fallback" in far.message
+    _, far = _step_corridor(1, 2.0)  # more than ᾱ out of reach: infeasible, not driven past knot 1
+    assert far.status is PathStatus.FALLBACK and "leaves the corridor" in far.message
+    assert far.stop_s == far.path.s[1]
     assert _finite(far.path)
 
 

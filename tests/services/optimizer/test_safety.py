@@ -163,30 +163,42 @@ def test_risk_obstacle_that_fits_no_side_blocks():
 
 
 # -- solver guarantees ---------------------------------------------------------------------------
-def test_sqp_stops_at_its_cpu_time_limit(monkeypatch):
-    ticks = iter(np.arange(0.0, 1e4, 0.1))  # each reading of the clock: another 0.1 s of CPU
+def test_sqp_stops_at_its_time_budget(monkeypatch):
+    ticks = iter(np.arange(0.0, 1e4, 0.01))  # each reading of the clock: another 10 ms of CPU
     monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
-    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=0.25), CAR, N, DS)
-    # Unreachable: d_1 ≥ 3 − ᾱ from d_0 = 0 in 1 m; without a limit it iterates to max_iter.
-    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "time limit" in sol.message
-    assert sol.iterations == 3  # the clock passed 0.25 s after the third
+    sqp = SqpPathSolver(OptimizerConfig(time_budget=0.025), CAR, N, DS)
+    # Unreachable from d_0 = 0 in 1 m: many iterations (a risk row on the way too)
+    risk = np.full((1, N), np.nan)
+    risk[0, 2:30] = 2.0
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk))
+    assert sol.status is PathStatus.FALLBACK and "time budget 25 ms" in sol.message
+    assert sol.iterations <= 2  # the clock is read between iterations and between a QP's passes
+    assert sol.stop_s == 1.0  # the last iterate, driven through the model, is not driven past where it leaves
+
+
+def test_a_call_takes_the_budget_its_problem_gives(monkeypatch):
+    ticks = iter(np.arange(0.0, 1e4, 0.01))
+    monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
+    sqp = SqpPathSolver(OptimizerConfig(time_budget=60.0), CAR, N, DS)
+    risk = np.full((1, N), np.nan)
+    risk[0, 2:30] = 2.0
+    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk,
+                                time_budget=0.015))
+    assert sol.status is PathStatus.FALLBACK and "time budget 15 ms" in sol.message
 
 
 def test_sqp_unreachable_corridor_is_a_fallback_with_the_default_limits():
-    # which limit ends it (the CPU time or the iteration cap) depends on the machine: a fast one ran all 30
-    # iterations inside 20 ms; the two tests beside this one pin each limit with the other out of the way
     sqp = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "fallback" in sol.message
+    assert sol.status is PathStatus.FALLBACK and "leaves the corridor" in sol.message and sol.stop_s == 1.0
     assert sol.iterations <= sqp.config.sqp_max_iter
 
 
-def test_sqp_hands_over_after_its_iteration_limit():
-    # the unreachable corridor again, the CPU limit out of the way: the per-start iteration cap ends it
-    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=60.0, sqp_max_iter=4), CAR, N, DS)
+def test_sqp_gives_up_after_its_iteration_limit():
+    # the time budget out of the way: the per-start iteration cap ends it
+    sqp = SqpPathSolver(OptimizerConfig(time_budget=60.0, sqp_max_iter=2), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "no convergence after 4 iterations" in sol.message
+    assert sol.status is PathStatus.FALLBACK and "no convergence after 2 iterations" in sol.message
 
 
 _SMALL: dict[str, tuple[IpoptPathSolver, SqpPathSolver]] = {}

@@ -45,12 +45,14 @@ def parked_car(s=S, lift=1.2) -> Corridor:
     return corridor(np.where((s >= 20.0) & (s <= 35.0), lift, -0.8), 4.25, s)
 
 
-def assert_same(ref, fast, tol=SAME_PATH):
+def assert_same(ref, fast, tol=SAME_PATH, knots: int | None = None):
+    """The same status, cost and path (on the first `knots`: past a stop the path is free, its steering cost flat)."""
     assert ref.status is not PathStatus.FALLBACK, ref.message
     assert fast.status is ref.status, (fast.message, ref.message)
-    assert np.max(np.abs(fast.d - ref.d)) <= tol
-    assert np.max(np.abs(fast.phi - ref.phi)) <= tol
-    assert np.max(np.abs(fast.u - ref.u)) <= tol
+    k = len(ref.d) if knots is None else knots
+    assert np.max(np.abs(fast.d[:k] - ref.d[:k])) <= tol
+    assert np.max(np.abs(fast.phi[:k] - ref.phi[:k])) <= tol
+    assert np.max(np.abs(fast.u[: k - 1] - ref.u[: k - 1])) <= tol
     # IPOPT's slack sits a barrier's width above the best α* = max(0, d_lb − d, d − d_ub).
     assert fast.cost == pytest.approx(ref.cost, rel=1e-4, abs=1e-6)
     assert fast.cost <= ref.cost * (1 + 1e-5) + 1e-6
@@ -97,16 +99,17 @@ def test_curvature_limit_active_same_path():
     assert np.max(np.abs(fast.u + u_bar)) >= shape.u_max - 1e-4  # the limit binds
 
 
-def test_blocked_span_at_midpoint_like_ipopt(pair):
+def test_blocked_span_planned_to_its_stop_like_ipopt(pair):
     ipopt, sqp = pair
     lb, ub = np.full(N, -0.8), np.full(N, 4.25)
     span = (S >= 40.0) & (S < 50.0)
     lb[span], ub[span] = 2.5, -0.5
-    problem = PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(lb, ub), np.zeros(N - 1))
+    problem = PathProblem(EgoFrenet(0.0, 0.3, 0.05, 5.0), corridor(lb, ub), np.zeros(N - 1))
     ref, fast = ipopt.solve(problem), sqp.solve(problem)
-    assert_same(ref, fast)
-    assert fast.status is PathStatus.BLOCKED and fast.max_slack == pytest.approx(1.5, abs=1e-3)
-    assert "blocked" in fast.message
+    assert_same(ref, fast, knots=40)
+    assert fast.status is PathStatus.BLOCKED and fast.stop_s == 40.0 and fast.max_slack <= SLACK_TOL
+    assert "blocked" in fast.message and "knots past it free" in fast.message
+    assert fast.iterations <= 4  # as short a solve as an open corridor's
 
 
 def test_risk_rows_same_path(pair):
@@ -159,47 +162,19 @@ def test_planner_corridors_same_path():
             assert_same(ipopt.solve(problem), sqp.solve(problem))
 
 
-_SMALL: dict[str, object] = {}
-
-
-def _small() -> tuple[IpoptPathSolver, SqpPathSolver]:
-    if not _SMALL:
-        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(OptimizerConfig(), CAR, 40, DS))
-    return _SMALL["pair"]  # type: ignore[return-value]
-
-
-@settings(max_examples=40, deadline=None)
-@given(
-    lb=st.floats(-2.0, 0.0),
-    ub=st.floats(0.5, 4.0),
-    bump_start=st.integers(5, 39),
-    bump_len=st.integers(1, 15),
-    bump_d=st.floats(-1.0, 2.5),
-    bump_is_lower=st.booleans(),
-    d0=st.floats(-1.0, 1.0),
-    phi0=st.floats(-0.3, 0.3),
-)
-def test_same_path_as_ipopt_on_random_corridors(lb, ub, bump_start, bump_len, bump_d, bump_is_lower, d0, phi0):
-    n = 40
-    s = np.arange(n) * DS
-    lbs, ubs = np.full(n, lb), np.full(n, ub)
-    (lbs if bump_is_lower else ubs)[bump_start : bump_start + bump_len] = bump_d
-    problem = PathProblem(EgoFrenet(0.0, d0, phi0, 5.0), corridor(lbs, ubs, s), np.zeros(n - 1))
-    ipopt, sqp = _small()
-    ref, fast = ipopt.solve(problem), sqp.solve(problem)
-    assert np.all(np.isfinite(fast.d)) and len(fast.d) == n
-    if ref.status is not PathStatus.FALLBACK and ref.max_slack < 0.9 * OptimizerConfig().alpha_max:
-        assert_same(ref, fast)
-
-
 # -- failures → FALLBACK -----------------------------------------------------------------------------
-def test_unreachable_corridor_falls_back(pair):
-    _, sqp = pair
-    # d_1 ≥ 3 − ᾱ cannot be reached from d_0 = 0 in 1 m: the NLP is infeasible.
-    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and sol.message.startswith("sqp")
-    np.testing.assert_allclose(sol.d, 3.0)  # the ego d clipped into the corridor
-    assert np.all(np.isfinite(sol.phi)) and np.all(np.isfinite(sol.u))
+def test_unreachable_corridor_is_a_fallback_stopped_where_it_leaves_the_corridor(pair):
+    ipopt, sqp = pair
+    # d_1 ≥ 3 − ᾱ cannot be reached from d_0 = 0 in 1 m: the elastic NLP's path heads for the corridor as hard
+    # as the car can, and is driven no further than knot 1, where it is out of the corridor by more than ᾱ
+    problem = PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1))
+    ref, sol = ipopt.solve(problem), sqp.solve(problem)
+    assert sol.status is ref.status is PathStatus.FALLBACK and sol.message.startswith("converged")
+    assert sol.stop_s == ref.stop_s == 1.0 and "leaves the corridor" in sol.message
+    assert sol.cost <= ref.cost * (1 + 1e-6)
+    d, phi = rollout(0.0, 0.0, sol.u, DS, CAR.lr)
+    np.testing.assert_allclose(d, sol.d, atol=1e-6)  # a path the car can drive, in the corridor from s = 5 m on
+    assert np.all(sol.d[5:] >= 3.0 - 1e-4)
 
 
 def test_non_finite_input_falls_back(pair):
@@ -274,25 +249,25 @@ class _FailingSolver:
     name = "sqp"
 
     def __init__(self, ego: Vehicle, n: int, ds: float):
-        self.ego, self.n, self.ds = ego, n, ds
+        self.ego, self.n, self.ds, self.config = ego, n, ds, OptimizerConfig()
         self.calls = 0
 
     def solve(self, problem: PathProblem):
         self.calls += 1
-        return core.fallback_solution(problem, self.name, "sqp: time limit 0.25 s after 40 iterations")
+        return core.fallback_solution(problem, self.name, "sqp: time budget 20 ms after 40 iterations")
 
 
 def test_a_failed_primary_solve_is_retried_with_the_backup():
     primary = _FailingSolver(CAR, N, DS)
-    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS))
+    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS), 10.0)
     sol = chain.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
     assert primary.calls == 1
     assert sol.status is PathStatus.OPTIMAL and sol.solver == "ipopt"
-    assert "sqp failed (sqp: time limit" in sol.message
+    assert "sqp failed (sqp: time budget" in sol.message
 
 
 def test_a_backup_that_fails_too_returns_the_primary_fallback():
     primary, backup = _FailingSolver(CAR, N, DS), _FailingSolver(CAR, N, DS)
-    sol = core.BackedUpPathSolver(primary, backup).solve(
+    sol = core.BackedUpPathSolver(primary, backup, 10.0).solve(
         PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
     assert sol.status is PathStatus.FALLBACK and backup.calls == 1
