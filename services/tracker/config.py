@@ -9,12 +9,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.fields import non_negative, positive
 from common.scenario import Vehicle
 
+FULL_SIZE_DECEL = 4.0
+"""The braking [m/s²] of the full-size car the defaults are tuned for (`Vehicle()`'s max_decel)."""
+FULL_SIZE_SPEED = 15.0
+"""Its top speed [m/s] (`Vehicle()`'s max_speed)."""
+
 
 class TrackerConfig(BaseModel):
     """Speed-profile limits, dynamic-obstacle conflict rules and controller gains.
 
-    Length defaults are for a full-size car; accelerations are comfort/tyre limits and stay as
-    they are for the 1/10-scale car, whose own limits come from its scenario.
+    The defaults are for a full-size car (4.5 m, 4 m/s² of braking, 15 m/s); `for_vehicle` derives a car's own
+    from its length, max_decel and max_speed: lengths with its length, speeds with its top speed, the jerk
+    bounds with max_decel²/max_speed (the ramp into full braking a fixed share of the stop from top speed).
+    Accelerations are comfort limits and stay as they are.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -71,8 +78,22 @@ class TrackerConfig(BaseModel):
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle) -> Self:
-        """Defaults scaled to the vehicle's size, like the planner's (`Vehicle.scale`)."""
-        return cls() if vehicle.scale == 1.0 else cls().scaled(vehicle.scale)
+        """Defaults derived from the vehicle (mass-free: its length, max_decel and max_speed): lengths scaled with
+        its size, like the planner's (`Vehicle.scale`), the emergency speed margin with its top speed, the jerk
+        bounds with max_decel²/max_speed. A ratio to the full-size car within ±20 % counts as 1, as the size
+        does, so every full-size car keeps the tuned defaults. The 1/10-scale MuSHR car (2.5 m/s², 1.5 m/s)
+        brakes with 3.9 times the jerks: at the full-size ones its whole stop from 0.8 m/s (0.13 m) was shorter
+        than the ramp into it, and stops seen within its braking distance were overrun."""
+        speed = _ratio(vehicle.max_speed / FULL_SIZE_SPEED)
+        jerk = _ratio((vehicle.max_decel**2 / vehicle.max_speed) / (FULL_SIZE_DECEL**2 / FULL_SIZE_SPEED))
+        base = cls().scaled(vehicle.scale) if vehicle.scale != 1.0 else cls()
+        return base.model_copy(update={
+            "emergency_speed_margin": base.emergency_speed_margin * speed,
+            "jerk_max": base.jerk_max * jerk,
+            "jerk_min": base.jerk_min * jerk,
+            "emergency_jerk": base.emergency_jerk * jerk,
+            "brake_release_jerk": base.brake_release_jerk * jerk,
+        })
 
     def scaled(self, k: float) -> Self:
         """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""
@@ -85,3 +106,8 @@ class TrackerConfig(BaseModel):
                 "lookahead_min": self.lookahead_min * k,
             }
         )
+
+
+def _ratio(k: float) -> float:
+    """k, or 1 within ±20 % of 1 (the tolerance `Vehicle.scale` has)."""
+    return 1.0 if abs(k - 1.0) < 0.2 else k

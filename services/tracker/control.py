@@ -19,6 +19,9 @@ from services.tracker.profile import (
 MUST_BRAKE = 1.25
 """A profile braking beyond this many times comfort_decel at the ego's place is a stop it must make now
 (`_stop` goes beyond comfort only where it must, and a knot's snapping adds up to ~1/8 to a comfortable one)."""
+MUST_BRAKE_SHARE = 0.8
+"""… or beyond this share of the car's max_decel, if that is less: on a car whose max_decel is not far above
+comfort_decel (the MuSHR car: 2.5 against 2 m/s²) the comfort bound alone would never count as a must."""
 
 
 # -- control ---------------------------------------------------------------------------------
@@ -136,7 +139,7 @@ class Controller:
     at its own place by more than emergency_speed_margin (a stop or a yield it cannot make
     within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
     instead, so the ego brakes up to max_decel at once; when the profile itself brakes beyond
-    MUST_BRAKE·comfort_decel (or at max_decel) there, the command steps to that braking at once.
+    MUST_BRAKE·comfort_decel (or MUST_BRAKE_SHARE·max_decel) there, the command steps to that braking at once.
     Past the profile's rest point the braking is fed forward from the ego's own place. A brake
     beyond comfort_decel that a profile without a stop no longer needs is let off at brake_release_jerk, down to
     comfort_decel.
@@ -164,7 +167,7 @@ class Controller:
         # a profile braking beyond comfort here is a stop it must make now (it is replanned from the ego's
         # speed, so the speed gap stays small): a ramp into it at the comfort jerk would overrun the stop, by
         # over a metre from 6 m/s with a stop 8 m ahead. The command steps to the profile's braking at once.
-        must = a_here < -min(MUST_BRAKE * cfg.comfort_decel, veh.max_decel) + 1e-6
+        must = a_here < -min(MUST_BRAKE * cfg.comfort_decel, MUST_BRAKE_SHARE * veh.max_decel) + 1e-6
         self.emergency = behind or must
         fall = (cfg.emergency_jerk if behind else cfg.jerk_min) * dt
         lo = max(prev - fall, -veh.max_decel)
@@ -186,8 +189,9 @@ class Controller:
             rise = max(rise, min(prev + cfg.brake_release_jerk * dt, -cfg.comfort_decel))
         return lo, min(rise, veh.max_accel)
 
-    def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float) -> Control:
-        """One control step of dt [s] for the ego on `path` with `profile`."""
+    def step(self, ego: EgoState, path: Path, profile: SpeedProfile, dt: float, ceiling: float | None = None) -> Control:
+        """One control step of dt [s] for the ego on `path` with `profile`; `ceiling` [m/s²] bounds the command
+        from above (a stop that must not speed up on its way)."""
         cfg, veh = self.config, self.vehicle
         foot = project(path, ego.x, ego.y)
         s_ref = foot.s + max(ego.speed, 0.0) * cfg.speed_preview
@@ -196,6 +200,9 @@ class Controller:
         # a fallback brakes at comfort_decel, a little beyond it where its rest snaps back to a knot: not a must
         a_here = 0.0 if profile.decision is SpeedDecision.FALLBACK else profile.accel_at(foot.s)
         lo, hi = self._range(ego, v_here, a_here, dt, stopping=profile.stop_s is not None)
+        if ceiling is not None:
+            hi = min(hi, ceiling)
+            lo = min(lo, hi)
         error = v_ref - ego.speed
         integral = self._integral + error * dt
         if cfg.speed_ki > 0.0:

@@ -592,12 +592,9 @@ MUSHR = Vehicle(length=0.44, width=0.27, lf=0.15, lr=0.15, max_steer=0.34, max_s
 
 @pytest.mark.parametrize(("vehicle", "speed", "ahead"), [
     (VEHICLE, 6.0, 7.0), (VEHICLE, 6.0, 8.0), (VEHICLE, 6.0, 10.0), (VEHICLE, 6.0, 15.0),
-    # a MuSHR car's whole stop from 0.8 m/s (0.13 m at max_decel) is shorter than the controller's ramp at the
-    # full-size comfort jerk; scaling the jerk bounds with the car (×1/√k) fixes these two, but changed its yields
-    # so that it collided in a held-out scenario: left open, and known
-    pytest.param(MUSHR, 0.8, 0.3, marks=pytest.mark.xfail(strict=True, reason="jerk ramp longer than the stop")),
-    pytest.param(MUSHR, 0.8, 0.4, marks=pytest.mark.xfail(strict=True, reason="jerk ramp longer than the stop")),
-    (MUSHR, 0.8, 0.5), (MUSHR, 0.8, 0.8), (MUSHR, 0.8, 1.5),
+    # a MuSHR car's whole stop from 0.8 m/s (0.13 m at max_decel) was shorter than the controller's ramp at the
+    # full-size comfort jerk; its jerk bounds and thresholds now derive from the car (`TrackerConfig.for_vehicle`)
+    (MUSHR, 0.8, 0.3), (MUSHR, 0.8, 0.4), (MUSHR, 0.8, 0.5), (MUSHR, 0.8, 0.8), (MUSHR, 0.8, 1.5),
 ])
 def test_a_stop_seen_late_but_within_max_decel_is_made_before_the_blocked_s(vehicle, speed, ahead):
     # the profile is replanned from the ego's speed every cycle, so the ego never falls 1 m/s behind it: the
@@ -801,3 +798,15 @@ def test_a_car_ahead_in_the_ego_lane_is_never_a_reason_to_hold_the_path_beside_i
                    CFG, static=[parked("parked", s=47.0, d=0.0)], keeping_out="lead")
     assert p.decision is SpeedDecision.YIELD and p.stop_s is not None
     assert p.held_path is None and p.held_for is None
+
+
+def test_the_controller_limits_derive_from_the_vehicle():
+    assert TrackerConfig.for_vehicle(Vehicle()) == TrackerConfig()  # the full-size car keeps the tuned defaults
+    assert TrackerConfig.for_vehicle(HARD_BRAKING) == TrackerConfig()  # within ±20 % of its a²/v: the same
+    small = TrackerConfig.for_vehicle(MUSHR)
+    jerk = (MUSHR.max_decel**2 / MUSHR.max_speed) / (4.0**2 / 15.0)
+    for name in ("jerk_max", "jerk_min", "emergency_jerk", "brake_release_jerk"):
+        assert getattr(small, name) == pytest.approx(getattr(CFG, name) * jerk)
+    assert small.emergency_speed_margin == pytest.approx(CFG.emergency_speed_margin * MUSHR.max_speed / 15.0)
+    assert small.stop_margin == pytest.approx(CFG.stop_margin * MUSHR.scale)
+    assert small.comfort_decel == CFG.comfort_decel  # a comfort limit, as it is
