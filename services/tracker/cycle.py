@@ -1,6 +1,8 @@
 """The tracker across cycles: the newest path and its speed profile, and the command of every
 control tick — including the stop commanded when there is no path to follow, the newest one is stale, or
-it was planned from a perception frame too old. Pure, clock injected.
+it was planned from a perception frame too old: on a stale path the minimal-risk stop along it
+(`minimal_risk.py`: out of the bands of oncoming and crossing cars where the car can still get out of them),
+else in place. Pure, clock injected.
 
 The node (services/tracker/node.py, monotonic clock, a timer tick) and the in-process closed loop
 (runtime/closed_loop.py, simulated clock) both run `TrackerCycle`, so a rule tested in one holds
@@ -18,6 +20,7 @@ from common.model import EgoState, FrenetObstacle, Path, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.control import Controller, project, pure_pursuit_steer
+from services.tracker.minimal_risk import MinimalRiskStop, RestKind, minimal_risk_stop, rest_profile
 from services.tracker.profile import SpeedDecision, SpeedProfile
 from services.tracker.speed import SpeedPlanner
 
@@ -68,6 +71,14 @@ class TrackerCycle:
         self.profile: SpeedProfile | None = None
         self.config: TrackerConfig | None = None
         self.last_steer = 0.0  # [rad]: a stop without a path to steer along holds the wheel where it was
+        # what the last profile was planned with: the obstacles and the clock time, for a minimal-risk stop
+        self.status: PathStatus | None = None
+        self.stop_s: float | None = None
+        self.dynamic: tuple[FrenetObstacle, ...] = ()
+        self.static: tuple[FrenetObstacle, ...] = ()
+        self.plan_time = -math.inf  # [s]
+        self.rest: MinimalRiskStop | None = None  # the minimal-risk stop of this stale spell, once decided
+        self.rest_profile: SpeedProfile | None = None
 
     def configure(self, vehicle: Vehicle, config: TrackerConfig) -> None:
         """The car's parameters (once: they never change within a run)."""
@@ -80,6 +91,7 @@ class TrackerCycle:
         not known): its profile is planned by `plan` (none until then)."""
         self.path, self.path_time, self.profile = path, now, None
         self.frame_time = now - max(frame_age, 0.0)  # < 0: this host's clock behind the bridge's; counts as 0
+        self.rest = self.rest_profile = None  # a path again: the stale spell is over
 
     def plan(self, status: PathStatus, stop_s: float | None, ego: EgoState, cruise_speed: float,
              dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle],
@@ -88,6 +100,8 @@ class TrackerCycle:
         assert self.planner is not None and self.path is not None, "configure and on_path first"
         self.profile = self.planner.plan(self.path, status, ego, project(self.path, ego.x, ego.y).s, cruise_speed,
                                          stop_s, dynamic, static, pace)
+        self.status, self.stop_s, self.dynamic, self.static = status, stop_s, tuple(dynamic), tuple(static)
+        self.plan_time = self.path_time
         return self.profile
 
     def stop_reason(self, ego: EgoState | None, now: float) -> StopReason | None:
@@ -113,9 +127,36 @@ class TrackerCycle:
             self.last_steer = pure_pursuit_steer(ego, held or self.path, self.vehicle, self.config)
         return self.last_steer
 
+    def minimal_risk(self, ego: EgoState, now: float) -> MinimalRiskStop | None:
+        """The minimal-risk stop of this stale spell along the newest path (decided at its first tick, from the
+        obstacles its profile was planned with, moved on to `now`), None without a path and profile to stop on."""
+        if self.rest is None and self.path is not None and self.profile is not None and self.vehicle is not None \
+                and self.config is not None:
+            path = self.profile.held_path or self.path
+            stop_s = self.stop_s if self.status in (PathStatus.BLOCKED, PathStatus.FALLBACK) else None
+            self.rest = minimal_risk_stop(path, ego, self.vehicle, self.config, self.dynamic, self.static,
+                                          now - self.plan_time, stop_s)
+            if self.rest.kind is not RestKind.IN_PLACE:
+                self.rest_profile = rest_profile(path, ego, self.vehicle, self.config, self.rest, self.static)
+                if self.controller is not None:
+                    self.controller.reset()  # no integrator carried into a stop the profile did not plan
+        return self.rest
+
     def command(self, ego: EgoState | None, now: float, dt: float) -> TrackerCommand:
         """The command of the tick at `now` [s], dt [s] after the last."""
         reason = self.stop_reason(ego, now)
+        if reason in (StopReason.STALE_PATH, StopReason.OLD_FRAME) and ego is not None:
+            rest = self.minimal_risk(ego, now)
+            if rest is not None and self.rest_profile is not None and self.controller is not None:
+                # the minimal-risk stop: along the path, braking to rest where the bands are left (a commanded
+                # stop all the same)
+                assert self.path is not None and self.profile is not None
+                # never speeding up on the way (the jerk bound would ramp a drive's acceleration down over ticks)
+                control = self.controller.step(ego, self.profile.held_path or self.path, self.rest_profile, dt,
+                                               ceiling=0.0)
+                self.last_steer = control.steer
+                return TrackerCommand(accel=control.accel, steer=control.steer, speed=control.speed_target, stop=True,
+                                      reason=reason.value)
         if reason is not None:
             # half the car's braking (or the comfort deceleration's double before its params are known)
             decel = self.vehicle.max_decel if self.vehicle else 2.0 * TrackerConfig().comfort_decel
