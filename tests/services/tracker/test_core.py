@@ -802,7 +802,9 @@ def test_a_car_ahead_in_the_ego_lane_is_never_a_reason_to_hold_the_path_beside_i
 
 def test_the_controller_limits_derive_from_the_vehicle():
     assert TrackerConfig.for_vehicle(Vehicle()) == TrackerConfig()  # the full-size car keeps the tuned defaults
-    assert TrackerConfig.for_vehicle(HARD_BRAKING) == TrackerConfig()  # within ±20 % of its a²/v: the same
+    # CommonRoad's BMW 320i (8 m/s², 50.8 m/s): its a²/v within ±20 % of the full-size car's, the same defaults
+    assert TrackerConfig.for_vehicle(Vehicle(max_speed=50.8, max_decel=8.0)) == TrackerConfig()
+    assert TrackerConfig.for_vehicle(HARD_BRAKING).jerk_min == pytest.approx(CFG.jerk_min * (64 / 30) / (16 / 15))
     small = TrackerConfig.for_vehicle(MUSHR)
     jerk = (MUSHR.max_decel**2 / MUSHR.max_speed) / (4.0**2 / 15.0)
     for name in ("jerk_max", "jerk_min", "emergency_jerk", "brake_release_jerk"):
