@@ -19,8 +19,8 @@ class TrackerConfig(BaseModel):
     """Speed-profile limits, dynamic-obstacle conflict rules and controller gains.
 
     The defaults are for a full-size car (4.5 m, 4 m/s² of braking, 15 m/s); `for_vehicle` derives a car's own
-    from its length, max_decel and max_speed: lengths with its length, speeds with its top speed, the jerk
-    bounds with max_decel²/max_speed (the ramp into full braking a fixed share of the stop from top speed).
+    from its length, max_decel and max_speed: lengths with its length, the emergency speed margin with its top speed
+    (a slower car's), the jerk bounds with max_decel²/max_speed (the ramp into full braking a fixed share of the stop from top speed).
     Accelerations are comfort limits and stay as they are.
     """
 
@@ -79,12 +79,12 @@ class TrackerConfig(BaseModel):
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle) -> Self:
         """Defaults derived from the vehicle (mass-free: its length, max_decel and max_speed): lengths scaled with
-        its size, like the planner's (`Vehicle.scale`), the emergency speed margin with its top speed, the jerk
-        bounds with max_decel²/max_speed. A ratio to the full-size car within ±20 % counts as 1, as the size
+        its size, like the planner's (`Vehicle.scale`), the emergency speed margin with its top speed (if below
+        the full-size car's), the jerk bounds with max_decel²/max_speed. A ratio to the full-size car within ±20 % counts as 1, as the size
         does, so every full-size car keeps the tuned defaults. The 1/10-scale MuSHR car (2.5 m/s², 1.5 m/s)
         brakes with 3.9 times the jerks: at the full-size ones its whole stop from 0.8 m/s (0.13 m) was shorter
         than the ramp into it, and stops seen within its braking distance were overrun."""
-        speed = _ratio(vehicle.max_speed / FULL_SIZE_SPEED)
+        speed = _ratio(min(vehicle.max_speed / FULL_SIZE_SPEED, 1.0))  # a faster car tracks its profile no worse
         jerk = _ratio((vehicle.max_decel**2 / vehicle.max_speed) / (FULL_SIZE_DECEL**2 / FULL_SIZE_SPEED))
         base = cls().scaled(vehicle.scale) if vehicle.scale != 1.0 else cls()
         return base.model_copy(update={
