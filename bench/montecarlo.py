@@ -13,7 +13,8 @@ Trial i of a planner is `fcp bench montecarlo --trials 1 --first i …` (the sam
 `--policies cost,risk,hysteresis` drives FCP once per decision policy (rows `fcp/cost`, …) on
 the same trials. Every row also counts the trials that stopped short (no goal, no collision, no
 leaving the road by the time limit: a safe stop before a blocked road) and the share of trials
-whose every obstacle changed sides at most once (`RunReport.side_switches`).
+whose every obstacle changed sides at most once (`RunReport.side_switches`), and the planning cycle's wall time over
+every cycle of its trials: p50, p99, max and the ratios max/p50, p99/p50 (`bench.runs.cycle_times`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import json
 import numpy as np
 
 from bench.compare import parse_planners
-from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
+from bench.runs import Job, RunResult, add_run_flags, cycle_times, machine, markdown_table, run_jobs
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from services.decision.core import POLICIES
@@ -77,6 +78,7 @@ def summarize(results: list[RunResult]) -> dict:
         "mean": mean, "std": std,
         "failed_trials": [r.job.tag for r in results if not r.report.passed],
         "runtime_s": float(np.mean([r.runtime_mean_s for r in results])),
+        "cycle": cycle_times(results),  # over every planning cycle of every trial
     }
 
 
@@ -99,10 +101,12 @@ def to_markdown(out: dict) -> str:
 
     header = ["Model"] + list(LABELS)
     counts = markdown_table(["Model", "Trials", "Collisions", "Passed", "Reached goal", "Left road", "Stopped short",
-                             "Goal or safe stop", "Side switches ≤ 1", "Max side switches"],
+                             "Goal or safe stop", "Side switches ≤ 1", "Max side switches", "Cycle p50 [ms]",
+                             "p99 [ms]", "max [ms]", "max/p50", "p99/p50"],
                             [[n, out["trials"], p["collisions"], p["passed"], p["completed"], p["left_road"],
                               p["stopped_short"], p["goal_or_stop"], f"{100 * p['steady_share']:.0f} %",
-                              p["max_side_switches"]]
+                              p["max_side_switches"], p["cycle"]["p50_ms"], p["cycle"]["p99_ms"], p["cycle"]["max_ms"],
+                              p["cycle"]["max_over_p50"], p["cycle"]["p99_over_p50"]]
                              for n, p in out["planners"].items()])
     m = out["machine"]
     return (f"Table II — `{out['scenario']}`, {out['trials']} randomized trials "

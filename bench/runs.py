@@ -9,6 +9,7 @@ runtime is the same measurement for FCP and the baselines.
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing as mp
 import os
 import platform
@@ -24,7 +25,7 @@ from bench.baselines import make_planner
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
-from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, run_closed_loop
+from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, SimOutcome, run_closed_loop
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,7 @@ class Job:
     keep_trajectory: bool = False
     policy: str | None = None  # FCP's decision policy (None: the config's)
     outage: PathOutage | None = None  # the paths withheld for a while (`ClosedLoopConfig.path_outage`)
+    keep_outcome: bool = False  # hand back the drive itself, its cycles included (`RunResult.outcome`)
 
     @property
     def label(self) -> str:
@@ -53,6 +55,8 @@ class RunResult:
     runtime_mean_s: float  # mean wall time of one planning call [s]
     runtime_max_s: float  # [s]
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    cycle_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the wall time of every planning call [ms]
+    outcome: SimOutcome | None = None  # the whole drive, for a job that keeps it (`Job.keep_outcome`)
 
 
 class _Timed:
@@ -78,11 +82,23 @@ class _Timed:
 def run_job(job: Job) -> RunResult:
     planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
     outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed,
-                              config=ClosedLoopConfig(path_outage=job.outage))
+                              config=ClosedLoopConfig(path_outage=job.outage), keep_cycles=job.keep_outcome)
     times = np.asarray(planner.times) if planner.times else np.zeros(1)
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),
-                     trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)))
+                     trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)),
+                     cycle_ms=1e3 * np.asarray(planner.times), outcome=outcome if job.keep_outcome else None)
+
+
+def cycle_times(results: Sequence[RunResult]) -> dict[str, float]:
+    """p50/p99/max [ms] over every planning call of the runs, and the two ratios the cycle is held to
+    (max/p50, p99/p50); NaN without calls."""
+    ms = np.concatenate([r.cycle_ms for r in results]) if results else np.zeros(0)
+    if not ms.size:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "max_over_p50": math.nan,
+                "p99_over_p50": math.nan}
+    p50, p99, top = float(np.median(ms)), float(np.percentile(ms, 99)), float(ms.max())
+    return {"p50_ms": p50, "p99_ms": p99, "max_ms": top, "max_over_p50": top / p50, "p99_over_p50": p99 / p50}
 
 
 class Progress:

@@ -7,7 +7,9 @@ as the paper's tables do.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -74,6 +76,16 @@ class PlanTimes(BaseModel):
     cycles: int = Field(description="planning cycles run [-]")
     plan_ms_p50: float = Field(description="median wall time of one planning cycle [ms]")
     plan_ms_max: float = Field(description="largest wall time of one planning cycle [ms]")
+    plan_ms_p99: float | None = Field(None, description="99th percentile of it [ms]; null: not measured")
+
+    @classmethod
+    def of(cls, ms: Sequence[float], **more: Any) -> Self:
+        """The times of `ms` [ms] (zeros for none), with the subclass's fields in `more`."""
+        x = np.asarray(ms, dtype=float)
+        if not x.size:
+            return cls(cycles=0, plan_ms_p50=0.0, plan_ms_max=0.0, plan_ms_p99=0.0, **more)
+        return cls(cycles=int(x.size), plan_ms_p50=float(np.median(x)), plan_ms_max=float(x.max()),
+                   plan_ms_p99=float(np.percentile(x, 99)), **more)
 
 
 class PlannerStats(PlanTimes):

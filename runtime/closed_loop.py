@@ -168,8 +168,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     ego = world.ego_state()
     log.add(world.t, ego.x, ego.y, ego.yaw, ego.speed,
             [ObstacleFootprint(o.id, o.kind.value, o.footprint) for o in world.true_obstacles()], True, steer=ego.steer)
-    stats = PlannerStats(cycles=len(plan_ms), plan_ms_p50=float(np.median(plan_ms)) if plan_ms else 0.0,
-                         plan_ms_max=float(np.max(plan_ms)) if plan_ms else 0.0, fallbacks=int(fallbacks))
+    stats = PlannerStats.of(plan_ms, fallbacks=int(fallbacks))
     report = evaluate(log, scenario, ref, planner.name, stats).model_copy(update={"seed": seed, "side_switches": switches.counts})
     return SimOutcome(report=report, frames=frames, trajectory=np.c_[log.x, log.y], cycles=cycles,
                       states=np.c_[log.t, log.x, log.y, log.yaw, log.speed, log.steer])

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
     st = r.planner_stats
     print(f"{scenario.name} [{r.planner}]: {'passed' if r.passed else 'FAILED'} collision={r.collision} "
           f"left_road={r.left_road} reached_goal={r.reached_goal} completion={fmt_num(r.completion_time, '.2f')} s "
-          f"cycles={st.cycles} fallbacks={st.fallbacks} plan p50={fmt_num(st.plan_ms_p50, '.2f')} ms")
+          f"cycles={st.cycles} fallbacks={st.fallbacks} plan p50={fmt_num(st.plan_ms_p50, '.2f')} "
+          f"p99={fmt_num(st.plan_ms_p99, '.2f')} max={fmt_num(st.plan_ms_max, '.2f')} ms")
     if r.first_collision is not None:
         print(f"  {r.first_collision.describe()}")
     if r.commonroad is not None:
