@@ -6,6 +6,11 @@ what a running planner sees: the measured call is the cycle 0.1 s after the one 
 that cycle's path as `previous`. Every solver solves the same problems, case by case, in one
 thread; each call is timed around `solve` (input checks included). The same problems without a
 previous path are timed too ("cold"). The plot is the runtime histogram of the paper's Fig. 8.
+
+Beside them, a corpus of hard corridors (`hard_corpus`: closed, narrow, out of reach, crossed by predicted cars,
+curved; `--hard` cases of each kind) is solved by the solver as the stage deploys it (`make_solver`: the SQP within
+its time budget, the IPOPT backup) and by IPOPT: timings per kind (p50, p99, max against the deadline), statuses,
+and the SQP's cost against IPOPT's where IPOPT has a drivable optimum (p50 and max relative gap).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
-from common.model import PathStatus
+from common.model import Corridor, EgoFrenet, PathStatus
 from common.scenario import Scenario
 from runtime.pipeline import Planner, PlannerConfig
 from services.bounds import core as bounds
@@ -44,6 +49,7 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the randomization")
     p.add_argument("--solvers", default="ipopt,sqp", help="comma-separated PathSolver names")
     p.add_argument("--fast", default="sqp", help="the solver compared against ipopt")
+    p.add_argument("--hard", type=int, default=40, help="cases of each kind in the hard corpus (0: none)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--plot", metavar="PNG", help="write the runtime histogram")
     p.set_defaults(run=run)
@@ -192,7 +198,7 @@ def plot(runs: dict[str, list[Timed]], path: str, title: str) -> None:
 
 def _argv(args: argparse.Namespace) -> list[str]:
     argv = ["bench", "optimizer", "--n", str(args.n), "--horizon", str(args.horizon), "--scenario", args.scenario,
-            "--seed", str(args.seed), "--solvers", args.solvers, "--fast", args.fast]
+            "--seed", str(args.seed), "--solvers", args.solvers, "--fast", args.fast, "--hard", str(args.hard)]
     return argv + (["--json"] if args.json else []) + (["--plot", args.plot] if args.plot else [])
 
 
@@ -205,8 +211,8 @@ def run(args: argparse.Namespace) -> int:
     unknown = sorted(set(names) - set(optimizer.SOLVERS))
     if unknown:
         raise UsageError(f"unknown solvers {unknown}; known: {sorted(optimizer.SOLVERS)}")
-    if args.n < 1 or args.horizon < 3:
-        raise UsageError("need --n ≥ 1 and --horizon ≥ 3")
+    if args.n < 1 or args.horizon < 3 or args.hard < 0:
+        raise UsageError("need --n ≥ 1, --horizon ≥ 3 and --hard ≥ 0")
     scenario = scenario_arg(args.scenario)
     config = PlannerConfig.for_vehicle(scenario.ego.vehicle)
     t0 = time.perf_counter()
@@ -218,7 +224,11 @@ def run(args: argparse.Namespace) -> int:
     cold = measure(cases, solvers, cold=True)
     out = {"n": args.n, "horizon": args.horizon, "scenario": scenario.name, "seed": args.seed,
            "threads": 1, **summarize(warm, args.fast), "cold": summarize(cold, args.fast),
-           "setup_s": time.perf_counter() - t0}
+           "setup_s": time.perf_counter() - t0, "deadline_ms": 1e3 * config.optimizer.time_budget}
+    if args.hard:
+        corpus = hard_corpus(args.hard, args.horizon, args.seed, ds)
+        deployed = optimizer.make_solver(config.optimizer, ego, args.horizon, ds)
+        out["hard"] = measure_hard(corpus, deployed, optimizer.SOLVERS[REFERENCE](config.optimizer, ego, args.horizon, ds))
     if args.plot:
         plot(warm, args.plot, f"PO solve time, N={args.horizon}, {args.n} randomized {scenario.name}")
     if args.json:
@@ -232,6 +242,108 @@ def run(args: argparse.Namespace) -> int:
         if "speedup_p50" in block:
             print(f"  speedup p50 {block['speedup_p50']:.1f}x  max |Δd| {block['max_abs_dd']:.2e} m  "
                   f"fast failures where reference ok {block['fast_failures_where_reference_ok']}")
+    if "hard" in out:
+        print(f"hard corpus ({args.hard} of each kind, N={args.horizon}; deployed = the configured solver, "
+              f"deadline {out['deadline_ms']:g} ms):")
+        for name, b in [("all", out["hard"]["all"]), *out["hard"]["kinds"].items()]:
+            d, r = b["deployed"], b["ipopt"]
+            gap = "—" if b["gap_p50"] is None else f"{100 * b['gap_p50']:+.4f} % / {100 * b['gap_max']:+.4f} %"
+            print(f"  {name:12s} deployed p50 {d['p50_ms']:7.3f} p99 {d['p99_ms']:7.3f} max {d['max_ms']:7.3f} ms  "
+                  f"ipopt p50 {r['p50_ms']:7.3f} max {r['max_ms']:8.3f} ms  cost gap p50/max {gap}  "
+                  f"worse >0.1 % {b['worse_than_0.1%']}  failed where ipopt drivable {b['failed_where_ipopt_drivable']}")
     if args.plot:
         print(f"wrote {Path(args.plot)}")
     return 0
+
+
+# -- the hard corpus -------------------------------------------------------------------------------------------
+HARD_KINDS = ("closed", "narrow", "out_of_reach", "risk", "curved_risk")
+"""The corpus's kinds of corridor: blocked from a knot on (a wall, a blocked obstacle), a lane narrowed to a few
+decimetres by obstacle bumps, one the ego cannot reach (it is beside it, or it jumps sideways faster than the car
+can steer), one crossed by predicted cars, and that on a curved road."""
+
+
+@dataclass(frozen=True)
+class HardCase:
+    kind: str
+    problem: PathProblem
+
+
+def hard_corpus(n: int, horizon: int, seed: int, ds: float = 1.0) -> list[HardCase]:
+    """n cases per kind (`HARD_KINDS`), seeded: corridors of the kinds a running planner meets least often and
+    that cost a solver most, from the ego at s = 0 without a previous path (a cold start)."""
+    rng = np.random.default_rng([seed, 34])
+    s = np.arange(horizon) * ds
+    cases = []
+    for kind in HARD_KINDS:
+        for _ in range(n):
+            lb, ub = np.full(horizon, rng.uniform(-2.5, -0.8)) * ds, np.full(horizon, rng.uniform(0.8, 4.0)) * ds
+            ego_d, ego_phi = rng.uniform(-0.5, 0.5) * ds, rng.uniform(-0.15, 0.15)
+            blocked = np.zeros(horizon, dtype=bool)
+            risk = np.empty((0, horizon))
+            dpsi = np.zeros(horizon - 1)
+            if kind == "closed":
+                at = int(rng.integers(horizon // 5, horizon - 2))
+                blocked[at:] = True
+                lb[at:], ub[at:] = 1.0 * ds, -1.0 * ds  # wall to wall
+            elif kind == "narrow":
+                for _ in range(int(rng.integers(2, 5))):
+                    a, length = int(rng.integers(3, horizon - 3)), int(rng.integers(3, 15))
+                    centre, width = rng.uniform(-1.0, 2.0) * ds, rng.uniform(0.05, 0.4) * ds
+                    lb[a : a + length] = np.maximum(lb[a : a + length], centre - 0.5 * width)
+                    ub[a : a + length] = np.minimum(ub[a : a + length], centre + 0.5 * width)
+                blocked = lb > ub
+            elif kind == "out_of_reach":
+                a, shift = int(rng.integers(1, 4)), rng.uniform(1.0, 3.0) * ds
+                lb[a:], ub[a:] = lb[a:] + shift + (ub[a:] - lb[a:]) + 0.5 * ds, ub[a:] + shift + (ub[a:] - lb[a:]) + 2.0 * ds
+            else:
+                rows = []
+                for _ in range(int(rng.integers(1, 4))):
+                    a, length = int(rng.integers(2, horizon - 5)), int(rng.integers(5, 30))
+                    k = np.arange(a, min(a + length, horizon))
+                    row = np.full(horizon, np.nan)
+                    row[k] = (rng.uniform(-1.0, 1.5) + rng.uniform(-0.06, 0.06) * (k - a)) * ds
+                    rows.append(row)
+                risk = np.array(rows)
+                if kind == "curved_risk":
+                    dpsi = np.full(horizon - 1, rng.choice([-1.0, 1.0]) * rng.uniform(0.02, 0.12) * ds)
+            corridor = Corridor(s=s.copy(), d_lb=lb, d_ub=ub, blocked=blocked)
+            cases.append(HardCase(kind, PathProblem(EgoFrenet(0.0, ego_d, ego_phi, 5.0), corridor, dpsi, risk_d=risk)))
+    return cases
+
+
+def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSolver) -> dict:
+    """The deployed solver (as `make_solver` builds it: the SQP, its time budget and IPOPT backup) against IPOPT
+    on the corpus: timings per kind and in all (p50/p99/max), statuses, and the SQP's cost against IPOPT's where
+    IPOPT has a drivable optimum (not a FALLBACK), its relative gap (cost − IPOPT's)/IPOPT's."""
+    deployed.solve(cases[0].problem)  # the first call pays for lazy initialisation
+    reference.solve(cases[0].problem)
+    rows = []
+    for case in cases:
+        fast, ref = _time(deployed, case.problem), _time(reference, case.problem)
+        rows.append((case.kind, fast, ref))
+
+    def block(subset: list[tuple[str, Timed, Timed]]) -> dict:
+        gaps = [(f.solution.cost - r.solution.cost) / max(abs(r.solution.cost), 1e-12) for _, f, r in subset
+                if r.solution.status is not PathStatus.FALLBACK and np.isfinite(f.solution.cost)]
+        return {
+            "cases": len(subset),
+            "deployed": {**percentiles([f.ms for _, f, _ in subset]),
+                         "statuses": _statuses([f for _, f, _ in subset])},
+            "ipopt": {**percentiles([r.ms for _, _, r in subset]), "statuses": _statuses([r for _, _, r in subset])},
+            "compared": len(gaps),
+            "gap_p50": float(np.median(gaps)) if gaps else None,
+            "gap_max": float(np.max(gaps)) if gaps else None,
+            "worse_than_0.1%": int(sum(g > 1e-3 for g in gaps)),
+            "failed_where_ipopt_drivable": int(sum(r.solution.status is not PathStatus.FALLBACK
+                                                   and not np.isfinite(f.solution.cost) for _, f, r in subset)),
+        }
+
+    return {"all": block(rows), "kinds": {k: block([r for r in rows if r[0] == k]) for k in HARD_KINDS}}
+
+
+def _statuses(timed: list[Timed]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for t in timed:
+        out[t.solution.status.value] = out.get(t.solution.status.value, 0) + 1
+    return out
