@@ -81,6 +81,7 @@ class OptimizerNode:
             self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
             self.warm = WarmStart(self.config)
+            self.warm.solver_for(self.ego, planner.perception.horizon, planner.perception.ds)  # built now, not in cycle 1
             if self.route is not None:
                 self.warm.on_route(self.route.waypoints.tobytes())
             self._drain()

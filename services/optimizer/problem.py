@@ -300,13 +300,17 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int
 def rollout(d0: float, phi0: float, u: Array, ds: float, lr: float) -> tuple[Array, Array]:
     """d, φ at the n knots the model reaches from (d0, φ0) with the inputs u (n−1) [m, rad]."""
     n = len(u) + 1
-    d, phi = np.empty(n), np.empty(n)
-    d[0], phi[0] = d0, phi0
-    for k, uk in enumerate(u):
-        h = phi[k] + uk
-        d[k + 1] = d[k] + math.tan(h) * ds
-        phi[k + 1] = phi[k] + ds / lr * math.sin(uk) / math.cos(h)
-    return d, phi
+    d, phi = [0.0] * n, [0.0] * n
+    d[0] = dk = float(d0)
+    phi[0] = pk = float(phi0)
+    a, tan, cos = ds / lr, math.tan, math.cos
+    sin_u = np.sin(u).tolist()
+    for k, uk in enumerate(np.asarray(u, dtype=float).tolist()):  # a recurrence: plain floats are fastest
+        h = pk + uk
+        dk += tan(h) * ds
+        pk += a * sin_u[k] / cos(h)
+        d[k + 1], phi[k + 1] = dk, pk
+    return np.array(d), np.array(phi)
 
 
 def tracked(d0: float, phi0: float, target: Array, data: NlpData, ego: Vehicle, config: OptimizerConfig,

@@ -34,6 +34,7 @@ from services.optimizer.problem import (
 _STAGE = 6
 _HALF_BAND = 4
 _QP_PASSES = 12  # active-set passes per QP; one banded solve each
+_CLOCK_EVERY = 3  # a QP reads the clock every this many passes
 _LINE_SEARCH = 12  # halvings of the step before it is taken as it is
 _ARMIJO = 1e-4
 _SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
@@ -362,8 +363,8 @@ class SqpPathSolver:
         last = False  # the pass after a cycle was broken: its solution is the step
         sol = np.zeros(0)  # none yet
         convex = True
-        for _ in range(_QP_PASSES):
-            if len(sol) and _cpu_clock() >= deadline:
+        for passes in range(_QP_PASSES):
+            if passes % _CLOCK_EVERY == _CLOCK_EVERY - 1 and _cpu_clock() >= deadline:  # a clock read is a syscall
                 return sol, act, convex
             act_u, act_p, pen, act_c = act
             pen_on = pen != 0
