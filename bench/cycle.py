@@ -6,6 +6,12 @@ the run (`objects_perceived_min` says how many were). The ego moves along its ow
 per cycle at SPEED and the world with it, so
 every cycle warm-starts from the previous path as in a running planner. Timed per stage (the
 pipeline's own StageTimings) and around `Planner.step`; one thread.
+
+`--drive F` (repeatable) drives scenario F in the closed loop instead (`fcp sim`, `--seeds` noise seeds) and
+times each cycle by the path's status: p50/p99/max of the BLOCKED cycles against the open ones (OPTIMAL,
+SLACKED), the largest |κ| of any path the tracker received against the car's limit, and where the car stopped
+against the first blocked s. `--drive wall` is paper_comparative's road blocked wall to wall at s = 60 m
+(`wall_road`), whose every cycle is BLOCKED: its open reference is the same road without the wall.
 """
 
 from __future__ import annotations
@@ -21,8 +27,12 @@ from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_
 from bench.optimizer import _drive
 from common.model import PathStatus
 from common.scenario import Obstacle, Scenario, load_scenario
+from runtime.closed_loop import run_closed_loop
 from runtime.pipeline import Planner
 from services.vehicle_bridge.sim import World
+
+WALL_S = 60.0
+"""Where `wall_road` blocks the road [m]."""
 
 WARMUP_CYCLES = 3
 SPEED = 3.0
@@ -35,6 +45,9 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--vehicles", type=int, default=20, help="vehicles in the street")
     p.add_argument("--pedestrians", type=int, default=30, help="pedestrians in the street")
     p.add_argument("--seed", type=int, default=0, help="seed of the layout")
+    p.add_argument("--drive", action="append", metavar="F", help="drive scenario F (or 'wall') in the closed loop "
+                   "and time its cycles by status instead (repeat for more)")
+    p.add_argument("--seeds", type=int, default=3, help="with --drive: noise seeds per scenario [%(default)s]")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(run=run)
 
@@ -73,9 +86,80 @@ def crowded_street(vehicles: int, pedestrians: int, seed: int) -> Scenario:
     return base.model_copy(update={"name": "crowded_street", "obstacles": obstacles, "randomize": None})
 
 
+def wall_road(at: float = WALL_S) -> Scenario:
+    """paper_comparative's road blocked wall to wall at s = `at` [m]: a vehicle-sized box across it, 1 m along s
+    and wider than the road, so that no gap fits and the governor blocks it."""
+    base = load_scenario(SCENARIOS / "paper_comparative.json")
+    right, left = base.road.right_limit, base.road.left_limit
+    wall = Obstacle.model_validate({"id": "wall", "kind": "vehicle", "length": left - right + 1.0, "width": 1.0,
+                                    "frenet": {"s": at, "d": 0.5 * (right + left), "heading": math.pi / 2}})
+    return base.model_copy(update={"name": "wall_road", "obstacles": [*base.obstacles, wall], "randomize": None})
+
+
+def drive(scenario: Scenario, seeds: int) -> dict:
+    """The scenario driven in the closed loop with `seeds` noise seeds: cycle times by status, the largest |κ| of
+    the paths the tracker received, the stop against the first blocked s, collisions."""
+    by: dict[str, list[float]] = {}
+    kappa, stops, collisions, received = 0.0, [], 0, 0
+    for seed in range(seeds):
+        outcome = run_closed_loop(scenario, Planner.for_scenario(scenario), seed=scenario.seed + seed, keep_cycles=True)
+        collisions += int(outcome.report.collision)
+        for c in outcome.cycles:
+            by.setdefault(c.result.status.value, []).append(c.timings.total)
+            kappa = max(kappa, float(np.max(np.abs(c.result.path.kappa))))
+            received += 1
+        blocked = [c.corridor.first_blocked_s for c in outcome.cycles if c.corridor.first_blocked_s is not None]
+        if blocked:
+            end = outcome.cycles[-1].scene.ego.s
+            stops.append({"seed": scenario.seed + seed, "rest_s": float(end), "first_blocked_s": float(min(blocked))})
+    open_ms = by.get("optimal", []) + by.get("slacked", [])
+    stats = {status: percentiles(ms) for status, ms in by.items()}
+    out = {"scenario": scenario.name, "seeds": seeds, "cycles": {k: len(v) for k, v in by.items()}, "by_status": stats,
+           "open": percentiles(open_ms), "paths": received, "max_abs_kappa": kappa,
+           "kappa_limit": scenario.ego.vehicle.max_curvature, "stops": stops, "collisions": collisions}
+    if "blocked" in stats and open_ms:
+        out["blocked_p50_over_open_p50"] = stats["blocked"]["p50_ms"] / out["open"]["p50_ms"]
+    return out
+
+
 def _argv(args: argparse.Namespace) -> list[str]:
+    drives = [x for d in (args.drive or []) for x in ("--drive", d)]
     return ["bench", "cycle", "--cycles", str(args.cycles), "--vehicles", str(args.vehicles),
-            "--pedestrians", str(args.pedestrians), "--seed", str(args.seed)] + (["--json"] if args.json else [])
+            "--pedestrians", str(args.pedestrians), "--seed", str(args.seed), "--seeds", str(args.seeds),
+            *drives] + (["--json"] if args.json else [])
+
+
+def run_drives(args: argparse.Namespace) -> int:
+    from common.usage import scenario_arg
+
+    results = []
+    for name in args.drive:
+        if name == "wall":
+            sc = wall_road()
+            result = drive(sc, args.seeds)
+            reference = drive(load_scenario(SCENARIOS / "paper_comparative.json"), args.seeds)
+            result["open_reference"] = {"scenario": reference["scenario"], **reference["open"]}
+            if "blocked" in result["by_status"]:
+                result["blocked_p50_over_open_p50"] = (result["by_status"]["blocked"]["p50_ms"]
+                                                       / reference["open"]["p50_ms"])
+        else:
+            result = drive(scenario_arg(name), args.seeds)
+        results.append(result)
+    if args.json:
+        print(json.dumps(results))
+        return 0
+    for r in results:
+        print(f"{r['scenario']} ({r['seeds']} seeds): cycles {r['cycles']}, collisions {r['collisions']}")
+        for status, st in r["by_status"].items():
+            print(f"  {status:9s} p50 {st['p50_ms']:7.3f}  p99 {st['p99_ms']:7.3f}  max {st['max_ms']:7.3f} ms")
+        ref = r.get("open_reference", r["open"])
+        if "blocked_p50_over_open_p50" in r:
+            print(f"  blocked p50 / open p50 ({ref.get('scenario', r['scenario'])}: {ref['p50_ms']:.3f} ms) = "
+                  f"{r['blocked_p50_over_open_p50']:.2f}")
+        print(f"  max |κ| of the {r['paths']} paths received {r['max_abs_kappa']:.4f} (limit {r['kappa_limit']:.4f})")
+        for st in r["stops"]:
+            print(f"  seed {st['seed']}: at rest at s = {st['rest_s']:.2f} m, first blocked s {st['first_blocked_s']:.2f} m")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,8 +167,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not single_threaded():
         return rerun_single_threaded(_argv(args))
-    if args.cycles < 1 or args.vehicles < 0 or args.pedestrians < 0:
-        raise UsageError("need --cycles ≥ 1 and non-negative counts")
+    if args.cycles < 1 or args.vehicles < 0 or args.pedestrians < 0 or args.seeds < 1:
+        raise UsageError("need --cycles ≥ 1, --seeds ≥ 1 and non-negative counts")
+    if args.drive:
+        return run_drives(args)
     scenario = crowded_street(args.vehicles, args.pedestrians, args.seed)
     world = World(scenario)
     planner = Planner.for_scenario(scenario)
