@@ -5,8 +5,10 @@ Each scenario is driven once as it is (`fcp sim`), then once per outage start: f
 planner's optimizer is restarted after it without its warm start (`ClosedLoopConfig.path_outage`), as a
 SIGKILLed optimizer process brought back by its supervisor or restart policy is. The stages upstream go on.
 Per scenario: how many of those drives collided, stopped short of the goal (a car that stood and never went
-on), left the road or passed; the smallest obstacle distance over them; the median delay against the drive
-without an outage; and each failed start with its first collision. `--plot` draws the smallest obstacle
+on), left the road or passed; how many stood in the outage inside the band of a car that then passed it, and of
+those how many had a rest outside every band within reach (`bench.rests`: the minimal-risk stop's way out at the
+outage's start); the smallest obstacle distance over them; the median delay against the drive without an outage;
+and each failed start with its first collision. `--plot` draws the smallest obstacle
 distance of each drive against its outage start, failures marked.
 
 One drive of the sweep is `fcp sim --scenario F --path-outage START:DURATION`.
@@ -48,12 +50,17 @@ def summarize(reference: RunResult, results: list[RunResult]) -> dict:
                        "collision": hit.model_dump() if hit else None,
                        "stopped_short": not (r.report.reached_goal or r.report.collision or r.report.left_road),
                        "left_road": r.report.left_road})
+    rests = [r.band_rest for r in results if r.band_rest is not None]
     return {
         "drives": len(reports),
         "passed": int(sum(rep.passed for rep in reports)),
         "collisions": int(sum(rep.collision for rep in reports)),
         "stopped_short": int(sum(stopped)),
         "left_road": int(sum(rep.left_road for rep in reports)),
+        # stood in a passing car's band in the outage; of those, with a rest outside every band within reach
+        "band_rests": int(sum(b.in_band for b in rests)),
+        "avoidable_band_rests": int(sum(b.avoidable for b in rests)),
+        "way_out": {kind: int(sum(b.way_out == kind for b in rests)) for kind in sorted({str(b.way_out) for b in rests})},
         "min_obstacle_distance": float(min(rep.metrics.min_obstacle_distance for rep in reports)) if reports else None,
         "reference": {"passed": reference.report.passed, "completion_time": base,
                       "min_obstacle_distance": reference.report.metrics.min_obstacle_distance},
@@ -62,7 +69,10 @@ def summarize(reference: RunResult, results: list[RunResult]) -> dict:
         "failed": failed,
         "sweep": [{"start": r.job.outage.start if r.job.outage else None, "passed": r.report.passed,
                    "collision": r.report.collision, "min_obstacle_distance": r.report.metrics.min_obstacle_distance,
-                   "completion_time": r.report.completion_time} for r in results],
+                   "completion_time": r.report.completion_time,
+                   "band_rest": None if r.band_rest is None else {"in_band": r.band_rest.in_band, "car": r.band_rest.car,
+                                                                   "way_out": r.band_rest.way_out}}
+                  for r in results],
     }
 
 
@@ -90,6 +100,7 @@ def to_markdown(out: dict) -> str:
     for name, row in out["scenarios"].items():
         ref = row["reference"]
         rows.append([name, row["drives"], row["passed"], row["collisions"], row["stopped_short"], row["left_road"],
+                     row["band_rests"], row["avoidable_band_rests"],
                      "—" if row["min_obstacle_distance"] is None else row["min_obstacle_distance"],
                      ref["min_obstacle_distance"], "—" if row["delay_p50"] is None else row["delay_p50"],
                      "—" if row["delay_max"] is None else row["delay_max"]])
@@ -98,7 +109,8 @@ def to_markdown(out: dict) -> str:
     head = (f"Path outages of {out['duration']:g} s, one drive per start every {out['every']:g} s from "
             f"{out['first']:g} s to {last} ({m['date']}, {m['cpu']}, load {m['load_avg']})")
     table = markdown_table(["Scenario", "Drives", "Passed", "Collisions", "Stopped short", "Left road",
-                            "Min obstacle dist. [m]", "… undisturbed [m]", "Delay p50 [s]", "Delay max [s]"], rows)
+                            "Stood in a band", "… with a way out", "Min obstacle dist. [m]", "… undisturbed [m]",
+                            "Delay p50 [s]", "Delay max [s]"], rows)
     fails = [f"- {name} at {f['start']:g} s: "
              + (f"collision at t={f['collision']['t']:.2f} s with {f['collision']['obstacle']}"
                 if f["collision"] else "stopped short" if f["stopped_short"] else "left the road")

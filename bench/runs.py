@@ -22,6 +22,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from bench.baselines import make_planner
+from bench.rests import BandRest, band_rest
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
@@ -57,6 +58,7 @@ class RunResult:
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     cycle_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the wall time of every planning call [ms]
     outcome: SimOutcome | None = None  # the whole drive, for a job that keeps it (`Job.keep_outcome`)
+    band_rest: BandRest | None = None  # with an outage: where the car stood in it (`bench.rests`)
 
 
 class _Timed:
@@ -82,12 +84,15 @@ class _Timed:
 def run_job(job: Job) -> RunResult:
     planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
     outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed,
-                              config=ClosedLoopConfig(path_outage=job.outage), keep_cycles=job.keep_outcome)
+                              config=ClosedLoopConfig(path_outage=job.outage),
+                              keep_cycles=job.keep_outcome or job.outage is not None)
     times = np.asarray(planner.times) if planner.times else np.zeros(1)
+    rest = None if job.outage is None else band_rest(job.scenario, job.world_seed, job.outage, outcome)
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),
                      trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)),
-                     cycle_ms=1e3 * np.asarray(planner.times), outcome=outcome if job.keep_outcome else None)
+                     cycle_ms=1e3 * np.asarray(planner.times), outcome=outcome if job.keep_outcome else None,
+                     band_rest=rest)
 
 
 def cycle_times(results: Sequence[RunResult]) -> dict[str, float]:

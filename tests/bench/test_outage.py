@@ -36,7 +36,10 @@ def test_one_outage_beside_the_parked_cars_is_driven_through_and_plotted(tmp_pat
     row = out["scenarios"]["paper_comparative"]
     assert out["duration"] == 2.2 and row["drives"] == 1 and [d["start"] for d in row["sweep"]] == [3.5]
     assert row["passed"] == 1 and row["collisions"] == 0 and row["stopped_short"] == 0 and row["failed"] == []
-    assert row["reference"]["passed"] and row["delay_p50"] > 1.0  # the stop and the restart cost time
+    # the minimal-risk stop brakes along the last path (to rest past the parked cars, clear of the oncoming car's
+    # band): the paths come back before it is at rest, the outage costs a little time
+    assert row["reference"]["passed"] and row["delay_p50"] > 0.0
+    assert row["band_rests"] == row["avoidable_band_rests"] == 0 and sum(row["way_out"].values()) == 1
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
