@@ -40,10 +40,12 @@ _ARMIJO = 1e-4
 _SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
 _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows and of the curvature rows' excess at a converged point
 # The curvature rows are exact penalties of weight 1/(2·give), give = _ROW_GIVE·Δs² [rad·m per unit of multiplier]
-# to start with (soft: a stiff one makes the active set of the boxes on u thrash), tightened by _ROW_TIGHTEN while a
+# to start with (soft: a stiff one makes the active set of the boxes on u thrash), tightened by _ROW_TIGHTEN (with
+# inputs at their boxes _ROW_TIGHTEN_BOXED) while a
 # converged point leaves a row by more than a tenth of the room κ_max − κ_lim, down to _ROW_GIVE_MIN·Δs²
 _ROW_GIVE = 1e-3
-_ROW_TIGHTEN = 1e-2
+_ROW_TIGHTEN = 1e-3
+_ROW_TIGHTEN_BOXED = 1e-2
 _ROW_GIVE_MIN = 1e-11
 _STALL, _STALL_GAIN = 1000000, 1e-5  # a run whose merit fell by less than this share over that many iterations has stalled
 _HESSIAN_FLOOR = 1e-3  # the QP Hessian's (u_k, φ_k) blocks keep their eigenvalues at least this share of h_u
@@ -579,7 +581,9 @@ class SqpPathSolver:
             if settled and x.infeas <= _MODEL_TOL and self._kkt_residual(x, b, yd, yp, zz, act) <= c.kkt_tol:
                 if x.bend <= b.curv_tol or give <= _ROW_GIVE_MIN * ds2:
                     return _Run(x, True, iterations, "converged")
-                give *= _ROW_TIGHTEN  # a row still left by more than its tolerance: a stiffer penalty, from here
+                # a row still left by more than its tolerance: a stiffer penalty, from here (in smaller steps where
+                # inputs sit at their boxes: there a much stiffer one makes the active set thrash)
+                give *= _ROW_TIGHTEN_BOXED if act[_U].any() else _ROW_TIGHTEN
                 x = self._point(call, b, x.u, x.d, x.phi, give)
                 merits.clear()  # another merit function
                 steps.clear()

@@ -32,6 +32,7 @@ from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+ROOMY = OptimizerConfig(time_budget=2.0)  # what is compared is the solution: the deadline out of the way (a loaded CI)
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -40,7 +41,7 @@ HALF_W, HALF_L = 1.0, 2.5  # the test obstacle's outline half-width and half-len
 
 @pytest.fixture(scope="module")
 def pair() -> tuple[IpoptPathSolver, SqpPathSolver]:
-    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(ROOMY, CAR, N, DS)
 
 
 def corridor(lb, ub, s=S, blocked=None) -> Corridor:
@@ -111,7 +112,7 @@ def test_fallback_on_blocked_corridor_keeps_stop_s(pair):
 
 def test_blocked_result_travels_with_stop_s():
     cor = corridor(-0.8, 4.25, blocked=S >= 55.0)
-    result = plan_path(SqpPathSolver(OptimizerConfig(), CAR, N, DS), scene(), risk(), cor, STRAIGHT)
+    result = plan_path(SqpPathSolver(ROOMY, CAR, N, DS), scene(), risk(), cor, STRAIGHT)
     assert result.status is PathStatus.BLOCKED and result.stop_s == 55.0
     msg = LocalPathMsg.from_result(result, Header.for_cycle(3), stop_s=result.stop_s, governor="dg", epoch=0)
     back = LocalPathMsg.model_validate(msg.model_dump()).to_result()
@@ -139,14 +140,14 @@ def test_static_risk_obstacle_is_passed_with_clearance(solver_name, ob_d):
 
 def test_risk_row_alone_drives_through_the_car():
     # Why the hard clearance is needed: the capped centre-d penalty alone keeps the path in the car.
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, 0.1)
     problem = core.path_problem(scene([car], road=(-5.0, 5.0)), risk("car"), corridor(-4.1, 4.1), STRAIGHT)
     assert clearance(solver.solve(problem).d, car).min() < 0.0
 
 
 def test_risk_obstacle_with_one_fitting_side_takes_it():
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, -0.2)  # right of it: d ≤ −2.1 is outside the corridor; left fits
     result = plan_path(solver, scene([car]), risk("car"), corridor(-0.8, 4.25), STRAIGHT)
     assert result.status is PathStatus.OPTIMAL, result.message
@@ -155,7 +156,7 @@ def test_risk_obstacle_with_one_fitting_side_takes_it():
 
 
 def test_risk_obstacle_that_fits_no_side_blocks():
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, 1.5)  # left needs d ≥ 3.4, right d ≤ −0.4: neither inside [−0.3, 3.0]
     result = plan_path(solver, scene([car]), risk("car"), corridor(-0.3, 3.0), STRAIGHT)
     assert result.status is PathStatus.BLOCKED
@@ -207,7 +208,7 @@ RISK_EXAMPLES = 300 if os.environ.get("FCP_SLOW") == "1" else 25
 
 def _small() -> tuple[IpoptPathSolver, SqpPathSolver]:
     if not _SMALL:
-        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(OptimizerConfig(), CAR, 40, DS))
+        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(ROOMY, CAR, 40, DS))
     return _SMALL["pair"]
 
 

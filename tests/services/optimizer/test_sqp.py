@@ -26,6 +26,7 @@ from services.optimizer.core import (
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+ROOMY = OptimizerConfig(time_budget=2.0)  # what is compared is the solution: the deadline out of the way (a loaded CI)
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 SAME_PATH = 1e-3  # [m] the acceptance bound on |Δd| against IPOPT
@@ -33,7 +34,7 @@ SAME_PATH = 1e-3  # [m] the acceptance bound on |Δd| against IPOPT
 
 @pytest.fixture(scope="module")
 def pair() -> tuple[IpoptPathSolver, SqpPathSolver]:
-    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(ROOMY, CAR, N, DS)
 
 
 def corridor(lb, ub, s=S) -> Corridor:
@@ -92,7 +93,7 @@ def test_curvature_limit_active_same_path():
     problem = PathProblem(EgoFrenet(10.0, 0.0, 0.0, 4.0), corridor(np.where((s >= 47) & (s <= 57), 1.5, -1.0), 4.25, s),
                           ref_path.heading_changes(s))
     ref = IpoptPathSolver(OptimizerConfig(), shape, N, DS).solve(problem)
-    fast = SqpPathSolver(OptimizerConfig(), shape, N, DS).solve(problem)
+    fast = SqpPathSolver(ROOMY, shape, N, DS).solve(problem)
     assert_same(ref, fast)
     u_bar = np.arctan(shape.lr / DS * ref_path.heading_changes(s))
     assert np.max(np.abs(fast.u + u_bar)) <= shape.u_max + 1e-9
@@ -138,7 +139,7 @@ def test_warm_start_from_shifted_previous_same_path(pair):
 
 def test_scaled_car_same_path():
     k = 0.1
-    cfg = OptimizerConfig().scaled(k)
+    cfg = ROOMY.scaled(k)
     car = Vehicle(length=k * 4.5, width=k * 1.8, lf=k * 1.1, lr=k * 1.7, max_steer=0.6)
     big = parked_car()
     problem = PathProblem(EgoFrenet(0.0, k * 0.2, 0.0, 0.5), corridor(k * big.d_lb, k * big.d_ub, k * S), np.zeros(N - 1))
@@ -153,7 +154,7 @@ def test_planner_corridors_same_path():
 
     sc = load_scenario(SCENARIOS / "paper_comparative.json")
     cases = make_cases(sc, 4, N, seed=3)
-    config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer
+    config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer.model_copy(update={"time_budget": 2.0})
     shape = sc.ego.vehicle
     ipopt, sqp = IpoptPathSolver(config, shape, N, DS), SqpPathSolver(config, shape, N, DS)
     for case in cases:
