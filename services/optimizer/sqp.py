@@ -696,14 +696,24 @@ class SqpPathSolver:
     def _other_sides(self, call: _Call, b: _Boxes, data: NlpData, x: _Point) -> list[tuple[Array, Array, Array]]:
         """Starts (u, d, φ) from the other side of each of the `_HOMOTOPIES` risk rows that cost the path x most
         and that it passes within `_SIDE_GAP` ego widths somewhere (from both sides of one it runs along): x's d
-        pushed at least that far past the row
-        where it is closer (ramped in and out over `_SIDE_RAMP` knots, kept in the corridor) and tracked by the
-        model (`problem.tracked`)."""
+        pushed at least that far past the row where it is closer — and, where x runs on the row's crest only over
+        a stretch (|d − d̂| below √ε, the row's curvature negative), past it on that stretch alone: the path may
+        leave the row's one side for its other halfway (ramped in and out over `_SIDE_RAMP` knots, kept in the
+        corridor, tracked by the model: `problem.tracked`)."""
         gap = x.d - call.risk_d  # d − d̂
         weight = (call.risk_w / (gap * gap + self.config.dyn_eps)).sum(axis=1)
         knots = np.arange(self._nk)
         near = _SIDE_GAP * self.ego.width
+        crest = float(np.sqrt(self.config.dyn_eps))
         starts: list[tuple[Array, Array, Array]] = []
+
+        def push(on: Array, gaps: Array, side: float) -> None:
+            lift = np.maximum(near - side * gaps, 0.0) * side
+            offset = np.interp(knots, np.r_[on[0] - _SIDE_RAMP, on, on[-1] + _SIDE_RAMP], np.r_[0.0, lift, 0.0])
+            pushed = np.clip(x.d + offset, b.lb, b.ub)
+            u_t, d_t, phi_t = tracked(call.d0, call.phi0, np.r_[call.d0, pushed], data, self.ego, self.config, self.ds)
+            starts.append((u_t, d_t[1:], phi_t[1:]))
+
         for i in np.argsort(-weight, kind="stable")[:_HOMOTOPIES]:
             on = np.flatnonzero(call.risk_w[i] > 0)
             if weight[i] <= 0.0 or not len(on) or np.abs(gap[i, on]).min() >= near:
@@ -711,14 +721,14 @@ class SqpPathSolver:
             mean = float(np.mean(gap[i, on]))
             # the side x does not pass it on; both where x runs along it (a crest: the stationary point there is a
             # saddle or worse)
-            sides = (1.0, -1.0) if abs(mean) < 0.5 * near else (-1.0 if mean >= 0.0 else 1.0,)
-            for side in sides:
-                push = np.maximum(near - side * gap[i, on], 0.0) * side
-                offset = np.interp(knots, np.r_[on[0] - _SIDE_RAMP, on, on[-1] + _SIDE_RAMP], np.r_[0.0, push, 0.0])
-                pushed = np.clip(x.d + offset, b.lb, b.ub)
-                u_t, d_t, phi_t = tracked(call.d0, call.phi0, np.r_[call.d0, pushed], data, self.ego, self.config,
-                                          self.ds)
-                starts.append((u_t, d_t[1:], phi_t[1:]))
+            for side in (1.0, -1.0) if abs(mean) < 0.5 * near else (-1.0 if mean >= 0.0 else 1.0,):
+                push(on, gap[i, on], side)
+            on_crest = on[np.abs(gap[i, on]) < crest]
+            if 0 < len(on_crest) < len(on):
+                # the longest run of crest knots, crossed to the row's other side there
+                runs = np.split(on_crest, np.flatnonzero(np.diff(on_crest) > 1) + 1)
+                run = max(runs, key=len)
+                push(run, gap[i, run], -1.0 if float(np.mean(gap[i, run])) >= 0.0 else 1.0)
         return starts
 
 
