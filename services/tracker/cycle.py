@@ -98,8 +98,14 @@ class TrackerCycle:
              pace: float | None = None) -> SpeedProfile:
         """The newest path's speed profile from the ego's place on it (`pace`: see `plan_speed`)."""
         assert self.planner is not None and self.path is not None, "configure and on_path first"
+        rest = None
+        if status is PathStatus.FALLBACK and self.vehicle is not None and self.config is not None:
+            # a FALLBACK (a missed deadline, a corridor out of reach) is only stopped on: where the minimal-risk stop
+            # puts it, out of the oncoming and crossing cars' bands (a stop in place there is the comfortable one)
+            mrm = minimal_risk_stop(self.path, ego, self.vehicle, self.config, dynamic, static, 0.0, stop_s)
+            rest = mrm.s if mrm.kind in (RestKind.SHORT, RestKind.LEAVE) else None
         self.profile = self.planner.plan(self.path, status, ego, project(self.path, ego.x, ego.y).s, cruise_speed,
-                                         stop_s, dynamic, static, pace)
+                                         stop_s, dynamic, static, pace, rest)
         self.status, self.stop_s, self.dynamic, self.static = status, stop_s, tuple(dynamic), tuple(static)
         self.plan_time = self.path_time
         return self.profile

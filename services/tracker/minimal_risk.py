@@ -136,7 +136,8 @@ def minimal_risk_stop(path: Path, ego: EgoState, vehicle: Vehicle, config: Track
     if short.size:  # the last clear knot before it, braking as hard as that needs: every knot on the way is clear
         s = float(s_ahead[short[-1]])
         return MinimalRiskStop(RestKind.SHORT, s, need(s), near)
-    # on past the bands, to the first clear knot there whose way, braking as gently as it allows, meets no mover
+    # on past the bands, to the first clear knot there whose way meets no mover: at the ego's speed to where comfort
+    # braking rests it there (out of the bands soonest; `rest_profile`)
     for k in np.flatnonzero(reachable & room_back & (np.arange(len(s_ahead)) > band))[:_LEAVE_TRIES]:
         s = float(s_ahead[k])
         leave = MinimalRiskStop(RestKind.LEAVE, s, need(s), near)
@@ -155,8 +156,8 @@ def _rest_candidate(path: Path, ego: EgoState, vehicle: Vehicle, config: Tracker
 
 def rest_profile(path: Path, ego: EgoState, vehicle: Vehicle, config: TrackerConfig, stop: MinimalRiskStop,
                  static: Sequence[FrenetObstacle] = ()) -> SpeedProfile:
-    """A speed profile along `path` that never speeds up and comes to rest at the stop's s (braking beyond comfort
-    where it must, up to max_decel, as every stop does)."""
+    """A speed profile along `path` that never speeds up and comes to rest at the stop's s: the ego's speed kept to
+    where comfort braking rests it there (beyond comfort where it must, up to max_decel, as every stop does)."""
     ego_s = project(path, ego.x, ego.y).s
     return plan_speed(path, PathStatus.BLOCKED, ego, ego_s, max(float(ego.speed), 1e-3), vehicle,
                       stop.s + config.stop_margin, (), config, static=static)

@@ -111,6 +111,7 @@ def plan_speed(
     static: Sequence[FrenetObstacle] = (),
     pace: float | None = None,
     keeping_out: str | None = None,
+    fallback_rest: float | None = None,
 ) -> SpeedProfile:
     """Speed profile along `path` from the ego at s = ego_s.
 
@@ -132,8 +133,9 @@ def plan_speed(
     path (`stop_point`) ends the path at stop_s, and stop_margin short of the first knot where the
     ego's footprint on the path would touch one of the `static` obstacles (`first_static_hit`);
     a BLOCKED path without a stop_s rests stop_margin before its end; on a FALLBACK path
-    v ≤ fallback_speed_factor·cruise and rest where comfort_decel brings the ego to rest (a
-    fallback is the last path, not a plan: it is followed only to stop on it). A backward pass
+    v ≤ fallback_speed_factor·cruise and rest where comfort_decel brings the ego to rest, or, with `fallback_rest`
+    [m] (the minimal-risk stop's: out of an oncoming car's band), v ≤ the ego's speed and rest there (a fallback is
+    the last path, not a plan: it is followed only to stop on it). A backward pass
     at comfort_decel (a stop at up to max_decel when it must) and a forward pass at max_accel from
     the ego's speed make it feasible. Speeds are along the driven
     curve (arc length of the knots' x, y), the knots are indexed by s.
@@ -168,13 +170,13 @@ def plan_speed(
     """
     config = config or TrackerConfig()
     profile = _plan_on(path, status, ego, ego_s, cruise_speed, vehicle, stop_s, dynamic, config, yielding_to, passing,
-                       stop_lines, static, pace)
+                       stop_lines, static, pace, fallback_rest)
     held = _keep_out(path, profile, ego, ego_s, vehicle, dynamic, static, config, yielding_to, passing, keeping_out)
     if held is None:
         return profile
     path_held, car = held
     again = _plan_on(path_held, status, ego, ego_s, cruise_speed, vehicle, stop_s, dynamic, config, yielding_to,
-                     passing, stop_lines, static, pace)
+                     passing, stop_lines, static, pace, fallback_rest)
     if again.decision is not SpeedDecision.YIELD:  # a yield to another car on the held path is kept as it is
         again = replace(again, decision=SpeedDecision.YIELD, obstacle_id=car,
                         stop_line=profile.stop_line if profile.obstacle_id == car else None)
@@ -256,6 +258,7 @@ def _plan_on(
     stop_lines: Mapping[str, float] | None,
     static: Sequence[FrenetObstacle],
     pace: float | None,
+    fallback_rest: float | None = None,
 ) -> SpeedProfile:
     """`plan_speed` without the keep-out rule."""
     if len(path.s) < 2:
@@ -281,7 +284,9 @@ def _plan_on(
         # car behind that does not brake for it (recorded traffic) would run into it
         cruise = min(max(pace, min(checks.follower_speed(), cruise)), vehicle.max_speed)
     if status is PathStatus.FALLBACK:
-        cruise *= config.fallback_speed_factor
+        # slowed to a fraction of cruise, or, braking to the minimal-risk stop's rest, never sped up: its way out of
+        # a band is the one braked from the ego's speed (slowing first would leave it in the band when the car comes)
+        cruise = cruise * config.fallback_speed_factor if fallback_rest is None else min(cruise, v0)
     kappa = np.abs(np.asarray(path.kappa, dtype=float))
     v_curve = np.where(kappa > 1e-12, np.sqrt(config.lat_accel_max / np.maximum(kappa, 1e-12)), np.inf)
     # Above cruise (a lowered cruise, a fallback) or a curve's bound (a sharper path from a new
@@ -297,7 +302,8 @@ def _plan_on(
     if status is PathStatus.FALLBACK:
         # no path was found this cycle: the fallback (the last path) is only followed while braking to
         # rest at comfort_decel; a stopped ego stays stopped until a cycle plans a path again
-        stops.append(float(track.s_of(track.l_ego + v0**2 / (2.0 * config.comfort_decel))))
+        comfortable = float(track.s_of(track.l_ego + v0**2 / (2.0 * config.comfort_decel)))
+        stops.append(comfortable if fallback_rest is None else fallback_rest + config.stop_margin)
     hit = first_static_hit(path, track, static, vehicle.length, vehicle.width, config.static_margin)
     if hit is not None:
         stops.append(hit.s - config.stop_margin)
@@ -430,9 +436,11 @@ class SpeedPlanner:
 
     def plan(self, path: Path, status: PathStatus, ego: EgoState, ego_s: float, cruise_speed: float,
              stop_s: float | None, dynamic: Sequence[FrenetObstacle],
-             static: Sequence[FrenetObstacle] = (), pace: float | None = None) -> SpeedProfile:
+             static: Sequence[FrenetObstacle] = (), pace: float | None = None,
+             fallback_rest: float | None = None) -> SpeedProfile:
         profile = plan_speed(path, status, ego, ego_s, cruise_speed, self.vehicle, stop_s, dynamic, self.config,
-                             self.yielding_to, self.passing, self.stop_lines, static, pace, self.keeping_out)
+                             self.yielding_to, self.passing, self.stop_lines, static, pace, self.keeping_out,
+                             fallback_rest)
         self.keeping_out = profile.held_for
         seen = {o.id for o in dynamic}
         passed = profile.obstacle_id if profile.decision is SpeedDecision.PASS else None

@@ -73,9 +73,11 @@ def test_noisy_trials_never_collide_nor_flip_sides(name, policy, trial):
 
 def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path_and_the_drive_goes_on():
     """No path for 2.2 s from t = 3.5 s (the containers test's SIGKILLed optimizer, back 1.1–2.2 s later), as
-    the ego swerves round parked_1: the tracker's stop follows the last path, and the restarted optimizer (no
-    warm start) plans on from where the car stands. The wheel held where it was ran the car 0.26 m towards
-    parked_2 (0.10 m from it), where no path cleared the margin again: it stood there to the time limit."""
+    the ego swerves round parked_1 with the oncoming car ahead: the tracker's minimal-risk stop follows the last
+    path out of the oncoming car's band (it keeps its speed to where comfort braking rests it past the band, and
+    never speeds up), and the restarted optimizer (no warm start) plans on from where the car is. The wheel held
+    where it was ran the car 0.26 m towards parked_2 (0.10 m from it), where no path cleared the margin again: it
+    stood there to the time limit; a stop in place stood it in the oncoming car's band."""
     from runtime.closed_loop import ClosedLoopConfig, PathOutage, Restartable
 
     sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("paper_comparative")])
@@ -85,6 +87,8 @@ def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path
     r = outcome.report
     t, speed = outcome.states[:, 0], outcome.states[:, 4]
     before = speed[np.searchsorted(t, 3.5)]
-    assert speed[(t > 3.5) & (t < 5.7)].min() < before - 3.0  # it braked for the outage (2 m/s² from 6 m/s)
+    out = (t > 3.5) & (t < 5.7)
+    assert speed[out].max() <= before + 0.05  # it does not speed up on a stale path
+    assert speed[out].min() < before - 0.1  # and brakes towards the rest before the paths come back
     assert r.passed and not r.collision, (r.first_collision, r.completion_time)
     assert r.metrics.min_obstacle_distance > 0.3

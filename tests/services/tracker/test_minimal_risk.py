@@ -205,3 +205,43 @@ def test_a_fresh_path_ends_the_stale_spell():
     assert tc.rest is not None
     tc.on_path(path, 1.0)
     assert tc.rest is None and tc.rest_profile is None
+
+
+def drive_fallback(path: Path, s0: float, speed: float, dynamic=(), seconds: float = 12.0):
+    """As `drive_stale`, but the paths keep coming at 10 Hz labelled FALLBACK (a missed deadline each cycle: the
+    last path sent again), each planned on: the tracker is never stale, only stopping. Rows: t, x, y, speed."""
+    tc = TrackerCycle(0.25)
+    tc.configure(VEHICLE, CFG)
+    model = CarModel(VEHICLE, CarState(x=float(np.interp(s0, path.s, path.x)), y=float(np.interp(s0, path.s, path.y)),
+                                       yaw=float(np.interp(s0, path.s, path.yaw)), speed=speed))
+    rows = []
+    for i in range(int(seconds * 50)):
+        st = model.state
+        now = 0.02 * i
+        ego = EgoState(x=st.x, y=st.y, yaw=st.yaw, speed=st.speed, steer=st.steer, accel=st.accel, stamp=now)
+        if i % 5 == 0:
+            tc.on_path(path, now)
+            tc.plan(PathStatus.FALLBACK if i else PathStatus.OPTIMAL, None, ego, 5.0,
+                    [moved_on(o, now) for o in dynamic], ())
+        cmd = tc.command(ego, now, 0.02)
+        assert cmd.reason != StopReason.STALE_PATH
+        rows.append((now, st.x, st.y, st.speed))
+        model.step(cmd.accel, cmd.steer, 0.02)
+    return rows
+
+
+def test_fallback_paths_mid_swerve_are_braked_on_to_a_rest_out_of_the_oncoming_band():
+    path = swerve()
+    onc = car("onc", 90.0, ONCOMING_D, -5.0)
+    # the comfortable stop from s = 26 at 5 m/s (s ≈ 32) lies in the band: the rest is the minimal-risk stop's
+    assert abs(d_at(path, 26.0 + 5.0**2 / (2 * CFG.comfort_decel)) - ONCOMING_D) < BAND
+    t, x, y, v = drive_fallback(path, 26.0, 5.0, dynamic=[onc])[-1]
+    assert v < 0.05 and abs(y - ONCOMING_D) >= BAND
+
+
+def test_fallback_paths_with_nothing_coming_rest_at_the_comfortable_stop():
+    t, x, y, v = drive_fallback(swerve(), 26.0, 5.0)[-1]
+    # about the comfortable stop (planned anew each cycle from a speed the jerk-limited braking lowers late) — far
+    # short of the way out of the band (s = 44) it has no reason to drive to
+    comfortable = 26.0 + 5.0**2 / (2 * CFG.comfort_decel)
+    assert v < 0.05 and comfortable - 0.5 < x < comfortable + CFG.stop_margin
