@@ -707,7 +707,7 @@ class SqpPathSolver:
         crest = float(np.sqrt(self.config.dyn_eps))
         starts: list[tuple[Array, Array, Array]] = []
 
-        def push(on: Array, gaps: Array, side: float) -> None:
+        def push(on: NDArray[np.intp], gaps: Array, side: float) -> None:
             lift = np.maximum(near - side * gaps, 0.0) * side
             offset = np.interp(knots, np.r_[on[0] - _SIDE_RAMP, on, on[-1] + _SIDE_RAMP], np.r_[0.0, lift, 0.0])
             pushed = np.clip(x.d + offset, b.lb, b.ub)
