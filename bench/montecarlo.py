@@ -14,7 +14,8 @@ Trial i of a planner is `fcp bench montecarlo --trials 1 --first i …` (the sam
 the same trials. Every row also counts the trials that stopped short (no goal, no collision, no
 leaving the road by the time limit: a safe stop before a blocked road) and the share of trials
 whose every obstacle changed sides at most once (`RunReport.side_switches`), and the planning cycle's wall time over
-every cycle of its trials: p50, p99, max and the ratios max/p50, p99/p50 (`bench.runs.cycle_times`).
+every cycle of its trials: p50, p99, max and the ratios max/p50, p99/p50 (`bench.runs.cycle_times`), and its CPU
+time the same way (`cycle_cpu`: the cost of a cycle without a busy machine's scheduling waits).
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ def summarize(results: list[RunResult]) -> dict:
         "mean": mean, "std": std,
         "failed_trials": [r.job.tag for r in results if not r.report.passed],
         "runtime_s": float(np.mean([r.runtime_mean_s for r in results])),
-        "cycle": cycle_times(results),  # over every planning cycle of every trial
+        "cycle": cycle_times(results),  # over every planning cycle of every trial, wall time
+        "cycle_cpu": cycle_times(results, cpu=True),  # and CPU time
     }
 
 
@@ -102,11 +104,12 @@ def to_markdown(out: dict) -> str:
     header = ["Model"] + list(LABELS)
     counts = markdown_table(["Model", "Trials", "Collisions", "Passed", "Reached goal", "Left road", "Stopped short",
                              "Goal or safe stop", "Side switches ≤ 1", "Max side switches", "Cycle p50 [ms]",
-                             "p99 [ms]", "max [ms]", "max/p50", "p99/p50"],
+                             "p99 [ms]", "max [ms]", "max/p50", "p99/p50", "CPU p50 / p99 / max [ms]"],
                             [[n, out["trials"], p["collisions"], p["passed"], p["completed"], p["left_road"],
                               p["stopped_short"], p["goal_or_stop"], f"{100 * p['steady_share']:.0f} %",
                               p["max_side_switches"], p["cycle"]["p50_ms"], p["cycle"]["p99_ms"], p["cycle"]["max_ms"],
-                              p["cycle"]["max_over_p50"], p["cycle"]["p99_over_p50"]]
+                              p["cycle"]["max_over_p50"], p["cycle"]["p99_over_p50"],
+                              " / ".join(f"{p['cycle_cpu'][k]:.1f}" for k in ("p50_ms", "p99_ms", "max_ms"))]
                              for n, p in out["planners"].items()])
     m = out["machine"]
     return (f"Table II — `{out['scenario']}`, {out['trials']} randomized trials "

@@ -57,22 +57,26 @@ class RunResult:
     runtime_max_s: float  # [s]
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     cycle_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the wall time of every planning call [ms]
+    # its CPU time (the thread's): what the call costs without the waits of a busy machine's scheduler [ms]
+    cycle_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     outcome: SimOutcome | None = None  # the whole drive, for a job that keeps it (`Job.keep_outcome`)
     band_rest: BandRest | None = None  # with an outage: where the car stood in it (`bench.rests`)
 
 
 class _Timed:
-    """A LocalPlanner that records the wall time of each planning call."""
+    """A LocalPlanner that records the wall and CPU time of each planning call [s]."""
 
     def __init__(self, planner: LocalPlanner):
         self.planner = planner
         self.name = planner.name
         self.ref = planner.ref
         self.times: list[float] = []
+        self.cpu_times: list[float] = []
 
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = self.planner.step(objects, ego)
+        self.cpu_times.append(time.thread_time() - c0)
         self.times.append(time.perf_counter() - t0)
         return out
 
@@ -91,14 +95,15 @@ def run_job(job: Job) -> RunResult:
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),
                      trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)),
-                     cycle_ms=1e3 * np.asarray(planner.times), outcome=outcome if job.keep_outcome else None,
+                     cycle_ms=1e3 * np.asarray(planner.times), cycle_cpu_ms=1e3 * np.asarray(planner.cpu_times),
+                     outcome=outcome if job.keep_outcome else None,
                      band_rest=rest)
 
 
-def cycle_times(results: Sequence[RunResult]) -> dict[str, float]:
+def cycle_times(results: Sequence[RunResult], cpu: bool = False) -> dict[str, float]:
     """p50/p99/max [ms] over every planning call of the runs, and the two ratios the cycle is held to
-    (max/p50, p99/p50); NaN without calls."""
-    ms = np.concatenate([r.cycle_ms for r in results]) if results else np.zeros(0)
+    (max/p50, p99/p50); wall time, or with `cpu` CPU time; NaN without calls."""
+    ms = np.concatenate([r.cycle_cpu_ms if cpu else r.cycle_ms for r in results]) if results else np.zeros(0)
     if not ms.size:
         return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "max_over_p50": math.nan,
                 "p99_over_p50": math.nan}

@@ -71,6 +71,17 @@ def test_montecarlo_mean_and_sample_std_skip_unfinished_trials():
     assert set(row["mean"]) == set(montecarlo.METRICS)
 
 
+def test_montecarlo_cycle_figures_pool_every_call_of_every_trial_wall_and_cpu_apart():
+    a, b = _result("fcp", 0), _result("fcp", 1)
+    a = dataclasses.replace(a, cycle_ms=np.array([1.0, 2.0, 3.0]), cycle_cpu_ms=np.array([1.0, 1.0, 1.0]))
+    b = dataclasses.replace(b, cycle_ms=np.array([4.0, 10.0]), cycle_cpu_ms=np.array([2.0, 4.0]))
+    row = montecarlo.summarize([a, b])
+    assert row["cycle"]["p50_ms"] == pytest.approx(3.0) and row["cycle"]["max_ms"] == pytest.approx(10.0)
+    assert row["cycle"]["max_over_p50"] == pytest.approx(10.0 / 3.0)
+    assert row["cycle"]["p99_ms"] == pytest.approx(np.percentile([1, 2, 3, 4, 10], 99))
+    assert row["cycle_cpu"]["p50_ms"] == pytest.approx(1.0) and row["cycle_cpu"]["max_over_p50"] == pytest.approx(4.0)
+
+
 def test_montecarlo_trials_are_randomized_reproducibly_and_shared_by_planners():
     jobs = montecarlo.jobs_for(SCENARIO, ["fcp", "astar"], trials=2)
     assert [(j.planner, j.tag) for j in jobs] == [("fcp", 0), ("astar", 0), ("fcp", 1), ("astar", 1)]
