@@ -50,16 +50,30 @@ class Header(WireModel):
     frame_ns: int = Field(0, ge=0, description="publish time of the perception frame (ObjectList) that started this "
                           "cycle, time.time_ns() [ns]; 0: not known (the frame itself, a message outside a cycle, "
                           "logs recorded before it)")
+    sim_time: float | None = Field(None, ge=0, allow_inf_nan=False,
+                                   description="simulated time [s] under the sim clock (lockstep), stamped by the "
+                                   "vehicle bridge: of the state for a VehicleState or Command, of the perception "
+                                   "frame for every message of a cycle; None under the wall clock")
 
     @classmethod
-    def for_cycle(cls, cycle: int, frame_ns: int = 0) -> Header:
-        """A header carrying only the cycle id and its frame's time [ns]; the publisher stamps the rest on put."""
-        return cls(stamp_ns=0, seq=0, source="", cycle=int(cycle), frame_ns=int(frame_ns))
+    def for_cycle(cls, cycle: int, frame_ns: int = 0, sim_time: float | None = None) -> Header:
+        """A header carrying only the cycle id and its frame's times; the publisher stamps the rest on put."""
+        return cls(stamp_ns=0, seq=0, source="", cycle=int(cycle), frame_ns=int(frame_ns), sim_time=sim_time)
 
     @classmethod
     def after(cls, upstream: Header) -> Header:
-        """The header of a message a stage computes from `upstream`'s: its cycle and its frame's time."""
-        return cls.for_cycle(upstream.cycle, upstream.frame_ns)
+        """The header of a message a stage computes from `upstream`'s: its cycle and its frame's times."""
+        return cls.for_cycle(upstream.cycle, upstream.frame_ns, upstream.sim_time)
+
+    @property
+    def lockstep(self) -> bool:
+        """Sent under the sim clock: every time a stage decides by is `sim_time`, not a wall clock."""
+        return self.sim_time is not None
+
+    def time(self) -> float:
+        """The time [s] a stage decides by: the simulated time under the sim clock, else the publish time
+        (time.time_ns(), the bridge's clock for the perception frame: the hosts' clocks must agree)."""
+        return self.sim_time if self.sim_time is not None else self.stamp_ns * 1e-9
 
 
 # -- route and vehicle -----------------------------------------------------------------
@@ -102,6 +116,10 @@ class ReferencePathMsg(WireModel):
     profile: PointArray | None = Field(None, description="road limits varying along s: (m, 2) rows of [right, "
                                                          "left] d [m] at the stations profile_s; none: constant")
     profile_s: FloatArray | None = Field(None, description="stations of the profile rows, increasing [m]")
+    frame_period: float | None = Field(None, gt=0, allow_inf_nan=False,
+                                       description="time between two perception frames [s]: the tracker's stale "
+                                       "limit under the sim clock counts from the next frame's due time; None: "
+                                       "not known (logs recorded before it)")
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -124,6 +142,7 @@ class ReferencePathMsg(WireModel):
             goal_s=float(scenario.goal.s),
             cruise_speed=float(scenario.ego.cruise_speed),
             **_profile_fields(scenario.road.limits()),
+            frame_period=1.0 / scenario.perception.rate_hz,
         )
 
     def road(self) -> RoadLimits:
@@ -163,11 +182,21 @@ class VehicleStateMsg(WireModel):
     accel: float = Field(description="[m/s²]")
     stamp: float = Field(description="state time on the bridge's clock (simulated in sim) [s]")
     vehicle: VehicleParams
+    step: Count | None = Field(None, description="control step of the sim clock this state opens: the tracker "
+                               "answers it with one Command (CommandMsg.step); None under the wall clock, and for "
+                               "the states a lockstep bridge sends before its first step")
+    frame: Count | None = Field(None, description="the perception frame taken at this step, whose path the step's "
+                                "command follows (sim clock); None: no frame at this step")
+    pace: float | None = Field(None, ge=0, allow_inf_nan=False,
+                               description="the speed the mission asks for now [m/s] (a timed goal's pace); None: "
+                               "the route's cruise speed")
 
     @classmethod
-    def from_ego(cls, ego: EgoState, vehicle: Vehicle | VehicleParams, header: Header) -> Self:
+    def from_ego(cls, ego: EgoState, vehicle: Vehicle | VehicleParams, header: Header, *, step: int | None = None,
+                 frame: int | None = None, pace: float | None = None) -> Self:
         params = vehicle if isinstance(vehicle, VehicleParams) else VehicleParams.from_vehicle(vehicle)
-        return cls(header=header, vehicle=params, **EgoStateMsg.from_ego(ego).model_dump())
+        return cls(header=header, vehicle=params, step=step, frame=frame, pace=pace,
+                   **EgoStateMsg.from_ego(ego).model_dump())
 
     def to_ego(self) -> EgoState:
         return EgoState(
@@ -549,6 +578,8 @@ class CommandMsg(WireModel):
     stop: bool = Field(description="stop now (blocked corridor, stale inputs, fault)")
     reason: str = Field(description="why, for logs; empty when driving normally")
     path_cycle: Count | None = Field(description="cycle of the local path followed, None before the first")
+    step: Count | None = Field(None, description="the control step (VehicleStateMsg.step) this command answers "
+                               "under the sim clock; None under the wall clock")
 
 
 class DiagnosticsMsg(WireModel):
@@ -567,6 +598,8 @@ class DiagnosticsMsg(WireModel):
     rates_hz: dict[str, NonNegative] = Field(description="arrival rate per subscribed key [Hz]")
     latency_ms: dict[str, float] = Field(description="free-form latency statistics set by the service [ms]")
     notes: list[str]
+    ready: bool = Field(False, description="every input the service needs before a first cycle is in (route, "
+                        "vehicle params, an active governor's role): a lockstep bridge starts once all are")
 
 
 class AdminEventMsg(WireModel):

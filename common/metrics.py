@@ -8,6 +8,7 @@ as the paper's tables do.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -140,6 +141,11 @@ class RunReport(BaseModel):
         "over the run's partitions (risk and blocked cycles in between do not count) [-]",
     )
     commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the run's solution")
+    clock: Literal["sim", "wall"] | None = Field(None, description="the clock the drive ran on: sim (simulated "
+                                                 "time, each step once every stage answered: `fcp sim`, "
+                                                 "`--clock sim`) or wall (real time); null: not known")
+    error: str | None = Field(None, description="why the drive stopped before its end (a stage that did not "
+                              "answer under the sim clock's guard); null: it ran to its end")
 
 
 _TIME_TOLERANCE = 1e-6  # [s]

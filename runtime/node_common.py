@@ -21,7 +21,6 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from common import topics
-from common.codec import decode
 from common.messages import ReferencePathMsg
 from common.transport import (
     ServiceRuntime,
@@ -115,16 +114,9 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
     """Ask the bridge's route queryable once, off the worker thread (a node may start after it published)."""
 
     def run() -> None:
-        try:
-            for reply in rt.session.get(topics.reference(rt.namespace), timeout=2.0):
-                if reply.ok is not None:
-                    msg = decode(reply.ok.payload.to_bytes(), ReferencePathMsg)
-                    if rt.foreign(msg):  # the bridge of another run on the same router
-                        continue
-                    rt.call_soon(lambda msg=msg: deliver(msg))
-                    return
-        except Exception as err:  # noqa: BLE001 — no bridge yet, a closing session, a bad reply: the subscription still serves
-            rt.log.debug("route query: %s", err)
+        msg = rt.query_latest(topics.reference(rt.namespace), ReferencePathMsg)
+        if msg is not None:
+            rt.call_soon(lambda: deliver(msg))
 
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
 
@@ -230,7 +222,7 @@ class Waiting:
         missing = [name.replace("_", " ") for name, value in inputs.items() if value is None]
         if missing != self._missing:
             self._missing = missing
-            self.rt.set_stats(notes=[f"waiting for {w}" for w in missing])
+            self.rt.set_stats(notes=[f"waiting for {w}" for w in missing], ready=not missing)
             if missing:
                 self.rt.log.info("waiting for %s", ", ".join(missing))
         return missing

@@ -234,6 +234,15 @@ class Supervisor:
             time.sleep(0.1)
         return False
 
+    def exit_code(self, key: str) -> int | None:
+        """The exit code of process `key` when it has ended and is not being restarted; None while it runs."""
+        with self._lock:
+            p = self.procs.get(key)
+            code = None if p is None else p.popen.poll()
+            if code is None or (self.restart and p.spec.restart and code != 0):
+                return None
+            return code
+
     def pids(self) -> dict[str, int]:
         with self._lock:
             return {n: p.popen.pid for n, p in self.procs.items()}

@@ -357,7 +357,7 @@ class BaselinePlanner:
         result = PathResult(
             status=PathStatus.OPTIMAL if found.complete else PathStatus.FALLBACK,
             path=path, cost=found.cost, iterations=found.iterations, solve_ms=(t2 - t1) * 1e3,
-            solver=self.name, message=found.message,
+            solver=self.name, message=found.message, stop_s=corridor.first_blocked_s,  # as the optimizer publishes it
         )
         return CycleResult(scene, _sides(scene, s, d, self.name), corridor, result,
                            StageTimings(dp=(t1 - t0) * 1e3, po=(t2 - t1) * 1e3))

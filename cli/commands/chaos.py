@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default="ego", help="vehicle namespace")
     p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
     p.add_argument("--config", type=Path, metavar="FILE", help="ChaosConfig JSON (schedule and limits)")
-    p.set_defaults(run=run_chaos, bridge="sim", time_scale=1.0)
+    p.set_defaults(run=run_chaos, bridge="sim", time_scale=1.0, clock="wall", guard=30.0)  # faults are real time
 
 
 def _config(path: Path | None) -> ChaosConfig:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import shutil
 import signal
 import sys
@@ -35,6 +36,9 @@ from services.recorder.log import LogError, read_log
 from services.recorder.summary import recorded_counts
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+# `fcp run` scores a drive: lockstep, as `fcp sim` does. `fcp demo` and `fcp up` are watched: lockstep paced at
+# real time, which looks like real time on a machine that keeps up and never misses a deadline on one that does
+CLOCK_DEFAULTS = {"run": "sim", "demo": "sim", "up": "sim"}
 DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
 FOXGLOVE_PORT = 8765  # the Foxglove app's default for a WebSocket connection
 
@@ -60,7 +64,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                        required=name == "run", help="scenario JSON file, or a CommonRoad XML file")
         p.add_argument("--bridge", choices=("sim", "mushr") if name == "up" else ("sim",), default="sim",
                        help="vehicle backend")
-        p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
+        clock_default = CLOCK_DEFAULTS[name]
+        p.add_argument("--clock", choices=("sim", "wall"), default=None,
+                       help="sim: lockstep, the bridge owns simulated time and steps once every stage answered, so "
+                       "the drive is `fcp sim`'s whatever the load; wall: real time, a stage that falls behind misses "
+                       f"its deadline (default {clock_default}; the mushr backend is always wall)")
+        p.add_argument("--time-scale", type=positive_float, default=None, metavar="X",
+                       help="wall clock: simulated seconds per wall second (default 1); sim clock: at most that many "
+                       f"(default {'1, watchable' if name != 'run' else 'none: as fast as the stages answer'})")
         p.add_argument("--seed", type=int, help="perception-noise seed")
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
@@ -80,7 +91,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         else:
             p.add_argument("--foxglove", type=int, default=None, metavar="PORT",
                            help="serve the scene and telemetry live to Foxglove on ws://127.0.0.1:PORT")
+        p.add_argument("--guard", type=positive_float, default=30.0, metavar="S",
+                       help="sim clock: a stage that does not answer a step within S wall seconds ends the drive "
+                       "with an error naming it (default 30)")
         if name == "run":
+            p.add_argument("--pause-at", type=float, default=None, metavar="T",
+                           help="sim clock: pause at T [s] of simulated time until resumed (`fcp bench swap`)")
             p.add_argument("--report", required=True, metavar="JSON", help="write the run report here")
             p.add_argument("--plot", metavar="PNG", help="write a figure of the run")
             p.add_argument("--record", type=Path, metavar="L.mcap", help="record every message into this MCAP file")
@@ -124,9 +140,27 @@ def run_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def resolve_clock(args: argparse.Namespace, verb: str) -> None:
+    """`args.clock` and `args.time_scale` as the bridge is to run them (the verb's defaults; mushr: wall)."""
+    if args.bridge == "mushr":
+        if args.clock == "sim":
+            raise UsageError("--clock sim: the mushr backend drives a real car, on the wall clock")
+        args.clock = "wall"
+    args.clock = args.clock or CLOCK_DEFAULTS[verb]
+    if args.time_scale is None and (args.clock == "wall" or verb != "run"):
+        args.time_scale = 1.0
+    if args.clock == "wall" and getattr(args, "pause_at", None) is not None:
+        raise UsageError("--pause-at: only under --clock sim")
+
+
 def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
            record: Path | None = None) -> list[ServiceSpec]:
-    bridge = ["--bridge", args.bridge, "--scenario", str(args.scenario), "--time-scale", str(args.time_scale)]
+    bridge = ["--bridge", args.bridge, "--scenario", str(args.scenario), "--clock", args.clock,
+              "--guard", str(args.guard)]
+    if args.time_scale is not None:
+        bridge += ["--time-scale", str(args.time_scale)]
+    if getattr(args, "pause_at", None) is not None:
+        bridge += ["--pause-at", str(args.pause_at)]
     if args.bridge == "mushr":
         bridge = ["--bridge", "mushr", "--scenario", str(args.scenario), "--ros", args.ros,
                   "--car-name", args.car_name, "--obstacle-cars", args.obstacle_cars]
@@ -140,7 +174,14 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
     foxglove = getattr(args, "foxglove", None)
     rec_args = ([str(record)] if record else []) + (["--foxglove", str(foxglove)] if foxglove is not None else [])
     recorder = [ServiceSpec(RECORDER, rec_args, first=True, restart=False)] if rec_args else []
-    return recorder + [ServiceSpec(name, extra.get(name, [])) for name in PIPELINE]
+    if args.clock == "sim" and args.bridge == "sim":
+        from services.vehicle_bridge.lockstep import STAGES  # here: `fcp status` loads no planning library
+
+        # the first step waits for the recorder too, so the log holds the drive from its first message
+        bridge += ["--lockstep-stages", ",".join((*STAGES, RECORDER) if recorder else STAGES)]
+    # a restarted lockstep bridge would start the drive over: its failure ends the run instead
+    restart = {"vehicle_bridge": not (args.clock == "sim" and args.bridge == "sim")}
+    return recorder + [ServiceSpec(name, extra.get(name, []), restart=restart.get(name, True)) for name in PIPELINE]
 
 
 def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None,
@@ -163,7 +204,19 @@ def _load_scenario(args: argparse.Namespace) -> Scenario:
     return scenario
 
 
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text}") from None
+    if not math.isfinite(v) or v <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return v
+
+
 def run_up(args: argparse.Namespace) -> int:
+    resolve_clock(args, "up")
     _load_scenario(args)
     try:
         with _supervisor(args, None, None) as sup:
@@ -262,7 +315,9 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     recorder holds (per key, and per publishing service: equal to that service's `published`)."""
     scenario = _load_scenario(args)
     tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
-    budget = scenario.time_limit / args.time_scale + 90.0
+    # the wall clock's drive takes its simulated time; the sim clock's as long as the stages take, each step
+    # guarded by the bridge (--guard), so no budget: a stalled stage ends the drive with an error naming it
+    budget = scenario.time_limit / args.time_scale + 90.0 if args.clock == "wall" else math.inf
     try:
         with _supervisor(args, tmp_report, plot, record) as sup:
             final = _FinalDiagnostics(sup)
@@ -276,6 +331,10 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
                 elapsed = time.monotonic() - start
                 if elapsed > budget:
                     raise UsageError(f"no scenario end after {budget:.0f} s; see the logs in {sup.log_dir}")
+                code = sup.exit_code("vehicle_bridge")
+                if code is not None and not tmp_report.exists():
+                    raise UsageError(f"the vehicle bridge exited with {code} before the scenario's end; see "
+                                     f"{sup.log_dir}/vehicle_bridge.log")
                 if sys.stderr.isatty():
                     print(f"\rrun {scenario.name}: {elapsed:5.1f} s", end="", file=sys.stderr)
                 time.sleep(0.2)
@@ -339,11 +398,14 @@ def summary_line(report: dict) -> str:
     """The run report (`RunReport` as JSON) as the summary `fcp run`/`fcp demo` print."""
     m = report["metrics"]
     ps = report["planner_stats"]
-    return (f"{report['scenario']} [{report['planner']}, distributed]: {'passed' if report['passed'] else 'FAILED'} "
+    clock = f", {report['clock']} clock" if report.get("clock") else ""
+    return (f"{report['scenario']} [{report['planner']}, distributed{clock}]: "
+            f"{'passed' if report['passed'] else 'FAILED'} "
             f"collision={report['collision']} left_road={report['left_road']} "
             f"completion={fmt_num(report['completion_time'], '.2f')} s  cycles={ps['cycles']} "
             f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m"
+            + (f"\n  error: {report['error']}" if report.get("error") else "")
             + (f"\n  {CollisionEvent.model_validate(report['first_collision']).describe()}"
                if report.get("first_collision") else "")
             + (f"\n  the services' logs: {report['logs']}" if report.get("logs") else ""))
@@ -362,6 +424,7 @@ def _sigterm_interrupts() -> None:
 def run_run(args: argparse.Namespace) -> int:
     _sigterm_interrupts()
     die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
+    resolve_clock(args, "run")
     record = Path(args.record) if args.record else None
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(summary_line(report))
@@ -381,10 +444,13 @@ def _warn_missing(report: dict) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     _sigterm_interrupts()
+    resolve_clock(args, "demo")
     args.out.mkdir(parents=True, exist_ok=True)
     png, report_path, log = args.out / "demo.png", args.out / "demo.json", args.out / "demo.mcap"
+    pace = (f"real time ×{args.time_scale:g}" if args.clock == "wall" else
+            f"simulated time, lockstep, at most ×{args.time_scale:g} real time")
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
-          f"({args.endpoint}), simulated car, real time ×{args.time_scale:g}", flush=True)
+          f"({args.endpoint}), simulated car, {pace}", flush=True)
     report = distributed_run(args, report_path, png, log)
     print(summary_line(report))
     for name, s in report["services"].items():

@@ -100,6 +100,7 @@ class ServiceRuntime:
         self._throttles: dict[str, _Throttle] = {}
         self._state = "starting"
         self._notes: list[str] = []
+        self._inputs_ready = False  # every input the service needs before a first cycle is in (DiagnosticsMsg.ready)
         self._latency: dict[str, float] = {}
         self._latency_windows: dict[str, deque[float]] = {}
         self._rate_base: dict[str, tuple[int, float]] = {}
@@ -417,6 +418,25 @@ class ServiceRuntime:
         sub = self.session.liveliness().declare_subscriber(topics.alive_all(self.namespace), on_token)
         self._entities.append(sub)
 
+    def query_latest(self, key: str, model: type[M], *, timeout: float = 2.0) -> M | None:
+        """The message a queryable on data key `key` answers with (the bridge's route, bounds' newest corridor),
+        of this run; None when none answers in `timeout` [s] or the session closes. Blocks: call it off the
+        worker."""
+        try:
+            for reply in self.session.get(key, timeout=timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    msg = decode(reply.ok.payload.to_bytes(), model)
+                except DecodeError as err:
+                    self.log.debug("query %s: %s", key, err)
+                    continue
+                if self.foreign(msg) is None:  # not another run's answer on the same router
+                    return msg
+        except Exception as err:  # noqa: BLE001 — no answer yet, a closing session: the subscription still serves
+            self.log.debug("query %s: %s", key, err)
+        return None
+
     def query_json(self, key: str, *, timeout: float = 1.0) -> list[dict[str, Any]]:
         """The JSON-object replies of every instance answering a query on `key` (error replies and
         payloads that are not a JSON object are skipped), of this run (`query_admin`'s run_id: another run's
@@ -440,9 +460,12 @@ class ServiceRuntime:
         state: str | None = None,
         latency_ms: Mapping[str, float] | None = None,
         notes: Sequence[str] | None = None,
+        ready: bool | None = None,
     ) -> None:
         """Set the free-form parts of the next Diagnostics (latency values replace same-named ones)."""
         with self._cond:
+            if ready is not None:
+                self._inputs_ready = ready
             if state is not None:
                 self._state = state
             if latency_ms is not None:
@@ -492,7 +515,7 @@ class ServiceRuntime:
                 published=self._published, received=sum(self._received.values()),
                 rejected=sum(self._rejected.values()), dropped=sum(dropped.values()), errors=self._errors,
                 rejected_by_key=dict(self._rejected), dropped_by_key=dropped, rates_hz=dict(self._rates),
-                notes=list(self._notes),
+                notes=list(self._notes), ready=self._inputs_ready,
             )
         for name, values in windows.items():
             p50, p99 = np.percentile(values, [50, 99])

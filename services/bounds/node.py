@@ -38,6 +38,8 @@ class BoundsNode:
         self.ignored = 0
         self.mode = "waiting"  # waiting (for vehicle params), "" (normal), holding, closed
         self.pub = rt.publisher(topics.corridor(rt.namespace), CorridorMsg)
+        self.last: CorridorMsg | None = None  # the newest corridor, answered to a joining governor's query
+        rt.queryable(topics.corridor(rt.namespace), self.newest)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
         # a queue, not the latest: during a hand-over two governors publish on this key
@@ -52,7 +54,8 @@ class BoundsNode:
         self.rt.config = self.config
         self._set_mode("", "")
         self.follow.ready = True
-        self._publish_all(self.follow.flush(time.monotonic()))
+        self.rt.set_stats(ready=True)
+        self._publish_all(self.follow.flush(self.now(msg.header)))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         cycle = msg.header.cycle
@@ -62,10 +65,11 @@ class BoundsNode:
             self.scenes.clear()
             self.follow.reset()
         remember(self.scenes, cycle, (msg.to_scene(), msg.header))
-        self._publish_all(self.follow.on_scene(cycle, time.monotonic()))
+        self._publish_all(self.follow.on_scene(cycle, self.now(msg.header)))
 
     def on_partition(self, msg: PartitionMsg) -> None:
-        verdict, serves = self.follow.on_partition(msg.epoch, msg.governor, msg.header.cycle, msg, time.monotonic())
+        verdict, serves = self.follow.on_partition(msg.epoch, msg.governor, msg.header.cycle, msg,
+                                                   self.now(msg.header))
         if verdict is Verdict.IGNORE:
             self.ignored += 1
             self.rt.log.debug("partition of %s epoch %d ignored (following %s)", msg.governor, msg.epoch,
@@ -75,12 +79,22 @@ class BoundsNode:
                              self.follow.eras[-1][0])
         self._publish_all(serves)
 
+    @staticmethod
+    def now(header: Header) -> float:
+        """The governor timeout's clock [s]: the simulated time under the sim clock, else this host's."""
+        return header.sim_time if header.sim_time is not None else time.monotonic()
+
+    def newest(self) -> CorridorMsg:
+        if self.last is None:
+            raise LookupError("no corridor yet")
+        return self.last
+
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
         for one in serves:
-            self._publish(one)
-            self._set_mode(*serve_mode(one, self.follow.silent_for(time.monotonic()), self.follow.timeout))
+            header = self._publish(one)
+            self._set_mode(*serve_mode(one, self.follow.silent_for(self.now(header)), self.follow.timeout))
 
-    def _publish(self, serve: Serve[PartitionMsg]) -> None:
+    def _publish(self, serve: Serve[PartitionMsg]) -> Header:
         """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot
         blocked, the bounds still those of the last partition so the stopping car keeps clear."""
         scene, scene_header = self.scenes[serve.cycle]
@@ -96,7 +110,8 @@ class BoundsNode:
         else:
             out = CorridorMsg.from_corridor(corridor, header, governor=basis.governor, epoch=basis.epoch,
                                             partition_cycle=serve.partition_cycle)
-        self.pub.put(out)
+        self.last = self.pub.put(out)
+        return header
 
     def _set_mode(self, mode: str, note: str) -> None:
         """Diagnostics notes say why the corridor is not the governor's own; logged when the mode changes."""

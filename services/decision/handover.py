@@ -98,6 +98,7 @@ class Governorship:
         self.max_epoch = 0  # highest epoch seen anywhere (partitions, corridors, admin replies)
         self.leader: Rank | None = None  # highest-ranked other governor seen
         self.until: int | None = None  # stepped down: still decides the cycles before this one
+        self.last_cycle = -1  # the newest cycle decided
 
     @property
     def rank(self) -> Rank:
@@ -126,6 +127,19 @@ class Governorship:
         self.saw_epoch(epoch)
         if not governor or governor == self.instance:
             return None
+        return self._yield(epoch, governor, cycle)
+
+    def saw_take_over(self, epoch: int, governor: str) -> Rank | None:
+        """Under the sim clock: `governor` took over at `epoch`. A swap there is made with the clock paused
+        between two cycles (runtime/swap.py), so no scene is in flight and a higher rank decides every cycle
+        after the last one we decided: we step down at once (returns its rank), and bounds, holding only its
+        partitions from then on, switches at that cycle in every run alike."""
+        if governor == self.instance:
+            return None
+        self.saw_epoch(epoch)
+        return self._yield(epoch, governor, self.last_cycle + 1)
+
+    def _yield(self, epoch: int, governor: str, cycle: int) -> Rank | None:
         self.saw_partition(epoch, governor)
         other = Rank(int(epoch), governor)
         if self.role is Role.ACTIVE and other > self.rank:
@@ -218,6 +232,7 @@ class Governor:
         """The partition of `cycle`'s scene at `now` [s], or None when this instance does not decide it."""
         if self.keeper is None or not self.ship.publishes(cycle):
             return None
+        self.ship.last_cycle = max(self.ship.last_cycle, int(cycle))
         return self.keeper.partition(scene, now)
 
     def adopt(self, scene: FrenetScene, corridor: Corridor, now: float, *, closed: bool = False) -> dict[str, Side]:
@@ -225,7 +240,13 @@ class Governor:
         return {} if self.keeper is None else self.keeper.adopt(scene, corridor, now, closed=closed)
 
     def saw_corridor(self, epoch: int, governor: str, cycle: int) -> Event | None:
-        successor = self.ship.saw_corridor(epoch, governor, cycle)
+        return self._handed_over(self.ship.saw_corridor(epoch, governor, cycle), cycle)
+
+    def saw_take_over(self, epoch: int, governor: str) -> Event | None:
+        """Under the sim clock: another governor took over (`Governorship.saw_take_over`)."""
+        return self._handed_over(self.ship.saw_take_over(epoch, governor), self.ship.last_cycle + 1)
+
+    def _handed_over(self, successor: Rank | None, cycle: int) -> Event | None:
         if successor is None:
             return None
         return self._event("handed_over", cycle, f"handed over to {successor.governor} (epoch {successor.epoch}): "
@@ -276,6 +297,11 @@ class Governor:
 
     def notes(self) -> list[str]:
         return ([] if self.config is not None else ["waiting for vehicle params"]) + self.ship.notes()
+
+    @property
+    def ready(self) -> bool:
+        """Configured and governing: a lockstep drive may start (DiagnosticsMsg.ready)."""
+        return self.config is not None and self.ship.active
 
     def _event(self, event: str, cycle: int = 0, log: str = "", **detail: str) -> Event:
         return Event(event, {"policy": self.policy_name, **detail}, cycle, log)

@@ -45,16 +45,18 @@ class DecisionNode:
         self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
         self.published = 0  # partitions this instance published
         rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
+        rt.subscribe_queue(topics.events(ns, NAME), AdminEventMsg, self.on_event, maxlen=64)
+        self.lockstep = False  # the scenes come under the sim clock
         rt.add_admin("policy", self.on_policy_query)
         rt.add_admin("shutdown", self.on_shutdown_query)
-        rt.set_stats(notes=self.gov.notes())
+        self.stats()
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.gov.config is None:  # vehicle params never change within a run
             vehicle = msg.vehicle.to_vehicle()
             self.gov.configure(with_overrides(PlannerConfig.for_vehicle(vehicle).decision, self.overrides), vehicle)
             self.rt.config = self.gov.shown_config
-            self.rt.set_stats(notes=self.gov.notes())
+            self.stats()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
         if msg.governor and msg.governor != self.rt.instance:
@@ -65,9 +67,13 @@ class DecisionNode:
             self.foreign = msg
         self.announce(self.gov.saw_corridor(msg.epoch, msg.governor, msg.header.cycle))
 
+    def on_event(self, msg: AdminEventMsg) -> None:
+        if msg.event == "take_over" and self.lockstep and msg.detail.get("epoch", "").isdigit():
+            self.announce(self.gov.saw_take_over(int(msg.detail["epoch"]), msg.instance))
+
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         t0 = time.perf_counter()
-        scene, now = msg.to_scene(), msg.header.stamp_ns * 1e-9
+        scene, now, self.lockstep = msg.to_scene(), msg.header.time(), msg.header.lockstep
         if self.foreign is not None:  # hold the sides the car is taking under another governor (SideKeeper.adopt)
             closed = not self.foreign.governor
             taken = self.gov.adopt(scene, self.foreign.to_corridor(), now, closed=closed)
@@ -84,7 +90,11 @@ class DecisionNode:
             self.published += 1
 
     def peers(self) -> list[Peer]:
-        """Off the worker: the other decision instances' states (none when the query fails)."""
+        """Off the worker: the other decision instances' states (none when the query fails), and the newest
+        corridor bounds built: its sides are held (under a paused sim clock no corridor comes meanwhile)."""
+        corridor = self.rt.query_latest(topics.corridor(self.rt.namespace), CorridorMsg)
+        if corridor is not None and corridor.governor and corridor.governor != self.rt.instance:
+            self.rt.call_soon(lambda: self.on_corridor(corridor))
         try:
             return Peer.others(self.rt.query_json(topics.admin(self.rt.namespace, NAME, "policy")), self.rt.instance)
         except Exception as err:  # noqa: BLE001 — a closing session: nothing to join
@@ -119,7 +129,10 @@ class DecisionNode:
             self.rt.log.info("%s", event.log)
         self.events.put(AdminEventMsg(header=Header.for_cycle(event.cycle), service=NAME, instance=self.rt.instance,
                                       event=event.event, detail=event.detail))
-        self.rt.set_stats(notes=self.gov.notes())
+        self.stats()
+
+    def stats(self) -> None:
+        self.rt.set_stats(notes=self.gov.notes(), ready=self.gov.ready)
 
 
 def start(rt: ServiceRuntime, node: DecisionNode) -> None:

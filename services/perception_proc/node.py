@@ -79,7 +79,7 @@ class PerceptionNode:
         self.rt.observe_latency("dp", (time.perf_counter() - t0) * 1e3)
         # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
         # a frame older than its limit
-        header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns)
+        header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns, sim_time=msg.header.sim_time)
         self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
 
     def _missing(self) -> list[str]:

@@ -45,7 +45,7 @@ class RecorderNode:
             for m in view_channels(rt.namespace):
                 live.advertise(self.core.channels.view(m))
             notes.append(f"foxglove live view on port {live.port}")
-        rt.set_stats(notes=notes)
+        rt.set_stats(notes=notes, ready=True)
 
     def on_sample(self, raw: RawSample) -> None:
         if self.finished:

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Generic, TypeVar
 
 from common.model import EgoState, FrenetObstacle, Path, PathStatus
 from common.scenario import Vehicle
@@ -26,6 +27,14 @@ STALE_AFTER = 0.25
 MAX_FRAME_AGE = 0.5
 """Default: the path is stale, and the car commanded to stop, once the perception frame it was planned from is
 older than this [s] — also when paths keep coming, each planned from a frame the pipeline took too long over."""
+
+
+
+def stale_limit(frame_period: float, stale_after: float = STALE_AFTER) -> float:
+    """The stale limit [s] of a lockstep tracker (in process, or under the sim clock): `stale_after` past the next
+    frame's due time, so a path that came for every frame is never stale, at any perception rate."""
+    return stale_after + frame_period
+
 
 _NOTABLE = (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
 
@@ -132,3 +141,49 @@ class TrackerCycle:
             stop=decision in (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED) and control.speed_target <= 1e-3,
             reason=decision.value if decision in _NOTABLE else "",
         )
+
+
+S = TypeVar("S")
+P = TypeVar("P")
+O = TypeVar("O")
+
+
+@dataclass
+class LockstepJoin(Generic[S, P, O]):
+    """Under the sim clock the tracker answers each step's state exactly once: at once for a step without a
+    perception frame, and at a frame step once that frame's path and obstacles are both in (they come on
+    different keys, in either order) — the in-process order, path planned before the step's command."""
+
+    cache: int = 16  # cycles of paths and obstacles kept
+    pending: tuple[S, int | None] | None = None  # the state not answered yet, and the frame taken at its step
+    paths: dict[int, P] = field(default_factory=dict)
+    obstacles: dict[int, O] = field(default_factory=dict)
+
+    def state(self, state: S, frame: int | None) -> None:
+        self.pending = (state, frame)
+
+    def path(self, cycle: int, path: P) -> None:
+        self._keep(self.paths, cycle, path)
+
+    def scene(self, cycle: int, obstacles: O) -> None:
+        self._keep(self.obstacles, cycle, obstacles)
+
+    def ready(self) -> tuple[S, tuple[P, O] | None] | None:
+        """The state to answer now, with its frame's path and obstacles (None: no frame at its step); None
+        when there is nothing to answer yet. Answered once: the state is taken."""
+        if self.pending is None:
+            return None
+        state, frame = self.pending
+        if frame is None:
+            self.pending = None
+            return state, None
+        if frame not in self.paths or frame not in self.obstacles:
+            return None
+        self.pending = None
+        return state, (self.paths[frame], self.obstacles[frame])
+
+    def _keep(self, cache: dict[int, P] | dict[int, O], cycle: int, value: object) -> None:
+        cache.pop(cycle, None)
+        cache[cycle] = value  # type: ignore[assignment]
+        while len(cache) > self.cache:
+            cache.pop(next(iter(cache)))

@@ -1,9 +1,9 @@
-"""Tracker node: LocalPath → speed profile; a control timer publishes Command at `--rate`.
+"""Tracker node: LocalPath → speed profile → Command, on either clock.
 
-The speed profile is planned once per new path and the timer's tick commands from the latest ego
-state, both by `TrackerCycle` (services/tracker/cycle.py), which also commands the stop for a
-missing or stale path, or one planned from a perception frame older than `--max-frame-age`.
-The timer (`start_timer`) only schedules: every tick runs on the runtime's worker, with the handlers.
+Wall clock: a profile per new path, a timer at `--rate` commands from the latest state (monotonic clock).
+Sim clock (states carry a `step`): each step's state is answered with one Command, at a frame step once that
+frame's path and obstacles are in (`LockstepJoin`), on the messages' simulated time, as in process. Both by
+`TrackerCycle` (services/tracker/cycle.py), which also commands the stop for a missing, stale or old path.
 """
 
 from __future__ import annotations
@@ -12,93 +12,124 @@ import time
 
 from common import topics
 from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
-from common.model import FrenetObstacle, PathStatus
+from common.model import EgoState, FrenetScene, PathStatus
 from common.transport import ServiceRuntime, TypedPublisher
-from runtime.node_common import node_parser, positive, serve, start_timer, with_overrides
+from runtime.node_common import serve, start_timer, with_overrides
+from services.tracker import flags
 from services.tracker.config import TrackerConfig
-from services.tracker.cycle import MAX_FRAME_AGE, STALE_AFTER, TrackerCycle
+from services.tracker.cycle import LockstepJoin, TrackerCycle, stale_limit
 
 SERVICE = "tracker"
 
 
 class TrackerNode:
-    """Latest inputs into the `TrackerCycle`, and its command on each control tick (monotonic clock)."""
+    """Latest inputs into the `TrackerCycle`, and its command on each control tick or lockstep step."""
 
     def __init__(self, rt: ServiceRuntime, pub: TypedPublisher[CommandMsg], rate_hz: float, stale_after: float,
-                 overrides: dict[str, object], max_frame_age: float = MAX_FRAME_AGE):
-        self.rt, self.pub = rt, pub
-        self.period = 1.0 / rate_hz
-        self.overrides = overrides
+                 max_frame_age: float, overrides: dict[str, object]):
+        self.rt, self.pub, self.overrides = rt, pub, overrides
+        self.period, self.stale_after = 1.0 / rate_hz, stale_after
         self.cycle = TrackerCycle(stale_after, max_frame_age)
-        self.cruise: float | None = None
+        self.route: ReferencePathMsg | None = None
         self.state: VehicleStateMsg | None = None
-        self.dynamic: tuple[FrenetObstacle, ...] = ()
-        self.static: tuple[FrenetObstacle, ...] = ()  # for the tracker's last-resort conflict stop
+        self.scene: FrenetScene | None = None  # the newest (wall clock): its obstacles for the profile and stops
         self.path_msg: LocalPathMsg | None = None
+        self.join: LockstepJoin[VehicleStateMsg, LocalPathMsg, FrenetScene] = LockstepJoin()
 
     # -- inputs (worker thread) ---------------------------------------------------------
     def on_reference(self, msg: ReferencePathMsg) -> None:
-        self.cruise = msg.cruise_speed
+        self.route = msg
+        self._ready()
 
     def on_state(self, msg: VehicleStateMsg) -> None:
-        self.state = msg
         if self.cycle.vehicle is None:  # vehicle params never change within a run
             vehicle = msg.vehicle.to_vehicle()
-            cfg = with_overrides(TrackerConfig.for_vehicle(vehicle), self.overrides)
-            self.rt.config = cfg
+            self.rt.config = cfg = with_overrides(TrackerConfig.for_vehicle(vehicle), self.overrides)
             self.cycle.configure(vehicle, cfg)
+            self._ready()
+        self.state = msg
+        if msg.step is not None:
+            self.join.state(msg, msg.frame)
+            self.answer()
 
     def on_obstacles(self, msg: FrenetObstaclesMsg) -> None:
-        self.dynamic = tuple(o.to_obstacle(msg.grid.n) for o in msg.dynamic)
-        self.static = tuple(o.to_obstacle(msg.grid.n) for o in msg.static)
+        if msg.header.lockstep:
+            self.join.scene(msg.header.cycle, msg.to_scene())
+            self.answer()
+        else:
+            self.scene = msg.to_scene()
 
     def on_path(self, msg: LocalPathMsg) -> None:
-        self.path_msg = msg
+        if msg.header.lockstep:
+            self.join.path(msg.header.cycle, msg)
+            return self.answer()
         now_ns = time.time_ns()
         # wall clocks: the frame's stamp is the bridge's (another host needs its clock synchronised, NTP/PTP)
         frame_age = (now_ns - msg.header.frame_ns) / 1e9 if msg.header.frame_ns else 0.0
-        self.cycle.on_path(msg.to_path(), time.monotonic(), frame_age)
         self.rt.observe_latency("path_age", max(now_ns - msg.header.stamp_ns, 0) / 1e6)
         self.rt.observe_latency("frame_age", max(frame_age, 0.0) * 1e3)
-        missing = [n for n, v in (("vehicle state", self.state), ("route", self.cruise)) if v is None]
-        if missing:
-            self.rt.set_stats(notes=[f"waiting for {', '.join(missing)}"])
-            return
-        t0 = time.perf_counter()
-        self.cycle.plan(PathStatus(msg.status), msg.stop_s, self.state.to_ego(), self.cruise, self.dynamic,
-                        self.static)
-        self.rt.observe_latency("speed_plan", (time.perf_counter() - t0) * 1e3)
-        self.rt.set_stats(notes=[])
+        if self.state is not None and self.route is not None:
+            self.follow(msg, self.state, time.monotonic(), frame_age, self.scene)
 
-    # -- control (worker thread, scheduled by the timer) ---------------------------------
+    def follow(self, msg: LocalPathMsg, state: VehicleStateMsg, now: float, frame_age: float,
+               scene: FrenetScene | None) -> None:
+        """The new path and its speed profile, from the ego's place on it."""
+        assert self.route is not None
+        self.path_msg = msg
+        self.cycle.on_path(msg.to_path(), now, frame_age)
+        t0 = time.perf_counter()
+        self.cycle.plan(PathStatus(msg.status), msg.stop_s, state.to_ego(), self.route.cruise_speed,
+                        () if scene is None else scene.dynamic, () if scene is None else scene.static, state.pace)
+        self.rt.observe_latency("speed_plan", (time.perf_counter() - t0) * 1e3)
+
+    def _ready(self) -> None:
+        missing = [n for n, v in (("vehicle params", self.cycle.vehicle), ("route", self.route)) if v is None]
+        self.rt.set_stats(notes=[f"waiting for {', '.join(missing)}"] if missing else [], ready=not missing)
+
+    # -- control (worker thread) ----------------------------------------------------------
+    def answer(self) -> None:
+        """Sim clock: the pending step's command once its inputs are in, at the state's simulated time."""
+        got = self.join.ready() if self.route is not None else None
+        if got is None:
+            return
+        state, inputs = got
+        if inputs is not None:
+            path, scene = inputs
+            assert self.route is not None and path.header.sim_time is not None
+            if self.route.frame_period is not None:  # a path every frame is never stale, at any frame rate
+                self.cycle.stale_after = stale_limit(self.route.frame_period, self.stale_after)
+            self.follow(path, state, path.header.sim_time, 0.0, scene)
+        self.command(state.to_ego(), state.stamp, Header.for_cycle(0, sim_time=state.header.sim_time), state.step)
+
     def tick(self) -> None:
+        """Wall clock: the timer's command (none under the sim clock: each step is answered by `answer`)."""
+        if self.state is None or self.state.step is None:
+            self.command(None if self.state is None else self.state.to_ego(), time.monotonic(), Header.for_cycle(0))
+
+    def command(self, ego: EgoState | None, now: float, header: Header, step: int | None = None) -> None:
         t0 = time.perf_counter()
         cycle = None if self.path_msg is None else self.path_msg.header.cycle
-        ego = None if self.state is None else self.state.to_ego()
-        cmd = self.cycle.command(ego, time.monotonic(), self.period)
-        self.pub.put(CommandMsg(header=Header.for_cycle(cycle or 0), speed=cmd.speed, accel=cmd.accel,
-                                steer=cmd.steer, stop=cmd.stop, reason=cmd.reason, path_cycle=cycle))
+        cmd = self.cycle.command(ego, now, self.period)
+        self.pub.put(CommandMsg(header=header.model_copy(update={"cycle": cycle or 0}), speed=cmd.speed,
+                                accel=cmd.accel, steer=cmd.steer, stop=cmd.stop, reason=cmd.reason, path_cycle=cycle,
+                                step=step))
         self.rt.observe_latency("control", (time.perf_counter() - t0) * 1e3)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = node_parser(SERVICE, __doc__.splitlines()[0], TrackerConfig)
-    parser.add_argument("--rate", type=positive, default=50.0, help="command rate [Hz] (default 50)")
-    parser.add_argument("--stale-after", type=positive, default=STALE_AFTER,
-                        help=f"command a stop when the newest path is older than this [s] (default {STALE_AFTER:g})")
-    parser.add_argument("--max-frame-age", type=positive, default=MAX_FRAME_AGE,
-                        help="command a stop once the perception frame the newest path was planned from is older "
-                             f"than this [s] (default {MAX_FRAME_AGE:g}; the hosts' clocks must agree to well within it)")
+    parser = flags.parser(SERVICE, __doc__.splitlines()[0])
     args = parser.parse_args(argv)
 
     def build(rt: ServiceRuntime, overrides: dict[str, object]) -> TrackerNode:
         v = rt.namespace
-        node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after, overrides,
-                           args.max_frame_age)
-        rt.subscribe_latest(topics.reference(v), ReferencePathMsg, node.on_reference)
-        rt.subscribe_latest(topics.vehicle_state(v), VehicleStateMsg, node.on_state)
-        rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
-        rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
+        node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after,
+                           args.max_frame_age, overrides)
+        # the newest of each: under the sim clock one step (one state, one frame's path) is in flight at a time
+        for key, model, handler in ((topics.reference(v), ReferencePathMsg, node.on_reference),
+                                    (topics.vehicle_state(v), VehicleStateMsg, node.on_state),
+                                    (topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles),
+                                    (topics.local_path(v), LocalPathMsg, node.on_path)):
+            rt.subscribe_latest(key, model, handler)
         return node
 
     return serve(SERVICE, parser, args, build, TrackerConfig,

@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from pydantic import ValidationError
 
+from common import topics
 from common.scenario import Scenario, ScenarioError, load_scenario
 from runtime.node_common import node_parser, positive
 from services.vehicle_bridge.config import MushrConfig, SimConfig
+from services.vehicle_bridge.lockstep import STAGES
 from services.vehicle_bridge.mushr import PoseSource, RosVersion, ros_name
 from services.vehicle_bridge.outputs import SERVICE
 from services.vehicle_bridge.profiles import MUSHR
@@ -20,8 +23,22 @@ def parser(description: str) -> argparse.ArgumentParser:
     p = node_parser(SERVICE, description)
     p.add_argument("--bridge", choices=("sim", "mushr"), default="sim", help="backend (default: sim)")
     p.add_argument("--scenario", type=Path, required=True, metavar="FILE", help="scenario JSON")
-    p.add_argument("--time-scale", type=positive, default=1.0, metavar="X",
-                   help="simulated seconds per wall second (default 1.0)")
+    p.add_argument("--clock", choices=("sim", "wall"), default=None,
+                   help="sim: lockstep, the bridge owns simulated time and steps once every stage answered (the "
+                   "drive is `fcp sim`'s, whatever the load); wall: real time, deadlines can be missed (default: sim "
+                   "for the sim backend; the mushr backend is always wall)")
+    p.add_argument("--time-scale", type=positive, default=None, metavar="X",
+                   help="wall clock: simulated seconds per wall second (default 1); sim clock: at most that many "
+                   "(default: as fast as the stages answer)")
+    p.add_argument("--guard", type=positive, default=30.0, metavar="S",
+                   help="sim clock: a stage that does not answer a step within this many wall seconds ends the "
+                   "drive with an error naming it (default 30)")
+    p.add_argument("--pause-at", type=non_negative, default=None, metavar="T",
+                   help="sim clock: pause at the first frame step at or after T [s] of simulated time, until the "
+                   "admin `clock` query resumes (a swap between two cycles)")
+    p.add_argument("--lockstep-stages", type=_service_list, default=list(STAGES), metavar="A,B",
+                   help=f"sim clock: the services that must be ready before the first step (default "
+                   f"{','.join(STAGES)}; add recorder so it records from the first message)")
     p.add_argument("--seed", type=int, default=None, help="seed of the world and perception noise "
                    "(default: the scenario's)")
     p.add_argument("--report", type=Path, default=None, metavar="R.json", help="write the run report here")
@@ -43,14 +60,21 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
-def load(args: argparse.Namespace, p: argparse.ArgumentParser) -> tuple[SimConfig | MushrConfig, Scenario]:
-    """The backend's config — its defaults (the MuSHR's scaled to the car), then the fields `--config` sets —
-    and the scenario; a bad file or flag combination exits 2 with one line."""
+def load(args: argparse.Namespace, p: argparse.ArgumentParser) -> tuple[SimConfig | MushrConfig | None, Scenario]:
+    """The backend's config — its defaults (the MuSHR's scaled to the car), then the fields `--config` sets;
+    None for the sim backend without `--config` (the world's own defaults for the scenario) — and the scenario;
+    a bad file or flag combination exits 2 with one line. Sets `args.clock` to the backend's default."""
     model: type[SimConfig | MushrConfig] = MushrConfig if args.bridge == "mushr" else SimConfig
-    config = model() if args.bridge == "sim" else MushrConfig().scaled(MUSHR.vehicle.scale)
+    if args.bridge == "mushr" and args.clock == "sim":
+        p.error("--clock sim: the mushr backend drives a real car, on the wall clock")
+    args.clock = args.clock or ("wall" if args.bridge == "mushr" else "sim")
+    if args.clock == "wall" and args.pause_at is not None:
+        p.error("--pause-at: only under --clock sim")
+    config: SimConfig | MushrConfig | None = None if args.bridge == "sim" else MushrConfig().scaled(MUSHR.vehicle.scale)
     if args.config is not None:
         try:
-            config = model.model_validate({**config.model_dump(), **json.loads(args.config.read_text())})
+            base = config.model_dump() if config is not None else {}
+            config = model.model_validate({**base, **json.loads(args.config.read_text())})
         except (OSError, ValueError, TypeError, ValidationError) as err:
             p.error(f"--config {args.config}: {str(err).splitlines()[0]}")
     if args.bridge == "mushr" and args.car_name in args.obstacle_cars:
@@ -59,6 +83,21 @@ def load(args: argparse.Namespace, p: argparse.ArgumentParser) -> tuple[SimConfi
         return config, load_scenario(args.scenario)
     except ScenarioError as err:
         p.exit(2, f"fcp service {SERVICE}: {err}\n")
+
+
+def non_negative(text: str) -> float:
+    """argparse type: a finite number ≥ 0."""
+    v = float(text)
+    if not math.isfinite(v) or v < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number ≥ 0, got {text}")
+    return v
+
+
+def _service_list(text: str) -> list[str]:
+    try:
+        return [topics.chunk(n.strip(), "service") for n in text.split(",") if n.strip()]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _ros_name(text: str) -> str:

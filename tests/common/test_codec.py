@@ -197,7 +197,8 @@ def test_a_header_is_read_without_the_rest_of_the_message():
     msg = m.CorridorMsg(header=m.Header(stamp_ns=5, seq=1, source="bounds", cycle=42, run="r1"), s=np.arange(3.0),
                         d_lb=-np.ones(3), d_ub=np.ones(3), blocked=[False] * 3, governor="g", epoch=0)
     raw = encode(msg)
-    assert header_of(raw) == {"stamp_ns": 5, "seq": 1, "source": "bounds", "cycle": 42, "run": "r1", "frame_ns": 0}
+    assert header_of(raw) == {"stamp_ns": 5, "seq": 1, "source": "bounds", "cycle": 42, "run": "r1", "frame_ns": 0,
+                               "sim_time": None}
     broken = msgpack.packb({"header": {"cycle": 7}, "s": "not an array"})
     assert header_of(broken) == {"cycle": 7}  # the rest is not checked
     for garbage in (b"\xc1", msgpack.packb([1, 2]), msgpack.packb({"header": 3}), msgpack.packb({"x": 1})):

@@ -27,7 +27,7 @@ from runtime.pipeline import Planner
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter, read_log
 from tools.replay import ReplayError, Stage, field_deltas, recorded_messages, replay
-from services.vehicle_bridge.runner import ScenarioRun
+from services.vehicle_bridge.drive import Drive
 
 ROOT = Path(__file__).parents[2]
 CYCLES = 12
@@ -59,25 +59,24 @@ def pipeline_log(tmp_path_factory) -> Path:
     """CYCLES cycles of Planner.step (the in-process pipeline) recorded as the nodes would publish them."""
     sc = load_scenario(ROOT / "scenarios" / "paper_comparative.json")
     planner = Planner.for_scenario(sc)
-    run = ScenarioRun(sc, seed=1)
-    run.start()
+    drive = Drive(sc, seed=1)
     t = 1_700_000_000_000_000_000
     items = [(topics.reference(), ReferencePathMsg.from_scenario(sc, _h(0, "vehicle_bridge", 0, t)), t)]
     frames = 0
     while frames < CYCLES:
-        tick = run.tick()
-        t += 10_000_000
-        if tick.state is not None:
-            items.append((topics.vehicle_state(), VehicleStateMsg.from_ego(
-                tick.state, sc.ego.vehicle, _h(frames, "vehicle_bridge", len(items), t)), t))
-        if tick.perception is None:
+        step = drive.observe()
+        drive.advance(None)
+        t += 20_000_000
+        items.append((topics.vehicle_state(), VehicleStateMsg.from_ego(
+            step.ego, sc.ego.vehicle, _h(frames, "vehicle_bridge", len(items), t)), t))
+        if step.frame is None:
             continue
-        p, c = tick.perception, tick.perception.frame
-        res = planner.step(p.objects, p.ego)
+        ego, objects, c = step.ego, step.frame.objects, step.frame.id
+        res = planner.step(objects, ego)
         items += [
-            (topics.objects(), ObjectListMsg.from_perception(p.objects, p.ego, _h(c, "vehicle_bridge", c, t)), t + 1),
+            (topics.objects(), ObjectListMsg.from_perception(objects, ego, _h(c, "vehicle_bridge", c, t)), t + 1),
             (topics.frenet_obstacles(), FrenetObstaclesMsg.from_scene(res.scene, _h(c, "perception_proc", c, t),
-                                                                      p.ego), t + 2),
+                                                                      ego), t + 2),
             (topics.partition(), PartitionMsg.from_partition(res.partition, _h(c, "decision", c, t), "g", 1), t + 3),
             (topics.corridor(), CorridorMsg.from_corridor(res.corridor, _h(c, "bounds", c, t), "g", 1), t + 4),
             (topics.local_path(), LocalPathMsg.from_result(res.result, _h(c, "optimizer", c, t),

@@ -113,3 +113,28 @@ def test_shutdown_names_an_instance_and_refuses_the_active_governor_without_forc
     event = gov.shutdown("g1", force=True)
     assert event is not None and event.detail["role"] == "active"
     assert gov.state() == {"instance": "g1", "policy": "cost", "epoch": 1, "role": "active"}
+
+
+def test_under_the_sim_clock_a_higher_take_over_makes_the_active_governor_step_down_after_its_last_cycle():
+    old = Governor("a", "cost")
+    old.configure(DecisionConfig(), CAR)
+    old.joined([])
+    for cycle in range(5):
+        assert old.decide(empty_scene(), 0.1 * cycle, cycle) is not None
+    assert old.ready and old.saw_take_over(1, "a") is None  # its own announcement
+    assert old.saw_take_over(0, "b") is None and old.ship.active  # a lower rank changes nothing
+    event = old.saw_take_over(2, "b")
+    assert event is not None and event.event == "handed_over" and event.cycle == 5
+    assert event.detail["successor"] == "b" and event.detail["successor_epoch"] == "2"
+    assert old.ship.role is Role.STANDBY and not old.ready
+    assert old.decide(empty_scene(), 0.5, 5) is None  # cycle 5 on is the successor's: none of its scenes in flight
+    assert old.saw_take_over(3, "c") is None  # stepped down once
+
+
+def test_a_governor_is_ready_only_configured_and_governing():
+    gov = Governor("a", "cost")
+    assert not gov.ready
+    gov.joined([])
+    assert not gov.ready  # governs, but cannot decide before the vehicle params
+    gov.configure(DecisionConfig(), CAR)
+    assert gov.ready

@@ -30,7 +30,7 @@ from common.model import EgoState
 from common.scenario import load_scenario
 from runtime.pipeline import Planner
 from services.recorder.config import RecorderConfig
-from services.vehicle_bridge.runner import ScenarioRun
+from services.vehicle_bridge.drive import Drive
 from services.recorder.core import (
     MESSAGE_ENCODING,
     REJECTED_PREFIX,
@@ -57,15 +57,11 @@ def cycle_messages():
     """One real planning cycle's messages (route, state, scene, corridor, path, command)."""
     sc = load_scenario(Path(__file__).parents[3] / SCENARIO)
     planner = Planner.for_scenario(sc)
-    run = ScenarioRun(sc, seed=1)
-    run.start()
-    tick = run.tick()
-    while tick.perception is None:
-        tick = run.tick()
-    p = tick.perception
-    res = planner.step(p.objects, p.ego)
-    h = _header(cycle=p.frame)
-    ego: EgoState = p.ego
+    step = Drive(sc, seed=1).observe()
+    assert step.frame is not None
+    res = planner.step(step.frame.objects, step.ego)
+    h = _header(cycle=step.frame.id)
+    ego: EgoState = step.ego
     return {
         topics.reference(NS): ReferencePathMsg.from_scenario(sc, h),
         topics.vehicle_state(NS): VehicleStateMsg.from_ego(ego, sc.ego.vehicle, h),
@@ -73,7 +69,7 @@ def cycle_messages():
         topics.corridor(NS): CorridorMsg.from_corridor(res.corridor, h, governor="g", epoch=1),
         topics.local_path(NS): LocalPathMsg.from_result(res.result, h, stop_s=None, governor="g", epoch=1),
         topics.command(NS): CommandMsg(header=h, speed=1.0, accel=0.0, steer=0.0, stop=False, reason="",
-                                       path_cycle=p.frame),
+                                       path_cycle=step.frame.id),
     }
 
 

@@ -176,3 +176,26 @@ def test_a_yield_stop_that_cannot_end_before_the_swerve_is_driven_in_the_ego_lan
         car.step(cmd.accel, cmd.steer, 0.01)
     assert np.isfinite(worst) and worst <= 3.5 - limit + 0.1  # 0.1 m: pure pursuit's overshoot
     assert car.state.x > 47.0  # past the parked car by the end
+
+
+def test_lockstep_join_answers_a_step_once_and_a_frame_step_only_with_its_path_and_obstacles():
+    from services.tracker.cycle import LockstepJoin
+
+    join: LockstepJoin[str, str, str] = LockstepJoin(cache=2)
+    assert join.ready() is None  # nothing to answer
+    join.state("s0", frame=0)
+    join.path(0, "p0")
+    assert join.ready() is None  # its obstacles are not in yet
+    join.scene(0, "o0")
+    assert join.ready() == ("s0", ("p0", "o0"))
+    assert join.ready() is None  # answered once
+    join.state("s1", frame=None)
+    assert join.ready() == ("s1", None)  # no frame at this step: at once
+    join.scene(1, "o1")  # the other key first
+    join.state("s5", frame=1)
+    assert join.ready() is None
+    join.path(1, "p1")
+    assert join.ready() == ("s5", ("p1", "o1"))
+    for c in (2, 3, 4):
+        join.path(c, f"p{c}")
+    assert list(join.paths) == [3, 4]  # the cache keeps the newest cycles

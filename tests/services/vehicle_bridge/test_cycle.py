@@ -8,8 +8,9 @@ import pytest
 
 from common.scenario import load_scenario
 from services.vehicle_bridge.cycle import MAX_LAG, Cadence, Pacer, RealTimeWorld, Schedule
-from services.vehicle_bridge.runner import ScenarioRun
+from services.vehicle_bridge.drive import Drive
 from services.vehicle_bridge.sim import ActuatorCommand
+from services.vehicle_bridge.wall import WallRun
 
 SCENARIO = Path(__file__).resolve().parents[3] / "scenarios" / "mushr_track.json"
 
@@ -61,25 +62,25 @@ def test_schedule_says_which_jobs_are_due_in_order():
 
 
 def world(start_timeout: float = 30.0) -> RealTimeWorld:
-    return RealTimeWorld(ScenarioRun(load_scenario(SCENARIO), seed=1), 1.0, start_timeout, begin=0.0)
+    return RealTimeWorld(WallRun(Drive(load_scenario(SCENARIO), seed=1)), 1.0, start_timeout, begin=0.0)
 
 
 def test_world_is_frozen_until_a_command_that_follows_a_path():
     w = world()
     first = w.wake(0.0)
     assert first.route and len(first.ticks) == 1 and not first.started_on_timeout
-    assert w.run.t == 0.0  # frozen: steps run, the world does not move
+    assert w.run.drive.t == 0.0  # frozen: steps run, the world does not move
     assert not w.command(ActuatorCommand(accel=1.0, steer=0.0, speed_target=1.0), follows_path=False)
     assert w.command(ActuatorCommand(accel=1.0, steer=0.0, speed_target=1.0), follows_path=True)
     assert not w.command(ActuatorCommand(accel=1.0, steer=0.0, speed_target=1.0), follows_path=True)  # once
-    wake = w.wake(0.05)
-    assert len(wake.ticks) == 5 and not wake.route and w.run.t == pytest.approx(5 * w.run.dt)
+    wake = w.wake(0.1)
+    assert len(wake.ticks) == 5 and not wake.route and w.run.drive.t == pytest.approx(5 * w.run.dt)
 
 
 def test_world_starts_on_the_start_timeout_and_warns_of_lag_at_most_every_ten_seconds():
     w = world(start_timeout=0.5)
-    for k in range(50):  # in step with the wall clock, no command
-        assert not w.wake(k * 0.01).started_on_timeout
+    for k in range(25):  # in step with the wall clock, no command
+        assert not w.wake(k * 0.02).started_on_timeout
     assert not w.run.started
     late = w.wake(0.51)
     assert late.started_on_timeout and w.run.started and late.lag_warning is None

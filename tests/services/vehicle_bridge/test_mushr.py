@@ -35,8 +35,8 @@ from services.vehicle_bridge.mushr import (
     ros1_key,
     ros2_key,
 )
-from tools.mushr_emulator import RosLink
 from services.vehicle_bridge.profiles import MUSHR, profile
+from tools.mushr_emulator import RosLink
 
 ROOT = Path(__file__).resolve().parents[3]
 ROS1, ROS2 = RosCodec(RosVersion.ROS1), RosCodec(RosVersion.ROS2)

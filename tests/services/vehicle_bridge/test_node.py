@@ -1,7 +1,9 @@
-"""Vehicle bridge node over real Zenoh: route, state and frames; frozen until a path is followed."""
+"""Vehicle bridge node over real Zenoh: the wall clock (frozen until a path is followed, real-time steps) and the
+sim clock (a lockstep against stand-in stages: each step once its messages are in, a silent stage named)."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import subprocess
@@ -9,12 +11,27 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from common import topics
 from common.codec import decode
-from common.messages import AdminEventMsg, CommandMsg, Header, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
-from common.transport import ServiceRuntime, query_status
+from common.messages import (
+    AdminEventMsg,
+    CommandMsg,
+    CorridorMsg,
+    FrenetEgoMsg,
+    FrenetObstaclesMsg,
+    GridMsg,
+    Header,
+    LocalPathMsg,
+    ObjectListMsg,
+    PartitionMsg,
+    ReferencePathMsg,
+    RoadMsg,
+    VehicleStateMsg,
+)
+from common.transport import ServiceRuntime, query_admin, query_status
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIO = ROOT / "scenarios" / "mushr_track.json"
@@ -54,7 +71,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
         rt.subscribe_queue(topics.reference(v), ReferencePathMsg, refs.append, 100)
         cmd_pub = rt.publisher(topics.command(v), CommandMsg)
         rt.start()
-        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--time-scale", "5")
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--clock", "wall", "--time-scale", "5")
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
             wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=10.0, what="bridge outputs")
@@ -145,8 +162,8 @@ def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_set
         rt.subscribe_queue(topics.events(v, "vehicle_bridge"), AdminEventMsg, events.append)
         cmd_pub = rt.publisher(topics.command(v), CommandMsg)
         rt.start()
-        proc = _bridge(zenoh_endpoint, v, "--scenario", str(scenario), "--time-scale", "5", "--seed", "7",
-                       "--report", str(report), "--plot", str(plot))
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(scenario), "--clock", "wall", "--time-scale", "5",
+                       "--seed", "7", "--report", str(report), "--plot", str(plot))
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
             for _ in range(10):  # start it, then let the watchdog hold the car
@@ -155,12 +172,152 @@ def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_set
             line = proc.stdout.readline().strip()
             assert line == "scenario_end passed=False"  # the goal is out of reach in 1 s
             ev = wait_for(lambda: events, timeout=5.0, what="the scenario_end event")[0]
-            assert ev.event == "scenario_end" and ev.detail == {"passed": "false", "report": str(report)}
+            assert ev.event == "scenario_end" and ev.detail == {"passed": "false", "report": str(report), "error": ""}
             body = json.loads(report.read_text())
             assert body["scenario"] == "mushr_track" and body["passed"] is False and body["services"] is None
+            assert body["clock"] == "wall" and body["error"] is None
             assert body["seed"] == 7 and body["reached_goal"] is False and body["planner_stats"]["cycles"] == 0
             assert plot.stat().st_size > 1000
             assert proc.poll() is None  # keeps serving after the end
         finally:
             _stop(proc)
         assert proc.returncode == 0
+
+
+class Stages:
+    """Stand-ins for the five stages under the sim clock: each ready (its status says so); together they answer
+    every frame with a scene, partition, corridor and path of its cycle, and every step with a command —
+    except the stage named in `silent_at` from that frame on. The commands accelerate at 1 m/s²."""
+
+    NAMES = ("perception_proc", "decision", "bounds", "optimizer", "tracker")
+
+    def __init__(self, settings, silent: str | None = None, silent_at: int = 10**9):
+        self.rts = [ServiceRuntime(n, settings) for n in self.NAMES]
+        self.silent, self.silent_at = silent, silent_at
+        self.states: list[VehicleStateMsg] = []
+        self.frames: list[ObjectListMsg] = []
+        v = settings.namespace
+        pp, dg, bg, po, tr = self.rts
+        self.pubs = {"scene": pp.publisher(topics.frenet_obstacles(v), FrenetObstaclesMsg),
+                     "partition": dg.publisher(topics.partition(v), PartitionMsg),
+                     "corridor": bg.publisher(topics.corridor(v), CorridorMsg),
+                     "path": po.publisher(topics.local_path(v), LocalPathMsg),
+                     "command": tr.publisher(topics.command(v), CommandMsg)}
+        pp.subscribe_queue(topics.objects(v), ObjectListMsg, self.on_frame, maxlen=1000)
+        tr.subscribe_queue(topics.vehicle_state(v), VehicleStateMsg, self.on_state, maxlen=1000)
+        for rt in self.rts:
+            rt.set_stats(ready=True)
+            rt.start()
+
+    def quiet(self, stage: str, cycle: int) -> bool:
+        return self.silent == stage and cycle >= self.silent_at
+
+    def on_frame(self, msg: ObjectListMsg) -> None:
+        self.frames.append(msg)
+        c, h = msg.header.cycle, Header.after(msg.header)
+        s, z = np.arange(5.0), np.zeros(5)
+        out = [("perception_proc", "scene", FrenetObstaclesMsg(
+                    header=h, ego=FrenetEgoMsg(s=0, d=0, phi=0, speed=1, x=0, y=0, yaw=0),
+                    grid=GridMsg(s0=0.0, ds=1.0, n=5), road=RoadMsg(right=-1.0, left=1.0), static=[], dynamic=[])),
+               ("decision", "partition", PartitionMsg(header=h, lower=[], upper=[], risk=[], blocked=[],
+                                                      policy="cost", governor="g", epoch=1)),
+               ("bounds", "corridor", CorridorMsg(header=h, s=s, d_lb=-np.ones(5), d_ub=np.ones(5),
+                                                  blocked=[False] * 5, governor="g", epoch=1)),
+               ("optimizer", "path", LocalPathMsg(header=h, status="optimal", s=s, d=z, phi=z, u=z[:-1], x=s, y=z,
+                                                  yaw=z, kappa=z, cost=1.0, iterations=1, solve_ms=1.0,
+                                                  max_slack=0.0, solver="sqp", message="", stop_s=None,
+                                                  governor="g", epoch=1))]
+        for stage, key, m in out:
+            if not self.quiet(stage, c):
+                self.pubs[key].put(m)
+
+    def on_state(self, msg: VehicleStateMsg) -> None:
+        self.states.append(msg)
+        if msg.step is not None and not self.quiet("tracker", msg.frame or 0):
+            self.pubs["command"].put(CommandMsg(header=Header.for_cycle(0, sim_time=msg.header.sim_time), speed=1.0,
+                                                accel=1.0, steer=0.0, stop=False, reason="", path_cycle=0,
+                                                step=msg.step))
+
+    def close(self) -> None:
+        for rt in self.rts:
+            rt.close()
+
+
+def test_lockstep_steps_once_every_stage_answered_on_simulated_time(zenoh_endpoint, zenoh_settings, tmp_path,
+                                                                    wait_for):
+    v = zenoh_settings.namespace
+    scenario = tmp_path / "short.json"
+    scenario.write_text(json.dumps(json.loads(SCENARIO.read_text()) | {"time_limit": 1.0}))
+    report = tmp_path / "r.json"
+    stages = Stages(zenoh_settings)
+    try:
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(scenario), "--report", str(report))
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            assert proc.stdout.readline().strip() == "scenario_end passed=False"  # 1 s: the goal is out of reach
+            body = json.loads(report.read_text())
+        finally:
+            _stop(proc)
+    finally:
+        stages.close()
+    steps = [s for s in stages.states if s.step is not None]
+    assert [s.step for s in steps] == list(range(50))  # 1 s at 50 Hz, each step once
+    assert all(s.header.sim_time == s.stamp for s in stages.states)
+    assert [s.stamp for s in steps] == sorted({s.stamp for s in steps}) and steps[0].stamp == 0.0
+    assert [s.frame for s in steps if s.frame is not None] == list(range(10))  # a frame every 5 steps, from 0
+    assert [f.header.cycle for f in stages.frames] == list(range(10))  # no preview frames under the sim clock
+    assert [f.header.sim_time for f in stages.frames] == [s.stamp for s in steps if s.frame is not None]
+    speeds = [s.speed for s in steps]
+    assert speeds[0] == 0.0 and all(b > a for a, b in itertools.pairwise(speeds))  # every command applied
+    assert body["clock"] == "sim" and body["error"] is None and body["planner_stats"]["cycles"] == 10
+    assert body["planner_stats"]["fallbacks"] == 0
+
+
+@pytest.mark.parametrize("stage", ["decision", "optimizer", "tracker"])
+def test_a_stage_that_does_not_answer_ends_the_lockstep_drive_with_an_error_naming_it(
+        zenoh_endpoint, zenoh_settings, tmp_path, stage):
+    v = zenoh_settings.namespace
+    report = tmp_path / "r.json"
+    stages = Stages(zenoh_settings, silent=stage, silent_at=2)
+    try:
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--report", str(report), "--guard", "1")
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            line = proc.stdout.readline().strip()
+        finally:
+            _stop(proc)
+    finally:
+        stages.close()
+    why = f"{stage} did not answer step 10 (t = 0.20 s, frame 2) within 1 s (--guard)"
+    assert line == f"scenario_end passed=False error={why}"
+    body = json.loads(report.read_text())
+    assert body["error"] == why and body["passed"] is False and body["planner_stats"]["cycles"] == 2
+
+
+def test_the_clock_pauses_between_two_cycles_and_resumes(zenoh_endpoint, zenoh_settings, tmp_path, wait_for):
+    v = zenoh_settings.namespace
+    stages = Stages(zenoh_settings)
+    rt = stages.rts[0]
+    try:
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--pause-at", "0.5")
+
+        def clock(**params: str) -> dict:
+            replies = [r.ok for r in query_admin(rt.session, topics.admin(v, "vehicle_bridge", "clock"),
+                                                 parameters=params, timeout=2.0, expect=1) if r.ok is not None]
+            return json.loads(replies[0].payload.to_bytes()) if replies else {}
+
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            state = wait_for(lambda: (c := clock()) and c.get("paused") and c, timeout=30.0, what="the pause")
+            assert state["clock"] == "sim" and state["t"] == pytest.approx(0.5) and state["frame"] == 4
+            n = len(stages.states)
+            time.sleep(0.5)
+            assert len(stages.states) == n  # it stands
+            assert clock(resume="", pause="1.0")["paused"] is False
+            state = wait_for(lambda: (c := clock()) and c.get("paused") and c, timeout=30.0, what="the next pause")
+            assert state["t"] == pytest.approx(1.0) and state["frame"] == 9
+            assert [s.step for s in stages.states if s.step is not None] == list(range(50))
+        finally:
+            _stop(proc)
+    finally:
+        stages.close()
