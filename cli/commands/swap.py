@@ -15,6 +15,7 @@ from pathlib import Path
 from cli.commands import UsageError
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
 from runtime.swap import SERVICE, replace_governor, switch_policy
+from runtime.swap_report import swap_lines
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,14 +56,5 @@ def run_swap(args: argparse.Namespace) -> int:
             result = switch_policy(session, settings.namespace, args.policy, args.timeout, settings.run_id)
     finally:
         session.close()
-    if args.json:
-        print(json.dumps(result))
-    elif args.replace:
-        old, new = result["old"], result["new"]
-        print(f"decision: {'none' if old is None else old['instance'] + ' (' + str(old['policy']) + ')'} → "
-              f"{new['instance']} ({new['policy']}, epoch {new['epoch']}); old governor: "
-              f"{result['old_stopped'] or 'none'}")
-    else:
-        for s in result["instances"]:
-            print(f"decision {s['instance']} ({s['role']}, epoch {s['epoch']}): {s['old']} → {s['new']}")
+    print(json.dumps(result) if args.json else "\n".join(swap_lines(result)))
     return 0

@@ -14,7 +14,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="MCAP file to write (replaced if it exists); optional with --foxglove")
     p.add_argument("--foxglove", type=int, metavar="PORT", default=None,
                    help="also serve the scene and telemetry live over the Foxglove WebSocket protocol on PORT "
-                   "(0: any free port)")
+                   "(0: any free port), with the run's decision controls (services swap_policy, hand_over; "
+                   "parameters)")
     p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST",
                    help="interface of the live view (default localhost only)")
     p.add_argument("--numbered", action="store_true",
@@ -49,7 +50,7 @@ def live_view(args: argparse.Namespace, p: argparse.ArgumentParser) -> LiveView 
         return None
     try:
         live = LiveView(args.foxglove_host, args.foxglove)
-    except RuntimeError as err:  # the SDK's error for a port in use
-        p.error(f"--foxglove {args.foxglove}: {err}")
+    except OSError as err:  # the port is taken, or the host is none of this machine's
+        p.error(f"--foxglove {args.foxglove}: {err.strerror or err}")
     print(f"foxglove live view on ws://{args.foxglove_host}:{live.port}", flush=True)
     return live

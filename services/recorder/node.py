@@ -23,7 +23,7 @@ from services.recorder.cycle import FlushClock
 from services.recorder.flags import add_arguments, check_output, live_view
 from services.recorder.live import LiveView
 from services.recorder.log import LogWriter
-from services.recorder.scene import SCENE_ROOT, view_channels
+from services.recorder.scene import view_channels
 
 NAME = "recorder"
 
@@ -41,20 +41,20 @@ class RecorderNode:
         rt.subscribe_raw(topics.ALL_FCP, self.on_sample, maxlen=config.queue)
         rt.add_admin("recorded", self.on_recorded)
         notes = [] if out is None else [f"recording {out}"]
-        if live is not None:
-            for m in view_channels(rt.namespace):
-                live.advertise(self.core.channels.view(m))
+        if live is not None:  # its channels advertised before any data, and the run's controls
+            live.attach(rt, [self.core.channels.view(m) for m in view_channels(rt.namespace)])
             notes.append(f"foxglove live view on port {live.port}")
         rt.set_stats(notes=notes)
 
     def on_sample(self, raw: RawSample) -> None:
         if self.finished:
             return
-        for entry in self.core.ingest(raw.key, raw.payload, raw.arrival_ns):
-            if self.writer is not None:
+        entries = self.core.ingest(raw.key, raw.payload, raw.arrival_ns)
+        if self.writer is not None:
+            for entry in entries:
                 self.writer.write(entry)
-            if self.live is not None and entry.channel.topic.startswith(SCENE_ROOT + "/"):
-                self.live.log(entry)
+        if self.live is not None:
+            self.live.feed(raw.key, entries)
         if self.writer is not None and self.clock.wrote(time.monotonic()):
             self.flush()
 
