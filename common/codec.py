@@ -35,6 +35,10 @@ class DecodeError(ValueError):
     """A payload that is not a valid message of the expected type; str() is a short reason."""
 
 
+ARRAY_KEYWORD = "fcpArray"
+"""The JSON Schema annotation of a numeric array field (see `_WireArray.__get_pydantic_json_schema__`)."""
+
+
 class _WireArray:
     """Pydantic type for a read-only numpy array carried as little-endian bytes.
 
@@ -58,7 +62,15 @@ class _WireArray:
         )
 
     def __get_pydantic_json_schema__(self, schema: Any, handler: Any) -> dict[str, Any]:
-        return {"type": "string", "format": "binary", "description": f"{self.what} as little-endian {self.dtype.name}"}
+        """A string of bytes (a msgpack `bin` on the wire) and, under ARRAY_KEYWORD, how to read it: element type,
+        byte order, shape (None: as many rows as the bytes hold) and row-major order, so that a reader which
+        has only the schema (an MCAP log's) rebuilds the array."""
+        shape: list[int | None] = [None] if self.ncols is None else [None, self.ncols]
+        rows = "" if self.ncols is None else f", rows of {self.ncols}"
+        return {"type": "string", "format": "binary",
+                "description": f"{self.what} as little-endian {self.dtype.name}{rows}, row-major",
+                ARRAY_KEYWORD: {"elementType": self.dtype.name, "byteOrder": "little", "shape": shape,
+                                "order": "row-major"}}
 
     def _serialize(self, a: np.ndarray, info: Any) -> Any:
         return a.tolist() if info.mode == "json" else a.tobytes()

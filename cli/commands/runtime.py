@@ -13,6 +13,8 @@ import threading
 import time
 from pathlib import Path
 
+import zenoh
+
 from cli.commands import UsageError, fmt_num, scenario_arg
 from common import topics
 from common.codec import DecodeError, decode
@@ -31,6 +33,7 @@ from common.transport import (
 )
 from runtime.node_common import die_with_parent
 from runtime.supervisor import PIPELINE, RECORDER, SERVICES, STOP_GRACE, ServiceSpec, Supervisor
+from runtime.swap import governor_states
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import recorded_counts
 
@@ -395,6 +398,15 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
+def _governors(session: zenoh.Session, settings: ZenohSettings, alive: list, args: argparse.Namespace
+               ) -> dict[str, dict]:
+    """Each live decision instance's policy, role and epoch (its `policy` admin answer, as `fcp swap` reads it)."""
+    if not any(a.service == "decision" for a in alive):
+        return {}
+    states, _ = governor_states(session, settings.namespace, timeout=args.timeout, run_id=settings.run_id)
+    return {str(g["instance"]): {k: g.get(k) for k in ("policy", "role", "epoch")} for g in states}
+
+
 def run_status(args: argparse.Namespace) -> int:
     settings = ZenohSettings.from_args(args)
     try:
@@ -405,6 +417,7 @@ def run_status(args: argparse.Namespace) -> int:
         alive = list_alive(session, settings.namespace, timeout=args.timeout)
         diags = {(d.service, d.instance): d
                  for d in query_status(session, settings.namespace, timeout=args.timeout, run_id=settings.run_id)}
+        governors = _governors(session, settings, alive, args) if args.service in (None, "decision") else {}
     finally:
         session.close()
     instances: list[dict] = []
@@ -419,6 +432,7 @@ def run_status(args: argparse.Namespace) -> int:
             "run_id": d.header.run if d else None, "alive": True,
             "published": d.published if d else 0, "received": d.received if d else 0,
             "rejected": d.rejected if d else 0, "rates_hz": dict(d.rates_hz) if d else {},
+            **(governors.get(a.instance, {}) if a.service == "decision" else {}),
         })
     # by name, the first instance of each (a replacement governor beside the old one: both in `instances`)
     services: dict[str, dict] = {}
@@ -432,6 +446,7 @@ def run_status(args: argparse.Namespace) -> int:
             print(f"no live {what} in namespace {settings.namespace}")
         for s in instances:
             rates = ", ".join(f"{k.split('/')[-1]} {v:.1f} Hz" for k, v in s["rates_hz"].items())
+            governs = f"  {s['role']}, policy {s['policy']}, epoch {s['epoch']}" if "policy" in s else ""
             print(f"{s['service']:16s} {s['instance']:24s} run {s['run_id'] or '-'}  pid {s['pid']}  "
-                  f"pub {s['published']}  rx {s['received']}  rejected {s['rejected']}  {rates}")
+                  f"pub {s['published']}  rx {s['received']}  rejected {s['rejected']}  {rates}{governs}")
     return 1 if args.service is not None and not services else 0

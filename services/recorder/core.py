@@ -4,7 +4,9 @@ Pure: payloads in (key, bytes, receipt time), `Entry`s out; the node writes them
 package. Every key gets one channel, message encoding `msgpack`; a key whose message type is
 known (`common.messages.message_for_key`) gets a `jsonschema` schema generated from the pydantic
 model with `$defs` inlined. The schemas describe the msgpack data model, where a numeric array is
-a `bin` value: in JSON terms a base64 string (`wire_jsonable` makes that mapping). A payload that
+a `bin` value: in JSON terms a base64 string (`wire_jsonable` makes that mapping), annotated with
+its element type, byte order and shape (`common.codec.ARRAY_KEYWORD`), so the file alone is enough
+to decode it. A payload that
 does not validate goes, unchanged, to a schemaless channel under `REJECTED_PREFIX`; a key with no
 known message type to a schemaless channel of its own.
 
@@ -24,7 +26,7 @@ from typing import Any, cast
 from pydantic import BaseModel
 
 from common import topics
-from common.codec import DecodeError, decode
+from common.codec import ARRAY_KEYWORD, DecodeError, decode
 from common.messages import Stamped, message_for_key
 from services.recorder.config import RecorderConfig
 from services.recorder.scene import SCENE_SCHEMA, SceneBuilder, TelemetryBuilder, ViewMessage
@@ -78,10 +80,17 @@ def _binary_as_base64(node: Any) -> Any:
     return node
 
 
+WIRE_NOTE = (f"Message encoding msgpack (a map of this schema's properties). A field of format binary is a msgpack "
+             f"bin (in this schema's JSON terms a base64 string) that packs a numeric array as its {ARRAY_KEYWORD!r} "
+             "annotation says: elementType (float64, uint32), byteOrder, shape (null: as many rows as the bytes "
+             "hold) and order (row-major).")
+
+
 def message_schema(model: type[BaseModel]) -> dict[str, Any]:
-    """The self-contained JSON Schema (2020-12) of a message as it travels (its serialised dump)."""
+    """The self-contained JSON Schema (2020-12) of a message as it travels (its serialised dump); `$comment`
+    says how the msgpack payload maps onto it, each array field's annotation how to read its bytes."""
     schema = _binary_as_base64(inline_refs(model.model_json_schema(mode="serialization")))
-    return {"$schema": JSON_SCHEMA_DIALECT, **schema}
+    return {"$schema": JSON_SCHEMA_DIALECT, "$comment": WIRE_NOTE, **schema}
 
 
 def wire_jsonable(obj: Any) -> Any:

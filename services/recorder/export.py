@@ -27,7 +27,7 @@ from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
-from common.codec import DecodeError, decode
+from common.codec import ARRAY_KEYWORD, DecodeError, decode
 from common.messages import message_for_key
 from services.recorder.core import JSON_SCHEMA_DIALECT, MESSAGE_ENCODING, PROFILE, inline_refs
 from services.recorder.log import LogError
@@ -72,9 +72,10 @@ def foxglove_schema(node: Mapping[str, Any]) -> dict[str, Any]:
     if inner is not None:
         return {**foxglove_schema(inner), **_notes(node)}
     if _is_binary(node):
-        desc = node.get("description", "")
+        shape = node.get(ARRAY_KEYWORD, {}).get("shape", [None])
+        rows = f", {shape[1]} numbers a row" if len(shape) > 1 else ""
         return {"type": "array", "items": {"type": "number"},
-                "description": f"{desc}, flattened row-major".lstrip(", ")}
+                "description": f"{node.get('description', '')} (flattened row-major{rows})".lstrip()}
     kind = node.get("type")
     if kind == "object" and "properties" in node:
         props = node["properties"]

@@ -83,6 +83,7 @@ SCENE_TOPICS = ("route", "ego", "trajectory", "obstacles", "corridor", "path")
 TRANSFORM_TOPIC = "tf"
 POSES_TOPIC = "path_poses"  # the local path's knots as poses (x, y, yaw): arrows in the 3D panel
 TELEMETRY_TOPIC = "telemetry"
+_KEEP_CYCLES = 32  # cycles whose stage stamps (telemetry) and partition policies (corridors) are held
 
 
 def view_channels(namespace: str) -> list[ViewMessage]:
@@ -169,6 +170,8 @@ class SceneBuilder:
         self.states = 0
         self.sides: dict[str, str] = {}  # from the newest Partition
         self.partition_cycle: int | None = None
+        # (governor, epoch, cycle) → policy of the recent partitions, for the corridors built from them
+        self.policies: OrderedDict[tuple[str, int, int], str] = OrderedDict()
 
     def topic(self, what: str) -> str:
         return f"{SCENE_ROOT}/{self.ns}/{what}"
@@ -181,6 +184,9 @@ class SceneBuilder:
             return self._state(msg, t_ns)
         if isinstance(msg, PartitionMsg):
             self.sides, self.partition_cycle = sides(msg), msg.header.cycle
+            self.policies[(msg.governor, msg.epoch, msg.header.cycle)] = msg.policy
+            while len(self.policies) > _KEEP_CYCLES:
+                self.policies.popitem(last=False)
             return []
         if isinstance(msg, FrenetObstaclesMsg):
             return self._obstacles(msg, t_ns) if self.ref is not None else []
@@ -267,8 +273,12 @@ class SceneBuilder:
         n = len(s)
         assert self.ref is not None  # drawn once the route is known
         xy = self.ref.to_cartesian(np.r_[s, s], np.r_[msg.d_lb, msg.d_ub])
-        ent = _entity("corridor", t_ns, lines=[_line(xy[:n], LOWER, w), _line(xy[n:], UPPER, w)],
-                      metadata={"cycle": str(msg.header.cycle), "blocked_knots": str(sum(msg.blocked))})
+        # whose corridor it is: the governor and epoch bounds followed, the policy of the partition it was built from
+        source = msg.header.cycle if msg.partition_cycle is None else msg.partition_cycle
+        meta = {"cycle": str(msg.header.cycle), "blocked_knots": str(sum(msg.blocked)),
+                "governor": msg.governor or "none", "epoch": str(msg.epoch),
+                "policy": self.policies.get((msg.governor, msg.epoch, source), "unknown")}
+        ent = _entity("corridor", t_ns, lines=[_line(xy[:n], LOWER, w), _line(xy[n:], UPPER, w)], metadata=meta)
         return [_proto(self.topic("corridor"), _update([ent], t_ns))]
 
     def _path(self, msg: LocalPathMsg, t_ns: int) -> list[ViewMessage]:
@@ -287,7 +297,6 @@ STATUS_CODE: Mapping[str, int] = {"optimal": 0, "slacked": 1, "fallback": 2, "bl
 #: Stage latencies [ms] from the header stamps of one cycle: (name, from channel, to channel).
 STAGES = (("perception", "objects", "frenet"), ("decision", "frenet", "partition"),
           ("bounds", "partition", "corridor"), ("optimizer", "corridor", "path"), ("total", "objects", "path"))
-_KEEP_CYCLES = 32  # cycles whose stage stamps are held until their path arrives
 
 
 def _n(description: str, kind: str = "number") -> dict[str, str]:

@@ -12,13 +12,19 @@ from pathlib import Path
 import msgpack
 import pytest
 
+from mcap.reader import make_reader
+
 from common import topics
-from common.messages import CommandMsg, Header
+from common.codec import decode
+from common.messages import CommandMsg, Header, message_for_key
 from common.transport import ServiceRuntime, ZenohSettings, list_alive, query_admin
 from services.recorder.log import read_log, run_metadata
 from services.recorder.summary import recorded_counts
 
 ROOT = Path(__file__).parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "services" / "recorder"))
+from schema_reader import plain, read_payload  # noqa: E402
+
 STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge")
 
 pytestmark = pytest.mark.integration
@@ -72,6 +78,23 @@ def test_fcp_record_rejects_a_missing_folder(tmp_path):
 def test_run_record_has_every_published_message_at_10_hz(recorded_run, recorded_all_published):
     _check_recorded(recorded_run.log, recorded_run.report, recorded_run.rate_hz, recorded_run.goal_s,
                     recorded_all_published)
+
+
+def test_every_fcp_channel_of_a_run_decodes_from_the_files_schemas_alone(recorded_run):
+    """A reader with only the file (mcap, msgpack, numpy and each channel's schema: element type, byte order and
+    shape of every array) gets every message of every fcp/* channel exactly as the codec decodes it."""
+    counts: dict[str, int] = {}
+    with open(recorded_run.log, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if not channel.topic.startswith("fcp/"):
+                continue
+            assert channel.message_encoding == "msgpack" and schema.encoding == "jsonschema", channel.topic
+            got = read_payload(message.data, json.loads(schema.data))
+            assert plain(got) == decode(message.data, message_for_key(channel.topic)).model_dump(mode="json")
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    planned = [topics.reference("ego"), topics.objects("ego"), topics.frenet_obstacles("ego"),
+               topics.corridor("ego"), topics.local_path("ego")]
+    assert all(counts.get(k, 0) > 0 for k in planned), counts
 
 
 def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_published):

@@ -43,6 +43,7 @@ from services.recorder.scene import LOWER, UPPER, telemetry_schema, view_channel
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from foxglove_rules import json_schema_problems, protobuf_class  # noqa: E402
+from schema_reader import plain, read_payload  # noqa: E402
 
 SCENARIO = "scenarios/paper_comparative.json"
 NS = "ego"
@@ -106,6 +107,24 @@ def test_recorded_messages_validate_against_their_channel_schema(cycle_messages)
         for e in entries[1:]:  # viewer messages, decoded as Foxglove decodes them
             decode_view(e)
     assert core.tally.recorded == dict.fromkeys(cycle_messages, 1)
+
+
+def test_every_array_field_is_decoded_from_its_channel_schema_alone(cycle_messages):
+    """Element type, byte order and shape are in the schema: a reader with only the log rebuilds every array
+    (of every field that has one in a real cycle, optional ones included) exactly as the codec does."""
+    core = RecorderCore(RecorderConfig())
+    got = {}
+    for key, msg in cycle_messages.items():
+        main = core.ingest(key, encode(msg), 42)[0]
+        got[key] = read_payload(main.data, json.loads(main.channel.schema.data))
+        assert plain(got[key]) == msg.model_dump(mode="json"), key
+    route, corridor = got[topics.reference(NS)], got[topics.corridor(NS)]
+    assert route["waypoints"].dtype == np.dtype("<f8") and route["waypoints"].shape[1] == 2
+    assert corridor["d_lb"].shape == (len(cycle_messages[topics.corridor(NS)].s),)
+    obstacles = got[topics.frenet_obstacles(NS)]["static"]
+    assert obstacles and all(o["outline"].ndim == 2 for o in obstacles)
+    knots = [o["predicted_knots"] for o in got[topics.frenet_obstacles(NS)]["dynamic"] if o["predicted_knots"] is not None]
+    assert all(k.dtype == np.dtype("<u4") for k in knots)
 
 
 def test_schema_rejects_a_message_of_another_type(cycle_messages):
@@ -207,6 +226,34 @@ def test_obstacles_are_coloured_by_the_governors_side(cycle_messages):
     tel = views[f"scene/{NS}/telemetry"]
     assert {(s["id"], s["side"]) for s in tel["sides"]} == {(ids[0], "lower"), (ids[1], "upper")}
     assert tel["governor"] == "g" and tel["policy"] == "cost"
+
+
+def test_corridor_names_its_governor_epoch_and_the_policy_of_its_partition(cycle_messages):
+    """During a hand-over two governors partition the same cycle; a corridor names the one bounds followed, and
+    the policy of that partition (of an older cycle when bounds held a silent governor's last partition)."""
+    corridor = cycle_messages[topics.corridor(NS)]
+    core = RecorderCore()
+    core.ingest(topics.reference(NS), encode(cycle_messages[topics.reference(NS)]), 1)
+
+    def partition(cycle: int, governor: str, epoch: int, policy: str) -> None:
+        msg = PartitionMsg(header=_header(cycle=cycle), lower=[], upper=[], risk=[], blocked=[], policy=policy,
+                           governor=governor, epoch=epoch)
+        core.ingest(topics.partition(NS), encode(msg), 1)
+
+    def shown(cycle: int, **update) -> dict[str, str]:
+        msg = corridor.model_copy(update={"header": _header(cycle=cycle), **update})
+        [e] = [e for e in core.ingest(topics.corridor(NS), encode(msg), 1)[1:] if e.channel.topic.endswith("corridor")]
+        return {m["key"]: m["value"] for m in decode_view(e)["entities"][0]["metadata"]}
+
+    partition(10, "old", 1, "cost")
+    partition(10, "new", 2, "risk")
+    assert shown(10, governor="old", epoch=1) | {"cycle": "-"} == {
+        "cycle": "-", "blocked_knots": "0", "governor": "old", "epoch": "1", "policy": "cost"}
+    assert shown(10, governor="new", epoch=2)["policy"] == "risk"
+    partition(11, "new", 2, "hysteresis")
+    assert shown(12, governor="new", epoch=2, partition_cycle=11)["policy"] == "hysteresis"  # held from cycle 11
+    closed = shown(13, governor="", epoch=0, blocked=[True] * len(corridor.s))
+    assert (closed["governor"], closed["policy"]) == ("none", "unknown")
 
 
 def test_telemetry_gives_stage_latencies_from_the_cycles_stamps(cycle_messages):
