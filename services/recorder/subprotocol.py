@@ -85,7 +85,7 @@ class SubprotocolAdapter:
         self._loop = asyncio.new_event_loop()
         self._server: asyncio.AbstractServer | None = None
         self._writers: set[asyncio.StreamWriter] = set()
-        self.connections = {"legacy": 0, "sdk": 0}  # handshakes passed on, by the subprotocol the client got
+        self.connections: dict[str, int] = {}  # handshakes answered, by the subprotocol the client got ("refused")
         started = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(started,), name="foxglove-subprotocol", daemon=True)
         self._thread.start()
@@ -115,8 +115,11 @@ class SubprotocolAdapter:
                 _no_delay(w)
             server_w.write(request.head)
             answer = await server_r.readuntil(_END)
-            client_w.write(rewrite_response(answer) if request.legacy else answer)
-            self.connections["legacy" if request.legacy else "sdk"] += 1
+            if request.legacy:
+                answer = rewrite_response(answer)
+            client_w.write(answer)
+            chosen = (offered(answer) or ["refused"])[0]
+            self.connections[chosen] = self.connections.get(chosen, 0) + 1
             pipes = [asyncio.ensure_future(_pipe(client_r, server_w)), asyncio.ensure_future(_pipe(server_r, client_w))]
             # either side closing ends the connection: a WebSocket needs no half-open TCP
             _, pending = await asyncio.wait(pipes, return_when=asyncio.FIRST_COMPLETED)
