@@ -11,7 +11,6 @@ from pathlib import Path
 
 import msgpack
 import pytest
-
 from mcap.reader import make_reader
 
 from common import topics

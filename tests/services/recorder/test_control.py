@@ -92,7 +92,8 @@ def test_a_viewer_switches_this_runs_governors_and_is_refused_what_it_may_not_do
 
         answer = control.call(SWAP_POLICY, b'{"policy": "risk"}', client=7)
         assert answer["ok"] and answer["text"] == "decision dg-ours (active, epoch 1): cost → risk"
-        assert [(s["instance"], s["old"], s["new"]) for s in answer["result"]["instances"]] == [("dg-ours", "cost", "risk")]
+        switched = [(s["instance"], s["old"], s["new"]) for s in answer["result"]["instances"]]
+        assert switched == [("dg-ours", "cost", "risk")]
         assert control.parameters()[POLICY] == "risk"
         wait_for(lambda: viewer.published and viewer.published[-1][POLICY] == "risk", timeout=TIMEOUT,
                  what="the parameter update")
@@ -127,8 +128,8 @@ def test_a_viewer_switches_this_runs_governors_and_is_refused_what_it_may_not_do
         assert control.parameters()[POLICY] == "hysteresis"
 
         # every call, refused ones too, is an AdminEvent of the recorder's (what the MCAP log holds)
-        events = wait_for(lambda: len(h.got(topics.events(ns, "recorder"))) >= 6 and h.got(topics.events(ns, "recorder")),
-                          timeout=TIMEOUT, what="the recorder's events")
+        key = topics.events(ns, "recorder")
+        events = wait_for(lambda: len(h.got(key)) >= 6 and h.got(key), timeout=TIMEOUT, what="the recorder's events")
         assert [(e.event, e.detail["ok"], e.detail["client"]) for e in events] == [
             ("swap_policy", "true", "7"), ("swap_policy", "false", "7"), ("set_parameters", "false", "8"),
             ("set_parameters", "false", "8"), ("set_parameters", "true", "8"), ("swap_policy", "false", "9")]
