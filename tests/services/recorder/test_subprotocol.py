@@ -122,7 +122,6 @@ def test_clients_of_both_subprotocols_at_once_see_the_same_channels_and_messages
         socket.create_connection(("127.0.0.1", live.port), timeout=2.0).close()
 
 
-def test_a_taken_port_is_an_os_error_and_leaves_no_server_behind():
-    with socket.create_server(("127.0.0.1", 0)) as taken:
-        with pytest.raises(OSError):
-            LiveView("127.0.0.1", taken.getsockname()[1])
+def test_a_taken_port_is_an_os_error():
+    with socket.create_server(("127.0.0.1", 0)) as taken, pytest.raises(OSError):
+        LiveView("127.0.0.1", taken.getsockname()[1])
