@@ -39,7 +39,8 @@ UNITS: dict[str, tuple[str, ...]] = {
                  "tests/deploy/test_multihost.py",  # 15 s
                  "tests/deploy/test_containers.py",  # 60 s; its images are made meanwhile (.ci/run)
                  "tests/integration/test_run.py",  # 12 s
-                 "tests/integration/test_isolation.py"),  # 8 s
+                 "tests/integration/test_isolation.py",  # 8 s
+                 "tests/integration/test_live_view.py"),  # 26 s (+ npm ci, 3-7 s, the first time)
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
     "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
     "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s

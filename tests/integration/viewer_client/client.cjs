@@ -33,7 +33,7 @@ const channels = new Map(); // channel id -> {topic, decode}
 const bySubscription = new Map(); // subscription id -> channel id
 const services = new Map(); // name -> service id
 const calls = new Map(); // call id -> service name
-const stats = new Map(); // topic -> {messages, decoded, errors, bytes, first, last, firstError}
+const stats = new Map(); // topic -> {messages, decoded, errors, bytes, times [s], firstError}
 const records = { corridor: [], telemetry: [], path: [], obstacles: [] }; // per message, in arrival order
 
 function protobufDecoder(channel) {
@@ -104,7 +104,7 @@ client.on("advertise", (advertised) => {
       continue;
     }
     channels.set(ch.id, { topic: ch.topic, decode });
-    stats.set(ch.topic, { messages: 0, decoded: 0, errors: 0, bytes: 0, first: null, last: null, firstError: null });
+    stats.set(ch.topic, { messages: 0, decoded: 0, errors: 0, bytes: 0, times: [], firstError: null });
     bySubscription.set(client.subscribe(ch.id), ch.id);
   }
   emit({ ev: "advertise", topics: advertised.map((ch) => ch.topic) });
@@ -115,8 +115,7 @@ client.on("message", ({ subscriptionId, data }) => {
   const t = Date.now();
   s.messages += 1;
   s.bytes += data.byteLength;
-  s.first ??= t;
-  s.last = t;
+  s.times.push(t / 1e3);
   const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
   try {
     keep(ch.topic, ch.decode(bytes), t);
