@@ -11,6 +11,7 @@ first use and again whenever the lock file changes.
 from __future__ import annotations
 
 import asyncio
+import base64
 import hashlib
 import json
 import os
@@ -179,7 +180,7 @@ class SdkViewer:
         if op["op"] == "advertise":
             for ch in op["channels"]:
                 if ch["encoding"] == "protobuf":
-                    cls = protobuf_class(ch["schemaName"], __import__("base64").b64decode(ch["schema"]))
+                    cls = protobuf_class(ch["schemaName"], base64.b64decode(ch["schema"]))
                     decoders[ch["id"]] = (ch["topic"], cls.FromString)
                 else:
                     validator = jsonschema.Draft202012Validator(json.loads(ch["schema"]))
@@ -402,6 +403,7 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         busy = sdk.call("hand_over", 7, json.dumps({"policy": "cost"}).encode()).get(timeout=TIMEOUT)
         assert not busy["ok"] and busy["error"].startswith("refused: hand_over hysteresis is running"), busy
         assert time.monotonic() - t0 < 5.0  # refused at once, not after the running hand-over
+        refused_s = time.monotonic() - t0
         handed = js.next("response", "the hand-over's answer", lambda e: e["call"] == 2)["data"]
         assert handed["ok"], handed
         new = handed["result"]["new"]
@@ -409,6 +411,8 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         assert new["supervised"] and new["policy"] == "hysteresis" and new["epoch"] == 2
         assert handed["text"] == (f"decision: {first_gov} (risk) → {new['instance']} (hysteresis, epoch 2); "
                                   "old governor: shutdown")
+        print(f"hand_over: {new['instance']} governed {handed['result']['take_over_s']} s after the supervisor started "
+              f"it; the second hand_over refused in {refused_s:.2f} s")
         js.send(op="get", id="handed")
         handed_params = {p["name"]: p["value"] for p in js.next("parameters", "the parameters after the hand-over",
                                                                 lambda e: e["id"] == "handed")["parameters"]}
