@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from services.recorder.live import LiveView
@@ -51,6 +52,6 @@ def live_view(args: argparse.Namespace, p: argparse.ArgumentParser) -> LiveView 
     try:
         live = LiveView(args.foxglove_host, args.foxglove)
     except OSError as err:  # the port is taken, or the host is none of this machine's
-        p.error(f"--foxglove {args.foxglove}: {err.strerror or err}")
+        p.error(f"--foxglove {args.foxglove}: {os.strerror(err.errno) if err.errno else err}")
     print(f"foxglove live view on ws://{args.foxglove_host}:{live.port}", flush=True)
     return live

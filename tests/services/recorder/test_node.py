@@ -7,6 +7,7 @@ import json
 import signal
 import socket
 import struct
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -217,3 +218,13 @@ def test_live_view_serves_scene_and_telemetry_over_the_foxglove_protocol(zenoh_s
                 jsonschema.validate(json.loads(data), json.loads(ch["schema"]))
     assert got[f"scene/{ns}/route"][0]["schemaName"] == "foxglove.SceneUpdate"
     assert json.loads(got[f"scene/{ns}/telemetry"][1])["cycle"] == 5
+
+
+def test_a_taken_live_view_port_is_one_line_and_exit_2(zenoh_settings):
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        proc = subprocess.run([sys.executable, "-m", "services.recorder", "--connect", zenoh_settings.connect[0],
+                               "--namespace", zenoh_settings.namespace, "--foxglove", str(port)],
+                              capture_output=True, text=True, timeout=TIMEOUT, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [f"fcp service recorder: error: --foxglove {port}: Address already in use"]
