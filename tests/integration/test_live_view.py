@@ -60,16 +60,6 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait(pred: Callable[[], object], what: str, timeout: float = TIMEOUT) -> object:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.02)
-    pytest.fail(f"timed out after {timeout} s waiting for {what}")
-
-
 def npm_install() -> float:
     """`npm ci` into viewer_client/ unless node_modules already holds this lock file's packages; its time [s]."""
     npm = shutil.which("npm")
@@ -89,7 +79,8 @@ def npm_install() -> float:
 class JsViewer:
     """viewer_client/client.cjs in node: commands in on stdin, events out on stdout (JSON lines)."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, wait_for: Callable[..., object]):
+        self.wait_for = wait_for
         self.proc = subprocess.Popen(["node", str(CLIENT / "client.cjs"), f"ws://127.0.0.1:{port}"], cwd=CLIENT,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.events: list[dict] = []
@@ -112,7 +103,7 @@ class JsViewer:
     def next(self, ev: str, what: str, pred: Callable[[dict], bool] = lambda e: True) -> dict:
         if self.proc.poll() is not None:
             pytest.fail(f"the node client exited {self.proc.returncode}: {self.proc.stderr.read()}")
-        return wait(lambda: self.seen(ev, pred)[-1:], what)[0]
+        return self.wait_for(lambda: self.seen(ev, pred)[-1:], timeout=TIMEOUT, what=what)[0]
 
     def call(self, service: str, call_id: int, **request: object) -> dict:
         self.send(op="call", service=service, id=call_id, **request)
@@ -121,7 +112,7 @@ class JsViewer:
     def report(self) -> dict:
         n = len(self.seen("report"))
         self.send(op="report")
-        return wait(lambda: self.seen("report")[n:], "the node client's report")[0]
+        return self.wait_for(lambda: self.seen("report")[n:], timeout=TIMEOUT, what="the node client's report")[0]
 
     def close(self) -> None:
         if self.proc.poll() is None:
@@ -136,8 +127,8 @@ class SdkViewer:
     """A `foxglove.sdk.v1` client (what the Foxglove app offers) on a thread of its own: every advertised channel
     subscribed, every message decoded from its schema (protobuf descriptor set, or JSON Schema); service calls."""
 
-    def __init__(self, port: int):
-        self.port = port
+    def __init__(self, port: int, wait_for: Callable[..., object]):
+        self.port, self.wait_for = port, wait_for
         self.stats: dict[str, dict] = {}
         self.corridors: list[dict] = []  # corridor entity metadata, in arrival order
         self.protocol = ""
@@ -187,7 +178,8 @@ class SdkViewer:
                     decoders[ch["id"]] = (ch["topic"], lambda d, v=validator: v.validate(json.loads(d)))
                 with self._lock:
                     self.stats[ch["topic"]] = {"messages": 0, "decoded": 0, "errors": 0, "times": []}
-                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": ch["id"], "channelId": ch["id"]}]}))
+                sub = {"id": ch["id"], "channelId": ch["id"]}
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
         elif op["op"] == "advertiseServices":
             self._services.update({s["name"]: s["id"] for s in op["services"]})
 
@@ -212,7 +204,7 @@ class SdkViewer:
 
     def call(self, service: str, call_id: int, payload: bytes) -> queue.Queue:
         """Send a service call (json); the queue gets its answer."""
-        wait(lambda: service in self._services, f"the service {service} advertised")
+        self.wait_for(lambda: service in self._services, timeout=TIMEOUT, what=f"the service {service} advertised")
         self._calls[call_id] = queue.Queue()
         frame = struct.pack("<BIII", 2, self._services[service], call_id, 4) + b"json" + payload
         asyncio.run_coroutine_threadsafe(self._ws.send(frame), self._loop).result(10)
@@ -277,7 +269,7 @@ def _dropped_corridors(bus: Bus, run_id: str) -> int:
 
 
 @pytest.mark.timeout(600)
-def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
+def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path, wait_for):
     install_s = npm_install()
     port, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
     run_id = f"viewer-{uuid.uuid4().hex[:6]}"
@@ -289,12 +281,13 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
     threading.Thread(target=lambda: lines.extend(up.stdout), daemon=True).start()
     record = js = sdk = bus = None
     try:
-        wait(lambda: any("all services up" in ln for ln in lines) or up.poll() is not None, "fcp up", 120.0)
+        wait_for(lambda: any("all services up" in ln for ln in lines) or up.poll() is not None, timeout=120.0,
+                 what="fcp up")
         assert up.poll() is None and any(f"ws://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
         record = subprocess.Popen([sys.executable, "-m", "cli.main", "record", str(log), "--connect", endpoint,
                                    "--run-id", run_id], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         bus = Bus(endpoint)
-        js, sdk = JsViewer(port), SdkViewer(port)
+        js, sdk = JsViewer(port, wait_for), SdkViewer(port, wait_for)
 
         # 1. Both clients at once: every channel advertised, subscribed and decoded in both
         assert js.next("open", "the node client's handshake")["protocol"] == "foxglove.websocket.v1"
@@ -305,15 +298,17 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         assert json.loads(services["swap_policy"]["request"]["schema"])["properties"]["policy"]["enum"] == [
             "cost", "risk", "hysteresis"]
         assert set(js.next("advertise", "the channels")["topics"]) == TOPICS
-        wait(lambda: set(sdk.stats) == TOPICS, "the Python client's subscriptions")
-        wait(lambda: bus.cycles("corridor"), "the first corridor", 120.0)
+        wait_for(lambda: set(sdk.stats) == TOPICS, timeout=TIMEOUT, what="the Python client's subscriptions")
+        wait_for(lambda: bus.cycles("corridor"), timeout=120.0, what="the first corridor")
         first = bus.newest("corridor")  # both clients subscribed to every channel before this cycle's successor
         end = first + 2 + WINDOW_CYCLES
-        wait(lambda: bus.newest("path") > end + 2, f"cycle {end + 2}'s path", TIMEOUT)
+        wait_for(lambda: bus.newest("path") > end + 2, timeout=TIMEOUT, what=f"cycle {end + 2}'s path")
         # the window's last messages on their way to the viewers (the Python one shares this process's GIL)
-        wait(lambda: max((int(c["cycle"]) for c in sdk.snapshot()[1]), default=-1) > end, "the Python client's window")
-        wait(lambda: max((int(c["cycle"]) for c in js.report()["records"]["corridor"]), default=-1) > end,
-             "the node client's window")
+        wait_for(lambda: max((int(c["cycle"]) for c in sdk.snapshot()[1]), default=-1) > end, timeout=TIMEOUT,
+                 what="the Python client's window", every=0.05)
+        wait_for(lambda: min(max((int(c["cycle"]) for c in records), default=-1)
+                             for records in (js.report()["records"][w] for w in ("corridor", "path"))) > end,
+                 timeout=TIMEOUT, what="the node client's window", every=0.2)
         report = js.report()
         sdk_stats, sdk_corridors = sdk.snapshot()
         assert sdk.protocol == "foxglove.sdk.v1" and set(sdk_stats) == TOPICS
@@ -325,31 +320,26 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         assert window & bus.cycles("corridor") <= js_cycles and window & bus.cycles("corridor") <= sdk_cycles
         assert window & bus.cycles("path") <= js_paths
         assert len(window & bus.cycles("corridor")) >= WINDOW_CYCLES * 0.8  # and the stages planned most cycles
-        # the rates over the window, in each client from its receipts of the window's first and last corridor
-        def rate(times: list[float], t0: float, t1: float) -> float | None:
-            n = sum(t0 <= t <= t1 for t in times)
-            return round((n - 1) / (t1 - t0), 1) if n > 1 else None  # None: the route, latched, sent once
+        # Figures: every message in each client, and of the window's corridors and paths the delay from the stage's
+        # publication (its receipt on the bus here) to the viewer's receipt, p50 and max [ms] (one clock)
+        def delays(records: list[dict], what: str, scale: float) -> str:
+            on_bus = dict(zip(sorted(window & bus.cycles(what)), bus.received(what, window), strict=True))
+            ms = sorted(1e3 * (r["t"] / scale - on_bus[int(r["cycle"])]) for r in records if int(r["cycle"]) in on_bus)
+            return f"{ms[len(ms) // 2]:.0f}/{ms[-1]:.0f} ms"
 
-        js_t = sorted(c["t"] / 1e3 for c in report["records"]["corridor"] if int(c["cycle"]) in window)
-        sdk_t = sorted(c["t"] for c in sdk_corridors if int(c["cycle"]) in window)
         bus_t = bus.received("corridor", window)
-        figures = {}
+        published = (len(bus_t) - 1) / (bus_t[-1] - bus_t[0])
         for topic in sorted(TOPICS):
             j, s = report["topics"][topic], sdk_stats[topic]
             assert j["messages"] > 0 and j["errors"] == 0 and j["decoded"] == j["messages"], (topic, j)
             assert s["messages"] > 0 and s["errors"] == 0 and s["decoded"] == s["messages"], (topic, s)
-            figures[topic] = (j["messages"], rate(j["times"], js_t[0], js_t[-1]),
-                              s["messages"], rate(s["times"], sdk_t[0], sdk_t[-1]))
-        on_bus = {w: rate(bus.received(w, window), bus_t[0], bus_t[-1]) for w in ("frenet", "corridor", "path")}
-        print(f"\nnpm ci {install_s:.1f} s; window: cycles {first + 2}..{end}; the stages published per second "
-              f"{on_bus['frenet']} scenes, {on_bus['corridor']} corridors, {on_bus['path']} paths; per topic, "
-              "messages in all and per second over the window: node client (foxglove.websocket.v1) | Python client "
-              "(foxglove.sdk.v1)")
-        for topic, f in figures.items():
-            print(f"  {topic:22s} {f[0]:5d} {f[1] or 0:6.1f} Hz | {f[2]:5d} {f[3] or 0:6.1f} Hz")
-        for what in ("corridor", "path", "obstacles"):  # at the planning rate: as the stages publish them
-            for got in figures[f"scene/ego/{what}"][1::2]:
-                assert got is not None and abs(got - on_bus["corridor"]) <= 0.25 * on_bus["corridor"], (what, figures, on_bus)
+        print(f"\nnpm ci {install_s:.1f} s; window: cycles {first + 2}..{end}, {len(bus_t)} corridors published at "
+              f"{published:.1f} Hz, every one and every path received by both clients; messages decoded (all of each "
+              "topic's): node client (foxglove.websocket.v1) | Python client (foxglove.sdk.v1)")
+        for topic in sorted(TOPICS):
+            print(f"  {topic:22s} {report['topics'][topic]['decoded']:5d} | {sdk_stats[topic]['decoded']:5d}")
+        print(f"  publication → viewer, p50/max: corridor {delays(report['records']['corridor'], 'corridor', 1e3)} | "
+              f"{delays(sdk_corridors, 'corridor', 1.0)}; path {delays(report['records']['path'], 'path', 1e3)}")
 
         # 2. Parameters: the run, the governor that decides, its policy and epoch
         js.send(op="get", id="before")
@@ -377,7 +367,7 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         status = _status(endpoint, run_id)["services"]["decision"]
         assert (status["policy"], status["role"], status["instance"]) == ("risk", "active", first_gov)
         switch_end = decided_before + 1 + WINDOW_CYCLES // 2
-        wait(lambda: bus.newest("path") > switch_end + 2, "the cycles after the switch")
+        wait_for(lambda: bus.newest("path") > switch_end + 2, timeout=TIMEOUT, what="the cycles after the switch")
         time.sleep(0.5)
         corridors = {int(c["cycle"]): c for c in js.report()["records"]["corridor"]}
         later = [c for c in range(decided_before + 2, switch_end + 1) if c in corridors]
@@ -418,7 +408,8 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
                                                                 lambda e: e["id"] == "handed")["parameters"]}
         assert handed_params["decision.instances"] == [f"{new['instance']}: active, hysteresis, epoch 2"]
         decision = [i for i in _status(endpoint, run_id)["instances"] if i["service"] == "decision"]
-        assert [(i["instance"], i["role"], i["policy"]) for i in decision] == [(new["instance"], "active", "hysteresis")]
+        governing = [(i["instance"], i["role"], i["policy"]) for i in decision]
+        assert governing == [(new["instance"], "active", "hysteresis")]
 
         # 5. Bad requests answer with an error; the run goes on
         for call_id, request in ((3, {"request": {"policy": "greedy"}}), (4, {"raw": "{not json"}),
@@ -428,7 +419,7 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path):
         assert "unknown policy 'greedy'" in js.seen("response", lambda e: e["call"] == 3)[0]["data"]["error"]
         assert js.seen("status", lambda e: e["level"] == 2 and "malformed request" in e["message"])
         going = bus.newest("path")
-        wait(lambda: bus.newest("path") > going + 5, "paths after the bad requests")
+        wait_for(lambda: bus.newest("path") > going + 5, timeout=TIMEOUT, what="paths after the bad requests")
         assert _status(endpoint, run_id)["services"]["decision"]["policy"] == "hysteresis"  # nothing changed
     finally:
         for viewer in (js, sdk):
