@@ -37,7 +37,7 @@ RUN_ID, POLICY, GOVERNOR, EPOCH, INSTANCES = "run_id", "decision.policy", "decis
     "decision.instances"
 PARAMETERS = (RUN_ID, POLICY, GOVERNOR, EPOCH, INSTANCES)
 SETTABLE = (POLICY,)
-HAND_OVER_TIMEOUT = 60.0  # [s] a hand-over took 6.5 s p50, 13.7 s at most on a loaded 2-core machine (bench swap)
+HAND_OVER_TIMEOUT = 30.0  # [s] fcp swap's default: a hand-over took 6.5 s p50, 13.7 s at most on a loaded machine
 SWITCH_TIMEOUT = 5.0  # [s] for every governor to answer a policy switch
 QUERY_TIMEOUT = 1.0  # [s] for the governors' states (a parameter read)
 REFRESH_DEBOUNCE = 0.1  # [s] an AdminEvent burst (take_over, handed_over, shutdown) makes one parameter update
@@ -93,7 +93,7 @@ def checked_policy(value: object) -> str:
 def governor_parameters(run_id: str, states: Sequence[Mapping[str, Any]]) -> dict[str, Value]:
     """The parameters from the governors' states (the `policy` admin answers): the run, and the policy,
     instance and epoch of the governor that decides now ("" and 0 when none does), every instance in a line."""
-    active = active_governor(list(states)) or {}
+    active = active_governor([dict(s) for s in states]) or {}
     return {RUN_ID: run_id, POLICY: str(active.get("policy", "")), GOVERNOR: str(active.get("instance", "")),
             EPOCH: int(active.get("epoch", 0)),
             INSTANCES: [f"{s.get('instance')}: {s.get('role')}, {s.get('policy')}, epoch {s.get('epoch')}"
