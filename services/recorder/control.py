@@ -62,9 +62,7 @@ RESPONSE_SCHEMA: dict[str, Any] = {
                                   "policy": {"type": "string"}}},
     },
 }
-SERVICES = {SWAP_POLICY: "switch every governor of the run to a policy from its next cycle (fcp swap decision P)",
-            HAND_OVER: "start a governor with a policy under the run's supervisor, hand over to it, stop the old "
-                       "one (fcp swap decision P --replace)"}
+SERVICES = (SWAP_POLICY, HAND_OVER)  # fcp swap decision P; fcp swap decision P --replace
 
 
 class RequestError(ValueError):
