@@ -51,6 +51,7 @@ from common.transport import TransportError, ZenohSettings, open_session
 from common.usage import UsageError
 from runtime.node_common import PARENT_ENV
 from runtime.procs import processes_of_run, wait_run_ended
+from runtime.sim_clock import clock_state, wait_paused
 from runtime.supervisor import new_run_id
 from runtime.swap import replace_governor, switch_policy
 
@@ -59,14 +60,23 @@ POLICIES = ("risk", "hysteresis", "cost")  # hand-over i starts POLICIES[i % 3],
 KEPT = (ObjectListMsg, FrenetObstaclesMsg, PartitionMsg, CorridorMsg, LocalPathMsg, VehicleStateMsg, AdminEventMsg)
 ROAD_PER_PAIR_M = 70.0  # [m] of road per hand-over + policy switch: ~12 s at paper_comparative's 6 m/s; a
 # hand-over took 6.5 s (p50), 13.7 s at most, with a load average of 9 on 2 cores
+SIM_FIRST_S, SIM_EVERY_S = 2.0, 1.0  # [s] simulated: the first swap as the car nears the parked cars, one a second
+CRUISE_M_S = 6.0  # [m/s] paper_comparative's cruise speed: the road a sim-clock drive needs for its swaps
 
 
 def register_bench(verbs: argparse._SubParsersAction) -> None:
     p = verbs.add_parser("swap", help="process hand-overs and policy switches during a distributed drive")
     p.add_argument("--swaps", type=int, default=100,
                    help="swaps in all, alternately a process hand-over and a policy switch (default 100: 50 + 50)")
+    p.add_argument("--clock", choices=("sim", "wall"), default="sim",
+                   help="sim (default): the drive in lockstep, each swap made with the clock paused between two "
+                   "cycles, every --every simulated seconds: two runs give the same report; wall: real time, the "
+                   "swaps one after the other as fast as they go, on --road-per-pair of road each pair")
+    p.add_argument("--every", type=float, default=SIM_EVERY_S, metavar="S",
+                   help=f"sim clock: simulated seconds between two swaps, the first at {SIM_FIRST_S:g} s "
+                   f"(default {SIM_EVERY_S:g})")
     p.add_argument("--road-per-pair", type=float, default=ROAD_PER_PAIR_M, metavar="M",
-                   help=f"metres of open road per hand-over + switch pair (default {ROAD_PER_PAIR_M:g})")
+                   help=f"wall clock: metres of open road per hand-over + switch pair (default {ROAD_PER_PAIR_M:g})")
     p.add_argument("--log-dir", type=Path, default=None,
                    help="the run's folder: scenario, report, service and governor logs (default: a temporary one)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
@@ -260,11 +270,17 @@ def _wait(pred: Callable[[], object], timeout: float, what: str, run: subprocess
 
 
 def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] = lambda _: None,
-                     road_per_pair: float = ROAD_PER_PAIR_M) -> SwapDrive:
-    """`fcp run` on `long_road(swaps, road_per_pair)` in `workdir`, `swaps` live swaps alternating hand-over and policy
-    switch from the first local path on, then the checks. Nothing of the run is left running on return."""
+                     road_per_pair: float = ROAD_PER_PAIR_M, clock: str = "sim", every: float = SIM_EVERY_S
+                     ) -> SwapDrive:
+    """`fcp run` on a long road in `workdir`, `swaps` live swaps alternating hand-over and policy switch, then the
+    checks. Sim clock: the swaps at SIM_FIRST_S + i·`every` [s] of simulated time, each with the clock paused
+    between two cycles (`--pause-at`, then resumed to the next pause); wall clock: from the first local path on,
+    one after the other, on `road_per_pair` [m] of road a pair. Nothing of the run is left running on return."""
     workdir.mkdir(parents=True, exist_ok=True)
     endpoint, ns, run_id = _free_endpoint(), f"bsw{uuid.uuid4().hex[:8]}", new_run_id()
+    sim = clock == "sim"
+    if sim:  # the road the drive covers until its last swap, twice over
+        road_per_pair = 2.0 * every * CRUISE_M_S * 2.0
     scenario, road = long_road(workdir / "scenario.json", swaps, road_per_pair)
     drive = SwapDrive(run_id=run_id, scenario=scenario, road_m=road)
     report = workdir / "report.json"
@@ -272,7 +288,8 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
         # PARENT_ENV: the run ends with this process however it ends (runtime/node_common.die_with_parent)
         run = subprocess.Popen(
             [sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--report", str(report),
-             "--endpoint", endpoint, "--namespace", ns, "--run-id", run_id, "--log-dir", str(workdir / "logs")],
+             "--endpoint", endpoint, "--namespace", ns, "--run-id", run_id, "--log-dir", str(workdir / "logs"),
+             "--clock", clock, *(["--pause-at", str(SIM_FIRST_S)] if sim else [])],
             stdout=out, stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True,
             env=dict(os.environ, **{PARENT_ENV: str(os.getpid())}))
     settings = ZenohSettings(mode="client", connect=(endpoint,), namespace=ns, run_id=run_id)
@@ -283,6 +300,9 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
         _wait(lambda: log.get(LocalPathMsg), 120.0, "first local path", run)
         for i in range(swaps):
             pair = i // 2
+            if sim and wait_paused(session, ns, run_id, timeout=120.0) is None:
+                drive.error = f"the drive ended before swap {i + 1}"
+                break
             t0 = time.monotonic()
             try:
                 if i % 2 == 0:
@@ -295,13 +315,18 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
                 break
             drive.swaps.append({**result, "took_s": round(time.monotonic() - t0, 3)})
             drive.done_at_ns.append(time.time_ns())
+            if sim:  # on to the next swap's pause (none after the last)
+                after = {"pause": str(SIM_FIRST_S + (i + 1) * every)} if i + 1 < swaps else {}
+                clock_state(session, ns, run_id, resume="", **after)
             what = (f"hand-over to {result['new']['instance']} ({result['policy']}, epoch {result['new']['epoch']})"
                     if result["replace"] else f"policy {result['old']} → {result['new']}")
             progress(f"swap {i + 1}/{swaps}: {what} in {time.monotonic() - t0:.2f} s")
             if run.poll() is not None:
                 drive.error = f"fcp run ended after {i + 1} swaps"
                 break
-        drive.run_rc = run.wait(timeout=road / 2.0 + 180.0)
+        # the wall clock's drive takes its simulated time; the sim clock's as long as the stages take (the bridge's
+        # guard ends a stalled one)
+        drive.run_rc = run.wait(timeout=road / 2.0 + 180.0 if not sim else 3600.0)
         end = log.events("scenario_end", "vehicle_bridge")
         drive.end = end[0] if end else None
         if drive.end is not None:
@@ -361,7 +386,9 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(text, file=sys.stderr, flush=True)
 
-    drive = drive_with_swaps(args.swaps, workdir, progress, args.road_per_pair)
+    if not args.every > 0:
+        raise UsageError("--every must be positive")
+    drive = drive_with_swaps(args.swaps, workdir, progress, args.road_per_pair, args.clock, args.every)
     out = summary(drive, args.swaps)
     if args.json:
         print(json.dumps(out))
