@@ -148,6 +148,28 @@ class RunReport(BaseModel):
                               "answer under the sim clock's guard); null: it ran to its end")
 
 
+WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "services", "run_id", "logs")
+"""Report fields that are not computed by the drive: wall-clock timings, service counters, the run's id and logs."""
+
+
+def drive_differences(a: dict, b: dict) -> list[str]:
+    """The fields in which two run reports (`RunReport` as JSON, `fcp run`'s extras allowed) differ, besides
+    WALL_CLOCK_FIELDS: "field: a != b" each, [] when both drives computed the same — exactly: floats compared
+    bit for bit, as a sim-clock `fcp run` and `fcp sim` of the same scenario and seed give them."""
+
+    def flat(d: dict, prefix: str = "") -> dict[str, object]:
+        out: dict[str, object] = {}
+        for k, v in d.items():
+            name = f"{prefix}{k}"
+            if name in WALL_CLOCK_FIELDS:
+                continue
+            out.update(flat(v, f"{name}.") if isinstance(v, dict) else {name: v})
+        return out
+
+    fa, fb = flat(a), flat(b)
+    return [f"{k}: {fa.get(k)!r} != {fb.get(k)!r}" for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
+
+
 _TIME_TOLERANCE = 1e-6  # [s]
 
 

@@ -135,15 +135,16 @@ def wait_for() -> Callable[..., object]:
     return _wait_for
 
 
-def _check_recorded_all_published(services: dict[str, dict], names: Iterable[str]) -> None:
-    """A run report's `services`: each named service's final `published` count is in the recording, but for
-    the few messages Zenoh dropped on the way (seq gaps the recorder's file shows, at most 1 % of a service's
-    and never its last), and the recorder itself dropped none."""
+def _check_recorded_all_published(services: dict[str, dict], names: Iterable[str], every: bool = True) -> None:
+    """A run report's `services`: each named service's final `published` count is in the recording and the
+    recorder itself dropped none. `every` (a sim-clock run: a step at a time in flight, nothing published while
+    the run stops): all of it, the last message included; else (wall clock) but for the few messages Zenoh
+    dropped on the way (seq gaps the recorder's file shows, at most 1 % of a service's and never its last)."""
     rec = services["recorder"]
     assert rec["dropped"] == 0, rec
     for name in names:
         published, missing = services[name]["published"], rec["missing_by_source"].get(name)
-        assert missing is not None and missing <= max(2, published // 100), (name, missing, published)
+        assert missing is not None and missing <= (0 if every else max(2, published // 100)), (name, missing, published)
         assert rec["recorded_by_source"].get(name, 0) + missing == published, (name, missing, rec)
 
 

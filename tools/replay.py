@@ -272,7 +272,7 @@ def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Ste
                                                             cfg.decision, ego)
         elif governor.policy.name != out.policy:
             governor.policy = decision.make_policy(cfg.decision, out.policy)
-        p = governor.partition(scene.to_scene(), scene.header.stamp_ns * 1e-9)
+        p = governor.partition(scene.to_scene(), scene.header.time())  # the node's clock: simulated or wall
         return PartitionMsg.from_partition(p, out.header, governor=out.governor, epoch=out.epoch)
 
     return step

@@ -130,6 +130,14 @@ class _Subscription:
             return
         rt = self._rt
         parked = (sample, time.time_ns())
+        if self._latest is not None and rt.run_id:
+            # another run's message must not supersede this run's parked one: judged here, before parking
+            why = rt._foreign_payload(sample.payload.to_bytes())
+            if why is not None:
+                with rt._cond:
+                    self.arrived += 1
+                rt._reject(self.key, str(sample.key_expr), why)
+                return
         with rt._cond:
             self.arrived += 1
             if self._latest is not None:

@@ -30,7 +30,7 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="session")
 def recorded_run(tmp_path_factory) -> RecordedRun:
-    """`fcp run --record` of paper_comparative (10 Hz) up to its first obstacle, at twice real time."""
+    """`fcp run --record` of paper_comparative (10 Hz) up to its first obstacle, under the sim clock."""
     tmp = tmp_path_factory.mktemp("recorded_run")
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["goal"]["s"] = 55.0
@@ -39,7 +39,7 @@ def recorded_run(tmp_path_factory) -> RecordedRun:
     log, report = tmp / "L.mcap", tmp / "R.json"
     proc = subprocess.run(
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
-         str(report), "--time-scale", "2", "--endpoint", f"tcp/127.0.0.1:{_free_port()}",
+         str(report), "--endpoint", f"tcp/127.0.0.1:{_free_port()}",
          "--log-dir", str(tmp / "logs")],
         capture_output=True, text=True, cwd=ROOT, timeout=300,
     )

@@ -100,14 +100,14 @@ def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_
     rate_hz, goal_s = 50.0, 50.0
     scenario = json.loads((ROOT / "scenarios" / "paper_comparative.json").read_text())
     scenario["perception"]["rate_hz"] = rate_hz
-    scenario["goal"]["s"] = goal_s  # a shorter drive: the 50 Hz run is real time
+    scenario["goal"]["s"] = goal_s  # a shorter drive: a cycle every control step
     (tmp_path / "tmp").mkdir()
     sc = tmp_path / "scenario.json"
     sc.write_text(json.dumps(scenario))
     log, report = tmp_path / "L.mcap", tmp_path / "R.json"
     proc = subprocess.run(
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
-         str(report), "--time-scale", "1", "--endpoint", f"tcp/127.0.0.1:{free_port()}",
+         str(report), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
          "--log-dir", str(tmp_path / "logs")],
         capture_output=True, text=True, cwd=ROOT, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path / "tmp")},
     )

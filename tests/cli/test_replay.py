@@ -50,7 +50,7 @@ def test_each_stage_replays_to_the_recorded_numbers(run_log, capsys, stage):
     assert code == 0, out
     assert out["passed"] and out["stage"] == stage and out["mismatching_cycles"] == []
     assert out["cycles"] >= 30 and out["skipped"] == 0
-    assert all(v <= 1e-6 for v in out["max_abs"].values()), out["max_abs"]
+    assert all(v == 0.0 for v in out["max_abs"].values()), out["max_abs"]  # a lockstep log: exactly
     if stage == "optimizer":
         assert out["max_abs"]["d"] <= 1e-6 and "solve_ms" not in out["max_abs"]  # timings are not compared
 

@@ -1,5 +1,7 @@
 """Run metrics (DESIGN §6) on hand-computed trajectories along a straight reference (d = y)."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -208,3 +210,19 @@ def test_side_switches_count_changes_between_lower_and_upper_only():
         counter.add(p)
     # a: lower, (blocked), lower, upper, lower → 2; b: upper, (risk), upper, upper → 0
     assert counter.counts == {"a": 2, "b": 0}
+
+
+def test_drive_differences_names_every_computed_field_that_differs_and_ignores_wall_clock_ones():
+    from common.metrics import drive_differences
+
+    a = {"passed": True, "completion_time": 20.200000000000358, "metrics": {"jerk_max": 1.5},
+         "planner_stats": {"cycles": 203, "plan_ms_p50": 6.2, "plan_ms_max": 30.0, "fallbacks": 0},
+         "services": None, "clock": "sim"}
+    b = {**a, "planner_stats": {**a["planner_stats"], "plan_ms_p50": 35.4, "plan_ms_max": 139.6},
+         "services": {"tracker": {"published": 1}}, "run_id": "r", "logs": None}
+    assert drive_differences(a, b) == []
+    ulp = math.nextafter(a["completion_time"], 0.0)  # one bit off
+    c = {**b, "completion_time": ulp, "metrics": {"jerk_max": 1.5, "extra": 0.0}}
+    assert drive_differences(a, c) == [f"completion_time: 20.200000000000358 != {ulp!r}", "metrics.extra: None != 0.0"]
+    assert drive_differences(a, {**a, "planner_stats": {**a["planner_stats"], "cycles": 202}}) == [
+        "planner_stats.cycles: 203 != 202"]

@@ -353,6 +353,31 @@ def test_messages_of_another_run_are_rejected_counted_and_never_delivered(zenoh_
         assert obs.diagnostics().rejected == 0
 
 
+def test_another_runs_message_never_supersedes_a_parked_one_of_this_run(zenoh_settings, wait_for):
+    """A latest-value subscription keeps the newest message of its own run: a foreign one arriving while the
+    worker is busy is rejected at once, not parked over it (a lockstep step's state would be lost)."""
+    v = zenoh_settings.namespace
+    key = topics.command(v)
+    run = {r: zenoh_settings.model_copy(update={"run_id": r}) for r in ("run-a", "run-b")}
+    got: list[CommandMsg] = []
+    busy, entered = threading.Event(), threading.Event()
+    with ServiceRuntime("rx", run["run-a"]) as rx, ServiceRuntime("tx", run["run-a"]) as tx_a, \
+            ServiceRuntime("tx", run["run-b"]) as tx_b:
+        rx.subscribe_latest(key, CommandMsg, got.append)
+        ours, theirs = tx_a.publisher(key, CommandMsg), tx_b.publisher(key, CommandMsg)
+        wait_for(lambda: ours.matched and theirs.matched, what="subscriber match")
+        rx.call_soon(lambda: (entered.set(), busy.wait(10.0)))  # the worker busy: what comes is parked
+        assert entered.wait(5.0)
+        ours.put(cmd(cycle=1))
+        wait_for(lambda: rx.subscription_stats()[key].parked == 1, what="ours parked")
+        theirs.put(cmd(cycle=2))
+        wait_for(lambda: rx.diagnostics().rejected_by_key.get(key) == 1, what="theirs rejected on arrival")
+        assert rx.subscription_stats()[key].dropped == 0
+        busy.set()
+        wait_for(lambda: got, what="ours delivered")
+        assert [m.header.cycle for m in got] == [1] and got[0].header.run == "run-a"
+
+
 # -- liveliness and admin --------------------------------------------------------------
 def test_liveliness_token_appears_on_start_and_disappears_on_close(zenoh_settings, wait_for):
     v = zenoh_settings.namespace

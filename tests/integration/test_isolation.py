@@ -1,9 +1,9 @@
 """Issue 14, isolation: processes of another run on the same router and namespace change nothing in a run.
 
-A foreign vehicle bridge (another scenario: its route, ego state and perception frames) and a foreign
-tracker (its stop commands, at 50 Hz) of run `other` join the router of an `fcp run --record`: the run's
-services reject every message of theirs and count it per key, the run passes, and its recording holds
-only messages of its own run.
+A foreign vehicle bridge (another scenario on the wall clock: its route, ego state and perception frames) and a
+foreign tracker (its stop commands, at 50 Hz) of run `other` join the router of an `fcp run --record` (sim clock):
+the run's services reject every message of theirs and count it per key, the run computes exactly what `fcp sim`
+computes, and its recording holds only messages of its own run, all of them.
 """
 
 import json
@@ -20,6 +20,7 @@ import msgpack
 import pytest
 
 from common import topics
+from common.metrics import drive_differences
 from runtime.procs import processes_of_run
 from services.recorder.log import read_log
 
@@ -66,7 +67,7 @@ def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path, r
         wait_for(lambda: router_listens(port) or run.poll() is not None, 60.0, "the run's router")
         zenoh = ["--connect", endpoint, "--namespace", ns, "--run-id", other]
         for service in (["vehicle_bridge", "--scenario", str(ROOT / "scenarios" / "curved_road.json"),
-                         "--start-timeout", "0.1"], ["tracker"]):
+                         "--clock", "wall", "--start-timeout", "0.1"], ["tracker"]):
             with (tmp_path / f"foreign-{service[0]}.log").open("w") as out:
                 foreign.append(subprocess.Popen([sys.executable, "-m", "cli.main", "service", *service, *zenoh],
                                                 cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
@@ -84,6 +85,11 @@ def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path, r
             p.wait(timeout=30)
     r = json.loads(report.read_text())
     assert r["passed"] and not r["collision"] and r["reached_goal"] and r["run_id"] == run_id
+    # nothing changed: the drive is the one `fcp sim` computes without them, bit for bit
+    sim = subprocess.run([sys.executable, "-m", "cli.main", "sim", "--scenario", str(sc), "--report",
+                          str(tmp_path / "sim.json"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    assert drive_differences(json.loads((tmp_path / "sim.json").read_text()), r) == []
     s = r["services"]
     # the foreign frames, states, route and commands arrived, and were rejected where they would have been used
     assert s["perception_proc"]["rejected_by_key"][topics.objects(ns)] > 0
