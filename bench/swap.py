@@ -300,7 +300,8 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
         _wait(lambda: log.get(LocalPathMsg), 120.0, "first local path", run)
         for i in range(swaps):
             pair = i // 2
-            if sim and wait_paused(session, ns, run_id, timeout=120.0) is None:
+            paused = wait_paused(session, ns, run_id, timeout=120.0) if sim else None
+            if sim and paused is None:
                 drive.error = f"the drive ended before swap {i + 1}"
                 break
             t0 = time.monotonic()
@@ -313,7 +314,8 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
             except UsageError as err:
                 drive.error = f"swap {i + 1}: {err}"
                 break
-            drive.swaps.append({**result, "took_s": round(time.monotonic() - t0, 3)})
+            drive.swaps.append({**result, "took_s": round(time.monotonic() - t0, 3),
+                                "from_cycle": None if paused is None else paused.frame})
             drive.done_at_ns.append(time.time_ns())
             if sim:  # on to the next swap's pause (none after the last)
                 after = {"pause": str(SIM_FIRST_S + (i + 1) * every)} if i + 1 < swaps else {}

@@ -58,6 +58,9 @@ class ClosedLoopConfig(BaseModel):
     path_outage: PathOutage | None = Field(None, description="no path reaches the tracker within it, and the "
                                            "planner's optimizer is restarted after it (a `Restartable` planner); "
                                            "null: none")
+    optimizer_restarts: tuple[float, ...] = Field((), description="simulated times [s] at which the planner's "
+                                                  "optimizer is restarted before the next frame is planned (a "
+                                                  "Path Optimizer process killed with the sim clock paused)")
 
 
 @dataclass
@@ -82,10 +85,14 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     cycles: list[CycleResult] = []
     outage = config.path_outage
     was_out = False
+    restarts = sorted(config.optimizer_restarts)
     while not drive.finished:
         step = drive.observe()
         out = outage is not None and outage.covers(step.t)
-        if was_out and not out and isinstance(planner, Restartable):
+        restart = step.frame is not None and bool(restarts) and step.t >= restarts[0] - 1e-9
+        if restart:
+            restarts.pop(0)
+        if (restart or (was_out and not out)) and isinstance(planner, Restartable):
             planner.restart_optimizer()
         was_out = out
         if step.frame is not None:

@@ -30,8 +30,8 @@ class ClockState:
 
     clock: str  # "sim" (lockstep) or "wall"
     t: float  # [s] simulated time
-    step: int
-    frame: int
+    step: int  # the next control step
+    frame: int  # the id of the next perception frame: a swap made while paused takes effect from its cycle
     paused: bool
     pause_at: float | None
     finished: bool  # the drive has ended: it will not pause again
@@ -54,13 +54,14 @@ def clock_state(session: zenoh.Session, ns: str, run_id: str = "", timeout: floa
 
 
 def wait_paused(session: zenoh.Session, ns: str, run_id: str = "", timeout: float = 60.0) -> ClockState | None:
-    """The clock's state once it is paused (None: it ended first, or no bridge answers); raises after `timeout`."""
+    """The clock's state once it is paused (None: the drive ended first); raises after `timeout` [s], also when no
+    lockstep bridge answers by then."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         state = clock_state(session, ns, run_id)
-        if state is None or state.finished:
+        if state is not None and state.finished:
             return None
-        if state.paused:
+        if state is not None and state.paused:
             return state
         time.sleep(POLL)
     raise UsageError(f"the simulated clock did not pause within {timeout:g} s")

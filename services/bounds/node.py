@@ -59,6 +59,9 @@ class BoundsNode:
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         cycle = msg.header.cycle
+        if self.last is not None and cycle == self.last.header.cycle:
+            self.pub.put(self.last)  # a repeat of the scene served last (a lockstep resend): what was sent for it
+            return
         if self.scenes and cycle + CACHE < max(self.scenes):
             # A restarted bridge numbers its frames from 0 again: the old cycles would mark new ones served.
             self.rt.log.info("cycle ids restarted (%d after %d): forgetting the old cycles", cycle, max(self.scenes))

@@ -44,6 +44,7 @@ class DecisionNode:
         # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
         self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
         self.published = 0  # partitions this instance published
+        self.last: PartitionMsg | None = None
         rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.subscribe_queue(topics.events(ns, NAME), AdminEventMsg, self.on_event, maxlen=64)
         self.lockstep = False  # the scenes come under the sim clock
@@ -72,6 +73,9 @@ class DecisionNode:
             self.announce(self.gov.saw_take_over(int(msg.detail["epoch"]), msg.instance))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
+        if self.last is not None and msg.header.cycle == self.last.header.cycle:
+            self.pub.put(self.last)  # a repeat of the scene decided last (a lockstep resend): what was sent for it
+            return
         t0 = time.perf_counter()
         scene, now, self.lockstep = msg.to_scene(), msg.header.time(), msg.header.lockstep
         if self.foreign is not None:  # hold the sides the car is taking under another governor (SideKeeper.adopt)
@@ -85,8 +89,8 @@ class DecisionNode:
         partition = self.gov.decide(scene, now, msg.header.cycle)
         if partition is not None:
             self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
-            self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,
-                                                     epoch=self.gov.ship.epoch))
+            self.last = self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header),
+                                                                 governor=self.rt.instance, epoch=self.gov.ship.epoch))
             self.published += 1
 
     def peers(self) -> list[Peer]:

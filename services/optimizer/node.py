@@ -51,6 +51,7 @@ class OptimizerNode:
         self.partitions: dict[PartitionKey, Partition] = {}  # the corridor says whose it used
         self.warm: WarmStart | None = None
         self.pending: dict[int, CorridorMsg] = {}  # corridors still missing their scene or partition
+        self.last: LocalPathMsg | None = None
         self.waiting = Waiting(rt)
         defaults = with_overrides(OptimizerConfig(), overrides)  # not lengths: the vehicle's scale does not touch them
         self.backlog = Backlog(defaults.backlog_depth, defaults.backlog_smoothing)
@@ -94,6 +95,9 @@ class OptimizerNode:
         self._drain()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
+        if self.last is not None and msg.header.cycle == self.last.header.cycle:
+            self.pub.put(self.last)  # a repeat of the corridor planned last (a lockstep resend): what was sent for it
+            return
         key = topics.corridor(self.rt.namespace)
         if self.backlog.skip(self.rt.subscription_stats()[key].parked):  # newer ones waiting behind it
             self.rt.skip(key)  # counted as dropped
@@ -126,7 +130,7 @@ class OptimizerNode:
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
-        self.pub.put(out)
+        self.last = self.pub.put(out)
 
 
 def main(argv: list[str] | None = None) -> int:

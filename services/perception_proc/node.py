@@ -50,6 +50,7 @@ class PerceptionNode:
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
         self.waiting = Waiting(rt)
+        self.last: FrenetObstaclesMsg | None = None
         self.pub = rt.publisher(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg)
         rt.subscribe_latest(topics.reference(rt.namespace), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
@@ -71,6 +72,9 @@ class PerceptionNode:
         self._missing()
 
     def on_objects(self, msg: ObjectListMsg) -> None:
+        if self.last is not None and msg.header.cycle == self.last.header.cycle:
+            self.pub.put(self.last)  # a repeat of the frame handled last (a lockstep resend): what was sent for it
+            return
         if self._missing():
             return
         ego = msg.to_ego()
@@ -80,7 +84,7 @@ class PerceptionNode:
         # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
         # a frame older than its limit
         header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns, sim_time=msg.header.sim_time)
-        self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
+        self.last = self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
 
     def _missing(self) -> list[str]:
         return self.waiting.check(route=self.route, vehicle_params=self.config)

@@ -35,6 +35,7 @@ class TrackerNode:
         self.scene: FrenetScene | None = None  # the newest (wall clock): its obstacles for the profile and stops
         self.path_msg: LocalPathMsg | None = None
         self.join: LockstepJoin[VehicleStateMsg, LocalPathMsg, FrenetScene] = LockstepJoin()
+        self.last: CommandMsg | None = None  # the newest command sent
 
     # -- inputs (worker thread) ---------------------------------------------------------
     def on_reference(self, msg: ReferencePathMsg) -> None:
@@ -48,7 +49,9 @@ class TrackerNode:
             self.cycle.configure(vehicle, cfg)
             self._ready()
         self.state = msg
-        if msg.step is not None:
+        if msg.step is not None and self.last is not None and msg.step == self.last.step:
+            self.pub.put(self.last)  # a repeat of the step answered last (a lockstep resend): its command again
+        elif msg.step is not None:
             self.join.state(msg, msg.frame)
             self.answer()
 
@@ -110,9 +113,9 @@ class TrackerNode:
         t0 = time.perf_counter()
         cycle = None if self.path_msg is None else self.path_msg.header.cycle
         cmd = self.cycle.command(ego, now, self.period)
-        self.pub.put(CommandMsg(header=header.model_copy(update={"cycle": cycle or 0}), speed=cmd.speed,
-                                accel=cmd.accel, steer=cmd.steer, stop=cmd.stop, reason=cmd.reason, path_cycle=cycle,
-                                step=step))
+        self.last = self.pub.put(CommandMsg(header=header.model_copy(update={"cycle": cycle or 0}), speed=cmd.speed,
+                                            accel=cmd.accel, steer=cmd.steer, stop=cmd.stop, reason=cmd.reason,
+                                            path_cycle=cycle, step=step))
         self.rt.observe_latency("control", (time.perf_counter() - t0) * 1e3)
 
 

@@ -109,6 +109,11 @@ class Drive:
         return self.world.t
 
     @property
+    def next_frame(self) -> int:
+        """The id the next perception frame gets."""
+        return self._next_frame_id
+
+    @property
     def frame_due(self) -> bool:
         """The next step observed takes a perception frame."""
         return self.steps % self.steps_per_frame == 0

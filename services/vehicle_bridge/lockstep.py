@@ -4,7 +4,10 @@ A lockstep bridge moves the world one control step on only when that step's comm
 step that takes a perception frame only once every message of the frame's cycle is in — scene, partition,
 corridor, path: the cycle completes before the next step, as in process. `StepWait` holds what one step
 waits for and names the stage that keeps it waiting; `Gate` is the pause a swap holds the clock at;
-`Pacing` keeps the simulated time at most `scale` × the wall clock's (none: as fast as the stages answer).
+`Pacing` keeps the simulated time at most `scale` × the wall clock's (none: as fast as the stages answer);
+`Resend` says when a step that still waits is sent again: every stage answers a repeated input of the cycle it
+handled last with the output it sent for it (no state changes), so a message lost on the way — a restarted
+stage, a router that came back — costs time, not the drive.
 """
 
 from __future__ import annotations
@@ -133,3 +136,21 @@ class Pacing:
 
     def rebase(self) -> None:
         self.base = None
+
+
+class Resend:
+    """When a waiting step is sent again: `first` [s] after it went out, then at doubling intervals up to `most`."""
+
+    def __init__(self, start: float, first: float = 1.0, most: float = 8.0):
+        self.interval, self.most = first, most
+        self.at = start + first  # [s] wall time of the next send
+        self.count = 0
+
+    def due(self, now: float) -> bool:
+        """Whether to send again at `now` [s] (if so, the next time is set)."""
+        if now < self.at:
+            return False
+        self.count += 1
+        self.interval = min(2.0 * self.interval, self.most)
+        self.at = now + self.interval
+        return True

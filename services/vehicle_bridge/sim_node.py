@@ -26,7 +26,7 @@ from common.transport import AdminRequest, ServiceRuntime, query_status
 from runtime.node_common import write_json_atomic
 from services.vehicle_bridge.cycle import Cadence, RealTimeWorld
 from services.vehicle_bridge.drive import Drive
-from services.vehicle_bridge.lockstep import Gate, Pacing, StepWait
+from services.vehicle_bridge.lockstep import Gate, Pacing, Resend, StepWait
 from services.vehicle_bridge.outputs import SERVICE, BridgeOutputs
 from services.vehicle_bridge.sim import ActuatorCommand
 from services.vehicle_bridge.wall import WallRun
@@ -82,6 +82,7 @@ class LockstepBridge(_Bridge):
         self.gate = Gate(args.pause_at)
         self.pacing = Pacing(args.time_scale)
         self.route = Cadence(1.0, 0.0)  # re-sent every second of simulated time: the same messages every run
+        self.resent = 0  # steps sent again
         v = rt.namespace
         for key, model in ((topics.command(v), CommandMsg), (topics.local_path(v), LocalPathMsg),
                            (topics.corridor(v), CorridorMsg), (topics.partition(v), PartitionMsg),
@@ -107,7 +108,8 @@ class LockstepBridge(_Bridge):
                 self.changed.notify_all()
             elif pause is not None:
                 self.gate.pause(pause)
-            return {"clock": self.clock, "t": self.drive.t, "step": self.drive.steps, "frame": self.out.frame,
+            return {"clock": self.clock, "t": self.drive.t, "step": self.drive.steps, "frame": self.drive.next_frame,
+                    "resent": self.resent,
                     "paused": self.gate.paused_at is not None, "pause_at": self.gate.pause_at,
                     "finished": self.drive.finished or self.error is not None}
 
@@ -149,15 +151,27 @@ class LockstepBridge(_Bridge):
         if self.route.due(step.t):
             self.out.route()
         sent_ns = self.out.step(step)
-        deadline = time.monotonic() + self.args.guard
+        start = time.monotonic()
+        resend = Resend(start)
+        while True:
+            with self.lock:
+                if wait.missing() is not None and not stop.is_set():
+                    self.changed.wait(0.05)
+                missing = wait.missing()
+            now = time.monotonic()
+            if missing is None or stop.is_set():
+                break
+            if now - start > self.args.guard:
+                frame = "" if step.frame is None else f", frame {step.frame.id}"
+                self.error = (f"{missing} did not answer step {step.index} (t = {step.t:.2f} s{frame}) within "
+                              f"{self.args.guard:g} s (--guard)")
+                return
+            if resend.due(now):  # lost on the way? the stages answer a repeat with what they sent for it
+                self.rt.log.info("step %d (t = %.2f s) sent again after %.1f s: waiting for %s", step.index, step.t,
+                                 now - start, missing)
+                self.resent += 1
+                self.out.step(step)
         with self.lock:
-            while (missing := wait.missing()) is not None and not stop.is_set():
-                if time.monotonic() > deadline:
-                    frame = "" if step.frame is None else f", frame {step.frame.id}"
-                    self.error = (f"{missing} did not answer step {step.index} (t = {step.t:.2f} s{frame}) within "
-                                  f"{self.args.guard:g} s (--guard)")
-                    return
-                self.changed.wait(0.05)
             self.wait = None
         if missing is not None:
             return

@@ -3,9 +3,11 @@
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -66,3 +68,55 @@ def test_fcp_run_under_the_wall_clock_drives_in_real_time_and_stays_safe(tmp_pat
     assert not r["collision"] and not r["left_road"], run.stdout
     assert r["planner_stats"]["cycles"] > 0
     check_services(r)
+
+
+@pytest.mark.integration
+def test_an_optimizer_killed_with_the_sim_clock_paused_comes_back_and_the_drive_is_the_in_process_one(tmp_path):
+    """The Path Optimizer SIGKILLed while the clock stands at 4 s: the supervisor starts a new one, the clock runs
+    on, and the drive is exactly the in-process drive whose optimizer restarts there (no warm start)."""
+    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
+    from runtime.pipeline import Planner
+    from common.scenario import load_scenario
+    from common.transport import ZenohSettings, open_session, query_status
+    from runtime.sim_clock import clock_state, wait_paused
+
+    scenario, report = ROOT / "scenarios" / "paper_comparative.json", tmp_path / "report.json"
+    endpoint, run_id = f"tcp/127.0.0.1:{free_port()}", f"kill-{os.getpid()}"
+    run = subprocess.Popen([sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--report",
+                            str(report), "--endpoint", endpoint, "--run-id", run_id, "--pause-at", "4",
+                            "--log-dir", str(tmp_path / "logs")],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        session = None
+        for _ in range(300):
+            try:
+                session = open_session(ZenohSettings(mode="client", connect=(endpoint,), namespace="ego",
+                                                     run_id=run_id))
+                break
+            except Exception:  # noqa: BLE001 — the run's router is not up yet
+                assert run.poll() is None, run.stdout.read()
+                time.sleep(0.2)
+        assert session is not None
+        try:
+            paused = wait_paused(session, "ego", run_id, timeout=120.0)
+            assert paused is not None and paused.t == pytest.approx(4.0)
+            [old] = [d.pid for d in query_status(session, "ego", "optimizer", run_id=run_id)]
+            os.kill(old, signal.SIGKILL)
+            deadline = time.monotonic() + 60.0
+            while not [d for d in query_status(session, "ego", "optimizer", run_id=run_id) if d.pid != old]:
+                assert time.monotonic() < deadline, "no new optimizer"
+                time.sleep(0.1)
+            clock_state(session, "ego", run_id, resume="")
+        finally:
+            session.close()
+        out, _ = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    r = json.loads(report.read_text())
+    assert r["services"]["optimizer"]["restarts"] == 1, out
+    sc = load_scenario(scenario)
+    expected = run_closed_loop(sc, Planner.for_scenario(sc), config=ClosedLoopConfig(optimizer_restarts=(4.0,)))
+    assert drive_differences(expected.report.model_dump(), r) == [], out
+    undisturbed = run_closed_loop(sc, Planner.for_scenario(sc)).report.model_dump()
+    assert drive_differences(undisturbed, r), "the restart changed nothing: it did not happen where it should"

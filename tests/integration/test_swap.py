@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.swap import POLICIES, ROAD_PER_PAIR_M, SwapLog, drive_with_swaps
+from bench.swap import POLICIES, SwapLog, drive_with_swaps
 from common.messages import CorridorMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import query_status
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
@@ -54,10 +54,12 @@ def wait(pred, timeout: float, what: str):
 
 
 @pytest.mark.timeout(900)
-def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
+def test_live_swaps_under_the_sim_clock_take_effect_at_their_cycle_and_miss_none(tmp_path):
     """SWAPS hand-overs and SWAPS policy switches alternating (20 + 20 with FCP_SLOW=1) during `fcp run`: the
-    drive of `fcp bench swap` (bench/swap.py), whose checks these are, on a road long enough for them."""
-    drive = drive_with_swaps(2 * SWAPS, tmp_path, road_per_pair=ROAD_PER_PAIR_M)  # the bench's: ~12 s per pair
+    drive of `fcp bench swap` (bench/swap.py), whose checks these are. Under the sim clock each swap is made
+    with the clock paused before a frame, so it takes effect exactly there: swap i at SIM_FIRST_S + i·EVERY s."""
+    every = 0.5
+    drive = drive_with_swaps(2 * SWAPS, tmp_path, every=every)
     assert drive.error is None, f"{drive.error}\n{drive.run_output[-3000:]}"
     assert len(drive.hand_overs) == len(drive.switches) == SWAPS
     for i, out in enumerate(drive.hand_overs):
@@ -69,27 +71,32 @@ def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
     assert drive.left == [], "processes of the run outlived it"  # the replacement governors included
     assert drive.during_run, "the swaps did not all happen during the run"
     r = drive.report
-    assert r["passed"] and not r["collision"] and r["run_id"] == drive.run_id
+    assert r["passed"] and not r["collision"] and r["run_id"] == drive.run_id and r["clock"] == "sim"
     # the governors' final counters, summed: each one's last Diagnostics, sent as it closed
     gov = r["services"]["decision"]
     assert gov["instances"] == SWAPS + 1 and gov["final"]
     assert gov["published"] >= len({(p.governor, p.header.cycle) for p in drive.log.get(PartitionMsg)})
-    print("report:", json.dumps({k: r[k] for k in ("planner_stats", "services", "completion_time")}))
 
     check = drive.check
-    print(f"{len(check.scenes)} scenes; {check.superseded_objects} object lists superseded before the Data "
-          f"Processor took them; {len(check.without_path)} corridors superseded before the Path Optimizer took them")
     assert len(check.scenes) > 100
-    # The hand-over is the governors' and the Boundary Generator's: every scene gets exactly one corridor,
-    # of one governor's partition, and its paths follow it. The Path Optimizer takes the newest corridor: on a
-    # loaded machine it skips a superseded one by design, downstream of the hand-over; most must have one.
-    assert not check.without_corridor, f"{len(check.without_corridor)} cycles without a corridor"
+    # every scene gets exactly one corridor, of one governor's partition, and a path that follows it
+    assert not check.without_corridor and not check.without_path and not check.closed
     assert not check.violations, check.violations[:20]
-    assert not check.closed  # never closed
-    assert len(check.without_path) <= len(check.scenes) // 2
-    # the corridors follow the governors in order: epochs never go back, SWAPS + 1 governors in turn
-    assert check.epochs_in_order and set(range(1, SWAPS + 2)) <= {c.epoch for c in check.corridors.values()}
-    assert len({g for g, _, _ in check.governors}) == SWAPS + 1
+    # each swap lands on the frame it was paused before: swap i at the first frame at t ≥ SIM_FIRST_S + i·every
+    at = [s["from_cycle"] for s in drive.swaps]
+    assert at == sorted(set(at)) and all(isinstance(a, int) for a in at), at
+    for c, corridor in check.corridors.items():
+        assert corridor.epoch == 1 + sum(c >= a for a in at[0::2]), (c, corridor.epoch)
+    used = {m.header.cycle: m.policy for m in drive.log.get(PartitionMsg)
+            if (m.governor, m.epoch) == (check.corridors[m.header.cycle].governor,
+                                         check.corridors[m.header.cycle].epoch)
+            if m.header.cycle in check.corridors}
+    policy = ["cost"]  # the first governor's; a hand-over starts POLICIES[pair % 3], the switch after it the next
+    for i in range(2 * SWAPS):
+        policy.append(POLICIES[(i // 2) % 3] if i % 2 == 0 else POLICIES[(i // 2 + 1) % 3])
+    for c, p in used.items():
+        assert p == policy[sum(c >= a for a in at)], (c, p)
+    assert check.epochs_in_order and len({g for g, _, _ in check.governors}) == SWAPS + 1
     assert {p for _, _, p in check.governors} == set(POLICIES)
     # every swap is an admin event; the old governors stepped down and exited
     log = drive.log

@@ -191,9 +191,10 @@ class Stages:
 
     NAMES = ("perception_proc", "decision", "bounds", "optimizer", "tracker")
 
-    def __init__(self, settings, silent: str | None = None, silent_at: int = 10**9):
+    def __init__(self, settings, silent: str | None = None, silent_at: int = 10**9, once: bool = False):
         self.rts = [ServiceRuntime(n, settings) for n in self.NAMES]
-        self.silent, self.silent_at = silent, silent_at
+        self.silent, self.silent_at, self.once = silent, silent_at, once
+        self.kept_quiet = 0  # answers not sent
         self.states: list[VehicleStateMsg] = []
         self.frames: list[ObjectListMsg] = []
         v = settings.namespace
@@ -210,7 +211,11 @@ class Stages:
             rt.start()
 
     def quiet(self, stage: str, cycle: int) -> bool:
-        return self.silent == stage and cycle >= self.silent_at
+        """Whether `stage` does not answer `cycle`: from silent_at on, or (`once`) only the first time."""
+        if self.silent != stage or cycle < self.silent_at or (self.once and self.kept_quiet):
+            return False
+        self.kept_quiet += 1
+        return True
 
     def on_frame(self, msg: ObjectListMsg) -> None:
         self.frames.append(msg)
@@ -233,7 +238,7 @@ class Stages:
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         self.states.append(msg)
-        if msg.step is not None and not self.quiet("tracker", msg.frame or 0):
+        if msg.step is not None and not self.quiet("tracker", msg.step // 5):
             self.pubs["command"].put(CommandMsg(header=Header.for_cycle(0, sim_time=msg.header.sim_time), speed=1.0,
                                                 accel=1.0, steer=0.0, stop=False, reason="", path_cycle=0,
                                                 step=msg.step))
@@ -309,15 +314,39 @@ def test_the_clock_pauses_between_two_cycles_and_resumes(zenoh_endpoint, zenoh_s
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
             state = wait_for(lambda: (c := clock()) and c.get("paused") and c, timeout=30.0, what="the pause")
-            assert state["clock"] == "sim" and state["t"] == pytest.approx(0.5) and state["frame"] == 4
+            assert state["clock"] == "sim" and state["t"] == pytest.approx(0.5) and state["frame"] == 5
             n = len(stages.states)
             time.sleep(0.5)
             assert len(stages.states) == n  # it stands
             assert clock(resume="", pause="1.0")["paused"] is False
             state = wait_for(lambda: (c := clock()) and c.get("paused") and c, timeout=30.0, what="the next pause")
-            assert state["t"] == pytest.approx(1.0) and state["frame"] == 9
+            assert state["t"] == pytest.approx(1.0) and state["frame"] == 10
             assert [s.step for s in stages.states if s.step is not None] == list(range(50))
         finally:
             _stop(proc)
     finally:
         stages.close()
+
+
+@pytest.mark.parametrize("stage", ["perception_proc", "bounds", "tracker"])
+def test_a_step_whose_answer_was_lost_is_sent_again_and_the_drive_goes_on(zenoh_endpoint, zenoh_settings, tmp_path,
+                                                                       stage):
+    v = zenoh_settings.namespace
+    scenario = tmp_path / "short.json"
+    scenario.write_text(json.dumps(json.loads(SCENARIO.read_text()) | {"time_limit": 1.0}))
+    report = tmp_path / "r.json"
+    stages = Stages(zenoh_settings, silent=stage, silent_at=3, once=True)  # one answer of cycle 3 lost
+    try:
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(scenario), "--report", str(report), "--guard", "20")
+        try:
+            assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
+            assert proc.stdout.readline().strip() == "scenario_end passed=False"
+            body = json.loads(report.read_text())
+        finally:
+            _stop(proc)
+    finally:
+        stages.close()
+    assert stages.kept_quiet == 1 and body["error"] is None and body["planner_stats"]["cycles"] == 10
+    steps = [s.step for s in stages.states if s.step is not None]
+    assert sorted(set(steps)) == list(range(50)) and len(steps) == 51  # step 15 (frame 3) sent twice
+    assert [f.header.cycle for f in stages.frames] == [*range(4), 3, *range(4, 10)]
