@@ -8,7 +8,7 @@ as the paper's tables do.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -152,12 +152,12 @@ WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "
 """Report fields that are not computed by the drive: wall-clock timings, service counters, the run's id and logs."""
 
 
-def drive_differences(a: dict, b: dict) -> list[str]:
+def drive_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     """The fields in which two run reports (`RunReport` as JSON, `fcp run`'s extras allowed) differ, besides
     WALL_CLOCK_FIELDS: "field: a != b" each, [] when both drives computed the same — exactly: floats compared
     bit for bit, as a sim-clock `fcp run` and `fcp sim` of the same scenario and seed give them."""
 
-    def flat(d: dict, prefix: str = "") -> dict[str, object]:
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, object]:
         out: dict[str, object] = {}
         for k, v in d.items():
             name = f"{prefix}{k}"

@@ -130,7 +130,7 @@ class _Subscription:
             return
         rt = self._rt
         parked = (sample, time.time_ns())
-        if self._latest is not None and rt.run_id:
+        if self._latest is not None and rt.run_id and isinstance(sample, zenoh.Sample):
             # another run's message must not supersede this run's parked one: judged here, before parking
             why = rt._foreign_payload(sample.payload.to_bytes())
             if why is not None:
