@@ -116,9 +116,14 @@ services:
   # (--bridge mushr once that backend exists); the other stages may run on a workstation.
   vehicle-bridge:
     <<: *fcp
+    # FCP_CLOCK: sim (lockstep: the drive is `fcp sim`'s whatever the load, at most FCP_TIME_SCALE × real time)
+    # or wall (real time); FCP_PAUSE_AT=T pauses the simulated clock at T s until an admin `clock` resume. The
+    # first step waits for every stage and the recorder, so the log holds the drive from its first message.
     command: ["fcp", "service", "vehicle_bridge", "--zenoh-config", "/zenoh/client.json5",
               "--namespace", "${FCP_NAMESPACE:-ego}", "--bridge", "sim",
               "--scenario", "/opt/fcp/scenarios/${FCP_SCENARIO:-paper_comparative}.json",
+              "--clock", "${FCP_CLOCK:-sim}", "--time-scale", "${FCP_TIME_SCALE:-1}", "--pause-at", "${FCP_PAUSE_AT:-}",
+              "--lockstep-stages", "perception_proc,decision,bounds,optimizer,tracker,recorder",
               "--report", "/data/report.json", "--plot", "/data/run.png"]
     volumes:
       - ./zenoh/client.json5:/zenoh/client.json5:ro

@@ -33,9 +33,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--guard", type=positive, default=30.0, metavar="S",
                    help="sim clock: a stage that does not answer a step within this many wall seconds ends the "
                    "drive with an error naming it (default 30)")
-    p.add_argument("--pause-at", type=non_negative, default=None, metavar="T",
+    p.add_argument("--pause-at", type=_pause_time, default=None, metavar="T",
                    help="sim clock: pause at the first frame step at or after T [s] of simulated time, until the "
-                   "admin `clock` query resumes (a swap between two cycles)")
+                   "admin `clock` query resumes (a swap between two cycles); empty: none (compose's default)")
     p.add_argument("--lockstep-stages", type=_service_list, default=list(STAGES), metavar="A,B",
                    help=f"sim clock: the services that must be ready before the first step (default "
                    f"{','.join(STAGES)}; add recorder so it records from the first message)")
@@ -68,7 +68,7 @@ def load(args: argparse.Namespace, p: argparse.ArgumentParser) -> tuple[SimConfi
     if args.bridge == "mushr" and args.clock == "sim":
         p.error("--clock sim: the mushr backend drives a real car, on the wall clock")
     args.clock = args.clock or ("wall" if args.bridge == "mushr" else "sim")
-    if args.clock == "wall" and args.pause_at is not None:
+    if args.clock == "wall" and args.pause_at is not None:  # compose passes an empty one: none
         p.error("--pause-at: only under --clock sim")
     config: SimConfig | MushrConfig | None = None if args.bridge == "sim" else MushrConfig().scaled(MUSHR.vehicle.scale)
     if args.config is not None:
@@ -91,6 +91,10 @@ def non_negative(text: str) -> float:
     if not math.isfinite(v) or v < 0.0:
         raise argparse.ArgumentTypeError(f"must be a number ≥ 0, got {text}")
     return v
+
+
+def _pause_time(text: str) -> float | None:
+    return None if not text.strip() else non_negative(text)
 
 
 def _service_list(text: str) -> list[str]:

@@ -216,9 +216,11 @@ def test_the_acl_gives_each_channel_its_one_writer():
     # the keys are the ones the services use
     for ch in topics.Channel:
         assert f"fcp/*/{ch.value}" in _acl_writers(), ch
-    # answers: admin queries from every identity, the route only from the bridge
+    # answers: admin queries from every identity, the route only from the bridge, the newest corridor (a
+    # joining governor's query) only from bounds
     repliers = _acl_writers("reply")
     assert repliers.pop("fcp/*/route/reference") == {"vehicle_bridge"}
+    assert repliers.pop("fcp/*/corridor") == {"bounds"}
     assert set(repliers) == {"fcp/*/admin/**"}
 
 

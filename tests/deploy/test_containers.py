@@ -7,11 +7,11 @@ no registry answers (once a machine: it skips what exists), then compose builds 
 from this tree and runs it under a project name of the test's own; the router is published on
 127.0.0.1:7447 (another free port if 7447 is taken).
 
-The plain stack: every service healthy; `fcp status` from the host through the published port lists
-the six pipeline services; the optimizer's container killed → its restart policy brings it back and
-the drive goes on; the `handover` profile's decision-risk takes over and decision is stopped; the
-scenario passes, and the report and the MCAP log are in the fcp-data volume, in which every scene
-from the first path on has its corridor (no cycle lost to the kill or the hand-over). The secure
+The plain stack, under the sim clock paused at 6 s: every service healthy; `fcp status` from the host through the
+published port lists the six pipeline services; the optimizer's container killed → its restart policy brings it
+back; the `handover` profile's decision-risk takes over and decision is stopped; the clock resumed, the scenario
+passes, and the report and the MCAP log are in the fcp-data volume, in which every scene has its one corridor
+and path (no cycle lost to the kill or the hand-over), decision-risk's from the pause on. The secure
 override with make-certs.sh's certificates: healthy, an operator certificate lists the services,
 a client without a certificate or in plain text is refused. `down -v` leaves nothing of either.
 """
@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
-import numpy as np
 import pytest
 import zenoh
 
@@ -42,6 +41,8 @@ from common import topics
 from common.codec import DecodeError, decode
 from common.messages import CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import TransportError, ZenohSettings, list_alive, open_session
+from runtime.sim_clock import clock_state, wait_paused
+from runtime.swap import governor_states
 from services.recorder.log import read_log
 
 pytestmark = [pytest.mark.containers, pytest.mark.timeout(900)]
@@ -52,6 +53,8 @@ STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehi
 CONTAINERS = ("perception-proc", "decision", "bounds", "optimizer", "tracker", "vehicle-bridge", "recorder")
 HEALTHY_WITHIN = 180.0  # [s] acceptance: every container healthy after `up -d`
 RECOVERED_WITHIN = 60.0  # [s] acceptance: a killed optimizer container healthy again
+PAUSE_AT = 6.0  # [s] of simulated time: the kill and the hand-over, the car nearing the parked cars
+RUN_ID = "compose"  # the compose file's default run id (FCP_RUN_ID)
 BUILD_ARGS = ("PIP_INDEX_URL", "PIP_EXTRA_INDEX_URL", "PIP_TRUSTED_HOST", "HTTP_PROXY", "HTTPS_PROXY", "NO_PROXY",
               "http_proxy", "https_proxy", "no_proxy")  # passed on to the image build when set
 PASS_THROUGH = (*BUILD_ARGS, "DOCKER_HOST")
@@ -301,7 +304,10 @@ def _in_volume(stack: Stack, path: str) -> bool:
 
 
 def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_over(stack_of, tmp_path):
-    stack = stack_of()
+    """The compose stack under the sim clock, paused at PAUSE_AT s of simulated time: the optimizer's container
+    SIGKILLed there, its restart policy brings it back; the governor handed over to the `handover` profile's
+    there too; the clock resumed. Every scene has its one corridor and path, and the drive passes."""
+    stack = stack_of(FCP_PAUSE_AT=str(PAUSE_AT))
     port = stack.env["FCP_ROUTER_PORT"]
     endpoint = f"tcp/127.0.0.1:{port}"
     t0 = time.monotonic()
@@ -318,37 +324,37 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
     for name, s in alive.items():
         assert name == "decision" or s["instance"].split("-")[0] == ids[name], (name, s["instance"], ids)
 
-    session = open_session(ZenohSettings(mode="client", connect=(endpoint,)))
+    session = open_session(ZenohSettings(mode="client", connect=(endpoint,), run_id=RUN_ID))
     traffic = Traffic(session)
     try:
-        # The drive is on: paths flow. Then the optimizer's container dies by SIGKILL, as on a crash or the
-        # OOM killer. (`docker kill` would be an explicit stop: the engine restarts no container after it,
-        # whatever the policy — moby/moby#28396.)
-        until(lambda: traffic.last_path() >= 0, 60.0, "a local path", detail=stack.detail)
+        paused = wait_paused(session, "ego", RUN_ID, timeout=120.0)
+        assert paused is not None and paused.t == pytest.approx(PAUSE_AT), paused
+        assert traffic.last_path() == paused.frame - 1  # every frame before the pause planned
+        # The optimizer's container dies by SIGKILL, as on a crash or the OOM killer. (`docker kill` would be an
+        # explicit stop: the engine restarts no container after it, whatever the policy — moby/moby#28396.)
         opt = stack.containers()["optimizer"]
-        before = traffic.last_path()
         os.kill(opt["State"]["Pid"], signal.SIGKILL)
         killed = time.monotonic()
-        at = traffic.where()  # where in the drive the kill came: as late as the stack took to be healthy
         until(lambda: stack.containers()["optimizer"]["RestartCount"] > opt["RestartCount"], 30.0,
               "the restart policy to restart the optimizer", detail=stack.detail)
-        until(lambda: traffic.last_path() > before + 5, RECOVERED_WITHIN, "local paths again after the kill",
-              detail=stack.detail)
-        resumed = time.monotonic() - killed
-        until(lambda: stack.health().get("optimizer") == "healthy", RECOVERED_WITHIN - (time.monotonic() - killed),
+        until(lambda: stack.health().get("optimizer") == "healthy", RECOVERED_WITHIN,
               "the optimizer container healthy again", every=0.5, detail=stack.detail)
-        print(f"optimizer killed at {at}: paths again after {resumed:.1f} s, healthy after "
+        print(f"optimizer killed at t = {paused.t:.2f} s of the drive ({traffic.where()}): healthy again after "
               f"{time.monotonic() - killed:.1f} s")
 
-        # The governor hand-over of the compose file's `handover` profile.
+        # The governor hand-over of the compose file's `handover` profile, the clock still paused.
         stack.compose("--profile", "handover", "up", "-d", "decision-risk")
-        until(lambda: traffic.corridors_of("decision-risk") > 0, 120.0, "corridors of decision-risk",
-              detail=stack.detail)
+
+        def roles() -> dict[str, str]:
+            return {g["instance"]: g["role"] for g in governor_states(session, "ego", run_id=RUN_ID)[0]}
+
+        until(lambda: roles() == {"decision-main": "standby", "decision-risk": "active"}, 120.0,
+              "decision-risk governing, decision-main standing by", detail=stack.detail)
         stack.compose("stop", "decision")
         stopped = stack.containers()["decision"]["State"]
         assert stopped["Status"] == "exited" and stopped["ExitCode"] == 0, stopped
-        after = traffic.corridors_of("decision-risk")
-        until(lambda: traffic.corridors_of("decision-risk") > after + 30, 60.0, "30 corridors after the stop",
+        clock_state(session, "ego", RUN_ID, resume="")
+        until(lambda: traffic.corridors_of("decision-risk") > 30, 120.0, "30 corridors of decision-risk",
               detail=stack.detail)
         assert stack.containers()["decision"]["State"]["Status"] == "exited"  # stopped stays stopped
     finally:
@@ -356,60 +362,46 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
         session.close()
 
     # The scenario's report and the MCAP log, in the fcp-data volume.
-    until(lambda: _in_volume(stack, "/data/report.json"), 120.0, "the report in the fcp-data volume", every=1.0,
+    until(lambda: _in_volume(stack, "/data/report.json"), 300.0, "the report in the fcp-data volume", every=1.0,
           detail=stack.detail)
     report = json.loads(copy_out(stack, "vehicle-bridge", "/data/report.json", tmp_path / "report.json").read_text())
     verdict = {k: report[k] for k in ("passed", "reached_goal", "completion_time", "collision", "first_collision",
-                                      "left_road")}
+                                      "left_road", "error", "clock")}
     assert report["passed"] and report["reached_goal"] and not report["collision"], (verdict, stack.logs(60))
+    assert report["clock"] == "sim" and report["error"] is None, verdict
     print(f"the drive: completion {report['completion_time']:.2f} s, min obstacle distance "
           f"{report['metrics']['min_obstacle_distance']:.3f} m")
     stack.compose("stop", "recorder")  # closes the MCAP file (summary and index written)
     log = read_log(copy_out(stack, "recorder", "/data/run.mcap", tmp_path / "run.mcap"))
-    check_no_cycle_lost(log)
+    check_no_cycle_lost(log, switch=paused.frame)
 
     stack.down()
     assert stack.leftovers() == [], stack.leftovers()
     print(f"the plain stack: {time.monotonic() - t0:.1f} s from `up -d` to nothing left")
 
 
-def check_no_cycle_lost(log) -> None:
-    """Every scene the Data Processor made, from the first planned one on, has exactly one corridor (the kill
-    is downstream of the Boundary Generator, the hand-over upstream), built from a partition of the governor
-    it names — or closed, the Boundary Generator's stop when no governor spoke for 1 s (`--governor-timeout`:
-    a starved process on a loaded machine), counted here. The governors change once, from decision-main
-    to decision-risk, and never back. (Paths: the optimizer, like the Data Processor, takes the newest input
-    and may skip a superseded corridor; none come while it is down.)"""
+def check_no_cycle_lost(log, switch: int) -> None:
+    """Every scene the Data Processor made has exactly one corridor, built from a partition of the governor it
+    names, and a local path: a lockstep drive waits for each (a step lost on the way is sent again), the kill and
+    the hand-over were made with the clock paused. The governors change once, at cycle `switch`, from
+    decision-main to decision-risk."""
     ns = "ego"
     scenes = sorted({m.header.cycle for _, m in log.decoded(topics.frenet_obstacles(ns), FrenetObstaclesMsg)})
-    corridors: dict[int, list[CorridorMsg]] = defaultdict(list)
+    corridors: dict[int, set[tuple[str, int, int | None]]] = defaultdict(set)  # a step sent again: the same twice
     for _, m in log.decoded(topics.corridor(ns), CorridorMsg):
-        corridors[m.header.cycle].append(m)
+        corridors[m.header.cycle].add((m.governor, m.epoch, m.partition_cycle))
     partitions: dict[int, set[tuple[str, int]]] = defaultdict(set)
     for _, m in log.decoded(topics.partition(ns), PartitionMsg):
         partitions[m.header.cycle].add((m.governor, m.epoch))
     paths = {m.header.cycle for _, m in log.decoded(topics.local_path(ns), LocalPathMsg)}
-    first, last = min(paths), max(corridors)
-    wanted = [c for c in scenes if first <= c < last]  # the newest scene may be in flight at the stop
-    assert len(wanted) > 200, f"{len(wanted)} scenes recorded"
-    missing = [c for c in wanted if c not in corridors]
-    assert not missing, f"{len(missing)} of {len(wanted)} scenes without a corridor: {missing[:20]}"
-    closed, governors = [], []
-    for c in wanted:
-        assert len(corridors[c]) == 1, f"cycle {c}: {len(corridors[c])} corridors"
-        [corr] = corridors[c]
-        if corr.governor == "" and bool(np.all(corr.to_corridor().blocked)):
-            closed.append(c)
-            continue
-        source = c if corr.partition_cycle is None else corr.partition_cycle
-        assert (corr.governor, corr.epoch) in partitions[source], f"cycle {c}: a corridor of no partition"
-        if not governors or governors[-1] != corr.governor:
-            governors.append(corr.governor)
-    assert governors == ["decision-main", "decision-risk"], governors
-    assert len(closed) <= len(wanted) // 50, f"{len(closed)} closed corridors: {closed[:20]}"
-    planned = [c for c in wanted if c in paths]
-    print(f"{len(wanted)} scenes, each with one corridor ({len(closed)} closed for a silent governor: {closed}); "
-          f"{len(planned)} with a local path")
+    assert scenes == list(range(len(scenes))) and len(scenes) > 200, f"{len(scenes)} scenes recorded"
+    assert [c for c in scenes if c not in corridors] == [] and [c for c in scenes if c not in paths] == []
+    for c in scenes:
+        assert len(corridors[c]) == 1, f"cycle {c}: corridors {corridors[c]}"
+        [(governor, epoch, held)] = corridors[c]
+        assert held is None and (governor, epoch) in partitions[c], f"cycle {c}: {governor} {epoch} {held}"
+        assert governor == ("decision-main" if c < switch else "decision-risk"), (c, governor)
+    print(f"{len(scenes)} scenes, each with one corridor and a path; decision-risk from cycle {switch}")
 
 
 def test_the_secure_stack_is_healthy_and_refuses_a_client_without_certificate(stack_of, deploy, tmp_path):

@@ -1,8 +1,9 @@
 """The compose topology on separate hosts: every service and the router in its own Linux network
 namespace, with its own address on one bridge, reachable only over TCP through the router.
 
-paper_comparative runs through it and passes; cutting the tracker host's link makes the vehicle
-bridge stop the car (watchdog) within 300 ms, and the drive resumes when the link returns.
+paper_comparative runs through it under the sim clock; cutting the tracker host's link holds the drive, which goes
+on when the link returns and computes exactly what `fcp sim` computes. (The real-time stop on a lost link is the
+watchdog's, measured by `fcp chaos`.)
 Needs root (ip netns); skips, with the reason, only where network namespaces are forbidden.
 All 10.x addresses live inside the namespaces this test creates; the host's own network is untouched.
 """
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from common.scenario import load_scenario
+from common.metrics import drive_differences
 
 pytestmark = pytest.mark.multihost
 
@@ -34,9 +35,6 @@ STAGES = HOSTS[1:-1]
 TIME_SCALE = 2.0
 CUT_AT_X = 100.0  # [m] past the parked cars and the oncoming one, so a stop there meets nobody
 CUT_FOR = 1.0  # [s] wall time the tracker host stays cut off
-# [s] link down → the bridge brakes: its watchdog (0.25 s) plus slack for a loaded machine. The figure itself
-# (the multihost acceptance: ≤ 300 ms) is printed below; asserting it here failed runs that only lacked CPU.
-STOP_WITHIN = 1.0
 
 # Runs on the observer host: prints one JSON line per vehicle state, and the live services twice a second.
 PROBE = textwrap.dedent("""
@@ -163,8 +161,9 @@ class Probe:
             return self.states[-1] if self.states else None
 
 
-def test_paper_comparative_across_hosts_stops_on_a_cut_link_and_resumes(hosts, services, tmp_path, wait_for):
-    vehicle = load_scenario(SCENARIO).ego.vehicle
+def test_paper_comparative_across_hosts_a_cut_link_costs_time_not_the_result(hosts, services, tmp_path, wait_for):
+    """Under the sim clock, cutting the tracker host's link holds the drive (no step without its command) and,
+    the link back, the drive goes on: its report is `fcp sim`'s, bit for bit."""
     router = f"tcp/{hosts.address('router')}:7447"
     client_cfg = str(ROOT / "deploy" / "zenoh" / "client.json5")
     report = tmp_path / "report.json"
@@ -198,29 +197,29 @@ def test_paper_comparative_across_hosts_stops_on_a_cut_link_and_resumes(hosts, s
     # Drive until past the obstacles, then cut the tracker host off the network.
     wait_for(running(lambda: (s := probe.last()) and s["x"] >= CUT_AT_X and s["speed"] > 1.0), timeout=150.0,
              what=f"the car past x = {CUT_AT_X} m")
-    cruising = probe.last()
-    assert cruising["accel"] > -0.9 * vehicle.max_decel, cruising
     t_cut = time.time()
     hosts.link("tracker", up=False)
     try:
-        braking = wait_for(lambda: next((s for s in probe.since(t_cut) if s["accel"] <= -0.99 * vehicle.max_decel),
-                                        None), timeout=5.0, what="the bridge braking after the cut")
-        stop_latency = braking["t"] - t_cut
-        # The car keeps braking while the link is down.
-        time.sleep(max(0.0, t_cut + CUT_FOR - time.time()))
-        during = probe.since(braking["t"])
-        assert during and all(s["accel"] <= -0.99 * vehicle.max_decel or s["speed"] == 0.0 for s in during), during
+        time.sleep(CUT_FOR)
     finally:
         t_up = time.time()
         hosts.link("tracker", up=True)
-    resumed = wait_for(running(lambda: next((s for s in probe.since(t_up) if s["accel"] > 0.1), None)),
-                       timeout=30.0, what="the drive resuming after the link returned")
-    print(f"multihost: stop latency {stop_latency * 1e3:.0f} ms after the cut (speed {cruising['speed']:.2f} m/s); "
-          f"drive resumed {resumed['t'] - t_up:.2f} s after the link returned", file=sys.stderr)
-    assert stop_latency <= STOP_WITHIN, f"the car braked {stop_latency * 1e3:.0f} ms after the cut"
+    # the simulated time stood: from a step after the cut on, only the step waiting for the tracker's command
+    # (sent again meanwhile)
+    stood = {s["stamp"] for s in probe.since(t_cut + 0.3) if s["t"] <= t_up}
+    assert len(stood) <= 1, stood
+    at = max(s["stamp"] for s in probe.since(0.0) if s["t"] <= t_up)
+    resumed = wait_for(running(lambda: next((s for s in probe.since(t_up) if s["stamp"] > at), None)), timeout=60.0,
+                       what="the drive going on after the link returned")
+    print(f"multihost: the drive stood {CUT_FOR:.1f} s at t = {at:.2f} s and went on {resumed['t'] - t_up:.2f} s "
+          "after the link returned", file=sys.stderr)
 
     wait_for(running(report.exists), timeout=150.0, what="the scenario's end (the bridge's report)")
     time.sleep(0.2)
     r = json.loads(report.read_text())
     assert r["passed"] and r["reached_goal"] and not r["collision"] and not r["left_road"], r
-    assert r["planner_stats"]["cycles"] > 100
+    sim = subprocess.run([sys.executable, "-m", "cli.main", "sim", "--scenario", str(SCENARIO), "--report",
+                          str(tmp_path / "sim.json"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         check=False)
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    assert drive_differences(json.loads((tmp_path / "sim.json").read_text()), r) == []

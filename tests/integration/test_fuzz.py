@@ -82,7 +82,8 @@ class Watch:
 @pytest.fixture(scope="module")
 def system():
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    bridge = ["--bridge", "sim", "--scenario", str(ROOT / "scenarios" / "paper_comparative.json")]
+    # the wall clock: the drive runs on whatever the fuzz does to its inputs, all through the test
+    bridge = ["--bridge", "sim", "--clock", "wall", "--scenario", str(ROOT / "scenarios" / "paper_comparative.json")]
     specs = [ServiceSpec(n, bridge if n == "vehicle_bridge" else []) for n in PIPELINE]
     with Supervisor(specs, endpoint=endpoint, namespace=NS) as sup:
         session = open_session(ZenohSettings(mode="client", connect=(endpoint,), namespace=NS))

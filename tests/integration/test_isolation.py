@@ -87,7 +87,8 @@ def test_a_process_of_another_run_on_the_same_router_changes_nothing(tmp_path, r
     assert r["passed"] and not r["collision"] and r["reached_goal"] and r["run_id"] == run_id
     # nothing changed: the drive is the one `fcp sim` computes without them, bit for bit
     sim = subprocess.run([sys.executable, "-m", "cli.main", "sim", "--scenario", str(sc), "--report",
-                          str(tmp_path / "sim.json"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+                          str(tmp_path / "sim.json"), "--quiet"], capture_output=True, text=True, cwd=ROOT, timeout=300,
+                         check=False)
     assert sim.returncode == 0, sim.stdout + sim.stderr
     assert drive_differences(json.loads((tmp_path / "sim.json").read_text()), r) == []
     s = r["services"]

@@ -74,10 +74,10 @@ def test_fcp_run_under_the_wall_clock_drives_in_real_time_and_stays_safe(tmp_pat
 def test_an_optimizer_killed_with_the_sim_clock_paused_comes_back_and_the_drive_is_the_in_process_one(tmp_path):
     """The Path Optimizer SIGKILLed while the clock stands at 4 s: the supervisor starts a new one, the clock runs
     on, and the drive is exactly the in-process drive whose optimizer restarts there (no warm start)."""
-    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
-    from runtime.pipeline import Planner
     from common.scenario import load_scenario
     from common.transport import ZenohSettings, open_session, query_status
+    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
+    from runtime.pipeline import Planner
     from runtime.sim_clock import clock_state, wait_paused
 
     scenario, report = ROOT / "scenarios" / "paper_comparative.json", tmp_path / "report.json"

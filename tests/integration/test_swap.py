@@ -19,7 +19,9 @@ import pytest
 from bench.swap import POLICIES, SwapLog, drive_with_swaps
 from common.messages import CorridorMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import query_status
+from runtime.sim_clock import clock_state, wait_paused
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from runtime.swap import governor_states
 
 pytestmark = pytest.mark.integration
 
@@ -115,8 +117,8 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
     for s in specs:
         if s.name == "bounds":
             s.args = ["--governor-timeout", str(timeout)]
-        if s.name == "vehicle_bridge":
-            s.args = ["--scenario", str(scenario), "--report", str(report)]
+        if s.name == "vehicle_bridge":  # a governor's silence, bounds' timeout: the real-time fault path
+            s.args = ["--scenario", str(scenario), "--report", str(report), "--clock", "wall"]
     gov = None
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=False) as sup:
         log = SwapLog(sup.session, ns)
@@ -169,33 +171,38 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
 
 
 def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its_side(tmp_path):
-    """The governor SIGKILLed as the car passes parked_1 on its left, parked_2 8 m ahead (s 30.5–35.5, d −1): the
-    supervisor restarts it within a second, while bounds holds the last partition. Deciding parked_2 afresh from
-    2 m short of it, neither gap was drivable (the S-manoeuvre bound), so it was BLOCKED and the car, stopped that
+    """The governor SIGKILLed as the car passes parked_1 on its left, parked_2 8 m ahead (s 30.5–35.5, d −1), the
+    sim clock paused there (t = 4.1 s, x ≈ 24 m): the supervisor restarts it. Deciding parked_2 afresh from 2 m
+    short of it, neither gap was drivable (the S-manoeuvre bound), so it was BLOCKED and the car, stopped that
     close, never started again (a `fcp chaos` run on a loaded machine). The new governor takes the sides of the
-    corridor bounds serves (SideKeeper.adopt) and the drive reaches its goal. (Whether a fresh decision would
-    have blocked depends on the car's speed and place at the restart; tests/services/decision/test_cycle.py pins
-    that case. Here: the restarted governor says which sides it took, and the drive passes. A governor started
-    after bounds closed the corridor: test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive.)"""
-    at_x = 24.0
+    newest corridor bounds built (asked for at its join, SideKeeper.adopt) and the drive reaches its goal.
+    (Whether a fresh decision would have blocked depends on the car's speed and place at the restart;
+    tests/services/decision/test_cycle.py pins that case. A governor started after bounds closed the corridor:
+    test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive.)"""
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"kp{uuid.uuid4().hex[:8]}"
     scenario = scenario_20hz(tmp_path, time_limit=60.0)
     report = tmp_path / "report.json"
     specs = [ServiceSpec(n) for n in PIPELINE]
     for s in specs:
         if s.name == "vehicle_bridge":
-            s.args = ["--scenario", str(scenario), "--report", str(report)]
+            s.args = ["--scenario", str(scenario), "--report", str(report), "--pause-at", "4.1"]
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=True) as sup:
         log = SwapLog(sup.session, ns)
         try:
             assert sup.wait_alive(timeout=90.0)
-            wait(lambda: any(m.x >= at_x for m in log.get(VehicleStateMsg)), 90.0, f"the car at x {at_x} m")
+            paused = wait_paused(sup.session, ns, sup.run_id, timeout=120.0)
+            assert paused is not None
+            x = max(m.x for m in log.get(VehicleStateMsg))
+            assert 22.0 < x < 26.0, x  # beside parked_1
             killed = sup.pids()["decision"]
             os.kill(killed, signal.SIGKILL)
-            wait(lambda: sup.pids().get("decision") not in (None, killed), 30.0, "the governor restarted")
-            wait(report.exists, 120.0, "the report")  # written atomically at the scenario's end
+            # it governs (its vehicle params come with the next state, once the clock runs)
+            wait(lambda: [g for g in governor_states(sup.session, ns, run_id=sup.run_id)[0]
+                          if g["pid"] != killed and g["role"] == "active"], 60.0, "the restarted governor governing")
+            clock_state(sup.session, ns, sup.run_id, resume="")
+            wait(report.exists, 300.0, "the report")  # written atomically at the scenario's end
             r = json.loads(report.read_text())
-            assert r["passed"] and r["reached_goal"] and not r["collision"], r
+            assert r["passed"] and r["reached_goal"] and not r["collision"] and r["error"] is None, r
             assert len({p.governor for p in log.get(PartitionMsg)}) == 2  # the killed governor and its restart
             held = [line for line in (tmp_path / "logs" / "decision.log").read_text().splitlines()
                     if "holding the sides of" in line]
