@@ -281,9 +281,9 @@ def test_both_subprotocols_at_once_and_the_run_driven_from_the_viewer(tmp_path, 
     threading.Thread(target=lambda: lines.extend(up.stdout), daemon=True).start()
     record = js = sdk = bus = None
     try:
-        wait_for(lambda: any("all services up" in ln for ln in lines) or up.poll() is not None, timeout=120.0,
-                 what="fcp up")
-        assert up.poll() is None and any(f"ws://127.0.0.1:{port}" in ln for ln in lines), "".join(lines)
+        wait_for(lambda: any(f"ws://127.0.0.1:{port}" in ln for ln in lines) or up.poll() is not None,
+                 timeout=120.0, what="fcp up and its live view's address")
+        assert up.poll() is None and any("all services up" in ln for ln in lines), "".join(lines)
         record = subprocess.Popen([sys.executable, "-m", "cli.main", "record", str(log), "--connect", endpoint,
                                    "--run-id", run_id], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         bus = Bus(endpoint)
