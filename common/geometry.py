@@ -21,15 +21,25 @@ def box_corners(x: ArrayLike, y: ArrayLike, yaw: ArrayLike, length: float, width
 
 
 def _axes(poly: Array) -> Array:
+    """Edge normals (k, 2) of a polygon, zero-length edges left out; not normalised (see convex_overlap)."""
     edges = np.roll(poly, -1, axis=0) - poly
     normals = np.c_[-edges[:, 1], edges[:, 0]]
-    norm = np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals[norm[:, 0] > 1e-12] / norm[norm[:, 0] > 1e-12]
+    return normals[np.abs(normals).max(axis=1) > 1e-12]
 
 
 def convex_overlap(a: Array, b: Array) -> bool:
-    """True when two convex polygons (vertices in order) intersect (separating-axis test)."""
-    for axis in np.vstack([_axes(a), _axes(b)]):
+    """True when two convex polygons (vertices in order, either way round) intersect or touch (separating-axis
+    test).
+
+    The axes: every edge normal of both, and the direction between their vertex means. Edge normals alone decide
+    for any pair with one polygon of non-zero area; the extra axis decides when both have none (two points, a
+    point and a segment, two collinear segments), where the two sets' difference is a point or a segment along
+    that direction. The axes are not normalised: comparing projections needs no unit length, and without the
+    division vertices on a binary grid project exactly, so polygons touching there are found touching.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    between = (a.mean(axis=0) - b.mean(axis=0))[None]
+    for axis in np.vstack([_axes(a), _axes(b), between[np.abs(between).max(axis=1) > 1e-12]]):
         pa, pb = a @ axis, b @ axis
         if pa.max() < pb.min() or pb.max() < pa.min():
             return False
@@ -57,12 +67,10 @@ def convex_distance(a: Array, b: Array) -> float:
 
 # -- batches: one pair of polygons per row, for the per-sample checks of a whole run -----------
 def _batch_axes(poly: Array) -> tuple[Array, Array]:
-    """Unit edge normals (n, P, 2) of polygons (n, P, 2), and which edges are long enough to have one."""
+    """Edge normals (n, P, 2) of polygons (n, P, 2), not normalised, and which edges are long enough to have one."""
     edges = np.roll(poly, -1, axis=1) - poly
     normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)
-    norm = np.linalg.norm(normals, axis=-1)
-    valid = norm > 1e-12
-    return normals / np.where(valid, norm, 1.0)[..., None], valid
+    return normals, np.abs(normals).max(axis=-1) > 1e-12
 
 
 def convex_overlaps(a: Array, b: Array) -> NDArray[np.bool_]:
@@ -70,7 +78,9 @@ def convex_overlaps(a: Array, b: Array) -> NDArray[np.bool_]:
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     na, va = _batch_axes(a)
     nb, vb = _batch_axes(b)
-    axes, valid = np.concatenate([na, nb], axis=1), np.concatenate([va, vb], axis=1)
+    between = (a.mean(axis=1) - b.mean(axis=1))[:, None]  # (n, 1, 2): the extra axis of convex_overlap
+    vc = np.abs(between).max(axis=-1) > 1e-12
+    axes, valid = np.concatenate([na, nb, between], axis=1), np.concatenate([va, vb, vc], axis=1)
     pa = np.einsum("npk,nak->npa", a, axes)
     pb = np.einsum("nqk,nak->nqa", b, axes)
     separated = (pa.max(axis=1) < pb.min(axis=1)) | (pb.max(axis=1) < pa.min(axis=1))
