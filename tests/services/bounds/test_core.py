@@ -74,15 +74,23 @@ def partition(lower=(), upper=(), risk=(), blocked=()) -> Partition:
 
 
 def reference(
-    lower: list[np.ndarray], upper: list[np.ndarray], road: RoadLimits, grid: Grid, ego: Vehicle, cfg: BoundsConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Algorithm 1 as the paper's sequential loop, point by point.
+    lower: list[np.ndarray], upper: list[np.ndarray], road: RoadLimits, grid: Grid, ego: Vehicle, cfg: BoundsConfig,
+    blocked: tuple[list[np.ndarray], float] = ([], 0.0),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Algorithm 1 as the paper's sequential loop, point by point, then the knots it leaves blocked.
 
     The corner assignment takes the max (min for d_ub) and runs for every point in range, not only
     for points that raised d_lb[ind]: nested under that test it would depend on the point order.
+    With `longitudinal_dilation` every knot then takes the tightest bound within the ego half-length
+    ⌈(ℓ/2)/Δs⌉ knots either side (the ego's body reaches that far). `blocked`: the points of the blocked
+    obstacles and the ego's d; each bounds the side the ego is on (its mean d below the ego's: d_lb) and
+    blocks the knots from ind(s_min) to ind(s_max) + 1, widened by the same reach.
     """
     d_lb = [road.right + cfg.road_margin] * grid.n
     d_ub = [road.left - cfg.road_margin] * grid.n
+    blocked_points, ego_d = blocked
+    lower = lower + [p for p in blocked_points if p[:, 1].mean() < ego_d]
+    upper = upper + [p for p in blocked_points if p[:, 1].mean() >= ego_d]
     for points, bound, better in ((lower, d_lb, lambda a, b: a > b), (upper, d_ub, lambda a, b: a < b)):
         for obs in points:
             for p_s, p_d in obs:
@@ -93,8 +101,19 @@ def reference(
                     bound[ind] = p_d
                 if ind <= grid.n - 2 and better(p_d, bound[ind + 1]):  # obstacle corners handling
                     bound[ind + 1] = p_d
+    reach = math.ceil(0.5 * ego.length / grid.ds - 1e-9) if cfg.longitudinal_dilation else 0
+    near = [range(max(0, k - reach), min(grid.n, k + reach + 1)) for k in range(grid.n)]
+    d_lb = [max(d_lb[j] for j in near[k]) for k in range(grid.n)]
+    d_ub = [min(d_ub[j] for j in near[k]) for k in range(grid.n)]
     half = 0.5 * ego.width + cfg.ego_margin
-    return np.array(d_lb) + half, np.array(d_ub) - half
+    lb, ub = np.array(d_lb) + half, np.array(d_ub) - half
+    closed = lb > ub
+    for pts in blocked_points:
+        first = math.floor((pts[:, 0].min() - grid.s0) / grid.ds)
+        last = math.floor((pts[:, 0].max() - grid.s0) / grid.ds)
+        for k in range(grid.n):
+            closed[k] |= last >= 0 and first - reach <= k <= last + 1 + reach
+    return lb, ub, closed
 
 
 point_sets = st.lists(
@@ -114,26 +133,32 @@ point_sets = st.lists(
 @given(
     lower=point_sets,
     upper=point_sets,
+    blocked=point_sets,
     s0=st.floats(-3.0, 3.0),
     ds=st.sampled_from([0.3, 0.5, 1.0, 2.0]),
     n=st.integers(1, 25),
     road_margin=st.floats(0.0, 0.5),
     ego_margin=st.floats(0.0, 0.5),
+    dilation=st.booleans(),  # on: the production default (BoundsConfig()); off: the paper's Algorithm 1 alone
 )
-def test_vectorised_pass_matches_sequential_reference(lower, upper, s0, ds, n, road_margin, ego_margin):
+def test_vectorised_pass_matches_sequential_reference(lower, upper, blocked, s0, ds, n, road_margin, ego_margin,
+                                                      dilation):
     grid = Grid(s0=s0, ds=ds, n=n)
-    cfg = BoundsConfig(road_margin=road_margin, ego_margin=ego_margin, longitudinal_dilation=False)
+    cfg = BoundsConfig(road_margin=road_margin, ego_margin=ego_margin, longitudinal_dilation=dilation)
     lo = [obstacle(f"lo{i}", p) for i, p in enumerate(lower)]
     up = [obstacle(f"up{i}", p) for i, p in enumerate(upper)]
+    bl = [obstacle(f"bl{i}", p) for i, p in enumerate(blocked)]
     result = corridor(
-        scene(*lo, *up, grid=grid), partition(lower=[o.id for o in lo], upper=[o.id for o in up]), EGO, cfg
+        scene(*lo, *up, *bl, grid=grid),
+        partition(lower=[o.id for o in lo], upper=[o.id for o in up], blocked=[o.id for o in bl]), EGO, cfg,
     )
-    want_lb, want_ub = reference(
-        [np.asarray(p) for p in lower], [np.asarray(p) for p in upper], ROAD, grid, EGO, cfg
+    want_lb, want_ub, want_blocked = reference(
+        [np.asarray(p) for p in lower], [np.asarray(p) for p in upper], ROAD, grid, EGO, cfg,
+        blocked=([np.asarray(p) for p in blocked], 0.0),  # scene(): the ego at d = 0
     )
     np.testing.assert_allclose(result.d_lb, want_lb, rtol=0, atol=1e-12)
     np.testing.assert_allclose(result.d_ub, want_ub, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(result.blocked, want_lb > want_ub)
+    np.testing.assert_array_equal(result.blocked, want_blocked)
     np.testing.assert_allclose(result.s, grid.s)
 
 
@@ -141,13 +166,15 @@ def test_vectorised_pass_matches_sequential_reference(lower, upper, s0, ds, n, r
 @given(
     points=st.lists(st.tuples(st.floats(9.0, 31.0), st.floats(-2.0, 4.0)), min_size=2, max_size=30),
     seed=st.integers(0, 2**32 - 1),
+    config=st.sampled_from([BoundsConfig(), BoundsConfig(road_margin=0.0, longitudinal_dilation=False)]),
 )
-def test_result_does_not_depend_on_point_order(points, seed):
+def test_result_does_not_depend_on_point_order(points, seed, config):
     pts = np.asarray(points)
     shuffled = np.random.default_rng(seed).permutation(pts)
-    a = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
-    b = corridor(scene(obstacle("o", shuffled)), partition(lower=["o"]), EGO, BoundsConfig(road_margin=0.0, longitudinal_dilation=False))
+    a = corridor(scene(obstacle("o", pts)), partition(lower=["o"]), EGO, config)
+    b = corridor(scene(obstacle("o", shuffled)), partition(lower=["o"]), EGO, config)
     np.testing.assert_array_equal(a.d_lb, b.d_lb)
+    np.testing.assert_array_equal(a.blocked, b.blocked)
 
 
 def test_empty_partition_gives_road_limits_minus_half_width():
