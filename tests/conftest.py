@@ -9,7 +9,7 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 
 import pytest
-from hypothesis import settings
+from hypothesis import Phase, settings
 
 from common.transport import TransportError, ZenohSettings, open_router
 
@@ -19,6 +19,10 @@ from common.transport import TransportError, ZenohSettings, open_router
 settings.register_profile("fcp", deadline=None)
 settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=None)
 settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
+# tests/test_mutants.py runs the tests against planted bugs with `--hypothesis-profile fcp-mutants`: a failing example
+# is all it needs, not the smallest one (shrinking took 10 s of a 15 s run)
+settings.register_profile("fcp-mutants", parent=settings.get_profile("fcp-ci"),
+                          phases=[Phase.explicit, Phase.reuse, Phase.generate])
 
 
 # xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (what .ci/run runs). A work unit is
@@ -43,6 +47,7 @@ UNITS: dict[str, tuple[str, ...]] = {
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
     "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
     "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s
+    "tests/test_mutants.py": ("tests/test_mutants.py",),  # 17 s (25 planted bugs, two at a time)
     "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 15 s
     "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 12 s
 }

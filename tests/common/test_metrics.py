@@ -159,12 +159,26 @@ def test_the_first_collision_is_reported_with_what_and_where_whatever_the_outlin
                     STATS).first_collision is None
 
 
-def test_left_road_when_a_corner_crosses_a_limit():
-    # the ego is 2 m wide: at y = 4.0 its left edge is at 5.0 = left limit (touching, inside); at 4.1 outside
+def test_a_drive_that_reaches_the_goal_through_a_car_collides_and_fails():
+    # 5 m/s along d = 0 to s = 50 at t = 10; a parked car on the line at s = 30 (the ego passes through it)
+    t = np.arange(0.0, 12.0, 0.1)
+    log = _log(t, 5.0 * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, 5.0), [[_car(30.0, 0.0)]] * len(t))
+    r = evaluate(log, _scenario(goal=50.0), REF, "x", STATS)
+    assert r.reached_goal and not r.left_road
+    assert r.collision and not r.passed
+    # the ego's front (x + 2) meets the car's rear (30 − 2) at x = 26: t = 5.2
+    assert r.first_collision is not None and r.first_collision.t == pytest.approx(5.2)
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_left_road_when_a_corner_crosses_a_limit(side):
+    # the ego is 2 m wide: at y = 4.0 its left edge is at 5.0 = left limit (touching, inside), at 4.1 outside;
+    # at y = −1.5 its right edge is at −2.5 = right limit (inside), at −1.6 outside
+    edge, beyond = (4.0, 4.1) if side == "left" else (-1.5, -1.6)
     t = np.arange(2.0)
-    inside = evaluate(_log(t, np.zeros(2), np.full(2, 4.0), np.zeros(2), np.zeros(2)), _scenario(), REF, "x", STATS)
-    outside = evaluate(_log(t, np.zeros(2), np.array([0.0, 4.1]), np.zeros(2), np.zeros(2)), _scenario(), REF, "x",
-                       STATS)
+    inside = evaluate(_log(t, np.zeros(2), np.full(2, edge), np.zeros(2), np.zeros(2)), _scenario(), REF, "x", STATS)
+    outside = evaluate(_log(t, np.zeros(2), np.array([0.0, beyond]), np.zeros(2), np.zeros(2)), _scenario(), REF,
+                       "x", STATS)
     assert not inside.left_road
     assert outside.left_road and not outside.passed
 
@@ -195,6 +209,30 @@ def test_goal_reached_at_the_time_limit_counts_despite_clock_drift():
                          np.zeros_like(t)), _scenario(goal=50.0, time_limit=44.9), REF, "x", STATS)
     assert not late.reached_goal
 
+
+
+def test_a_goal_region_is_reached_only_inside_its_s_range_time_window_and_speed_interval():
+    # CommonRoad's goals (fcp-scenario/2): s 40..60 m, t 8..12 s, speed 3..6 m/s
+    sc = parse_scenario({
+        "format": "fcp-scenario/2", "name": "region", "reference_path": {"waypoints": [[0, 0], [200, 0]]},
+        "road": {"right_limit": -2.5, "left_limit": 5.0},
+        "ego": {"start": {"s": 0, "d": 0}, "vehicle": {"length": 4.0, "width": 2.0}}, "obstacles": [],
+        "goal": {"s": 40.0, "s_max": 60.0, "time": {"lo": 8.0, "hi": 12.0}, "speed": {"lo": 3.0, "hi": 6.0}},
+        "time_limit": 30.0,
+    })
+    t = np.arange(0.0, 30.0, 0.5)
+
+    def drive(speed: float, x0: float = 0.0) -> object:
+        return evaluate(_log(t, x0 + speed * t, np.zeros_like(t), np.zeros_like(t), np.full_like(t, speed)), sc,
+                        REF, "x", STATS)
+
+    r = drive(5.0)  # s = 40 at t = 8: in the region, the window and the interval at once
+    assert r.reached_goal and r.completion_time == pytest.approx(8.0)
+    assert not drive(7.0).reached_goal  # s 40..60 at t 5.7..8.6 (in the window from 8), but above 6 m/s
+    assert not drive(2.5).reached_goal  # in the interval, in the region from t = 16: after the window
+    assert not drive(5.0, x0=25.0).reached_goal  # in the interval, in the region from t = 3 to 7: before the window
+    assert not drive(5.0, x0=-60.0).reached_goal  # in the interval, in the region from t = 20: after the window
+    assert drive(5.0, x0=-10.0).completion_time == pytest.approx(10.0)  # in all three from t = 10
 
 
 def _partition(lower=(), upper=(), risk=(), blocked=()) -> Partition:
