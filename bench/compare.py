@@ -12,12 +12,12 @@ Run r of a planner is `fcp sim --scenario F --planner P --planner-seed r`.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from bench.baselines import PLANNERS, SAMPLING
 from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
+from common import strict_json
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot_trajectories(results, scenario, args.plot)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(strict_json.dumps(out, indent=2))
     if args.markdown or not args.json:
         print(to_markdown(out))
     return 0

@@ -11,7 +11,6 @@ pipeline's own StageTimings) and around `Planner.step`; one thread.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.optimizer import _drive
+from common import strict_json
 from common.model import PathStatus
 from common.scenario import Obstacle, Scenario, load_scenario
 from runtime.pipeline import Planner
@@ -116,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         "threads": 1,
     }
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
         return 0
     print(f"cycle ({args.cycles} cycles, {args.vehicles} vehicles + {args.pedestrians} pedestrians, "
           f"≥ {out['objects_perceived_min']} objects perceived, solver {out['solver']}):")

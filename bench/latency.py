@@ -31,7 +31,6 @@ The whole benchmark runs with BLAS/OpenMP on one thread, as the services do.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import socket
@@ -44,7 +43,7 @@ from pathlib import Path
 from bench.chain import measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
-from common import topics
+from common import strict_json, topics
 from common.codec import DecodeError, decode, header_of
 from common.messages import (
     CorridorMsg,
@@ -360,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
            "chain_p50_ms": chain["p50_ms"], "chain_p99_ms": chain["p99_ms"], "chain_lost": chain["lost"],
            "scenario": scenario.name, "loadavg_1min": load}
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
         return 0
     print(f"latency at {args.rate:g} Hz over {args.duration:g} s ({out['cycles']} cycles, {out['dropped']} dropped): "
           f"p50 {out['p50_ms']:.2f}  p99 {out['p99_ms']:.2f}  max {out['max_ms']:.2f} ms "

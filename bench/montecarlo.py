@@ -19,12 +19,12 @@ whose every obstacle changed sides at most once (`RunReport.side_switches`).
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from bench.compare import parse_planners
 from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
+from common import strict_json
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from services.decision.core import POLICIES
@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
     out = montecarlo(scenario, planners, args.trials, args.first, args.jobs, progress=not args.quiet,
                      policies=policies)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(strict_json.dumps(out, indent=2))
     if args.markdown or not args.json:
         print(to_markdown(out))
     return 0

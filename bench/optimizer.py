@@ -11,7 +11,6 @@ previous path are timed too ("cold"). The plot is the runtime histogram of the p
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
+from common import strict_json
 from common.model import PathStatus
 from common.scenario import Scenario
 from runtime.pipeline import Planner, PlannerConfig
@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot(warm, args.plot, f"PO solve time, N={args.horizon}, {args.n} randomized {scenario.name}")
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
         return 0
     for label, block in (("warm", out), ("cold", out["cold"])):
         print(f"{label} (n={args.n}, N={args.horizon}):")

@@ -15,12 +15,12 @@ One drive of the sweep is `fcp sim --scenario F --path-outage START:DURATION`.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
+from common import strict_json
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from runtime.closed_loop import PathOutage
@@ -165,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot(out, args.plot)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(strict_json.dumps(out, indent=2))
     if args.markdown or not args.json:
         print(to_markdown(out))
     return 0

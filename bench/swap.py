@@ -35,7 +35,7 @@ from typing import Any
 import zenoh
 
 from bench.harness import SCENARIOS, percentiles
-from common import topics
+from common import strict_json, topics
 from common.codec import DecodeError, decode
 from common.messages import (
     AdminEventMsg,
@@ -364,7 +364,7 @@ def run(args: argparse.Namespace) -> int:
     drive = drive_with_swaps(args.swaps, workdir, progress, args.road_per_pair)
     out = summary(drive, args.swaps)
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
     else:
         print(f"{out['done']}/{out['swaps']} swaps ({out['hand_overs']} hand-overs, {out['policy_switches']} policy "
               f"switches) during a {out['road_m']:.0f} m drive: {out['cycles']} cycles, "

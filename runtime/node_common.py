@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from common import topics
+from common import strict_json, topics
 from common.codec import decode
 from common.messages import ReferencePathMsg
 from common.transport import (
@@ -163,9 +163,7 @@ def start_loop(loop: Callable[[threading.Event], None], name: str, then: Callabl
 def write_json_atomic(path: Path, data: object) -> None:
     """Write `data` as indented JSON to `path` through a temporary file and a rename: a reader never sees
     half a file, so its existence can mean "done" (a run's report)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    strict_json.write(path, data)
 
 
 def drain(rt: ServiceRuntime, timeout: float) -> bool:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import sys
+from collections.abc import Iterable
 
 from common.usage import UsageError, scenario_arg  # noqa: F401 — the one user-facing error type, re-exported for the verbs
 
@@ -23,6 +25,12 @@ VERBS = {
 def fmt_num(value: float | None, fmt: str) -> str:
     """A number for the text output; a missing one (a fallback's cost, a goal never reached) as '—'."""
     return "—" if value is None else format(value, fmt)
+
+
+def warn_damage(log: object, warnings: Iterable[str]) -> None:
+    """A recorded log's damage (`RecordedLog.warnings()`): one `fcp: warning: FILE: ...` line each on stderr."""
+    for warning in warnings:
+        print(f"fcp: warning: {log}: {warning}", file=sys.stderr)
 
 
 def registry(verb: str | None = None) -> list:

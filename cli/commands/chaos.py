@@ -13,7 +13,7 @@ from pathlib import Path
 
 from cli.commands import UsageError, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
-from common import topics
+from common import strict_json, topics
 from common.transport import TransportError, ZenohSettings
 from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
@@ -87,7 +87,7 @@ def run_chaos(args: argparse.Namespace) -> int:
                 time.sleep(0.3)  # the bridge writes its report atomically, then the plot
                 chaos.measure()
                 if args.log_dir is not None:  # the raw timelines, for a closer look
-                    (args.log_dir / "timelines.json").write_text(json.dumps(asdict(obs.snapshot())))
+                    strict_json.write(args.log_dir / "timelines.json", asdict(obs.snapshot()), indent=None)
                 run_report = json.loads(bridge_report.read_text())
                 restarts = sup.restarts()
                 sup.terminate(PIPELINE)
@@ -104,7 +104,7 @@ def run_chaos(args: argparse.Namespace) -> int:
     loss = recorder_loss(stream_messages(m for log in logs for m in log.messages),
                          chaos.killed_windows(FLUSH_PERIOD), final)
     report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final)
-    Path(args.report).write_text(json.dumps(report, indent=2))
+    strict_json.write(args.report, report)
     # the run went through: what is left in the work folder (the bridge's report, the recorder's config, and the
     # recording and logs unless --record / --log-dir put them elsewhere) is in the report or nobody's
     shutil.rmtree(work, ignore_errors=True)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from cli.commands import UsageError
+from cli.commands import UsageError, warn_damage
+from common import strict_json
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import describe, plot_summary, summarize
 
@@ -25,10 +25,11 @@ def run_inspect(args: argparse.Namespace) -> int:
     except LogError as err:
         raise UsageError(str(err)) from None
     summary = summarize(log)
+    warn_damage(args.log, summary.warnings)
     if args.plot:
         plot_summary(log, summary, args.plot)
     if args.json:
-        print(json.dumps(summary.to_json(), allow_nan=False))
+        print(strict_json.dumps(summary.to_json()))
     else:
         print(describe(summary))
         if args.plot:

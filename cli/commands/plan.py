@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from cli.commands import UsageError, fmt_num, scenario_arg
+from common import strict_json
 from common.geometry import box_corners, convex_overlap
 from common.model import CycleResult
 from common.scenario import Scenario
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
         plot_cycle(cycle, scenario, planner.ref, world, args.plot)
     if args.json:
-        print(json.dumps(out, allow_nan=False))
+        print(strict_json.dumps(out))
     else:
         print("\n".join(describe(out)))
         if args.plot:

@@ -4,15 +4,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 import zenoh
 
-from cli.commands import UsageError
-from common import topics
+from cli.commands import UsageError, warn_damage
+from common import strict_json, topics
 from common.codec import ENCODING
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
 from runtime.node_common import load_overrides, positive
@@ -66,9 +65,10 @@ def run_replay(args: argparse.Namespace) -> int:
                         progress=progress)
     except ReplayError as err:
         raise UsageError(str(err)) from None
-    out = result.to_json() | {"file": str(args.log), "complete_file": log.complete}
+    warn_damage(args.log, log.warnings())  # after the errors: an exit 2 is one line
+    out = result.to_json() | {"file": str(args.log), "complete_file": log.complete, "warnings": log.warnings()}
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
     else:
         worst = ", ".join(f"{k} {v:.3g}" for k, v in result.max_abs.items() if v > 0) or "all 0"
         verdict = "match" if result.passed else f"MISMATCH in {len(result.mismatching)} cycles"
@@ -88,6 +88,7 @@ def _publish(args: argparse.Namespace, log) -> int:
     msgs = list(recorded_messages(log, exclude=args.stage))
     if not msgs:
         raise UsageError(f"{args.log}: no data-channel messages to publish")
+    warn_damage(args.log, log.warnings())
     settings = ZenohSettings.from_args(argparse.Namespace(**{**vars(args), "namespace": args.namespace or "ego"}))
     try:
         session = open_session(settings)

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from cli.commands import UsageError, fmt_num, scenario_arg
-from common import topics
+from common import strict_json, topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
 from common.metrics import CollisionEvent
@@ -311,7 +311,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
         rec = {**_entry(stats.get(RECORDER, {}), pids.get(RECORDER), restarts.get(RECORDER, 0)), **_recorded(record)}
         rec["rejected"] += rec["recorded_rejected"]  # another run's messages, and the invalid kept in the file
         report["services"][RECORDER] = rec
-    report_path.write_text(json.dumps(report, indent=2))
+    strict_json.write(report_path, report)
     return report
 
 
@@ -425,7 +425,7 @@ def run_status(args: argparse.Namespace) -> int:
     for i in instances:
         services.setdefault(i["service"], {k: v for k, v in i.items() if k != "service"})
     if args.json:
-        print(json.dumps({"services": services, "instances": instances}))
+        print(strict_json.dumps({"services": services, "instances": instances}))
     else:
         if not instances:
             what = "services" if args.service is None else f"{args.service} service"

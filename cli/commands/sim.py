@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from bench.baselines import PLANNERS, SAMPLING, make_planner
 from cli.commands import UsageError, fmt_num, scenario_arg
+from common import strict_json
 from common.metrics import CommonRoadVerdict
 from common.plotting import plot_run
 from common.scenario import Scenario
@@ -74,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         print(file=sys.stderr)
     if args.solution:
         outcome.report = outcome.report.model_copy(update={"commonroad": solution_verdict(scenario, outcome, args.solution)})
-    Path(args.report).write_text(json.dumps(outcome.report.model_dump(), indent=2))
+    strict_json.write(args.report, outcome.report.model_dump())
     if args.plot:
         r = outcome.report
         plot_run(outcome.frames, outcome.trajectory, scenario, planner.ref,

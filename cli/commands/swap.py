@@ -8,11 +8,11 @@ answers), it takes over and the old one is stopped. The swaps themselves are run
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from cli.commands import UsageError
+from common import strict_json
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
 from runtime.swap import SERVICE, replace_governor, switch_policy
 
@@ -56,7 +56,7 @@ def run_swap(args: argparse.Namespace) -> int:
     finally:
         session.close()
     if args.json:
-        print(json.dumps(result))
+        print(strict_json.dumps(result))
     elif args.replace:
         old, new = result["old"], result["new"]
         print(f"decision: {'none' if old is None else old['instance'] + ' (' + str(old['policy']) + ')'} → "

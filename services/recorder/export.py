@@ -234,7 +234,7 @@ def export_foxglove(src: str | Path, dst: str | Path) -> ExportResult:
         if f.read(8) != b"\x89MCAP0\r\n":
             raise LogError(f"{src}: not an MCAP file")
         f.seek(0)
-        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile=PROFILE, library="fcp-export")
         copy = _Copy(writer)
         messages, metadata, complete = _records(f)

@@ -1,15 +1,22 @@
 """Writing the recorder's entries into an MCAP file, and reading a log back (`fcp inspect`,
 `fcp replay`, tests).
 
-A file the recorder finished is read through its summary, chunk CRCs checked. One whose
-recorder was killed has no summary: its records are then read linearly up to the torn end
-(`complete` False), which loses only what the recorder had not flushed yet.
+A file the recorder finished is read through its summary, every CRC the writer put in checked: each
+chunk's (a failing one is a `LogError`), the summary's (a failing one: the summary is not trusted, the
+records are read in order instead) and the data section's (a failing one: damage outside the chunks,
+whose messages still hold, named in `problem`). One whose recorder was killed has no summary: its records
+are then read linearly up to the torn end (`complete` False), which loses only what the recorder had not
+flushed yet. `RecordedLog.warnings()` names all of it, and the messages that do not decode as their key's
+type, for the commands to print.
 """
 
 from __future__ import annotations
 
+import struct
+import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import BinaryIO, TypeVar
 
@@ -33,7 +40,8 @@ class LogWriter:
 
     def __init__(self, stream: BinaryIO, chunk_size: int = 4 * 1024 * 1024, compression: str = "zstd",
                  run: Mapping[str, str] | None = None):
-        self.writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression])
+        # the data section's CRC too (the library's default leaves it 0): damage outside the chunks is found as well
+        self.writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression], enable_data_crcs=True)
         self.writer.start(profile=PROFILE, library="fcp-recorder")
         if run is not None:  # which run the file holds (its run id, namespace): the metadata record RUN_METADATA
             self.writer.add_metadata(RUN_METADATA, dict(run))
@@ -87,8 +95,36 @@ class LogMessage:
 class RecordedLog:
     path: Path
     messages: list[LogMessage]  # in log-time order
-    complete: bool  # False: no summary (a killed recorder), read up to the torn end
-    problem: str | None  # why linear reading stopped early, for an incomplete file
+    complete: bool  # False: no summary (a killed recorder) or a damaged one, the records read in order
+    problem: str | None  # the damage found: why reading stopped early, or which CRC fails; None: none
+
+    @cached_property
+    def undecodable(self) -> dict[str, tuple[int, str]]:
+        """Per key with a message type: how many of its messages do not decode as that type, and why the first
+        did not (a damaged payload, or one of a wire format this version cannot read)."""
+        out: dict[str, tuple[int, str]] = {}
+        for m in self.messages:
+            model = message_for_key(m.topic)
+            if model is None:
+                continue
+            try:
+                m.decode(model)
+            except DecodeError as err:
+                count, first = out.get(m.topic, (0, str(err)))
+                out[m.topic] = (count + 1, first)
+        return out
+
+    def warnings(self) -> list[str]:
+        """What is wrong with the file, one line each (empty for an intact log the recorder finished)."""
+        out = []
+        if not self.complete:
+            out.append(f"incomplete log: {self.problem or 'no summary (the recorder did not finish the file)'}; "
+                       f"{len(self.messages)} messages recovered")
+        elif self.problem is not None:
+            out.append(f"damaged log: {self.problem}")
+        for topic, (count, first) in sorted(self.undecodable.items()):
+            out.append(f"{count} message{'s' * (count != 1)} on {topic} do not decode (the first: {first})")
+        return out
 
     def topics(self) -> list[str]:
         return sorted({m.topic for m in self.messages})
@@ -116,7 +152,7 @@ def _message(schema, channel, msg) -> LogMessage:
 
 
 def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
-    """Every message of the MCAP file at `path`; LogError when it is not MCAP or a CRC fails."""
+    """Every message of the MCAP file at `path`; LogError when it is not MCAP or a chunk's CRC fails."""
     path = Path(path)
     try:
         f = open(path, "rb")  # noqa: SIM115 — closed below
@@ -133,7 +169,10 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
             summary = reader.get_summary()
         except Exception:  # noqa: BLE001
             summary = None  # no footer: the recorder did not finish the file
-        if summary is not None and summary.chunk_indexes:
+        untrusted = None
+        if summary is not None and validate_crcs:
+            untrusted = _summary_crc_problem(f)
+        if summary is not None and summary.chunk_indexes and untrusted is None:
             try:
                 msgs = [_message(*t) for t in reader.iter_messages(log_time_order=True)]
             except CRCValidationError as err:
@@ -141,18 +180,87 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
             except Exception:  # noqa: BLE001, S110 — a damaged index or length: read the records linearly
                 pass
             else:
-                return RecordedLog(path, msgs, complete=True, problem=None)
+                return RecordedLog(path, msgs, complete=True,
+                                   problem=_data_crc_problem(f) if validate_crcs else None)
         f.seek(0)
-        msgs, problem = [], None
+        msgs, problem = [], untrusted
         try:
             for t in NonSeekingReader(f, validate_crcs=validate_crcs).iter_messages(log_time_order=False):
                 msgs.append(_message(*t))
         except CRCValidationError as err:
-            problem = f"stopped at a chunk whose CRC fails: {err}"
+            problem = "; ".join(filter(None, (untrusted, f"stopped at a record whose CRC fails: {err}")))
         except Exception as err:  # noqa: BLE001 — any damage ends the linear read where it starts
-            problem = f"torn or damaged at a record ({type(err).__name__})"
+            problem = "; ".join(filter(None, (untrusted, f"torn or damaged at a record ({type(err).__name__})")))
         msgs.sort(key=lambda m: m.log_time)
         return RecordedLog(path, msgs, complete=False, problem=problem)
+
+
+# -- the whole-file CRCs of a finished file (the mcap library checks the chunks' only) ------------------------
+_FOOTER = struct.Struct("<BQQQI")  # opcode, record length, summary_start, summary_offset_start, summary_crc
+_DATA_END = struct.Struct("<BQI")  # opcode, record length, data_section_crc
+_MAGIC = b"\x89MCAP0\r\n"
+_MAGIC_LENGTH = len(_MAGIC)
+_FOOTER_OPCODE, _DATA_END_OPCODE = 0x02, 0x0F
+
+
+def _footer(f: BinaryIO) -> tuple[int, int, int] | None:
+    """(the footer's offset, summary_start, summary_crc), None when the file does not end in a footer and the
+    magic."""
+    size = f.seek(0, 2)
+    at = size - _MAGIC_LENGTH - _FOOTER.size
+    if at < _MAGIC_LENGTH:
+        return None
+    f.seek(at)
+    opcode, length, summary_start, _, summary_crc = _FOOTER.unpack(f.read(_FOOTER.size))
+    ok = opcode == _FOOTER_OPCODE and length == 20 and f.read(_MAGIC_LENGTH) == _MAGIC
+    return (at, summary_start, summary_crc) if ok else None
+
+
+def _crc(f: BinaryIO, start: int, end: int) -> int:
+    f.seek(start)
+    crc, left = 0, end - start
+    while left > 0:
+        block = f.read(min(left, 1 << 20))
+        if not block:
+            break
+        crc, left = zlib.crc32(block, crc), left - len(block)
+    return crc
+
+
+def _summary_crc_problem(f: BinaryIO) -> str | None:
+    """Why the summary cannot be trusted (its CRC, over the summary and the footer's fields before it, fails);
+    None when it holds or the writer wrote none (0)."""
+    footer = _footer(f)
+    if footer is None:
+        return "no footer and magic at the end of the file: read in order"
+    at, start, want = footer
+    if start == 0 or want == 0:
+        return None
+    if not _MAGIC_LENGTH <= start <= at:
+        return f"the footer's summary offset {start} lies outside the file"
+    got = _crc(f, start, at + _FOOTER.size - 4)
+    return None if got == want else f"the summary's CRC fails ({got:08x}, written {want:08x}): read in order"
+
+
+def _data_crc_problem(f: BinaryIO) -> str | None:
+    """Why the data section is damaged (its CRC fails: damage outside the chunks, whose own CRCs held); None when
+    it holds or the writer wrote none (0)."""
+    footer = _footer(f)
+    if footer is None:
+        return "no footer at the end of the file"
+    at, start, _ = footer
+    end = (start or at) - _DATA_END.size
+    if end < _MAGIC_LENGTH:
+        return "no data end record"
+    f.seek(end)
+    opcode, length, want = _DATA_END.unpack(f.read(_DATA_END.size))
+    if opcode != _DATA_END_OPCODE or length != 4:
+        return "no data end record before the summary"
+    if want == 0:
+        return None
+    got = _crc(f, 0, end)
+    return None if got == want else (f"the data section's CRC fails ({got:08x}, written {want:08x}): damage "
+                                     "outside the chunks, whose messages hold")
 
 
 def run_metadata(path: str | Path) -> dict[str, str] | None:

@@ -81,6 +81,7 @@ class LogSummary:
     end_ns: int | None
     channels: dict[str, ChannelStats]
     namespaces: dict[str, NamespaceSummary] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()  # RecordedLog.warnings(): damage, an unfinished file, undecodable messages
 
     @property
     def duration_s(self) -> float:
@@ -102,6 +103,7 @@ class LogSummary:
             "cycles": None if p is None else p.cycles_json(),
             "latency_ms": None if p is None else p.latency.to_json(),
             "namespaces": {n: s.to_json() for n, s in self.namespaces.items()},
+            "warnings": list(self.warnings),
         }
 
 
@@ -136,7 +138,7 @@ def summarize(log: RecordedLog) -> LogSummary:
                                    ms[0].encoding)
     spaces = sorted({c.namespace for c in map(topics.parse_channel, by_topic) if c is not None})
     return LogSummary(str(log.path), log.complete, log.problem, len(log.messages), start, end, channels,
-                      {ns: _namespace(log, ns) for ns in spaces})
+                      {ns: _namespace(log, ns) for ns in spaces}, tuple(log.warnings()))
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 of every service.
 
 Every run exits 0, 1 (the run failed its scenario) or 2 (bad input), within a generous time bound, without a
-traceback, and a 2 comes with exactly one line on stderr. Most runs are in process (`cli.main.main`, stdout
+traceback, and a 2 comes with exactly one line on stderr; a damaged log is reported, by that exit 2 or by an
+`fcp: warning: FILE: ...` line. Most runs are in process (`cli.main.main`, stdout
 and stderr captured) to keep CI cheap; a handful go through real subprocesses to prove the exit codes and
 the absence of a traceback end to end. `FCP_SLOW=1` runs 2,000 scenario examples instead of the CI default.
 """
@@ -72,6 +73,13 @@ def run_cli(argv: list[str]) -> Run:
         except Exception:  # noqa: BLE001 — what this test exists to catch
             pytest.fail(f"fcp {' '.join(argv)} raised:\n{traceback.format_exc()}")
     return Run(int(code or 0), out.getvalue(), err.getvalue(), time.monotonic() - t0)
+
+
+def strict_loads(text: str) -> object:
+    """JSON as a strict parser (jq, JSON.parse) reads it: NaN and ±Infinity are errors, not numbers."""
+    def refuse(literal: str) -> None:
+        raise ValueError(f"not JSON: {literal}")
+    return json.loads(text, parse_constant=refuse)
 
 
 def check(run: Run, what: str) -> None:
@@ -173,7 +181,7 @@ def test_fuzz_plan_json_never_crashes(doc, tmp_path_factory):
     run = run_cli(["plan", "--scenario", str(f), "--json"])
     check(run, f"plan {json.dumps(doc)[:2000]}")
     if run.code == 0:
-        out = json.loads(run.out)  # strict JSON: a fallback's cost is null, never NaN
+        out = strict_loads(run.out)  # strict JSON: a fallback's cost is null, never NaN
         assert out["status"] in ("optimal", "slacked", "fallback", "blocked")
         assert (out["cost"] is None) or out["status"] != "fallback" or np.isfinite(out["cost"])
 
@@ -190,7 +198,7 @@ def test_fuzz_short_sim_never_crashes(doc, tmp_path_factory):
     run = run_cli(["sim", "--scenario", str(f), "--report", str(tmp / "r.json"), "--quiet"])
     check(run, f"sim {json.dumps(doc)[:2000]}")
     if run.code in (0, 1):
-        json.loads((tmp / "r.json").read_text())
+        strict_loads((tmp / "r.json").read_text())  # a report is strict JSON: a missing figure is null, never NaN
 
 
 # -- the issue's three inputs and the ends of the process, in real subprocesses ----------------------------
@@ -305,6 +313,9 @@ def test_fuzz_damaged_logs_never_crash(verb, log_bytes, tmp_path_factory):
         argv = ["inspect", str(f)] if verb == "inspect" else ["replay", str(f), "--stage", stage]
         run = run_cli(argv + (["--json"] if as_json else []))
         check(run, f"{verb} of {len(data)} bytes")
+        if data != log_bytes:  # the damage is reported: an error (exit 2), or a warning naming the file
+            warned = any(ln.startswith(f"fcp: warning: {f}: ") for ln in run.err.splitlines())
+            assert run.code == 2 or warned, f"{verb} of a damaged log ({len(data)} bytes) said nothing: {run.err!r}"
 
     fuzz()
 

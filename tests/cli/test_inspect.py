@@ -105,6 +105,23 @@ def test_inspect_a_truncated_log_recovers_what_was_flushed(log_file, tmp_path):
     assert 0 < s.messages < summarize(read_log(log_file)).messages
     proc = _inspect(str(cut), "--json")
     assert proc.returncode == 0 and json.loads(proc.stdout)["complete"] is False
+    assert proc.stderr.startswith(f"fcp: warning: {cut}: incomplete log: "), proc.stderr
+    assert json.loads(proc.stdout)["warnings"] == [proc.stderr.removeprefix(f"fcp: warning: {cut}: ").strip()]
+
+
+def test_inspect_and_replay_name_a_byte_changed_outside_the_chunks(log_file, tmp_path):
+    data = bytearray(log_file.read_bytes())
+    at = data.index(b"fcp-recorder")  # the header record's library name: outside every chunk
+    data[at] ^= 0x20
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    proc = _inspect(str(bad), "--json")
+    assert proc.returncode == 0, proc.stderr  # everything is still read: the chunks' CRCs hold
+    assert proc.stderr.startswith(f"fcp: warning: {bad}: damaged log: the data section's CRC fails"), proc.stderr
+    assert json.loads(proc.stdout)["messages"] == summarize(read_log(log_file)).messages
+    replay = subprocess.run([sys.executable, "-m", "cli.main", "replay", str(bad), "--stage", "optimizer", "--json"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert f"fcp: warning: {bad}: damaged log: the data section's CRC fails" in replay.stderr, replay.stderr
 
 
 def test_inspect_rejects_a_file_that_is_not_mcap(tmp_path):
