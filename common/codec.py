@@ -21,6 +21,11 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from pydantic_core import core_schema
 
 ENCODING = "application/msgpack"
+# The layout of the messages' msgpack (field names, types, array encodings). Bumped by a change an older reader
+# cannot take (a field removed, renamed or retyped, a new required field); an added optional field with a default
+# keeps it. Logs name it on every message channel (channel metadata "fcp.wire"); tests/fixtures/wire/v<N>/ hold
+# the bytes of every version, which this version's readers must keep reading (tests/common/test_wire_fixtures.py).
+WIRE_VERSION = 1
 
 # Passed as validation context by `decode`: on the wire an array must be bytes.
 _WIRE: dict[str, bool] = {"wire": True}

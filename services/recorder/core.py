@@ -24,7 +24,7 @@ from typing import Any, cast
 from pydantic import BaseModel
 
 from common import topics
-from common.codec import DecodeError, decode
+from common.codec import WIRE_VERSION, DecodeError, decode
 from common.messages import Stamped, message_for_key
 from services.recorder.config import RecorderConfig
 from services.recorder.scene import SCENE_SCHEMA, SceneBuilder, TelemetryBuilder, ViewMessage
@@ -33,6 +33,7 @@ MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
 SCENE_SCHEMA_NAME = SCENE_SCHEMA.name  # foxglove.SceneUpdate
 PROFILE = "fcp"
+WIRE_METADATA = "fcp.wire"  # channel metadata: the wire format version (common.codec.WIRE_VERSION) of its messages
 REJECTED_PREFIX = "_rejected/"  # + the key: payloads that failed validation, as received
 RAW_ENCODING = "application/octet-stream"
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
@@ -148,7 +149,8 @@ class ChannelBook:
             if model is None:
                 spec = ChannelSpec(key, MESSAGE_ENCODING, None, {"fcp.unknown": "true"})
             else:
-                spec = ChannelSpec(key, MESSAGE_ENCODING, self.schema(model), {"fcp.message": model.__name__})
+                spec = ChannelSpec(key, MESSAGE_ENCODING, self.schema(model),
+                                   {"fcp.message": model.__name__, WIRE_METADATA: str(WIRE_VERSION)})
             self._channels[key] = spec
         return spec
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import BinaryIO, TypeVar
@@ -25,9 +25,9 @@ from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
-from common.codec import DecodeError, decode
+from common.codec import WIRE_VERSION, DecodeError, decode
 from common.messages import message_for_key
-from services.recorder.core import PROFILE, ChannelSpec, Entry
+from services.recorder.core import PROFILE, WIRE_METADATA, ChannelSpec, Entry
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
@@ -97,6 +97,7 @@ class RecordedLog:
     messages: list[LogMessage]  # in log-time order
     complete: bool  # False: no summary (a killed recorder) or a damaged one, the records read in order
     problem: str | None  # the damage found: why reading stopped early, or which CRC fails; None: none
+    wire: dict[str, int] = field(default_factory=dict)  # per topic, its channel's wire format ("fcp.wire"), if named
 
     @cached_property
     def undecodable(self) -> dict[str, tuple[int, str]]:
@@ -122,6 +123,10 @@ class RecordedLog:
                        f"{len(self.messages)} messages recovered")
         elif self.problem is not None:
             out.append(f"damaged log: {self.problem}")
+        newer = sorted(t for t, v in self.wire.items() if v > WIRE_VERSION)
+        if newer:
+            out.append(f"{len(newer)} channel{'s' * (len(newer) != 1)} (e.g. {newer[0]}) of wire format "
+                       f"{self.wire[newer[0]]}, newer than this version's {WIRE_VERSION}: their messages may not decode")
         for topic, (count, first) in sorted(self.undecodable.items()):
             out.append(f"{count} message{'s' * (count != 1)} on {topic} do not decode (the first: {first})")
         return out
@@ -143,6 +148,18 @@ class RecordedLog:
                     yield m, m.decode(model)
                 except DecodeError:
                     continue
+
+
+def _wire(messages: list[tuple]) -> dict[str, int]:
+    """Per topic, the wire format its channel names in the metadata `WIRE_METADATA` (logs before it name none)."""
+    out = {}
+    for _, channel, _ in messages:
+        if channel.topic not in out and WIRE_METADATA in channel.metadata:
+            try:
+                out[channel.topic] = int(channel.metadata[WIRE_METADATA])
+            except ValueError:
+                out[channel.topic] = -1
+    return out
 
 
 def _message(schema, channel, msg) -> LogMessage:
@@ -174,25 +191,25 @@ def read_log(path: str | Path, validate_crcs: bool = True) -> RecordedLog:
             untrusted = _summary_crc_problem(f)
         if summary is not None and summary.chunk_indexes and untrusted is None:
             try:
-                msgs = [_message(*t) for t in reader.iter_messages(log_time_order=True)]
+                read = list(reader.iter_messages(log_time_order=True))
             except CRCValidationError as err:
                 raise LogError(f"{path}: {err}") from None
             except Exception:  # noqa: BLE001, S110 — a damaged index or length: read the records linearly
                 pass
             else:
-                return RecordedLog(path, msgs, complete=True,
-                                   problem=_data_crc_problem(f) if validate_crcs else None)
+                return RecordedLog(path, [_message(*t) for t in read], complete=True,
+                                   problem=_data_crc_problem(f) if validate_crcs else None, wire=_wire(read))
         f.seek(0)
-        msgs, problem = [], untrusted
+        read, problem = [], untrusted
         try:
             for t in NonSeekingReader(f, validate_crcs=validate_crcs).iter_messages(log_time_order=False):
-                msgs.append(_message(*t))
+                read.append(t)
         except CRCValidationError as err:
             problem = "; ".join(filter(None, (untrusted, f"stopped at a record whose CRC fails: {err}")))
         except Exception as err:  # noqa: BLE001 — any damage ends the linear read where it starts
             problem = "; ".join(filter(None, (untrusted, f"torn or damaged at a record ({type(err).__name__})")))
-        msgs.sort(key=lambda m: m.log_time)
-        return RecordedLog(path, msgs, complete=False, problem=problem)
+        msgs = sorted((_message(*t) for t in read), key=lambda m: m.log_time)
+        return RecordedLog(path, msgs, complete=False, problem=problem, wire=_wire(read))
 
 
 # -- the whole-file CRCs of a finished file (the mcap library checks the chunks' only) ------------------------

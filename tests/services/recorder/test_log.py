@@ -12,10 +12,10 @@ from mcap.records import DataEnd
 from mcap.stream_reader import StreamReader
 
 from common import topics
-from common.codec import encode
+from common.codec import WIRE_VERSION, encode
 from common.messages import Header, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
 from common.scenario import load_scenario
-from services.recorder.core import MESSAGE_ENCODING, ChannelSpec, Entry, RecorderCore
+from services.recorder.core import MESSAGE_ENCODING, WIRE_METADATA, ChannelSpec, Entry, RecorderCore
 from services.recorder.log import LogError, LogWriter, read_log
 from services.vehicle_bridge.sim import World
 
@@ -157,3 +157,17 @@ def test_every_single_byte_change_is_an_error_or_a_named_warning(log_bytes, tmp_
         if not log.warnings():
             silent.append(at)
     assert not silent, f"{len(silent)} of {len(positions)} changed bytes read as an intact log: {silent[:10]}"
+
+
+def test_channels_name_their_wire_format_and_a_newer_one_is_warned_of(log_bytes, tmp_path):
+    log = _read(tmp_path, log_bytes)
+    assert log.wire and set(log.wire.values()) == {WIRE_VERSION}  # every message channel names it
+    assert set(log.wire) == {m.topic for m in log.messages if m.topic.startswith("fcp/")}
+    buf = io.BytesIO()
+    w = LogWriter(buf)
+    ch = ChannelSpec(topics.objects(), MESSAGE_ENCODING, None, {WIRE_METADATA: str(WIRE_VERSION + 1)})
+    w.write(Entry(ch, T0, T0, 0, b"\x80"))
+    w.finish()
+    warnings = _read(tmp_path, buf.getvalue(), "newer.mcap").warnings()
+    assert warnings[0] == (f"1 channel (e.g. {topics.objects()}) of wire format {WIRE_VERSION + 1}, newer than "
+                           f"this version's {WIRE_VERSION}: their messages may not decode")
