@@ -310,7 +310,8 @@ def _cars(text: str) -> list[str]:
     return [n.strip() for n in text.split(",") if n.strip()]
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line (tests build an `Emulator` from it without `main`)."""
     parser = argparse.ArgumentParser(prog="python -m tools.mushr_emulator",
                                      description=__doc__.splitlines()[0])
     add_zenoh_args(parser)
@@ -331,7 +332,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="stop the ego pose stream S seconds after the start")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--report", type=Path, required=True, metavar="R.json")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     try:
         settings = ZenohSettings.from_args(args)
         session = open_session(settings)
