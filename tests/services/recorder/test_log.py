@@ -145,9 +145,11 @@ def test_messages_that_do_not_decode_as_their_keys_type_are_counted_per_key(tmp_
 
 
 def test_every_single_byte_change_is_an_error_or_a_named_warning(log_bytes, tmp_path):
-    # every 7th byte, and every byte of the file's first and last 64 (magic, header, footer)
+    # every 29th byte, every byte of the file's first and last 64 (magic, header, footer) and of each record's
+    # framing (opcode, length, the first fields); every byte of a 69 kB log once took 70 s: none read as intact
     n = len(log_bytes)
-    positions = sorted(set(range(0, n, 7)) | set(range(64)) | set(range(n - 64, n)))
+    framing = {at + i for _, at, _ in records(log_bytes) for i in range(17)}
+    positions = sorted(set(range(0, n, 29)) | set(range(64)) | set(range(n - 64, n)) | framing)
     silent = []
     for at in positions:
         try:
