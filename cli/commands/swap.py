@@ -8,11 +8,11 @@ answers), it takes over and the old one is stopped. The swaps themselves are run
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from cli.commands import UsageError
+from common import strict_json
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
 from runtime.swap import SERVICE, replace_governor, switch_policy
 from runtime.swap_report import swap_lines
@@ -56,5 +56,5 @@ def run_swap(args: argparse.Namespace) -> int:
             result = switch_policy(session, settings.namespace, args.policy, args.timeout, settings.run_id)
     finally:
         session.close()
-    print(json.dumps(result) if args.json else "\n".join(swap_lines(result)))
+    print(strict_json.dumps(result) if args.json else "\n".join(swap_lines(result)))
     return 0
