@@ -19,12 +19,15 @@ whose every obstacle changed sides at most once (`RunReport.side_switches`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import sys
 
 import numpy as np
 
 from bench.compare import parse_planners
 from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, run_jobs
 from common import strict_json
+from common.metrics import drive_differences
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
 from services.decision.core import POLICIES
@@ -81,13 +84,28 @@ def summarize(results: list[RunResult]) -> dict:
 
 
 def montecarlo(scenario: Scenario, planners: list[str], trials: int, first: int = 0, processes: int | None = None,
-               progress: bool = True, policies: list[str] | None = None) -> dict:
+               progress: bool = True, policies: list[str] | None = None, distributed: bool = False) -> dict:
+    """The table of every planner (and FCP policy) over the trials. `distributed`: FCP's trials over the
+    services under the sim clock, each report compared with the same trial in process (`distributed`: how
+    many are identical in every computed field, and where one is not)."""
     jobs = jobs_for(scenario, planners, trials, first, policies)
+    if distributed:
+        if set(planners) != {"fcp"}:
+            raise UsageError("--distributed: only FCP runs over the services (--planners fcp)")
+        jobs = [dataclasses.replace(j, distributed=True) for j in jobs]
     results = run_jobs(jobs, processes, label=f"montecarlo {scenario.name}", progress=progress)
     labels = list(dict.fromkeys(job.label for job in jobs))
     table = {label: summarize([r for r in results if r.job.label == label]) for label in labels}
-    return {"scenario": scenario.name, "trials": trials, "first_trial": first, "planners": table,
-            "machine": machine()}
+    out = {"scenario": scenario.name, "trials": trials, "first_trial": first, "planners": table,
+           "machine": machine()}
+    if distributed:
+        local = run_jobs([dataclasses.replace(j, distributed=False) for j in jobs], processes,
+                         label="the same trials in process", progress=progress)
+        differences = {f"{a.job.label}#{a.job.tag}": d for a, b in zip(results, local, strict=True)
+                       if (d := drive_differences(b.report.model_dump(), a.report.model_dump()))}
+        out["distributed"] = {"runs": len(results), "identical": len(results) - len(differences),
+                              "differences": differences}
+    return out
 
 
 def to_markdown(out: dict) -> str:
@@ -127,6 +145,9 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--planners", default="fcp,astar", help="comma-separated planners [%(default)s]")
     p.add_argument("--policies", help="comma-separated FCP decision policies, one row each "
                    f"({', '.join(POLICIES)}; default: the config's)")
+    p.add_argument("--distributed", action="store_true",
+                   help="drive FCP's trials over the services (fcp run --clock sim, a process per stage) and compare "
+                   "each report with the same trial in process")
     add_run_flags(p)
     p.set_defaults(run=run, fail=p.error)
 
@@ -143,9 +164,14 @@ def run(args: argparse.Namespace) -> int:
     except (ScenarioError, UsageError) as err:
         args.fail(str(err))
     out = montecarlo(scenario, planners, args.trials, args.first, args.jobs, progress=not args.quiet,
-                     policies=policies)
+                     policies=policies, distributed=args.distributed)
     if args.json:
         print(strict_json.dumps(out, indent=2))
     if args.markdown or not args.json:
         print(to_markdown(out))
+    if "distributed" in out:
+        d = out["distributed"]
+        print(f"over the services (sim clock): {d['identical']}/{d['runs']} trials identical to in process"
+              + "".join(f"\n  {k}: {'; '.join(v[:3])}" for k, v in d["differences"].items()), file=sys.stderr)
+        return 0 if not d["differences"] else 1
     return 0

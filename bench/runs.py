@@ -9,22 +9,31 @@ runtime is the same measurement for FCP and the baselines.
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing as mp
 import os
 import platform
+import socket
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 
 import numpy as np
 
 from bench.baselines import make_planner
+
+ROOT = Path(__file__).resolve().parents[1]
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
+from common.usage import UsageError
 from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, run_closed_loop
+from runtime.node_common import PARENT_ENV
 
 
 @dataclass(frozen=True)
@@ -39,6 +48,7 @@ class Job:
     keep_trajectory: bool = False
     policy: str | None = None  # FCP's decision policy (None: the config's)
     outage: PathOutage | None = None  # the paths withheld for a while (`ClosedLoopConfig.path_outage`)
+    distributed: bool = False  # over the services, one process each (`fcp run --clock sim`), not in process
 
     @property
     def label(self) -> str:
@@ -76,6 +86,8 @@ class _Timed:
 
 
 def run_job(job: Job) -> RunResult:
+    if job.distributed:
+        return run_over_services(job)
     planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
     outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed,
                               config=ClosedLoopConfig(path_outage=job.outage))
@@ -83,6 +95,34 @@ def run_job(job: Job) -> RunResult:
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),
                      trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)))
+
+
+def run_over_services(job: Job) -> RunResult:
+    """`job` driven over the services under the sim clock (`fcp run --clock sim`, a router and a process per
+    stage of its own): the drive `run_job` computes in process, at the services' pace. Runtime: the perception →
+    path latency."""
+    if job.planner != "fcp" or job.outage is not None:
+        raise UsageError("over the services only FCP runs (the baselines are no services), without an outage")
+    with tempfile.TemporaryDirectory(prefix="fcp-bench-run-") as tmp:
+        scenario, report = Path(tmp) / "scenario.json", Path(tmp) / "report.json"
+        scenario.write_text(job.scenario.model_dump_json(exclude_none=True))
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+        cmd = [sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--seed", str(job.world_seed),
+               "--report", str(report), "--endpoint", endpoint, "--clock", "sim", "--log-dir", str(Path(tmp) / "logs"),
+               *(["--policy", job.policy] if job.policy else [])]
+        # PARENT_ENV: the run ends with this process however it ends (runtime/node_common.die_with_parent)
+        run = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT,
+                             env={**os.environ, PARENT_ENV: str(os.getpid())})
+        if not report.exists():
+            tail = (run.stdout + run.stderr).strip().splitlines()[-3:]
+            raise UsageError(f"{job.label} trial {job.tag}: fcp run exited {run.returncode}: {' | '.join(tail)}")
+        body = json.loads(report.read_text())
+    computed = RunReport.model_validate({k: v for k, v in body.items() if k in RunReport.model_fields})
+    latency = computed.planner_stats
+    return RunResult(job=job, report=computed, runtime_mean_s=latency.plan_ms_p50 / 1e3,
+                     runtime_max_s=latency.plan_ms_max / 1e3)
 
 
 class Progress:

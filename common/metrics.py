@@ -131,6 +131,7 @@ class RunReport(BaseModel):
     left_road: bool
     reached_goal: bool
     completion_time: float | None = Field(description="time the ego's s passed goal.s [s]; null if never")
+    duration: float = Field(0.0, description="simulated time driven, first sample to last [s]")
     metrics: Metrics
     planner_stats: PlannerStats
     services: dict[str, ServiceStats] | None = None
@@ -148,7 +149,8 @@ class RunReport(BaseModel):
                               "answer under the sim clock's guard); null: it ran to its end")
 
 
-WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "services", "run_id", "logs")
+WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "services", "run_id", "logs",
+                     "wall_time")
 """Report fields that are not computed by the drive: wall-clock timings, service counters, the run's id and logs."""
 
 
@@ -274,5 +276,6 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
         scenario=scenario.name, planner=planner,
         passed=bool(reached_goal and not collision and not left_road),
         collision=collision, first_collision=first_collision, left_road=left_road, reached_goal=bool(reached_goal),
-        completion_time=completion, metrics=metrics, planner_stats=planner_stats, seed=scenario.seed,
+        completion_time=completion, duration=float(t[-1] - t[0]) if t.size else 0.0, metrics=metrics,
+        planner_stats=planner_stats, seed=scenario.seed,
     )

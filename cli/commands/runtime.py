@@ -343,6 +343,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
                 time.sleep(0.2)
             if sys.stderr.isatty():
                 print(file=sys.stderr)
+            wall = time.monotonic() - start
             time.sleep(0.3)  # let the bridge finish writing (it writes the file atomically, then the plot)
             report = json.loads(tmp_report.read_text())
             stats = _service_stats(sup)  # the fallback for a service whose last Diagnostics does not come
@@ -361,6 +362,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     finally:
         shutil.rmtree(tmp_report.parent, ignore_errors=True)  # the bridge's report only: read, or never written
     report["run_id"] = run_id
+    report["wall_time"] = round(wall, 3)  # [s] from the services up to the drive's end
     report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
                           for name in PIPELINE}
     # the services' logs in a temporary folder (no --log-dir) go with a drive that passed; a failed one keeps them
@@ -406,7 +408,10 @@ def summary_line(report: dict) -> str:
             f"{'passed' if report['passed'] else 'FAILED'} "
             f"collision={report['collision']} left_road={report['left_road']} "
             f"completion={fmt_num(report['completion_time'], '.2f')} s  cycles={ps['cycles']} "
-            f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
+            + (f"drove {report['duration']:.2f} s in {report['wall_time']:.2f} s of wall time "
+               f"({report['wall_time'] / report['duration']:.2f}× real time)  "
+               if report.get("wall_time") and report.get("duration") else "")
+            + f"perception→path p50={ps['plan_ms_p50']:.1f} ms max={ps['plan_ms_max']:.1f} ms  "
             f"max Δyaw={m['max_delta_yaw']:.3f} rad  min obstacle distance={m['min_obstacle_distance']:.2f} m"
             + (f"\n  error: {report['error']}" if report.get("error") else "")
             + (f"\n  {CollisionEvent.model_validate(report['first_collision']).describe()}"
