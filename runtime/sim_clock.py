@@ -35,6 +35,7 @@ class ClockState:
     paused: bool
     pause_at: float | None
     finished: bool  # the drive has ended: it will not pause again
+    resent: int  # steps sent again so far (an answer lost on the way)
 
 
 def clock_state(session: zenoh.Session, ns: str, run_id: str = "", timeout: float = 2.0,
@@ -49,7 +50,7 @@ def clock_state(session: zenoh.Session, ns: str, run_id: str = "", timeout: floa
         return ClockState(clock=str(body["clock"]), t=float(body["t"]), step=int(body["step"]),
                           frame=int(body["frame"]), paused=bool(body["paused"]),
                           pause_at=None if body["pause_at"] is None else float(body["pause_at"]),
-                          finished=bool(body["finished"]))
+                          finished=bool(body["finished"]), resent=int(body.get("resent", 0)))
     return None
 
 
