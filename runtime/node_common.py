@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -25,6 +25,7 @@ from common.messages import ReferencePathMsg
 from common.transport import (
     ServiceRuntime,
     TransportError,
+    TypedPublisher,
     ZenohSettings,
     add_zenoh_args,
 )
@@ -206,6 +207,27 @@ def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], nam
         thread.join(timeout=1.0)
 
     return cleanup
+
+
+class Answering(Generic[M]):
+    """A publisher that remembers what it sent last: under the sim clock a step still waiting is sent again
+    (services/vehicle_bridge/lockstep.py), and a node answers a repeat of the input it handled last with that
+    same output (`again`) instead of handling it twice — no state of its core changes."""
+
+    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = lambda m: m.header.cycle):
+        self.pub, self.key = pub, key
+        self.last: M | None = None
+
+    def put(self, msg: M) -> M:
+        self.last = self.pub.put(msg)
+        return self.last
+
+    def again(self, key: object) -> bool:
+        """When `key` (a cycle, a step) is that of the last output: sent once more (True)."""
+        if self.last is None or key is None or self.key(self.last) != key:
+            return False
+        self.pub.put(self.last)
+        return True
 
 
 class Waiting:

@@ -17,7 +17,7 @@ from common.model import FrenetScene
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
-from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
+from runtime.node_common import CACHE, Answering, node_parser, positive, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import serve_mode, served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
@@ -37,8 +37,7 @@ class BoundsNode:
                                                                        ready=False)
         self.ignored = 0
         self.mode = "waiting"  # waiting (for vehicle params), "" (normal), holding, closed
-        self.pub = rt.publisher(topics.corridor(rt.namespace), CorridorMsg)
-        self.last: CorridorMsg | None = None  # the newest corridor, answered to a joining governor's query
+        self.pub = Answering(rt.publisher(topics.corridor(rt.namespace), CorridorMsg))
         rt.queryable(topics.corridor(rt.namespace), self.newest)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
@@ -59,8 +58,7 @@ class BoundsNode:
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         cycle = msg.header.cycle
-        if self.last is not None and cycle == self.last.header.cycle:
-            self.pub.put(self.last)  # a repeat of the scene served last (a lockstep resend): what was sent for it
+        if self.pub.again(cycle):  # a repeat of the scene served last (a lockstep resend)
             return
         if self.scenes and cycle + CACHE < max(self.scenes):
             # A restarted bridge numbers its frames from 0 again: the old cycles would mark new ones served.
@@ -88,9 +86,10 @@ class BoundsNode:
         return header.sim_time if header.sim_time is not None else time.monotonic()
 
     def newest(self) -> CorridorMsg:
-        if self.last is None:
+        """The newest corridor, answered to a joining governor's query (the sides being taken)."""
+        if self.pub.last is None:
             raise LookupError("no corridor yet")
-        return self.last
+        return self.pub.last
 
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
         for one in serves:
@@ -113,7 +112,7 @@ class BoundsNode:
         else:
             out = CorridorMsg.from_corridor(corridor, header, governor=basis.governor, epoch=basis.epoch,
                                             partition_cycle=serve.partition_cycle)
-        self.last = self.pub.put(out)
+        self.pub.put(out)
         return header
 
     def _set_mode(self, mode: str, note: str) -> None:

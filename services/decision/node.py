@@ -20,7 +20,7 @@ from common import topics
 from common.messages import AdminEventMsg, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.transport import AdminRequest, ServiceRuntime
 from runtime.config import PlannerConfig
-from runtime.node_common import node_parser, off_worker, serve, with_overrides
+from runtime.node_common import Answering, node_parser, off_worker, serve, with_overrides
 from services.decision.config import DecisionConfig
 from services.decision.handover import Event, Governor, Peer
 
@@ -34,7 +34,7 @@ class DecisionNode:
         self.rt, self.overrides = rt, overrides
         self.gov = Governor(rt.instance, policy or str(overrides.get("policy", DecisionConfig().policy)), standby)
         ns = rt.namespace
-        self.pub = rt.publisher(topics.partition(ns), PartitionMsg)
+        self.pub = Answering(rt.publisher(topics.partition(ns), PartitionMsg))
         self.events = rt.publisher(topics.events(ns, NAME), AdminEventMsg)
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=4)
@@ -44,7 +44,6 @@ class DecisionNode:
         # governor step down (a later one only makes it decide a few more cycles, which bounds ignores)
         self.foreign: CorridorMsg | None = None  # the last corridor of another governor, not yet adopted from
         self.published = 0  # partitions this instance published
-        self.last: PartitionMsg | None = None
         rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.subscribe_queue(topics.events(ns, NAME), AdminEventMsg, self.on_event, maxlen=64)
         self.lockstep = False  # the scenes come under the sim clock
@@ -73,8 +72,7 @@ class DecisionNode:
             self.announce(self.gov.saw_take_over(int(msg.detail["epoch"]), msg.instance))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
-        if self.last is not None and msg.header.cycle == self.last.header.cycle:
-            self.pub.put(self.last)  # a repeat of the scene decided last (a lockstep resend): what was sent for it
+        if self.pub.again(msg.header.cycle):  # a repeat of the scene decided last (a lockstep resend)
             return
         t0 = time.perf_counter()
         scene, now, self.lockstep = msg.to_scene(), msg.header.time(), msg.header.lockstep
@@ -89,8 +87,8 @@ class DecisionNode:
         partition = self.gov.decide(scene, now, msg.header.cycle)
         if partition is not None:
             self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
-            self.last = self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header),
-                                                                 governor=self.rt.instance, epoch=self.gov.ship.epoch))
+            self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,
+                                                     epoch=self.gov.ship.epoch))
             self.published += 1
 
     def peers(self) -> list[Peer]:

@@ -29,7 +29,7 @@ from common.model import FrenetScene, Partition
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
-from runtime.node_common import CACHE, Waiting, node_parser, query_route, remember, serve, with_overrides
+from runtime.node_common import CACHE, Answering, Waiting, node_parser, query_route, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.cycle import Backlog, PartitionKey, WarmStart, source_partition
@@ -51,14 +51,13 @@ class OptimizerNode:
         self.partitions: dict[PartitionKey, Partition] = {}  # the corridor says whose it used
         self.warm: WarmStart | None = None
         self.pending: dict[int, CorridorMsg] = {}  # corridors still missing their scene or partition
-        self.last: LocalPathMsg | None = None
         self.waiting = Waiting(rt)
         defaults = with_overrides(OptimizerConfig(), overrides)  # not lengths: the vehicle's scale does not touch them
         self.backlog = Backlog(defaults.backlog_depth, defaults.backlog_smoothing)
         self.behind_logged = -BEHIND_LOG_PERIOD  # when the last "behind" line was logged (monotonic) [s]
         self.skipped = 0  # corridors skipped since that line
         ns = rt.namespace
-        self.pub = rt.publisher(topics.local_path(ns), LocalPathMsg)
+        self.pub = Answering(rt.publisher(topics.local_path(ns), LocalPathMsg))
         rt.subscribe_latest(topics.reference(ns), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(ns), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(ns), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
@@ -95,8 +94,7 @@ class OptimizerNode:
         self._drain()
 
     def on_corridor(self, msg: CorridorMsg) -> None:
-        if self.last is not None and msg.header.cycle == self.last.header.cycle:
-            self.pub.put(self.last)  # a repeat of the corridor planned last (a lockstep resend): what was sent for it
+        if self.pub.again(msg.header.cycle):  # a repeat of the corridor planned last (a lockstep resend)
             return
         key = topics.corridor(self.rt.namespace)
         if self.backlog.skip(self.rt.subscription_stats()[key].parked):  # newer ones waiting behind it
@@ -130,7 +128,7 @@ class OptimizerNode:
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
-        self.last = self.pub.put(out)
+        self.pub.put(out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -25,6 +25,7 @@ from common.transport import (
 )
 from runtime.config import PlannerConfig
 from runtime.node_common import (
+    Answering,
     Waiting,
     node_parser,
     query_route,
@@ -50,8 +51,7 @@ class PerceptionNode:
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
         self.waiting = Waiting(rt)
-        self.last: FrenetObstaclesMsg | None = None
-        self.pub = rt.publisher(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg)
+        self.pub = Answering(rt.publisher(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg))
         rt.subscribe_latest(topics.reference(rt.namespace), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_latest(topics.objects(rt.namespace), ObjectListMsg, self.on_objects)
@@ -72,10 +72,7 @@ class PerceptionNode:
         self._missing()
 
     def on_objects(self, msg: ObjectListMsg) -> None:
-        if self.last is not None and msg.header.cycle == self.last.header.cycle:
-            self.pub.put(self.last)  # a repeat of the frame handled last (a lockstep resend): what was sent for it
-            return
-        if self._missing():
+        if self.pub.again(msg.header.cycle) or self._missing():  # a lockstep resend: what was sent for it
             return
         ego = msg.to_ego()
         t0 = time.perf_counter()
@@ -84,7 +81,7 @@ class PerceptionNode:
         # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
         # a frame older than its limit
         header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns, sim_time=msg.header.sim_time)
-        self.last = self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
+        self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
 
     def _missing(self) -> list[str]:
         return self.waiting.check(route=self.route, vehicle_params=self.config)

@@ -14,7 +14,7 @@ from common import topics
 from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
 from common.model import EgoState, FrenetScene, PathStatus
 from common.transport import ServiceRuntime, TypedPublisher
-from runtime.node_common import serve, start_timer, with_overrides
+from runtime.node_common import Answering, serve, start_timer, with_overrides
 from services.tracker import flags
 from services.tracker.config import TrackerConfig
 from services.tracker.cycle import LockstepJoin, TrackerCycle, stale_limit
@@ -27,7 +27,8 @@ class TrackerNode:
 
     def __init__(self, rt: ServiceRuntime, pub: TypedPublisher[CommandMsg], rate_hz: float, stale_after: float,
                  max_frame_age: float, overrides: dict[str, object]):
-        self.rt, self.pub, self.overrides = rt, pub, overrides
+        self.rt, self.overrides = rt, overrides
+        self.pub = Answering(pub, key=lambda m: m.step)
         self.period, self.stale_after = 1.0 / rate_hz, stale_after
         self.cycle = TrackerCycle(stale_after, max_frame_age)
         self.route: ReferencePathMsg | None = None
@@ -35,7 +36,6 @@ class TrackerNode:
         self.scene: FrenetScene | None = None  # the newest (wall clock): its obstacles for the profile and stops
         self.path_msg: LocalPathMsg | None = None
         self.join: LockstepJoin[VehicleStateMsg, LocalPathMsg, FrenetScene] = LockstepJoin()
-        self.last: CommandMsg | None = None  # the newest command sent
 
     # -- inputs (worker thread) ---------------------------------------------------------
     def on_reference(self, msg: ReferencePathMsg) -> None:
@@ -49,9 +49,7 @@ class TrackerNode:
             self.cycle.configure(vehicle, cfg)
             self._ready()
         self.state = msg
-        if msg.step is not None and self.last is not None and msg.step == self.last.step:
-            self.pub.put(self.last)  # a repeat of the step answered last (a lockstep resend): its command again
-        elif msg.step is not None:
+        if msg.step is not None and not self.pub.again(msg.step):  # a lockstep resend: the step's command again
             self.join.state(msg, msg.frame)
             self.answer()
 
@@ -113,9 +111,9 @@ class TrackerNode:
         t0 = time.perf_counter()
         cycle = None if self.path_msg is None else self.path_msg.header.cycle
         cmd = self.cycle.command(ego, now, self.period)
-        self.last = self.pub.put(CommandMsg(header=header.model_copy(update={"cycle": cycle or 0}), speed=cmd.speed,
-                                            accel=cmd.accel, steer=cmd.steer, stop=cmd.stop, reason=cmd.reason,
-                                            path_cycle=cycle, step=step))
+        self.pub.put(CommandMsg(header=header.model_copy(update={"cycle": cycle or 0}), speed=cmd.speed,
+                                accel=cmd.accel, steer=cmd.steer, stop=cmd.stop, reason=cmd.reason, path_cycle=cycle,
+                                step=step))
         self.rt.observe_latency("control", (time.perf_counter() - t0) * 1e3)
 
 
