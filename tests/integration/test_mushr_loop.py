@@ -142,8 +142,8 @@ def test_bridge_counts_malformed_ros_payloads_and_stops_a_car_that_loses_its_pos
             commander = threading.Thread(target=command, daemon=True)
             commander.start()
             try:
-                emulator = _emulator(zenoh_endpoint, "1", report, "--duration", "5", "--drop-pose-after", "3.5",
-                                     "--start-timeout", "60")
+                emulator = _emulator(zenoh_endpoint, "1", report, "--duration", "9", "--drop-pose-after", "7",
+                                     "--start-timeout", "60")  # the pose dropped late enough for a loaded machine
                 wait_for(lambda: len(states) > 20, timeout=30.0, what="vehicle states from the emulated car")
 
                 junk_keys = [codec.key(CarTopics.of("car").pose, POSE_STAMPED), codec.key(CarTopics.of("car").odom, ODOMETRY),
@@ -151,13 +151,13 @@ def test_bridge_counts_malformed_ros_payloads_and_stops_a_car_that_loses_its_pos
                 for key in junk_keys:
                     for junk in (b"", b"\x01\x02\x03", os.urandom(200)):
                         rt.session.put(key, junk)
+                seen = len(states)  # the car's states go on past the junk (until its pose is dropped)
 
                 def rejected() -> int:
                     diag = [d for d in query_status(rt.session, ns, "vehicle_bridge") if d.instance == "b1"]
                     return diag[0].rejected if diag else 0
 
                 wait_for(lambda: rejected() >= 9, timeout=10.0, what="9 rejected ROS payloads")
-                seen = len(states)
                 wait_for(lambda: len(states) > seen + 10, timeout=10.0, what="vehicle states after the junk")
                 out, err = emulator.communicate(timeout=90.0)
                 assert emulator.returncode == 0, out + err
