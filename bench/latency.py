@@ -1,8 +1,8 @@
 """`fcp bench latency`: perception frame published → local path received, across processes.
 
 All pipeline services run as their own processes on a loopback Zenoh router (the supervisor of
-`fcp up`, on a free port and a namespace of its own); the simulated vehicle bridge publishes
-ObjectList frames at --rate (a temporary copy of the scenario with perception.rate_hz changed,
+`fcp up`, on a free port and a namespace of its own); the simulated vehicle bridge, on the wall clock
+(`--clock wall`: latency is a real-time figure), publishes ObjectList frames at --rate (a temporary copy of the scenario with perception.rate_hz changed,
 a long time limit and a cruise speed low enough that the goal is not reached in the run). A
 session in this process subscribes to ObjectList and LocalPath and matches them by cycle id:
 latency = LocalPath receive time − the ObjectList's publish stamp (header.stamp_ns, the same
@@ -317,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
     bench = bench_scenario(scenario, args.rate, run_s)
     path.write_text(bench.model_dump_json(exclude_none=True))
     namespace = f"bench-latency-{os.getpid()}"
-    bridge = ["--bridge", "sim", "--scenario", str(path), "--start-timeout", "60"]
+    bridge = ["--bridge", "sim", "--clock", "wall", "--scenario", str(path), "--start-timeout", "60"]
     specs = [ServiceSpec(name, bridge if name == "vehicle_bridge" else []) for name in PIPELINE]
     tap = _Tap()
     try:
