@@ -17,7 +17,6 @@ against the first blocked s. `--drive wall` is paper_comparative's road blocked 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 
@@ -25,6 +24,7 @@ import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.optimizer import _drive
+from common import strict_json
 from common.model import PathStatus
 from common.scenario import Obstacle, Scenario, load_scenario
 from runtime.closed_loop import run_closed_loop
@@ -146,7 +146,7 @@ def run_drives(args: argparse.Namespace) -> int:
             result = drive(scenario_arg(name), args.seeds)
         results.append(result)
     if args.json:
-        print(json.dumps(results))
+        print(strict_json.dumps(results))
         return 0
     for r in results:
         print(f"{r['scenario']} ({r['seeds']} seeds): cycles {r['cycles']}, collisions {r['collisions']}")
@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
         "threads": 1,
     }
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
         return 0
     print(f"cycle ({args.cycles} cycles, {args.vehicles} vehicles + {args.pedestrians} pedestrians, "
           f"≥ {out['objects_perceived_min']} objects perceived, solver {out['solver']}):")

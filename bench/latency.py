@@ -1,8 +1,8 @@
 """`fcp bench latency`: perception frame published → local path received, across processes.
 
 All pipeline services run as their own processes on a loopback Zenoh router (the supervisor of
-`fcp up`, on a free port and a namespace of its own); the simulated vehicle bridge publishes
-ObjectList frames at --rate (a temporary copy of the scenario with perception.rate_hz changed,
+`fcp up`, on a free port and a namespace of its own); the simulated vehicle bridge, on the wall clock
+(`--clock wall`: latency is a real-time figure), publishes ObjectList frames at --rate (a temporary copy of the scenario with perception.rate_hz changed,
 a long time limit and a cruise speed low enough that the goal is not reached in the run). A
 session in this process subscribes to ObjectList and LocalPath and matches them by cycle id:
 latency = LocalPath receive time − the ObjectList's publish stamp (header.stamp_ns, the same
@@ -31,7 +31,6 @@ The whole benchmark runs with BLAS/OpenMP on one thread, as the services do.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import socket
@@ -44,7 +43,7 @@ from pathlib import Path
 from bench.chain import measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
-from common import topics
+from common import strict_json, topics
 from common.codec import DecodeError, decode, header_of
 from common.messages import (
     CorridorMsg,
@@ -318,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
     bench = bench_scenario(scenario, args.rate, run_s)
     path.write_text(bench.model_dump_json(exclude_none=True))
     namespace = f"bench-latency-{os.getpid()}"
-    bridge = ["--bridge", "sim", "--scenario", str(path), "--start-timeout", "60"]
+    bridge = ["--bridge", "sim", "--clock", "wall", "--scenario", str(path), "--start-timeout", "60"]
     specs = [ServiceSpec(name, bridge if name == "vehicle_bridge" else []) for name in PIPELINE]
     tap = _Tap()
     try:
@@ -360,7 +359,7 @@ def run(args: argparse.Namespace) -> int:
            "chain_p50_ms": chain["p50_ms"], "chain_p99_ms": chain["p99_ms"], "chain_lost": chain["lost"],
            "scenario": scenario.name, "loadavg_1min": load}
     if args.json:
-        print(json.dumps(out))
+        print(strict_json.dumps(out))
         return 0
     print(f"latency at {args.rate:g} Hz over {args.duration:g} s ({out['cycles']} cycles, {out['dropped']} dropped): "
           f"p50 {out['p50_ms']:.2f}  p99 {out['p99_ms']:.2f}  max {out['max_ms']:.2f} ms "

@@ -21,6 +21,11 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 from pydantic_core import core_schema
 
 ENCODING = "application/msgpack"
+# The layout of the messages' msgpack (field names, types, array encodings). Bumped by a change an older reader
+# cannot take (a field removed, renamed or retyped, a new required field); an added optional field with a default
+# keeps it. Logs name it on every message channel (channel metadata "fcp.wire"); tests/fixtures/wire/v<N>/ hold
+# the bytes of every version, which this version's readers must keep reading (tests/common/test_wire_fixtures.py).
+WIRE_VERSION = 1
 
 # Passed as validation context by `decode`: on the wire an array must be bytes.
 _WIRE: dict[str, bool] = {"wire": True}
@@ -33,6 +38,10 @@ _NZ = _ZEROS.shape[0]
 
 class DecodeError(ValueError):
     """A payload that is not a valid message of the expected type; str() is a short reason."""
+
+
+ARRAY_KEYWORD = "fcpArray"
+"""The JSON Schema annotation of a numeric array field (see `_WireArray.__get_pydantic_json_schema__`)."""
 
 
 class _WireArray:
@@ -58,7 +67,15 @@ class _WireArray:
         )
 
     def __get_pydantic_json_schema__(self, schema: Any, handler: Any) -> dict[str, Any]:
-        return {"type": "string", "format": "binary", "description": f"{self.what} as little-endian {self.dtype.name}"}
+        """A string of bytes (a msgpack `bin` on the wire) and, under ARRAY_KEYWORD, how to read it: element type,
+        byte order, shape (None: as many rows as the bytes hold) and row-major order, so that a reader which
+        has only the schema (an MCAP log's) rebuilds the array."""
+        shape: list[int | None] = [None] if self.ncols is None else [None, self.ncols]
+        rows = "" if self.ncols is None else f", rows of {self.ncols}"
+        return {"type": "string", "format": "binary",
+                "description": f"{self.what} as little-endian {self.dtype.name}{rows}, row-major",
+                ARRAY_KEYWORD: {"elementType": self.dtype.name, "byteOrder": "little", "shape": shape,
+                                "order": "row-major"}}
 
     def _serialize(self, a: np.ndarray, info: Any) -> Any:
         return a.tolist() if info.mode == "json" else a.tobytes()

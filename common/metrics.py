@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -142,6 +142,7 @@ class RunReport(BaseModel):
     left_road: bool
     reached_goal: bool
     completion_time: float | None = Field(description="time the ego's s passed goal.s [s]; null if never")
+    duration: float = Field(0.0, description="simulated time driven, first sample to last [s]")
     metrics: Metrics
     planner_stats: PlannerStats
     services: dict[str, ServiceStats] | None = None
@@ -152,6 +153,34 @@ class RunReport(BaseModel):
         "over the run's partitions (risk and blocked cycles in between do not count) [-]",
     )
     commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the run's solution")
+    clock: Literal["sim", "wall"] | None = Field(None, description="the clock the drive ran on: sim (simulated "
+                                                 "time, each step once every stage answered: `fcp sim`, "
+                                                 "`--clock sim`) or wall (real time); null: not known")
+    error: str | None = Field(None, description="why the drive stopped before its end (a stage that did not "
+                              "answer under the sim clock's guard); null: it ran to its end")
+
+
+WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_p99", "planner_stats.plan_ms_max", "services",
+                     "run_id", "logs", "wall_time")
+"""Report fields that are not computed by the drive: wall-clock timings, service counters, the run's id and logs."""
+
+
+def drive_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """The fields in which two run reports (`RunReport` as JSON, `fcp run`'s extras allowed) differ, besides
+    WALL_CLOCK_FIELDS: "field: a != b" each, [] when both drives computed the same — exactly: floats compared
+    bit for bit, as a sim-clock `fcp run` and `fcp sim` of the same scenario and seed give them."""
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, object]:
+        out: dict[str, object] = {}
+        for k, v in d.items():
+            name = f"{prefix}{k}"
+            if name in WALL_CLOCK_FIELDS:
+                continue
+            out.update(flat(v, f"{name}.") if isinstance(v, dict) else {name: v})
+        return out
+
+    fa, fb = flat(a), flat(b)
+    return [f"{k}: {fa.get(k)!r} != {fb.get(k)!r}" for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
 
 
 _TIME_TOLERANCE = 1e-6  # [s]
@@ -258,5 +287,6 @@ def evaluate(log: RunLog, scenario: Scenario, ref: ReferencePath, planner: str,
         scenario=scenario.name, planner=planner,
         passed=bool(reached_goal and not collision and not left_road),
         collision=collision, first_collision=first_collision, left_road=left_road, reached_goal=bool(reached_goal),
-        completion_time=completion, metrics=metrics, planner_stats=planner_stats, seed=scenario.seed,
+        completion_time=completion, duration=float(t[-1] - t[0]) if t.size else 0.0, metrics=metrics,
+        planner_stats=planner_stats, seed=scenario.seed,
     )

@@ -16,16 +16,16 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from common import topics
-from common.codec import decode
+from common import strict_json, topics
 from common.messages import ReferencePathMsg
 from common.transport import (
     ServiceRuntime,
     TransportError,
+    TypedPublisher,
     ZenohSettings,
     add_zenoh_args,
 )
@@ -115,16 +115,9 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
     """Ask the bridge's route queryable once, off the worker thread (a node may start after it published)."""
 
     def run() -> None:
-        try:
-            for reply in rt.session.get(topics.reference(rt.namespace), timeout=2.0):
-                if reply.ok is not None:
-                    msg = decode(reply.ok.payload.to_bytes(), ReferencePathMsg)
-                    if rt.foreign(msg):  # the bridge of another run on the same router
-                        continue
-                    rt.call_soon(lambda msg=msg: deliver(msg))
-                    return
-        except Exception as err:  # noqa: BLE001 — no bridge yet, a closing session, a bad reply: the subscription still serves
-            rt.log.debug("route query: %s", err)
+        msg = rt.query_latest(topics.reference(rt.namespace), ReferencePathMsg)
+        if msg is not None:
+            rt.call_soon(lambda: deliver(msg))
 
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
 
@@ -163,9 +156,7 @@ def start_loop(loop: Callable[[threading.Event], None], name: str, then: Callabl
 def write_json_atomic(path: Path, data: object) -> None:
     """Write `data` as indented JSON to `path` through a temporary file and a rename: a reader never sees
     half a file, so its existence can mean "done" (a run's report)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    strict_json.write(path, data)
 
 
 def drain(rt: ServiceRuntime, timeout: float) -> bool:
@@ -218,6 +209,27 @@ def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], nam
     return cleanup
 
 
+class Answering(Generic[M]):
+    """A publisher that remembers what it sent last: under the sim clock a step still waiting is sent again
+    (services/vehicle_bridge/lockstep.py), and a node answers a repeat of the input it handled last with that
+    same output (`again`) instead of handling it twice — no state of its core changes."""
+
+    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = lambda m: m.header.cycle):
+        self.pub, self.key = pub, key
+        self.last: M | None = None
+
+    def put(self, msg: M) -> M:
+        self.last = self.pub.put(msg)
+        return self.last
+
+    def again(self, key: object) -> bool:
+        """When `key` (a cycle, a step) is that of the last output: sent once more (True)."""
+        if self.last is None or key is None or self.key(self.last) != key:
+            return False
+        self.pub.put(self.last)
+        return True
+
+
 class Waiting:
     """The inputs a node still lacks, kept in its Diagnostics notes and logged when they change."""
 
@@ -230,7 +242,7 @@ class Waiting:
         missing = [name.replace("_", " ") for name, value in inputs.items() if value is None]
         if missing != self._missing:
             self._missing = missing
-            self.rt.set_stats(notes=[f"waiting for {w}" for w in missing])
+            self.rt.set_stats(notes=[f"waiting for {w}" for w in missing], ready=not missing)
             if missing:
                 self.rt.log.info("waiting for %s", ", ".join(missing))
         return missing

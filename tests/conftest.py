@@ -9,7 +9,7 @@ import uuid
 from collections.abc import Callable, Iterable, Iterator
 
 import pytest
-from hypothesis import settings
+from hypothesis import Phase, settings
 
 from common.transport import TransportError, ZenohSettings, open_router
 
@@ -19,6 +19,10 @@ from common.transport import TransportError, ZenohSettings, open_router
 settings.register_profile("fcp", deadline=None)
 settings.register_profile("fcp-ci", deadline=None, derandomize=True, database=None)
 settings.load_profile("fcp-ci" if os.environ.get("CI") and not os.environ.get("FCP_SLOW") else "fcp")
+# tests/test_mutants.py runs the tests against planted bugs with `--hypothesis-profile fcp-mutants`: a failing example
+# is all it needs, not the smallest one (shrinking took 10 s of a 15 s run)
+settings.register_profile("fcp-mutants", parent=settings.get_profile("fcp-ci"),
+                          phases=[Phase.explicit, Phase.reuse, Phase.generate])
 
 
 # xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (what .ci/run runs). A work unit is
@@ -39,10 +43,12 @@ UNITS: dict[str, tuple[str, ...]] = {
                  "tests/deploy/test_multihost.py",  # 15 s
                  "tests/deploy/test_containers.py",  # 60 s; its images are made meanwhile (.ci/run)
                  "tests/integration/test_run.py",  # 12 s
-                 "tests/integration/test_isolation.py"),  # 8 s
+                 "tests/integration/test_isolation.py",  # 8 s
+                 "tests/integration/test_live_view.py"),  # 26 s (+ npm ci, 3-7 s, the first time)
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
     "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
     "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s
+    "tests/test_mutants.py": ("tests/test_mutants.py",),  # 17 s (25 planted bugs, two at a time)
     "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 15 s
     "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 12 s
 }
@@ -134,15 +140,16 @@ def wait_for() -> Callable[..., object]:
     return _wait_for
 
 
-def _check_recorded_all_published(services: dict[str, dict], names: Iterable[str]) -> None:
-    """A run report's `services`: each named service's final `published` count is in the recording, but for
-    the few messages Zenoh dropped on the way (seq gaps the recorder's file shows, at most 1 % of a service's
-    and never its last), and the recorder itself dropped none."""
+def _check_recorded_all_published(services: dict[str, dict], names: Iterable[str], every: bool = True) -> None:
+    """A run report's `services`: each named service's final `published` count is in the recording and the
+    recorder itself dropped none. `every` (a sim-clock run: a step at a time in flight, nothing published while
+    the run stops): all of it, the last message included; else (wall clock) but for the few messages Zenoh
+    dropped on the way (seq gaps the recorder's file shows, at most 1 % of a service's and never its last)."""
     rec = services["recorder"]
     assert rec["dropped"] == 0, rec
     for name in names:
         published, missing = services[name]["published"], rec["missing_by_source"].get(name)
-        assert missing is not None and missing <= max(2, published // 100), (name, missing, published)
+        assert missing is not None and missing <= (0 if every else max(2, published // 100)), (name, missing, published)
         assert rec["recorded_by_source"].get(name, 0) + missing == published, (name, missing, rec)
 
 

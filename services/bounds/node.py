@@ -17,7 +17,7 @@ from common.model import FrenetScene
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
 from runtime.config import PlannerConfig
-from runtime.node_common import CACHE, node_parser, positive, remember, serve, with_overrides
+from runtime.node_common import CACHE, Answering, node_parser, positive, remember, serve, with_overrides
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import serve_mode, served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
@@ -37,7 +37,8 @@ class BoundsNode:
                                                                        ready=False)
         self.ignored = 0
         self.mode = "waiting"  # waiting (for vehicle params), "" (normal), holding, closed
-        self.pub = rt.publisher(topics.corridor(rt.namespace), CorridorMsg)
+        self.pub = Answering(rt.publisher(topics.corridor(rt.namespace), CorridorMsg))
+        rt.queryable(topics.corridor(rt.namespace), self.newest)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
         # a queue, not the latest: during a hand-over two governors publish on this key
@@ -52,20 +53,24 @@ class BoundsNode:
         self.rt.config = self.config
         self._set_mode("", "")
         self.follow.ready = True
-        self._publish_all(self.follow.flush(time.monotonic()))
+        self.rt.set_stats(ready=True)
+        self._publish_all(self.follow.flush(self.now(msg.header)))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
         cycle = msg.header.cycle
+        if self.pub.again(cycle):  # a repeat of the scene served last (a lockstep resend)
+            return
         if self.scenes and cycle + CACHE < max(self.scenes):
             # A restarted bridge numbers its frames from 0 again: the old cycles would mark new ones served.
             self.rt.log.info("cycle ids restarted (%d after %d): forgetting the old cycles", cycle, max(self.scenes))
             self.scenes.clear()
             self.follow.reset()
         remember(self.scenes, cycle, (msg.to_scene(), msg.header))
-        self._publish_all(self.follow.on_scene(cycle, time.monotonic()))
+        self._publish_all(self.follow.on_scene(cycle, self.now(msg.header)))
 
     def on_partition(self, msg: PartitionMsg) -> None:
-        verdict, serves = self.follow.on_partition(msg.epoch, msg.governor, msg.header.cycle, msg, time.monotonic())
+        verdict, serves = self.follow.on_partition(msg.epoch, msg.governor, msg.header.cycle, msg,
+                                                   self.now(msg.header))
         if verdict is Verdict.IGNORE:
             self.ignored += 1
             self.rt.log.debug("partition of %s epoch %d ignored (following %s)", msg.governor, msg.epoch,
@@ -75,12 +80,23 @@ class BoundsNode:
                              self.follow.eras[-1][0])
         self._publish_all(serves)
 
+    @staticmethod
+    def now(header: Header) -> float:
+        """The governor timeout's clock [s]: the simulated time under the sim clock, else this host's."""
+        return header.sim_time if header.sim_time is not None else time.monotonic()
+
+    def newest(self) -> CorridorMsg:
+        """The newest corridor, answered to a joining governor's query (the sides being taken)."""
+        if self.pub.last is None:
+            raise LookupError("no corridor yet")
+        return self.pub.last
+
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
         for one in serves:
-            self._publish(one)
-            self._set_mode(*serve_mode(one, self.follow.silent_for(time.monotonic()), self.follow.timeout))
+            header = self._publish(one)
+            self._set_mode(*serve_mode(one, self.follow.silent_for(self.now(header)), self.follow.timeout))
 
-    def _publish(self, serve: Serve[PartitionMsg]) -> None:
+    def _publish(self, serve: Serve[PartitionMsg]) -> Header:
         """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot
         blocked, the bounds still those of the last partition so the stopping car keeps clear."""
         scene, scene_header = self.scenes[serve.cycle]
@@ -97,6 +113,7 @@ class BoundsNode:
             out = CorridorMsg.from_corridor(corridor, header, governor=basis.governor, epoch=basis.epoch,
                                             partition_cycle=serve.partition_cycle)
         self.pub.put(out)
+        return header
 
     def _set_mode(self, mode: str, note: str) -> None:
         """Diagnostics notes say why the corridor is not the governor's own; logged when the mode changes."""

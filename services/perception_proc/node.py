@@ -25,6 +25,7 @@ from common.transport import (
 )
 from runtime.config import PlannerConfig
 from runtime.node_common import (
+    Answering,
     Waiting,
     node_parser,
     query_route,
@@ -50,7 +51,7 @@ class PerceptionNode:
         self.route: ReferencePathMsg | None = None
         self.ref: ReferencePath | None = None
         self.waiting = Waiting(rt)
-        self.pub = rt.publisher(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg)
+        self.pub = Answering(rt.publisher(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg))
         rt.subscribe_latest(topics.reference(rt.namespace), ReferencePathMsg, self.on_route)
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_latest(topics.objects(rt.namespace), ObjectListMsg, self.on_objects)
@@ -71,7 +72,7 @@ class PerceptionNode:
         self._missing()
 
     def on_objects(self, msg: ObjectListMsg) -> None:
-        if self._missing():
+        if self.pub.again(msg.header.cycle) or self._missing():  # a lockstep resend: what was sent for it
             return
         ego = msg.to_ego()
         t0 = time.perf_counter()
@@ -79,7 +80,7 @@ class PerceptionNode:
         self.rt.observe_latency("dp", (time.perf_counter() - t0) * 1e3)
         # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
         # a frame older than its limit
-        header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns)
+        header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns, sim_time=msg.header.sim_time)
         self.pub.put(FrenetObstaclesMsg.from_scene(scene, header, ego))
 
     def _missing(self) -> list[str]:

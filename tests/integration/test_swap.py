@@ -16,10 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from bench.swap import POLICIES, ROAD_PER_PAIR_M, SwapLog, drive_with_swaps
+from bench.swap import POLICIES, SwapLog, drive_with_swaps
 from common.messages import CorridorMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import query_status
+from runtime.sim_clock import clock_state, wait_paused
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from runtime.swap import governor_states
 
 pytestmark = pytest.mark.integration
 
@@ -54,10 +56,12 @@ def wait(pred, timeout: float, what: str):
 
 
 @pytest.mark.timeout(900)
-def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
+def test_live_swaps_under_the_sim_clock_take_effect_at_their_cycle_and_miss_none(tmp_path):
     """SWAPS hand-overs and SWAPS policy switches alternating (20 + 20 with FCP_SLOW=1) during `fcp run`: the
-    drive of `fcp bench swap` (bench/swap.py), whose checks these are, on a road long enough for them."""
-    drive = drive_with_swaps(2 * SWAPS, tmp_path, road_per_pair=ROAD_PER_PAIR_M)  # the bench's: ~12 s per pair
+    drive of `fcp bench swap` (bench/swap.py), whose checks these are. Under the sim clock each swap is made
+    with the clock paused before a frame, so it takes effect exactly there: swap i at SIM_FIRST_S + i·EVERY s."""
+    every = 0.5
+    drive = drive_with_swaps(2 * SWAPS, tmp_path, every=every)
     assert drive.error is None, f"{drive.error}\n{drive.run_output[-3000:]}"
     assert len(drive.hand_overs) == len(drive.switches) == SWAPS
     for i, out in enumerate(drive.hand_overs):
@@ -69,27 +73,32 @@ def test_twenty_live_swaps_during_fcp_run_miss_no_cycle(tmp_path):
     assert drive.left == [], "processes of the run outlived it"  # the replacement governors included
     assert drive.during_run, "the swaps did not all happen during the run"
     r = drive.report
-    assert r["passed"] and not r["collision"] and r["run_id"] == drive.run_id
+    assert r["passed"] and not r["collision"] and r["run_id"] == drive.run_id and r["clock"] == "sim"
     # the governors' final counters, summed: each one's last Diagnostics, sent as it closed
     gov = r["services"]["decision"]
     assert gov["instances"] == SWAPS + 1 and gov["final"]
     assert gov["published"] >= len({(p.governor, p.header.cycle) for p in drive.log.get(PartitionMsg)})
-    print("report:", json.dumps({k: r[k] for k in ("planner_stats", "services", "completion_time")}))
 
     check = drive.check
-    print(f"{len(check.scenes)} scenes; {check.superseded_objects} object lists superseded before the Data "
-          f"Processor took them; {len(check.without_path)} corridors superseded before the Path Optimizer took them")
     assert len(check.scenes) > 100
-    # The hand-over is the governors' and the Boundary Generator's: every scene gets exactly one corridor,
-    # of one governor's partition, and its paths follow it. The Path Optimizer takes the newest corridor: on a
-    # loaded machine it skips a superseded one by design, downstream of the hand-over; most must have one.
-    assert not check.without_corridor, f"{len(check.without_corridor)} cycles without a corridor"
+    # every scene gets exactly one corridor, of one governor's partition, and a path that follows it
+    assert not check.without_corridor and not check.without_path and not check.closed
     assert not check.violations, check.violations[:20]
-    assert not check.closed  # never closed
-    assert len(check.without_path) <= len(check.scenes) // 2
-    # the corridors follow the governors in order: epochs never go back, SWAPS + 1 governors in turn
-    assert check.epochs_in_order and set(range(1, SWAPS + 2)) <= {c.epoch for c in check.corridors.values()}
-    assert len({g for g, _, _ in check.governors}) == SWAPS + 1
+    # each swap lands on the frame it was paused before: swap i at the first frame at t ≥ SIM_FIRST_S + i·every
+    at = [s["from_cycle"] for s in drive.swaps]
+    assert at == sorted(set(at)) and all(isinstance(a, int) for a in at), at
+    for c, corridor in check.corridors.items():
+        assert corridor.epoch == 1 + sum(c >= a for a in at[0::2]), (c, corridor.epoch)
+    used = {m.header.cycle: m.policy for m in drive.log.get(PartitionMsg)
+            if (m.governor, m.epoch) == (check.corridors[m.header.cycle].governor,
+                                         check.corridors[m.header.cycle].epoch)
+            if m.header.cycle in check.corridors}
+    policy = ["cost"]  # the first governor's; a hand-over starts POLICIES[pair % 3], the switch after it the next
+    for i in range(2 * SWAPS):
+        policy.append(POLICIES[(i // 2) % 3] if i % 2 == 0 else POLICIES[(i // 2 + 1) % 3])
+    for c, p in used.items():
+        assert p == policy[sum(c >= a for a in at)], (c, p)
+    assert check.epochs_in_order and len({g for g, _, _ in check.governors}) == SWAPS + 1
     assert {p for _, _, p in check.governors} == set(POLICIES)
     # every swap is an admin event; the old governors stepped down and exited
     log = drive.log
@@ -108,8 +117,8 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
     for s in specs:
         if s.name == "bounds":
             s.args = ["--governor-timeout", str(timeout)]
-        if s.name == "vehicle_bridge":
-            s.args = ["--scenario", str(scenario), "--report", str(report)]
+        if s.name == "vehicle_bridge":  # a governor's silence, bounds' timeout: the real-time fault path
+            s.args = ["--scenario", str(scenario), "--report", str(report), "--clock", "wall"]
     gov = None
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=False) as sup:
         log = SwapLog(sup.session, ns)
@@ -162,33 +171,38 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
 
 
 def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its_side(tmp_path):
-    """The governor SIGKILLed as the car passes parked_1 on its left, parked_2 8 m ahead (s 30.5–35.5, d −1): the
-    supervisor restarts it within a second, while bounds holds the last partition. Deciding parked_2 afresh from
-    2 m short of it, neither gap was drivable (the S-manoeuvre bound), so it was BLOCKED and the car, stopped that
+    """The governor SIGKILLed as the car passes parked_1 on its left, parked_2 8 m ahead (s 30.5–35.5, d −1), the
+    sim clock paused there (t = 4.1 s, x ≈ 24 m): the supervisor restarts it. Deciding parked_2 afresh from 2 m
+    short of it, neither gap was drivable (the S-manoeuvre bound), so it was BLOCKED and the car, stopped that
     close, never started again (a `fcp chaos` run on a loaded machine). The new governor takes the sides of the
-    corridor bounds serves (SideKeeper.adopt) and the drive reaches its goal. (Whether a fresh decision would
-    have blocked depends on the car's speed and place at the restart; tests/services/decision/test_cycle.py pins
-    that case. Here: the restarted governor says which sides it took, and the drive passes. A governor started
-    after bounds closed the corridor: test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive.)"""
-    at_x = 24.0
+    newest corridor bounds built (asked for at its join, SideKeeper.adopt) and the drive reaches its goal.
+    (Whether a fresh decision would have blocked depends on the car's speed and place at the restart;
+    tests/services/decision/test_cycle.py pins that case. A governor started after bounds closed the corridor:
+    test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive.)"""
     endpoint, ns = f"tcp/127.0.0.1:{free_port()}", f"kp{uuid.uuid4().hex[:8]}"
     scenario = scenario_20hz(tmp_path, time_limit=60.0)
     report = tmp_path / "report.json"
     specs = [ServiceSpec(n) for n in PIPELINE]
     for s in specs:
         if s.name == "vehicle_bridge":
-            s.args = ["--scenario", str(scenario), "--report", str(report)]
+            s.args = ["--scenario", str(scenario), "--report", str(report), "--pause-at", "4.1"]
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=True) as sup:
         log = SwapLog(sup.session, ns)
         try:
             assert sup.wait_alive(timeout=90.0)
-            wait(lambda: any(m.x >= at_x for m in log.get(VehicleStateMsg)), 90.0, f"the car at x {at_x} m")
+            paused = wait_paused(sup.session, ns, sup.run_id, timeout=120.0)
+            assert paused is not None
+            x = max(m.x for m in log.get(VehicleStateMsg))
+            assert 22.0 < x < 26.0, x  # beside parked_1
             killed = sup.pids()["decision"]
             os.kill(killed, signal.SIGKILL)
-            wait(lambda: sup.pids().get("decision") not in (None, killed), 30.0, "the governor restarted")
-            wait(report.exists, 120.0, "the report")  # written atomically at the scenario's end
+            # it governs (its vehicle params come with the next state, once the clock runs)
+            wait(lambda: [g for g in governor_states(sup.session, ns, run_id=sup.run_id)[0]
+                          if g["pid"] != killed and g["role"] == "active"], 60.0, "the restarted governor governing")
+            clock_state(sup.session, ns, sup.run_id, resume="")
+            wait(report.exists, 300.0, "the report")  # written atomically at the scenario's end
             r = json.loads(report.read_text())
-            assert r["passed"] and r["reached_goal"] and not r["collision"], r
+            assert r["passed"] and r["reached_goal"] and not r["collision"] and r["error"] is None, r
             assert len({p.governor for p in log.get(PartitionMsg)}) == 2  # the killed governor and its restart
             held = [line for line in (tmp_path / "logs" / "decision.log").read_text().splitlines()
                     if "holding the sides of" in line]
