@@ -16,6 +16,7 @@ and the SQP's cost against IPOPT's where IPOPT has a drivable optimum (p50 and m
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -30,7 +31,7 @@ from runtime.pipeline import Planner, PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.optimizer import core as optimizer
-from services.optimizer.core import FrenetSolution, PathProblem, PathSolver
+from services.optimizer.core import Budget, FrenetSolution, PathProblem, PathSolver
 from services.perception_proc import core as perception
 from services.vehicle_bridge.sim import World
 
@@ -125,12 +126,34 @@ def make_cases(scenario: Scenario, n: int, horizon: int, seed: int, config: Plan
 class Timed:
     ms: float
     solution: FrenetSolution
+    units: int = 0  # the work budget's units the call spent (0: not counted)
+    cpu_ms: float = 0.0  # its CPU time (this thread's): the wall time without a busy machine's waits
 
 
-def _time(solver: PathSolver, problem: PathProblem) -> Timed:
-    t0 = time.perf_counter()
-    sol = solver.solve(problem)
-    return Timed(1e3 * (time.perf_counter() - t0), sol)
+def _time(solver: PathSolver, problem: PathProblem, budget: Budget | None = None) -> Timed:
+    t0, c0 = time.perf_counter(), time.thread_time()
+    sol = solver.solve(problem if budget is None else replace(problem, budget=budget))
+    return Timed(1e3 * (time.perf_counter() - t0), sol, 0 if budget is None else budget.spent,
+                 1e3 * (time.thread_time() - c0))
+
+
+def work_to_time(timed: list[Timed], work_budget: int) -> dict:
+    """How the work budget maps to time on this machine: the units the calls spent (p50/p99/max), how many
+    spent it all, the time per unit [ms] over the calls of at least 10 units (p50/p99/max), wall and CPU, and
+    what a whole budget takes at those rates [ms]."""
+    units = np.array([t.units for t in timed], dtype=float)
+    busy = [t for t in timed if t.units >= 10]
+    out: dict = {"work_budget": work_budget, "calls": len(timed),
+                 "units_p50": float(np.median(units)) if units.size else math.nan,
+                 "units_p99": float(np.percentile(units, 99)) if units.size else math.nan,
+                 "units_max": float(units.max()) if units.size else math.nan,
+                 "spent_all": int(np.sum(units >= work_budget))}
+    for clock in ("wall", "cpu"):
+        per = np.array([(t.ms if clock == "wall" else t.cpu_ms) / t.units for t in busy]) if busy else np.full(1, np.nan)
+        p50, p99 = (float(np.percentile(per, q)) for q in (50, 99))
+        out[clock] = {"ms_per_unit_p50": p50, "ms_per_unit_p99": p99, "ms_per_unit_max": float(per.max()),
+                      "budget_ms_p50": work_budget * p50, "budget_ms_p99": work_budget * p99}
+    return out
 
 
 def measure(cases: list[Case], solvers: dict[str, PathSolver], cold: bool = False) -> dict[str, list[Timed]]:
@@ -229,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
         corpus = hard_corpus(args.hard, args.horizon, args.seed, ds)
         deployed = optimizer.make_solver(config.optimizer, ego, args.horizon, ds)
         out["hard"] = measure_hard(corpus, deployed, optimizer.SOLVERS[REFERENCE](config.optimizer, ego, args.horizon, ds))
+        out["work"] = out["hard"].pop("work")
     if args.plot:
         plot(warm, args.plot, f"PO solve time, N={args.horizon}, {args.n} randomized {scenario.name}")
     if args.json:
@@ -243,12 +267,22 @@ def run(args: argparse.Namespace) -> int:
             print(f"  speedup p50 {block['speedup_p50']:.1f}x  max |Δd| {block['max_abs_dd']:.2e} m  "
                   f"fast failures where reference ok {block['fast_failures_where_reference_ok']}")
     if "hard" in out:
+        w = out["work"]
+        print(f"work budget {w['work_budget']} units (QP passes and trial points) on the hard corpus: spent p50 "
+              f"{w['units_p50']:.0f} p99 {w['units_p99']:.0f} max {w['units_max']:.0f}, all of it in {w['spent_all']} "
+              f"of {w['calls']} calls; against the deadline {out['deadline_ms']:g} ms:")
+        for clock in ("wall", "cpu"):
+            c = w[clock]
+            print(f"  {clock:4s} {c['ms_per_unit_p50']:.3f} / {c['ms_per_unit_p99']:.3f} / {c['ms_per_unit_max']:.3f} "
+                  f"ms a unit (p50/p99/max): a whole budget {c['budget_ms_p50']:.1f} ms at p50, "
+                  f"{c['budget_ms_p99']:.1f} ms at p99")
         print(f"hard corpus ({args.hard} of each kind, N={args.horizon}; deployed = the configured solver, "
               f"deadline {out['deadline_ms']:g} ms):")
         for name, b in [("all", out["hard"]["all"]), *out["hard"]["kinds"].items()]:
             d, r = b["deployed"], b["ipopt"]
             gap = "—" if b["gap_p50"] is None else f"{100 * b['gap_p50']:+.4f} % / {100 * b['gap_max']:+.4f} %"
-            print(f"  {name:12s} deployed p50 {d['p50_ms']:7.3f} p99 {d['p99_ms']:7.3f} max {d['max_ms']:7.3f} ms  "
+            print(f"  {name:12s} deployed p50 {d['p50_ms']:7.3f} p99 {d['p99_ms']:7.3f} max {d['max_ms']:7.3f} ms "
+                  f"(CPU max {d['cpu']['max_ms']:6.2f})  "
                   f"ipopt p50 {r['p50_ms']:7.3f} max {r['max_ms']:8.3f} ms  cost gap p50/max {gap}  "
                   f"worse >0.1 % {b['worse_than_0.1%']}  failed where ipopt drivable {b['failed_where_ipopt_drivable']}")
     if args.plot:
@@ -320,8 +354,8 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
     reference.solve(cases[0].problem)
     rows = []
     for case in cases:
-        fast, ref = _time(deployed, case.problem), _time(reference, case.problem)
-        rows.append((case.kind, fast, ref))
+        fast = _time(deployed, case.problem, Budget.for_call(deployed.config))
+        rows.append((case.kind, fast, _time(reference, case.problem)))
 
     def block(subset: list[tuple[str, Timed, Timed]]) -> dict:
         gaps = [(f.solution.cost - r.solution.cost) / max(abs(r.solution.cost), 1e-12) for _, f, r in subset
@@ -329,6 +363,7 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
         return {
             "cases": len(subset),
             "deployed": {**percentiles([f.ms for _, f, _ in subset]),
+                         "cpu": percentiles([f.cpu_ms for _, f, _ in subset]),
                          "statuses": _statuses([f for _, f, _ in subset])},
             "ipopt": {**percentiles([r.ms for _, _, r in subset]), "statuses": _statuses([r for _, _, r in subset])},
             "compared": len(gaps),
@@ -339,7 +374,8 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
                                                    and not np.isfinite(f.solution.cost) for _, f, r in subset)),
         }
 
-    return {"all": block(rows), "kinds": {k: block([r for r in rows if r[0] == k]) for k in HARD_KINDS}}
+    return {"all": block(rows), "kinds": {k: block([r for r in rows if r[0] == k]) for k in HARD_KINDS},
+            "work": work_to_time([f for _, f, _ in rows], deployed.config.work_budget)}
 
 
 def _statuses(timed: list[Timed]) -> dict[str, int]:

@@ -26,13 +26,24 @@ class OptimizerConfig(BaseModel):
     )
     backup_solver: Literal["ipopt", "none"] = Field(
         "ipopt", description="solver tried on the same problem, started from the failed one's last iterate, when "
-        "`solver` fails (its FALLBACK) within the first half of time_budget, with the other half as its CPU-time "
-        "limit; none: no second try [-]"
+        "`solver` fails (its FALLBACK) with at least half of the call's budget left (work_budget, and time_budget "
+        "where a clock is passed in), within backup_max_iter iterations; none: no second try [-]"
+    )
+    work_budget: int = Field(
+        40, ge=1, description="the work one PO call may do, all its solves together: units of the sqp solver's "
+        "work, one per QP pass (a banded KKT factorisation) and one per line-search trial point; the sqp returns "
+        "its best safe answer once they are spent (a converged path, or a FALLBACK it is not driven past where it "
+        "leaves the corridor). Deterministic, so a run's result never depends on the machine; sized so a call fits "
+        "time_budget on a 2-core machine with margin (`fcp bench optimizer` maps it to time) [units]"
     )
     time_budget: float = Field(
-        0.02, gt=0, description="the deadline of one PO call, in this thread's CPU time: the sqp solver returns its "
-        "best safe answer by then (plus at most one iteration and the checks), a converged path or a FALLBACK it "
-        "is not driven past where it leaves the corridor; a fifth of a 10 Hz planning period [s]"
+        0.02, gt=0, description="where real time rules (the node on the wall clock, the car), the deadline of one "
+        "PO call on the clock the node passes in (this thread's CPU time), on top of work_budget; the sim clock "
+        "and in-process runs read no clock; a fifth of a 10 Hz planning period [s]"
+    )
+    backup_max_iter: int = Field(
+        6, ge=1, description="the backup solver's iteration limit (deterministic; sized so a call fits the half of "
+        "time_budget the primary leaves it) [-]"
     )
     kappa_margin: float = Field(
         0.5, gt=0, lt=1, description="the curvature rows keep the map path's curvature this share of the model's "
@@ -69,7 +80,7 @@ class OptimizerConfig(BaseModel):
     max_iter: int = Field(200, ge=1, description="solver iteration limit [-]")
     sqp_max_iter: int = Field(
         30, ge=1, description="sqp: iteration limit per start (it converges in ≤ 7 on the scenarios; a start "
-        "that has not converged by then rarely does within the time budget) [-]"
+        "that has not converged by then rarely does within the work budget) [-]"
     )
     max_cpu_time: float = Field(0.25, gt=0, description="ipopt as the solver (the reference): its CPU-time limit "
                                 "per call [s]")

@@ -9,7 +9,6 @@ numpy/casadi in, a `PathResult` out.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -36,6 +35,8 @@ from services.optimizer.ipopt import (
 )
 from services.optimizer.problem import (
     SLACK_TOL,
+    Budget,
+    Clock,
     FrenetSolution,
     NlpData,
     PathProblem,
@@ -53,6 +54,8 @@ from services.optimizer.sqp import (
 
 __all__ = [
     "SLACK_TOL",
+    "Budget",
+    "Clock",
     "FrenetSolution",
     "IpoptPathSolver",
     "NlpData",
@@ -70,23 +73,20 @@ __all__ = [
 
 class BackedUpPathSolver:
     """`primary`, and `backup` on the same problem, started from the primary's last iterate, when the primary
-    fails (FALLBACK) within the first half of the time budget: a solve the SQP gives up on early (a singular
-    KKT matrix, its iteration cap) costs at most one bounded IPOPT call (its CPU-time limit is the other half),
-    not a cycle on the previous path — and never a second solve past the deadline. The result names the
-    solver that produced it."""
+    fails (FALLBACK) with at least half of the call's budget left (`Budget.half_left`): a solve the SQP gives up
+    on early (a singular KKT matrix, its iteration cap) costs at most one bounded backup call (its iteration
+    limit `backup_max_iter`, sized to the other half), not a cycle on the previous path — and never a second
+    solve of a spent budget. The result names the solver that produced it."""
 
-    def __init__(self, primary: PathSolver, backup: PathSolver, time_budget: float):
+    def __init__(self, primary: PathSolver, backup: PathSolver):
         self.primary, self.backup = primary, backup
-        self.time_budget = time_budget  # [s] CPU time, the cycle's
         self.name, self.ego, self.n, self.ds, self.config = primary.name, primary.ego, primary.n, primary.ds, primary.config
 
     def solve(self, problem: PathProblem) -> FrenetSolution:
-        t0 = time.thread_time()
+        budget = Budget.for_call(self.config) if problem.budget is None else problem.budget
+        problem = replace(problem, budget=budget)
         first = self.primary.solve(problem)
-        if first.status is not PathStatus.FALLBACK:
-            return first
-        budget = self.time_budget if problem.time_budget is None else problem.time_budget
-        if time.thread_time() - t0 > 0.5 * budget:
+        if first.status is not PathStatus.FALLBACK or not budget.half_left():
             return first
         second = self.backup.solve(replace(problem, start=first))
         if second.status is PathStatus.FALLBACK:
@@ -94,6 +94,9 @@ class BackedUpPathSolver:
         return replace(second, solve_ms=first.solve_ms + second.solve_ms,
                        message=f"{self.primary.name} failed ({first.message}); {second.solver}: {second.message}")
 
+
+IPOPT_NO_CPU_LIMIT = 1e6
+"""IPOPT's default max_cpu_time [s]: a backup is bounded by its iterations, never by a machine-dependent clock."""
 
 SolverFactory = Callable[[OptimizerConfig, Vehicle, int, float], PathSolver]
 SOLVERS: dict[str, SolverFactory] = {"ipopt": IpoptPathSolver, "sqp": SqpPathSolver}
@@ -109,9 +112,9 @@ def make_solver(config: OptimizerConfig, ego: Vehicle, n: int, ds: float) -> Pat
         raise ValueError(f"unknown path solver {config.solver!r}; known: {sorted(SOLVERS)}") from None
     solver = factory(config, ego, n, ds)
     if config.backup_solver not in ("none", config.solver):
-        # the backup's own limit: the half of the budget the primary leaves it
-        bounded = config.model_copy(update={"max_cpu_time": 0.5 * config.time_budget})
-        solver = BackedUpPathSolver(solver, SOLVERS[config.backup_solver](bounded, ego, n, ds), config.time_budget)
+        # the backup's own limit, deterministic: an iteration count (no CPU-time limit, IPOPT's default)
+        bounded = config.model_copy(update={"max_iter": config.backup_max_iter, "max_cpu_time": IPOPT_NO_CPU_LIMIT})
+        solver = BackedUpPathSolver(solver, SOLVERS[config.backup_solver](bounded, ego, n, ds))
         warm_up(solver.backup)
     warm_up(solver)
     return solver
@@ -221,32 +224,30 @@ def plan_path(
     ref: ReferencePath,
     previous: Path | None = None,
     bounds_config: BoundsConfig | None = None,
-    time_budget: float | None = None,
+    clock: Clock | None = None,
 ) -> PathResult:
     """The PO stage: ū from the reference, risk rows from the scene, a solve, map-frame path.
 
     A static obstacle the Decision Governor left as a risk is never driven through: after the
     first solve it bounds the corridor (Algorithm 1, `bounds_config`) on the side the path
     passes it, and the path is solved again in that corridor from the first one
-    (`hold_risk_sides`), within what the first left of `time_budget` [s] of CPU time (default: the
-    solver's). Risk rows beyond the solver's M keep the nearest to the ego. Never raises for a solver
+    (`hold_risk_sides`), within what the first left of the cycle's `Budget` (the solver's work budget; with a
+    `clock`, where real time rules, its time budget on that clock too). Risk rows beyond the solver's M keep the nearest to the ego. Never raises for a solver
     failure: the result is then FALLBACK with a safe path and the reason in `message`; on a blocked
     corridor it is BLOCKED with `stop_s` (or FALLBACK with `stop_s`). A path whose map-frame curvature
     exceeds the vehicle's max_curvature at a knot (`curvature_stop`) is a FALLBACK stopped before it.
     """
-    t0 = time.thread_time()
+    budget = Budget.for_call(_config_of(solver), clock)
     bounds_config = bounds_config or BoundsConfig()
     corridor = road_heading_allowance(scene, corridor, previous, solver.ego, bounds_config)
     problem = path_problem(scene, partition, corridor, ref, previous, solver.ego)
-    problem = replace(problem, time_budget=time_budget)
+    problem = replace(problem, budget=budget)
     sol = _guarded(solver, problem)
     if sol.status is not PathStatus.FALLBACK and partition.risk:
         held = hold_risk_sides(scene, partition, corridor, sol, solver.ego, bounds_config)
         if held is not corridor:
             held = road_heading_allowance(scene, held, previous, solver.ego, bounds_config)
-            budget = _budget_of(solver) if time_budget is None else time_budget
-            left = max(budget - (time.thread_time() - t0), 0.0)
-            again = _guarded(solver, replace(problem, corridor=held, start=sol, time_budget=left))
+            again = _guarded(solver, replace(problem, corridor=held, start=sol))
             sol = replace(again, solve_ms=sol.solve_ms + again.solve_ms, iterations=sol.iterations + again.iterations,
                           message=f"{again.message}; risk obstacles held on their side")
     path = to_map(sol.s, sol.d, sol.phi, sol.u, ref)
@@ -279,10 +280,10 @@ def curvature_stop(path: Path, max_curvature: float) -> float | None:
     return None if over.size == 0 else float(path.s[over[0]])
 
 
-def _budget_of(solver: PathSolver) -> float:
-    """The solver's time budget [s] (a stand-in solver without a config: the default)."""
+def _config_of(solver: PathSolver) -> OptimizerConfig:
+    """The solver's config (a stand-in solver without one: the default)."""
     config = getattr(solver, "config", None)
-    return config.time_budget if isinstance(config, OptimizerConfig) else OptimizerConfig().time_budget
+    return config if isinstance(config, OptimizerConfig) else OptimizerConfig()
 
 
 def road_heading_allowance(scene: FrenetScene, corridor: Corridor, previous: Path | None, ego: Vehicle,

@@ -61,10 +61,11 @@ class WarmStart:
         return self.solver
 
     def plan(self, scene: FrenetScene, partition: Partition, corridor: Corridor, ego: Vehicle,
-             ref: ReferencePath, bounds: BoundsConfig) -> PathResult:
-        """`optimizer.plan_path` warm-started from the previous path; the result's path is the next warm start."""
+             ref: ReferencePath, bounds: BoundsConfig, clock: optimizer.Clock | None = None) -> PathResult:
+        """`optimizer.plan_path` warm-started from the previous path; the result's path is the next warm start.
+        `clock`: where real time rules, the clock of the call's deadline (`OptimizerConfig.time_budget`)."""
         solver = self.solver_for(ego, scene.grid.n, scene.grid.ds)
-        result = optimizer.plan_path(solver, scene, partition, corridor, ref, self.previous, bounds)
+        result = optimizer.plan_path(solver, scene, partition, corridor, ref, self.previous, bounds, clock)
         self.previous = result.path
         return result
 

@@ -125,7 +125,9 @@ class OptimizerNode:
         assert self.warm is not None and self.ref is not None and self.bounds is not None
         scene = self.scenes[msg.header.cycle]
         t0 = time.perf_counter()
-        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds)
+        clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
+        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds,
+                                clock)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)

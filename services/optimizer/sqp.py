@@ -4,7 +4,6 @@ stage-ordered KKT system, the default solver (same optimum as IPOPT, `fcp bench 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +17,7 @@ from common.model import (
 from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.problem import (
+    Budget,
     FrenetSolution,
     NlpData,
     PathProblem,
@@ -34,7 +34,6 @@ from services.optimizer.problem import (
 _STAGE = 6
 _HALF_BAND = 4
 _QP_PASSES = 12  # active-set passes per QP; one banded solve each
-_CLOCK_EVERY = 3  # a QP reads the clock every this many passes
 _LINE_SEARCH = 12  # halvings of the step before it is taken as it is
 _ARMIJO = 1e-4
 _SET_TOL = 1e-10  # [m, rad] a bound counts as crossed beyond this
@@ -56,7 +55,6 @@ _EXACT_FIRST = True
 _FIRST_RUN = 12  # iterations of the first run, with risk rows, before the other sides are tried
 _SIDE_GAP = 0.55  # [ego widths] a path within this of a risk row is tried from its other side (1 m for a 1.8 m car)
 _SIDE_RAMP = 10  # knots over which such a start leaves and rejoins the guess
-_cpu_clock: Callable[[], float] = time.thread_time  # the clock of `time_budget` [s]: this thread's CPU time
 
 # active-set rows (per stage: −1 at the lower bound, 0 free, +1 at the upper one)
 _U, _PHI, _PEN, _CURV = range(4)
@@ -196,8 +194,9 @@ class SqpPathSolver:
     that changes the steps, not the stationary point. It starts from the previous path shifted onto the new
     knots (`PathProblem.previous`), so a cycle typically needs 1–4 iterations; with risk rows it also starts
     from that path pushed to each side of the costliest rows and keeps the cheapest minimum. It stops on the
-    KKT residual (`kkt_tol`), and by `time_budget` of this thread's CPU time (checked before each iteration)
-    with a FALLBACK whose path is its last iterate driven through the model (or the previous path, whichever
+    KKT residual (`kkt_tol`), and once its `Budget` is spent (`work_budget` units of work, and a deadline where
+    a clock is passed in; checked before each QP pass and trial point, each run's first iteration whole) with a
+    FALLBACK whose path is its last iterate driven through the model (or the previous path, whichever
     stays in the corridor longer), stopped where it leaves the corridor.
     """
 
@@ -324,11 +323,11 @@ class SqpPathSolver:
         j[1, 0, :-1], j[1, 1, :-1], j[1, 2, :-1] = ds + by_next, -ds + by_prev, -psi * psi + by_d
         return g, j
 
-    def _qp(self, x: _Point, b: _Boxes, act: ActiveSet, give: float, deadline: float,
+    def _qp(self, x: _Point, b: _Boxes, act: ActiveSet, give: float, budget: Budget, bounded: bool,
             y: tuple[Array, Array] | None, h_d0: Array | None = None) -> tuple[Array, ActiveSet, bool] | None:
         """The SQP step from x: the QP solution (Δu, y_d, y_φ, z, Δd, Δφ interleaved) and its active set (rows
         u, φ, slack piece, curvature; −1/0/+1 per stage), starting from `act`; the last pass's, unsettled, once
-        the CPU-time `deadline` has passed. `y`: the model rows' multipliers of the last QP, for the curvature of
+        the `budget` is spent (`bounded`: else the passes are counted, not cut short). `y`: the model rows' multipliers of the last QP, for the curvature of
         the Lagrangian (`_hessian`); `h_d0` the cost's curvature in d to use (default `_Point.h_d`). The flag
         with the solution is whether the last pass's matrix has the inertia of a convex QP, as far as the sign of
         its determinant tells (`_convex`): with the exact curvature of a risk row's crest it may not."""
@@ -366,8 +365,9 @@ class SqpPathSolver:
         sol = np.zeros(0)  # none yet
         convex = True
         for passes in range(_QP_PASSES):
-            if passes % _CLOCK_EVERY == _CLOCK_EVERY - 1 and _cpu_clock() >= deadline:  # a clock read is a syscall
+            if bounded and passes and budget.exhausted():
                 return sol, act, convex
+            budget.spend()
             act_u, act_p, pen, act_c = act
             pen_on = pen != 0
             ab = ab_base.copy()
@@ -470,8 +470,7 @@ class SqpPathSolver:
     def _solve(self, problem: PathProblem, data: NlpData) -> FrenetSolution:
         c = self.config
         t0 = time.perf_counter()
-        budget = c.time_budget if problem.time_budget is None else problem.time_budget
-        deadline = _cpu_clock() + budget
+        budget = Budget.for_call(c) if problem.budget is None else problem.budget
         lb, ub = data.d_lb[1:], data.d_ub[1:]
         room = max(self.ego.max_curvature - data.curv_kappa, 0.0)  # κ_max − κ_lim [1/m]
         b = _Boxes(data.u_lo, data.u_hi, c.phi_max, lb, ub, np.r_[data.curv_psi, 0.0], data.curv_kappa,
@@ -486,21 +485,21 @@ class SqpPathSolver:
         # The risk terms make the NLP non-convex: each risk row can be passed on either side, and the start decides
         # which minimum the iterations reach. So once the guess has converged, a path that passes a risk row that
         # weighs on it within _SIDE_GAP ego widths is tried from the other side too (the guess pushed past that row), and the
-        # cheapest converged minimum is kept; the time budget bounds all runs together.
+        # cheapest converged minimum is kept; the budget bounds all runs together.
         # A first run that has not converged within _FIRST_RUN iterations is on a crest more often than not (it
         # creeps over it): the other sides are tried first, then it goes on from where it is.
         cap = min(c.max_iter, c.sqp_max_iter)
         risky = len(call.risk_d) > 0
-        best = self._iterate(call, b, data, data.guess_u, data.guess_d[1:], data.guess_phi[1:], deadline,
-                             min(cap, _FIRST_RUN) if risky else cap, budget)
+        best = self._iterate(call, b, data, data.guess_u, data.guess_d[1:], data.guess_phi[1:], budget,
+                             min(cap, _FIRST_RUN) if risky else cap)
         iterations = best.iterations
         starts = self._other_sides(call, b, data, best.x) if risky else []
         if risky and not best.converged and best.why == "no convergence":
             starts.append((best.x.u, best.x.d, best.x.phi))
         for start in starts:
-            if _cpu_clock() >= deadline:
+            if budget.exhausted():
                 break
-            run = self._iterate(call, b, data, *start, deadline, cap, budget)
+            run = self._iterate(call, b, data, *start, budget, cap)
             iterations += run.iterations
             if run.converged and (not best.converged or run.x.cost < best.x.cost):
                 best = run
@@ -524,11 +523,11 @@ class SqpPathSolver:
             solver=self.name, message="; ".join(notes),
         )
 
-    def _iterate(self, call: _Call, b: _Boxes, data: NlpData, u0: Array, d0: Array, phi0: Array, deadline: float,
-                 max_iter: int, budget: float) -> _Run:
+    def _iterate(self, call: _Call, b: _Boxes, data: NlpData, u0: Array, d0: Array, phi0: Array, budget: Budget,
+                 max_iter: int) -> _Run:
         """SQP iterations from (u0, d0, φ0) until the KKT residual is below `kkt_tol` with the curvature rows
-        held (`_ROW_GIVE`), `max_iter` iterations, or the CPU-time `deadline` (a `_cpu_clock` reading [s]; at least
-        one iteration, checked between the QP's passes too)."""
+        held (`_ROW_GIVE`), `max_iter` iterations, or the `budget` is spent (at least one iteration whole, checked
+        between the QP's passes and the line search's trial points too)."""
         c, nk, ds2 = self.config, self._nk, self.ds * self.ds
         lb, ub = b.lb, b.ub
         give = _ROW_GIVE * ds2
@@ -536,33 +535,32 @@ class SqpPathSolver:
         act = np.zeros((4, nk), dtype=np.int8)
         act[_PEN] = _slack_rule(x.d, lb, ub, act[_PEN])
         mu = 1.0
-        late = f"time budget {1e3 * budget:.3g} ms"
         multipliers: tuple[Array, Array] | None = None
         merits: list[float] = []
         steps: list[float] = []
         near = False  # the last step moved d less than half of _RISK_STEP·Δs
         iterations, why = 0, "no convergence"
         for iterations in range(1, max_iter + 1):
-            if iterations > 1 and _cpu_clock() >= deadline:
-                return _Run(x, False, iterations - 1, late)
+            if iterations > 1 and budget.exhausted():
+                return _Run(x, False, iterations - 1, budget.why())
             taken = None
             exact_first = _EXACT_FIRST and near and bool(np.any(x.h_d_exact < x.h_d_near))
             for h_d0 in ((x.h_d_exact, x.h_d_near) if exact_first else (x.h_d_near if near else x.h_d,)):
                 # near a solution on a risk row's crest the exact curvature first (a Newton step, where the clipped
                 # one only creeps), kept only if the merit takes it whole (a step towards a saddle it does not)
-                qp = self._qp(x, b, act, give, deadline if iterations > 1 else np.inf, multipliers, h_d0)
+                qp = self._qp(x, b, act, give, budget, iterations > 1, multipliers, h_d0)
                 if qp is None or (h_d0 is x.h_d_exact and not qp[2]):
                     continue  # a step towards a saddle: the clipped curvature's instead
                 sol, new, _ = qp
-                trial, t, mu = self._line_search(call, b, x, sol, give, mu)
+                trial, t, mu = self._line_search(call, b, x, sol, give, mu, budget, iterations > 1)
                 taken = (sol, new, trial)
                 if t == 1.0:
                     break
             if taken is None:
                 why = "singular KKT matrix"
                 break
-            if iterations > 1 and _cpu_clock() >= deadline:
-                return _Run(x, False, iterations - 1, late)
+            if iterations > 1 and budget.exhausted():
+                return _Run(x, False, iterations - 1, budget.why())
             sol, new, trial = taken
             du, yd, yp, zz, dd, dp = (sol[j::_STAGE] for j in range(_STAGE))
             multipliers = (yd.copy(), yp.copy())
@@ -574,7 +572,7 @@ class SqpPathSolver:
             if (len(merits) > _STALL and merits[-1 - _STALL] - merits[-1] <= _STALL_GAIN * (abs(merits[-1]) + 1.0)
                     and steps[-1] > 0.8 * steps[-1 - _STALL]):
                 # creeping, the steps no shorter but the merit no lower (a start on a risk row's crest, where the
-                # clipped curvature keeps the steps short): another start, or the time budget, is better spent
+                # clipped curvature keeps the steps short): another start, or the budget, is better spent
                 return _Run(x, False, iterations, "stalled")
             settled = np.array_equal(new, act)
             act = new
@@ -589,13 +587,14 @@ class SqpPathSolver:
                 steps.clear()
         return _Run(x, False, iterations, why)
 
-    def _line_search(self, call: _Call, b: _Boxes, x: _Point, sol: Array, give: float,
-                     mu: float) -> tuple[_Point, float, float]:
+    def _line_search(self, call: _Call, b: _Boxes, x: _Point, sol: Array, give: float, mu: float, budget: Budget,
+                     bounded: bool) -> tuple[_Point, float, float]:
         """The point along the QP step `sol` from x that the ℓ1 merit f + penalty + μ‖c‖₁ accepts (μ above the
         multipliers; backtracking until it decreases enough), its step length and μ. A trial point is the inputs
         u + t·Δu driven through the model (`problem.rollout`), not x + t·Δ: it satisfies the model rows, so the
         merit never refuses a good step for their second-order error — with the multipliers of an elastic
-        corridor's slack (10⁶ and more) it refused every step longer than a few percent (the Maratos effect)."""
+        corridor's slack (10⁶ and more) it refused every step longer than a few percent (the Maratos effect).
+        Each trial point is a unit of the `budget`; once it is spent (`bounded`) the last one is taken as it is."""
         c = self.config
         lam2 = 2.0 * c.lambda_alpha
         du, yd, yp, _, dd, dp = (sol[j::_STAGE] for j in range(_STAGE))
@@ -607,7 +606,10 @@ class SqpPathSolver:
                     - mu * x.infeas, 0.0)
         floor = 1e-12 * (abs(merit) + 1.0)  # a step at the round-off level of the merit is taken as it is
         t = 1.0
-        for _ in range(_LINE_SEARCH):
+        for tries in range(_LINE_SEARCH):
+            if bounded and tries and budget.exhausted():
+                break
+            budget.spend()
             u = np.clip(x.u + t * du, b.u_lo, b.u_hi)
             d, phi = rollout(call.d0, call.phi0, u, self.ds, self.ego.lr)
             trial = self._point(call, b, u, d[1:], phi[1:], give)

@@ -16,6 +16,7 @@ from bench.latency import _Tap, bench_scenario, breakdown, latency_stats, record
 from common.codec import encode
 from common.messages import DiagnosticsMsg, Header
 from common.scenario import load_scenario
+from services.optimizer.config import OptimizerConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,6 +47,14 @@ def test_optimizer_bench_json(tmp_path):
         assert block["speedup_p50"] > 0
         assert 0 <= block["max_abs_dd"] <= 1e-3
         assert block["fast_failures_where_reference_ok"] == 0
+    work = out["work"]  # the work budget against time, over the hard corpus's calls
+    assert work["work_budget"] == OptimizerConfig().work_budget and work["calls"] == 5 * 40
+    assert 0 < work["units_p50"] <= work["units_p99"] <= work["units_max"]
+    # each run's first iteration is whole (at most 12 QP passes and 12 trial points past the budget)
+    assert work["units_max"] <= work["work_budget"] + 24
+    for clock in ("wall", "cpu"):
+        assert 0 < work[clock]["ms_per_unit_p50"] <= work[clock]["ms_per_unit_p99"] <= work[clock]["ms_per_unit_max"]
+        assert work[clock]["budget_ms_p50"] == pytest.approx(work["work_budget"] * work[clock]["ms_per_unit_p50"])
     assert png.stat().st_size > 0
 
 

@@ -36,12 +36,12 @@ S = np.arange(N) * DS
 NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="test")
 EXAMPLES = 400 if os.environ.get("FCP_SLOW") == "1" else 60
 CONFIG = OptimizerConfig()
-ROOMY = CONFIG.model_copy(update={"time_budget": 2.0})  # the optimum, not the deadline, is what is compared here
+ROOMY = CONFIG.model_copy(update={"work_budget": 10**6})  # the optimum, not the budget, is what is compared here
 _SOLVERS: dict[str, object] = {}
 
 
 def solvers() -> tuple[core.PathSolver, IpoptPathSolver, SqpPathSolver]:
-    """The default solver (SQP, IPOPT backup, the default time budget), IPOPT, and the SQP with time to spare."""
+    """The default solver (SQP, IPOPT backup, the default work budget), IPOPT, and the SQP with work to spare."""
     if not _SOLVERS:
         _SOLVERS["default"] = make_solver(CONFIG, CAR, N, DS)
         _SOLVERS["ipopt"] = IpoptPathSolver(ROOMY, CAR, N, DS)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -27,12 +28,12 @@ from common.model import (
 from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.optimizer import core
-from services.optimizer import sqp as sqp_module
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.core import IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
+from services.optimizer.core import Budget, IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
+from services.optimizer.sqp import _LINE_SEARCH, _QP_PASSES
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
-ROOMY = OptimizerConfig(time_budget=2.0)  # what is compared is the solution: the deadline out of the way (a loaded CI)
+ROOMY = OptimizerConfig(work_budget=10**6)  # what is compared is the solution: the work budget out of the way
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -164,28 +165,42 @@ def test_risk_obstacle_that_fits_no_side_blocks():
 
 
 # -- solver guarantees ---------------------------------------------------------------------------
-def test_sqp_stops_at_its_time_budget(monkeypatch):
-    ticks = iter(np.arange(0.0, 1e4, 0.01))  # each reading of the clock: another 10 ms of CPU
-    monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
-    sqp = SqpPathSolver(OptimizerConfig(time_budget=0.025), CAR, N, DS)
-    # Unreachable from d_0 = 0 in 1 m: many iterations (a risk row on the way too)
+def _unreachable(budget: Budget | None = None) -> PathProblem:
+    """Unreachable from d_0 = 0 in 1 m: many iterations (a risk row on the way too)."""
     risk = np.full((1, N), np.nan)
     risk[0, 2:30] = 2.0
-    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk))
-    assert sol.status is PathStatus.FALLBACK and "time budget 25 ms" in sol.message
-    assert sol.iterations <= 2  # the clock is read between iterations and between a QP's passes
+    return PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk, budget=budget)
+
+
+def test_sqp_stops_when_its_work_budget_is_spent(monkeypatch):
+    def no_clock() -> float:
+        raise AssertionError("a clock read without a clock passed in")
+
+    monkeypatch.setattr(time, "thread_time", no_clock)  # in process and under the sim clock: no clock read
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=20), CAR, N, DS)
+    budget = Budget.for_call(sqp.config)
+    sol = sqp.solve(_unreachable(budget))
+    assert sol.status is PathStatus.FALLBACK and "work budget (20 units) spent" in sol.message
+    # checked before every QP pass and trial point, each run's first iteration whole (a QP and its line search)
+    assert 20 <= budget.spent <= 20 + _QP_PASSES + _LINE_SEARCH
     assert sol.stop_s == 1.0  # the last iterate, driven through the model, is not driven past where it leaves
+    again = sqp.solve(_unreachable())  # a count, not a clock: the same answer every time
+    assert again.iterations == sol.iterations and np.array_equal(again.d, sol.d)
 
 
-def test_a_call_takes_the_budget_its_problem_gives(monkeypatch):
-    ticks = iter(np.arange(0.0, 1e4, 0.01))
-    monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
-    sqp = SqpPathSolver(OptimizerConfig(time_budget=60.0), CAR, N, DS)
-    risk = np.full((1, N), np.nan)
-    risk[0, 2:30] = 2.0
-    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk,
-                                time_budget=0.015))
-    assert sol.status is PathStatus.FALLBACK and "time budget 15 ms" in sol.message
+def test_a_call_takes_the_budget_its_problem_gives():
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6), CAR, N, DS)
+    sol = sqp.solve(_unreachable(Budget(work=15)))
+    assert sol.status is PathStatus.FALLBACK and "work budget (15 units) spent" in sol.message
+
+
+def test_a_clock_passed_in_adds_its_deadline():
+    ticks = iter(np.arange(0.0, 1e4, 0.01))  # each reading of the clock: another 10 ms of CPU
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6, time_budget=0.025), CAR, N, DS)
+    budget = Budget.for_call(sqp.config, clock=lambda: float(next(ticks)))
+    sol = sqp.solve(_unreachable(budget))
+    assert sol.status is PathStatus.FALLBACK and "deadline 25 ms" in sol.message
+    assert sol.iterations <= 2  # the clock is read between iterations, a QP's passes and trial points
 
 
 def test_sqp_unreachable_corridor_is_a_fallback_with_the_default_limits():
@@ -196,8 +211,8 @@ def test_sqp_unreachable_corridor_is_a_fallback_with_the_default_limits():
 
 
 def test_sqp_gives_up_after_its_iteration_limit():
-    # the time budget out of the way: the per-start iteration cap ends it
-    sqp = SqpPathSolver(OptimizerConfig(time_budget=60.0, sqp_max_iter=2), CAR, N, DS)
+    # the work budget out of the way: the per-start iteration cap ends it
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6, sqp_max_iter=2), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
     assert sol.status is PathStatus.FALLBACK and "no convergence after 2 iterations" in sol.message
 

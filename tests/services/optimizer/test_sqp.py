@@ -26,7 +26,7 @@ from services.optimizer.core import (
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
-ROOMY = OptimizerConfig(time_budget=2.0)  # what is compared is the solution: the deadline out of the way (a loaded CI)
+ROOMY = OptimizerConfig(work_budget=10**6)  # what is compared is the solution: the work budget out of the way
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 SAME_PATH = 1e-3  # [m] the acceptance bound on |Δd| against IPOPT
@@ -154,7 +154,7 @@ def test_planner_corridors_same_path():
 
     sc = load_scenario(SCENARIOS / "paper_comparative.json")
     cases = make_cases(sc, 4, N, seed=3)
-    config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer.model_copy(update={"time_budget": 2.0})
+    config = PlannerConfig.for_vehicle(sc.ego.vehicle).optimizer.model_copy(update={"work_budget": 10**6})
     shape = sc.ego.vehicle
     ipopt, sqp = IpoptPathSolver(config, shape, N, DS), SqpPathSolver(config, shape, N, DS)
     for case in cases:
@@ -245,30 +245,44 @@ def test_solve_is_a_pure_function_of_the_problem(pair):
 
 
 class _FailingSolver:
-    """A primary that always fails, as the SQP does when it runs out of CPU time."""
+    """A primary that always fails, as the SQP does when its budget is spent (`spend`: units it uses)."""
 
     name = "sqp"
 
-    def __init__(self, ego: Vehicle, n: int, ds: float):
+    def __init__(self, ego: Vehicle, n: int, ds: float, spend: int = 0):
         self.ego, self.n, self.ds, self.config = ego, n, ds, OptimizerConfig()
-        self.calls = 0
+        self.calls, self.spend = 0, spend
 
     def solve(self, problem: PathProblem):
         self.calls += 1
-        return core.fallback_solution(problem, self.name, "sqp: time budget 20 ms after 40 iterations")
+        assert problem.budget is not None  # the chain's, shared with the backup's turn
+        problem.budget.spend(self.spend)
+        return core.fallback_solution(problem, self.name, "sqp: work budget (40 units) spent after 9 iterations")
 
 
 def test_a_failed_primary_solve_is_retried_with_the_backup():
     primary = _FailingSolver(CAR, N, DS)
-    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS), 10.0)
+    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS))
     sol = chain.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
     assert primary.calls == 1
     assert sol.status is PathStatus.OPTIMAL and sol.solver == "ipopt"
-    assert "sqp failed (sqp: time budget" in sol.message
+    assert "sqp failed (sqp: work budget" in sol.message
+
+
+def test_a_primary_that_spent_more_than_half_its_budget_gets_no_backup():
+    work = OptimizerConfig().work_budget
+    primary, backup = _FailingSolver(CAR, N, DS, spend=work // 2 + 1), _FailingSolver(CAR, N, DS)
+    sol = core.BackedUpPathSolver(primary, backup).solve(
+        PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
+    assert sol.status is PathStatus.FALLBACK and primary.calls == 1 and backup.calls == 0
+    half = _FailingSolver(CAR, N, DS, spend=work // 2)
+    core.BackedUpPathSolver(half, backup).solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(),
+                                                            np.zeros(N - 1)))
+    assert backup.calls == 1  # half of it spent: the other half is the backup's
 
 
 def test_a_backup_that_fails_too_returns_the_primary_fallback():
     primary, backup = _FailingSolver(CAR, N, DS), _FailingSolver(CAR, N, DS)
-    sol = core.BackedUpPathSolver(primary, backup, 10.0).solve(
+    sol = core.BackedUpPathSolver(primary, backup).solve(
         PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
     assert sol.status is PathStatus.FALLBACK and backup.calls == 1
