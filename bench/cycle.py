@@ -24,6 +24,7 @@ import numpy as np
 
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.optimizer import _drive
+from bench.runs import _Timed
 from common import strict_json
 from common.model import PathStatus
 from common.scenario import Obstacle, Scenario, load_scenario
@@ -100,12 +101,15 @@ def drive(scenario: Scenario, seeds: int) -> dict:
     """The scenario driven in the closed loop with `seeds` noise seeds: cycle times by status, the largest |κ| of
     the paths the tracker received, the stop against the first blocked s, collisions."""
     by: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}  # the same cycles' CPU time (this thread's): without a busy machine's waits
     kappa, stops, collisions, received = 0.0, [], 0, 0
     for seed in range(seeds):
-        outcome = run_closed_loop(scenario, Planner.for_scenario(scenario), seed=scenario.seed + seed, keep_cycles=True)
+        timed = _Timed(Planner.for_scenario(scenario))
+        outcome = run_closed_loop(scenario, timed, seed=scenario.seed + seed, keep_cycles=True)
         collisions += int(outcome.report.collision)
-        for c in outcome.cycles:
+        for c, cpu_s in zip(outcome.cycles, timed.cpu_times, strict=True):
             by.setdefault(c.result.status.value, []).append(c.timings.total)
+            cpu.setdefault(c.result.status.value, []).append(1e3 * cpu_s)
             kappa = max(kappa, float(np.max(np.abs(c.result.path.kappa))))
             received += 1
         blocked = [c.corridor.first_blocked_s for c in outcome.cycles if c.corridor.first_blocked_s is not None]
@@ -115,10 +119,13 @@ def drive(scenario: Scenario, seeds: int) -> dict:
     open_ms = by.get("optimal", []) + by.get("slacked", [])
     stats = {status: percentiles(ms) for status, ms in by.items()}
     out = {"scenario": scenario.name, "seeds": seeds, "cycles": {k: len(v) for k, v in by.items()}, "by_status": stats,
-           "open": percentiles(open_ms), "paths": received, "max_abs_kappa": kappa,
+           "open": percentiles(open_ms), "cpu_by_status": {status: percentiles(ms) for status, ms in cpu.items()},
+           "cpu_open": percentiles(cpu.get("optimal", []) + cpu.get("slacked", [])), "paths": received,
+           "max_abs_kappa": kappa,
            "kappa_limit": scenario.ego.vehicle.max_curvature, "stops": stops, "collisions": collisions}
     if "blocked" in stats and open_ms:
         out["blocked_p50_over_open_p50"] = stats["blocked"]["p50_ms"] / out["open"]["p50_ms"]
+        out["cpu_blocked_p50_over_open_p50"] = out["cpu_by_status"]["blocked"]["p50_ms"] / out["cpu_open"]["p50_ms"]
     return out
 
 
@@ -139,9 +146,12 @@ def run_drives(args: argparse.Namespace) -> int:
             result = drive(sc, args.seeds)
             reference = drive(load_scenario(SCENARIOS / "paper_comparative.json"), args.seeds)
             result["open_reference"] = {"scenario": reference["scenario"], **reference["open"]}
+            result["cpu_open_reference"] = reference["cpu_open"]
             if "blocked" in result["by_status"]:
                 result["blocked_p50_over_open_p50"] = (result["by_status"]["blocked"]["p50_ms"]
                                                        / reference["open"]["p50_ms"])
+                result["cpu_blocked_p50_over_open_p50"] = (result["cpu_by_status"]["blocked"]["p50_ms"]
+                                                           / reference["cpu_open"]["p50_ms"])
         else:
             result = drive(scenario_arg(name), args.seeds)
         results.append(result)
@@ -151,11 +161,13 @@ def run_drives(args: argparse.Namespace) -> int:
     for r in results:
         print(f"{r['scenario']} ({r['seeds']} seeds): cycles {r['cycles']}, collisions {r['collisions']}")
         for status, st in r["by_status"].items():
-            print(f"  {status:9s} p50 {st['p50_ms']:7.3f}  p99 {st['p99_ms']:7.3f}  max {st['max_ms']:7.3f} ms")
+            c = r["cpu_by_status"][status]
+            print(f"  {status:9s} p50 {st['p50_ms']:7.3f}  p99 {st['p99_ms']:7.3f}  max {st['max_ms']:7.3f} ms  "
+                  f"(CPU p50 {c['p50_ms']:7.3f}  p99 {c['p99_ms']:7.3f}  max {c['max_ms']:7.3f} ms)")
         ref = r.get("open_reference", r["open"])
         if "blocked_p50_over_open_p50" in r:
             print(f"  blocked p50 / open p50 ({ref.get('scenario', r['scenario'])}: {ref['p50_ms']:.3f} ms) = "
-                  f"{r['blocked_p50_over_open_p50']:.2f}")
+                  f"{r['blocked_p50_over_open_p50']:.2f}, in CPU time {r['cpu_blocked_p50_over_open_p50']:.2f}")
         print(f"  max |κ| of the {r['paths']} paths received {r['max_abs_kappa']:.4f} (limit {r['kappa_limit']:.4f})")
         for st in r["stops"]:
             print(f"  seed {st['seed']}: at rest at s = {st['rest_s']:.2f} m, first blocked s {st['first_blocked_s']:.2f} m")
