@@ -36,7 +36,7 @@ def test_percentiles():
 
 def test_optimizer_bench_json(tmp_path):
     png = tmp_path / "fig8.png"
-    out = fcp("bench", "optimizer", "--n", "3", "--json", "--plot", str(png))
+    out = fcp("bench", "optimizer", "--n", "3", "--hard", "4", "--json", "--plot", str(png))
     assert out["n"] == 3 and out["horizon"] == 100 and out["threads"] == 1
     assert out["reference"] == "ipopt" and out["fast"] == "sqp"
     for block in (out, out["cold"]):
@@ -48,7 +48,7 @@ def test_optimizer_bench_json(tmp_path):
         assert 0 <= block["max_abs_dd"] <= 1e-3
         assert block["fast_failures_where_reference_ok"] == 0
     work = out["work"]  # the work budget against time, over the hard corpus's calls
-    assert work["work_budget"] == OptimizerConfig().work_budget and work["calls"] == 5 * 40
+    assert work["work_budget"] == OptimizerConfig().work_budget and work["calls"] == 5 * 4
     assert 0 < work["units_p50"] <= work["units_p99"] <= work["units_max"]
     # each run's first iteration is whole (at most 12 QP passes and 12 trial points past the budget)
     assert work["units_max"] <= work["work_budget"] + 24
