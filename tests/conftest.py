@@ -26,31 +26,36 @@ settings.register_profile("fcp-mutants", parent=settings.get_profile("fcp-ci"),
 
 
 # xdist scheduling, for `pytest -n 2 --dist loadfile --no-loadscope-reorder` (what .ci/run runs). A work unit is
-# a file, or one of these groups of files. "drives-a" and "drives-b": the runs of a whole distributed stack in real
-# time (a Zenoh router and seven processes or containers, up to a minute each), each group one after the other on
-# one worker, the two groups side by side. A drive is mostly waiting on the clock: the swap drive used 23 s of CPU
-# in 64 s (0.36 of a core), so two drives at once load the machine less than a drive beside the unit tests, which
-# keep a core busy. Both groups are handed out first, so no drive runs beside a third thing until they end (with
-# three workers, two drives and the image build at once put a planning cycle's p50 at 171 ms). "recorded": the
-# files that share the session's recorded run (tests/cli/conftest.py), built once. Units run longest first
-# (seconds measured serially on a quiet 2-core machine, December 2026), the other files after them in collection
-# order, so the short ones fill in at the end.
+# a file, or one of these groups of files. "stack": the files that run the whole stack as containers or on the
+# wall clock (a real-time drive, its verdict a car that stays safe in real time), one after the other on one
+# worker, so no two of them ever run at once, and none beside more than the other worker's one file; the
+# containers test third, when .ci/run's image build beside the installs has ended. The sim-clock drives
+# (lockstep: the same report at any load) are units of their own. "recorded": the files that share the
+# session's recorded run (tests/cli/conftest.py), built once. Units run longest first, the other files after
+# them in collection order, so the short ones fill in at the end; the seconds are a file's tests summed in one
+# `-n 2` run beside two other sessions' work (load 13-19, December 25 2026): their ratios count, not their size.
 UNITS: dict[str, tuple[str, ...]] = {
-    "drives-a": ("tests/integration/test_swap.py",  # 107 s
-                 "tests/integration/test_chaos.py",  # 40 s
-                 "tests/runtime/test_supervisor.py"),  # 1 s
-    "drives-b": ("tests/integration/test_mushr_loop.py",  # 53 s
-                 "tests/deploy/test_multihost.py",  # 15 s
-                 "tests/deploy/test_containers.py",  # 60 s; its images are made meanwhile (.ci/run)
-                 "tests/integration/test_run.py",  # 12 s
-                 "tests/integration/test_isolation.py",  # 8 s
-                 "tests/integration/test_live_view.py"),  # 26 s (+ npm ci, 3-7 s, the first time)
-    "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 23 s
-    "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 19 s
-    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 17 s
-    "tests/test_mutants.py": ("tests/test_mutants.py",),  # 17 s (25 planted bugs, two at a time)
-    "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 15 s
-    "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 12 s
+    "stack": ("tests/integration/test_mushr_loop.py",  # 79 s
+              "tests/integration/test_chaos.py",  # 62 s
+              "tests/deploy/test_containers.py",  # 452 s (400 of them seven containers starting, twice)
+              "tests/integration/test_swap.py",  # 115 s
+              "tests/integration/test_live_view.py",  # 34 s (+ npm ci, 3-7 s, the first time)
+              "tests/runtime/test_supervisor.py"),  # 1 s
+    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 309 s
+    "tests/integration/test_run.py": ("tests/integration/test_run.py",),  # 170 s
+    "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 110 s
+    "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 84 s
+    "tests/services/vehicle_bridge/test_node.py": ("tests/services/vehicle_bridge/test_node.py",),  # 78 s
+    "tests/integration/test_fuzz.py": ("tests/integration/test_fuzz.py",),  # 72 s
+    "tests/test_mutants.py": ("tests/test_mutants.py",),  # 69 s (25 planted bugs, two at a time)
+    "tests/cli/test_plan.py": ("tests/cli/test_plan.py",),  # 66 s
+    "tests/integration/test_router_fault.py": ("tests/integration/test_router_fault.py",),  # 64 s
+    "tests/integration/test_ownership.py": ("tests/integration/test_ownership.py",),  # 48 s
+    "tests/integration/test_isolation.py": ("tests/integration/test_isolation.py",),  # 47 s
+    "tests/bench/test_outage.py": ("tests/bench/test_outage.py",),  # 45 s
+    "tests/cli/test_fuzz_input.py": ("tests/cli/test_fuzz_input.py",),  # 43 s
+    "tests/deploy/test_security.py": ("tests/deploy/test_security.py",),  # 41 s
+    "tests/deploy/test_multihost.py": ("tests/deploy/test_multihost.py",),  # 41 s
 }
 _UNIT_OF = {path: unit for unit, paths in UNITS.items() for path in paths}
 _RANK = {unit: i for i, unit in enumerate(UNITS)}

@@ -53,6 +53,7 @@ STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehi
 CONTAINERS = ("perception-proc", "decision", "bounds", "optimizer", "tracker", "vehicle-bridge", "recorder")
 HEALTHY_WITHIN = 180.0  # [s] acceptance: every container healthy after `up -d`
 RECOVERED_WITHIN = 60.0  # [s] acceptance: a killed optimizer container healthy again
+TIME_SCALE = 50.0  # the lockstep at most 50x real time: the drive as fast as the stages answer, the pause still met
 PAUSE_AT = 6.0  # [s] of simulated time: the kill and the hand-over, the car nearing the parked cars
 RUN_ID = "compose"  # the compose file's default run id (FCP_RUN_ID)
 BUILD_ARGS = ("PIP_INDEX_URL", "PIP_EXTRA_INDEX_URL", "PIP_TRUSTED_HOST", "HTTP_PROXY", "HTTPS_PROXY", "NO_PROXY",
@@ -307,7 +308,7 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
     """The compose stack under the sim clock, paused at PAUSE_AT s of simulated time: the optimizer's container
     SIGKILLed there, its restart policy brings it back; the governor handed over to the `handover` profile's
     there too; the clock resumed. Every scene has its one corridor and path, and the drive passes."""
-    stack = stack_of(FCP_PAUSE_AT=str(PAUSE_AT))
+    stack = stack_of(FCP_PAUSE_AT=str(PAUSE_AT), FCP_TIME_SCALE=str(TIME_SCALE))
     port = stack.env["FCP_ROUTER_PORT"]
     endpoint = f"tcp/127.0.0.1:{port}"
     t0 = time.monotonic()
