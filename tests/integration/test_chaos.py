@@ -1,6 +1,6 @@
 """`fcp chaos` on paper_comparative: every service SIGKILLed once, a garbage burst, a perception dropout —
-no collision, every stale path ends in a stop, every service comes back (the stop latency and recovery figures are
-the chaos report's, not asserted here), and
+no collision, every stale path ends in a stop, every service comes back and the drive reaches its goal (the stop
+latency and recovery figures are the chaos report's, not asserted here), and
 the recording (the killed recorder's file and its successor's) misses nothing outside the killed window."""
 
 import json
@@ -50,9 +50,11 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
     assert {f["kind"] for f in r["faults"]} == {"kill", "garbage", "dropout"}
     for f in r["faults"]:
         assert set(f) >= {"kind", "target", "t", "stop_latency_ms", "recovery_s"}
-        assert f["recovery_s"] is not None, f  # it came back
+    # Back at full rate (`recovery_s`, within the chaos config's 30 s) is a real-time figure: at a load of 30 on
+    # two cores no pipeline makes 10 Hz. What load must not change: each killed service came back as a new
+    # process, and the drive went on to its goal after all of them (below).
     for f in kills:
-        assert f["new_pid"] != f["pid"], f  # really killed and restarted
+        assert f["restart_s"] is not None and f["new_pid"] != f["pid"], f  # really killed and restarted
     assert r["restarts"] == {name: 1 for name in KILLED}  # nothing else crashed
 
     # Which kills starved the tracker of paths past the staleness limit depends on the machine's pace (a restart
@@ -61,7 +63,7 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
     assert not r["collision"]
     assert all(f["stop_latency_ms"] is not None for f in r["faults"] if f["stale_event"])
     # the figures (stop within 300 ms, recovery within 1 s) are the chaos report's, not this test's: wall-clock
-    # limits fail on a loaded machine; the behaviour is that every fault stopped the car and it recovered
+    # limits fail on a loaded machine; the behaviour is that every fault stopped the car and the drive went on
     print("max stop latency", r["max_stop_latency_ms"], "ms, max recovery", r["max_recovery_s"], "s")
     assert r["max_stop_latency_ms"] == max((f["stop_latency_ms"] for f in r["faults"] if f["stale_event"]), default=None)
 

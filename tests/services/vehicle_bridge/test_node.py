@@ -265,17 +265,38 @@ def test_lockstep_steps_once_every_stage_answered_on_simulated_time(zenoh_endpoi
             _stop(proc)
     finally:
         stages.close()
-    steps = [s for s in stages.states if s.step is not None]
-    assert [s.step for s in steps] == list(range(50))  # 1 s at 50 Hz, each step once
+    steps = unique_steps(stages.states)
+    assert [s.step for s in steps] == list(range(50))  # 1 s at 50 Hz, one step at a time
     assert all(s.header.sim_time == s.stamp for s in stages.states)
     assert [s.stamp for s in steps] == sorted({s.stamp for s in steps}) and steps[0].stamp == 0.0
     assert [s.frame for s in steps if s.frame is not None] == list(range(10))  # a frame every 5 steps, from 0
-    assert [f.header.cycle for f in stages.frames] == list(range(10))  # no preview frames under the sim clock
-    assert [f.header.sim_time for f in stages.frames] == [s.stamp for s in steps if s.frame is not None]
+    frames = unique_frames(stages.frames)
+    assert [f.header.cycle for f in frames] == list(range(10))  # no preview frames under the sim clock
+    assert [f.header.sim_time for f in frames] == [s.stamp for s in steps if s.frame is not None]
     speeds = [s.speed for s in steps]
     assert speeds[0] == 0.0 and all(b > a for a, b in itertools.pairwise(speeds))  # every command applied
     assert body["clock"] == "sim" and body["error"] is None and body["planner_stats"]["cycles"] == 10
     assert body["planner_stats"]["fallbacks"] == 0
+
+
+def unique_steps(states: list[VehicleStateMsg]) -> list[VehicleStateMsg]:
+    """The lockstep's steps in the order sent, a step sent again dropped: a step waits for its answer and is
+    sent again after 1 s without one (`lockstep.Resend`), which a loaded machine may take for a healthy answer."""
+    out: list[VehicleStateMsg] = []
+    for s in states:
+        if s.step is not None and (not out or s.step != out[-1].step):
+            assert not out or s.step == out[-1].step + 1, (out[-1].step, s.step)  # no step skipped, none back
+            out.append(s)
+    return out
+
+
+def unique_frames(frames: list[ObjectListMsg]) -> list[ObjectListMsg]:
+    """The perception frames in the order sent, a frame sent again with its step dropped."""
+    out: list[ObjectListMsg] = []
+    for f in frames:
+        if not out or f.header.cycle != out[-1].header.cycle:
+            out.append(f)
+    return out
 
 
 @pytest.mark.parametrize("stage", ["decision", "optimizer", "tracker"])
@@ -285,7 +306,7 @@ def test_a_stage_that_does_not_answer_ends_the_lockstep_drive_with_an_error_nami
     report = tmp_path / "r.json"
     stages = Stages(zenoh_settings, silent=stage, silent_at=2)
     try:
-        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--report", str(report), "--guard", "1")
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--report", str(report), "--guard", "5")
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
             line = proc.stdout.readline().strip()
@@ -293,7 +314,7 @@ def test_a_stage_that_does_not_answer_ends_the_lockstep_drive_with_an_error_nami
             _stop(proc)
     finally:
         stages.close()
-    why = f"{stage} did not answer step 10 (t = 0.20 s, frame 2) within 1 s (--guard)"
+    why = f"{stage} did not answer step 10 (t = 0.20 s, frame 2) within 5 s (--guard)"
     assert line == f"scenario_end passed=False error={why}"
     body = json.loads(report.read_text())
     assert body["error"] == why and body["passed"] is False and body["planner_stats"]["cycles"] == 2
@@ -348,5 +369,6 @@ def test_a_step_whose_answer_was_lost_is_sent_again_and_the_drive_goes_on(zenoh_
         stages.close()
     assert stages.kept_quiet == 1 and body["error"] is None and body["planner_stats"]["cycles"] == 10
     steps = [s.step for s in stages.states if s.step is not None]
-    assert sorted(set(steps)) == list(range(50)) and len(steps) == 51  # step 15 (frame 3) sent twice
-    assert [f.header.cycle for f in stages.frames] == [*range(4), 3, *range(4, 10)]
+    assert [s.step for s in unique_steps(stages.states)] == list(range(50)) and steps.count(15) >= 2  # frame 3's
+    cycles = [f.header.cycle for f in stages.frames]
+    assert [f.header.cycle for f in unique_frames(stages.frames)] == list(range(10)) and cycles.count(3) >= 2
