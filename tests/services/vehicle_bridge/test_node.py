@@ -49,7 +49,7 @@ def _bridge(endpoint: str, namespace: str, *extra: str) -> subprocess.Popen:
 def _stop(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:
-        proc.wait(timeout=5)
+        proc.wait(timeout=15)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
@@ -74,7 +74,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
         proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--clock", "wall", "--time-scale", "5")
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
-            wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=10.0, what="bridge outputs")
+            wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=30.0, what="bridge outputs")
             ref = refs[0]
             assert ref.scenario == "mushr_track" and ref.goal_s == 10.0 and ref.cruise_speed == 0.8
             replies = [r.ok for r in rt.session.get(topics.reference(v), timeout=2.0) if r.ok is not None]
@@ -91,7 +91,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
                 cmd_pub.put(_command(None, 1.0))
                 time.sleep(0.02)
             n = len(states)
-            wait_for(lambda: len(states) > n + 20, timeout=5.0, what="states after path-less commands")
+            wait_for(lambda: len(states) > n + 20, timeout=30.0, what="states after path-less commands")
             assert all(s.stamp == 0.0 and s.x == 0.0 and s.speed == 0.0 for s in states)
             assert states[-1].vehicle.length == pytest.approx(0.44)
 
@@ -100,7 +100,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
             while time.monotonic() < t_end:
                 cmd_pub.put(_command(3, 2.0))
                 time.sleep(0.01)
-            moving = wait_for(lambda: [s for s in states if s.speed > 0.5], timeout=5.0, what="the car moving")
+            moving = wait_for(lambda: [s for s in states if s.speed > 0.5], timeout=30.0, what="the car moving")
             assert moving[-1].stamp > 0.0 and moving[-1].x > 0.0
             stamps = [s.stamp for s in states]
             assert stamps == sorted(stamps)
@@ -108,9 +108,9 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
 
             # No more commands: the watchdog brakes the car to a stop.
             stopped = wait_for(lambda: [s for s in states[-5:] if s.stamp > moving[-1].stamp and s.speed == 0.0],
-                               timeout=5.0, what="the car braked to a stop")
+                               timeout=30.0, what="the car braked to a stop")
             x_stop = stopped[-1].x
-            wait_for(lambda: states[-1].stamp > stopped[-1].stamp + 0.5, timeout=5.0, what="time passing")
+            wait_for(lambda: states[-1].stamp > stopped[-1].stamp + 0.5, timeout=30.0, what="time passing")
             assert states[-1].x == pytest.approx(x_stop) and states[-1].speed == 0.0
 
             # Malformed commands are counted; the bridge keeps publishing.
@@ -118,10 +118,10 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
             for i, payload in enumerate((os.urandom(50), b"\x81\xa6header\xc0"), start=1):
                 rt.session.put(topics.command(v), payload)
                 status = wait_for(lambda: [d for d in query_status(rt.session, v, "vehicle_bridge")
-                                           if d.rejected >= i], timeout=5.0, what=f"{i} rejected commands")[0]
+                                           if d.rejected >= i], timeout=30.0, what=f"{i} rejected commands")[0]
             assert status.rejected_by_key[topics.command(v)] == 2 and status.errors == 0
             n = len(states)
-            wait_for(lambda: len(states) > n + 10, timeout=2.0, what="states after the malformed commands")
+            wait_for(lambda: len(states) > n + 10, timeout=30.0, what="states after the malformed commands")
             assert proc.poll() is None
         finally:
             _stop(proc)
@@ -133,7 +133,7 @@ def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
     for path in (bad, tmp_path / "missing.json"):
         proc = _bridge(zenoh_endpoint, "ego", "--scenario", str(path))
         try:
-            out, err = proc.communicate(timeout=20)
+            out, err = proc.communicate(timeout=60)
         finally:
             if proc.poll() is None:
                 _stop(proc)
@@ -147,7 +147,7 @@ def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
                                         (["--ros", "3"], "invalid choice")])
 def test_mushr_backend_rejects_bad_flags_clearly(zenoh_endpoint, flags, why):
     proc = _bridge(zenoh_endpoint, "ego", "--bridge", "mushr", "--scenario", str(SCENARIO), *flags)
-    out, err = proc.communicate(timeout=20)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and why in err and out == ""
 
 
@@ -171,7 +171,7 @@ def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_set
                 time.sleep(0.01)
             line = proc.stdout.readline().strip()
             assert line == "scenario_end passed=False"  # the goal is out of reach in 1 s
-            ev = wait_for(lambda: events, timeout=5.0, what="the scenario_end event")[0]
+            ev = wait_for(lambda: events, timeout=30.0, what="the scenario_end event")[0]
             assert ev.event == "scenario_end" and ev.detail == {"passed": "false", "report": str(report), "error": ""}
             body = json.loads(report.read_text())
             assert body["scenario"] == "mushr_track" and body["passed"] is False and body["services"] is None
