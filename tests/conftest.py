@@ -141,7 +141,7 @@ def _wait_for(predicate: Callable[[], object], timeout: float = 30.0, what: str 
 
 @pytest.fixture
 def wait_for() -> Callable[..., object]:
-    """`wait_for(predicate, timeout=5.0, what=..., every=0.002)`: poll until truthy, fail on timeout."""
+    """`wait_for(predicate, timeout=30.0, what=..., every=0.002)`: poll until truthy, fail on timeout."""
     return _wait_for
 
 

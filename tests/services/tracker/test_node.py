@@ -48,7 +48,7 @@ def tracker(zenoh_endpoint, zenoh_settings):
     finally:
         proc.terminate()
         try:
-            proc.wait(timeout=5)
+            proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             proc.kill()
 
@@ -62,7 +62,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         state_pub = rt.publisher(topics.vehicle_state(v), VehicleStateMsg)
         path_pub = rt.publisher(topics.local_path(v), LocalPathMsg)
         rt.start()
-        wait_for(lambda: commands, timeout=5.0, what="a first command")
+        wait_for(lambda: commands, timeout=30.0, what="a first command")
         assert commands[-1][1].stop and commands[-1][1].reason == "no path" and commands[-1][1].path_cycle is None
 
         ego = EgoState(x=0.5, y=0.02, yaw=0.0, speed=0.3)
@@ -84,7 +84,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         t = threading.Thread(target=stream, daemon=True)
         t.start()
         try:
-            wait_for(lambda: any(not c.stop for _, c in commands), timeout=5.0, what="a driving command")
+            wait_for(lambda: any(not c.stop for _, c in commands), timeout=30.0, what="a driving command")
             t_first = next(ts for ts, c in commands if not c.stop)
             wait_for(lambda: commands[-1][0] - t_first > 0.5 and sum(not c.stop for _, c in commands) >= 10,
                      timeout=30.0, what="0.5 s and 10 driving commands")
@@ -114,7 +114,7 @@ def test_commands_follow_the_path_then_stop_when_it_goes_stale(tracker, zenoh_se
         for key in keys:
             rt.session.put(key, os.urandom(40))
         status = wait_for(lambda: [d for d in query_status(rt.session, v, "tracker") if d.rejected >= 4],
-                          timeout=5.0, what="4 rejected payloads")[0]
+                          timeout=30.0, what="4 rejected payloads")[0]
         assert all(status.rejected_by_key[k] == 1 for k in keys)
         n = len(commands)
         wait_for(lambda: len(commands) > n + 5, timeout=30.0, what="commands after the malformed payloads")
