@@ -237,18 +237,15 @@ M = TypeVar("M")
 
 
 class Traffic:
-    """Corridors and local paths seen from the host through the published router port (cycle, governor), and
-    the car's newest state."""
+    """Corridors seen from the host through the published router port (cycle, governor), and the car's newest
+    state."""
 
     def __init__(self, session: zenoh.Session, ns: str = "ego"):
         self.lock = threading.Lock()
         self.corridors: list[tuple[int, str]] = []
-        self.paths: list[int] = []
         self.state: VehicleStateMsg | None = None
         self._subs = [self._subscribe(session, topics.corridor(ns), CorridorMsg,
                                       lambda m: self.corridors.append((m.header.cycle, m.governor))),
-                      self._subscribe(session, topics.local_path(ns), LocalPathMsg,
-                                      lambda m: self.paths.append(m.header.cycle)),
                       self._subscribe(session, topics.vehicle_state(ns), VehicleStateMsg,
                                       lambda m: setattr(self, "state", m))]
 
@@ -269,10 +266,6 @@ class Traffic:
             st = self.state
         return "no vehicle state yet" if st is None else (
             f"drive t={st.stamp:.1f} s, car at ({st.x:.1f}, {st.y:.1f}) m, {st.speed:.2f} m/s")
-
-    def last_path(self) -> int:
-        with self.lock:
-            return max(self.paths, default=-1)
 
     def corridors_of(self, governor: str) -> int:
         with self.lock:
@@ -330,7 +323,8 @@ def test_the_stack_in_containers_drives_recovers_a_killed_optimizer_and_hands_ov
     try:
         paused = wait_paused(session, "ego", RUN_ID, timeout=120.0)
         assert paused is not None and paused.t == pytest.approx(PAUSE_AT), paused
-        assert traffic.last_path() == paused.frame - 1  # every frame before the pause planned
+        # (every frame before the pause has its path: the lockstep pauses between cycles; the MCAP shows it below —
+        # at 50x this session may subscribe after the drive has reached the pause, so it need not have seen them)
         # The optimizer's container dies by SIGKILL, as on a crash or the OOM killer. (`docker kill` would be an
         # explicit stop: the engine restarts no container after it, whatever the policy — moby/moby#28396.)
         opt = stack.containers()["optimizer"]
