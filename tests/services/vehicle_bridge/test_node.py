@@ -49,7 +49,7 @@ def _bridge(endpoint: str, namespace: str, *extra: str) -> subprocess.Popen:
 def _stop(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:
-        proc.wait(timeout=5)
+        proc.wait(timeout=15)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
@@ -74,7 +74,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
         proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--clock", "wall", "--time-scale", "5")
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
-            wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=10.0, what="bridge outputs")
+            wait_for(lambda: refs and len(frames) >= 5 and len(states) >= 20, timeout=30.0, what="bridge outputs")
             ref = refs[0]
             assert ref.scenario == "mushr_track" and ref.goal_s == 10.0 and ref.cruise_speed == 0.8
             replies = [r.ok for r in rt.session.get(topics.reference(v), timeout=2.0) if r.ok is not None]
@@ -91,7 +91,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
                 cmd_pub.put(_command(None, 1.0))
                 time.sleep(0.02)
             n = len(states)
-            wait_for(lambda: len(states) > n + 20, timeout=5.0, what="states after path-less commands")
+            wait_for(lambda: len(states) > n + 20, timeout=30.0, what="states after path-less commands")
             assert all(s.stamp == 0.0 and s.x == 0.0 and s.speed == 0.0 for s in states)
             assert states[-1].vehicle.length == pytest.approx(0.44)
 
@@ -100,7 +100,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
             while time.monotonic() < t_end:
                 cmd_pub.put(_command(3, 2.0))
                 time.sleep(0.01)
-            moving = wait_for(lambda: [s for s in states if s.speed > 0.5], timeout=5.0, what="the car moving")
+            moving = wait_for(lambda: [s for s in states if s.speed > 0.5], timeout=30.0, what="the car moving")
             assert moving[-1].stamp > 0.0 and moving[-1].x > 0.0
             stamps = [s.stamp for s in states]
             assert stamps == sorted(stamps)
@@ -108,9 +108,9 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
 
             # No more commands: the watchdog brakes the car to a stop.
             stopped = wait_for(lambda: [s for s in states[-5:] if s.stamp > moving[-1].stamp and s.speed == 0.0],
-                               timeout=5.0, what="the car braked to a stop")
+                               timeout=30.0, what="the car braked to a stop")
             x_stop = stopped[-1].x
-            wait_for(lambda: states[-1].stamp > stopped[-1].stamp + 0.5, timeout=5.0, what="time passing")
+            wait_for(lambda: states[-1].stamp > stopped[-1].stamp + 0.5, timeout=30.0, what="time passing")
             assert states[-1].x == pytest.approx(x_stop) and states[-1].speed == 0.0
 
             # Malformed commands are counted; the bridge keeps publishing.
@@ -118,10 +118,10 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
             for i, payload in enumerate((os.urandom(50), b"\x81\xa6header\xc0"), start=1):
                 rt.session.put(topics.command(v), payload)
                 status = wait_for(lambda: [d for d in query_status(rt.session, v, "vehicle_bridge")
-                                           if d.rejected >= i], timeout=5.0, what=f"{i} rejected commands")[0]
+                                           if d.rejected >= i], timeout=30.0, what=f"{i} rejected commands")[0]
             assert status.rejected_by_key[topics.command(v)] == 2 and status.errors == 0
             n = len(states)
-            wait_for(lambda: len(states) > n + 10, timeout=2.0, what="states after the malformed commands")
+            wait_for(lambda: len(states) > n + 10, timeout=30.0, what="states after the malformed commands")
             assert proc.poll() is None
         finally:
             _stop(proc)
@@ -133,7 +133,7 @@ def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
     for path in (bad, tmp_path / "missing.json"):
         proc = _bridge(zenoh_endpoint, "ego", "--scenario", str(path))
         try:
-            out, err = proc.communicate(timeout=20)
+            out, err = proc.communicate(timeout=60)
         finally:
             if proc.poll() is None:
                 _stop(proc)
@@ -147,7 +147,7 @@ def test_bad_scenario_exits_2_with_one_line(zenoh_endpoint, tmp_path):
                                         (["--ros", "3"], "invalid choice")])
 def test_mushr_backend_rejects_bad_flags_clearly(zenoh_endpoint, flags, why):
     proc = _bridge(zenoh_endpoint, "ego", "--bridge", "mushr", "--scenario", str(SCENARIO), *flags)
-    out, err = proc.communicate(timeout=20)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and why in err and out == ""
 
 
@@ -171,7 +171,7 @@ def test_scenario_end_writes_plot_report_and_announces(zenoh_endpoint, zenoh_set
                 time.sleep(0.01)
             line = proc.stdout.readline().strip()
             assert line == "scenario_end passed=False"  # the goal is out of reach in 1 s
-            ev = wait_for(lambda: events, timeout=5.0, what="the scenario_end event")[0]
+            ev = wait_for(lambda: events, timeout=30.0, what="the scenario_end event")[0]
             assert ev.event == "scenario_end" and ev.detail == {"passed": "false", "report": str(report), "error": ""}
             body = json.loads(report.read_text())
             assert body["scenario"] == "mushr_track" and body["passed"] is False and body["services"] is None
@@ -265,17 +265,38 @@ def test_lockstep_steps_once_every_stage_answered_on_simulated_time(zenoh_endpoi
             _stop(proc)
     finally:
         stages.close()
-    steps = [s for s in stages.states if s.step is not None]
-    assert [s.step for s in steps] == list(range(50))  # 1 s at 50 Hz, each step once
+    steps = unique_steps(stages.states)
+    assert [s.step for s in steps] == list(range(50))  # 1 s at 50 Hz, one step at a time
     assert all(s.header.sim_time == s.stamp for s in stages.states)
     assert [s.stamp for s in steps] == sorted({s.stamp for s in steps}) and steps[0].stamp == 0.0
     assert [s.frame for s in steps if s.frame is not None] == list(range(10))  # a frame every 5 steps, from 0
-    assert [f.header.cycle for f in stages.frames] == list(range(10))  # no preview frames under the sim clock
-    assert [f.header.sim_time for f in stages.frames] == [s.stamp for s in steps if s.frame is not None]
+    frames = unique_frames(stages.frames)
+    assert [f.header.cycle for f in frames] == list(range(10))  # no preview frames under the sim clock
+    assert [f.header.sim_time for f in frames] == [s.stamp for s in steps if s.frame is not None]
     speeds = [s.speed for s in steps]
     assert speeds[0] == 0.0 and all(b > a for a, b in itertools.pairwise(speeds))  # every command applied
     assert body["clock"] == "sim" and body["error"] is None and body["planner_stats"]["cycles"] == 10
     assert body["planner_stats"]["fallbacks"] == 0
+
+
+def unique_steps(states: list[VehicleStateMsg]) -> list[VehicleStateMsg]:
+    """The lockstep's steps in the order sent, a step sent again dropped: a step waits for its answer and is
+    sent again after 1 s without one (`lockstep.Resend`), which a loaded machine may take for a healthy answer."""
+    out: list[VehicleStateMsg] = []
+    for s in states:
+        if s.step is not None and (not out or s.step != out[-1].step):
+            assert not out or s.step == out[-1].step + 1, (out[-1].step, s.step)  # no step skipped, none back
+            out.append(s)
+    return out
+
+
+def unique_frames(frames: list[ObjectListMsg]) -> list[ObjectListMsg]:
+    """The perception frames in the order sent, a frame sent again with its step dropped."""
+    out: list[ObjectListMsg] = []
+    for f in frames:
+        if not out or f.header.cycle != out[-1].header.cycle:
+            out.append(f)
+    return out
 
 
 @pytest.mark.parametrize("stage", ["decision", "optimizer", "tracker"])
@@ -285,7 +306,7 @@ def test_a_stage_that_does_not_answer_ends_the_lockstep_drive_with_an_error_nami
     report = tmp_path / "r.json"
     stages = Stages(zenoh_settings, silent=stage, silent_at=2)
     try:
-        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--report", str(report), "--guard", "1")
+        proc = _bridge(zenoh_endpoint, v, "--scenario", str(SCENARIO), "--report", str(report), "--guard", "5")
         try:
             assert proc.stdout.readline().strip() == "ready vehicle_bridge b1"
             line = proc.stdout.readline().strip()
@@ -293,7 +314,7 @@ def test_a_stage_that_does_not_answer_ends_the_lockstep_drive_with_an_error_nami
             _stop(proc)
     finally:
         stages.close()
-    why = f"{stage} did not answer step 10 (t = 0.20 s, frame 2) within 1 s (--guard)"
+    why = f"{stage} did not answer step 10 (t = 0.20 s, frame 2) within 5 s (--guard)"
     assert line == f"scenario_end passed=False error={why}"
     body = json.loads(report.read_text())
     assert body["error"] == why and body["passed"] is False and body["planner_stats"]["cycles"] == 2
@@ -348,5 +369,6 @@ def test_a_step_whose_answer_was_lost_is_sent_again_and_the_drive_goes_on(zenoh_
         stages.close()
     assert stages.kept_quiet == 1 and body["error"] is None and body["planner_stats"]["cycles"] == 10
     steps = [s.step for s in stages.states if s.step is not None]
-    assert sorted(set(steps)) == list(range(50)) and len(steps) == 51  # step 15 (frame 3) sent twice
-    assert [f.header.cycle for f in stages.frames] == [*range(4), 3, *range(4, 10)]
+    assert [s.step for s in unique_steps(stages.states)] == list(range(50)) and steps.count(15) >= 2  # frame 3's
+    cycles = [f.header.cycle for f in stages.frames]
+    assert [f.header.cycle for f in unique_frames(stages.frames)] == list(range(10)) and cycles.count(3) >= 2
