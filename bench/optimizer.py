@@ -9,8 +9,9 @@ previous path are timed too ("cold"). The plot is the runtime histogram of the p
 
 Beside them, a corpus of hard corridors (`hard_corpus`: closed, narrow, out of reach, crossed by predicted cars,
 curved; `--hard` cases of each kind) is solved by the solver as the stage deploys it (`make_solver`: the SQP within
-its time budget, the IPOPT backup) and by IPOPT: timings per kind (p50, p99, max against the deadline), statuses,
-and the SQP's cost against IPOPT's where IPOPT has a drivable optimum (p50 and max relative gap).
+its work budget, the IPOPT backup) and by IPOPT: timings per kind (p50, p99, max against the deadline), statuses,
+and the SQP's cost against IPOPT's where IPOPT has a drivable optimum (p50 and max relative gap); and once more as
+on the car (`on_car`: the node's thread CPU clock passed, so `time_budget` is a deadline as well).
 """
 
 from __future__ import annotations
@@ -285,6 +286,13 @@ def run(args: argparse.Namespace) -> int:
                   f"(CPU max {d['cpu']['max_ms']:6.2f})  "
                   f"ipopt p50 {r['p50_ms']:7.3f} max {r['max_ms']:8.3f} ms  cost gap p50/max {gap}  "
                   f"worse >0.1 % {b['worse_than_0.1%']}  failed where ipopt drivable {b['failed_where_ipopt_drivable']}")
+        print(f"on the car (the deadline on the thread's CPU clock as well, `--clock wall`), deadline "
+              f"{out['deadline_ms']:g} ms:")
+        for name, b in [("all", out["hard"]["all"]), *out["hard"]["kinds"].items()]:
+            c = b["on_car"]
+            print(f"  {name:12s} wall p50 {c['p50_ms']:7.3f} p99 {c['p99_ms']:7.3f} max {c['max_ms']:7.3f} ms  "
+                  f"CPU p50 {c['cpu']['p50_ms']:6.2f} p99 {c['cpu']['p99_ms']:6.2f} max {c['cpu']['max_ms']:6.2f} ms  "
+                  f"statuses {c['statuses']}")
     if args.plot:
         print(f"wrote {Path(args.plot)}")
     return 0
@@ -352,10 +360,12 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
     IPOPT has a drivable optimum (not a FALLBACK), its relative gap (cost − IPOPT's)/IPOPT's."""
     deployed.solve(cases[0].problem)  # the first call pays for lazy initialisation
     reference.solve(cases[0].problem)
-    rows = []
+    rows, on_car = [], []
     for case in cases:
         fast = _time(deployed, case.problem, Budget.for_call(deployed.config))
         rows.append((case.kind, fast, _time(reference, case.problem)))
+        # as on the car (`--clock wall`): the node passes its thread's CPU clock, and the deadline rules too
+        on_car.append((case.kind, _time(deployed, case.problem, Budget.for_call(deployed.config, time.thread_time))))
 
     def block(subset: list[tuple[str, Timed, Timed]]) -> dict:
         gaps = [(f.solution.cost - r.solution.cost) / max(abs(r.solution.cost), 1e-12) for _, f, r in subset
@@ -374,8 +384,16 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
                                                    and not np.isfinite(f.solution.cost) for _, f, r in subset)),
         }
 
-    return {"all": block(rows), "kinds": {k: block([r for r in rows if r[0] == k]) for k in HARD_KINDS},
-            "work": work_to_time([f for _, f, _ in rows], deployed.config.work_budget)}
+    def car(subset: list[tuple[str, Timed]]) -> dict:
+        return {**percentiles([f.ms for _, f in subset]), "cpu": percentiles([f.cpu_ms for _, f in subset]),
+                "statuses": _statuses([f for _, f in subset])}
+
+    out = {"all": block(rows), "kinds": {k: block([r for r in rows if r[0] == k]) for k in HARD_KINDS},
+           "work": work_to_time([f for _, f, _ in rows], deployed.config.work_budget)}
+    out["all"]["on_car"] = car(on_car)
+    for k in HARD_KINDS:
+        out["kinds"][k]["on_car"] = car([r for r in on_car if r[0] == k])
+    return out
 
 
 def _statuses(timed: list[Timed]) -> dict[str, int]:

@@ -46,16 +46,25 @@ class BandRest:
 def band_rest(scenario: Scenario, seed: int, outage: PathOutage, outcome: SimOutcome) -> BandRest:
     """The drive's `BandRest` (the outcome with its cycles: `run_closed_loop(..., keep_cycles=True)`)."""
     t, x, y, _, speed = (outcome.states[:, i] for i in range(5))
-    window = (t >= outage.start) & (t <= outage.start + outage.duration) & (speed < AT_REST)
-    way_out = _way_out(scenario, outage, outcome)
-    if not window.any():
-        return BandRest(False, way_out)
+    window = (t >= outage.start) & (t <= outage.start + outage.duration)
+    car = car_passing_at_rest(scenario, seed, t[window], x[window], y[window], speed[window])
+    return BandRest(car is not None, _way_out(scenario, outage, outcome), car)
+
+
+def car_passing_at_rest(scenario: Scenario, seed: int | None, t: np.ndarray, x: np.ndarray, y: np.ndarray,
+                        speed: np.ndarray) -> str | None:
+    """The first moving vehicle that passes the ego inside its band while it stands (speed below `AT_REST`),
+    over the ego's states at times `t` [s] (ascending, the world's clock) and places (x, y) [m]; None if none.
+    The others do not react to the ego, so the world is replayed without it (`World(scenario, seed)`)."""
+    rest = speed < AT_REST
+    if not rest.any():
+        return None
     world = World(scenario, seed=seed)
     veh = scenario.ego.vehicle
     clearance = TrackerConfig.for_vehicle(veh).lateral_clearance
     ref = world.ref
-    for ti, xi, yi in zip(t[window], x[window], y[window]):
-        world.step(max(ti - world.t, 0.0))  # the others do not react to the ego: replayed without it
+    for ti, xi, yi in zip(t[rest], x[rest], y[rest]):
+        world.step(max(float(ti) - world.t, 0.0))
         s_e, d_e = (float(v) for v in ref.to_frenet(np.array([xi, yi])))
         for ob in world.true_obstacles():
             if ob.motion is MotionKind.STATIC or ob.speed < MOVING:
@@ -64,8 +73,8 @@ def band_rest(scenario: Scenario, seed: int, outage: PathOutage, outcome: SimOut
             along = abs(s_o - s_e) < 0.5 * (veh.length + ob.length)
             across = abs(d_o - d_e) < 0.5 * (veh.width + ob.width) + clearance
             if along and across:
-                return BandRest(True, way_out, ob.id)
-    return BandRest(False, way_out)
+                return str(ob.id)
+    return None
 
 
 def _way_out(scenario: Scenario, outage: PathOutage, outcome: SimOutcome) -> str | None:

@@ -7,6 +7,8 @@ Faults, one at a time, each after the previous one has recovered:
   whole scenario again — the one the collision verdict is about — while the other faults are injected.
 - `garbage`: a burst of malformed payloads on every fcp key.
 - `dropout`: perception stalls (the perception_proc process is stopped, SIGSTOP, then resumed, SIGCONT).
+- `throttle`: the Path Optimizer held to a small share of the CPU for a while (stopped and resumed in a duty
+  cycle, SIGSTOP/SIGCONT, as `cpulimit` does): its cycles overrun their deadline, paths come late or go stale.
 
 Figures, from the observer's timelines (wall clock, ns):
 - stale-path event: the newest local path (for the tracker: the newest command) gets older than the
@@ -16,6 +18,8 @@ Figures, from the observer's timelines (wall clock, ns):
   burst) until its output is at full rate again: local paths for `full_rate_cycles` consecutive
   perception frames (commands at the tracker's rate, for the tracker; the first message in the new
   file, for the recorder).
+- `band_rests`: times the car stood inside the band of a moving vehicle that then passed it (the bridge's last
+  run, its world replayed without the ego: `bench.rests.car_passing_at_rest`).
 - `recorder_lost`: messages published (per publisher, from the header seq counters and each last
   instance's final `published` counter) that are in no recorded file, outside the killed windows.
 """
@@ -55,6 +59,9 @@ class ChaosConfig(BaseModel):
     settle: float = Field(1.5, ge=0, description="pause after a recovery before the next fault [s]")
     garbage_per_key: int = Field(200, ge=1, description="malformed payloads per fcp key in the burst [-]")
     dropout: float = Field(1.0, gt=0, description="length of the perception dropout [s]")
+    throttle: float = Field(4.0, gt=0, description="how long the optimizer is held to `throttle_share` of the CPU [s]")
+    throttle_share: float = Field(0.1, gt=0, lt=1, description="the share of the CPU the throttled optimizer gets [-]")
+    throttle_period: float = Field(0.05, gt=0, description="period of the throttle's stop/resume duty cycle [s]")
     stale_after: float = Field(0.25, gt=0, description="the tracker's and bridge's staleness limit [s]")
     stop_limit_ms: float = Field(300.0, gt=0, description="a stale-path event must end in a stop within this [ms]")
     recovery_limit_s: float = Field(1.0, gt=0, description="full rate must return within this of a restart [s]")
@@ -83,6 +90,9 @@ class StateEvent:
     t_ns: int
     speed: float
     accel: float
+    x: float = 0.0  # [m]
+    y: float = 0.0  # [m]
+    stamp: float = 0.0  # the bridge's world time [s]
 
 
 @dataclass(frozen=True)
@@ -148,7 +158,7 @@ class Observer:
 
     def _on_state(self, t: int, m: VehicleStateMsg) -> None:
         self.tl.max_decel = m.vehicle.max_decel
-        self.tl.states.append(StateEvent(t, m.speed, m.accel))
+        self.tl.states.append(StateEvent(t, m.speed, m.accel, m.x, m.y, m.stamp))
 
     def _on_diag(self, t: int, m: DiagnosticsMsg) -> None:
         old = self.diags.get((m.service, m.instance))
@@ -358,7 +368,7 @@ def stream_messages(messages: Iterable) -> list[StreamMessage]:
 class Fault:
     """One injected fault and what it caused (the report's `faults` entry, with extras)."""
 
-    kind: str  # kill, garbage, dropout
+    kind: str  # kill, garbage, dropout, throttle
     target: str  # a service, or "all keys"
     t: float  # [s] after the run's start
     stop_latency_ms: float | None = None
@@ -506,14 +516,40 @@ class ChaosRun:
         self._recover(f, "paths")
         return f
 
+    def throttle(self, name: str = "optimizer") -> Fault:
+        """`name` held to `throttle_share` of the CPU for `throttle` seconds: resumed for share × period, stopped
+        for the rest of each `throttle_period`."""
+        c = self.config
+        pid = self.sup.pids()[name]
+        f = self._new_fault("throttle", name)
+        f.pid = pid
+        paths_before = len(self._paths())
+        end = time.monotonic() + c.throttle
+        try:
+            while time.monotonic() < end:
+                time.sleep(c.throttle_share * c.throttle_period)
+                os.kill(pid, signal.SIGSTOP)
+                time.sleep((1.0 - c.throttle_share) * c.throttle_period)
+                os.kill(pid, signal.SIGCONT)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        f.t_back_ns = time.time_ns()
+        f.detail.update(duration_s=c.throttle, cpu_share=c.throttle_share, paths=len(self._paths()) - paths_before,
+                        frames_due=round(c.throttle / self.frame_period))
+        self._recover(f, "paths")
+        return f
+
     def run(self, garbage_keys: Sequence[str]) -> list[Fault]:
-        """The whole schedule: every kill, the burst, the dropout; each after the previous recovered."""
+        """The whole schedule: every kill, the burst, the dropout, the throttle; each after the previous
+        recovered."""
         for name in self.config.kill_order:
             self.kill(name)
             time.sleep(self.config.settle)
         self.garbage(garbage_keys)
         time.sleep(self.config.settle)
         self.dropout()
+        time.sleep(self.config.settle)
+        self.throttle()
         time.sleep(self.config.settle)
         return self.faults
 
@@ -536,6 +572,27 @@ class ChaosRun:
     def killed_windows(self, flush_period: float) -> list[tuple[int, int]]:
         """`excused_windows` of this run's faults."""
         return excused_windows(self.faults, flush_period)
+
+
+def last_run(states: Sequence[StateEvent]) -> list[StateEvent]:
+    """The states of the bridge's last run: from the last time its world's clock went back (a restarted bridge
+    runs the scenario anew)."""
+    start = 0
+    for i in range(1, len(states)):
+        if states[i].stamp < states[i - 1].stamp:
+            start = i
+    return list(states[start:])
+
+
+def rest_spells(states: Sequence[StateEvent], at_rest: float) -> list[list[StateEvent]]:
+    """The runs of consecutive states below `at_rest` [m/s]."""
+    spells: list[list[StateEvent]] = []
+    for prev, s in zip([None, *states[:-1]], states):
+        if s.speed < at_rest:
+            if prev is None or prev.speed >= at_rest:
+                spells.append([])
+            spells[-1].append(s)
+    return spells
 
 
 def excused_windows(faults: Sequence[Fault], flush_period: float) -> list[tuple[int, int]]:

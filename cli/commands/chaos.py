@@ -11,6 +11,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
+from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
@@ -18,7 +21,16 @@ from common.transport import TransportError, ZenohSettings
 from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log
-from tools.chaos import ChaosConfig, ChaosRun, Observer, numbered_logs, recorder_loss, stream_messages
+from tools.chaos import (
+    ChaosConfig,
+    ChaosRun,
+    Observer,
+    last_run,
+    numbered_logs,
+    recorder_loss,
+    rest_spells,
+    stream_messages,
+)
 
 FLUSH_PERIOD = 0.1  # [s] the recorder's chunk flush period in a chaos run: a SIGKILL loses at most about this
 
@@ -103,7 +115,8 @@ def run_chaos(args: argparse.Namespace) -> int:
         raise UsageError(f"the recording is unreadable: {err}") from None
     loss = recorder_loss(stream_messages(m for log in logs for m in log.messages),
                          chaos.killed_windows(FLUSH_PERIOD), final)
-    report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final)
+    band = _band_rests(scenario, args.seed, chaos)
+    report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final, band)
     strict_json.write(args.report, report)
     # the run went through: what is left in the work folder (the bridge's report, the recorder's config, and the
     # recording and logs unless --record / --log-dir put them elsewhere) is in the report or nobody's
@@ -112,7 +125,20 @@ def run_chaos(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
-def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, restarts, final) -> dict:
+def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
+    """Each rest of the bridge's last run inside the band of a moving vehicle that then passed the car: when
+    (world time [s]) and which vehicle."""
+    out = []
+    for spell in rest_spells(last_run(chaos.obs.snapshot().states), AT_REST):
+        t, x, y, v = (np.array([getattr(s, k) for s in spell]) for k in ("stamp", "x", "y", "speed"))
+        car = car_passing_at_rest(scenario, seed, t, x, y, v)
+        if car is not None:
+            out.append({"t": round(float(t[0]), 3), "car": car})
+    return out
+
+
+def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, restarts, final,
+            band: list[dict]) -> dict:
     faults = [f.to_json() for f in chaos.faults]
     stops = [f.stop_latency_ms for f in chaos.faults if f.stop_latency_ms is not None]
     recoveries = [f.recovery_s for f in chaos.faults if f.recovery_s is not None]
@@ -136,6 +162,8 @@ def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, 
         "problems": problems,
         "limits": {"stop_latency_ms": config.stop_limit_ms, "recovery_s": config.recovery_limit_s},
         "stale_events": sum(f.stale_event for f in chaos.faults),
+        # stops in a passing car's band (the tracker's minimal-risk stop leaves a band where it can)
+        "band_rests": len(band), "band_rest_detail": band,
         "recorder": {"files": [str(f) for f in files], "excused": loss.excused, "lost_by_key": loss.by_key,
                      "final_published": final},
         "restarts": restarts,
@@ -146,7 +174,8 @@ def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, 
 def _summary(r: dict) -> str:
     head = (f"{r['scenario']} chaos: {'passed' if r['passed'] else 'FAILED'}  collision={r['collision']}  "
             f"stale-path events={r['stale_events']}  max stop latency={r['max_stop_latency_ms']:.0f} ms  "
-            f"max recovery={r['max_recovery_s']:.2f} s  recorder lost={r['recorder_lost']}")
+            f"max recovery={r['max_recovery_s']:.2f} s  recorder lost={r['recorder_lost']}  "
+            f"rests in a passing car's band={r['band_rests']}")
     lines = [head]
     for f in r["faults"]:
         stop = "-" if f["stop_latency_ms"] is None else f"{f['stop_latency_ms']:.0f} ms"

@@ -49,6 +49,9 @@ class TrackerConfig(BaseModel):
     rest_horizon: float = positive(
         20.0, "a stop must be safe this long, and a candidate is checked up to this time with the ego braking at "
         "comfort_decel after the horizon; predictions are extended at their last velocity", "s")
+    rest_lateral_margin: float = non_negative(
+        0.25, "a place the minimal-risk stop rests the car is clear of a mover's band by this more than "
+        "lateral_clearance: the noise in a prediction's d must not put the car at rest inside the band", "m")
     yield_lateral_hysteresis: float = non_negative(
         0.0, "while yielding to an obstacle, its lateral conflict band is wider by this", "m")
     yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
@@ -103,6 +106,7 @@ class TrackerConfig(BaseModel):
                 "static_margin": self.static_margin * k,
                 "lateral_clearance": self.lateral_clearance * k,
                 "yield_lateral_hysteresis": self.yield_lateral_hysteresis * k,
+                "rest_lateral_margin": self.rest_lateral_margin * k,
                 "lookahead_min": self.lookahead_min * k,
             }
         )

@@ -69,7 +69,8 @@ def moved_on(obstacle: FrenetObstacle, elapsed: float) -> FrenetObstacle:
 
 def resting_conflicts(path: Path, track: _Track, movers: Sequence[_Mover], checks: _Conflicts) -> Array:
     """Per knot ahead of the ego (from `track.k0`), whether the ego at rest there is touched by a mover within the
-    rest horizon (a follower of the ego's excepted: `_Conflicts.follows`); bool (n − k0, movers)."""
+    rest horizon, its band widened by `rest_lateral_margin` (a follower of the ego's excepted: `_Conflicts.follows`);
+    bool (n − k0, movers)."""
     k = np.arange(track.k0, len(track.s))
     hits = np.zeros((k.size, len(movers)), dtype=bool)
     tau = checks.rest_tau()
@@ -78,7 +79,8 @@ def resting_conflicts(path: Path, track: _Track, movers: Sequence[_Mover], check
         if not valid.any() or checks.follows(m, so[valid][0], do[valid][0], sdo[valid][0]):
             continue
         so, do = so[valid], do[valid]
-        lateral = np.abs(np.asarray(path.d, dtype=float)[k][:, None] - do[None, :]) < checks.lateral_limit(m)
+        limit = checks.lateral_limit(m) + checks.config.rest_lateral_margin
+        lateral = np.abs(np.asarray(path.d, dtype=float)[k][:, None] - do[None, :]) < limit
         along = np.abs(so[None, :] - track.s[k][:, None]) < m.half_length + checks.ego_half_length
         hits[:, j] = (lateral & along).any(axis=1)
     return hits

@@ -55,6 +55,9 @@ def test_optimizer_bench_json(tmp_path):
     for clock in ("wall", "cpu"):
         assert 0 < work[clock]["ms_per_unit_p50"] <= work[clock]["ms_per_unit_p99"] <= work[clock]["ms_per_unit_max"]
         assert work[clock]["budget_ms_p50"] == pytest.approx(work["work_budget"] * work[clock]["ms_per_unit_p50"])
+    on_car = out["hard"]["all"]["on_car"]  # the same corpus with the node's CPU clock as a deadline too
+    assert sum(on_car["statuses"].values()) == 5 * 4
+    assert 0 < on_car["cpu"]["p50_ms"] <= on_car["cpu"]["max_ms"]
     assert png.stat().st_size > 0
 
 

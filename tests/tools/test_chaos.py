@@ -16,8 +16,10 @@ from tools.chaos import (
     excused_windows,
     full_rate_since,
     garbage_payloads,
+    last_run,
     numbered_logs,
     recorder_loss,
+    rest_spells,
     stop_latency_ms,
 )
 from services.recorder.flags import numbered
@@ -102,3 +104,15 @@ def test_a_restarted_recorder_numbers_its_file_and_both_are_found(tmp_path: Path
     (tmp_path / "L.1.mcap").write_bytes(b"x")
     assert numbered(log) == tmp_path / "L.2.mcap"
     assert numbered_logs(log) == [log, tmp_path / "L.1.mcap"]
+
+
+def test_the_last_run_starts_where_the_bridge_world_clock_went_back():
+    states = [StateEvent(i * MS, 5.0, 0.0, stamp=st) for i, st in enumerate([0.0, 0.02, 0.04, 0.0, 0.02, 0.04])]
+    assert [s.t_ns for s in last_run(states)] == [3 * MS, 4 * MS, 5 * MS]
+    assert last_run(states[:3]) == states[:3]  # no restart: the whole run
+
+
+def test_rest_spells_are_the_runs_below_the_at_rest_speed():
+    speeds = [3.0, 0.01, 0.0, 2.0, 0.0, 0.04, 0.06]
+    states = [StateEvent(i * MS, v, 0.0) for i, v in enumerate(speeds)]
+    assert [[s.t_ns // MS for s in spell] for spell in rest_spells(states, 0.05)] == [[1, 2], [4, 5]]

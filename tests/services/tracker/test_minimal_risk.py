@@ -73,6 +73,19 @@ def test_in_the_band_mid_swerve_it_drives_on_back_into_its_lane_before_resting()
     assert rest.decel <= CFG.comfort_decel + 1e-9  # and gently: that place lies past the comfortable stop
 
 
+def test_the_rest_keeps_the_margin_for_a_noisy_prediction_off_the_band():
+    # the oncoming car predicted 4 cm further out than it drives: at rest on the way back into the lane the car
+    # must still be out of the band it really drives (paper_comparative, the optimizer dead from 6 s for 6 s)
+    path = swerve()
+    onc = car("onc", 90.0, ONCOMING_D + 0.04, -5.0)
+    rest = minimal_risk_stop(path, ego_on(path, 26.0, 5.0), VEHICLE, CFG, [onc])
+    assert rest.kind is RestKind.LEAVE
+    assert abs(d_at(path, rest.s) - ONCOMING_D) >= BAND + CFG.rest_lateral_margin - 0.04
+    without = minimal_risk_stop(path, ego_on(path, 26.0, 5.0), VEHICLE, CFG.model_copy(update={"rest_lateral_margin": 0.0}),
+                                [onc])
+    assert without.s < rest.s  # the margin is what moves the rest on
+
+
 def test_before_the_swerve_it_stops_short_of_the_band_rather_than_cross_it():
     path = swerve()
     onc = car("onc", 90.0, ONCOMING_D, -5.0)
