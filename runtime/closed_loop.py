@@ -14,6 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from common import heap
 from common.frenet import ReferencePath
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
@@ -86,6 +87,7 @@ def run_closed_loop(scenario: Scenario, planner: LocalPlanner, seed: int | None 
     outage = config.path_outage
     was_out = False
     restarts = sorted(config.optimizer_restarts)
+    heap.settle()  # the planner and the world are built: no full collection rescans them in a cycle
     while not drive.finished:
         step = drive.observe()
         out = outage is not None and outage.covers(step.t)

@@ -20,7 +20,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from common import strict_json, topics
+from common import heap, strict_json, topics
 from common.messages import ReferencePathMsg
 from common.transport import (
     ServiceRuntime,
@@ -301,6 +301,7 @@ def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespac
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, rt.stop_on_signal)
             node = build(rt, overrides)
+            heap.settle()  # the node and its modules are built: no full collection rescans them in a cycle
             rt.start()
             cleanup = on_start(rt, node) if on_start else None
             print(f"ready {service} {rt.instance}", flush=True)
