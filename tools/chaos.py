@@ -1,7 +1,7 @@
 """The fault schedule of `fcp chaos` (DESIGN §4, §7): faults injected into a supervised distributed
 run, measured from a separate Zenoh observer session, and the figures of the chaos report.
 
-Faults, one at a time, each after the previous one has recovered:
+Faults, one at a time, each after the previous one has recovered (the throttle right after the first kill):
 - `kill`: SIGKILL of one service (every pipeline service, then the recorder); the supervisor restarts it.
   The vehicle bridge goes first: its simulated world dies with it, so the restarted bridge runs the
   whole scenario again — the one the collision verdict is about — while the other faults are injected.
@@ -60,7 +60,7 @@ class ChaosConfig(BaseModel):
     garbage_per_key: int = Field(200, ge=1, description="malformed payloads per fcp key in the burst [-]")
     dropout: float = Field(1.0, gt=0, description="length of the perception dropout [s]")
     throttle: float = Field(4.0, gt=0, description="how long the optimizer is held to `throttle_share` of the CPU [s]")
-    throttle_share: float = Field(0.1, gt=0, lt=1, description="the share of the CPU the throttled optimizer gets [-]")
+    throttle_share: float = Field(0.03, gt=0, lt=1, description="the share of the CPU the throttled optimizer gets [-]")
     throttle_period: float = Field(0.05, gt=0, description="period of the throttle's stop/resume duty cycle [s]")
     stale_after: float = Field(0.25, gt=0, description="the tracker's and bridge's staleness limit [s]")
     stop_limit_ms: float = Field(300.0, gt=0, description="a stale-path event must end in a stop within this [ms]")
@@ -540,16 +540,18 @@ class ChaosRun:
         return f
 
     def run(self, garbage_keys: Sequence[str]) -> list[Fault]:
-        """The whole schedule: every kill, the burst, the dropout, the throttle; each after the previous
-        recovered."""
-        for name in self.config.kill_order:
+        """The whole schedule: every kill, the throttle after the first (the restarted bridge's drive is young
+        then: the throttle falls on its way past the parked cars, not after its goal), the burst, the dropout;
+        each after the previous recovered."""
+        for i, name in enumerate(self.config.kill_order):
             self.kill(name)
             time.sleep(self.config.settle)
+            if i == 0:
+                self.throttle()
+                time.sleep(self.config.settle)
         self.garbage(garbage_keys)
         time.sleep(self.config.settle)
         self.dropout()
-        time.sleep(self.config.settle)
-        self.throttle()
         time.sleep(self.config.settle)
         return self.faults
 

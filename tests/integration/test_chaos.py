@@ -1,4 +1,5 @@
-"""`fcp chaos` on paper_comparative: every service SIGKILLed once, a garbage burst, a perception dropout —
+"""`fcp chaos` on paper_comparative: every service SIGKILLed once, a garbage burst, a perception dropout, the
+optimizer held to 3 % of a CPU —
 no collision, every stale path ends in a stop, every service comes back and the drive reaches its goal (the stop
 latency and recovery figures are the chaos report's, not asserted here), and
 the recording (the killed recorder's file and its successor's) misses nothing outside the killed window."""
@@ -47,7 +48,7 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
     assert r["scenario"] == "paper_comparative"
     kills = [f for f in r["faults"] if f["kind"] == "kill"]
     assert [f["target"] for f in kills] == KILLED
-    assert {f["kind"] for f in r["faults"]} == {"kill", "garbage", "dropout"}
+    assert {f["kind"] for f in r["faults"]} == {"kill", "garbage", "dropout", "throttle"}
     for f in r["faults"]:
         assert set(f) >= {"kind", "target", "t", "stop_latency_ms", "recovery_s"}
     # Back at full rate (`recovery_s`, within the chaos config's 30 s) is a real-time figure: at a load of 30 on
@@ -66,6 +67,12 @@ def test_chaos_on_paper_comparative_stops_in_time_recovers_and_loses_nothing(tmp
     # limits fail on a loaded machine; the behaviour is that every fault stopped the car and the drive went on
     print("max stop latency", r["max_stop_latency_ms"], "ms, max recovery", r["max_recovery_s"], "s")
     assert r["max_stop_latency_ms"] == max((f["stop_latency_ms"] for f in r["faults"] if f["stale_event"]), default=None)
+
+    throttle = next(f for f in r["faults"] if f["kind"] == "throttle")
+    assert throttle["target"] == "optimizer" and throttle["detail"]["cpu_share"] == 0.03
+    # the rests in a passing car's band are counted over the bridge's last run, each with the car that passed
+    assert r["band_rests"] == len(r["band_rest_detail"])
+    assert all(set(b) == {"t", "car"} for b in r["band_rest_detail"])
 
     garbage = next(f for f in r["faults"] if f["kind"] == "garbage")
     assert sum(garbage["detail"]["rejected"].values()) > 0  # counted by the services, which kept serving
