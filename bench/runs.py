@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import os
 import platform
@@ -26,13 +27,14 @@ from pathlib import Path
 import numpy as np
 
 from bench.baselines import make_planner
+from bench.rests import BandRest, band_rest
 
 ROOT = Path(__file__).resolve().parents[1]
 from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
 from common.usage import UsageError
-from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, run_closed_loop
+from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, SimOutcome, run_closed_loop
 from runtime.node_common import PARENT_ENV
 
 
@@ -48,6 +50,7 @@ class Job:
     keep_trajectory: bool = False
     policy: str | None = None  # FCP's decision policy (None: the config's)
     outage: PathOutage | None = None  # the paths withheld for a while (`ClosedLoopConfig.path_outage`)
+    keep_outcome: bool = False  # hand back the drive itself, its cycles included (`RunResult.outcome`)
     distributed: bool = False  # over the services, one process each (`fcp run --clock sim`), not in process
 
     @property
@@ -63,20 +66,27 @@ class RunResult:
     runtime_mean_s: float  # mean wall time of one planning call [s]
     runtime_max_s: float  # [s]
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    cycle_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the wall time of every planning call [ms]
+    # its CPU time (the thread's): what the call costs without the waits of a busy machine's scheduler [ms]
+    cycle_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    outcome: SimOutcome | None = None  # the whole drive, for a job that keeps it (`Job.keep_outcome`)
+    band_rest: BandRest | None = None  # with an outage: where the car stood in it (`bench.rests`)
 
 
 class _Timed:
-    """A LocalPlanner that records the wall time of each planning call."""
+    """A LocalPlanner that records the wall and CPU time of each planning call [s]."""
 
     def __init__(self, planner: LocalPlanner):
         self.planner = planner
         self.name = planner.name
         self.ref = planner.ref
         self.times: list[float] = []
+        self.cpu_times: list[float] = []
 
     def step(self, objects: Sequence[PerceivedObject], ego: EgoState) -> CycleResult:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = self.planner.step(objects, ego)
+        self.cpu_times.append(time.thread_time() - c0)
         self.times.append(time.perf_counter() - t0)
         return out
 
@@ -90,11 +100,27 @@ def run_job(job: Job) -> RunResult:
         return run_over_services(job)
     planner = _Timed(make_planner(job.planner, job.scenario, seed=job.planner_seed, policy=job.policy))
     outcome = run_closed_loop(job.scenario, planner, seed=job.world_seed,
-                              config=ClosedLoopConfig(path_outage=job.outage))
+                              config=ClosedLoopConfig(path_outage=job.outage),
+                              keep_cycles=job.keep_outcome or job.outage is not None)
     times = np.asarray(planner.times) if planner.times else np.zeros(1)
+    rest = None if job.outage is None else band_rest(job.scenario, job.world_seed, job.outage, outcome)
     return RunResult(job=job, report=outcome.report, runtime_mean_s=float(times.mean()),
                      runtime_max_s=float(times.max()),
-                     trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)))
+                     trajectory=outcome.trajectory if job.keep_trajectory else np.zeros((0, 2)),
+                     cycle_ms=1e3 * np.asarray(planner.times), cycle_cpu_ms=1e3 * np.asarray(planner.cpu_times),
+                     outcome=outcome if job.keep_outcome else None,
+                     band_rest=rest)
+
+
+def cycle_times(results: Sequence[RunResult], cpu: bool = False) -> dict[str, float]:
+    """p50/p99/max [ms] over every planning call of the runs, and the two ratios the cycle is held to
+    (max/p50, p99/p50); wall time, or with `cpu` CPU time; NaN without calls."""
+    ms = np.concatenate([r.cycle_cpu_ms if cpu else r.cycle_ms for r in results]) if results else np.zeros(0)
+    if not ms.size:
+        return {"p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan, "max_over_p50": math.nan,
+                "p99_over_p50": math.nan}
+    p50, p99, top = float(np.median(ms)), float(np.percentile(ms, 99)), float(ms.max())
+    return {"p50_ms": p50, "p99_ms": p99, "max_ms": top, "max_over_p50": top / p50, "p99_over_p50": p99 / p50}
 
 
 def run_over_services(job: Job) -> RunResult:

@@ -81,6 +81,7 @@ class OptimizerNode:
             self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
             self.rt.config = self.config
             self.warm = WarmStart(self.config)
+            self.warm.solver_for(self.ego, planner.perception.horizon, planner.perception.ds)  # built now, not in cycle 1
             if self.route is not None:
                 self.warm.on_route(self.route.waypoints.tobytes())
             self._drain()
@@ -124,7 +125,9 @@ class OptimizerNode:
         assert self.warm is not None and self.ref is not None and self.bounds is not None
         scene = self.scenes[msg.header.cycle]
         t0 = time.perf_counter()
-        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds)
+        clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
+        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds,
+                                clock)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)

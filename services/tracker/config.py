@@ -9,12 +9,19 @@ from pydantic import BaseModel, ConfigDict, Field
 from common.fields import non_negative, positive
 from common.scenario import Vehicle
 
+FULL_SIZE_DECEL = 4.0
+"""The braking [m/s²] of the full-size car the defaults are tuned for (`Vehicle()`'s max_decel)."""
+FULL_SIZE_SPEED = 15.0
+"""Its top speed [m/s] (`Vehicle()`'s max_speed)."""
+
 
 class TrackerConfig(BaseModel):
     """Speed-profile limits, dynamic-obstacle conflict rules and controller gains.
 
-    Length defaults are for a full-size car; accelerations are comfort/tyre limits and stay as
-    they are for the 1/10-scale car, whose own limits come from its scenario.
+    The defaults are for a full-size car (4.5 m, 4 m/s² of braking, 15 m/s); `for_vehicle` derives a car's own
+    from its length, max_decel and max_speed: lengths with its length, the emergency speed margin with its top speed
+    (a slower car's), the jerk bounds with max_decel²/max_speed (the ramp into full braking a fixed share of the stop from top speed).
+    Accelerations are comfort limits and stay as they are.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -42,6 +49,9 @@ class TrackerConfig(BaseModel):
     rest_horizon: float = positive(
         20.0, "a stop must be safe this long, and a candidate is checked up to this time with the ego braking at "
         "comfort_decel after the horizon; predictions are extended at their last velocity", "s")
+    rest_lateral_margin: float = non_negative(
+        0.25, "a place the minimal-risk stop rests the car is clear of a mover's band by this more than "
+        "lateral_clearance: the noise in a prediction's d must not put the car at rest inside the band", "m")
     yield_lateral_hysteresis: float = non_negative(
         0.0, "while yielding to an obstacle, its lateral conflict band is wider by this", "m")
     yield_speed_fractions: tuple[Annotated[float, Field(gt=0, lt=1)], ...] = Field(
@@ -71,8 +81,22 @@ class TrackerConfig(BaseModel):
 
     @classmethod
     def for_vehicle(cls, vehicle: Vehicle) -> Self:
-        """Defaults scaled to the vehicle's size, like the planner's (`Vehicle.scale`)."""
-        return cls() if vehicle.scale == 1.0 else cls().scaled(vehicle.scale)
+        """Defaults derived from the vehicle (mass-free: its length, max_decel and max_speed): lengths scaled with
+        its size, like the planner's (`Vehicle.scale`), the emergency speed margin with its top speed (if below
+        the full-size car's), the jerk bounds with max_decel²/max_speed. A ratio to the full-size car within ±20 % counts as 1, as the size
+        does, so every full-size car keeps the tuned defaults. The 1/10-scale MuSHR car (2.5 m/s², 1.5 m/s)
+        brakes with 3.9 times the jerks: at the full-size ones its whole stop from 0.8 m/s (0.13 m) was shorter
+        than the ramp into it, and stops seen within its braking distance were overrun."""
+        speed = _ratio(min(vehicle.max_speed / FULL_SIZE_SPEED, 1.0))  # a faster car tracks its profile no worse
+        jerk = _ratio((vehicle.max_decel**2 / vehicle.max_speed) / (FULL_SIZE_DECEL**2 / FULL_SIZE_SPEED))
+        base = cls().scaled(vehicle.scale) if vehicle.scale != 1.0 else cls()
+        return base.model_copy(update={
+            "emergency_speed_margin": base.emergency_speed_margin * speed,
+            "jerk_max": base.jerk_max * jerk,
+            "jerk_min": base.jerk_min * jerk,
+            "emergency_jerk": base.emergency_jerk * jerk,
+            "brake_release_jerk": base.brake_release_jerk * jerk,
+        })
 
     def scaled(self, k: float) -> Self:
         """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""
@@ -82,6 +106,12 @@ class TrackerConfig(BaseModel):
                 "static_margin": self.static_margin * k,
                 "lateral_clearance": self.lateral_clearance * k,
                 "yield_lateral_hysteresis": self.yield_lateral_hysteresis * k,
+                "rest_lateral_margin": self.rest_lateral_margin * k,
                 "lookahead_min": self.lookahead_min * k,
             }
         )
+
+
+def _ratio(k: float) -> float:
+    """k, or 1 within ±20 % of 1 (the tolerance `Vehicle.scale` has)."""
+    return 1.0 if abs(k - 1.0) < 0.2 else k

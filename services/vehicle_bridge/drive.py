@@ -204,9 +204,7 @@ class Drive:
 
     # -- the end ---------------------------------------------------------------------------
     def planner_stats(self) -> PlannerStats:
-        ms = self._plan_ms
-        return PlannerStats(cycles=len(ms), plan_ms_p50=float(np.median(ms)) if ms else 0.0,
-                            plan_ms_max=float(np.max(ms)) if ms else 0.0, fallbacks=int(self._fallbacks))
+        return PlannerStats.of(self._plan_ms, fallbacks=int(self._fallbacks))
 
     def report(self, clock: str = "sim", error: str | None = None) -> RunReport:
         """The drive scored (common.metrics.evaluate); `clock` the clock it ran on, `error` why it stopped early."""

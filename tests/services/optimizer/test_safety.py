@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 
 import numpy as np
 import pytest
@@ -27,11 +28,12 @@ from common.model import (
 from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.optimizer import core
-from services.optimizer import sqp as sqp_module
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.core import IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
+from services.optimizer.core import Budget, IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
+from services.optimizer.sqp import _LINE_SEARCH, _QP_PASSES
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
+ROOMY = OptimizerConfig(work_budget=10**6)  # what is compared is the solution: the work budget out of the way
 N, DS = 100, 1.0
 S = np.arange(N) * DS
 STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -40,7 +42,7 @@ HALF_W, HALF_L = 1.0, 2.5  # the test obstacle's outline half-width and half-len
 
 @pytest.fixture(scope="module")
 def pair() -> tuple[IpoptPathSolver, SqpPathSolver]:
-    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    return IpoptPathSolver(OptimizerConfig(), CAR, N, DS), SqpPathSolver(ROOMY, CAR, N, DS)
 
 
 def corridor(lb, ub, s=S, blocked=None) -> Corridor:
@@ -111,7 +113,7 @@ def test_fallback_on_blocked_corridor_keeps_stop_s(pair):
 
 def test_blocked_result_travels_with_stop_s():
     cor = corridor(-0.8, 4.25, blocked=S >= 55.0)
-    result = plan_path(SqpPathSolver(OptimizerConfig(), CAR, N, DS), scene(), risk(), cor, STRAIGHT)
+    result = plan_path(SqpPathSolver(ROOMY, CAR, N, DS), scene(), risk(), cor, STRAIGHT)
     assert result.status is PathStatus.BLOCKED and result.stop_s == 55.0
     msg = LocalPathMsg.from_result(result, Header.for_cycle(3), stop_s=result.stop_s, governor="dg", epoch=0)
     back = LocalPathMsg.model_validate(msg.model_dump()).to_result()
@@ -139,14 +141,14 @@ def test_static_risk_obstacle_is_passed_with_clearance(solver_name, ob_d):
 
 def test_risk_row_alone_drives_through_the_car():
     # Why the hard clearance is needed: the capped centre-d penalty alone keeps the path in the car.
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, 0.1)
     problem = core.path_problem(scene([car], road=(-5.0, 5.0)), risk("car"), corridor(-4.1, 4.1), STRAIGHT)
     assert clearance(solver.solve(problem).d, car).min() < 0.0
 
 
 def test_risk_obstacle_with_one_fitting_side_takes_it():
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, -0.2)  # right of it: d ≤ −2.1 is outside the corridor; left fits
     result = plan_path(solver, scene([car]), risk("car"), corridor(-0.8, 4.25), STRAIGHT)
     assert result.status is PathStatus.OPTIMAL, result.message
@@ -155,7 +157,7 @@ def test_risk_obstacle_with_one_fitting_side_takes_it():
 
 
 def test_risk_obstacle_that_fits_no_side_blocks():
-    solver = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
+    solver = SqpPathSolver(ROOMY, CAR, N, DS)
     car = parked("car", 30.0, 1.5)  # left needs d ≥ 3.4, right d ≤ −0.4: neither inside [−0.3, 3.0]
     result = plan_path(solver, scene([car]), risk("car"), corridor(-0.3, 3.0), STRAIGHT)
     assert result.status is PathStatus.BLOCKED
@@ -163,30 +165,56 @@ def test_risk_obstacle_that_fits_no_side_blocks():
 
 
 # -- solver guarantees ---------------------------------------------------------------------------
-def test_sqp_stops_at_its_cpu_time_limit(monkeypatch):
-    ticks = iter(np.arange(0.0, 1e4, 0.1))  # each reading of the clock: another 0.1 s of CPU
-    monkeypatch.setattr(sqp_module, "_cpu_clock", lambda: float(next(ticks)))
-    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=0.25), CAR, N, DS)
-    # Unreachable: d_1 ≥ 3 − ᾱ from d_0 = 0 in 1 m; without a limit it iterates to max_iter.
-    sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "time limit" in sol.message
-    assert sol.iterations == 3  # the clock passed 0.25 s after the third
+def _unreachable(budget: Budget | None = None) -> PathProblem:
+    """Unreachable from d_0 = 0 in 1 m: many iterations (a risk row on the way too)."""
+    risk = np.full((1, N), np.nan)
+    risk[0, 2:30] = 2.0
+    return PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1), risk_d=risk, budget=budget)
+
+
+def test_sqp_stops_when_its_work_budget_is_spent(monkeypatch):
+    def no_clock() -> float:
+        raise AssertionError("a clock read without a clock passed in")
+
+    monkeypatch.setattr(time, "thread_time", no_clock)  # in process and under the sim clock: no clock read
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=20), CAR, N, DS)
+    budget = Budget.for_call(sqp.config)
+    sol = sqp.solve(_unreachable(budget))
+    assert sol.status is PathStatus.FALLBACK and "work budget (20 units) spent" in sol.message
+    # checked before every QP pass and trial point, each run's first iteration whole (a QP and its line search)
+    assert 20 <= budget.spent <= 20 + _QP_PASSES + _LINE_SEARCH
+    assert sol.stop_s == 1.0  # the last iterate, driven through the model, is not driven past where it leaves
+    again = sqp.solve(_unreachable())  # a count, not a clock: the same answer every time
+    assert again.iterations == sol.iterations and np.array_equal(again.d, sol.d)
+
+
+def test_a_call_takes_the_budget_its_problem_gives():
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6), CAR, N, DS)
+    sol = sqp.solve(_unreachable(Budget(work=15)))
+    assert sol.status is PathStatus.FALLBACK and "work budget (15 units) spent" in sol.message
+
+
+def test_a_clock_passed_in_adds_its_deadline():
+    ticks = iter(np.arange(0.0, 1e4, 0.01))  # each reading of the clock: another 10 ms of CPU
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6, time_budget=0.025), CAR, N, DS)
+    budget = Budget.for_call(sqp.config, clock=lambda: float(next(ticks)))
+    sol = sqp.solve(_unreachable(budget))
+    assert sol.status is PathStatus.FALLBACK and "deadline 25 ms" in sol.message
+    assert sol.iterations <= 2  # the clock is read between iterations, a QP's passes and trial points
 
 
 def test_sqp_unreachable_corridor_is_a_fallback_with_the_default_limits():
-    # which limit ends it (the CPU time or the iteration cap) depends on the machine: a fast one ran all 30
-    # iterations inside 20 ms; the two tests beside this one pin each limit with the other out of the way
     sqp = SqpPathSolver(OptimizerConfig(), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "fallback" in sol.message
+    assert sol.status is PathStatus.FALLBACK and "leaves the corridor" in sol.message and sol.stop_s == 1.0
     assert sol.iterations <= sqp.config.sqp_max_iter
 
 
-def test_sqp_hands_over_after_its_iteration_limit():
-    # the unreachable corridor again, the CPU limit out of the way: the per-start iteration cap ends it
-    sqp = SqpPathSolver(OptimizerConfig(max_cpu_time=60.0, sqp_max_iter=4), CAR, N, DS)
+def test_sqp_gives_up_after_its_iteration_limit():
+    # the work budget out of the way: the per-start iteration cap ends it
+    sqp = SqpPathSolver(OptimizerConfig(work_budget=10**6, sqp_max_iter=2), CAR, N, DS)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), corridor(3.0, 4.25), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and "no convergence after 4 iterations" in sol.message
+    assert sol.status is PathStatus.FALLBACK and "no convergence after 2 iterations" in sol.message
 
 
 _SMALL: dict[str, tuple[IpoptPathSolver, SqpPathSolver]] = {}
@@ -195,7 +223,7 @@ RISK_EXAMPLES = 300 if os.environ.get("FCP_SLOW") == "1" else 25
 
 def _small() -> tuple[IpoptPathSolver, SqpPathSolver]:
     if not _SMALL:
-        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(OptimizerConfig(), CAR, 40, DS))
+        _SMALL["pair"] = (IpoptPathSolver(OptimizerConfig(), CAR, 40, DS), SqpPathSolver(ROOMY, CAR, 40, DS))
     return _SMALL["pair"]
 
 
