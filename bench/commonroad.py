@@ -7,9 +7,15 @@ of one planning cycle [ms] (FCP: DP→DG→BG→PO; reactive: one `ReactivePlann
 largest |jerk| of the driven speed at the scenario's time step [m/s³].
 
 - FCP runs in `runtime.closed_loop` (perception at 1/dt, the tracker at 50 Hz, the simulated
-  kinematic bicycle, obstacles following their CommonRoad trajectories); with `Trials`, each scenario is
-  driven once per decision policy and seed, under perception noise of the given σ (the reactive planner
-  reads the scenario's exact future, so it is driven once).
+  kinematic bicycle, obstacles following their CommonRoad trajectories), once per prediction asked for
+  (`cv`: constant velocity from each frame; `recorded`: the obstacles' recorded futures, what the reactive
+  planner plans with, so planner quality and prediction quality can be told apart); with `Trials`, each
+  scenario is driven once per decision policy and seed, under perception noise of the given σ (the reactive
+  planner reads the scenario's exact future, so it is driven once).
+- Every planning problem of a file is driven, and the file's one solution holds them all (CommonRoad's checker
+  rejects a solution that leaves one out).
+- A file one planner cannot drive (no route, a conversion refused, a traceback) is a row with its `error`; the
+  bench goes on with the next. Each FCP row says in one line why its solution is not valid (`why`).
 - The reactive planner (commonroad-reactive-planner 2025.1, a Werling-style sampling planner) runs its
   own re-planning loop through its API as its examples do: it plans every `replanning_frequency`
   steps and the ego moves along the planned trajectory, step by step, on the same reference path FCP
@@ -36,6 +42,7 @@ from bench.runs import Progress
 from common.metrics import CommonRoadVerdict, PlanTimes
 
 PLANNERS = ("fcp", "reactive")
+PREDICTIONS = ("cv", "recorded")  # FCP's (`--prediction`); the reactive planner plans with the recorded futures
 
 
 class Row(CommonRoadVerdict, PlanTimes):
@@ -44,25 +51,48 @@ class Row(CommonRoadVerdict, PlanTimes):
 
     scenario: str = Field(description="the CommonRoad file's name")
     planner: str = Field(description="fcp or reactive")
+    prediction: str = Field("recorded", description="what the planner predicted the other road users with: cv "
+                            "(FCP at constant velocity) or recorded (their recorded futures: FCP's oracle option, "
+                            "and the reactive planner always)")
     policy: str | None = Field(None, description="FCP's decision policy; null: its default (and the reactive planner)")
     seed: int = Field(0, description="the seed of the perception noise [-]")
     max_abs_jerk: float = Field(description="largest |jerk| of the driven speed at the scenario's dt [m/s³]")
-    steps: int = Field(description="time steps driven [-]")
+    steps: int = Field(description="time steps driven, over every planning problem [-]")
+    problems: int = Field(1, description="planning problems driven (the file's every one) [-]")
+    error: str | None = Field(None, description="why the file could not be driven (no route, a conversion "
+                              "refused, an exception), one line; null: it was")
+    why: str = Field("", description="FCP: why its solution is not valid, one line per planning problem from the "
+                     "checker's verdict and the drive; empty when valid")
+
+
+def failed_row(xml: Path, planner: str, prediction: str, error: str, policy: str | None = None,
+               seed: int = 0) -> Row:
+    """The row of a file a planner could not drive: nothing valid, reached or collided, `error` saying why."""
+    return Row(scenario=xml.name, planner=planner, prediction=prediction, policy=policy, seed=seed, solution="",
+               valid=False, goal_reached=False, collision=False, off_road=None, feasible=False, cost=None,
+               cost_function="", message=error, cycles=0, plan_ms_p50=math.nan, plan_ms_max=math.nan,
+               max_abs_jerk=math.nan, steps=0, problems=0, error=error, why=error)
 
 
 class Summary(BaseModel):
-    """One planner over every scenario of the run."""
+    """One planner (with one prediction) over every scenario of the run."""
 
     model_config = ConfigDict(extra="forbid")
     planner: str
+    prediction: str = Field("recorded", description="cv or recorded (see Row.prediction)")
     scenarios: int = Field(description="scenarios driven [-]")
     drives: int = Field(description="drives: scenarios × policies × seeds for FCP, scenarios for the reactive planner [-]")
+    failed: int = Field(0, description="drives that could not be run at all (Row.error) [-]")
     goals: int = Field(description="drives whose goal CommonRoad says was reached [-]")
     feasible_goals: int = Field(description="of those, the drives whose every KS transition CommonRoad finds "
                                 "feasible for the vehicle: goals a car could have driven to [-]")
     valid: int = Field(description="drives with a valid solution [-]")
     collisions: int = Field(description="drives with a collision [-]")
     plan_ms_p50: float = Field(description="median over all cycles of all scenarios [ms]")
+
+    @property
+    def label(self) -> str:
+        return self.planner if self.planner != "fcp" else f"fcp {self.prediction}"
 
 
 class Trials(BaseModel):
@@ -83,7 +113,8 @@ class BenchResult(BaseModel):
     trials: Trials = NO_TRIALS
     rows: list[Row]
     summary: list[Summary]
-    p50_ratio: float | None = Field(description="reactive's plan time p50 over fcp's, same run [-]")
+    p50_ratio: float | None = Field(description="reactive's plan time p50 over fcp's (its first prediction's), "
+                                    "same run [-]")
 
 
 def _jerk(speed: np.ndarray, dt: float) -> float:
@@ -93,43 +124,110 @@ def _jerk(speed: np.ndarray, dt: float) -> float:
 
 
 def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | None = None,
-            seed: int = 0) -> tuple[Row, list[float]]:
+            seed: int = 0, prediction: str = "cv") -> tuple[Row, list[float]]:
+    """FCP on every planning problem of the file (`prediction`: cv or recorded), one solution holding them all."""
     from common import commonroad
-    from runtime.closed_loop import run_closed_loop
+    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
     from runtime.pipeline import Planner
+    from services.vehicle_bridge.drive import DriveConfig
 
-    scenario = commonroad.convert(xml).scenario
-    assert scenario.source is not None
-    if trials.position_noise or trials.heading_noise:
-        noise = {"position_noise_std": trials.position_noise, "heading_noise_std": trials.heading_noise}
-        scenario = scenario.model_copy(update={"perception": scenario.perception.model_copy(update=noise)})
-    outcome = run_closed_loop(scenario, Planner.for_scenario(scenario, policy=policy), seed=seed, keep_cycles=True)
-    times = [c.timings.total for c in outcome.cycles]
+    drives = []
+    times: list[float] = []
+    config = ClosedLoopConfig(drive=DriveConfig(prediction=prediction))
+    for conversion in commonroad.convert_all(xml):
+        scenario = conversion.scenario
+        if trials.position_noise or trials.heading_noise:
+            noise = {"position_noise_std": trials.position_noise, "heading_noise_std": trials.heading_noise}
+            scenario = scenario.model_copy(update={"perception": scenario.perception.model_copy(update=noise)})
+        outcome = run_closed_loop(scenario, Planner.for_scenario(scenario, policy=policy), seed=seed,
+                                  keep_cycles=True, config=config)
+        times += [c.timings.total for c in outcome.cycles]
+        drives.append((scenario, outcome))
     several = trials.seeds > 1 or len(trials.policies) > 1
-    solution = out_dir / (f"{xml.stem}.fcp.{policy or 'default'}.{seed}.xml" if several else f"{xml.stem}.fcp.xml")
-    commonroad.write_solution(scenario, outcome.states, solution)
+    tag = f".{policy or 'default'}.{seed}" if several else ""
+    solution = out_dir / f"{xml.stem}.fcp.{prediction}{tag}.xml"
+    commonroad.write_solutions([(s, o.states) for s, o in drives], solution)
     verdict = commonroad.check_solution(xml, solution)
-    dt = scenario.source.dt
-    ks = commonroad.ks_states(scenario, outcome.states)
-    return Row(scenario=xml.name, planner="fcp", policy=policy, seed=seed, solution=str(solution), **verdict,
-               plan_ms_p50=float(np.median(times)), plan_ms_max=float(np.max(times)), cycles=len(times),
-               max_abs_jerk=_jerk(np.array([s.velocity for s in ks]), dt), steps=len(ks)), times
+    ks = [commonroad.ks_states(s, o.states) for s, o in drives]
+    dt = drives[0][0].source.dt if drives[0][0].source else 0.1
+    why = "" if verdict["valid"] else "; ".join(explain(s, o.report, o.states, verdict, len(drives)) for s, o in drives)
+    return Row(scenario=xml.name, planner="fcp", prediction=prediction, policy=policy, seed=seed,
+               solution=str(solution), **verdict, plan_ms_p50=float(np.median(times)) if times else math.nan,
+               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
+               max_abs_jerk=max(_jerk(np.array([s.velocity for s in k]), dt) for k in ks),
+               steps=sum(len(k) for k in ks), problems=len(drives), why=why), times
+
+
+def explain(scenario: Any, report: Any, states: np.ndarray, verdict: Mapping[str, Any], problems: int = 1) -> str:
+    """Why one planning problem's drive does not make a valid solution, in one line: the collision, the road left,
+    or where and when the drive ended against the goal's region, window and speed."""
+    from common.frenet import ReferencePath
+
+    who = f"problem {scenario.source.planning_problem_id}: " if problems > 1 and scenario.source else ""
+    if report.first_collision is not None:
+        return who + report.first_collision.describe()
+    goal = scenario.goal
+    ref = ReferencePath(scenario.reference_path.waypoints)
+    s_end = float(ref.to_frenet(states[-1, 1:3])[0]) if len(states) else float("nan")
+    t_end, v_end = (float(states[-1, 0]), float(states[-1, 4])) if len(states) else (0.0, 0.0)
+    region = f"s {goal.s:.1f}–{goal.s_max:.1f} m" if goal.s_max is not None else f"s ≥ {goal.s:.1f} m"
+    window = f", t {goal.time.lo:.1f}–{goal.time.hi:.1f} s" if goal.time is not None else ""
+    speed = f", v {goal.speed.lo:.1f}–{goal.speed.hi:.1f} m/s" if goal.speed is not None else ""
+    where = f"ended at t {t_end:.1f} s, s {s_end:.1f} m, {v_end:.1f} m/s (goal {region}{window}{speed})"
+    if report.reached_goal and not verdict["goal_reached"]:
+        return who + f"in the goal along the path but not CommonRoad's (position across, orientation): {where}"
+    if not verdict["goal_reached"]:
+        return who + f"goal not reached: {where}"
+    if verdict["off_road"]:
+        return who + f"off the lanelets (CommonRoad's road boundary){'; ours too' if report.left_road else ''}: {where}"
+    if not verdict["feasible"]:
+        return who + "a KS transition not feasible for the vehicle type"
+    return who + (verdict["message"] or "not valid")
 
 
 def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
-    """The reactive planner's own re-planning loop (its documented example, headless)."""
-    from commonroad.common.solution import CommonRoadSolutionWriter
+    """The reactive planner's own re-planning loop (its documented example, headless), on every planning problem
+    of the file, one solution holding them all."""
+    from commonroad.common.solution import CommonRoadSolutionWriter, Solution
+
+    from common import commonroad
+
+    logging.getLogger("commonroad_rp").setLevel(logging.ERROR)
+    cr, problems = commonroad.read(xml)
+    solutions, messages, jerks, steps = [], [], [], 0
+    times: list[float] = []
+    for conversion in commonroad.convert_all(xml):
+        scenario = conversion.scenario
+        assert scenario.source is not None
+        problem = problems.planning_problem_dict[scenario.source.planning_problem_id]
+        pps, message, plan_times = _reactive_drive(cr, problems, problem, scenario)
+        solutions.append(pps)
+        times += plan_times
+        if message:
+            messages.append(message if len(problems.planning_problem_dict) == 1
+                            else f"problem {problem.planning_problem_id}: {message}")
+        speed = np.array([st.velocity for st in pps.trajectory.state_list])
+        jerks.append(_jerk(speed, cr.dt))
+        steps += len(pps.trajectory.state_list)
+    path = out_dir / f"{xml.stem}.reactive.xml"
+    CommonRoadSolutionWriter(Solution(cr.scenario_id, solutions)).write_to_file(
+        output_path=str(path.parent), filename=path.name, overwrite=True)
+    verdict = commonroad.check_solution(xml, path)
+    verdict["message"] = verdict["message"] or "; ".join(messages)
+    return Row(scenario=xml.name, planner="reactive", solution=str(path), **verdict,
+               plan_ms_p50=float(np.median(times)) if times else math.nan,
+               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
+               max_abs_jerk=max(jerks), steps=steps, problems=len(solutions)), times
+
+
+def _reactive_drive(cr: Any, problems: Any, problem: Any, scenario: Any) -> tuple[Any, str, list[float]]:
+    """One planning problem driven by the reactive planner: (its PlanningProblemSolution, why the loop ended early
+    or "", the plan times [ms])."""
     from commonroad_rp.reactive_planner import ReactivePlanner
     from commonroad_rp.utility.config import ReactivePlannerConfiguration
     from commonroad_rp.utility.evaluation import create_full_solution_trajectory, create_planning_problem_solution
     from commonroad_rp.utility.utils_coordinate_system import create_coordinate_system
 
-    from common import commonroad
-
-    logging.getLogger("commonroad_rp").setLevel(logging.ERROR)
-    scenario = commonroad.convert(xml).scenario
-    cr, problems = commonroad.read(xml)
-    problem = problems.planning_problem_dict[scenario.source.planning_problem_id] if scenario.source else None
     config = ReactivePlannerConfiguration()
     config.debug.show_plots = config.debug.save_plots = False
     config.update(scenario=cr, planning_problem=problem)
@@ -167,22 +265,17 @@ def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
                           collision_checker=planner.collision_checker, coordinate_system=planner.coordinate_system)
         trajectory = create_full_solution_trajectory(config, planner.record_state_list)
         solution = create_planning_problem_solution(config, trajectory, cr, problem)
-    path = out_dir / f"{xml.stem}.reactive.xml"
-    CommonRoadSolutionWriter(solution).write_to_file(output_path=str(path.parent), filename=path.name, overwrite=True)
-    verdict = commonroad.check_solution(xml, path)
-    verdict["message"] = verdict["message"] or message
-    speed = np.array([s.velocity for s in trajectory.state_list])
-    return Row(scenario=xml.name, planner="reactive", solution=str(path), **verdict,
-               plan_ms_p50=float(np.median(times)) if times else math.nan,
-               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
-               max_abs_jerk=_jerk(speed, cr.dt), steps=len(trajectory.state_list)), times
+    return solution.planning_problem_solutions[0], message.replace("\n", " "), times
 
 
 def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None = None,
-        trials: Trials = NO_TRIALS, progress: bool = False) -> BenchResult:
+        trials: Trials = NO_TRIALS, progress: bool = False, predictions: Sequence[str] = PREDICTIONS) -> BenchResult:
     unknown = sorted(set(planners) - set(PLANNERS))
     if unknown:
         raise ValueError(f"--planners: unknown {unknown} (known: {', '.join(PLANNERS)})")
+    unknown = sorted(set(predictions) - set(PREDICTIONS))
+    if unknown or not predictions:
+        raise ValueError(f"--predictions: unknown {unknown or 'none given'} (known: {', '.join(PREDICTIONS)})")
     if trials.policies:
         from services.decision.core import POLICIES
 
@@ -191,39 +284,61 @@ def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None
             raise ValueError(f"--policies: unknown {unknown} (known: {', '.join(POLICIES)})")
     out = out_dir or Path(tempfile.mkdtemp(prefix="fcp-bench-commonroad-"))
     out.mkdir(parents=True, exist_ok=True)
-    drives: list[tuple[str, Any]] = []
+    drives: list[tuple[str, tuple[str | None, int, str] | None]] = []
     for name in planners:
         if name == "fcp":
-            drives += [("fcp", (policy, seed)) for policy in (trials.policies or (None,)) for seed in range(trials.seeds)]
+            drives += [("fcp", (policy, seed, prediction)) for prediction in predictions
+                       for policy in (trials.policies or (None,)) for seed in range(trials.seeds)]
         else:
             drives.append((name, None))
     bar = Progress(len(scenarios) * len(drives), "commonroad", enabled=progress)
     rows: list[Row] = []
-    all_times: dict[str, list[float]] = {p: [] for p in planners}
+    all_times: dict[tuple[str, str], list[float]] = {}
     for xml in scenarios:
         for name, how in drives:
-            row, times = run_fcp(xml, out, trials, *how) if name == "fcp" else run_reactive(xml, out)
+            prediction = "recorded" if how is None else how[2]
+            try:
+                row, times = run_fcp(xml, out, trials, *how) if how is not None else run_reactive(xml, out)
+            except Exception as err:  # noqa: BLE001 — one file the planner cannot drive is that file's result
+                row, times = failed_row(xml, name, prediction, _one_line(err), *(how[:2] if how else ())), []
             rows.append(row)
-            all_times[name] += times
-            which = "" if how is None else f" {how[0] or 'default'}/{how[1]}"
-            bar.advance(f"{xml.name} {name}{which}{' collision' if row.collision else ''}")
+            all_times.setdefault((name, prediction), []).extend(times)
+            which = "" if how is None else f" {how[2]}" + (f" {how[0] or 'default'}/{how[1]}"
+                                                            if trials.seeds > 1 or len(trials.policies) > 1 else "")
+            note = " collision" if row.collision else " failed" if row.error else ""
+            bar.advance(f"{xml.name} {name}{which}{note}")
     bar.close()
     summary = summarize(rows, all_times, len(scenarios))
-    by = {s.planner: s for s in summary}
-    ratio = (by["reactive"].plan_ms_p50 / by["fcp"].plan_ms_p50) if {"fcp", "reactive"} <= set(by) else None
+    fcp = next((s for s in summary if s.planner == "fcp"), None)
+    reactive = next((s for s in summary if s.planner == "reactive"), None)
+    ratio = reactive.plan_ms_p50 / fcp.plan_ms_p50 if fcp is not None and reactive is not None else None
     return BenchResult(trials=trials, rows=rows, summary=summary, p50_ratio=ratio)
 
 
-def summarize(rows: Sequence[Row], times: Mapping[str, Sequence[float]], scenarios: int) -> list[Summary]:
-    """Each planner's counts over `rows`; `times`: its plan times of every cycle [ms]."""
-    def count(p: str, what: Callable[[Row], bool]) -> int:
-        return sum(what(r) for r in rows if r.planner == p)
+def _one_line(err: Exception) -> str:
+    """An exception as one line: a ScenarioError's own message; anything else its type, message and where."""
+    from common.scenario import ScenarioError
 
-    return [Summary(planner=p, scenarios=scenarios, drives=count(p, lambda r: True),
-                    goals=count(p, lambda r: r.goal_reached),
-                    feasible_goals=count(p, lambda r: r.goal_reached and r.feasible),
-                    valid=count(p, lambda r: r.valid), collisions=count(p, lambda r: r.collision),
-                    plan_ms_p50=float(np.median(times[p])) if times[p] else math.nan) for p in times]
+    if isinstance(err, ScenarioError):
+        return str(err)
+    tb = err.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    where = f" ({Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno})" if tb is not None else ""
+    return f"{type(err).__name__}: {err}{where}".replace("\n", " ")[:500]
+
+
+def summarize(rows: Sequence[Row], times: Mapping[tuple[str, str], Sequence[float]], scenarios: int) -> list[Summary]:
+    """Each planner's (and prediction's) counts over `rows`; `times`: its plan times of every cycle [ms]."""
+    def count(key: tuple[str, str], what: Callable[[Row], bool]) -> int:
+        return sum(what(r) for r in rows if (r.planner, r.prediction) == key)
+
+    return [Summary(planner=key[0], prediction=key[1], scenarios=scenarios, drives=count(key, lambda r: True),
+                    failed=count(key, lambda r: r.error is not None),
+                    goals=count(key, lambda r: r.goal_reached),
+                    feasible_goals=count(key, lambda r: r.goal_reached and r.feasible),
+                    valid=count(key, lambda r: r.valid), collisions=count(key, lambda r: r.collision),
+                    plan_ms_p50=float(np.median(times[key])) if times[key] else math.nan) for key in times]
 
 
 def markdown(result: BenchResult) -> str:
@@ -235,23 +350,26 @@ def markdown(result: BenchResult) -> str:
     t = result.trials
     several = t.seeds > 1 or len(t.policies) > 1
     for r in result.rows:
-        who = f"{r.planner} {r.policy or 'default'}/{r.seed}" if several and r.planner == "fcp" else r.planner
+        who = r.planner if r.planner != "fcp" else f"fcp {r.prediction}"
+        who += f" {r.policy or 'default'}/{r.seed}" if several and r.planner == "fcp" else ""
+        note = r.error or (r.why if r.planner == "fcp" else r.message)
         lines.append(f"| {r.scenario} | {who} | {'yes' if r.goal_reached else 'no'} | "
                      f"{'yes' if r.collision else 'no'} | {'n/a' if r.off_road is None else 'yes' if r.off_road else 'no'} | "
-                     f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function}) | "
+                     f"{'yes' if r.valid else 'no'} | {num(r.cost)} ({r.cost_function or '—'}) | "
                      f"{num(r.plan_ms_p50, '.2f')} / {num(r.plan_ms_max, '.1f')} | {num(r.max_abs_jerk)} | "
-                     f"{r.message[:90].replace('|', '/')} |")
-    lines += ["", "| planner | goals | goals, feasible trajectory | valid | collisions | plan p50 [ms] |",
-              "| --- | --- | --- | --- | --- | --- |"]
+                     f"{note[:300].replace('|', '/')} |")
+    lines += ["", "| planner | goals | goals, feasible trajectory | valid | collisions | not driven | plan p50 [ms] |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
     for s in result.summary:
-        lines.append(f"| {s.planner} | {s.goals}/{s.drives} | {s.feasible_goals}/{s.drives} | {s.valid}/{s.drives} | "
-                     f"{s.collisions} | {num(s.plan_ms_p50, '.2f')} |")
+        lines.append(f"| {s.label} | {s.goals}/{s.drives} | {s.feasible_goals}/{s.drives} | {s.valid}/{s.drives} | "
+                     f"{s.collisions} | {s.failed} | {num(s.plan_ms_p50, '.2f')} |")
     if t.position_noise or t.heading_noise or several:
         note = (f"FCP's drives: perception noise σ {t.position_noise:g} m, {t.heading_noise:g} rad; "
                 f"seeds 0–{t.seeds - 1}; policies {', '.join(t.policies) or 'default'}")
         lines += ["", note]
     if result.p50_ratio is not None:
-        lines += ["", f"Plan time p50, reactive / fcp: {result.p50_ratio:.1f}×"]
+        first = next(s for s in result.summary if s.planner == "fcp")
+        lines += ["", f"Plan time p50, reactive / {first.label}: {result.p50_ratio:.1f}×"]
     return "\n".join(lines)
 
 
@@ -260,6 +378,9 @@ def register_bench(verbs: Any) -> None:
     p.add_argument("--scenarios", required=True, metavar="DIR", help="folder of CommonRoad XML files (*.xml)")
     p.add_argument("--planners", default="fcp,reactive", help=f"comma-separated of {', '.join(PLANNERS)} "
                    "[%(default)s]")
+    p.add_argument("--predictions", default=",".join(PREDICTIONS), help="comma-separated of "
+                   f"{', '.join(PREDICTIONS)}: FCP drives each scenario with each (cv: constant velocity; recorded: "
+                   "the recorded futures, as the reactive planner plans) [%(default)s]")
     p.add_argument("--out", metavar="DIR", help="write the solution files here (default: a temporary folder)")
     p.add_argument("--position-noise", type=float, default=0.0, metavar="M",
                    help="FCP's perceived positions get Gaussian noise of this σ [m] [%(default)s]")
@@ -292,7 +413,8 @@ def _cli(args: Any) -> int:
         first = err.errors()[0]
         args.fail(f"--{str(first['loc'][0]).replace('_', '-')}: {first['msg']}")
     try:
-        result = run(files, planners, Path(args.out) if args.out else None, trials, progress=not args.quiet)
+        result = run(files, planners, Path(args.out) if args.out else None, trials, progress=not args.quiet,
+                     predictions=[p.strip() for p in args.predictions.split(",") if p.strip()])
     except ValueError as err:
         args.fail(str(err))
     if args.json:

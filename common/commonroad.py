@@ -2,9 +2,13 @@
 
 Needs the optional extra (`pip install -e ".[commonroad]"`: commonroad-io, commonroad-route-planner,
 commonroad-drivability-checker). Nothing imports this module at its own import time: `common/usage.py`
-loads it for a `.xml` scenario, `fcp convert` and `fcp bench commonroad` when they run.
+loads it for a `.xml` scenario, `fcp convert` and `fcp bench commonroad` when they run. It is the one module
+that reads commonroad-io's objects: every form the format allows (2018b and 2020a files alike, through
+commonroad-io's reader) is read here or refused with one line naming the file and the field.
 
-One planning problem becomes one drive along one reference path:
+One planning problem becomes one drive along one reference path (`convert`; `convert_all`: every problem of
+the file, each its own drive, and `write_solutions` puts them in one solution file, as CommonRoad's checker
+wants every problem solved):
 
 - the reference path is commonroad-route-planner's through the lanelet network, its kinks rounded to a
   radius of at least `MIN_RADIUS` (lanelet centre lines of real maps jog where a lane widens or a bay
@@ -15,13 +19,22 @@ One planning problem becomes one drive along one reference path:
   the inside of a bend at most `CENTRE_FRACTION` of the way to its centre of curvature: beyond it the
   normals cross, a point has no single (s, d), and a corridor there lets the ego overlap what it sees
   beside it in Frenet coordinates;
+- time runs from the planning problem's initial time step (t = 0 there);
+- a value given as an interval (a position as a shape, an orientation as an angle interval) is its
+  interval's centre in a state (the start, an obstacle's states) and the interval itself in the goal; a
+  missing orientation is the direction of motion (the path's at the start), a missing velocity the speed
+  between states (0 at the start);
 - static obstacles keep their pose and box, dynamic ones their given states over time (CommonRoad's
-  rule: in the scene from the first to the last state); pedestrians stay pedestrians;
-- the goal is the s-range its position covers on the path, its time window and speed interval.
+  rule: in the scene from the first to the last state); one with occupancy sets instead (a set-based
+  prediction, a phantom obstacle) follows the box around each occupancy; one without a prediction stands
+  at its initial state; an environment obstacle (a building) that reaches onto the road is a static box
+  there; pedestrians stay pedestrians; a shape that is no rectangle is the box around it;
+- the goal is the s-range its position covers on the path (a shape, shapes or lanelets), its time window
+  and speed interval; of alternative goal states the first that lies ahead.
 
 What one reference path cannot hold (a lane change on the route, traffic outside the projection
-domain, traffic lights, a goal orientation the path does not meet, a shape that is no box) is named,
-one line each, in `Conversion.warnings`.
+domain, traffic lights, a goal orientation the path does not meet, a shape that is no box, an interval
+taken at its centre) is named, one line each, in `Conversion.warnings`.
 """
 
 from __future__ import annotations
@@ -30,7 +43,7 @@ import math
 import os
 import sys
 import warnings as _warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,10 +57,15 @@ from common.scenario import FORMAT, Scenario, ScenarioError, parse_scenario
 with _warnings.catch_warnings():
     _warnings.simplefilter("ignore")  # the CommonRoad packages warn about optional dependencies at import
     from commonroad.common.file_reader import CommonRoadFileReader
-    from commonroad.common.util import AngleInterval, Interval
+    from commonroad.common.util import Interval
     from commonroad.geometry.shape import Circle, Polygon, Rectangle, Shape, ShapeGroup
-    from commonroad.prediction.prediction import TrajectoryPrediction
-    from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticObstacle
+    from commonroad.prediction.prediction import SetBasedPrediction, TrajectoryPrediction
+    from commonroad.scenario.obstacle import (
+        DynamicObstacle,
+        EnvironmentObstacle,
+        ObstacleType,
+        PhantomObstacle,
+    )
 
 EXTEND_BACK = 30.0  # [m] of straight reference path added before the route's first point
 EXTEND_AHEAD = 60.0  # [m] added after its last point
@@ -57,6 +75,8 @@ MIN_RADIUS = 4.0  # [m] the reference path's least radius: below a tight urban c
 CENTRE_FRACTION = 0.8  # [-] of the radius 1/κ inside a bend the road limits reach at most
 BEND_WINDOW = 5.0  # [m] along s either side of a station whose sharpest bend sets that station's limit
 DOMAIN_MARGIN = 30.0  # [m] |d| beyond which an obstacle state lies outside the path's projection domain
+GOAL_SAMPLING = 0.5  # [m] between the points of a goal region's outline projected onto the path
+STILL = 1e-3  # [m] a displacement between two states below which no direction of motion is read from it
 DEFAULT_VEHICLE_TYPE = 2  # BMW 320i, the type of most CommonRoad benchmark ids (KS2, ST2, …)
 PEDESTRIAN_TYPES = {ObstacleType.PEDESTRIAN}
 
@@ -117,40 +137,68 @@ def read(path: str | Path) -> tuple[Any, Any]:
 
 def convert(path: str | Path, planning_problem_id: int | None = None,
             vehicle_type_id: int = DEFAULT_VEHICLE_TYPE) -> Conversion:
-    """The CommonRoad file's planning problem (the first, unless named) as an `fcp-scenario/2` scenario."""
+    """The CommonRoad file's planning problem (the first, unless named) as an `fcp-scenario/2` scenario; a file
+    with more problems names them in a warning (`convert_all` converts them all)."""
+    (conversion,) = convert_all(path, planning_problem_id, vehicle_type_id, first_only=planning_problem_id is None)
+    return conversion
+
+
+def convert_all(path: str | Path, planning_problem_id: int | None = None,
+                vehicle_type_id: int = DEFAULT_VEHICLE_TYPE, first_only: bool = False) -> list[Conversion]:
+    """Every planning problem of the file in id order (only the one named, or only the first with `first_only`),
+    each as an `fcp-scenario/2` scenario; ScenarioError naming the file, the problem and the field."""
     p = Path(path)
     cr, problems = read(p)
-    warn: list[str] = []
-    ids = sorted(problems.planning_problem_dict)
+    ids = sorted(int(i) for i in problems.planning_problem_dict)
     if not ids:
         raise ScenarioError(f"{p}: planning_problem: the file has none")
-    pp_id = ids[0] if planning_problem_id is None else planning_problem_id
-    if pp_id not in problems.planning_problem_dict:
-        raise ScenarioError(f"{p}: planning_problem: no id {pp_id} (the file has {ids})")
-    if len(ids) > 1:
-        warn.append(f"planning_problem: {len(ids)} in the file, only {pp_id} is driven")
-    problem = problems.planning_problem_dict[pp_id]
-    veh = vehicle_type(vehicle_type_id)
+    if planning_problem_id is not None and planning_problem_id not in ids:
+        raise ScenarioError(f"{p}: planning_problem: no id {planning_problem_id} (the file has {ids})")
+    chosen = [planning_problem_id] if planning_problem_id is not None else ids[:1] if first_only else ids
+    out = []
+    for pp_id in chosen:
+        label = f"{p}" if len(ids) == 1 else f"{p}: planning problem {pp_id}"
+        try:
+            conversion = _convert(cr, problems.planning_problem_dict[pp_id], p, label, vehicle_type(vehicle_type_id))
+        except ScenarioError as err:
+            text = str(err)
+            raise ScenarioError(text if text.startswith(label) else f"{label}: {text}") from None
+        if first_only and len(ids) > 1:
+            conversion.warnings.insert(0, f"planning_problem: {len(ids)} in the file ({ids}), only {pp_id} is "
+                                       "converted (--planning-problem ID names another; fcp sim drives them all)")
+        out.append(conversion)
+    return out
 
-    route = _route(cr, problem, p)
+
+def _convert(cr: Any, problem: Any, p: Path, label: str, veh: VehicleType) -> Conversion:
+    warn: list[str] = []
+    pp_id = int(problem.planning_problem_id)
+    init = problem.initial_state
+    k0 = _time_step(init.time_step, "initial_state.time_step", warn)
+    xy = _xy(getattr(init, "position", None), "initial_state.position", warn)
+    yaw0 = _number(getattr(init, "orientation", None), "initial_state.orientation", warn)
+    speed0 = _number(getattr(init, "velocity", None), "initial_state.velocity", warn)
+    route = _route(cr, problem, xy, yaw0, speed0, k0)
     if route.num_lane_change_actions:
         warn.append(f"route: {route.num_lane_change_actions} lane change(s) on the route (lanelets "
                     f"{list(route.lanelet_ids)}); driven as one reference path through them")
     waypoints = _extended(np.asarray(route.reference_path, dtype=float))
     ref = ReferencePath(waypoints)
-    lanelets = _road_lanelets(cr.lanelet_network, list(route.lanelet_ids))
-    profile = _profile(ref, lanelets)
+    area = _road_area(_road_lanelets(cr.lanelet_network, list(route.lanelet_ids)))
+    profile = _profile(ref, area)
     if cr.lanelet_network.traffic_lights:
         warn.append(f"traffic_lights: {len(cr.lanelet_network.traffic_lights)} in the map, not represented "
                     "(the planner does not stop for them)")
 
-    init = problem.initial_state
-    xy = np.asarray(init.position, dtype=float)
     s0, d0 = (float(v) for v in ref.to_frenet(xy))
-    heading0 = float(ref.frenet_heading(float(init.orientation), s0))
-    speed0 = max(0.0, float(getattr(init, "velocity", 0.0) or 0.0))
-    obstacles = [o for ob in cr.obstacles if (o := _obstacle(ob, cr.dt, ref, warn)) is not None]
-    goal, horizon = _goal(problem, ref, s0, cr.dt, warn)
+    if yaw0 is None:
+        warn.append("initial_state.orientation: not given, the path's heading at the start taken")
+    heading0 = 0.0 if yaw0 is None else float(wrap_angle(float(ref.frenet_heading(yaw0, s0))))
+    if speed0 is None:
+        warn.append("initial_state.velocity: not given, the start taken at rest")
+    speed0 = max(0.0, speed0 or 0.0)
+    obstacles = _obstacles(cr, k0, ref, area, warn)
+    goal, horizon = _goal(problem, ref, s0, k0, cr.dt, warn)
     cruise = _cruise(goal, speed0, veh)
 
     right = [r for r in profile[1]]
@@ -172,24 +220,86 @@ def convert(path: str | Path, planning_problem_id: int | None = None,
         "goal": goal,
         "time_limit": horizon,
         "source": {"format": "commonroad", "file": str(p), "benchmark_id": str(cr.scenario_id)[:200],
-                   "planning_problem_id": int(pp_id), "dt": float(cr.dt), "vehicle_type": veh.id,
-                   "steer_rate_max": veh.steer_rate_max},
+                   "planning_problem_id": pp_id, "dt": float(cr.dt), "vehicle_type": veh.id,
+                   "steer_rate_max": veh.steer_rate_max, "initial_time_step": k0},
     }
-    return Conversion(parse_scenario(data, str(p)), warn)
+    return Conversion(parse_scenario(data, label), warn)
+
+
+# -- values: exact, intervals, shapes ---------------------------------------------------------
+def _number(value: Any, what: str, warn: list[str] | None) -> float | None:
+    """An exact value, or an interval's centre (named in a warning, where `warn` is given); None when not given."""
+    if value is None:
+        return None
+    if isinstance(value, Interval):
+        lo, hi = float(value.start), float(value.end)
+        centre = 0.5 * (lo + hi)
+        if not math.isfinite(centre):
+            raise ScenarioError(f"{what}: the interval [{lo:g}, {hi:g}] has no finite centre")
+        if warn is not None:
+            warn.append(f"{what}: the interval [{lo:g}, {hi:g}], its centre {centre:g} taken")
+        return centre
+    v = float(value)
+    if not math.isfinite(v):
+        raise ScenarioError(f"{what}: {v} is not a finite number")
+    return v
+
+
+def _time_step(value: Any, what: str, warn: list[str] | None) -> int:
+    """A time step: exact, or an interval's centre (rounded down)."""
+    v = _number(value, what, warn)
+    if v is None:
+        raise ScenarioError(f"{what}: not given")
+    return math.floor(v + 1e-9)
+
+
+def _shapely(shape: Shape) -> Any:
+    """The shape as a shapely geometry (a shape group as the union of its shapes)."""
+    from shapely.ops import unary_union
+
+    if isinstance(shape, ShapeGroup):
+        return unary_union([_shapely(s) for s in shape.shapes])
+    if isinstance(shape, (Rectangle, Circle, Polygon)):
+        return shape.shapely_object
+    raise ScenarioError(f"shape {type(shape).__name__} is not supported")
+
+
+def _xy(position: Any, what: str, warn: list[str] | None) -> np.ndarray:
+    """A position [m]: exact, or a shape's centroid (an uncertain position, named in a warning where `warn` is
+    given)."""
+    if position is None:
+        raise ScenarioError(f"{what}: not given")
+    if isinstance(position, Shape):
+        c = _shapely(position).centroid
+        if warn is not None:
+                warn.append(f"{what}: a {type(position).__name__}, its centroid ({c.x:.2f}, {c.y:.2f}) taken")
+        return np.array([c.x, c.y], dtype=float)
+    xy = np.asarray(position, dtype=float).reshape(-1)
+    if xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ScenarioError(f"{what}: {np.asarray(position).tolist()} is no finite (x, y)")
+    return xy
 
 
 # -- reference path and road ------------------------------------------------------------------
-def _route(cr: Any, problem: Any, path: Path) -> Any:
+def _route(cr: Any, problem: Any, xy: np.ndarray, yaw: float | None, speed: float | None, k0: int) -> Any:
+    """The route planner's reference path from the start (its exact values: the route planner takes no interval
+    or shape) to the goal."""
+    import copy
+
+    from commonroad.scenario.state import InitialState
     from commonroad_route_planner.fast_api.fast_api import (
         generate_reference_path_from_scenario_and_planning_problem,
     )
 
+    problem = copy.deepcopy(problem)
+    problem.initial_state = InitialState(position=xy, orientation=yaw or 0.0, velocity=speed or 0.0, time_step=k0,
+                                         yaw_rate=0.0, slip_angle=0.0)
     try:
         with _warnings.catch_warnings():
             _warnings.simplefilter("ignore")
             return generate_reference_path_from_scenario_and_planning_problem(cr, problem)
     except Exception as err:  # noqa: BLE001 — the route planner raises bare exceptions for no route
-        raise ScenarioError(f"{path}: route: commonroad-route-planner found none ({type(err).__name__}: {err})"
+        raise ScenarioError(f"route: commonroad-route-planner found none ({type(err).__name__}: {err})"
                             .replace("\n", " ")) from None
 
 
@@ -198,6 +308,8 @@ def _extended(points: np.ndarray) -> np.ndarray:
     step = np.linalg.norm(np.diff(points, axis=0), axis=1)
     keep = np.r_[True, step > 1e-6]
     points = points[keep]
+    if len(points) < 2:
+        raise ScenarioError("route: the route planner's reference path has no length")
     arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
     n = max(2, math.ceil(arc[-1] / RESAMPLE_STEP) + 1)
     stations = np.linspace(0.0, arc[-1], n)
@@ -245,13 +357,18 @@ def _road_lanelets(network: Any, route_ids: list[int]) -> list[Any]:
     return list(seen.values())
 
 
-def _profile(ref: ReferencePath, lanelets: list[Any]) -> tuple[list[float], list[float], list[float]]:
-    """(s, right, left) [m]: along the normal at each station, the stretch of road around the path."""
-    from shapely.geometry import LineString
+def _road_area(lanelets: list[Any]) -> Any:
+    """The union of the lanelets' polygons (shapely), each grown by 1 cm so that neighbours join."""
     from shapely.geometry import Polygon as ShapelyPolygon
     from shapely.ops import unary_union
 
-    area = unary_union([ShapelyPolygon(lanelet.polygon.vertices).buffer(0.01) for lanelet in lanelets])
+    return unary_union([ShapelyPolygon(lanelet.polygon.vertices).buffer(0.01) for lanelet in lanelets])
+
+
+def _profile(ref: ReferencePath, area: Any) -> tuple[list[float], list[float], list[float]]:
+    """(s, right, left) [m]: along the normal at each station, the stretch of road around the path."""
+    from shapely.geometry import LineString
+
     stations = np.arange(0.0, ref.length, STATION_STEP)
     reach = 60.0
     right_reach, left_reach = _bend_reach(ref, stations, reach)
@@ -296,63 +413,225 @@ def _lane_width(cr: Any, route: Any) -> float:
 
 
 # -- obstacles --------------------------------------------------------------------------------
-def _box(shape: Shape, oid: int, warn: list[str]) -> tuple[float, float, float, float, float]:
-    """(centre x, y, yaw offset, length, width) of a shape in its obstacle's frame [m, rad]."""
+@dataclass(frozen=True)
+class _Box:
+    """A box: centre x, y [m] and yaw [rad] (in its obstacle's frame, or the map's for an occupancy), length and
+    width [m]."""
+
+    x: float
+    y: float
+    yaw: float
+    length: float
+    width: float
+
+
+def _box(shape: Shape, what: str, warn: list[str] | None) -> _Box:
+    """The shape's box: itself for a rectangle, the square around a circle, the least rotated rectangle around
+    anything else (named in a warning when `warn` is given)."""
     if isinstance(shape, Rectangle):
-        return float(shape.center[0]), float(shape.center[1]), float(shape.orientation), float(shape.length), \
-            float(shape.width)
+        return _Box(float(shape.center[0]), float(shape.center[1]), float(shape.orientation), float(shape.length),
+                    float(shape.width))
     if isinstance(shape, Circle):
-        return float(shape.center[0]), float(shape.center[1]), 0.0, 2 * float(shape.radius), 2 * float(shape.radius)
-    if isinstance(shape, (Polygon, ShapeGroup)):
-        from shapely.geometry import Polygon as ShapelyPolygon
-        from shapely.ops import unary_union
+        r = 2 * float(shape.radius)
+        return _Box(float(shape.center[0]), float(shape.center[1]), 0.0, r, r)
+    geometry = _shapely(shape)
+    if geometry.is_empty:
+        raise ScenarioError(f"{what}: an empty {type(shape).__name__}")
+    hull = geometry.minimum_rotated_rectangle
+    if hull.geom_type == "Polygon":
+        box = np.asarray(hull.exterior.coords, dtype=float)[:4]
+    else:  # a shape without area (collinear vertices): the segment or point, as a thin box
+        box = np.asarray(hull.coords, dtype=float)
+        box = np.vstack([box[0], box[-1], box[-1], box[0]])
+    e1, e2 = box[1] - box[0], box[2] - box[1]
+    length, width = float(np.linalg.norm(e1)), float(np.linalg.norm(e2))
+    yaw = math.atan2(e1[1], e1[0]) if length > 0 else 0.0
+    if width > length:
+        length, width, yaw = width, length, math.atan2(e2[1], e2[0])
+    c = box.mean(axis=0)
+    if warn is not None:
+        warn.append(f"{what}: a {type(shape).__name__} shape, kept as the {length:.1f} × {width:.1f} m box around it")
+    return _Box(float(c[0]), float(c[1]), yaw, max(length, 0.01), max(width, 0.01))
 
-        parts = shape.shapes if isinstance(shape, ShapeGroup) else [shape]
-        hull = unary_union([ShapelyPolygon(getattr(s, "vertices", None) if isinstance(s, Polygon)
-                                           else s.shapely_object.exterior.coords) for s in parts])
-        box = np.asarray(hull.minimum_rotated_rectangle.exterior.coords, dtype=float)[:4]
-        e1, e2 = box[1] - box[0], box[2] - box[1]
-        length, width = float(np.linalg.norm(e1)), float(np.linalg.norm(e2))
-        yaw = math.atan2(e1[1], e1[0])
-        if width > length:
-            length, width, yaw = width, length, math.atan2(e2[1], e2[0])
-        c = box.mean(axis=0)
-        warn.append(f"obstacles.{oid}: a {type(shape).__name__} shape, kept as the {length:.1f} × {width:.1f} m box "
-                    "around it")
-        return float(c[0]), float(c[1]), yaw, max(length, 0.01), max(width, 0.01)
-    raise ScenarioError(f"obstacles.{oid}: shape {type(shape).__name__} is not supported")
+
+@dataclass(frozen=True)
+class _State:
+    """One state of an obstacle's reference point: time step, x, y [m], orientation [rad] and speed [m/s] (None:
+    not given)."""
+
+    step: int
+    x: float
+    y: float
+    yaw: float | None
+    speed: float | None
 
 
-def _obstacle(ob: Any, dt: float, ref: ReferencePath, warn: list[str]) -> dict[str, Any] | None:
+def _state(st: Any, what: str, uncertain: set[str]) -> _State:
+    """One state; the names of its values given as intervals or shapes (taken at their centres) go to
+    `uncertain`."""
+    given = set(st.attributes)  # the fields set (ExtendedPMState derives a velocity_y property it was not given)
+    values = {name: getattr(st, name, None) if name in given else None
+              for name in ("time_step", "position", "orientation", "velocity", "velocity_y")}
+    uncertain.update(name for name, v in values.items() if isinstance(v, (Interval, Shape)))
+    step = _time_step(values["time_step"], f"{what}.time_step", None)
+    x, y = _xy(values["position"], f"{what}.position", None)
+    yaw = _number(values["orientation"], f"{what}.orientation", None)
+    speed = _number(values["velocity"], f"{what}.velocity", None)
+    vy = _number(values["velocity_y"], f"{what}.velocity_y", None)
+    if vy is not None:  # a point-mass state: velocity is its x component
+        vx = speed or 0.0
+        speed = math.hypot(vx, vy)
+        yaw = yaw if yaw is not None else (math.atan2(vy, vx) if speed > 0 else None)
+    return _State(step, float(x), float(y), yaw, speed)
+
+
+def _filled(states: list[_State], dt: float) -> list[_State]:
+    """The states in time order, one per time step, with every missing orientation the direction of motion
+    (towards the next state, else from the last; held where the obstacle stands) and every missing speed the
+    distance between neighbouring states over their time."""
+    by_step: dict[int, _State] = {}
+    for st in states:
+        by_step.setdefault(st.step, st)
+    ordered = [by_step[k] for k in sorted(by_step)]
+    xy = np.array([(s.x, s.y) for s in ordered], dtype=float)
+    t = np.array([s.step for s in ordered], dtype=float) * dt
+    out: list[_State] = []
+    last_yaw = next((s.yaw for s in ordered if s.yaw is not None), 0.0)
+    for i, st in enumerate(ordered):
+        j, k = max(i - 1, 0), min(i + 1, len(ordered) - 1)
+        step = xy[k] - xy[j]
+        yaw = st.yaw
+        if yaw is None:
+            yaw = math.atan2(step[1], step[0]) if np.hypot(*step) > STILL else last_yaw
+        speed = st.speed
+        if speed is None:
+            speed = float(np.hypot(*step) / (t[k] - t[j])) if k > j else 0.0
+        last_yaw = yaw
+        out.append(_State(st.step, st.x, st.y, yaw, speed))
+    return out
+
+
+def _obstacles(cr: Any, k0: int, ref: ReferencePath, road: Any, warn: list[str]) -> list[dict[str, Any]]:
+    """Every obstacle of the scenario in the scene from the planning problem's start (time step k0)."""
+    out: list[dict[str, Any]] = []
+    off_road: list[int] = []
+    for ob in cr.obstacles:
+        oid = int(ob.obstacle_id)
+        what = f"obstacles.{oid}"
+        entry: dict[str, Any] | None
+        if isinstance(ob, EnvironmentObstacle):
+            if not _shapely(ob.obstacle_shape).intersects(road):
+                off_road.append(oid)
+                continue
+            box = _box(ob.obstacle_shape, what, None)
+            warn.append(f"{what}: an environment obstacle ({ob.obstacle_type.value}) on the road, kept as the "
+                        f"{box.length:.1f} × {box.width:.1f} m static box around it")
+            entry = _entry(oid, "vehicle", box, [_State(k0, 0.0, 0.0, 0.0, 0.0)], k0, cr.dt, ref, warn, False)
+        elif isinstance(ob, PhantomObstacle):
+            track = _occupancy_track(ob.prediction, what)
+            if track is None:
+                warn.append(f"{what}: a phantom obstacle without occupancies, not represented")
+                continue
+            warn.append(f"{what}: a phantom obstacle, kept as the box around each of its occupancies")
+            entry = _entry(oid, "vehicle", track[0], track[1], k0, cr.dt, ref, warn, True)
+        else:
+            entry = _road_user(ob, what, k0, cr.dt, ref, warn)
+        if entry is not None:
+            out.append(entry)
+    if off_road:
+        warn.append(f"obstacles: {len(off_road)} environment obstacle(s) off the road not represented "
+                    f"({off_road[:5]}{' …' if len(off_road) > 5 else ''})")
+    return out
+
+
+def _road_user(ob: Any, what: str, k0: int, dt: float, ref: ReferencePath, warn: list[str]) -> dict[str, Any] | None:
+    """A static or dynamic obstacle: its initial state and its prediction's states (or occupancies)."""
     oid = int(ob.obstacle_id)
     kind = "pedestrian" if ob.obstacle_type in PEDESTRIAN_TYPES else "vehicle"
-    cx, cy, dyaw, length, width = _box(ob.obstacle_shape, oid, warn)
-    init = ob.initial_state
-    yaw0 = float(init.orientation) + dyaw
-    c, si = math.cos(float(init.orientation)), math.sin(float(init.orientation))
-    x0 = float(init.position[0]) + c * cx - si * cy
-    y0 = float(init.position[1]) + si * cx + c * cy
-    out: dict[str, Any] = {"id": str(oid), "kind": kind, "pose": {"x": x0, "y": y0, "yaw": _wrap(yaw0)},
-                           "length": min(length, 500.0), "width": min(width, 100.0)}
-    if isinstance(ob, StaticObstacle):
-        _domain_check(oid, np.array([[x0, y0]]), ref, warn)
-        return out
-    assert isinstance(ob, DynamicObstacle)
-    prediction = ob.prediction
-    if not isinstance(prediction, TrajectoryPrediction):
-        warn.append(f"obstacles.{oid}: a {type(prediction).__name__}, not a trajectory: kept at its initial state")
-        return out
-    states = [init, *prediction.trajectory.state_list]
-    rows = []
-    for st in states:
-        yaw = float(st.orientation)
+    box = _box(ob.obstacle_shape, what, warn)
+    uncertain: set[str] = set()
+    states = [_state(ob.initial_state, f"{what}.initial_state", uncertain)]
+    moving = False
+    if isinstance(ob, DynamicObstacle):
+        prediction = ob.prediction
+        if isinstance(prediction, TrajectoryPrediction):
+            states += [_state(st, f"{what}.trajectory.{i}", uncertain)
+                       for i, st in enumerate(prediction.trajectory.state_list)]
+            moving = True
+        elif isinstance(prediction, SetBasedPrediction) and (track := _occupancy_track(prediction, what)):
+            warn.append(f"{what}: a set-based prediction, kept as the box around each occupancy")
+            first = states[0]  # its own centre and heading, as the occupancies' states give theirs
+            yaw = first.yaw or 0.0
+            c, si = math.cos(yaw), math.sin(yaw)
+            start = _State(first.step, first.x + c * box.x - si * box.y, first.y + si * box.x + c * box.y,
+                           yaw + box.yaw, first.speed)
+            return _entry(oid, kind, track[0], [start, *track[1]], k0, dt, ref, warn, True)
+        else:
+            warn.append(f"{what}: no trajectory ({type(prediction).__name__}): kept at its initial state")
+    if uncertain:
+        warn.append(f"{what}: {', '.join(sorted(uncertain))} given as intervals or shapes, their centres taken")
+    return _entry(oid, kind, box, states, k0, dt, ref, warn, moving)
+
+
+def _occupancy_track(prediction: Any, what: str) -> tuple[_Box, list[_State]] | None:
+    """(the largest box, its centre's states) of a set-based prediction's occupancies (map frame); None: none."""
+    occupancies = list(getattr(prediction, "occupancy_set", None) or [])
+    if not occupancies:
+        return None
+    boxes = [(_time_step(o.time_step, f"{what}.occupancy.{i}.time_step", None), _box(o.shape, what, None))
+             for i, o in enumerate(occupancies)]
+    states = []
+    yaw = boxes[0][1].yaw
+    for step, b in boxes:
+        # a box's yaw is known up to a half turn: the one nearest the last
+        yaw = b.yaw + math.pi * round((yaw - b.yaw) / math.pi)
+        states.append(_State(step, b.x, b.y, yaw, None))
+    size = _Box(0.0, 0.0, 0.0, max(b.length for _, b in boxes), max(b.width for _, b in boxes))
+    return size, states
+
+
+def _entry(oid: int, kind: str, box: _Box, given: list[_State], k0: int, dt: float, ref: ReferencePath,
+           warn: list[str], moving: bool) -> dict[str, Any] | None:
+    """The scenario's obstacle: `box` in the frame of the states' reference point, the states from time step k0
+    on (t = 0 there); static (`moving` false) at the first state. None: gone before k0."""
+    states = _filled(given, dt)
+
+    def centre(st: _State) -> dict[str, float]:
+        yaw = float(st.yaw or 0.0)
         c, si = math.cos(yaw), math.sin(yaw)
-        rows.append({"t": float(st.time_step) * dt,
-                     "x": float(st.position[0]) + c * cx - si * cy, "y": float(st.position[1]) + si * cx + c * cy,
-                     "yaw": _wrap(yaw + dyaw), "speed": float(getattr(st, "velocity", 0.0) or 0.0)})
+        return {"t": (st.step - k0) * dt, "x": st.x + c * box.x - si * box.y, "y": st.y + si * box.x + c * box.y,
+                "yaw": _wrap(yaw + box.yaw), "speed": float(st.speed or 0.0)}
+
+    rows = [centre(st) for st in states]
+    out: dict[str, Any] = {"id": str(oid), "kind": kind, "length": min(box.length, 500.0),
+                           "width": min(box.width, 100.0)}
+    if not moving or len(rows) == 1:
+        out["pose"] = {k: rows[0][k] for k in ("x", "y", "yaw")}
+        _domain_check(oid, np.array([[rows[0]["x"], rows[0]["y"]]]), ref, warn)
+        return out
+    rows = _from_start(rows)
+    if not rows:
+        warn.append(f"obstacles.{oid}: its states end before the planning problem's start (time step {k0})")
+        return None
+    out["pose"] = {k: rows[0][k] for k in ("x", "y", "yaw")}
     _domain_check(oid, np.array([[r["x"], r["y"]] for r in rows]), ref, warn)
     out["motion"] = {"type": "trajectory", "states": rows}
     return out
+
+
+def _from_start(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """The rows from t = 0 on, with the state at t = 0 interpolated where the obstacle was there already."""
+    later = [r for r in rows if r["t"] >= -1e-9]
+    earlier = [r for r in rows if r["t"] < -1e-9]
+    if earlier and later and later[0]["t"] > 1e-9:
+        a, b = earlier[-1], later[0]
+        w = -a["t"] / (b["t"] - a["t"])
+        dyaw = _wrap(b["yaw"] - a["yaw"])
+        later.insert(0, {"t": 0.0, "x": a["x"] + w * (b["x"] - a["x"]), "y": a["y"] + w * (b["y"] - a["y"]),
+                         "yaw": _wrap(a["yaw"] + w * dyaw), "speed": a["speed"] + w * (b["speed"] - a["speed"])})
+    for r in later:
+        r["t"] = max(r["t"], 0.0)
+    return later
 
 
 def _domain_check(oid: int, xy: np.ndarray, ref: ReferencePath, warn: list[str]) -> None:
@@ -369,20 +648,40 @@ def _wrap(a: float) -> float:
 
 
 # -- goal -------------------------------------------------------------------------------------
-def _goal(problem: Any, ref: ReferencePath, s0: float, dt: float, warn: list[str]) -> tuple[dict[str, Any], float]:
-    """The goal block and the time limit [s] (the end of the goal's time window)."""
-    states = problem.goal.state_list
-    if len(states) > 1:
-        warn.append(f"goal: {len(states)} alternative goal states, only the first is kept")
-    st = states[0]
+def _goal(problem: Any, ref: ReferencePath, s0: float, k0: int, dt: float,
+          warn: list[str]) -> tuple[dict[str, Any], float]:
+    """The goal block and the time limit [s] (the end of the goal's time window): the first goal state that lies
+    ahead of the start along the path with its window not over at the start."""
+    states = list(problem.goal.state_list)
+    if not states:
+        raise ScenarioError("goal: no goal state")
+    refusals = []
+    for i, st in enumerate(states):
+        what = "goal" if len(states) == 1 else f"goal.{i}"
+        try:
+            goal, horizon = _goal_state(st, what, ref, s0, k0, dt, warn)
+        except ScenarioError as err:
+            refusals.append(str(err))
+            continue
+        if len(states) > 1:
+            warn.append(f"goal: {len(states)} alternative goal states, state {i} kept (the first ahead on the path)")
+        return goal, horizon
+    raise ScenarioError(refusals[0] if len(refusals) == 1 else f"goal: none of the {len(states)} goal states can "
+                        f"be driven to ({refusals[0]})")
+
+
+def _goal_state(st: Any, what: str, ref: ReferencePath, s0: float, k0: int, dt: float,
+                warn: list[str]) -> tuple[dict[str, Any], float]:
     goal: dict[str, Any] = {}
     position = getattr(st, "position", None)
     if position is not None:
-        xy = _shape_points(position)
+        if not isinstance(position, Shape):
+            raise ScenarioError(f"{what}.position: {type(position).__name__} is no shape")
+        xy = _outline_points(position, f"{what}.position")
         s, _ = ref.to_frenet(xy)
         lo, hi = float(np.min(s)), float(np.max(s))
         if hi <= s0:
-            raise ScenarioError(f"goal: its position lies behind the start along the reference path "
+            raise ScenarioError(f"{what}: its position lies behind the start along the reference path "
                                 f"(s {lo:.1f} to {hi:.1f} m, start {s0:.1f} m)")
         goal["s"] = max(lo, s0 + 0.01)
         goal["s_max"] = max(hi, goal["s"] + 0.01)
@@ -390,30 +689,50 @@ def _goal(problem: Any, ref: ReferencePath, s0: float, dt: float, warn: list[str
         goal["s"] = s0 + 0.01  # anywhere on the road: the time window decides
     time = getattr(st, "time_step", None)
     horizon = 60.0
-    if isinstance(time, Interval):
-        goal["time"] = {"lo": max(0.0, float(time.start) * dt), "hi": float(time.end) * dt}
-        horizon = max(float(time.end) * dt, dt)
+    if time is not None:
+        lo_step, hi_step = (time.start, time.end) if isinstance(time, Interval) else (time, time)
+        lo_t, hi_t = (float(lo_step) - k0) * dt, (float(hi_step) - k0) * dt
+        if not hi_t >= 0.0:
+            raise ScenarioError(f"{what}.time_step: the window (steps {lo_step} to {hi_step}) ends before the start "
+                                f"(step {k0})")
+        hi_t = min(hi_t, 3600.0)
+        goal["time"] = {"lo": min(max(0.0, lo_t), hi_t), "hi": hi_t}
+        horizon = max(hi_t, dt)
     speed = getattr(st, "velocity", None)
-    if isinstance(speed, Interval):
-        goal["speed"] = {"lo": max(0.0, float(speed.start)), "hi": max(0.0, float(speed.end))}
+    if speed is not None:
+        lo_v, hi_v = (speed.start, speed.end) if isinstance(speed, Interval) else (speed, speed)
+        if not float(hi_v) >= 0.0:
+            raise ScenarioError(f"{what}.velocity: [{float(lo_v):g}, {float(hi_v):g}] m/s asks for reversing")
+        goal["speed"] = {"lo": min(max(0.0, float(lo_v)), 100.0), "hi": min(float(hi_v), 100.0)}
     orientation = getattr(st, "orientation", None)
-    if isinstance(orientation, AngleInterval) and "s_max" in goal:
+    if orientation is not None and "s_max" in goal:
+        o_lo, o_hi = ((orientation.start, orientation.end) if isinstance(orientation, Interval)
+                      else (orientation, orientation))
         mid = 0.5 * (goal["s"] + goal["s_max"])
         yaw = float(ref.heading(mid))
-        if not orientation.contains(_wrap(yaw)):
-            warn.append(f"goal.orientation: [{orientation.start:.2f}, {orientation.end:.2f}] rad, the path's heading "
-                        f"in the goal region is {yaw:.2f} rad (not represented: the goal lies off this path)")
+        if not _angle_within(yaw, float(o_lo), float(o_hi)):
+            warn.append(f"{what}.orientation: [{float(o_lo):.2f}, {float(o_hi):.2f}] rad, the path's heading in the "
+                        f"goal region is {yaw:.2f} rad (not represented: the goal lies off this path)")
     return goal, min(horizon, 3600.0)
 
 
-def _shape_points(shape: Shape) -> np.ndarray:
-    if isinstance(shape, ShapeGroup):
-        return np.vstack([_shape_points(s) for s in shape.shapes])
-    if isinstance(shape, Circle):
-        return np.asarray(shape.center, dtype=float)[None, :]
-    if isinstance(shape, (Rectangle, Polygon)):
-        return np.asarray(shape.vertices, dtype=float)
-    raise ScenarioError(f"goal.position: shape {type(shape).__name__} is not supported")
+def _angle_within(a: float, lo: float, hi: float, tolerance: float = 1e-6) -> bool:
+    """a [rad] in [lo, hi] modulo a turn."""
+    return (a - lo) % (2 * math.pi) <= (hi - lo) + tolerance
+
+
+def _outline_points(shape: Shape, what: str) -> np.ndarray:
+    """Points every GOAL_SAMPLING m along the outline of a goal region (every part of a shape group) [m]."""
+    try:
+        geometry = _shapely(shape)
+    except ScenarioError as err:
+        raise ScenarioError(f"{what}: {err}") from None
+    parts = getattr(geometry, "geoms", [geometry])
+    points = [np.asarray(part.exterior.segmentize(GOAL_SAMPLING).coords, dtype=float) for part in parts
+              if part.geom_type == "Polygon" and not part.is_empty]
+    if not points:
+        raise ScenarioError(f"{what}: a {type(shape).__name__} without area")
+    return np.vstack(points)
 
 
 def _cruise(goal: dict[str, Any], speed0: float, veh: VehicleType) -> float:
@@ -447,14 +766,22 @@ def ks_states(scenario: Scenario, states: np.ndarray) -> list[Any]:
     beta = np.arctan(veh.lr / veh.wheelbase * np.tan(steer))
     speed = np.interp(ts, t, states[:, 4]) * np.cos(beta)
     x, y = np.interp(ts, t, states[:, 1]), np.interp(ts, t, states[:, 2])
+    k0 = src.initial_time_step
     return [KSState(position=np.array([x[k], y[k]]), steering_angle=float(steer[k]), velocity=float(speed[k]),
-                    orientation=float(yaw[k]), time_step=int(steps[k])) for k in range(len(steps))]
+                    orientation=float(yaw[k]), time_step=k0 + int(steps[k])) for k in range(len(steps))]
 
 
 def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, computation_time: float | None = None,
                    cost_function: str = "JB1") -> None:
-    """A CommonRoad solution file (KS model, the scenario's time step, the vehicle type of the ego); the cost
-    function it is scored with is JB1 (jerk), the reactive planner's, unless named."""
+    """A CommonRoad solution file of one drive (`write_solutions`)."""
+    write_solutions([(scenario, states)], out, computation_time, cost_function)
+
+
+def write_solutions(drives: Sequence[tuple[Scenario, np.ndarray]], out: str | Path,
+                    computation_time: float | None = None, cost_function: str = "JB1") -> None:
+    """One CommonRoad solution file holding each drive (scenario converted from one planning problem, its states)
+    as that problem's solution: KS model, the scenario's time step, the vehicle type of the ego; the cost function
+    it is scored with is JB1 (jerk), the reactive planner's, unless named."""
     from commonroad.common.solution import (
         CommonRoadSolutionWriter,
         CostFunction,
@@ -465,14 +792,21 @@ def write_solution(scenario: Scenario, states: np.ndarray, out: str | Path, comp
     from commonroad.common.solution import VehicleType as CrVehicleType
     from commonroad.scenario.trajectory import Trajectory
 
-    src = scenario.source
-    assert src is not None  # ks_states raised otherwise
-    cr, _ = read(src.file)
-    ks = ks_states(scenario, states)
-    pps = PlanningProblemSolution(planning_problem_id=src.planning_problem_id, vehicle_model=VehicleModel.KS,
-                                  vehicle_type=CrVehicleType(src.vehicle_type), cost_function=CostFunction[cost_function],
-                                  trajectory=Trajectory(initial_time_step=ks[0].time_step, state_list=ks))
-    solution = Solution(cr.scenario_id, [pps], computation_time=computation_time)
+    if not drives:
+        raise ValueError("a CommonRoad solution needs at least one drive")
+    solutions = []
+    for scenario, states in drives:
+        src = scenario.source
+        ks = ks_states(scenario, states)  # raises for a scenario that was not converted
+        assert src is not None
+        solutions.append(PlanningProblemSolution(
+            planning_problem_id=src.planning_problem_id, vehicle_model=VehicleModel.KS,
+            vehicle_type=CrVehicleType(src.vehicle_type), cost_function=CostFunction[cost_function],
+            trajectory=Trajectory(initial_time_step=ks[0].time_step, state_list=ks)))
+    first = drives[0][0].source
+    assert first is not None
+    cr, _ = read(first.file)
+    solution = Solution(cr.scenario_id, solutions, computation_time=computation_time)
     p = Path(out)
     CommonRoadSolutionWriter(solution).write_to_file(output_path=str(p.parent or "."), filename=p.name, overwrite=True)
 
@@ -576,9 +910,8 @@ def _cost(cr: Any, problems: Any, solution: Any) -> float | None:
         with _warnings.catch_warnings():
             _warnings.simplefilter("ignore")
             evaluator = CostFunctionEvaluator.init_from_solution(solution)
-            pps = solution.planning_problem_solutions[0]
-            result = evaluator.evaluate_pp_solution(cr, problems.planning_problem_dict[pps.planning_problem_id],
-                                                    pps.trajectory)
-        return float(result.total_costs)
+            return float(sum(evaluator.evaluate_pp_solution(cr, problems.planning_problem_dict[pps.planning_problem_id],
+                                                            pps.trajectory).total_costs
+                             for pps in solution.planning_problem_solutions))
     except Exception:  # noqa: BLE001 — the cost needs a route match the evaluator may not find
         return None

@@ -214,18 +214,28 @@ class PerceivedObjectMsg(WireModel):
     speed: float = Field(description="[m/s]")
     length: float = Field(gt=0, description="[m]")
     width: float = Field(gt=0, description="[m]")
+    future: TrajectoryArray | None = Field(None, description="its recorded future (`--prediction recorded`): rows "
+                                           "[τ [s] after the frame, x, y [m] of the centre], τ increasing from 0; "
+                                           "None: none, predicted at constant velocity")
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        f = self.future
+        if f is not None and (len(f) == 0 or f[0, 0] != 0.0 or (len(f) > 1 and not (f[1:, 0] > f[:-1, 0]).all())):
+            raise ValueError("future: its times must start at 0 and increase")
+        return self
 
     @classmethod
     def from_object(cls, o: PerceivedObject) -> Self:
         return cls(
             id=o.id, kind=ObjectKind(o.kind).value, x=float(o.x), y=float(o.y), yaw=float(o.yaw),
-            speed=float(o.speed), length=float(o.length), width=float(o.width),
+            speed=float(o.speed), length=float(o.length), width=float(o.width), future=o.future,
         )
 
     def to_object(self) -> PerceivedObject:
         return PerceivedObject(
             id=self.id, kind=ObjectKind(self.kind), x=self.x, y=self.y, yaw=self.yaw,
-            speed=self.speed, length=self.length, width=self.width,
+            speed=self.speed, length=self.length, width=self.width, future=self.future,
         )
 
 

@@ -147,6 +147,20 @@ class RunReport(BaseModel):
                                                  "`--clock sim`) or wall (real time); null: not known")
     error: str | None = Field(None, description="why the drive stopped before its end (a stage that did not "
                               "answer under the sim clock's guard); null: it ran to its end")
+    prediction: Literal["cv", "recorded"] | None = Field(None, description="what the moving obstacles were "
+                                                         "predicted with: cv (constant velocity) or recorded (their "
+                                                         "given futures, `--prediction`); null: not known")
+
+
+class ProblemSetReport(BaseModel):
+    """A CommonRoad file with several planning problems driven (`fcp sim`): each problem's drive, one solution."""
+
+    model_config = ConfigDict(extra="forbid")
+    scenario: str
+    passed: bool = Field(description="every drive passed")
+    planning_problems: dict[str, RunReport] = Field(description="each planning problem's drive, by its id")
+    commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the solution file "
+                                                 "holding every drive")
 
 
 WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "services", "run_id", "logs",

@@ -25,7 +25,11 @@ class ObjectKind(StrEnum):
 
 @dataclass(frozen=True)
 class PerceivedObject:
-    """One perceived road user in the map frame; (x, y) is its centre [m]."""
+    """One perceived road user in the map frame; (x, y) is its centre [m].
+
+    `future`: where it will be, (k, 3) rows (τ [s] after the frame, x, y [m] of the centre) — an oracle's
+    prediction, the recorded future of a CommonRoad obstacle (`--prediction recorded`), which the Data Processor
+    then predicts with; None: none (it predicts at constant velocity). Not compared: an array has no truth value."""
 
     id: str
     kind: ObjectKind
@@ -35,6 +39,7 @@ class PerceivedObject:
     speed: float
     length: float
     width: float
+    future: Array | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)

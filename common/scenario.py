@@ -263,6 +263,23 @@ class Trajectory(_Model):
         return TrajectoryState(t=t, x=a.x + w * (b.x - a.x), y=a.y + w * (b.y - a.y), yaw=a.yaw + w * dyaw,
                                speed=a.speed + w * (b.speed - a.speed))
 
+    def future(self, t: float, horizon: float) -> NDArray[np.float64] | None:
+        """The given centre positions from time t [s] on for `horizon` [s]: rows (τ [s] after t, x, y [m]), the
+        state at t first, then every given state within the horizon, then the one at t + horizon where the
+        trajectory goes on (between the rows the obstacle moves linearly, as `at` has it); the last state held
+        without `vanish`. None while the obstacle is not in the scene."""
+        now = self.at(t)
+        if now is None:
+            return None
+        rows = [(0.0, now.x, now.y)]
+        rows += [(st.t - t, st.x, st.y) for st in self.states if t + 1e-9 < st.t < t + horizon - 1e-9]
+        end = self.at(t + horizon)
+        if end is not None and horizon > 1e-9:
+            rows.append((horizon, end.x, end.y))
+        out = np.array(rows, dtype=np.float64)
+        out.flags.writeable = False
+        return out
+
 
 Motion = Annotated[ConstantVelocity | FollowLane | Trajectory, Field(discriminator="type")]
 
@@ -393,6 +410,8 @@ class Source(_Model):
                                                       "3 VW Vanagon, 4 semi-trailer truck [-]")
     steer_rate_max: float | None = Field(None, gt=0, le=10.0, description="the vehicle type's steering-rate limit "
                                          "|δ̇| [rad/s], > 0 to 10: the simulated car keeps to it")
+    initial_time_step: int = Field(0, ge=0, le=10**7, description="the planning problem's initial time step, t = 0 "
+                                   "of the drive (its solution's first state) [-]")
 
 
 class Scenario(_Model):

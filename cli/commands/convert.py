@@ -15,6 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("convert", help="a CommonRoad XML scenario as an fcp scenario JSON file")
     p.add_argument("source", metavar="X.xml", help="CommonRoad scenario with its planning problem")
     p.add_argument("-o", "--output", required=True, metavar="X.json", help="write the fcp scenario here")
+    p.add_argument("--planning-problem", type=int, metavar="ID",
+                   help="the planning problem converted (default: the file's first)")
     p.set_defaults(run=run)
 
 
@@ -22,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.source).suffix.lower() != ".xml":
         raise UsageError(f"{args.source}: not a CommonRoad file (.xml)")
     try:
-        scenario, notes = convert_commonroad(args.source)
+        ((scenario, notes),) = convert_commonroad(args.source, args.planning_problem)
     except ScenarioError as err:
         raise UsageError(str(err)) from None
     for note in notes:

@@ -77,6 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        f"(default {'1, watchable' if name != 'run' else 'none: as fast as the stages answer'})")
         p.add_argument("--seed", type=int, help="perception-noise seed")
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
+        p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
+                       help="cv: the moving obstacles predicted at constant velocity from each frame; recorded: "
+                       "along their given futures (a CommonRoad trajectory), sent with each frame [%(default)s]")
+        p.add_argument("--planning-problem", type=int, metavar="ID",
+                       help="CommonRoad scenario: the planning problem driven (default: the file's first)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
         p.add_argument("--namespace", default="ego", help="vehicle namespace")
         p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder, which `fcp run`/`fcp demo` remove after a drive that passed)")
@@ -169,6 +174,8 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
                   "--car-name", args.car_name, "--obstacle-cars", args.obstacle_cars]
     if args.seed is not None:
         bridge += ["--seed", str(args.seed)]
+    if args.bridge == "sim":
+        bridge += ["--prediction", args.prediction]
     if report:
         bridge += ["--report", str(report)]
     if plot:
@@ -199,7 +206,7 @@ def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None
 
 def _load_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario; a CommonRoad file is converted once here and its JSON handed to the services."""
-    scenario = scenario_arg(args.scenario)
+    scenario = scenario_arg(args.scenario, args.planning_problem)
     if Path(args.scenario).suffix.lower() == ".xml":
         converted = Path(tempfile.mkdtemp(prefix="fcp-scenario-")) / f"{Path(args.scenario).stem}.json"
         converted.write_text(scenario.model_dump_json(indent=1, exclude_none=True))

@@ -15,7 +15,9 @@ Pure: numpy/scipy in, a `FrenetScene` out. One cycle:
 4. The edge points 𝒪_t are interpolated linearly in Frenet along each outline.
 5. Dynamic obstacles get a constant-velocity prediction in Frenet and d̂_k at the knots. A vehicle
    heading along its lane moves sideways at the ḋ measured over recent frames (`lateral_rates`,
-   from `LateralRates`), by at most one lane change; one frame's heading is too noisy for that.
+   from `LateralRates`), by at most one lane change; one frame's heading is too noisy for that. An
+   object that comes with its future (`PerceivedObject.future`, an oracle's: `--prediction recorded`)
+   is predicted along it instead (`recorded`).
 """
 
 from __future__ import annotations
@@ -99,10 +101,14 @@ def process(
 
     dyn = [j for j in kept if grp.dynamic[j]]
     gs = grp.s[dyn]
+    behind, ahead = gs - grp.foot_smin[dyn], grp.foot_smax[dyn] - gs
+    prediction: Array | list[Array]
     prediction, predicted_d = predict(
-        gs, grp.d[dyn], grp.vs[dyn], grp.vd[dyn], gs - grp.foot_smin[dyn], grp.foot_smax[dyn] - gs, grid.s, config,
-        travel=grp.travel[dyn],
+        gs, grp.d[dyn], grp.vs[dyn], grp.vd[dyn], behind, ahead, grid.s, config, travel=grp.travel[dyn],
     )
+    futures = [None if grp.is_cluster(j) else objects[int(grp.singles[j])].future for j in dyn]
+    if any(f is not None for f in futures):
+        prediction, predicted_d = recorded(prediction, predicted_d, futures, behind, ahead, grid.s, ref, config)
     row_of = {j: r for r, j in enumerate(dyn)}
 
     s, d, heading, speed, vs, vd = (a[kept].tolist() for a in (grp.s, grp.d, grp.heading, grp.speed, grp.vs, grp.vd))
@@ -382,6 +388,50 @@ def predict(
     prediction.flags.writeable = False
     predicted_d.flags.writeable = False
     return prediction, predicted_d
+
+
+def recorded(
+    prediction: Array,
+    predicted_d: Array,
+    futures: Sequence[Array | None],
+    behind: Array,
+    ahead: Array,
+    knots: Array,
+    ref: ReferencePath,
+    config: PerceptionConfig,
+) -> tuple[list[Array], Array]:
+    """The predictions of the M dynamic obstacles with the given futures in their place (`PerceivedObject.future`:
+    rows τ [s], x, y [m] of the centre, linear between rows): for obstacle i with one, its centre at t_j = j·Δt up
+    to the prediction horizon or the future's end, in Frenet, as (t, s, d) rows, and d̂_k at knot s_k the d at the
+    earliest t_j whose extent [s(t_j) − behind_i, s(t_j) + ahead_i] covers s_k (NaN if none does), as `predict`
+    has it for a constant velocity. The others keep their rows of `prediction` (M, T, 3) and `predicted_d` (M, N).
+    All the futures' points go to the Frenet frame in one call."""
+    dt = config.prediction_dt
+    times: list[Array] = []
+    for f in futures:
+        if f is None:
+            times.append(np.empty(0))
+            continue
+        end = min(config.prediction_horizon, float(f[-1, 0]))
+        times.append(np.arange(int(np.floor(end / dt + 1e-9)) + 1, dtype=np.float64) * dt)
+    xy = np.concatenate([np.c_[np.interp(t, f[:, 0], f[:, 1]), np.interp(t, f[:, 0], f[:, 2])]
+                         for t, f in zip(times, futures, strict=True) if f is not None])
+    fs, fd = ref.to_frenet(xy)
+    out: list[Array] = list(prediction)
+    d_hat = np.array(predicted_d, dtype=float)
+    start = 0
+    for i, (t, f) in enumerate(zip(times, futures, strict=True)):
+        if f is None:
+            continue
+        s, d = fs[start : start + len(t)], fd[start : start + len(t)]
+        start += len(t)
+        rows = np.c_[t, s, d]
+        rows.flags.writeable = False
+        out[i] = rows
+        covers = (knots[None, :] >= s[:, None] - behind[i]) & (knots[None, :] <= s[:, None] + ahead[i])
+        d_hat[i] = np.where(covers.any(axis=0), d[np.argmax(covers, axis=0)], np.nan)
+    d_hat.flags.writeable = False
+    return out, d_hat
 
 
 def dbscan_labels(points: Array, eps: float, min_samples: int) -> NDArray[np.intp]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -36,6 +37,12 @@ class DriveConfig(BaseModel):
                                    "second of simulated time [Hz]")
     frame_period: float = Field(3.0, gt=0, description="simulated time between two figure frames [s]")
     goal_overrun: float = Field(0.0, ge=0, description="keep driving this far past goal.s (and s_max) [m]")
+    prediction: Literal["cv", "recorded"] = Field("cv", description="what the Data Processor predicts the moving "
+                                                  "obstacles with: cv, constant velocity from each frame; recorded, "
+                                                  "the given future of an obstacle that follows given states (a "
+                                                  "CommonRoad trajectory), sent with every frame [-]")
+    recorded_horizon: float = Field(10.0, gt=0, le=60.0, description="how far ahead a frame carries the recorded "
+                                    "futures (`prediction` recorded) [s]")
 
 
 @dataclass(frozen=True)
@@ -102,6 +109,7 @@ class Drive:
         # goes on to the next step, or the solution may end just before the region with no state inside it
         self._source_dt = scenario.source.dt if scenario.source is not None else None
         self._end_at: float | None = None
+        self._future = self.config.recorded_horizon if self.config.prediction == "recorded" else None
 
     @property
     def t(self) -> float:
@@ -127,7 +135,7 @@ class Drive:
         if self._step is None:
             frame = None
             if self.frame_due:
-                frame = Frame(self._next_frame_id, self.world.perceive(self.rng))
+                frame = Frame(self._next_frame_id, self.world.perceive(self.rng, future=self._future))
                 self._next_frame_id += 1
             # a goal with a time window sets the pace: in its region in the middle of the window
             pace = self.scenario.goal.pace(self._s, self.world.t, self.scenario.ego.cruise_speed)
@@ -137,7 +145,7 @@ class Drive:
     def preview(self) -> Frame:
         """A frame of the world as it stands, before the drive starts (a real-time bridge's planner warms up
         on these): its noise from a stream of its own, so the drive's frames are those `fcp sim` perceives."""
-        frame = Frame(self._next_frame_id, self.world.perceive(self._preview_rng))
+        frame = Frame(self._next_frame_id, self.world.perceive(self._preview_rng, future=self._future))
         self._next_frame_id += 1
         return frame
 
@@ -212,7 +220,8 @@ class Drive:
         """The drive scored (common.metrics.evaluate); `clock` the clock it ran on, `error` why it stopped early."""
         report = evaluate(self.log, self.scenario, self.ref, self.planner, self.planner_stats())
         return report.model_copy(update={"seed": self.seed, "side_switches": self._switches.counts, "clock": clock,
-                                          "error": error, "passed": report.passed and error is None})
+                                          "error": error, "passed": report.passed and error is None,
+                                          "prediction": self.config.prediction})
 
     @property
     def trajectory(self) -> np.ndarray:

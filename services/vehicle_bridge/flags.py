@@ -41,6 +41,9 @@ def parser(description: str) -> argparse.ArgumentParser:
                    f"{','.join(STAGES)}; add recorder so it records from the first message)")
     p.add_argument("--seed", type=int, default=None, help="seed of the world and perception noise "
                    "(default: the scenario's)")
+    p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
+                   help="sim: recorded sends each obstacle's given future with every frame (the Data Processor "
+                   "predicts along it); cv: none, constant velocity (default cv)")
     p.add_argument("--report", type=Path, default=None, metavar="R.json", help="write the run report here")
     p.add_argument("--plot", type=Path, default=None, metavar="P.png", help="write the run figure here")
     p.add_argument("--start-timeout", type=positive, default=30.0, metavar="S",

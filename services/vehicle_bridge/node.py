@@ -14,7 +14,7 @@ from common.transport import ServiceRuntime
 from runtime.node_common import serve, start_loop
 from services.vehicle_bridge import flags
 from services.vehicle_bridge.config import MushrConfig
-from services.vehicle_bridge.drive import Drive
+from services.vehicle_bridge.drive import Drive, DriveConfig
 from services.vehicle_bridge.mushr_node import serve_mushr
 from services.vehicle_bridge.outputs import SERVICE
 from services.vehicle_bridge.profiles import MUSHR
@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     bridge = LockstepBridge if args.clock == "sim" else WallBridge
 
     def build(rt: ServiceRuntime, _: dict[str, object]) -> LockstepBridge | WallBridge:
-        return bridge(rt, Drive(scenario, seed=args.seed, sim=config), args)
+        return bridge(rt, Drive(scenario, seed=args.seed, sim=config, config=DriveConfig(prediction=args.prediction)),
+                      args)
 
     def start(rt: ServiceRuntime, node: LockstepBridge | WallBridge) -> Callable[[], None]:
         return start_loop(node.loop, f"{SERVICE}-loop", then=node.wait_end)

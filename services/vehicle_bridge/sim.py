@@ -277,13 +277,16 @@ class World:
         """Every obstacle in the scene now: true state and footprint, in scenario order."""
         return [a.state for a in self._actors if a.present]
 
-    def perceive(self, rng: np.random.Generator | None = None, noise: bool = True) -> list[PerceivedObject]:
+    def perceive(self, rng: np.random.Generator | None = None, noise: bool = True,
+                 future: float | None = None) -> list[PerceivedObject]:
         """Objects whose centre lies within perception.range of the ego, with Gaussian noise.
 
         Position noise σ per axis and heading noise σ from the scenario's perception block; the
         speed is exact. Noise is drawn for every obstacle, in range or not, so the stream of draws
         (and the result for a given seed) does not depend on where the ego is. `noise=False`
-        gives the ground truth (still consuming the draws, so later frames are unchanged).
+        gives the ground truth (still consuming the draws, so later frames are unchanged). `future` [s]: each
+        obstacle that follows given states (a CommonRoad trajectory) carries them that far ahead
+        (`PerceivedObject.future`, exact: an oracle's prediction).
         """
         rng = self.rng if rng is None else rng
         p = self.scenario.perception
@@ -299,6 +302,8 @@ class World:
                 PerceivedObject(
                     id=st.id, kind=st.kind, x=st.x + float(err[0]), y=st.y + float(err[1]),
                     yaw=float(wrap_angle(st.yaw + err[2])), speed=st.speed, length=st.length, width=st.width,
+                    future=None if future is None or actor.trajectory is None else
+                    actor.trajectory.future(self.t, future),
                 )
             )
         return out
