@@ -135,6 +135,12 @@ def read(path: str | Path) -> tuple[Any, Any]:
         raise ScenarioError(f"{p}: not a CommonRoad scenario ({type(err).__name__}: {err})".replace("\n", " ")) from None
 
 
+def planning_problem_ids(path: str | Path) -> list[int]:
+    """The ids of the file's planning problems, in order (nothing converted); ScenarioError naming the file."""
+    _, problems = read(path)
+    return sorted(int(i) for i in problems.planning_problem_dict)
+
+
 def convert(path: str | Path, planning_problem_id: int | None = None,
             vehicle_type_id: int = DEFAULT_VEHICLE_TYPE) -> Conversion:
     """The CommonRoad file's planning problem (the first, unless named) as an `fcp-scenario/2` scenario; a file
@@ -149,7 +155,7 @@ def convert_all(path: str | Path, planning_problem_id: int | None = None,
     each as an `fcp-scenario/2` scenario; ScenarioError naming the file, the problem and the field."""
     p = Path(path)
     cr, problems = read(p)
-    ids = sorted(int(i) for i in problems.planning_problem_dict)
+    ids = sorted(int(i) for i in problems.planning_problem_dict)  # as planning_problem_ids has them
     if not ids:
         raise ScenarioError(f"{p}: planning_problem: the file has none")
     if planning_problem_id is not None and planning_problem_id not in ids:

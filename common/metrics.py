@@ -170,16 +170,20 @@ WALL_CLOCK_FIELDS = ("planner_stats.plan_ms_p50", "planner_stats.plan_ms_max", "
 
 def drive_differences(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     """The fields in which two run reports (`RunReport` as JSON, `fcp run`'s extras allowed) differ, besides
-    WALL_CLOCK_FIELDS: "field: a != b" each, [] when both drives computed the same — exactly: floats compared
-    bit for bit, as a sim-clock `fcp run` and `fcp sim` of the same scenario and seed give them."""
+    WALL_CLOCK_FIELDS (also within each drive of a `ProblemSetReport`): "field: a != b" each, [] when both drives
+    computed the same — exactly: floats compared bit for bit, as a sim-clock `fcp run` and `fcp sim` of the same
+    scenario and seed give them."""
 
-    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, object]:
+    def flat(d: dict[str, Any], prefix: str = "", drive: str = "") -> dict[str, object]:
         out: dict[str, object] = {}
         for k, v in d.items():
             name = f"{prefix}{k}"
-            if name in WALL_CLOCK_FIELDS:
+            if name.removeprefix(drive) in WALL_CLOCK_FIELDS:
                 continue
-            out.update(flat(v, f"{name}.") if isinstance(v, dict) else {name: v})
+            if prefix == "planning_problems." and isinstance(v, dict):  # one drive of several (ProblemSetReport)
+                out.update(flat(v, f"{name}.", f"{name}."))
+                continue
+            out.update(flat(v, f"{name}.", drive) if isinstance(v, dict) else {name: v})
         return out
 
     fa, fb = flat(a), flat(b)

@@ -29,6 +29,14 @@ FORMATS = ("fcp-scenario/1", FORMAT)  # every version that loads
 FULL_SIZE_LENGTH = 4.5  # [m] the car every length default is tuned for
 
 
+# A timed goal's pace (`Goal.pace`)
+REGION_MARGIN = 2.0  # [m] inside the region's ends the pace aims the car (at most a quarter of the region)
+WINDOW_MARGIN = 0.5  # [s] after the window opens the pace aims the car into the region (at most a quarter of it)
+PACE_FLOOR = 0.5  # [-] of the cruise speed: an early car waits for its window no slower than this
+PACE_DECEL = 1.0  # [m/s²] the pace comes down to a speed interval's top by the region at this, in comfort
+PACE_MIN = 1e-3  # [m/s] the least pace: a stand, to the tracker a positive speed
+
+
 class ScenarioError(ValueError):
     """A scenario file that cannot be used; the message is one line naming file and field."""
 
@@ -380,22 +388,35 @@ class Goal(_Model):
             ok &= (speed >= self.speed.lo - 1e-9) & (speed <= self.speed.hi + 1e-9)
         return ok
 
-    def pace(self, s: float, t: float, cruise: float) -> float:
-        """The speed to drive at [m/s] from s [m] at time t [s] to be in the region in the middle of the time
-        window: the cruise speed without a window, and once the window has opened; above cruise (by 5 %) when
-        cruising would reach the region only after the window closes. Kept in the speed interval."""
+    def pace(self, s: float, t: float, cruise: float, road_end: float = math.inf) -> float:
+        """The speed to drive at [m/s] from s [m] at time t [s]: cruise, unless cruising would take the car past the
+        region (`REGION_MARGIN` short of its end; an open region ends at `road_end` [m], the route's end) before
+        shortly after the window opens (`WINDOW_MARGIN`): then the fastest speed that does not. Recomputed every
+        step, so it needs no margin for the car's own lag.
+
+        - No stop the goal does not ask for: an early car slows to at least `PACE_FLOOR` of cruise (it may then
+          pass the region before the window opens, a missed goal rather than a car standing in a travel lane
+          with recorded traffic behind it), unless the speed interval itself asks for less;
+        - once the window is open and the car short of the region, fast enough to be in it before the window
+          closes (by 5 %), above cruise if need be;
+        - the speed interval: at least its lower end, and its upper end by the region, come down to at
+          `PACE_DECEL` (a goal at rest is a stop inside the region).
+        """
         v = cruise
         if self.time is not None:
-            end = self.s_max if self.s_max is not None else self.s
-            target = 0.5 * (self.s + end)
-            due = 0.5 * (self.time.lo + self.time.hi)
-            if t < due and s < target:
-                v = min(cruise, (target - s) / (due - t))
+            end = min(self.s_max if self.s_max is not None else math.inf, road_end)
+            margin = min(REGION_MARGIN, 0.25 * (end - self.s)) if math.isfinite(end) else REGION_MARGIN
+            due = self.time.lo + min(WINDOW_MARGIN, 0.25 * (self.time.hi - self.time.lo))
+            if t < due:  # an early car: still short of the region's far end when the window opens
+                v = min(cruise, max((end - margin - s) / (due - t), PACE_FLOOR * cruise))
             if s < self.s and t < self.time.hi:
                 v = max(v, 1.05 * (self.s - s) / (self.time.hi - t))
         if self.speed is not None:
-            v = min(max(v, self.speed.lo), max(self.speed.hi, 1e-3))
-        return max(v, 0.0)
+            v = max(v, self.speed.lo)
+            entry = self.s + (min(REGION_MARGIN, 0.5 * (self.s_max - self.s)) if self.s_max is not None else 0.0)
+            v = min(v, math.sqrt(self.speed.hi ** 2 + 2.0 * PACE_DECEL * max(entry - s, 0.0)))
+        # a goal at rest is PACE_MIN: the tracker's speed planning divides by the speed it is asked for
+        return max(v, PACE_MIN)
 
 
 class Source(_Model):

@@ -441,12 +441,52 @@ def run_run(args: argparse.Namespace) -> int:
     die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
     resolve_clock(args, "run")
     record = Path(args.record) if args.record else None
+    ids = _planning_problems(args)
+    if len(ids) > 1:  # a CommonRoad file's every planning problem, one drive each, as `fcp sim` drives them
+        return _run_problems(args, ids, record)
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(summary_line(report))
     if record is not None:
         print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
         _warn_missing(report)
     return 0 if report["passed"] else 1
+
+
+def _planning_problems(args: argparse.Namespace) -> list[int]:
+    """The planning problems a CommonRoad file's drive covers: the one named, else every one; [] for JSON."""
+    if Path(args.scenario).suffix.lower() != ".xml" or args.planning_problem is not None:
+        return []
+    try:
+        from common import commonroad
+    except ImportError:
+        return []  # the conversion says what is missing
+    try:
+        return commonroad.planning_problem_ids(args.scenario)
+    except ValueError:
+        return []  # ScenarioError: the conversion names the file and field
+
+
+def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None) -> int:
+    """Each planning problem driven by its own stack, in id order; the report `ProblemSetReport`'s layout (as
+    `fcp sim` writes it, without CommonRoad's verdict): each drive's report by its id. --plot and --record
+    write one file per problem, P.<id>.png and R.<id>.mcap."""
+    reports: dict[str, dict] = {}
+    for pid in ids:
+        one = argparse.Namespace(**{**vars(args), "planning_problem": pid})
+        print(f"planning problem {pid} ({len(reports) + 1} of {len(ids)})", flush=True)
+        plot, rec = (None if p is None else p.with_name(f"{p.stem}.{pid}{p.suffix}")
+                     for p in (Path(args.plot) if args.plot else None, record))
+        tmp = Path(tempfile.mkdtemp(prefix="fcp-run-problem-")) / "report.json"
+        try:
+            reports[str(pid)] = distributed_run(one, tmp, plot, rec)
+        finally:
+            shutil.rmtree(tmp.parent, ignore_errors=True)
+        print(summary_line(reports[str(pid)]))
+    passed = all(r["passed"] for r in reports.values())
+    first = reports[str(ids[0])]
+    strict_json.write(Path(args.report), {"scenario": first["scenario"], "passed": passed,
+                                          "planning_problems": reports, "commonroad": None})
+    return 0 if passed else 1
 
 
 def _warn_missing(report: dict) -> None:

@@ -14,7 +14,9 @@ Overlapping obstacles: static obstacles whose [s_min, s_max] × [d_min, d_max] b
 group's gaps and decision, so two overlapping obstacles are never put on opposite sides. After
 merging, every other group that overlaps a group in s lies entirely below or entirely above it.
 Dynamic obstacles are not partitioned and do not narrow gaps (the optimizer treats them as risk);
-static obstacles without edge points are left out of the partition.
+static obstacles without edge points are left out of the partition. A neighbour entirely off the road beside
+an obstacle narrows none of its gaps (two cars parked beyond the kerb, one further out: the road is the gap of
+either).
 
 Sides held across cycles (services/decision/cycle.py) enter as `held`: the gap on a held side
 fits with the smaller `kept_gap_margin`, so noise on a marginal gap does not flip fits/blocked.
@@ -98,12 +100,15 @@ def find_gaps(scene: FrenetScene, ego: Vehicle, config: DecisionConfig,
     # rows: the obstacle whose gaps are measured; columns: its possible neighbours. After merging,
     # an obstacle overlapping another's group in s lies strictly below or above it (or in it).
     s_lo, s_hi, d_lo, d_hi = group_box.T
-    s_overlap = (s_lo[:, None] <= s_hi[None, :]) & (s_hi[:, None] >= s_lo[None, :])
-    below = s_overlap & (d_hi[None, :] < d_lo[:, None])
-    above = s_overlap & (d_lo[None, :] > d_hi[:, None])
     # the road's tightest limits beside each group (a road narrowing along s narrows its gaps)
     edges = np.array([road.narrowest(lo, hi) for lo, hi in zip(s_lo, s_hi)]).reshape(-1, 2)
     road_right, road_left = edges[:, 0], edges[:, 1]
+    # a neighbour counts where it reaches onto the road beside the group: one off the road (a car parked beyond
+    # the kerb, nearer than another one further out) narrows no gap on it
+    on_road = (d_hi[None, :] > road_right[:, None]) & (d_lo[None, :] < road_left[:, None])
+    s_overlap = (s_lo[:, None] <= s_hi[None, :]) & (s_hi[:, None] >= s_lo[None, :]) & on_road
+    below = s_overlap & (d_hi[None, :] < d_lo[:, None])
+    above = s_overlap & (d_lo[None, :] > d_hi[:, None])
     below_lo = np.maximum(road_right, np.where(below, d_hi[None, :], -np.inf).max(axis=1))
     above_hi = np.minimum(road_left, np.where(above, d_lo[None, :], np.inf).min(axis=1))
     # an obstacle reaching past a road edge leaves the road itself as the gap on its other side

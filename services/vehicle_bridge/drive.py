@@ -110,6 +110,8 @@ class Drive:
         self._source_dt = scenario.source.dt if scenario.source is not None else None
         self._end_at: float | None = None
         self._future = self.config.recorded_horizon if self.config.prediction == "recorded" else None
+        profile = scenario.road.profile
+        self._road_end = profile.s[-1] if profile is not None else self.ref.length  # an open goal region ends here
 
     @property
     def t(self) -> float:
@@ -138,7 +140,7 @@ class Drive:
                 frame = Frame(self._next_frame_id, self.world.perceive(self.rng, future=self._future))
                 self._next_frame_id += 1
             # a goal with a time window sets the pace: in its region in the middle of the window
-            pace = self.scenario.goal.pace(self._s, self.world.t, self.scenario.ego.cruise_speed)
+            pace = self.scenario.goal.pace(self._s, self.world.t, self.scenario.ego.cruise_speed, self._road_end)
             self._step = Step(self.steps, self.world.t, self.world.ego_state(), frame, pace)
         return self._step
 

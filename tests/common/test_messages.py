@@ -82,9 +82,12 @@ def struct_bits(x: float) -> bytes:
 
 # -- strategies for model values -------------------------------------------------------
 ego_states = st.builds(EgoState, x=FINITE, y=FINITE, yaw=FINITE, speed=FINITE, steer=FINITE, accel=FINITE, stamp=FINITE)
+# an oracle's future (`--prediction recorded`): rows (τ from 0, increasing; x, y)
+futures = st.lists(st.tuples(st.floats(0.01, 5.0), FINITE, FINITE), min_size=1, max_size=5).map(
+    lambda rows: np.c_[np.cumsum([0.0] + [r[0] for r in rows[1:]]), [r[1] for r in rows], [r[2] for r in rows]])
 objects = st.builds(
     PerceivedObject, id=IDS, kind=st.sampled_from(list(ObjectKind)), x=FINITE, y=FINITE, yaw=FINITE,
-    speed=FINITE, length=st.floats(0.01, 20), width=st.floats(0.01, 20),
+    speed=FINITE, length=st.floats(0.01, 20), width=st.floats(0.01, 20), future=st.none() | futures,
 )
 
 
@@ -260,6 +263,13 @@ def test_messages_own_read_only_copies_of_their_arrays():
         c.d_lb[0] = 1.0
     with pytest.raises(ValidationError):
         c.epoch = 2  # frozen
+
+
+@pytest.mark.parametrize("times", [[0.5, 1.0], [0.0, 1.0, 1.0], [0.0, 2.0, 1.0]])
+def test_a_future_must_start_now_and_go_forward_in_time(times):
+    o = m.PerceivedObjectMsg(id="a", kind="vehicle", x=0, y=0, yaw=0, speed=1, length=4, width=2)
+    with pytest.raises(ValidationError, match="future: its times must start at 0 and increase"):
+        m.PerceivedObjectMsg(**{**o.__dict__, "future": np.c_[times, np.zeros((len(times), 2))]})
 
 
 @pytest.mark.parametrize(

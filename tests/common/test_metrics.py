@@ -264,3 +264,17 @@ def test_drive_differences_names_every_computed_field_that_differs_and_ignores_w
     assert drive_differences(a, c) == [f"completion_time: 20.200000000000358 != {ulp!r}", "metrics.extra: None != 0.0"]
     assert drive_differences(a, {**a, "planner_stats": {**a["planner_stats"], "cycles": 202}}) == [
         "planner_stats.cycles: 203 != 202"]
+
+
+def test_drive_differences_ignores_the_wall_clock_fields_of_each_drive_of_several_planning_problems():
+    from common.metrics import drive_differences
+
+    one = {"passed": True, "planner_stats": {"cycles": 20, "plan_ms_p50": 6.2}, "services": None}
+    a = {"scenario": "x", "passed": True, "planning_problems": {"1": one, "2": one}, "commonroad": None}
+    timed = {**one, "planner_stats": {"cycles": 20, "plan_ms_p50": 9.9}, "services": {"tracker": {"published": 1}}}
+    assert drive_differences(a, {**a, "planning_problems": {"1": timed, "2": one}}) == []
+    other = {**one, "planner_stats": {"cycles": 21, "plan_ms_p50": 6.2}}
+    assert drive_differences(a, {**a, "planning_problems": {"1": one, "2": other}}) == [
+        "planning_problems.2.planner_stats.cycles: 20 != 21"]
+    # a field of that name elsewhere is computed, and compared
+    assert drive_differences({"x": {"services": 1}}, {"x": {"services": 2}}) == ["x.services: 1 != 2"]

@@ -1,6 +1,7 @@
 """Scenario model: the example files validate; malformed ones fail with file and field."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -208,14 +209,27 @@ def test_a_version_1_file_still_loads_and_its_goal_is_passing_s():
     assert list(sc.goal.reached([sc.goal.s - 1, sc.goal.s + 500], [0.0, 1e3], [0.0, 0.0])) == [False, True]
 
 
-def test_goal_pace_arrives_in_the_middle_of_the_window_within_the_speed_interval():
+def test_goal_pace_keeps_an_early_car_in_the_region_as_the_window_opens_and_never_waits_at_a_stand():
     goal = parse_scenario(_v2(goal={"s": 100.0, "s_max": 120.0, "time": {"lo": 10.0, "hi": 14.0}})).goal
-    assert goal.pace(0.0, 0.0, 20.0) == pytest.approx(110.0 / 12.0)
+    # the fastest that is still 2 m short of the region's end 0.5 s after the window opens
+    assert goal.pace(0.0, 0.0, 20.0) == pytest.approx(118.0 / 10.5)
     assert goal.pace(0.0, 0.0, 8.0) == 8.0  # not above the cruise speed that reaches the region in time
     assert goal.pace(0.0, 0.0, 5.0) == pytest.approx(1.05 * 100.0 / 14.0)  # cruising would be too late
     assert goal.pace(105.0, 13.0, 8.0) == 8.0  # the window is open: cruise on
-    timed = parse_scenario(_v2(goal={"s": 100.0, "time": {"lo": 50, "hi": 60}, "speed": {"lo": 3, "hi": 4}})).goal
-    assert timed.pace(0.0, 0.0, 10.0) == 3.0
+    # inside the region long before its window: half the cruise speed, not a stand in the lane (the goal is
+    # missed rather than the car waiting with traffic behind it)
+    assert goal.pace(110.0, 0.0, 8.0) == 4.0
+    assert goal.pace(119.0, 9.0, 8.0) == 4.0
+    open_ahead = parse_scenario(_v2(goal={"s": 100.0, "time": {"lo": 50, "hi": 60}, "speed": {"lo": 3, "hi": 4}})).goal
+    assert open_ahead.pace(0.0, 0.0, 10.0) == 10.0  # no end: any s beyond 100 m will do
+    assert open_ahead.pace(0.0, 0.0, 10.0, road_end=150.0) == 5.0  # the route ends: the floor, half of cruise
+    assert open_ahead.pace(100.0, 0.0, 10.0) == 4.0  # in the region within the speed interval
+    assert open_ahead.pace(80.0, 0.0, 10.0) == pytest.approx(math.sqrt(16.0 + 2.0 * 20.0))  # coming down to it
+    assert open_ahead.pace(0.0, 0.0, 2.0) == 3.0  # not below it either
+    stop = parse_scenario(_v2(goal={"s": 100.0, "s_max": 101.0, "time": {"lo": 0, "hi": 100},
+                                    "speed": {"lo": 0, "hi": 0}})).goal
+    assert stop.pace(100.5, 1.0, 8.0) == 1e-3  # a goal at rest: a stop (1 mm/s) in the middle of the region
+    assert stop.pace(92.5, 1.0, 8.0) == pytest.approx(4.0)  # braked for at 1 m/s²
 
 
 @pytest.mark.parametrize("mutate, field", [
@@ -244,6 +258,20 @@ def test_a_bad_road_profile_names_the_field(profile, field):
     data["road"]["profile"] = profile
     with pytest.raises(ScenarioError, match=field):
         parse_scenario(data)
+
+
+def test_a_trajectorys_future_is_its_given_states_within_the_horizon_from_where_it_is_now():
+    data = _v2()
+    data["obstacles"][0]["motion"] = {"type": "trajectory", "states": [
+        {"t": 1, "x": 0, "y": 0, "yaw": 0}, {"t": 2, "x": 10, "y": 0, "yaw": 0}, {"t": 3, "x": 10, "y": 5, "yaw": 0}]}
+    motion = parse_scenario(data).obstacles[0].motion
+    assert motion.future(0.5, 2.0) is None  # not in the scene yet
+    future = motion.future(1.5, 1.0)  # from where it is, the given state at t = 2, up to where it is at 2.5
+    np.testing.assert_allclose(future, [[0.0, 5.0, 0.0], [0.5, 10.0, 0.0], [1.0, 10.0, 2.5]])
+    assert not future.flags.writeable
+    np.testing.assert_allclose(motion.future(2.5, 5.0), [[0.0, 10.0, 2.5], [0.5, 10.0, 5.0]])  # then it vanishes
+    held = motion.model_copy(update={"vanish": False}).future(2.5, 1.0)
+    np.testing.assert_allclose(held, [[0.0, 10.0, 2.5], [0.5, 10.0, 5.0], [1.0, 10.0, 5.0]])  # held at its last
 
 
 def test_a_trajectory_must_go_forward_in_time():

@@ -128,6 +128,20 @@ def test_obstacle_beyond_the_road_edge_leaves_the_road_as_its_gap():
     assert not gaps.below.fits
 
 
+def test_a_car_parked_beyond_the_kerb_behind_another_leaves_the_road_open():
+    # RUS_Bicycle-2: two cars parked side by side right of a 3 m lane, the nearer one reaching 0.2 m onto it with
+    # its safety buffer; the outer one's gap above was the strip between the two cars, off the road: it was
+    # BLOCKED and closed the corridor, and the ego stopped before them
+    road = RoadLimits(right=-1.5, left=1.5)
+    outer, inner = car("outer", 20.0, -6.0, width=2.6), car("inner", 20.0, -3.0, width=2.6)  # d ⊂ [-7.3, -1.7]
+    gaps = find_gaps(scene(outer, inner, road=road), EGO, CFG)
+    assert (gaps["outer"].above.lo, gaps["outer"].above.hi) == pytest.approx((-1.5, 1.5))
+    assert (gaps["inner"].above.lo, gaps["inner"].above.hi) == pytest.approx((-1.5, 1.5))
+    for name in POLICIES:
+        part = make_policy(CFG, name).partition(scene(outer, inner, road=road), EGO)
+        assert part.lower == ("outer", "inner") and not part.blocked, name
+
+
 def test_neighbouring_obstacle_narrows_a_gap():
     road = RoadLimits(right=-4.0, left=4.0)
     a = car("a", 20.0, 1.5)  # d ∈ [0.5, 2.5]: 1.5 m above it, too narrow; 4.5 m below
@@ -399,7 +413,7 @@ def reference_gaps(boxes: dict[str, tuple[float, float, float, float]], road: Ro
     for members, (s0, s1, d0, d1) in groups:
         lo, hi = road.right, road.left
         for _, (t0, t1, e0, e1) in groups:
-            if t0 <= s1 and s0 <= t1:
+            if t0 <= s1 and s0 <= t1 and e1 > road.right and e0 < road.left:  # a neighbour on the road
                 if e1 < d0:
                     lo = max(lo, e1)
                 elif e0 > d1:

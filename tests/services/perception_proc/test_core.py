@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -487,6 +488,36 @@ def test_crossing_pedestrian_predicted_d_is_where_it_stands_on_its_knots():
     np.testing.assert_allclose(o.predicted_d[here], -3.0, atol=1e-9)  # covered at t = 0
     assert np.all(np.isnan(o.predicted_d[~here]))
     np.testing.assert_allclose(o.prediction[-1, 1:], [30.0, 3.0], atol=1e-9)
+
+
+def test_a_recorded_future_is_the_prediction_and_its_knots_instead_of_constant_velocity():
+    # a car at 10 m/s in the left lane that changes into the ego's lane over its first 2 s, then stands at 40 m:
+    # constant velocity would keep it in its lane
+    future = np.array([[0.0, 20.0, 3.5], [2.0, 40.0, 0.0], [10.0, 40.0, 0.0]])
+    car = obj("cut-in", 20.0, 3.5, speed=10.0)
+    cv = by_id(run([car]))["cut-in"]
+    both = by_id(run([dataclasses.replace(car, future=future), obj("other", 60.0, -2.0, speed=3.0)]))
+    o, other = both["cut-in"], both["other"]
+    np.testing.assert_allclose(o.prediction[:, 0], np.arange(61) * 0.1, atol=1e-12)  # the horizon, 6 s
+    t = o.prediction[:, 0]
+    np.testing.assert_allclose(o.prediction[:, 1], np.interp(t, future[:, 0], future[:, 1]), atol=1e-9)
+    np.testing.assert_allclose(o.prediction[:, 2], np.interp(t, future[:, 0], future[:, 2]), atol=1e-9)
+    # d̂ at each knot: the d when its extent (behind 2.25 + 3 m, ahead 2.25 + 3 m) first covers the knot
+    behind, ahead = o.s - o.footprint[:, 0].min(), o.footprint[:, 0].max() - o.s
+    knots = run([car]).grid.s
+    covered = (knots[None, :] >= o.prediction[:, 1:2] - behind) & (knots[None, :] <= o.prediction[:, 1:2] + ahead)
+    expected = np.where(covered.any(axis=0), o.prediction[np.argmax(covered, axis=0), 2], np.nan)
+    np.testing.assert_allclose(o.predicted_d, expected, atol=1e-12)
+    assert np.nanmin(o.predicted_d) == pytest.approx(0.0) and np.nanmin(cv.predicted_d) == pytest.approx(3.5)
+    # the other object, without a future, keeps its constant-velocity prediction
+    np.testing.assert_array_equal(other.prediction, by_id(run([obj("other", 60.0, -2.0, speed=3.0)]))["other"].prediction)
+
+
+def test_a_recorded_future_shorter_than_the_horizon_ends_the_prediction_there():
+    future = np.array([[0.0, 30.0, 0.0], [1.5, 45.0, 0.0]])  # the obstacle leaves the scene after 1.5 s
+    (o,) = run([dataclasses.replace(obj("x", 30.0, 0.0, speed=10.0), future=future)]).dynamic
+    np.testing.assert_allclose(o.prediction[:, 0], np.arange(16) * 0.1, atol=1e-12)
+    assert o.prediction[-1, 1] == pytest.approx(45.0)
 
 
 def _brute_predicted_d(o: FrenetObstacle, knots: np.ndarray, tol: float) -> np.ndarray:

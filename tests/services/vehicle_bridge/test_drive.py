@@ -104,7 +104,9 @@ def test_the_time_limit_ends_the_drive_and_an_error_fails_it():
 def test_a_timed_goal_paces_the_car_and_its_region_end_ends_the_drive():
     goal = Goal(s=6.0, s_max=7.0, time=Interval(lo=20.0, hi=22.0))
     drive = Drive(MUSHR.model_copy(update={"obstacles": [], "goal": goal}), seed=2)
-    assert drive.observe().pace == pytest.approx(6.5 / 21.0)  # to the region's middle by the window's middle
+    # cruising (0.8 m/s) would leave the region (its last 0.25 m kept) before the window opens (+ 0.5 s): slower,
+    # but no slower than half the cruise speed (no stand to wait for the window)
+    assert drive.observe().pace == pytest.approx(0.4)
     _drive(drive, speed=2.0)  # too fast: past s_max long before the window opens
     report = drive.report()
     assert not report.reached_goal and drive.t < 20.0
