@@ -1,6 +1,6 @@
 """`fcp bench commonroad`: FCP and CommonRoad's reactive planner on CommonRoad scenarios, scored by CommonRoad.
 
-Both planners drive each scenario's planning problem in one process, headless, and each driven
+Both planners drive each scenario's planning problems in one process, headless, and each driven
 trajectory is written as a CommonRoad solution and judged by commonroad-drivability-checker
 (`common.commonroad.check_solution`): goal reached, collision, valid, cost. Plan time is the wall time
 of one planning cycle [ms] (FCP: DP→DG→BG→PO; reactive: one `ReactivePlanner.plan()`), comfort the
@@ -39,13 +39,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from bench.runs import Progress
-from common.metrics import CommonRoadVerdict, PlanTimes
+from common.metrics import CommonRoadVerdict
 
 PLANNERS = ("fcp", "reactive")
 PREDICTIONS = ("cv", "recorded")  # FCP's (`--prediction`); the reactive planner plans with the recorded futures
 
 
-class Row(CommonRoadVerdict, PlanTimes):
+class Row(CommonRoadVerdict):
     """One planner on one scenario: CommonRoad's verdict on its solution (the `fcp sim --solution` report's
     `commonroad` block; `message` also says why a run ended early), its plan times and the drive's own figures."""
 
@@ -56,7 +56,11 @@ class Row(CommonRoadVerdict, PlanTimes):
                             "and the reactive planner always)")
     policy: str | None = Field(None, description="FCP's decision policy; null: its default (and the reactive planner)")
     seed: int = Field(0, description="the seed of the perception noise [-]")
-    max_abs_jerk: float = Field(description="largest |jerk| of the driven speed at the scenario's dt [m/s³]")
+    cycles: int = Field(description="planning cycles run [-]")
+    plan_ms_p50: float | None = Field(description="median wall time of one planning cycle [ms]; null: none ran")
+    plan_ms_max: float | None = Field(description="largest wall time of one planning cycle [ms]; null: none ran")
+    max_abs_jerk: float | None = Field(description="largest |jerk| of the driven speed at the scenario's dt "
+                                       "[m/s³]; null: not driven")
     steps: int = Field(description="time steps driven, over every planning problem [-]")
     problems: int = Field(1, description="planning problems driven (the file's every one) [-]")
     error: str | None = Field(None, description="why the file could not be driven (no route, a conversion "
@@ -70,8 +74,8 @@ def failed_row(xml: Path, planner: str, prediction: str, error: str, policy: str
     """The row of a file a planner could not drive: nothing valid, reached or collided, `error` saying why."""
     return Row(scenario=xml.name, planner=planner, prediction=prediction, policy=policy, seed=seed, solution="",
                valid=False, goal_reached=False, collision=False, off_road=None, feasible=False, cost=None,
-               cost_function="", message=error, cycles=0, plan_ms_p50=math.nan, plan_ms_max=math.nan,
-               max_abs_jerk=math.nan, steps=0, problems=0, error=error, why=error)
+               cost_function="", message=error, cycles=0, plan_ms_p50=None, plan_ms_max=None,
+               max_abs_jerk=None, steps=0, problems=0, error=error, why=error)
 
 
 class Summary(BaseModel):
@@ -88,7 +92,7 @@ class Summary(BaseModel):
                                 "feasible for the vehicle: goals a car could have driven to [-]")
     valid: int = Field(description="drives with a valid solution [-]")
     collisions: int = Field(description="drives with a collision [-]")
-    plan_ms_p50: float = Field(description="median over all cycles of all scenarios [ms]")
+    plan_ms_p50: float | None = Field(description="median over all cycles of all scenarios [ms]; null: none ran")
 
     @property
     def label(self) -> str:
@@ -152,8 +156,8 @@ def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | 
     dt = drives[0][0].source.dt if drives[0][0].source else 0.1
     why = "" if verdict["valid"] else "; ".join(explain(s, o.report, o.states, verdict, len(drives)) for s, o in drives)
     return Row(scenario=xml.name, planner="fcp", prediction=prediction, policy=policy, seed=seed,
-               solution=str(solution), **verdict, plan_ms_p50=float(np.median(times)) if times else math.nan,
-               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
+               solution=str(solution), **verdict, plan_ms_p50=float(np.median(times)) if times else None,
+               plan_ms_max=float(np.max(times)) if times else None, cycles=len(times),
                max_abs_jerk=max(_jerk(np.array([s.velocity for s in k]), dt) for k in ks),
                steps=sum(len(k) for k in ks), problems=len(drives), why=why), times
 
@@ -215,8 +219,8 @@ def run_reactive(xml: Path, out_dir: Path) -> tuple[Row, list[float]]:
     verdict = commonroad.check_solution(xml, path)
     verdict["message"] = verdict["message"] or "; ".join(messages)
     return Row(scenario=xml.name, planner="reactive", solution=str(path), **verdict,
-               plan_ms_p50=float(np.median(times)) if times else math.nan,
-               plan_ms_max=float(np.max(times)) if times else math.nan, cycles=len(times),
+               plan_ms_p50=float(np.median(times)) if times else None,
+               plan_ms_max=float(np.max(times)) if times else None, cycles=len(times),
                max_abs_jerk=max(jerks), steps=steps, problems=len(solutions)), times
 
 
@@ -311,7 +315,8 @@ def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None
     summary = summarize(rows, all_times, len(scenarios))
     fcp = next((s for s in summary if s.planner == "fcp"), None)
     reactive = next((s for s in summary if s.planner == "reactive"), None)
-    ratio = reactive.plan_ms_p50 / fcp.plan_ms_p50 if fcp is not None and reactive is not None else None
+    ratio = (reactive.plan_ms_p50 / fcp.plan_ms_p50 if fcp is not None and reactive is not None
+             and fcp.plan_ms_p50 and reactive.plan_ms_p50 is not None else None)
     return BenchResult(trials=trials, rows=rows, summary=summary, p50_ratio=ratio)
 
 
@@ -338,7 +343,7 @@ def summarize(rows: Sequence[Row], times: Mapping[tuple[str, str], Sequence[floa
                     goals=count(key, lambda r: r.goal_reached),
                     feasible_goals=count(key, lambda r: r.goal_reached and r.feasible),
                     valid=count(key, lambda r: r.valid), collisions=count(key, lambda r: r.collision),
-                    plan_ms_p50=float(np.median(times[key])) if times[key] else math.nan) for key in times]
+                    plan_ms_p50=float(np.median(times[key])) if times[key] else None) for key in times]
 
 
 def markdown(result: BenchResult) -> str:

@@ -19,17 +19,57 @@ from bench import commonroad as bench_cr
 from cli.main import main
 
 
-def test_the_bench_scores_fcp_with_commonroads_checker(tmp_path, capsys):
+def test_the_bench_scores_fcp_with_commonroads_checker_under_both_predictions(tmp_path, capsys):
     write_scenario(tmp_path / "ZAM_Fcp-1_4_T-1.xml", goal_x=60.0, parked_x=150.0)
     assert main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--json",
                  "--out", str(tmp_path / "solutions")]) == 0
     result = bench_cr.BenchResult.model_validate(json.loads(capsys.readouterr().out))
-    (row,) = result.rows
-    assert (row.planner, row.goal_reached, row.valid, row.collision) == ("fcp", True, True, False)
-    assert row.cycles > 10 and 0 < row.plan_ms_p50 <= row.plan_ms_max
-    assert (tmp_path / "solutions" / "ZAM_Fcp-1_4_T-1.fcp.xml").is_file()
-    assert result.summary[0].goals == result.summary[0].feasible_goals == 1 and result.p50_ratio is None
-    assert "| fcp | 1/1 | 1/1 | 1/1 | 0 |" in bench_cr.markdown(result)
+    assert [r.prediction for r in result.rows] == ["cv", "recorded"]
+    for row in result.rows:
+        assert (row.planner, row.goal_reached, row.valid, row.collision, row.why) == ("fcp", True, True, False, "")
+        assert row.cycles > 10 and 0 < row.plan_ms_p50 <= row.plan_ms_max and row.error is None
+        assert (tmp_path / "solutions" / f"ZAM_Fcp-1_4_T-1.fcp.{row.prediction}.xml").is_file()
+    assert [(s.label, s.goals, s.feasible_goals) for s in result.summary] == [("fcp cv", 1, 1), ("fcp recorded", 1, 1)]
+    assert result.p50_ratio is None
+    table = bench_cr.markdown(result)
+    assert "| fcp cv | 1/1 | 1/1 | 1/1 | 0 | 0 |" in table and "| fcp recorded | 1/1 | 1/1 | 1/1 | 0 | 0 |" in table
+
+
+def test_the_bench_goes_on_past_a_file_it_cannot_drive_and_says_why(tmp_path, capsys):
+    # a file commonroad-io cannot read, one without a goal the route planner can route to, and a good one
+    (tmp_path / "ZAM_Broken-1_1_T-1.xml").write_text("<commonRoad><unclosed>")
+    write_scenario(tmp_path / "ZAM_Fcp-1_16_T-1.xml", goal_x=60.0, parked_x=150.0)
+    assert main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--predictions", "cv",
+                 "--json", "--quiet", "--out", str(tmp_path / "solutions")]) == 0
+    result = bench_cr.BenchResult.model_validate(json.loads(capsys.readouterr().out))
+    broken, good = result.rows
+    assert broken.scenario == "ZAM_Broken-1_1_T-1.xml" and not broken.valid and broken.steps == 0
+    assert broken.error.startswith(f"{tmp_path / 'ZAM_Broken-1_1_T-1.xml'}: not a CommonRoad scenario")
+    assert good.valid and good.error is None
+    (summary,) = result.summary
+    assert (summary.drives, summary.failed, summary.valid) == (2, 1, 1)
+    assert broken.error[:60] in bench_cr.markdown(result)
+
+
+def test_an_invalid_fcp_solution_is_explained_in_one_line(tmp_path):
+    from common import commonroad
+    from runtime.closed_loop import run_closed_loop
+    from runtime.pipeline import Planner
+
+    write_scenario(tmp_path / "ZAM_Fcp-1_17_T-1.xml", goal_x=60.0, parked_x=150.0)
+    sc = commonroad.convert(tmp_path / "ZAM_Fcp-1_17_T-1.xml").scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    verdict = {"valid": False, "goal_reached": False, "off_road": False, "feasible": True, "message": ""}
+    stopped = outcome.states[: len(outcome.states) // 3]  # as if the drive had ended a third of the way
+    t, v = stopped[-1, 0], stopped[-1, 4]
+    why = bench_cr.explain(sc, outcome.report.model_copy(update={"reached_goal": False}), stopped, verdict)
+    assert why.startswith(f"goal not reached: ended at t {t:.1f} s, s ") and f"{v:.1f} m/s (goal s {sc.goal.s:.1f}" in why
+    why = bench_cr.explain(sc, outcome.report, outcome.states, verdict)  # in the region along the path only
+    assert why.startswith("in the goal along the path but not CommonRoad's (position across, orientation)")
+    why = bench_cr.explain(sc, outcome.report, outcome.states, {**verdict, "goal_reached": True, "off_road": True})
+    assert why.startswith("off the lanelets (CommonRoad's road boundary): ended at")
+    why = bench_cr.explain(sc, outcome.report, outcome.states, {**verdict, "goal_reached": True, "feasible": False})
+    assert why == "a KS transition not feasible for the vehicle type"
 
 
 def test_a_goal_reached_by_an_infeasible_trajectory_is_not_a_feasible_goal():
@@ -37,7 +77,8 @@ def test_a_goal_reached_by_an_infeasible_trajectory_is_not_a_feasible_goal():
                valid=False, goal_reached=True, collision=False, off_road=False, cost=1.0, cost_function="JB1",
                message="")
     rows = [bench_cr.Row(planner="reactive", feasible=False, **row), bench_cr.Row(planner="fcp", feasible=True, **row)]
-    summary = {s.planner: s for s in bench_cr.summarize(rows, {"fcp": [1.0], "reactive": [9.0]}, 1)}
+    summary = {s.planner: s for s in bench_cr.summarize(rows, {("fcp", "recorded"): [1.0],
+                                                              ("reactive", "recorded"): [9.0]}, 1)}
     assert (summary["reactive"].goals, summary["reactive"].feasible_goals) == (1, 0)
     assert (summary["fcp"].goals, summary["fcp"].feasible_goals) == (1, 1)
 
@@ -56,7 +97,7 @@ def test_fcp_is_driven_once_per_policy_and_seed_under_the_noise_asked_for(tmp_pa
     write_scenario(tmp_path / "ZAM_Fcp-1_6_T-1.xml", goal_x=60.0, parked_x=150.0)
     assert main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--json", "--quiet",
                  "--position-noise", "0.1", "--heading-noise", "0.02", "--seeds", "2", "--policies", "cost,risk",
-                 "--out", str(tmp_path / "solutions")]) == 0
+                 "--predictions", "cv", "--out", str(tmp_path / "solutions")]) == 0
     result = bench_cr.BenchResult.model_validate(json.loads(capsys.readouterr().out))
     assert sorted((r.policy, r.seed) for r in result.rows) == [("cost", 0), ("cost", 1), ("risk", 0), ("risk", 1)]
     assert (result.trials.position_noise, result.trials.heading_noise) == (0.1, 0.02)

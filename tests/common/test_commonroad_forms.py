@@ -371,3 +371,62 @@ def test_the_start_after_step_0_shifts_time_and_the_solution_starts_there(tmp_pa
     (pps,) = CommonRoadSolutionReader.open(str(sol)).planning_problem_solutions
     assert pps.trajectory.initial_time_step == 5 and pps.trajectory.state_list[0].time_step == 5
     assert commonroad.check_solution(xml, sol)["valid"]
+
+
+# -- --prediction recorded -------------------------------------------------------------------------
+def test_the_recorded_futures_foresee_a_cut_in_the_constant_velocity_prediction_sees_late(tmp_path):
+    from commonroad_helpers import write_cut_in_scenario
+
+    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
+    from runtime.pipeline import Planner
+    from services.vehicle_bridge.drive import DriveConfig
+
+    xml = tmp_path / "ZAM_FcpCutIn-1_1_T-1.xml"
+    write_cut_in_scenario(xml)
+    sc = commonroad.convert(xml).scenario
+    reports = {p: run_closed_loop(sc, Planner.for_scenario(sc), config=ClosedLoopConfig(
+        drive=DriveConfig(prediction=p))).report for p in ("cv", "recorded")}
+    assert all(r.passed for r in reports.values()) and reports["recorded"].prediction == "recorded"
+    # at constant velocity the car's lane change shows only over frames: the ego closes to half a metre of it;
+    # told the car's future, it keeps more than 2 m
+    cv, oracle = (reports[p].metrics.min_obstacle_distance for p in ("cv", "recorded"))
+    assert cv < 1.0 < 2.0 < oracle, (cv, oracle)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.integration
+def test_fcp_run_drives_every_planning_problem_with_the_recorded_futures_as_fcp_sim_does(tmp_path):
+    import subprocess
+
+    from commonroad.common.file_reader import CommonRoadFileReader
+
+    from common.metrics import drive_differences
+
+    single = tmp_path / "ZAM_Fcp-1_14_T-1.xml"
+    write_scenario(single, goal_x=60.0, parked_x=150.0)
+    cr, problems = CommonRoadFileReader(str(single)).open()
+    (first,) = problems.planning_problem_dict.values()
+    second = PlanningProblem(9, InitialState(position=np.array([45.0, 0.0]), orientation=0.0, velocity=8.0,
+                                             time_step=0, yaw_rate=0.0, slip_angle=0.0), first.goal)
+    xml = tmp_path / "ZAM_Fcp-1_15_T-1.xml"
+    CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
+    run_json, sim_json = tmp_path / "run.json", tmp_path / "sim.json"
+    root = Path(__file__).resolve().parents[2]
+    common_args = ["--scenario", str(xml), "--prediction", "recorded"]
+    run = subprocess.run([sys.executable, "-m", "cli.main", "run", *common_args, "--report", str(run_json),
+                          "--endpoint", f"tcp/127.0.0.1:{_free_port()}"], capture_output=True, text=True, cwd=root,
+                         timeout=600, check=False)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert main(["sim", *common_args, "--report", str(sim_json), "--quiet"]) == 0
+    r, s = json.loads(run_json.read_text()), json.loads(sim_json.read_text())
+    assert sorted(r["planning_problems"]) == ["7", "9"]
+    assert all(p["clock"] == "sim" and p["prediction"] == "recorded" for p in r["planning_problems"].values())
+    assert drive_differences(s, r) == []
