@@ -77,6 +77,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        f"(default {'1, watchable' if name != 'run' else 'none: as fast as the stages answer'})")
         p.add_argument("--seed", type=int, help="perception-noise seed")
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
+        p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
+                       help="cv: the moving obstacles predicted at constant velocity from each frame; recorded: "
+                       "along their given futures (a CommonRoad trajectory), sent with each frame [%(default)s]")
+        p.add_argument("--planning-problem", type=int, metavar="ID",
+                       help="CommonRoad scenario: the planning problem driven (default: the file's first)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
         p.add_argument("--namespace", default="ego", help="vehicle namespace")
         p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder, which `fcp run`/`fcp demo` remove after a drive that passed)")
@@ -169,6 +174,8 @@ def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
                   "--car-name", args.car_name, "--obstacle-cars", args.obstacle_cars]
     if args.seed is not None:
         bridge += ["--seed", str(args.seed)]
+    if args.bridge == "sim":
+        bridge += ["--prediction", args.prediction]
     if report:
         bridge += ["--report", str(report)]
     if plot:
@@ -199,7 +206,7 @@ def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None
 
 def _load_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario; a CommonRoad file is converted once here and its JSON handed to the services."""
-    scenario = scenario_arg(args.scenario)
+    scenario = scenario_arg(args.scenario, args.planning_problem)
     if Path(args.scenario).suffix.lower() == ".xml":
         converted = Path(tempfile.mkdtemp(prefix="fcp-scenario-")) / f"{Path(args.scenario).stem}.json"
         converted.write_text(scenario.model_dump_json(indent=1, exclude_none=True))
@@ -434,12 +441,52 @@ def run_run(args: argparse.Namespace) -> int:
     die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
     resolve_clock(args, "run")
     record = Path(args.record) if args.record else None
+    ids = _planning_problems(args)
+    if len(ids) > 1:  # a CommonRoad file's every planning problem, one drive each, as `fcp sim` drives them
+        return _run_problems(args, ids, record)
     report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
     print(summary_line(report))
     if record is not None:
         print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
         _warn_missing(report)
     return 0 if report["passed"] else 1
+
+
+def _planning_problems(args: argparse.Namespace) -> list[int]:
+    """The planning problems a CommonRoad file's drive covers: the one named, else every one; [] for JSON."""
+    if Path(args.scenario).suffix.lower() != ".xml" or args.planning_problem is not None:
+        return []
+    try:
+        from common import commonroad
+    except ImportError:
+        return []  # the conversion says what is missing
+    try:
+        return commonroad.planning_problem_ids(args.scenario)
+    except ValueError:
+        return []  # ScenarioError: the conversion names the file and field
+
+
+def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None) -> int:
+    """Each planning problem driven by its own stack, in id order; the report `ProblemSetReport`'s layout (as
+    `fcp sim` writes it, without CommonRoad's verdict): each drive's report by its id. --plot and --record
+    write one file per problem, P.<id>.png and R.<id>.mcap."""
+    reports: dict[str, dict] = {}
+    for pid in ids:
+        one = argparse.Namespace(**{**vars(args), "planning_problem": pid})
+        print(f"planning problem {pid} ({len(reports) + 1} of {len(ids)})", flush=True)
+        plot, rec = (None if p is None else p.with_name(f"{p.stem}.{pid}{p.suffix}")
+                     for p in (Path(args.plot) if args.plot else None, record))
+        tmp = Path(tempfile.mkdtemp(prefix="fcp-run-problem-")) / "report.json"
+        try:
+            reports[str(pid)] = distributed_run(one, tmp, plot, rec)
+        finally:
+            shutil.rmtree(tmp.parent, ignore_errors=True)
+        print(summary_line(reports[str(pid)]))
+    passed = all(r["passed"] for r in reports.values())
+    first = reports[str(ids[0])]
+    strict_json.write(Path(args.report), {"scenario": first["scenario"], "passed": passed,
+                                          "planning_problems": reports, "commonroad": None})
+    return 0 if passed else 1
 
 
 def _warn_missing(report: dict) -> None:
