@@ -7,6 +7,7 @@ would otherwise be paid by every verb. Help without a verb (`fcp -h`) imports th
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import pkgutil
 import sys
@@ -20,6 +21,13 @@ VERBS = {
     "replay": "replay", "service": "runtime", "router": "runtime", "up": "runtime", "run": "runtime",
     "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap", "export": "export", "convert": "convert",
 }
+
+
+def add_prediction_flag(p: argparse.ArgumentParser) -> None:
+    """`--prediction cv|recorded` of the verbs that drive a scenario (sim, run, chaos)."""
+    p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
+                   help="cv: the moving obstacles predicted at constant velocity from each frame; recorded: along "
+                   "their given futures (a CommonRoad trajectory), as the reactive planner plans [%(default)s]")
 
 
 def fmt_num(value: float | None, fmt: str) -> str:

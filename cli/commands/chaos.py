@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.rests import AT_REST, car_passing_at_rest
-from cli.commands import UsageError, scenario_arg
+from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
 from common.transport import TransportError, ZenohSettings
@@ -43,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the recording (a restarted recorder writes L.1.mcap beside it; default: a temporary file)")
     p.add_argument("--seed", type=int, help="perception-noise seed")
     p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
+    add_prediction_flag(p)
     p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")
     p.add_argument("--namespace", default="ego", help="vehicle namespace")
     p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import zenoh
 
-from cli.commands import UsageError, fmt_num, scenario_arg
+from cli.commands import UsageError, add_prediction_flag, fmt_num, scenario_arg
 from common import strict_json, topics
 from common.codec import DecodeError, decode
 from common.messages import DiagnosticsMsg
@@ -77,9 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        f"(default {'1, watchable' if name != 'run' else 'none: as fast as the stages answer'})")
         p.add_argument("--seed", type=int, help="perception-noise seed")
         p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
-        p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
-                       help="cv: the moving obstacles predicted at constant velocity from each frame; recorded: "
-                       "along their given futures (a CommonRoad trajectory), sent with each frame [%(default)s]")
+        add_prediction_flag(p)
         p.add_argument("--planning-problem", type=int, metavar="ID",
                        help="CommonRoad scenario: the planning problem driven (default: the file's first)")
         p.add_argument("--endpoint", default="tcp/127.0.0.1:7447", help="where the supervisor's router listens")

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.baselines import PLANNERS, SAMPLING, make_planner
-from cli.commands import UsageError, fmt_num
+from cli.commands import UsageError, add_prediction_flag, fmt_num
 from common import strict_json
 from common.metrics import CommonRoadVerdict, ProblemSetReport, RunReport
 from common.plotting import plot_run
@@ -31,9 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner", default="fcp", choices=tuple(PLANNERS),
                    help="local path planner (everything else stays the same)")
     p.add_argument("--policy", help="decision policy (cost, risk, hysteresis)")
-    p.add_argument("--prediction", choices=("cv", "recorded"), default="cv",
-                   help="cv: the moving obstacles predicted at constant velocity from each frame; recorded: along "
-                   "their given futures (a CommonRoad trajectory), as the reactive planner plans [%(default)s]")
+    add_prediction_flag(p)
     p.add_argument("--seed", type=int, help="perception-noise seed (default: the scenario's)")
     p.add_argument("--planner-seed", type=int,
                    help=f"seed of a sampling planner ({', '.join(sorted(SAMPLING))}; default: --seed, else 0)")

@@ -75,7 +75,8 @@ def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path
     """No path for 2.2 s from t = 3.5 s (the containers test's SIGKILLed optimizer, back 1.1–2.2 s later), as
     the ego swerves round parked_1 with the oncoming car ahead: the tracker's minimal-risk stop follows the last
     path out of the oncoming car's band (it keeps its speed to where comfort braking rests it past the band, and
-    never speeds up), and the restarted optimizer (no warm start) plans on from where the car is. The wheel held
+    never speeds up; with the outage 8 s long it rests there, and the oncoming car passes it clear), and the
+    restarted optimizer (no warm start) plans on from where the car is. The wheel held
     where it was ran the car 0.26 m towards parked_2 (0.10 m from it), where no path cleared the margin again: it
     stood there to the time limit; a stop in place stood it in the oncoming car's band."""
     from runtime.closed_loop import ClosedLoopConfig, PathOutage, Restartable
@@ -89,6 +90,15 @@ def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path
     before = speed[np.searchsorted(t, 3.5)]
     out = (t > 3.5) & (t < 5.7)
     assert speed[out].max() <= before + 0.05  # it does not speed up on a stale path
-    assert speed[out].min() < before - 0.1  # and brakes towards the rest before the paths come back
     assert r.passed and not r.collision, (r.first_collision, r.completion_time)
     assert r.metrics.min_obstacle_distance > 0.3
+    # the same outage for 8 s: the stop it drives to is made, out of the band the oncoming car then passes through
+    from bench.rests import car_passing_at_rest
+
+    long = run_closed_loop(sc, Planner.for_scenario(sc), config=ClosedLoopConfig(path_outage=PathOutage(start=3.5,
+                                                                                                        duration=8.0)))
+    t, x, y, _, speed = (long.states[:, i] for i in range(5))
+    stood = (t > 3.5) & (t < 11.5) & (speed < 0.05)
+    assert stood.any() and speed[(t > 10.5) & (t < 11.5)].max() < 0.05  # at rest before the paths come back
+    assert car_passing_at_rest(sc, sc.seed, t[stood], x[stood], y[stood], speed[stood]) is None
+    assert not long.report.collision
