@@ -480,6 +480,16 @@ class PartitionMsg(WireModel):
         )
 
 
+class BoundsSettings(WireModel):
+    """The Boundary Generator's settings a corridor was built with (`services.bounds.config.BoundsConfig`'s fields):
+    the optimizer re-runs Algorithm 1 with them for the risk sides it holds, so it plans in the corridor bounds
+    meant, whatever `--config` the bounds service was given."""
+
+    road_margin: float = Field(ge=0, description="clearance from the road edges [m]")
+    ego_margin: float = Field(ge=0, description="extra clearance added to the ego half-width [m]")
+    longitudinal_dilation: bool = Field(description="obstacle bounds widened along s by the ego half-length")
+
+
 class CorridorMsg(WireModel):
     header: Header
     s: FloatArray = Field(description="knots s_k [m]")
@@ -491,6 +501,10 @@ class CorridorMsg(WireModel):
     partition_cycle: Count | None = Field(
         None, description="cycle of the Partition it was built from when not its own (bounds held the last "
         "partition of a silent governor); None: its own cycle, or none for a closed corridor"
+    )
+    bounds: BoundsSettings | None = Field(
+        None, description="the settings bounds built it with (the optimizer holds a risk side with them); None: "
+        "not sent (a log from before the field), the optimizer's own defaults"
     )
 
     @model_validator(mode="after")
@@ -506,10 +520,10 @@ class CorridorMsg(WireModel):
 
     @classmethod
     def from_corridor(cls, c: Corridor, header: Header, governor: str, epoch: int,
-                      partition_cycle: int | None = None) -> Self:
+                      partition_cycle: int | None = None, bounds: BoundsSettings | None = None) -> Self:
         return cls(
             header=header, s=c.s, d_lb=c.d_lb, d_ub=c.d_ub, blocked=np.asarray(c.blocked, dtype=bool).tolist(),
-            governor=governor, epoch=int(epoch), partition_cycle=partition_cycle,
+            governor=governor, epoch=int(epoch), partition_cycle=partition_cycle, bounds=bounds,
         )
 
     def to_corridor(self) -> Corridor:

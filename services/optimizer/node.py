@@ -78,7 +78,7 @@ class OptimizerNode:
             self.ego = msg.vehicle.to_vehicle()
             planner = PlannerConfig.for_vehicle(self.ego)
             self.config = with_overrides(planner.optimizer, self.overrides)
-            self.bounds = planner.bounds  # the clearance a risk obstacle held on its side gets
+            self.bounds = planner.bounds  # for a corridor that does not say which settings it was built with
             self.rt.config = self.config
             self.warm = WarmStart(self.config)
             self.warm.solver_for(self.ego, planner.perception.horizon, planner.perception.ds)  # built now, not in cycle 1
@@ -126,8 +126,9 @@ class OptimizerNode:
         scene = self.scenes[msg.header.cycle]
         t0 = time.perf_counter()
         clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
-        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, self.bounds,
-                                clock)
+        # Algorithm 1 for a held risk side with the settings bounds built this corridor with
+        bounds = self.bounds if msg.bounds is None else BoundsConfig(**msg.bounds.model_dump())
+        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, bounds, clock)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
