@@ -205,7 +205,8 @@ def _convert(cr: Any, problem: Any, p: Path, label: str, veh: VehicleType) -> Co
     speed0 = max(0.0, speed0 or 0.0)
     obstacles = _obstacles(cr, k0, ref, area, warn)
     goal, horizon = _goal(problem, ref, s0, k0, cr.dt, warn)
-    cruise = _cruise(goal, speed0, veh)
+    limit = _speed_limit(cr.lanelet_network, list(route.lanelet_ids))
+    cruise = _cruise(goal, speed0, veh, limit)
 
     right = [r for r in profile[1]]
     left = [v for v in profile[2]]
@@ -741,9 +742,33 @@ def _outline_points(shape: Shape, what: str) -> np.ndarray:
     return np.vstack(points)
 
 
-def _cruise(goal: dict[str, Any], speed0: float, veh: VehicleType) -> float:
-    """The desired speed: the start's (the traffic's), inside the goal's speed interval, at least 1 m/s."""
-    v = speed0 if speed0 > 1.0 else 8.0
+def _speed_limit(net: Any, lanelet_ids: Sequence[int]) -> float | None:
+    """The lowest speed limit [m/s] the map's signs set on the route's lanelets (a max-speed sign, of whatever
+    country; a 2018b lanelet's speedLimit reads as one); None when none of them has one."""
+    signs = {sign.traffic_sign_id: sign for sign in net.traffic_signs}
+    limits = []
+    for lid in lanelet_ids:
+        lanelet = net.find_lanelet_by_id(lid)
+        for sign_id in getattr(lanelet, "traffic_signs", None) or ():
+            sign = signs.get(sign_id)
+            for element in sign.traffic_sign_elements if sign is not None else ():
+                if getattr(element.traffic_sign_element_id, "name", "") != "MAX_SPEED":
+                    continue
+                for value in element.additional_values:
+                    try:
+                        v = float(value)
+                    except (TypeError, ValueError):
+                        continue
+                    if math.isfinite(v) and v > 0.0:
+                        limits.append(v)
+    return min(limits) if limits else None
+
+
+def _cruise(goal: dict[str, Any], speed0: float, veh: VehicleType, limit: float | None = None) -> float:
+    """The desired speed: the road's speed limit on the route (`_speed_limit`) where the map sets one — the
+    speed a driver keeps to on a free road, whatever the speed the file starts the ego at — else the start's
+    (the traffic's); inside the goal's speed interval, at least 1 m/s."""
+    v = limit if limit is not None else speed0 if speed0 > 1.0 else 8.0
     if "speed" in goal:
         v = min(max(v, goal["speed"]["lo"]), goal["speed"]["hi"]) if goal["speed"]["hi"] > 0 else v
     return float(min(max(v, 1.0), veh.max_speed, 100.0))

@@ -16,6 +16,7 @@ from commonroad.scenario.obstacle import DynamicObstacle, ObstacleType, StaticOb
 from commonroad.scenario.scenario import Scenario as CrScenario
 from commonroad.scenario.scenario import ScenarioID
 from commonroad.scenario.state import CustomState, InitialState
+from commonroad.scenario.traffic_sign import TrafficSign, TrafficSignElement, TrafficSignIDZamunda
 from commonroad.scenario.trajectory import Trajectory
 
 from tools import traffic_scenarios as ts
@@ -29,13 +30,19 @@ def _lanelet(lid: int, x0: float, x1: float, right: float, left: float, **adj) -
                    center_vertices=np.c_[x, np.full_like(x, 0.5 * (left + right))], lanelet_id=lid, **adj)
 
 
-def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0) -> None:
+def write_scenario(path, goal_x: float = 170.0, parked_x: float = 100.0,
+                   speed_limits: dict[int, float] | None = None) -> None:
     """Two lanes along x; the left one (1.75 ≤ y ≤ 5.25) ends at x = 100, so the road narrows there.
-    A parked car on the right lane, a car driving the left lane at 10 m/s, a pedestrian at the edge."""
+    A parked car on the right lane, a car driving the left lane at 10 m/s, a pedestrian at the edge.
+    `speed_limits`: a max-speed sign [m/s] on each lanelet named (1: the right lane, 2: the left)."""
     cr = CrScenario(dt=DT, scenario_id=ScenarioID(country_id="ZAM", map_name="Fcp", map_id=1))
     net = LaneletNetwork()
     net.add_lanelet(_lanelet(1, 0.0, 200.0, -1.75, 1.75, adjacent_left=2, adjacent_left_same_direction=True))
     net.add_lanelet(_lanelet(2, 0.0, 100.0, 1.75, 5.25, adjacent_right=1, adjacent_right_same_direction=True))
+    for k, (lid, limit) in enumerate(sorted((speed_limits or {}).items())):
+        sign = TrafficSign(900 + k, [TrafficSignElement(TrafficSignIDZamunda.MAX_SPEED, [str(limit)])], {lid},
+                           np.array([1.0, -2.0 if lid == 1 else 6.0]))
+        net.add_traffic_sign(sign, {lid})
     cr.add_objects(net)
     cr.add_objects(StaticObstacle(
         obstacle_id=cr.generate_object_id(), obstacle_type=ObstacleType.PARKED_VEHICLE,

@@ -71,6 +71,18 @@ def test_the_known_road_obstacles_and_goal_convert(small):
     assert conv.warnings == []
 
 
+def test_the_cruise_speed_is_the_routes_lowest_speed_limit_where_the_map_sets_one(tmp_path):
+    # the ego starts at 8 m/s; a sign on its lane (the route) sets 14 m/s and one on the lane beside it 5 m/s: the
+    # driver keeps to its own lane's limit, not to the start's speed nor to a limit the route does not take
+    path = tmp_path / "ZAM_FcpLimit-1_1_T-1.xml"
+    write_scenario(path, speed_limits={1: 14.0, 2: 5.0})
+    sc = commonroad.convert(path).scenario
+    assert (sc.ego.start.speed, sc.ego.cruise_speed) == (8.0, 14.0)
+    # no sign on the route: the start's speed (the traffic's), as before
+    write_scenario(path, speed_limits={2: 5.0})
+    assert commonroad.convert(path).scenario.ego.cruise_speed == 8.0
+
+
 def test_a_sharp_corner_of_the_lane_centre_is_rounded_and_the_road_stops_short_of_the_bends_centre(tmp_path):
     # a centre line that turns through 90° in one vertex (radius 0) as real maps' lanelets do where a lane
     # widens: followed as it is, the inside of the corner has no single (s, d), and the ego, seen beside a car
