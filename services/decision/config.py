@@ -55,6 +55,16 @@ class DecisionConfig(BaseModel):
         "proposed this long, while the ego could still stop before the obstacle after waiting it out; one noisy "
         "frame, before the static smoother has settled, does not flip a side [s]"
     )
+    evasive_lateral_accel: float = Field(
+        6.0, gt=0, description="a first decision with no side drivable at switch_lateral_accel, ahead of an obstacle "
+        "the ego cannot stop short of at stop_decel, may take a side drivable at the lateral acceleration the stop "
+        "would need (v²/(2·room)), up to this: a swerve no harsher than the stop; below tyre friction (about 9 m/s²) "
+        "[m/s²]"
+    )
+    follower_range: float = Field(
+        60.0, gt=0, description="a car behind the ego in its lane up to this far (its front to the ego's rear) "
+        "counts as following it (`evasive_lateral_accel`) [m]"
+    )
     stop_decel: float = Field(
         2.0, gt=0, description="a side already taken whose gap closes becomes BLOCKED (stop short) only while the "
         "ego can still stop before the obstacle at this deceleration, v²/(2a); later it keeps the side and "
@@ -86,5 +96,5 @@ class DecisionConfig(BaseModel):
         the metre-valued ones. Time stays unscaled, so a lateral acceleration scales with k.
         """
         scaled = ("gap_margin", "kept_gap_margin", "hysteresis_margin", "switch_margin", "switch_lateral_accel",
-                  "stop_decel", "association_gate")
+                  "evasive_lateral_accel", "follower_range", "stop_decel", "association_gate")
         return self.model_copy(update={name: getattr(self, name) * k for name in scaled})

@@ -68,11 +68,13 @@ class Memory:
     seen: float = 0.0  # time last seen [s]
 
 
-def switch_curvature(ego: Vehicle, speed: float, config: DecisionConfig) -> float:
-    """κ a side change may use: a share of the steering limit, and a_lat/v² at the ego's speed [1/m]."""
+def switch_curvature(ego: Vehicle, speed: float, config: DecisionConfig, lateral_accel: float | None = None) -> float:
+    """κ a side change may use: a share of the steering limit, and a_lat/v² at the ego's speed [1/m] (a_lat:
+    `lateral_accel` [m/s²], default switch_lateral_accel)."""
     kappa_max = math.tan(ego.max_steer) / (ego.lf + ego.lr)
     v = max(abs(speed), _MIN_SPEED)
-    return min(config.switch_curvature_fraction * kappa_max, config.switch_lateral_accel / (v * v))
+    a_lat = config.switch_lateral_accel if lateral_accel is None else lateral_accel
+    return min(config.switch_curvature_fraction * kappa_max, a_lat / (v * v))
 
 
 def lateral_offset(gap: Gap, ego: Vehicle, d: float) -> float:
@@ -81,8 +83,10 @@ def lateral_offset(gap: Gap, ego: Vehicle, d: float) -> float:
     return min(max(d, lo), hi) - d if lo <= hi else math.nan
 
 
-def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: Vehicle, config: DecisionConfig) -> bool:
-    """Whether the ego can still be inside `gap` when its front reaches s_min (S-manoeuvre bound)."""
+def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: Vehicle, config: DecisionConfig,
+             lateral_accel: float | None = None) -> bool:
+    """Whether the ego can still be inside `gap` when its front reaches s_min (S-manoeuvre bound; the curvature
+    `switch_curvature` at `lateral_accel`)."""
     if not gap.fits:
         return False
     dd = lateral_offset(gap, ego, state.d)
@@ -92,7 +96,7 @@ def drivable(gap: Gap, s_min: float, state: EgoFrenet, ego: Vehicle, config: Dec
     if not ds > 0.0:
         return False
     towards = math.tan(state.phi) * math.copysign(1.0, dd)  # heading already pointing at the gap helps
-    reach = switch_curvature(ego, state.speed, config) * ds * ds / 4.0 + ds * towards
+    reach = switch_curvature(ego, state.speed, config, lateral_accel) * ds * ds / 4.0 + ds * towards
     return abs(dd) <= reach
 
 
@@ -104,6 +108,7 @@ class SideKeeper:
         self.config = config
         self.ego = ego
         self.memory: dict[str, Memory] = {}
+        self._followed = False  # this cycle: a car follows the ego in its lane (`_follower`)
 
     def reset(self) -> None:
         """Forget every remembered obstacle."""
@@ -144,6 +149,7 @@ class SideKeeper:
     def partition(self, scene: FrenetScene, now: float) -> Partition:
         """One cycle's partition at time `now` [s] (any clock, used only for forgetting)."""
         self._associate(scene, now)
+        self._followed = self._follower(scene)
         held = {oid: m.side for oid, m in self.memory.items() if m.side is not None}
         # a blocked obstacle's held gap reopens only with the full margin (two thresholds, no chatter)
         gaps = find_gaps(scene, self.ego, self.config,
@@ -226,12 +232,40 @@ class SideKeeper:
 
     def _too_late(self, gaps: Gaps, state: EgoFrenet) -> Side:
         """No side drivable for a first decision: alongside or past the obstacle the ego is where it is
-        (the fitting gap nearest its d); ahead of it, BLOCKED."""
-        if gaps.s_min - state.s - 0.5 * self.ego.length > 0.0:
-            return Side.BLOCKED
+        (the fitting gap nearest its d); ahead of it, BLOCKED — unless stopping short needs more than stop_decel:
+        then a side drivable at the lateral acceleration the stop would need (up to evasive_lateral_accel) is
+        taken, the swerve being no harsher than the stop; with a car following in the ego's lane (`followed`) a
+        side drivable at evasive_lateral_accel is taken rather than a stop in front of it (a car behind may not
+        stop for it: CommonRoad's recorded traffic does not react)."""
+        room = gaps.s_min - state.s - 0.5 * self.ego.length
+        if room > 0.0:
+            followed = self._followed
+            if self._can_stop_before(gaps, state) and not followed:
+                return Side.BLOCKED
+            stop = state.speed * state.speed / (2.0 * room)
+            stop = self.config.evasive_lateral_accel if followed else min(stop, self.config.evasive_lateral_accel)
+            reachable = [(abs(lateral_offset(gap_for(gaps, side), self.ego, state.d)), side) for side in _PASSING
+                         if drivable(gap_for(gaps, side), gaps.s_min, state, self.ego, self.config, stop)]
+            return min(reachable)[1] if reachable else Side.BLOCKED
         fitting = [(abs(lateral_offset(gap_for(gaps, side), self.ego, state.d)), side) for side in _PASSING
                    if gap_for(gaps, side).fits]
         return min(fitting)[1] if fitting else Side.BLOCKED
+
+    def _follower(self, scene: FrenetScene) -> bool:
+        """A moving obstacle behind the ego within `follower_range`, coming its way (ṡ > 1 m/s) with its body
+        across from the ego's (half-widths, no clearance): a car that would run into the ego stopping in its lane."""
+        ego = scene.ego
+        for o in scene.dynamic:
+            if not o.dynamic or o.vs <= 1.0:
+                continue
+            s_max = float(o.points[:, 0].max())
+            behind = ego.s - 0.5 * self.ego.length
+            if not (s_max < behind and behind - s_max <= self.config.follower_range):
+                continue
+            d_lo, d_hi = float(o.points[:, 1].min()), float(o.points[:, 1].max())
+            if d_lo < ego.d + 0.5 * self.ego.width and d_hi > ego.d - 0.5 * self.ego.width:
+                return True
+        return False
 
     def _associate(self, scene: FrenetScene, now: float) -> None:
         """Match the scene's static obstacles to the memory (by id, else nearest within the gate)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -294,3 +296,39 @@ def test_a_side_already_held_is_not_replaced_by_another_governors_corridor():
     gov.adopt(STUCK, corridor_over(-2.4, -1.1), now=0.0)
     assert gov.adopt(STUCK, corridor_over(2.1, 5.0), now=0.1) == {}
     assert side(gov.partition(STUCK, now=0.2)) is not Side.LOWER
+
+
+# -- a first decision that cannot stop short in comfort ------------------------------------------
+def _follower(d: float, s: float = -15.0) -> FrenetObstacle:
+    """A car 4.5 m long coming up behind at 10 m/s, its centre at (s, d)."""
+    return replace(box("f", s - 2.25, s + 2.25, d - 0.9, d + 0.9), dynamic=True, speed=10.0, vs=10.0)
+
+
+def test_a_swerve_no_harsher_than_the_stop_it_replaces_is_taken():
+    # at 12 m/s, 20 m from a car whose free side (above it: LOWER) needs 2.4 m to the left: the comfort
+    # S-manoeuvre (3 m/s²) reaches 2.08 m, but the stop short would take 3.6 m/s², and at 3.6 m/s² the swerve reaches 2.5 m: it is made
+    frame = scene(box("o", 22.25, 28.25, -2.5, 1.5), speed=12.0)
+    assert not drivable(find_gaps(frame, EGO, CFG)["o"].above, 22.25, frame.ego, EGO, CFG)
+    assert side(keeper("cost").partition(frame, now=0.0)) is Side.LOWER
+    # 2.9 m to go: out of the stop's reach (room/8 = 2.5 m at any speed), the ego stops short
+    narrow = scene(box("o", 22.25, 28.25, -2.5, 2.0), speed=12.0)
+    assert side(keeper("cost").partition(narrow, now=0.0)) is Side.BLOCKED
+    # where a comfortable stop (stop_decel: 16 m from 8 m/s, 17 m left) is still possible it is made
+    slow = scene(box("o", 19.25, 25.25, -2.5, 2.0), speed=8.0, ego_d=-1.6)
+    assert side(keeper("cost").partition(slow, now=0.0)) is Side.BLOCKED
+
+
+def test_with_a_car_following_in_its_lane_the_ego_swerves_at_the_evasive_limit_rather_than_stop_in_front_of_it():
+    parked = box("o", 22.25, 28.25, -2.5, 2.0)  # 2.9 m to the free side: a stop short without a follower
+    alone = scene(parked, speed=12.0)
+    followed = replace(alone, dynamic=(_follower(d=0.0),))
+    beside = replace(alone, dynamic=(_follower(d=-3.5),))  # behind, in no lane of the ego's
+    assert side(keeper("cost").partition(alone, now=0.0)) is Side.BLOCKED
+    assert side(keeper("cost").partition(followed, now=0.0)) is Side.LOWER  # 6 m/s² reach 4.2 m
+    assert side(keeper("cost").partition(beside, now=0.0)) is Side.BLOCKED
+    # a comfortable stop is no longer made in front of it either, where the swerve is drivable (4.5 m to go at
+    # 8 m/s, 17 m from the car: 3.4 m in comfort, 6.8 m at 6 m/s²)
+    slow = scene(box("o", 19.25, 25.25, -2.5, 2.0), speed=8.0, ego_d=-1.6)
+    assert side(keeper("cost").partition(slow, now=0.0)) is Side.BLOCKED
+    slow = replace(slow, dynamic=(_follower(d=-1.6),))
+    assert side(keeper("cost").partition(slow, now=0.0)) is Side.LOWER
