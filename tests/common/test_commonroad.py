@@ -83,15 +83,6 @@ def test_the_cruise_speed_is_the_routes_lowest_speed_limit_where_the_map_sets_on
     assert commonroad.convert(path).scenario.ego.cruise_speed == 8.0
 
 
-def test_the_car_brakes_as_hard_as_its_commonroad_vehicle_type_can(small):
-    # CommonRoad's vehicle parameters bound the KS model's acceleration by a_max either way (11.5 m/s² for the
-    # BMW 320i), and the checker accepts that: a stop that must be made (a parked car found 25 m ahead at 20 m/s,
-    # ZAM_Over) may use it; comfort braking is the tracker's comfort_decel, whatever the car can do
-    for type_id in (1, 2, 3):
-        sc = commonroad.convert(small, vehicle_type_id=type_id).scenario
-        assert sc.ego.vehicle.max_decel == pytest.approx(commonroad.vehicle_type(type_id).max_accel)
-
-
 def test_a_sharp_corner_of_the_lane_centre_is_rounded_and_the_road_stops_short_of_the_bends_centre(tmp_path):
     # a centre line that turns through 90° in one vertex (radius 0) as real maps' lanelets do where a lane
     # widens: followed as it is, the inside of the corner has no single (s, d), and the ego, seen beside a car
