@@ -41,9 +41,13 @@ _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows and of the curvature 
 # The curvature rows are exact penalties of weight 1/(2·give), give = _ROW_GIVE·Δs² [rad·m per unit of multiplier]
 # to start with (soft: a stiff one makes the active set of the boxes on u thrash), tightened by _ROW_TIGHTEN (with
 # inputs at their boxes _ROW_TIGHTEN_BOXED) while a
-# converged point leaves a row by more than a tenth of the room κ_max − κ_lim, down to _ROW_GIVE_MIN·Δs²
+# converged point leaves a row by more than a tenth of the room κ_max − κ_lim, down to _ROW_GIVE_MIN·Δs².
+# A row left at a converged point is one the corridor's slack (λ_α) pulls against: its excess shrinks far more slowly
+# than the give (×0.27 for ×10⁻³ in a SLACKED cycle of stalled_centre), so a tightening is a large one, 10⁻⁶: one
+# re-convergence of 2–3 iterations where steps of 10⁻³ took two (10–13 iterations a cycle); with inputs at their
+# boxes a step of 10⁻³ already makes their active set thrash (test_curvature_limit_active_same_path)
 _ROW_GIVE = 1e-3
-_ROW_TIGHTEN = 1e-3
+_ROW_TIGHTEN = 1e-6
 _ROW_TIGHTEN_BOXED = 1e-2
 _ROW_GIVE_MIN = 1e-11
 _STALL, _STALL_GAIN = 1000000, 1e-5  # a run whose merit fell by less than this share over that many iterations has stalled
