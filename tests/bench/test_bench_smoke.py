@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def fcp(*argv: str, timeout: float = 120.0, env: dict[str, str] | None = None) -> dict:
     done = subprocess.run([sys.executable, "-m", "cli.main", *argv], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT, env=env)
+                          timeout=timeout, cwd=ROOT, env=env, check=False)
     assert done.returncode == 0, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -63,7 +63,7 @@ def test_optimizer_bench_json(tmp_path):
 
 def test_optimizer_bench_rejects_unknown_solver():
     done = subprocess.run([sys.executable, "-m", "cli.main", "bench", "optimizer", "--n", "1", "--solvers", "nope"],
-                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+                          capture_output=True, text=True, timeout=60, cwd=ROOT, check=False)
     assert done.returncode == 2 and "unknown solvers" in done.stderr
 
 

@@ -73,9 +73,9 @@ def test_an_invalid_fcp_solution_is_explained_in_one_line(tmp_path):
 
 
 def test_a_goal_reached_by_an_infeasible_trajectory_is_not_a_feasible_goal():
-    row = dict(scenario="S.xml", solution="S.sol.xml", max_abs_jerk=0.0, steps=10, cycles=10, plan_ms_p50=1.0, plan_ms_max=1.0,
-               valid=False, goal_reached=True, collision=False, off_road=False, cost=1.0, cost_function="JB1",
-               message="")
+    row = {"scenario": "S.xml", "solution": "S.sol.xml", "max_abs_jerk": 0.0, "steps": 10, "cycles": 10, "plan_ms_p50": 1.0, "plan_ms_max": 1.0,
+               "valid": False, "goal_reached": True, "collision": False, "off_road": False, "cost": 1.0, "cost_function": "JB1",
+               "message": ""}
     rows = [bench_cr.Row(planner="reactive", feasible=False, **row), bench_cr.Row(planner="fcp", feasible=True, **row)]
     summary = {s.planner: s for s in bench_cr.summarize(rows, {("fcp", "recorded"): [1.0],
                                                               ("reactive", "recorded"): [9.0]}, 1)}

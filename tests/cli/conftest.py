@@ -41,7 +41,7 @@ def recorded_run(tmp_path_factory) -> RecordedRun:
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
          str(report), "--endpoint", f"tcp/127.0.0.1:{_free_port()}",
          "--log-dir", str(tmp / "logs")],
-        capture_output=True, text=True, cwd=ROOT, timeout=300,
+        capture_output=True, text=True, cwd=ROOT, timeout=300, check=False,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return RecordedRun(log, report, float(scenario["perception"]["rate_hz"]), 55.0)

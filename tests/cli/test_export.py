@@ -33,7 +33,7 @@ from services.recorder.log import LogWriter
 from services.vehicle_bridge.sim import World
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "services" / "recorder"))
-from foxglove_rules import decode_log, json_schema_problems  # noqa: E402
+from foxglove_rules import decode_log, json_schema_problems
 
 ROOT = Path(__file__).parents[2]
 T0 = 1_700_000_000_000_000_000

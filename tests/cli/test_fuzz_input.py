@@ -220,7 +220,7 @@ END_TO_END = {
 def test_bad_scenarios_exit_2_with_one_line_in_a_real_process(name, tmp_path):
     f = _write(tmp_path, END_TO_END[name])
     proc = subprocess.run([sys.executable, "-m", "cli.main", "plan", "--scenario", str(f)], capture_output=True,
-                          text=True, cwd=ROOT, timeout=TIME_BOUND)
+                          text=True, cwd=ROOT, timeout=TIME_BOUND, check=False)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -381,7 +381,7 @@ def test_bad_service_config_in_a_real_process(tmp_path):
     f.write_text('{"ds": -1}')
     proc = subprocess.run([sys.executable, "-m", "cli.main", "service", "bounds", "--config", str(f),
                            "--connect", "tcp/127.0.0.1:9"], capture_output=True, text=True, cwd=ROOT,
-                          timeout=TIME_BOUND)
+                          timeout=TIME_BOUND, check=False)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip().splitlines()

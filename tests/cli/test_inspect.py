@@ -62,7 +62,7 @@ def log_file(tmp_path_factory) -> Path:
 
 def _inspect(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "cli.main", "inspect", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, check=False)
 
 
 def test_inspect_json_counts_rates_cycles_and_latency(log_file, tmp_path):
@@ -120,7 +120,7 @@ def test_inspect_and_replay_name_a_byte_changed_outside_the_chunks(log_file, tmp
     assert proc.stderr.startswith(f"fcp: warning: {bad}: damaged log: the data section's CRC fails"), proc.stderr
     assert json.loads(proc.stdout)["messages"] == summarize(read_log(log_file)).messages
     replay = subprocess.run([sys.executable, "-m", "cli.main", "replay", str(bad), "--stage", "optimizer", "--json"],
-                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+                            cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
     assert f"fcp: warning: {bad}: damaged log: the data section's CRC fails" in replay.stderr, replay.stderr
 
 

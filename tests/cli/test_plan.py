@@ -15,7 +15,7 @@ STOPS_SHORT = {"stalled_centre"}  # its nominal gap (2.1 m for a 1.8 m car) is u
 
 def fcp(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "cli.main", *args], capture_output=True, text=True, cwd=ROOT,
-                          timeout=120)
+                          timeout=120, check=False)
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)

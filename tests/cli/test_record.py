@@ -22,7 +22,7 @@ from services.recorder.summary import recorded_counts
 
 ROOT = Path(__file__).parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "services" / "recorder"))
-from schema_reader import plain, read_payload  # noqa: E402
+from schema_reader import plain, read_payload
 
 STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker", "vehicle_bridge")
 
@@ -70,7 +70,7 @@ def test_fcp_record_records_until_sigint(zenoh_endpoint, wait_for, tmp_path):
 
 def test_fcp_record_rejects_a_missing_folder(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "cli.main", "record", str(tmp_path / "no" / "L.mcap")],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+                          cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "does not exist" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
@@ -109,7 +109,7 @@ def test_run_record_has_every_published_message_at_50_hz(tmp_path, recorded_all_
         [sys.executable, "-m", "cli.main", "run", "--scenario", str(sc), "--record", str(log), "--report",
          str(report), "--endpoint", f"tcp/127.0.0.1:{free_port()}",
          "--log-dir", str(tmp_path / "logs")],
-        capture_output=True, text=True, cwd=ROOT, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path / "tmp")},
+        capture_output=True, text=True, cwd=ROOT, timeout=300, env={**os.environ, "TMPDIR": str(tmp_path / "tmp")}, check=False,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert list((tmp_path / "tmp").iterdir()) == []  # the run's temporary folder (the bridge's report) went with it

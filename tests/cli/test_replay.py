@@ -21,7 +21,7 @@ from common.transport import ServiceRuntime, ZenohSettings
 from services.recorder.log import read_log
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "services"))
-from node_helpers import TIMEOUT, Node  # noqa: E402
+from node_helpers import TIMEOUT, Node
 
 ROOT = Path(__file__).parents[2]
 pytestmark = pytest.mark.integration
@@ -111,7 +111,7 @@ def test_publish_drives_a_live_stage_with_the_logged_inputs(run_log, zenoh_endpo
             proc = subprocess.run(
                 [sys.executable, "-m", "cli.main", "replay", str(run_log), "--publish", "--stage", "bounds",
                  "--speed", "3", "--connect", zenoh_endpoint, "--namespace", ns],
-                capture_output=True, text=True, cwd=ROOT, timeout=120)
+                capture_output=True, text=True, cwd=ROOT, timeout=120, check=False)
             assert proc.returncode == 0, proc.stderr
             assert "without the bounds outputs" in proc.stdout
             wait_for(lambda: len(got) >= len(recorded) // 2, timeout=TIMEOUT, what="corridors from the live node")

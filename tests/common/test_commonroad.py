@@ -18,8 +18,14 @@ pytest.importorskip("commonroad_dc")
 from commonroad.common.solution import CommonRoadSolutionReader, VehicleModel, VehicleType
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import (DT, write_corner_scenario, write_cut_in_scenario, write_late_window_scenario,
-                                write_merge_scenario, write_scenario)
+from commonroad_helpers import (
+    DT,
+    write_corner_scenario,
+    write_cut_in_scenario,
+    write_late_window_scenario,
+    write_merge_scenario,
+    write_scenario,
+)
 
 from cli.main import main
 from common import commonroad
@@ -167,7 +173,7 @@ def test_the_drive_ends_on_a_time_step_of_the_scenario_with_a_state_in_the_goal(
     t_end = float(outcome.states[-1, 0])
     assert t_end / DT == pytest.approx(round(t_end / DT), abs=1e-6), t_end
     last = commonroad.ks_states(sc, outcome.states)[-1]
-    cr, problems = commonroad.read(xml)
+    _cr, problems = commonroad.read(xml)
     (problem,) = problems.planning_problem_dict.values()
     assert problem.goal.is_reached(last), (last.position, last.time_step)
 

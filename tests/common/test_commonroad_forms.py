@@ -390,7 +390,7 @@ def test_the_recorded_futures_foresee_a_cut_in_the_constant_velocity_prediction_
     # at constant velocity the car's lane change shows only over frames: the ego closes to half a metre of it;
     # told the car's future, it keeps more than 2 m
     cv, oracle = (reports[p].metrics.min_obstacle_distance for p in ("cv", "recorded"))
-    assert cv < 1.0 < 2.0 < oracle, (cv, oracle)
+    assert cv < 1.0 and oracle > 2.0, (cv, oracle)
 
 
 def _free_port() -> int:

@@ -68,7 +68,7 @@ def test_heading_curvature_and_heading_changes_on_a_straight_line():
 
 
 def test_heading_changes_sum_to_the_turn():
-    sc = load_scenario([p for p in SCENARIOS if p.stem == "curved_road"][0])
+    sc = load_scenario(next(p for p in SCENARIOS if p.stem == "curved_road"))
     ref = ReferencePath(sc.reference_path.waypoints)
     s = np.arange(0.0, ref.length + 1e-9, 1.0)
     assert np.sum(ref.heading_changes(s)) == pytest.approx(np.pi / 2, abs=1e-3)

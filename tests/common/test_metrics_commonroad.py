@@ -24,18 +24,18 @@ import pytest
 pytest.importorskip("commonroad")
 pytest.importorskip("commonroad_dc")
 
-import commonroad_dc.pycrcc as pycrcc  # noqa: E402
-from commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch import (  # noqa: E402
+from commonroad_dc import pycrcc
+from commonroad_dc.collision.collision_detection.pycrcc_collision_dispatch import (
     create_collision_checker,
 )
 
-from bench.baselines import make_planner  # noqa: E402
-from common import commonroad  # noqa: E402
-from common.frenet import ReferencePath  # noqa: E402
-from common.geometry import box_corners, convex_overlaps  # noqa: E402
-from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate  # noqa: E402
-from runtime.closed_loop import run_closed_loop  # noqa: E402
-from services.vehicle_bridge.sim import World  # noqa: E402
+from bench.baselines import make_planner
+from common import commonroad
+from common.frenet import ReferencePath
+from common.geometry import box_corners, convex_overlaps
+from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
+from runtime.closed_loop import run_closed_loop
+from services.vehicle_bridge.sim import World
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "commonroad"
 FILES = sorted(SHARED.glob("*.xml"))

@@ -134,7 +134,7 @@ def test_malformed_payloads_are_counted_reported_and_survived(zenoh_settings, wa
                 t0 = time.monotonic()
                 for i, payload in enumerate(bad, start=1):
                     raw.put(payload)
-                    wait_for(lambda: rx.diagnostics().rejected == i, what=f"rejection {i}")
+                    wait_for(lambda i=i: rx.diagnostics().rejected == i, what=f"rejection {i}")
                 elapsed = time.monotonic() - t0
             pub.put(cmd(cycle=7))
             wait_for(lambda: got, what="the good message after the bad ones")

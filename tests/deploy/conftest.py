@@ -53,7 +53,7 @@ class Deploy:
     def compose_cli() -> list[str]:
         """`docker compose` where the plugin exists, else `docker-compose`; fails with the install hint."""
         if shutil.which("docker"):
-            probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=30)
+            probe = subprocess.run(["docker", "compose", "version"], capture_output=True, text=True, timeout=30, check=False)
             if probe.returncode == 0:
                 return ["docker", "compose"]
         if shutil.which("docker-compose"):
@@ -65,7 +65,7 @@ class Deploy:
         cmd = ["bash", str(DEPLOY / "make-certs.sh"), "--out", str(out), "--days", "2"]
         for san in sans:
             cmd += ["--san", san]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
         assert proc.returncode == 0, proc.stderr
         return out
 

@@ -40,7 +40,7 @@ def compose_config(cli: list[str], *files: Path, profiles: tuple[str, ...] = ())
     for p in profiles:
         cmd += ["--profile", p]
     proc = subprocess.run([*cmd, "config"], capture_output=True, text=True, timeout=60, cwd=DEPLOY,
-                          env={"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": str(DEPLOY)})
+                          env={"PATH": "/usr/local/bin:/usr/bin:/bin", "HOME": str(DEPLOY)}, check=False)
     assert proc.returncode == 0, proc.stderr
     return yaml.safe_load(proc.stdout)
 
@@ -80,7 +80,7 @@ def test_compose_files_validate_with_the_compose_cli(deploy):
         cmd = deploy.compose_cli()
         for f in files:
             cmd += ["-f", str(f)]
-        proc = subprocess.run([*cmd, "config", "-q"], capture_output=True, text=True, timeout=60, cwd=DEPLOY)
+        proc = subprocess.run([*cmd, "config", "-q"], capture_output=True, text=True, timeout=60, cwd=DEPLOY, check=False)
         assert proc.returncode == 0, f"{' '.join(cmd)} config: {proc.stderr}"
 
 
@@ -252,20 +252,20 @@ def test_image_is_pinned_and_runs_as_a_non_root_user(plain):
 
 
 def test_no_private_key_is_committed_and_generated_certs_are_ignored(certs):
-    tracked = subprocess.run(["git", "ls-files", "deploy"], capture_output=True, text=True, cwd=ROOT).stdout.split()
+    tracked = subprocess.run(["git", "ls-files", "deploy"], capture_output=True, text=True, cwd=ROOT, check=False).stdout.split()
     for path in tracked:
         assert "PRIVATE KEY" not in (ROOT / path).read_text(errors="replace"), path
     probe = DEPLOY / "certs" / "tracker" / "key.pem"
-    ignored = subprocess.run(["git", "check-ignore", "-q", str(probe)], cwd=ROOT)
+    ignored = subprocess.run(["git", "check-ignore", "-q", str(probe)], cwd=ROOT, check=False)
     assert ignored.returncode == 0, "deploy/certs/ is not git-ignored"
     # what make-certs.sh wrote: keys private to the user, every identity of the ACL, chained to the CA
     for name in ("router", *FCP_SERVICES, "operator"):
         assert (certs / name / "key.pem").stat().st_mode & 0o077 == 0, name
         verify = subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), str(certs / name / "cert.pem")],
-                                capture_output=True, text=True)
+                                capture_output=True, text=True, check=False)
         assert verify.returncode == 0, verify.stdout + verify.stderr
     subject = subprocess.run(["openssl", "x509", "-in", str(certs / "tracker" / "cert.pem"), "-noout", "-subject"],
-                             capture_output=True, text=True).stdout
+                             capture_output=True, text=True, check=False).stdout
     assert "CN = tracker" in subject or "CN=tracker" in subject
 
 
@@ -279,7 +279,7 @@ def test_status_service_filter_is_the_healthcheck(zenoh_endpoint, wait_for):
     def status(name: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "cli.main", "status", "--service", name, "--json",
                                "--connect", zenoh_endpoint, "--namespace", ns, "--timeout", "2"],
-                              capture_output=True, text=True, cwd=ROOT, timeout=60)
+                              capture_output=True, text=True, cwd=ROOT, timeout=60, check=False)
 
     with ServiceRuntime("tracker", settings, instance="t1") as rt:
         rt.start()

@@ -61,7 +61,7 @@ PROBE = textwrap.dedent("""
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
+    proc = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20, check=False)
     if check and proc.returncode != 0:
         raise RuntimeError(f"ip {' '.join(args)}: {proc.stderr.strip()}")
     return proc
@@ -103,7 +103,7 @@ class Hosts:
 
     def listeners(self, host: str) -> list[str]:
         out = subprocess.run(["ip", "netns", "exec", self.ns(host), "ss", "-Hltnu"], capture_output=True,
-                             text=True, timeout=20).stdout
+                             text=True, timeout=20, check=False).stdout
         return [line.split()[4] for line in out.splitlines() if line.strip()]
 
     def remove(self) -> None:

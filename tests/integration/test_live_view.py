@@ -45,7 +45,7 @@ pytestmark = pytest.mark.integration
 ROOT = Path(__file__).parents[2]
 CLIENT = Path(__file__).parent / "viewer_client"
 sys.path.insert(0, str(ROOT / "tests" / "services" / "recorder"))
-from foxglove_rules import protobuf_class  # noqa: E402
+from foxglove_rules import protobuf_class
 
 SCENARIO = ROOT / "scenarios" / "pedestrians.json"
 WINDOW_CYCLES = 30  # cycles both clients see in full before anything is changed

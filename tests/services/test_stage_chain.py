@@ -10,7 +10,7 @@ from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from node_helpers import Harness, Node, scenario_inputs  # noqa: E402
+from node_helpers import Harness, Node, scenario_inputs
 
 pytestmark = pytest.mark.integration
 

@@ -8,6 +8,7 @@ import pytest
 
 from common.codec import DecodeError, decode
 from common.messages import CommandMsg
+from services.recorder.flags import numbered
 from tools.chaos import (
     CommandEvent,
     Fault,
@@ -22,7 +23,6 @@ from tools.chaos import (
     rest_spells,
     stop_latency_ms,
 )
-from services.recorder.flags import numbered
 
 MS = 1_000_000
 

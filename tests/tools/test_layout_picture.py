@@ -20,7 +20,7 @@ from services.recorder.log import LogWriter
 from tools.layout_picture import LAYOUT, panels, picture
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "services"))
-from node_helpers import scenario_inputs  # noqa: E402
+from node_helpers import scenario_inputs
 
 
 def test_the_mosaic_is_cut_into_panels_that_tile_the_figure():

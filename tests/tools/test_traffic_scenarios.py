@@ -8,8 +8,8 @@ import pytest
 
 pytest.importorskip("commonroad")
 
-from common import commonroad  # noqa: E402
-from tools import traffic_scenarios  # noqa: E402
+from common import commonroad
+from tools import traffic_scenarios
 
 
 def test_the_families_are_written_and_read_back_by_commonroad(tmp_path):

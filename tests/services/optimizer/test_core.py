@@ -29,8 +29,6 @@ from common.model import (
 )
 from common.scenario import Vehicle, load_scenario
 from services.optimizer.config import OptimizerConfig
-from services.perception_proc.config import PerceptionConfig
-from services.perception_proc.core import process
 from services.optimizer.core import (
     SLACK_TOL,
     IpoptPathSolver,
@@ -41,6 +39,8 @@ from services.optimizer.core import (
     risk_rows,
     to_map,
 )
+from services.perception_proc.config import PerceptionConfig
+from services.perception_proc.core import process
 
 SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)

@@ -6,8 +6,6 @@ from pathlib import Path as FilePath
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from common.frenet import ReferencePath
 from common.model import Corridor, EgoFrenet, PathStatus
@@ -173,7 +171,7 @@ def test_unreachable_corridor_is_a_fallback_stopped_where_it_leaves_the_corridor
     assert sol.status is ref.status is PathStatus.FALLBACK and sol.message.startswith("converged")
     assert sol.stop_s == ref.stop_s == 1.0 and "leaves the corridor" in sol.message
     assert sol.cost <= ref.cost * (1 + 1e-6)
-    d, phi = rollout(0.0, 0.0, sol.u, DS, CAR.lr)
+    d, _phi = rollout(0.0, 0.0, sol.u, DS, CAR.lr)
     np.testing.assert_allclose(d, sol.d, atol=1e-6)  # a path the car can drive, in the corridor from s = 5 m on
     assert np.all(sol.d[5:] >= 3.0 - 1e-4)
 

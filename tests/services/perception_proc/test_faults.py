@@ -10,8 +10,8 @@ import numpy as np
 from common.frenet import ReferencePath
 from common.model import EgoState, ObjectKind, PerceivedObject, RoadLimits
 from common.scenario import load_scenario
-from services.perception_proc import core as perception
 from runtime.pipeline import Planner, PlannerConfig
+from services.perception_proc import core as perception
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
 CONFIG = PlannerConfig.for_vehicle(SCENARIO.ego.vehicle)

@@ -12,7 +12,7 @@ from common.codec import encode
 from common.messages import FrenetObstaclesMsg, Header
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from node_helpers import Harness, Node, scenario_inputs  # noqa: E402
+from node_helpers import Harness, Node, scenario_inputs
 
 pytestmark = pytest.mark.integration
 

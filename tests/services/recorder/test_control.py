@@ -25,7 +25,7 @@ from services.recorder.control import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from node_helpers import TIMEOUT, Harness, Node  # noqa: E402
+from node_helpers import TIMEOUT, Harness, Node
 
 RUN = "ours"
 

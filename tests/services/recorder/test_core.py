@@ -30,7 +30,6 @@ from common.model import EgoState
 from common.scenario import load_scenario
 from runtime.pipeline import Planner
 from services.recorder.config import RecorderConfig
-from services.vehicle_bridge.drive import Drive
 from services.recorder.core import (
     MESSAGE_ENCODING,
     REJECTED_PREFIX,
@@ -40,10 +39,11 @@ from services.recorder.core import (
     wire_jsonable,
 )
 from services.recorder.scene import LOWER, UPPER, telemetry_schema, view_channels
+from services.vehicle_bridge.drive import Drive
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from foxglove_rules import json_schema_problems, protobuf_class  # noqa: E402
-from schema_reader import plain, read_payload  # noqa: E402
+from foxglove_rules import json_schema_problems, protobuf_class
+from schema_reader import plain, read_payload
 
 SCENARIO = "scenarios/paper_comparative.json"
 NS = "ego"

@@ -27,8 +27,8 @@ from services.recorder.log import read_log
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from foxglove_rules import decode_log, protobuf_class  # noqa: E402
-from node_helpers import TIMEOUT, Harness, Node, scenario_inputs  # noqa: E402
+from foxglove_rules import decode_log, protobuf_class
+from node_helpers import TIMEOUT, Harness, Node, scenario_inputs
 
 pytestmark = pytest.mark.integration
 

@@ -1,6 +1,7 @@
 """Tracker: speed-profile limits, stops, fallback, dynamic-obstacle decisions, and closed-loop control."""
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -251,7 +252,7 @@ def test_pure_pursuit_converges_from_a_1m_offset_without_growing_oscillation():
     # successive peaks of |d| between zero crossings shrink
     crossings = np.flatnonzero(np.diff(np.sign(off)) != 0)
     peaks = [np.abs(seg).max() for seg in np.split(off, crossings + 1) if seg.size]
-    assert all(b < a for a, b in zip(peaks, peaks[1:]))
+    assert all(b < a for a, b in itertools.pairwise(peaks))
     assert -off.min() < 0.1  # overshoot
     # smooth steering: feeding the measured slip angle back instead alternates δ by > 0.1 rad per cycle
     assert np.abs(np.diff(log[:, 3])).max() < 0.1
@@ -539,7 +540,7 @@ def command_stream(events, seconds: float, start_speed: float = 6.0, vehicle: Ve
     car = CarModel(vehicle, CarState(x=0.0, y=0.0, yaw=0.0, speed=start_speed))
     ctl = Controller(vehicle, config)
     rows, profile = [], None
-    for i in range(int(round(seconds * 50))):
+    for i in range(round(seconds * 50)):
         s = car.state
         ego = EgoState(x=s.x, y=s.y, yaw=s.yaw, speed=s.speed, steer=s.steer, accel=s.accel, stamp=s.t)
         if i % 5 == 0:
@@ -576,7 +577,7 @@ def test_the_command_stream_is_jerk_limited_through_speed_changes_and_a_comforta
 
 def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
     log = command_stream(lambda t, x: None if t < 1.0 else 14.0, 6.0)  # 8 m ahead at 6 m/s, from 1 s on
-    t, accel, speed, emergency, x = log.T
+    _t, accel, speed, emergency, x = log.T
     jerk = np.diff(accel) / 0.02
     assert emergency.any()
     assert jerk.min() < -CFG.jerk_min  # it braked harder than comfort allows …
@@ -603,7 +604,7 @@ def test_a_stop_seen_late_but_within_max_decel_is_made_before_the_blocked_s(vehi
     assert speed**2 / (2.0 * vehicle.max_decel) < ahead  # a stop the car can make
     events, seen = sudden_stop(ahead)
     log = command_stream(events, 8.0, speed, vehicle, config, cruise=lambda t: speed, ds=vehicle.scale)
-    t, accel, v, emergency, x = log.T
+    _t, accel, v, _emergency, x = log.T
     assert v[-1] < 0.05  # at rest, or creeping up to its rest line
     assert x[-1] < seen[0], f"rests {x[-1] - seen[0]:+.3f} m past the blocked s"
     assert accel.min() >= -vehicle.max_decel - 1e-9
@@ -617,7 +618,7 @@ def test_a_hard_stop_at_speed_is_made_before_the_blocked_s(speed, ahead):
     config = TrackerConfig.for_vehicle(HARD_BRAKING)
     events, seen = sudden_stop(ahead)
     log = command_stream(events, 5.0, speed, HARD_BRAKING, config, cruise=lambda t: speed)
-    t, accel, v, emergency, x = log.T
+    _t, accel, v, _emergency, x = log.T
     assert v.min() < 0.05 and x.max() < seen[0], f"reaches {x.max() - seen[0]:+.3f} m past the blocked s"
     assert accel.min() >= -HARD_BRAKING.max_decel - 1e-9
 

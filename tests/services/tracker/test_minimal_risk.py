@@ -190,7 +190,7 @@ def test_a_stale_path_mid_swerve_is_driven_out_of_the_oncoming_band_to_rest():
     stale = [r for r in rows if r[0] > 0.3]
     assert all(r[5] and r[6] == StopReason.STALE_PATH for r in stale)  # a commanded stop all along
     assert max(r[4] for r in stale) <= 1e-9  # it never speeds up
-    t, x, y, v = rows[-1][:4]
+    _t, _x, y, v = rows[-1][:4]
     assert v < 0.05 and abs(y - ONCOMING_D) >= BAND  # at rest, out of the band
     assert tc.rest is not None and tc.rest.kind is RestKind.LEAVE
 
@@ -199,7 +199,7 @@ def test_a_stale_path_with_nothing_coming_stops_as_before():
     path = swerve()
     tc, rows = drive_stale(path, 5.0, 5.0)
     assert tc.rest is not None and tc.rest.kind is RestKind.CLEAR
-    t, x, y, v = rows[-1][:4]
+    _t, x, _y, v = rows[-1][:4]
     assert v < 0.05 and x < 5.0 + 5.0**2 / (2 * CFG.comfort_decel) + 1.5  # about the comfortable stop
 
 
@@ -248,12 +248,12 @@ def test_fallback_paths_mid_swerve_are_braked_on_to_a_rest_out_of_the_oncoming_b
     onc = car("onc", 90.0, ONCOMING_D, -5.0)
     # the comfortable stop from s = 26 at 5 m/s (s ≈ 32) lies in the band: the rest is the minimal-risk stop's
     assert abs(d_at(path, 26.0 + 5.0**2 / (2 * CFG.comfort_decel)) - ONCOMING_D) < BAND
-    t, x, y, v = drive_fallback(path, 26.0, 5.0, dynamic=[onc])[-1]
+    _t, _x, y, v = drive_fallback(path, 26.0, 5.0, dynamic=[onc])[-1]
     assert v < 0.05 and abs(y - ONCOMING_D) >= BAND
 
 
 def test_fallback_paths_with_nothing_coming_rest_at_the_comfortable_stop():
-    t, x, y, v = drive_fallback(swerve(), 26.0, 5.0)[-1]
+    _t, x, _y, v = drive_fallback(swerve(), 26.0, 5.0)[-1]
     # about the comfortable stop (planned anew each cycle from a speed the jerk-limited braking lowers late) — far
     # short of the way out of the band (s = 44) it has no reason to drive to
     comfortable = 26.0 + 5.0**2 / (2 * CFG.comfort_decel)

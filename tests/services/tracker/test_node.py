@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import subprocess
 import sys
@@ -178,7 +179,7 @@ def test_a_static_obstacle_on_the_path_makes_the_commands_stop_short_of_it(track
         # the command falls at the jerk bound from wherever it was: a path planned before the obstacle
         # arrived (the tracker's inputs are separate streams) may have left it accelerating; a stop for
         # another reason between two obstructed commands (a stale path on a loaded machine) resets it
-        pairs = [(a.accel, b.accel) for a, b in zip(commands, commands[1:])
+        pairs = [(a.accel, b.accel) for a, b in itertools.pairwise(commands)
                  if a.reason == b.reason == "obstructed"]
         assert all(b <= a + 1e-9 for a, b in pairs), pairs
 

@@ -117,7 +117,7 @@ def test_frozen_until_a_path_is_followed_then_drives_and_brakes(zenoh_endpoint, 
             # (one at a time: the latest-value subscription would let the second supersede the first)
             for i, payload in enumerate((os.urandom(50), b"\x81\xa6header\xc0"), start=1):
                 rt.session.put(topics.command(v), payload)
-                status = wait_for(lambda: [d for d in query_status(rt.session, v, "vehicle_bridge")
+                status = wait_for(lambda i=i: [d for d in query_status(rt.session, v, "vehicle_bridge")
                                            if d.rejected >= i], timeout=30.0, what=f"{i} rejected commands")[0]
             assert status.rejected_by_key[topics.command(v)] == 2 and status.errors == 0
             n = len(states)

@@ -208,7 +208,7 @@ def test_constant_velocity_pedestrian_walks_along_its_heading():
     assert walker.motion is MotionKind.CONSTANT_VELOCITY
     expected = np.array([walker0.x, walker0.y]) + 0.3 * 10.0 * np.array([math.cos(walker0.yaw), math.sin(walker0.yaw)])
     np.testing.assert_allclose([walker.x, walker.y], expected, atol=1e-9)
-    s, d = world.ref.to_frenet(np.array([walker.x, walker.y]))
+    _s, d = world.ref.to_frenet(np.array([walker.x, walker.y]))
     assert float(d) == pytest.approx(2.0, abs=1e-3)  # started at d = 5, heading −π/2 relative to the path
 
 
