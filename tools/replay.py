@@ -26,6 +26,7 @@ from pydantic import BaseModel
 from common import topics
 from common.frenet import ReferencePath
 from common.messages import (
+    BoundsSettings,
     CorridorMsg,
     FrenetObstaclesMsg,
     LocalPathMsg,
@@ -35,6 +36,7 @@ from common.messages import (
     VehicleStateMsg,
 )
 from runtime.pipeline import PlannerConfig
+from services.bounds.config import BoundsConfig
 from services.bounds.cycle import served_corridor
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
@@ -278,6 +280,11 @@ def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Ste
     return step
 
 
+def _bounds_config(corridor: CorridorMsg, cfg: PlannerConfig) -> BoundsConfig:
+    """The bounds settings a recorded corridor was built with (`CorridorMsg.bounds`), else the replay's."""
+    return cfg.bounds if corridor.bounds is None else BoundsConfig(**corridor.bounds.model_dump())
+
+
 def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
     partitions = rec.partitions()
@@ -288,15 +295,18 @@ def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
         scene = scenes.get(out.header.cycle)
         if scene is None:
             return "no FrenetObstacles of this cycle"
+        # the settings the node built it with, where the recording says (a bounds service with its own --config)
+        config = _bounds_config(out, cfg)
+        settings = None if out.bounds is None else BoundsSettings(**config.model_dump())  # sent as recorded
         if _closed(out):
-            c = served_corridor(scene.to_scene(), None, ego, cfg.bounds, closed=True)
-            return CorridorMsg.from_corridor(c, out.header, governor="", epoch=out.epoch)
+            c = served_corridor(scene.to_scene(), None, ego, config, closed=True)
+            return CorridorMsg.from_corridor(c, out.header, governor="", epoch=out.epoch, bounds=settings)
         part = _source_partition(partitions, out)
         if part is None:
             return "no Partition of this cycle (or of the one it held)"
-        c = served_corridor(scene.to_scene(), part.to_partition(), ego, cfg.bounds)
+        c = served_corridor(scene.to_scene(), part.to_partition(), ego, config)
         return CorridorMsg.from_corridor(c, out.header, governor=part.governor, epoch=part.epoch,
-                                         partition_cycle=out.partition_cycle)
+                                         partition_cycle=out.partition_cycle, bounds=settings)
 
     return step
 
@@ -326,7 +336,7 @@ def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> St
         if missing:
             warm.previous = out.to_path()
             return "no " + ", ".join(missing) + " for this cycle"
-        result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), cfg.bounds)
+        result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), _bounds_config(cor, cfg))
         warm.previous = out.to_path()
         return LocalPathMsg.from_result(result, out.header, stop_s=result.stop_s,
                                         governor=cor.governor, epoch=cor.epoch)
