@@ -40,11 +40,9 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from bench.rests import AT_REST, car_passing_at_rest
 from common import topics
 from common.codec import ENCODING, DecodeError, decode
 from common.messages import CommandMsg, DiagnosticsMsg, LocalPathMsg, ObjectListMsg, VehicleStateMsg, message_for_key
-from common.scenario import Scenario
 from common.transport import ZenohSettings, open_session, query_admin
 
 STALE_REASONS = ("stale path", "no path")
@@ -597,18 +595,6 @@ def rest_spells(states: Sequence[StateEvent], at_rest: float) -> list[list[State
                 spells.append([])
             spells[-1].append(s)
     return spells
-
-
-def band_rests(scenario: Scenario, seed: int | None, states: Sequence[StateEvent]) -> list[dict[str, object]]:
-    """Each rest of the bridge's last run inside the band of a moving vehicle that then passed the car: when
-    (world time [s]) and which vehicle (the report's `band_rest_detail`)."""
-    out: list[dict[str, object]] = []
-    for spell in rest_spells(last_run(states), AT_REST):
-        t, x, y, v = (np.array([getattr(s, k) for s in spell]) for k in ("stamp", "x", "y", "speed"))
-        car = car_passing_at_rest(scenario, seed, t, x, y, v)
-        if car is not None:
-            out.append({"t": round(float(t[0]), 3), "car": car})
-    return out
 
 
 def excused_windows(faults: Sequence[Fault], flush_period: float) -> list[tuple[int, int]]:

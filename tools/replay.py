@@ -26,6 +26,7 @@ from pydantic import BaseModel
 from common import topics
 from common.frenet import ReferencePath
 from common.messages import (
+    BoundsSettings,
     CorridorMsg,
     FrenetObstaclesMsg,
     LocalPathMsg,
@@ -279,6 +280,11 @@ def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Ste
     return step
 
 
+def _bounds_config(corridor: CorridorMsg, cfg: PlannerConfig) -> BoundsConfig:
+    """The bounds settings a recorded corridor was built with (`CorridorMsg.bounds`), else the replay's."""
+    return cfg.bounds if corridor.bounds is None else BoundsConfig(**corridor.bounds.model_dump())
+
+
 def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
     scenes = rec.by_cycle(topics.Channel.FRENET_OBSTACLES)
     partitions = rec.partitions()
@@ -290,8 +296,8 @@ def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
         if scene is None:
             return "no FrenetObstacles of this cycle"
         # the settings the node built it with, where the recording says (a bounds service with its own --config)
-        config = BoundsConfig.from_settings(out.bounds, cfg.bounds)
-        settings = None if out.bounds is None else config.to_settings()  # sent as recorded
+        config = _bounds_config(out, cfg)
+        settings = None if out.bounds is None else BoundsSettings(**config.model_dump())  # sent as recorded
         if _closed(out):
             c = served_corridor(scene.to_scene(), None, ego, config, closed=True)
             return CorridorMsg.from_corridor(c, out.header, governor="", epoch=out.epoch, bounds=settings)
@@ -330,7 +336,7 @@ def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> St
         if missing:
             warm.previous = out.to_path()
             return "no " + ", ".join(missing) + " for this cycle"
-        result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), BoundsConfig.from_settings(cor.bounds, cfg.bounds))
+        result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), _bounds_config(cor, cfg))
         warm.previous = out.to_path()
         return LocalPathMsg.from_result(result, out.header, stop_s=result.stop_s,
                                         governor=cor.governor, epoch=cor.epoch)

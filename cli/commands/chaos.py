@@ -11,6 +11,9 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
+from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
@@ -22,9 +25,10 @@ from tools.chaos import (
     ChaosConfig,
     ChaosRun,
     Observer,
-    band_rests,
+    last_run,
     numbered_logs,
     recorder_loss,
+    rest_spells,
     stream_messages,
 )
 
@@ -112,7 +116,7 @@ def run_chaos(args: argparse.Namespace) -> int:
         raise UsageError(f"the recording is unreadable: {err}") from None
     loss = recorder_loss(stream_messages(m for log in logs for m in log.messages),
                          chaos.killed_windows(FLUSH_PERIOD), final)
-    band = band_rests(scenario, args.seed, chaos.obs.snapshot().states)
+    band = _band_rests(scenario, args.seed, chaos)
     report = _report(scenario.name, config, chaos, run_report, loss, files, restarts, final, band)
     strict_json.write(args.report, report)
     # the run went through: what is left in the work folder (the bridge's report, the recorder's config, and the
@@ -120,6 +124,18 @@ def run_chaos(args: argparse.Namespace) -> int:
     shutil.rmtree(work, ignore_errors=True)
     print(_summary(report))
     return 0 if report["passed"] else 1
+
+
+def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
+    """Each rest of the bridge's last run inside the band of a moving vehicle that then passed the car: when
+    (world time [s]) and which vehicle."""
+    out = []
+    for spell in rest_spells(last_run(chaos.obs.snapshot().states), AT_REST):
+        t, x, y, v = (np.array([getattr(s, k) for s in spell]) for k in ("stamp", "x", "y", "speed"))
+        car = car_passing_at_rest(scenario, seed, t, x, y, v)
+        if car is not None:
+            out.append({"t": round(float(t[0]), 3), "car": car})
+    return out
 
 
 def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, restarts, final,

@@ -6,8 +6,6 @@ from typing import Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from common.messages import BoundsSettings
-
 
 class BoundsConfig(BaseModel):
     """Extra clearances of the corridor. Length defaults are for a full-size car."""
@@ -27,15 +25,6 @@ class BoundsConfig(BaseModel):
         "hold for the whole footprint and not only for the reference point (the paper's Algorithm 1 "
         "leaves this to the safety buffers; a pedestrian's or a crossing car's box has none along s)",
     )
-
-    def to_settings(self) -> BoundsSettings:
-        """The wire form a corridor carries (`CorridorMsg.bounds`)."""
-        return BoundsSettings(**self.model_dump())
-
-    @classmethod
-    def from_settings(cls, settings: BoundsSettings | None, default: Self) -> Self:
-        """The settings a corridor was built with, `default` where it does not say (a log from before the field)."""
-        return default if settings is None else cls(**settings.model_dump())
 
     def scaled(self, k: float) -> Self:
         """A copy with every length multiplied by k (k = 0.1 for the 1/10-scale MuSHR car)."""

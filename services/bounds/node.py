@@ -12,7 +12,7 @@ from __future__ import annotations
 import time
 
 from common import topics
-from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
+from common.messages import BoundsSettings, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import FrenetScene
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
@@ -106,7 +106,7 @@ class BoundsNode:
                                    closed=serve.closed)
         self.rt.observe_latency("bg", (time.perf_counter() - t0) * 1e3)
         header = Header.after(scene_header)
-        settings = self.config.to_settings()
+        settings = BoundsSettings(**self.config.model_dump())
         if serve.closed or basis is None:
             epoch = 0 if serve.rank is None else serve.rank[0]
             out = CorridorMsg.from_corridor(corridor, header, governor="", epoch=epoch, bounds=settings)

@@ -127,7 +127,7 @@ class OptimizerNode:
         t0 = time.perf_counter()
         clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
         # Algorithm 1 for a held risk side with the settings bounds built this corridor with
-        bounds = BoundsConfig.from_settings(msg.bounds, self.bounds)
+        bounds = self.bounds if msg.bounds is None else BoundsConfig(**msg.bounds.model_dump())
         result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, bounds, clock)
         self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
