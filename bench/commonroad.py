@@ -6,7 +6,7 @@ trajectory is written as a CommonRoad solution and judged by commonroad-drivabil
 of one planning cycle [ms] (FCP: DP→DG→BG→PO; reactive: one `ReactivePlanner.plan()`), comfort the
 largest |jerk| of the driven speed at the scenario's time step [m/s³].
 
-- FCP runs in `runtime.closed_loop` (perception at 1/dt, the tracker at 50 Hz, the simulated
+- FCP runs in `composition.closed_loop` (perception at 1/dt, the tracker at 50 Hz, the simulated
   kinematic bicycle, obstacles following their CommonRoad trajectories), once per prediction asked for
   (`cv`: constant velocity from each frame; `recorded`: the obstacles' recorded futures, what the reactive
   planner plans with, so planner quality and prediction quality can be told apart); with `Trials`, each
@@ -131,9 +131,9 @@ def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | 
             seed: int = 0, prediction: str = "cv") -> tuple[Row, list[float]]:
     """FCP on every planning problem of the file (`prediction`: cv or recorded), one solution holding them all."""
     from common import commonroad
-    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
-    from runtime.pipeline import Planner
-    from services.vehicle_bridge.drive import DriveConfig
+    from composition.closed_loop import ClosedLoopConfig, run_closed_loop
+    from composition.pipeline import Planner
+    from simulation.drive import DriveConfig
 
     drives = []
     times: list[float] = []
@@ -281,11 +281,11 @@ def run(scenarios: Sequence[Path], planners: Sequence[str], out_dir: Path | None
     if unknown or not predictions:
         raise ValueError(f"--predictions: unknown {unknown or 'none given'} (known: {', '.join(PREDICTIONS)})")
     if trials.policies:
-        from services.decision.core import POLICIES
+        from common.model import POLICY_NAMES
 
-        unknown = sorted(set(trials.policies) - set(POLICIES))
+        unknown = sorted(set(trials.policies) - set(POLICY_NAMES))
         if unknown:
-            raise ValueError(f"--policies: unknown {unknown} (known: {', '.join(POLICIES)})")
+            raise ValueError(f"--policies: unknown {unknown} (known: {', '.join(POLICY_NAMES)})")
     out = out_dir or Path(tempfile.mkdtemp(prefix="fcp-bench-commonroad-"))
     out.mkdir(parents=True, exist_ok=True)
     drives: list[tuple[str, tuple[str | None, int, str] | None]] = []

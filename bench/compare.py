@@ -90,7 +90,7 @@ def plot_trajectories(results: list[RunResult], scenario: Scenario, out: str) ->
     import matplotlib.pyplot as plt
 
     from common.frenet import ReferencePath
-    from services.vehicle_bridge.sim import World
+    from simulation.world import World
 
     ref = ReferencePath(scenario.reference_path.waypoints)
     world = World(scenario)

@@ -26,11 +26,11 @@ from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_
 from bench.optimizer import _drive
 from bench.runs import _Timed
 from common import strict_json
-from common.model import PathStatus
+from common.model import PathStatus, StageTimings
 from common.scenario import Obstacle, Scenario, load_scenario
-from runtime.closed_loop import run_closed_loop
-from runtime.pipeline import Planner
-from services.vehicle_bridge.sim import World
+from composition.closed_loop import run_closed_loop
+from composition.pipeline import Planner
+from simulation.world import World
 
 WALL_S = 60.0
 """Where `wall_road` blocks the road [m]."""
@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     planner = Planner.for_scenario(scenario)
     speed = SPEED
     dt = 1.0 / scenario.perception.rate_hz
-    total, stages, perceived, statuses = [], {"dp": [], "dg": [], "bg": [], "po": []}, [], []
+    total, stages, perceived, statuses = [], {name: [] for name in StageTimings().by_stage()}, [], []
     for i in range(WARMUP_CYCLES + args.cycles):
         objects = world.perceive(noise=True)
         ego = world.ego_state()

@@ -25,8 +25,8 @@ _SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 def boundaries(scenario: Scenario, out: str | Path) -> dict:
     """Fig. 4: one noiseless FCP cycle at the scenario's start."""
     from common.plotting import plot_cycle
-    from runtime.pipeline import Planner
-    from services.vehicle_bridge.sim import World
+    from composition.pipeline import Planner
+    from simulation.world import World
 
     world = World(scenario)
     planner = Planner.for_scenario(scenario)
@@ -40,7 +40,7 @@ def progression(scenario: Scenario, out: str | Path, planner_name: str = "fcp", 
     """Fig. 5: the closed loop with frames every few seconds."""
     from bench.baselines import make_planner
     from common.plotting import plot_run
-    from runtime.closed_loop import run_closed_loop
+    from composition.closed_loop import run_closed_loop
 
     planner = make_planner(planner_name, scenario, seed=0)
     outcome = run_closed_loop(scenario, planner, seed=seed)

@@ -24,7 +24,7 @@ them) or rejected over the whole run, by key — where a `dropped` cycle was los
 
 `inprocess_p50_ms`: after the services stop, the same ObjectList frames (from WARMUP_REPLAY_S before the
 window to its end, at the times they were published, so at the same rate) go through one
-`runtime.pipeline.Planner` in this process, and each `Planner.step` is timed: the cycle without hops.
+`composition.pipeline.Planner` in this process, and each `Planner.step` is timed: the cycle without hops.
 The whole benchmark runs with BLAS/OpenMP on one thread, as the services do.
 """
 
@@ -55,8 +55,8 @@ from common.messages import (
 )
 from common.scenario import Scenario
 from common.transport import TransportError
-from runtime.pipeline import Planner
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from composition.pipeline import Planner
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 GRACE_S = 1.0
 """How long after the window a cycle's path may still arrive [s]."""
@@ -72,7 +72,7 @@ HOPS = 5
 STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
           ("optimizer", LocalPathMsg))
 #: Each service's core time in its Diagnostics latency.
-COMPUTE = {"perception_proc": "dp", "decision": "dg", "bounds": "bg", "optimizer": "po"}
+COMPUTE = ("perception_proc", "decision", "bounds", "optimizer")  # the stages whose node times its core as "core"
 #: Each stage's input on the critical path and its output, as the runtime's latency windows name them
 #: (`ServiceRuntime.leaf`: the key without the namespace).
 CHAIN = {"perception_proc": ("perception/objects", "frenet/obstacles"), "decision": ("frenet/obstacles", "decision/partition"),
@@ -220,7 +220,7 @@ def breakdown(diag: DiagnosticsMsg) -> dict[str, float] | None:
     src, out = CHAIN[diag.service]
     lat = diag.latency_ms
     names = {"hop": f"{src}.hop", "wait": f"{src}.wait", "decode": f"{src}.decode", "handle": f"{src}.handle",
-             "core": f"{COMPUTE[diag.service]}", "send": f"{out}.send"}
+             "core": "core", "send": f"{out}.send"}
     if any(f"{n}.p50" not in lat for n in names.values()):
         return None
     parts = {k: lat[f"{n}.p50"] for k, n in names.items()}
@@ -242,9 +242,8 @@ def from_diagnostics(diagnostics: dict[str, bytes]
             diag = decode(raw, DiagnosticsMsg)
         except DecodeError:
             continue
-        name = COMPUTE.get(diag.service)
-        if name is not None and f"{name}.p50" in diag.latency_ms:
-            compute[diag.service] = diag.latency_ms[f"{name}.p50"]
+        if diag.service in COMPUTE and "core.p50" in diag.latency_ms:
+            compute[diag.service] = diag.latency_ms["core.p50"]
         if (stage := breakdown(diag)) is not None:
             parts[diag.service] = stage
         mine = {f"dropped {k}": n for k, n in diag.dropped_by_key.items() if n}

@@ -30,9 +30,9 @@ from bench.compare import parse_planners
 from bench.runs import Job, RunResult, add_run_flags, cycle_times, machine, markdown_table, run_jobs
 from common import strict_json
 from common.metrics import drive_differences
+from common.model import POLICY_NAMES
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
-from services.decision.core import POLICIES
 
 METRICS = ("completion_time", "acc_min", "acc_max", "jerk_min", "jerk_max", "ang_acc_max", "ang_jerk_max")
 LABELS = ("Time [s]", "Acc. min [m/s²]", "Acc. max [m/s²]", "Jerk min [m/s³]", "Jerk max [m/s³]",
@@ -138,9 +138,9 @@ def to_markdown(out: dict) -> str:
 
 def parse_policies(text: str) -> list[str]:
     names = list(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
-    unknown = [n for n in names if n not in POLICIES]
+    unknown = [n for n in names if n not in POLICY_NAMES]
     if unknown or not names:
-        raise UsageError(f"unknown policy(ies) {unknown or text!r}; known: {', '.join(POLICIES)}")
+        raise UsageError(f"unknown policy(ies) {unknown or text!r}; known: {', '.join(POLICY_NAMES)}")
     return names
 
 
@@ -151,7 +151,7 @@ def register_bench(verbs: argparse._SubParsersAction) -> None:
     p.add_argument("--first", type=int, default=0, help="index of the first trial [%(default)s]")
     p.add_argument("--planners", default="fcp,astar", help="comma-separated planners [%(default)s]")
     p.add_argument("--policies", help="comma-separated FCP decision policies, one row each "
-                   f"({', '.join(POLICIES)}; default: the config's)")
+                   f"({', '.join(POLICY_NAMES)}; default: the config's)")
     p.add_argument("--distributed", action="store_true",
                    help="drive FCP's trials over the services (fcp run --clock sim, a process per stage) and compare "
                    "each report with the same trial in process")

@@ -28,13 +28,13 @@ from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_
 from common import strict_json
 from common.model import Corridor, EgoFrenet, PathStatus
 from common.scenario import Scenario
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.optimizer import core as optimizer
 from services.optimizer.core import Budget, FrenetSolution, PathProblem, PathSolver
 from services.perception_proc import core as perception
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 REFERENCE = "ipopt"
 CYCLE_S = 0.1

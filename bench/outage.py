@@ -25,7 +25,7 @@ from bench.runs import Job, RunResult, add_run_flags, machine, markdown_table, r
 from common import strict_json
 from common.scenario import Scenario, ScenarioError, load_scenario
 from common.usage import UsageError
-from runtime.closed_loop import PathOutage
+from composition.closed_loop import PathOutage
 
 
 def starts_for(completion: float, first: float, every: float, last: float | None = None) -> list[float]:

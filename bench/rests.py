@@ -16,11 +16,11 @@ import numpy as np
 
 from common.model import EgoState
 from common.scenario import Scenario
-from runtime.closed_loop import PathOutage, SimOutcome
+from composition.closed_loop import PathOutage, SimOutcome
 from services.tracker.config import TrackerConfig
 from services.tracker.core import stop_point
 from services.tracker.minimal_risk import RestKind, minimal_risk_stop
-from services.vehicle_bridge.sim import MotionKind, World
+from simulation.world import MotionKind, World
 
 AT_REST = 0.05
 """The ego stands below this speed [m/s]."""

@@ -34,8 +34,8 @@ from common.metrics import RunReport
 from common.model import CycleResult, EgoState, PerceivedObject
 from common.scenario import Scenario
 from common.usage import UsageError
-from runtime.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, SimOutcome, run_closed_loop
-from runtime.node_common import PARENT_ENV
+from composition.closed_loop import ClosedLoopConfig, LocalPlanner, PathOutage, Restartable, SimOutcome, run_closed_loop
+from nodekit.serving import PARENT_ENV
 
 
 @dataclass(frozen=True)

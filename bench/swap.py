@@ -3,12 +3,12 @@
 `fcp run` drives paper_comparative (perception at 20 Hz) and then an open road long enough for the swaps
 (`long_road`: 70 m, about 12 s of driving, per hand-over and policy switch), every stage its own process.
 Meanwhile this process alternates process hand-overs (a new governor started by the run's supervisor, the
-old one stopped: `fcp swap … --replace`) and policy switches (`fcp swap …`), through runtime/swap.py.
+old one stopped: `fcp swap … --replace`) and policy switches (`fcp swap …`), through remote/swap.py.
 A raw subscription here keeps every ObjectList, scene, partition, corridor, local path, vehicle state and
 admin event of the run (`SwapLog`); after the drive `check_handover` finds, for every scene from the first
 planned cycle to the scenario's end, whether it got exactly one corridor, built from a partition of one
 governor, and a local path following that corridor. Then no process of the run may be left
-(runtime/procs.py: by the run id in their environment).
+(launch/procs.py: by the run id in their environment).
 
 tests/integration/test_swap.py runs the same drive with fewer swaps (`drive_with_swaps`).
 """
@@ -49,14 +49,14 @@ from common.messages import (
 )
 from common.transport import TransportError, ZenohSettings, open_session
 from common.usage import UsageError
-from runtime.node_common import PARENT_ENV
-from runtime.procs import processes_of_run, wait_run_ended
-from runtime.sim_clock import clock_state, wait_paused
-from runtime.supervisor import new_run_id
-from runtime.swap import replace_governor, switch_policy
+from launch.procs import processes_of_run, wait_run_ended
+from launch.supervisor import new_run_id
+from nodekit.serving import PARENT_ENV
+from remote.sim_clock import clock_state, wait_paused
+from remote.swap import replace_governor, switch_policy
 
 ROOT = Path(__file__).resolve().parents[1]
-POLICIES = ("risk", "hysteresis", "cost")  # hand-over i starts POLICIES[i % 3], then switches to the next
+SWAP_ORDER = ("risk", "hysteresis", "cost")  # hand-over i starts SWAP_ORDER[i % 3], then switches to the next
 KEPT = (ObjectListMsg, FrenetObstaclesMsg, PartitionMsg, CorridorMsg, LocalPathMsg, VehicleStateMsg, AdminEventMsg)
 ROAD_PER_PAIR_M = 70.0  # [m] of road per hand-over + policy switch: ~12 s at paper_comparative's 6 m/s; a
 # hand-over took 6.5 s (p50), 13.7 s at most, with a load average of 9 on 2 cores
@@ -217,7 +217,7 @@ class SwapDrive:
     run_id: str
     scenario: Path
     road_m: float
-    swaps: list[dict] = field(default_factory=list)  # runtime/swap.py's result of each swap, with "took_s"
+    swaps: list[dict] = field(default_factory=list)  # remote/swap.py's result of each swap, with "took_s"
     done_at_ns: list[int] = field(default_factory=list)  # wall clock when each swap returned
     error: str | None = None  # why the swaps stopped early
     run_rc: int | None = None  # `fcp run`'s exit code
@@ -307,10 +307,10 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
             t0 = time.monotonic()
             try:
                 if i % 2 == 0:
-                    result = replace_governor(session, settings, POLICIES[pair % 3], timeout=60.0,
+                    result = replace_governor(session, settings, SWAP_ORDER[pair % 3], timeout=60.0,
                                               log=workdir / f"gov{pair}.log")
                 else:
-                    result = switch_policy(session, ns, POLICIES[(pair + 1) % 3], run_id=run_id)
+                    result = switch_policy(session, ns, SWAP_ORDER[(pair + 1) % 3], run_id=run_id)
             except UsageError as err:
                 drive.error = f"swap {i + 1}: {err}"
                 break

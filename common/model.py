@@ -10,11 +10,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+
+#: The Decision Governor's policies by name: its config, its node's `--policy`, a live switch and the benches.
+PolicyName = Literal["cost", "risk", "hysteresis"]
+POLICY_NAMES: tuple[str, ...] = get_args(PolicyName)
 
 
 # -- inputs (map frame) ----------------------------------------------------------------
@@ -272,16 +277,21 @@ class PathResult:
 
 @dataclass(frozen=True)
 class StageTimings:
-    """Wall time per stage [ms]."""
+    """Wall time per stage [ms], named by the stage's package (the paper's DP, DG, BG and PO)."""
 
-    dp: float = 0.0
-    dg: float = 0.0
-    bg: float = 0.0
-    po: float = 0.0
+    perception_proc: float = 0.0
+    decision: float = 0.0
+    bounds: float = 0.0
+    optimizer: float = 0.0
 
     @property
     def total(self) -> float:
-        return self.dp + self.dg + self.bg + self.po
+        return self.perception_proc + self.decision + self.bounds + self.optimizer
+
+    def by_stage(self) -> dict[str, float]:
+        """{stage package: wall time [ms]}, in the pipeline's order."""
+        return {"perception_proc": self.perception_proc, "decision": self.decision, "bounds": self.bounds,
+                "optimizer": self.optimizer}
 
 
 @dataclass(frozen=True)

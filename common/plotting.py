@@ -74,7 +74,7 @@ def plot_cycle(cycle: CycleResult, scenario: Scenario, ref: ReferencePath, world
     scene, path = cycle.scene, cycle.result.path
     _frenet_panel(top, scene.obstacles, cycle.corridor, path, scene.road)
     top.set_title(f"{scenario.name}: FCP cycle at t=0 — {cycle.result.status.value}, "
-                  f"{cycle.timings.total:.1f} ms (po {cycle.timings.po:.1f} ms)")
+                  f"{cycle.timings.total:.1f} ms (optimizer {cycle.timings.optimizer:.1f} ms)")
     s_line = np.linspace(min(0.0, path.s[0] - 5), max(ref.length, path.s[-1]), 400)
     for d, style in (*_road_lines(scenario, s_line), (np.zeros_like(s_line), "g:")):
         bottom.plot(*ref.to_cartesian(s_line, d).T, style, lw=1)

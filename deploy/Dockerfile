@@ -27,7 +27,11 @@ RUN pip install --no-deps -r deploy/requirements.lock
 COPY pyproject.toml README.md ./
 COPY common common
 COPY services services
-COPY runtime runtime
+COPY nodekit nodekit
+COPY simulation simulation
+COPY remote remote
+COPY composition composition
+COPY launch launch
 COPY tools tools
 COPY cli cli
 COPY bench bench

@@ -40,8 +40,8 @@ UNITS: dict[str, tuple[str, ...]] = {
               "tests/deploy/test_containers.py",  # 452 s (400 of them seven containers starting, twice)
               "tests/integration/test_swap.py",  # 115 s
               "tests/integration/test_live_view.py",  # 34 s (+ npm ci, 3-7 s, the first time)
-              "tests/runtime/test_supervisor.py"),  # 1 s
-    "tests/runtime/test_closed_loop.py": ("tests/runtime/test_closed_loop.py",),  # 309 s
+              "tests/launch/test_supervisor.py"),  # 1 s
+    "tests/composition/test_closed_loop.py": ("tests/composition/test_closed_loop.py",),  # 309 s
     "tests/integration/test_run.py": ("tests/integration/test_run.py",),  # 170 s
     "tests/bench/test_bench_smoke.py": ("tests/bench/test_bench_smoke.py",),  # 110 s
     "recorded": ("tests/cli/test_record.py", "tests/cli/test_replay.py"),  # 84 s

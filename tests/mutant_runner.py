@@ -25,7 +25,7 @@ import scipy.ndimage
 import scipy.spatial  # noqa: F401
 import shapely  # noqa: F401
 
-PROJECT = {"common", "services", "runtime", "tools", "bench", "cli"}
+PROJECT = {"common", "nodekit", "simulation", "remote", "services", "composition", "launch", "tools", "bench", "cli"}
 
 
 def main() -> int:

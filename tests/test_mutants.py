@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-COPIED = ("common", "services", "runtime", "tools", "bench", "cli", "tests", "scenarios", "pyproject.toml")
+COPIED = ("common", "nodekit", "simulation", "remote", "services", "composition", "launch", "tools", "bench", "cli", "tests", "scenarios", "pyproject.toml")
 TIMEOUT = 240  # [s] one mutant's test run; each takes a few seconds
 
 

@@ -13,7 +13,7 @@ against a second reading of the formats.
 The car: MuSHR's mux drops the navigation input after 0.2 s without a message (then speed 0,
 as its default input), the VESC tracks the commanded speed within the car's acceleration
 limits, the servo the steering angle at 3.2 rad/s; the body is a kinematic bicycle
-(`services.vehicle_bridge.sim.World`, which also moves the other cars as the scenario says).
+(`simulation.world.World`, which also moves the other cars as the scenario says).
 It publishes, at `--pose-rate`, the ego's PoseStamped and Odometry and every other car's
 PoseStamped (those with the scenario's perception noise), all of the rear-axle `base_link`.
 
@@ -42,11 +42,11 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
 from common.scenario import ScenarioError, load_scenario
 from common.signals import StopRequest
+from common.strict_json import write
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
-from runtime.node_common import write_json_atomic
-from services.vehicle_bridge.config import SimConfig
 from services.vehicle_bridge.profiles import MUSHR
-from services.vehicle_bridge.sim import ActuatorCommand, World
+from simulation.config import SimConfig
+from simulation.world import ActuatorCommand, World
 
 DT = 0.01  # [s] integration step
 MUX_TIMEOUT = 0.2  # [s] ackermann_cmd_mux input timeout (mushr_base/ackermann_cmd_mux/param/mux.yaml)
@@ -355,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         session.close()
-    write_json_atomic(args.report, result)
+    write(args.report, result)
     s = result["emulator"]["command_stream"]
     print(f"mushr_emulator passed={result['passed']} collision={result['collision']} "
           f"completion={result['completion_time']} drives={s['received']} rate={s['rate_hz']:.1f} Hz "

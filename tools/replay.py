@@ -1,6 +1,6 @@
 """Replay one FCP stage on the inputs a log recorded and diff its outputs against the recorded ones.
 
-The stage functions are the ones `runtime/pipeline.py` composes and the nodes call
+The stage functions are the ones `composition/pipeline.py` composes and the nodes call
 (`perception.process`, the decision policy's `partition`, `bounds.corridor`,
 `optimizer.plan_path`), fed what the node was fed: inputs matched by cycle id, the vehicle
 params of the first VehicleState (which fix the scale of the config, as in the nodes), the
@@ -35,7 +35,7 @@ from common.messages import (
     ReferencePathMsg,
     VehicleStateMsg,
 )
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import served_corridor
 from services.decision import core as decision

@@ -1,6 +1,6 @@
 """Baseline local path planners of the paper's Sec. IV (A*, RRT*, B-RRT*) and the registry by name.
 
-Each is a `runtime.closed_loop.LocalPlanner` with FCP's Data Processor in front, so swapping
+Each is a `composition.closed_loop.LocalPlanner` with FCP's Data Processor in front, so swapping
 `--planner` swaps only the local path planner: the same obstacles, the same speed planner and
 controller, the same simulated world.
 """
@@ -13,8 +13,8 @@ from bench.baselines.astar import AStarPlanner
 from bench.baselines.birrtstar import BiRRTStarPlanner
 from bench.baselines.rrtstar import RRTStarPlanner
 from common.scenario import Scenario
-from runtime.closed_loop import LocalPlanner
-from runtime.pipeline import Planner
+from composition.closed_loop import LocalPlanner
+from composition.pipeline import Planner
 
 
 def _fcp(scenario: Scenario, seed: int | None, policy: str | None) -> LocalPlanner:

@@ -41,7 +41,7 @@ from common.model import (
     StageTimings,
 )
 from common.scenario import Scenario, Vehicle
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.optimizer.core import to_map
 from services.perception_proc import core as perception
@@ -301,7 +301,7 @@ class BaselinePlanner:
     """A local path planner with FCP's Data Processor in front and the Path type behind.
 
     Subclasses implement `search(occ, scene, s_end)`; `step` is the LocalPlanner protocol of
-    `runtime.closed_loop`.
+    `composition.closed_loop`.
     """
 
     name = "baseline"
@@ -360,7 +360,7 @@ class BaselinePlanner:
             solver=self.name, message=found.message, stop_s=corridor.first_blocked_s,  # as the optimizer publishes it
         )
         return CycleResult(scene, _sides(scene, s, d, self.name), corridor, result,
-                           StageTimings(dp=(t1 - t0) * 1e3, po=(t2 - t1) * 1e3))
+                           StageTimings(perception_proc=(t1 - t0) * 1e3, optimizer=(t2 - t1) * 1e3))
 
 
 def _corridor(occ: Occupancy, knots: Array, s: Array, d: Array, reached_s: float | None) -> Corridor:

@@ -18,7 +18,7 @@ from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
 from common.transport import TransportError, ZenohSettings
-from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
+from launch.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log
 from tools.chaos import (

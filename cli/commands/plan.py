@@ -11,8 +11,8 @@ from common import strict_json
 from common.geometry import box_corners, convex_overlap
 from common.model import CycleResult
 from common.scenario import Scenario
-from runtime.pipeline import Planner
-from services.vehicle_bridge.sim import World
+from composition.pipeline import Planner
+from simulation.world import World
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -84,7 +84,7 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
         "path": {k: getattr(path, k).tolist() for k in ("s", "d", "x", "y", "yaw", "kappa")},
         "partition": {"lower": list(part.lower), "upper": list(part.upper), "risk": list(part.risk),
                       "blocked": list(part.blocked), "policy": part.policy},
-        "timings_ms": {"dp": t.dp, "dg": t.dg, "bg": t.bg, "po": t.po, "total": t.total},
+        "timings_ms": {**t.by_stage(), "total": t.total},
         "checks": {
             "checked_before_s": None if res.stop_s is None else float(res.stop_s),
             "inside_corridor": inside,
@@ -99,8 +99,7 @@ def describe(out: dict) -> list[str]:
     """The text lines of `fcp plan` from its JSON: every status, a fallback's reason, a blocked stop."""
     t = out["timings_ms"]
     head = (f"{out['scenario']}: {out['status']} cost={fmt_num(out['cost'], '.3f')} iterations={out['iterations']} "
-            f"dp={fmt_num(t['dp'], '.2f')} dg={fmt_num(t['dg'], '.2f')} bg={fmt_num(t['bg'], '.2f')} "
-            f"po={fmt_num(t['po'], '.2f')} total={fmt_num(t['total'], '.2f')} ms")
+            + " ".join(f"{stage}={fmt_num(ms, '.2f')}" for stage, ms in t.items()) + " ms")
     lines = [head]
     if out["status"] == "fallback":
         lines.append(f"fallback: the solver failed, a safe path is flagged ({out['message'] or 'no reason given'})")

@@ -14,8 +14,8 @@ from cli.commands import UsageError, warn_damage
 from common import strict_json, topics
 from common.codec import ENCODING
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
-from runtime.node_common import load_overrides, positive
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
+from nodekit.flags import load_overrides, positive_number
 from services.recorder.log import LogError, read_log
 from tools.replay import DEFAULT_TOLERANCE, ReplayError, Stage, recorded_messages, replay
 
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="JSON of the stage's config, as given to its node with --config")
     p.add_argument("--publish", action="store_true",
                    help="publish the logged data-channel messages at their recorded timing instead")
-    p.add_argument("--speed", type=positive, default=1.0, help="with --publish: playback speed factor (default 1)")
+    p.add_argument("--speed", type=positive_number, default=1.0, help="with --publish: playback speed factor (default 1)")
     add_zenoh_args(p)
     p.set_defaults(namespace=None, run=run_replay)  # namespace: the log's unless given
 

@@ -32,9 +32,10 @@ from common.transport import (
     open_session,
     query_status,
 )
-from runtime.node_common import die_with_parent
-from runtime.supervisor import PIPELINE, RECORDER, SERVICES, STOP_GRACE, ServiceSpec, Supervisor
-from runtime.swap import governor_states
+from launch.supervisor import PIPELINE, RECORDER, SERVICES, STOP_GRACE, ServiceSpec, Supervisor
+from nodekit.flags import positive_number
+from nodekit.serving import die_with_parent
+from remote.swap import governor_states
 from services.recorder.log import LogError, read_log
 from services.recorder.summary import recorded_counts
 
@@ -72,7 +73,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="sim: lockstep, the bridge owns simulated time and steps once every stage answered, so "
                        "the drive is `fcp sim`'s whatever the load; wall: real time, a stage that falls behind misses "
                        f"its deadline (default {clock_default}; the mushr backend is always wall)")
-        p.add_argument("--time-scale", type=positive_float, default=None, metavar="X",
+        p.add_argument("--time-scale", type=positive_number, default=None, metavar="X",
                        help="wall clock: simulated seconds per wall second (default 1); sim clock: at most that many "
                        f"(default {'1, watchable' if name != 'run' else 'none: as fast as the stages answer'})")
         p.add_argument("--seed", type=int, help="perception-noise seed")
@@ -97,7 +98,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         else:
             p.add_argument("--foxglove", type=int, default=None, metavar="PORT",
                            help="serve the scene and telemetry live to Foxglove on ws://127.0.0.1:PORT")
-        p.add_argument("--guard", type=positive_float, default=30.0, metavar="S",
+        p.add_argument("--guard", type=positive_number, default=30.0, metavar="S",
                        help="sim clock: a stage that does not answer a step within S wall seconds ends the drive "
                        "with an error naming it (default 30)")
         if name == "run":
@@ -210,17 +211,6 @@ def _load_scenario(args: argparse.Namespace) -> Scenario:
         converted.write_text(scenario.model_dump_json(indent=1, exclude_none=True))
         args.scenario = str(converted)
     return scenario
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text}") from None
-    if not math.isfinite(v) or v <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return v
 
 
 def run_up(args: argparse.Namespace) -> int:

@@ -14,8 +14,8 @@ from common.metrics import CommonRoadVerdict, ProblemSetReport, RunReport
 from common.plotting import plot_run
 from common.scenario import Scenario
 from common.usage import scenarios_arg
-from runtime.closed_loop import ClosedLoopConfig, PathOutage, SimOutcome, run_closed_loop
-from services.vehicle_bridge.drive import DriveConfig
+from composition.closed_loop import ClosedLoopConfig, PathOutage, SimOutcome, run_closed_loop
+from simulation.drive import DriveConfig
 
 
 def register(sub: argparse._SubParsersAction) -> None:

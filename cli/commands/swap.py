@@ -2,7 +2,7 @@
 
 Without --replace every running governor switches from its next cycle; with --replace the running
 supervisor starts a new governor with POLICY under its supervision (detached, and said so, where none
-answers), it takes over and the old one is stopped. The swaps themselves are runtime/swap.py's.
+answers), it takes over and the old one is stopped. The swaps themselves are remote/swap.py's.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 from cli.commands import UsageError
 from common import strict_json
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
-from runtime.swap import SERVICE, replace_governor, switch_policy
-from runtime.swap_report import swap_lines
+from remote.swap import SERVICE, replace_governor, switch_policy
+from remote.swap_report import swap_lines
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from typing import Self
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
+
+from common.fields import VehicleScaled
 
 
-class BoundsConfig(BaseModel):
+class BoundsConfig(VehicleScaled):
     """Extra clearances of the corridor. Length defaults are for a full-size car."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)

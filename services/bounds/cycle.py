@@ -2,7 +2,7 @@
 with (its own, one held from an earlier cycle, or none). Pure.
 
 Which partition serves a cycle is the hand-over rule of `services/bounds/follow.py`; this is what
-is built from it. The node (services/bounds/node.py), the in-process pipeline (runtime/pipeline.py)
+is built from it. The node (services/bounds/node.py), the in-process pipeline (composition/pipeline.py)
 and the replay (tools/replay.py) all call `served_corridor`.
 """
 

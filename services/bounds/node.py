@@ -12,12 +12,14 @@ from __future__ import annotations
 import time
 
 from common import topics
+from common.caches import CACHE, remember
 from common.messages import BoundsSettings, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import FrenetScene
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
-from runtime.config import PlannerConfig
-from runtime.node_common import CACHE, Answering, node_parser, positive, remember, serve, with_overrides
+from nodekit.flags import node_parser, positive_number, with_overrides
+from nodekit.inputs import Answering
+from nodekit.serving import serve
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import serve_mode, served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
@@ -49,7 +51,7 @@ class BoundsNode:
         if self.config is not None:  # vehicle params never change within a run
             return
         self.ego = msg.vehicle.to_vehicle()
-        self.config = with_overrides(PlannerConfig.for_vehicle(self.ego).bounds, self.overrides)
+        self.config = with_overrides(BoundsConfig.for_vehicle(self.ego), self.overrides)
         self.rt.config = self.config
         self._set_mode("", "")
         self.follow.ready = True
@@ -104,7 +106,7 @@ class BoundsNode:
         t0 = time.perf_counter()
         corridor = served_corridor(scene, None if basis is None else basis.to_partition(), self.ego, self.config,
                                    closed=serve.closed)
-        self.rt.observe_latency("bg", (time.perf_counter() - t0) * 1e3)
+        self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         header = Header.after(scene_header)
         settings = BoundsSettings(**self.config.model_dump())
         if serve.closed or basis is None:
@@ -129,7 +131,7 @@ class BoundsNode:
 
 def main(argv: list[str] | None = None) -> int:
     parser = node_parser(NAME, "FCP Boundary Generator node", BoundsConfig)
-    parser.add_argument("--governor-timeout", type=positive, default=1.0, metavar="S",
+    parser.add_argument("--governor-timeout", type=positive_number, default=1.0, metavar="S",
                         help="hold the last partition of a silent governor this long, then close the corridor "
                         "[s] (default 1.0)")
     args = parser.parse_args(argv)

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 from typing import Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
+
+from common.fields import VehicleScaled
+from common.model import PolicyName
 
 
-class DecisionConfig(BaseModel):
+class DecisionConfig(VehicleScaled):
     """Decision-tree parameters (paper Fig. 3). Length defaults are for a full-size car."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    policy: Literal["cost", "risk", "hysteresis"] = Field(
+    policy: PolicyName = Field(
         "cost", description="what to do when both gaps fit: cheaper gap, risk term, or cheaper gap with memory [-]"
     )
     gap_margin: float = Field(

@@ -325,16 +325,16 @@ class HysteresisPolicy:
         return choice if gain > self.config.hysteresis_margin else previous
 
 
-POLICIES: dict[str, type] = {p.name: p for p in (CostPolicy, RiskPolicy, HysteresisPolicy)}
+POLICY_CLASSES: dict[str, type] = {p.name: p for p in (CostPolicy, RiskPolicy, HysteresisPolicy)}
 
 
 def make_policy(config: DecisionConfig, name: str | None = None) -> DecisionPolicy:
     """A fresh policy by name (default `config.policy`); raises UnknownPolicyError for unknown names."""
     name = config.policy if name is None else name
     try:
-        cls = POLICIES[name]
+        cls = POLICY_CLASSES[name]
     except KeyError:
         raise UnknownPolicyError(
-            f"unknown decision policy {name!r}; known: {', '.join(sorted(POLICIES))}"
+            f"unknown decision policy {name!r}; known: {', '.join(sorted(POLICY_CLASSES))}"
         ) from None
     return cls(config.model_copy(update={"policy": name}))

@@ -1,7 +1,7 @@
 """The Decision Governor across cycles: sides that hold under perception noise (issue 13).
 
 Pure and clock-injected: a `FrenetScene` and the time in, a `Partition` out; no Zenoh, no
-files. The in-process pipeline (runtime/pipeline.py), the node (services/decision/node.py)
+files. The in-process pipeline (composition/pipeline.py), the node (services/decision/node.py)
 and the replay all call `SideKeeper.partition`, so they run the same rule whatever the policy.
 
 Per cycle:

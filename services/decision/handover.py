@@ -131,7 +131,7 @@ class Governorship:
 
     def saw_take_over(self, epoch: int, governor: str) -> Rank | None:
         """Under the sim clock: `governor` took over at `epoch`. A swap there is made with the clock paused
-        between two cycles (runtime/swap.py), so no scene is in flight and a higher rank decides every cycle
+        between two cycles (remote/swap.py), so no scene is in flight and a higher rank decides every cycle
         after the last one we decided: we step down at once (returns its rank), and bounds, holding only its
         partitions from then on, switches at that cycle in every run alike."""
         if governor == self.instance:

@@ -14,18 +14,19 @@ handed_over, standby, policy, shutdown.
 from __future__ import annotations
 
 import time
-from typing import get_args
 
 from common import topics
 from common.messages import AdminEventMsg, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
+from common.model import POLICY_NAMES
 from common.transport import AdminRequest, ServiceRuntime
-from runtime.config import PlannerConfig
-from runtime.node_common import Answering, node_parser, off_worker, serve, with_overrides
+from nodekit.flags import node_parser, with_overrides
+from nodekit.inputs import Answering
+from nodekit.serving import serve
+from nodekit.threads import off_worker
 from services.decision.config import DecisionConfig
 from services.decision.handover import Event, Governor, Peer
 
 NAME = "decision"
-POLICIES = get_args(DecisionConfig.model_fields["policy"].annotation)
 JOIN_WINDOW = 0.3  # [s] a new governor watches partitions and corridors before taking over (≥ a few cycles)
 
 
@@ -54,7 +55,7 @@ class DecisionNode:
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.gov.config is None:  # vehicle params never change within a run
             vehicle = msg.vehicle.to_vehicle()
-            self.gov.configure(with_overrides(PlannerConfig.for_vehicle(vehicle).decision, self.overrides), vehicle)
+            self.gov.configure(with_overrides(DecisionConfig.for_vehicle(vehicle), self.overrides), vehicle)
             self.rt.config = self.gov.shown_config
             self.stats()
 
@@ -86,7 +87,7 @@ class DecisionNode:
             self.foreign = None
         partition = self.gov.decide(scene, now, msg.header.cycle)
         if partition is not None:
-            self.rt.observe_latency("dg", (time.perf_counter() - t0) * 1e3)
+            self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
             self.pub.put(PartitionMsg.from_partition(partition, Header.after(msg.header), governor=self.rt.instance,
                                                      epoch=self.gov.ship.epoch))
             self.published += 1
@@ -146,7 +147,7 @@ def start(rt: ServiceRuntime, node: DecisionNode) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = node_parser(NAME, "FCP Decision Governor node", DecisionConfig)
-    parser.add_argument("--policy", choices=POLICIES, default=None,
+    parser.add_argument("--policy", choices=POLICY_NAMES, default=None,
                         help="decision policy (default: the config's policy, cost)")
     parser.add_argument("--standby", action="store_true",
                         help="join as hot standby when an active governor answers (default: take over)")

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 from typing import Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
+
+from common.fields import VehicleScaled
 
 
-class OptimizerConfig(BaseModel):
+class OptimizerConfig(VehicleScaled):
     """Weights of the PO objective and the solver's limits.
 
     Cost terms are dimensionless: a weight on a squared length is in [1/m²], one on a squared

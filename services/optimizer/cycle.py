@@ -2,7 +2,7 @@
 solver of the current problem size and the previous path), and when the node has fallen behind for
 good (`Backlog`). Pure.
 
-The node (services/optimizer/node.py), the in-process pipeline (runtime/pipeline.py) and the replay
+The node (services/optimizer/node.py), the in-process pipeline (composition/pipeline.py) and the replay
 (tools/replay.py) all use these, so the warm-start resets hold alike in each.
 """
 

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from common import topics
+from common.caches import CACHE, remember
 from common.frenet import ReferencePath
 from common.messages import (
     CorridorMsg,
@@ -28,11 +29,13 @@ from common.messages import (
 from common.model import FrenetScene, Partition
 from common.scenario import Vehicle
 from common.transport import ServiceRuntime
-from runtime.config import PlannerConfig
-from runtime.node_common import CACHE, Answering, Waiting, node_parser, query_route, remember, serve, with_overrides
+from nodekit.flags import node_parser, with_overrides
+from nodekit.inputs import Answering, Waiting, query_route
+from nodekit.serving import serve
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.cycle import Backlog, PartitionKey, WarmStart, source_partition
+from services.perception_proc.config import PerceptionConfig
 
 NAME = "optimizer"
 BEHIND_LOG_PERIOD = 10.0  # at most one "behind" log line this often [s]: a starved node goes in and out
@@ -76,12 +79,12 @@ class OptimizerNode:
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is None:  # vehicle params never change within a run
             self.ego = msg.vehicle.to_vehicle()
-            planner = PlannerConfig.for_vehicle(self.ego)
-            self.config = with_overrides(planner.optimizer, self.overrides)
-            self.bounds = planner.bounds  # for a corridor that does not say which settings it was built with
+            self.config = with_overrides(OptimizerConfig.for_vehicle(self.ego), self.overrides)
+            self.bounds = BoundsConfig.for_vehicle(self.ego)  # for a corridor that does not say its settings
             self.rt.config = self.config
             self.warm = WarmStart(self.config)
-            self.warm.solver_for(self.ego, planner.perception.horizon, planner.perception.ds)  # built now, not in cycle 1
+            scene = PerceptionConfig.for_vehicle(self.ego)  # the Data Processor's horizon: the problem's size
+            self.warm.solver_for(self.ego, scene.horizon, scene.ds)  # built now, not in cycle 1
             if self.route is not None:
                 self.warm.on_route(self.route.waypoints.tobytes())
             self._drain()
@@ -129,7 +132,7 @@ class OptimizerNode:
         # Algorithm 1 for a held risk side with the settings bounds built this corridor with
         bounds = self.bounds if msg.bounds is None else BoundsConfig(**msg.bounds.model_dump())
         result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, bounds, clock)
-        self.rt.observe_latency("po", (time.perf_counter() - t0) * 1e3)
+        self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
         self.pub.put(out)

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 from typing import Self
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
+
+from common.fields import VehicleScaled
 
 # Fields in these units scale with the car: the scenarios keep time unscaled, so speeds shrink
 # with lengths (the 1/10-scale MuSHR car cruises at 0.8 m/s, the full-size one at 8 m/s).
 _SCALED_UNITS = ("[m]", "[m/s]")
 
 
-class PerceptionConfig(BaseModel):
+class PerceptionConfig(VehicleScaled):
     """Safety buffers, clustering, prediction and range of the DP. Length defaults are for a full-size car."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)

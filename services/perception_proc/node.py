@@ -23,15 +23,9 @@ from common.messages import (
 from common.transport import (
     ServiceRuntime,
 )
-from runtime.config import PlannerConfig
-from runtime.node_common import (
-    Answering,
-    Waiting,
-    node_parser,
-    query_route,
-    serve,
-    with_overrides,
-)
+from nodekit.flags import node_parser, with_overrides
+from nodekit.inputs import Answering, Waiting, query_route
+from nodekit.serving import serve
 from services.perception_proc.config import PerceptionConfig
 from services.perception_proc.smoothing import FrameMemory
 
@@ -65,7 +59,7 @@ class PerceptionNode:
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.config is None:  # vehicle params never change within a run
-            self.config = with_overrides(PlannerConfig.for_vehicle(msg.vehicle.to_vehicle()).perception,
+            self.config = with_overrides(PerceptionConfig.for_vehicle(msg.vehicle.to_vehicle()),
                                          self.overrides)
             self.rt.config = self.config
             self.frames = FrameMemory(self.config)
@@ -77,7 +71,7 @@ class PerceptionNode:
         ego = msg.to_ego()
         t0 = time.perf_counter()
         scene = self.frames.process(msg.to_objects(), ego, self.ref, self.route.road())
-        self.rt.observe_latency("dp", (time.perf_counter() - t0) * 1e3)
+        self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         # the frame's own publish time goes down the pipeline: the tracker will not follow a path planned from
         # a frame older than its limit
         header = Header.for_cycle(msg.header.cycle, frame_ns=msg.header.stamp_ns, sim_time=msg.header.sim_time)

@@ -1,7 +1,7 @@
 """The run's controls in the live view: which policy and which governor instance decide, read and changed from
 the viewer (the live server's services `swap_policy` and `hand_over`, its parameters `run_id` and `decision.*`).
 
-Every change goes through runtime/swap.py, the admin path `fcp swap` takes, with the recorder's run id: only
+Every change goes through remote/swap.py, the admin path `fcp swap` takes, with the recorder's run id: only
 this run's governors switch, and a recorder outside any run reaches every run's, as `fcp swap` without a run
 id does. `hand_over` asks the run's supervisor for the new governor, as `fcp swap --replace` does (and, where
 no supervisor answers, starts it detached and says so). Each call is published as an AdminEvent on
@@ -21,18 +21,17 @@ import json
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, get_args
+from typing import Any
 
 from common import topics
 from common.messages import AdminEventMsg, Header
+from common.model import POLICY_NAMES
 from common.transport import ServiceRuntime
 from common.usage import UsageError
-from runtime.swap import active_governor, governor_states, replace_governor, switch_policy
-from runtime.swap_report import swap_lines
-from services.decision.config import DecisionConfig
+from remote.swap import active_governor, governor_states, replace_governor, switch_policy
+from remote.swap_report import swap_lines
 
 SWAP_POLICY, HAND_OVER = "swap_policy", "hand_over"
-POLICIES: tuple[str, ...] = get_args(DecisionConfig.model_fields["policy"].annotation)
 RUN_ID, POLICY, GOVERNOR, EPOCH, INSTANCES = "run_id", "decision.policy", "decision.governor", "decision.epoch", \
     "decision.instances"
 PARAMETERS = (RUN_ID, POLICY, GOVERNOR, EPOCH, INSTANCES)
@@ -49,7 +48,7 @@ Publish = Callable[[dict[str, Value]], None]
 DIALECT = "https://json-schema.org/draft/2020-12/schema"
 REQUEST_SCHEMA: dict[str, Any] = {
     "$schema": DIALECT, "title": "fcp.PolicyRequest", "type": "object", "required": ["policy"],
-    "properties": {"policy": {"type": "string", "enum": list(POLICIES), "description": "decision policy"}},
+    "properties": {"policy": {"type": "string", "enum": list(POLICY_NAMES), "description": "decision policy"}},
 }
 RESPONSE_SCHEMA: dict[str, Any] = {
     "$schema": DIALECT, "title": "fcp.SwapResponse", "type": "object", "required": ["ok"],
@@ -77,14 +76,14 @@ def policy_request(payload: bytes) -> str:
         raise RequestError(f'malformed request: not JSON ({err}); send {{"policy": NAME}}') from None
     if not isinstance(req, dict) or set(req) != {"policy"}:
         raise RequestError(f'malformed request {_short(payload)}: send {{"policy": NAME}}, NAME one of '
-                           f'{", ".join(POLICIES)}')
+                           f'{", ".join(POLICY_NAMES)}')
     return checked_policy(req["policy"])
 
 
 def checked_policy(value: object) -> str:
     """`value` if it names a decision policy; RequestError otherwise."""
-    if value not in POLICIES:
-        raise RequestError(f"unknown policy {value!r}; known: {', '.join(POLICIES)}")
+    if value not in POLICY_NAMES:
+        raise RequestError(f"unknown policy {value!r}; known: {', '.join(POLICY_NAMES)}")
     return str(value)
 
 
@@ -119,7 +118,7 @@ class RunControl:
 
     # -- services ----------------------------------------------------------------------
     def call(self, service: str, payload: bytes, client: int) -> dict[str, Any]:
-        """Answer a service call (its JSON response); the change, if any, made through runtime/swap.py."""
+        """Answer a service call (its JSON response); the change, if any, made through remote/swap.py."""
         try:
             policy = policy_request(payload)
             with self._exclusive(f"{service} {policy}"):

@@ -16,7 +16,9 @@ from pathlib import Path
 
 from common import topics
 from common.transport import AdminRequest, RawSample, ServiceRuntime
-from runtime.node_common import drain, node_parser, on_worker, serve, start_timer
+from nodekit.flags import node_parser
+from nodekit.serving import serve
+from nodekit.threads import drain, on_worker, start_timer
 from services.recorder.config import RecorderConfig
 from services.recorder.core import RecorderCore
 from services.recorder.cycle import FlushClock

@@ -5,7 +5,7 @@ it was planned from a perception frame too old: on a stale path the minimal-risk
 else in place. Pure, clock injected.
 
 The node (services/tracker/node.py, monotonic clock, a timer tick) and the in-process closed loop
-(runtime/closed_loop.py, simulated clock) both run `TrackerCycle`, so a rule tested in one holds
+(composition/closed_loop.py, simulated clock) both run `TrackerCycle`, so a rule tested in one holds
 in the other.
 """
 

@@ -14,7 +14,10 @@ from common import topics
 from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg, ReferencePathMsg, VehicleStateMsg
 from common.model import EgoState, FrenetScene, PathStatus
 from common.transport import ServiceRuntime, TypedPublisher
-from runtime.node_common import Answering, serve, start_timer, with_overrides
+from nodekit.flags import with_overrides
+from nodekit.inputs import Answering
+from nodekit.serving import serve
+from nodekit.threads import start_timer
 from services.tracker import flags
 from services.tracker.config import TrackerConfig
 from services.tracker.cycle import LockstepJoin, TrackerCycle, stale_limit

@@ -11,12 +11,13 @@ from pydantic import ValidationError
 
 from common import topics
 from common.scenario import Scenario, ScenarioError, load_scenario
-from runtime.node_common import node_parser, positive
-from services.vehicle_bridge.config import MushrConfig, SimConfig
+from nodekit.flags import node_parser, positive_number
+from services.vehicle_bridge.config import MushrConfig
 from services.vehicle_bridge.lockstep import STAGES
 from services.vehicle_bridge.mushr import PoseSource, RosVersion, ros_name
 from services.vehicle_bridge.outputs import SERVICE
 from services.vehicle_bridge.profiles import MUSHR
+from simulation.config import SimConfig
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -27,10 +28,10 @@ def parser(description: str) -> argparse.ArgumentParser:
                    help="sim: lockstep, the bridge owns simulated time and steps once every stage answered (the "
                    "drive is `fcp sim`'s, whatever the load); wall: real time, deadlines can be missed (default: sim "
                    "for the sim backend; the mushr backend is always wall)")
-    p.add_argument("--time-scale", type=positive, default=None, metavar="X",
+    p.add_argument("--time-scale", type=positive_number, default=None, metavar="X",
                    help="wall clock: simulated seconds per wall second (default 1); sim clock: at most that many "
                    "(default: as fast as the stages answer)")
-    p.add_argument("--guard", type=positive, default=30.0, metavar="S",
+    p.add_argument("--guard", type=positive_number, default=30.0, metavar="S",
                    help="sim clock: a stage that does not answer a step within this many wall seconds ends the "
                    "drive with an error naming it (default 30)")
     p.add_argument("--pause-at", type=_pause_time, default=None, metavar="T",
@@ -46,7 +47,7 @@ def parser(description: str) -> argparse.ArgumentParser:
                    "predicts along it); cv: none, constant velocity (default cv)")
     p.add_argument("--report", type=Path, default=None, metavar="R.json", help="write the run report here")
     p.add_argument("--plot", type=Path, default=None, metavar="P.png", help="write the run figure here")
-    p.add_argument("--start-timeout", type=positive, default=30.0, metavar="S",
+    p.add_argument("--start-timeout", type=positive_number, default=30.0, metavar="S",
                    help="start the world after this long without a command that follows a path [s] (default 30)")
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="SimConfig JSON (sim), MushrConfig JSON (mushr)")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 from common.messages import CommandMsg, CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg
 from common.model import PathStatus
-from services.vehicle_bridge.drive import Planned
+from simulation.drive import Planned
 
 STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker")
 """The stages a lockstep drive waits for, in a frame's order through the pipeline."""

@@ -19,7 +19,8 @@ from common import topics
 from common.messages import CommandMsg, VehicleParams
 from common.scenario import Scenario
 from common.transport import ServiceRuntime
-from runtime.node_common import serve, start_loop
+from nodekit.serving import serve
+from nodekit.threads import start_loop
 from services.vehicle_bridge import mushr
 from services.vehicle_bridge.config import MushrConfig
 from services.vehicle_bridge.cycle import Schedule
@@ -109,7 +110,7 @@ class MushrNode:
 
 def serve_mushr(parser: argparse.ArgumentParser, args: argparse.Namespace, scenario: Scenario,
                 profile: VehicleProfile, config: MushrConfig) -> int:
-    """Serve the backend until SIGINT/SIGTERM (exit codes as `runtime.node_common.serve`)."""
+    """Serve the backend until SIGINT/SIGTERM (exit codes as `nodekit.serve`)."""
 
     def start(rt: ServiceRuntime, node: MushrNode) -> Callable[[], None]:
         node.out.serve_route()

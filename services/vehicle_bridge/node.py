@@ -11,14 +11,15 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from common.transport import ServiceRuntime
-from runtime.node_common import serve, start_loop
+from nodekit.serving import serve
+from nodekit.threads import start_loop
 from services.vehicle_bridge import flags
 from services.vehicle_bridge.config import MushrConfig
-from services.vehicle_bridge.drive import Drive, DriveConfig
 from services.vehicle_bridge.mushr_node import serve_mushr
 from services.vehicle_bridge.outputs import SERVICE
 from services.vehicle_bridge.profiles import MUSHR
 from services.vehicle_bridge.sim_node import LockstepBridge, WallBridge
+from simulation.drive import Drive, DriveConfig
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,8 +10,8 @@ from common.messages import AdminEventMsg, Header, ObjectListMsg, ReferencePathM
 from common.model import EgoState, PerceivedObject
 from common.scenario import Scenario, Vehicle
 from common.transport import ServiceRuntime
-from services.vehicle_bridge.drive import Step
 from services.vehicle_bridge.wall import Tick
+from simulation.drive import Step
 
 SERVICE = "vehicle_bridge"
 

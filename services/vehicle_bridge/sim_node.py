@@ -22,14 +22,14 @@ from common import topics
 from common.messages import CommandMsg, CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg
 from common.model import PathStatus
 from common.plotting import plot_run
+from common.strict_json import write
 from common.transport import AdminRequest, ServiceRuntime, query_status
-from runtime.node_common import write_json_atomic
 from services.vehicle_bridge.cycle import Cadence, RealTimeWorld
-from services.vehicle_bridge.drive import Drive
 from services.vehicle_bridge.lockstep import Gate, Pacing, Resend, StepWait
 from services.vehicle_bridge.outputs import SERVICE, BridgeOutputs
-from services.vehicle_bridge.sim import ActuatorCommand
 from services.vehicle_bridge.wall import WallRun
+from simulation.drive import Drive
+from simulation.world import ActuatorCommand
 
 READY_POLL = 0.2  # [s] between two readiness rounds (route and state re-sent, stages asked) before a lockstep drive
 
@@ -58,7 +58,7 @@ class _Bridge:
             plot_run(drive.frames, drive.trajectory, drive.scenario, drive.ref, f"{drive.scenario.name} — "
                      f"{drive.planner} (distributed): {'passed' if report.passed else 'FAILED'}", args.plot)
         if args.report is not None:
-            write_json_atomic(args.report, report.model_dump())
+            write(args.report, report.model_dump())
         self.out.event("scenario_end", self.out.frame, passed=str(report.passed).lower(),
                        report="" if args.report is None else str(args.report), error=self.error or "")
         self.rt.set_stats(state="ended", notes=[f"scenario_end passed={report.passed}"

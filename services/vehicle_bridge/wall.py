@@ -13,8 +13,8 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 from common.model import Corridor, EgoState, FrenetScene, Partition, Path, PathStatus
-from services.vehicle_bridge.drive import Drive, Frame, Planned
-from services.vehicle_bridge.sim import ActuatorCommand
+from simulation.drive import Drive, Frame, Planned
+from simulation.world import ActuatorCommand
 
 
 @dataclass(frozen=True)

@@ -70,8 +70,8 @@ def test_optimizer_bench_rejects_unknown_solver():
 def test_cycle_bench_json():
     out = fcp("bench", "cycle", "--cycles", "5", "--json")
     assert 0 < out["p50_ms"] <= out["max_ms"]
-    assert set(out["stages"]) == {"dp", "dg", "bg", "po"}
-    assert all(out["stages"][k]["p50_ms"] > 0 for k in ("dp", "dg", "bg", "po"))
+    assert set(out["stages"]) == {"perception_proc", "decision", "bounds", "optimizer"}
+    assert all(out["stages"][k]["p50_ms"] > 0 for k in ("perception_proc", "decision", "bounds", "optimizer"))
     assert out["vehicles"] == 20 and out["pedestrians"] == 30
     assert out["objects_perceived_min"] == 50 and out["solver"] == "sqp"
 
@@ -144,7 +144,7 @@ def _diag(service: str, latency: dict[str, float]) -> DiagnosticsMsg:
 
 def test_a_stage_breakdown_takes_its_input_core_and_output_windows_apart():
     lat = {"frenet/obstacles.hop.p50": 0.4, "frenet/obstacles.wait.p50": 0.05, "frenet/obstacles.decode.p50": 0.15,
-           "frenet/obstacles.handle.p50": 0.8, "dg.p50": 0.5, "decision/partition.send.p50": 0.1,
+           "frenet/obstacles.handle.p50": 0.8, "core.p50": 0.5, "decision/partition.send.p50": 0.1,
            "vehicle/state.hop.p50": 9.0}
     parts = breakdown(_diag("decision", lat))
     assert parts == pytest.approx({"hop": 0.4, "wait": 0.05, "decode": 0.15, "core": 0.5, "glue": 0.2, "send": 0.1})

@@ -53,8 +53,8 @@ def test_the_bench_goes_on_past_a_file_it_cannot_drive_and_says_why(tmp_path, ca
 
 def test_an_invalid_fcp_solution_is_explained_in_one_line(tmp_path):
     from common import commonroad
-    from runtime.closed_loop import run_closed_loop
-    from runtime.pipeline import Planner
+    from composition.closed_loop import run_closed_loop
+    from composition.pipeline import Planner
 
     write_scenario(tmp_path / "ZAM_Fcp-1_17_T-1.xml", goal_x=60.0, parked_x=150.0)
     sc = commonroad.convert(tmp_path / "ZAM_Fcp-1_17_T-1.xml").scenario

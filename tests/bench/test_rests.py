@@ -11,7 +11,7 @@ from bench.rests import band_rest
 from common.frenet import ReferencePath
 from common.metrics import RunReport
 from common.scenario import Obstacle, load_scenario
-from runtime.closed_loop import PathOutage, SimOutcome
+from composition.closed_loop import PathOutage, SimOutcome
 
 ROOT = Path(__file__).resolve().parents[2]
 

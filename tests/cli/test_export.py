@@ -26,11 +26,11 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
+from composition.pipeline import Planner
 from services.recorder.core import REJECTED_PREFIX, RecorderCore
 from services.recorder.export import model_schema
 from services.recorder.log import LogWriter
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "services" / "recorder"))
 from foxglove_rules import decode_log, json_schema_problems

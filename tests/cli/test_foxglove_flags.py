@@ -6,7 +6,7 @@ import pytest
 
 from cli.commands.runtime import FOXGLOVE_PORT, _specs
 from cli.main import build_parser
-from runtime.supervisor import RECORDER
+from launch.supervisor import RECORDER
 
 
 def _recorder_args(argv: list[str], record: Path | None = None) -> list[str] | None:

@@ -33,12 +33,12 @@ from common import topics
 from common.codec import encode
 from common.messages import Header, LocalPathMsg, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
 from common.scenario import load_scenario
-from runtime.node_common import load_overrides, with_overrides
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
+from nodekit.flags import load_overrides, with_overrides
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter
 from services.tracker.config import TrackerConfig
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 ROOT = Path(__file__).parents[2]
 SCENARIOS = {p.stem: json.loads(p.read_text()) for p in sorted((ROOT / "scenarios").glob("*.json"))}

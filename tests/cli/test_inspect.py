@@ -13,11 +13,11 @@ from common import topics
 from common.codec import encode
 from common.messages import Header, LocalPathMsg, ObjectListMsg, ReferencePathMsg, VehicleStateMsg
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
+from composition.pipeline import Planner
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter, read_log
 from services.recorder.summary import summarize
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 ROOT = Path(__file__).parents[2]
 T0 = 1_700_000_000_000_000_000

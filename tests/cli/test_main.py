@@ -57,7 +57,7 @@ def _network_flags(parser: argparse.ArgumentParser) -> set[str]:
 def test_the_readmes_flag_table_is_what_each_networked_command_takes():
     """README's table of the networked commands' flags, row by row, against the parsers: a verb takes exactly
     the flags of its row, and every verb with a network flag has a row."""
-    from runtime.node_common import node_parser
+    from nodekit.flags import node_parser
 
     readme = (REPO / "README.md").read_text()
     table = readme[readme.index("The networked commands' flags"):].split("\n\n", 2)[1]

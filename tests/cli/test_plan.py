@@ -37,7 +37,7 @@ def test_plan_json_on_each_example(path, tmp_path):
     assert np.all((d >= lb - slack)[1:][before[1:]]) and np.all((d <= ub + slack)[1:][before[1:]])
     assert out["checks"]["inside_corridor"] and out["checks"]["footprint_clear"]
     assert np.max(np.abs(out["path"]["kappa"])) <= out["checks"]["kappa_limit"]
-    assert set(out["timings_ms"]) == {"dp", "dg", "bg", "po", "total"}
+    assert set(out["timings_ms"]) == {"perception_proc", "decision", "bounds", "optimizer", "total"}
     assert set(out["partition"]) >= {"lower", "upper", "risk", "blocked"}
     assert png.stat().st_size > 10_000
 

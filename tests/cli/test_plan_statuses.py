@@ -12,8 +12,8 @@ from cli.commands import fmt_num
 from cli.commands.plan import cycle_json, describe
 from common.model import PathStatus
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
-from services.vehicle_bridge.sim import World
+from composition.pipeline import Planner
+from simulation.world import World
 
 ROOT = Path(__file__).parents[2]
 

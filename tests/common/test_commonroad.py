@@ -31,8 +31,8 @@ from cli.main import main
 from common import commonroad
 from common.frenet import ReferencePath
 from common.scenario import ScenarioError, load_scenario
-from runtime.closed_loop import run_closed_loop
-from runtime.pipeline import Planner
+from composition.closed_loop import run_closed_loop
+from composition.pipeline import Planner
 
 BACK = commonroad.EXTEND_BACK
 
@@ -132,7 +132,7 @@ def test_fcp_convert_writes_a_scenario_that_loads(small, tmp_path, capsys):
 
 
 def test_a_trajectory_obstacle_of_the_file_moves_as_given_in_the_closed_loop(small):
-    from services.vehicle_bridge.sim import World
+    from simulation.world import World
 
     world = World(commonroad.convert(small).scenario)
     world.step(1.0)

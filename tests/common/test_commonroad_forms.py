@@ -283,8 +283,8 @@ def test_every_form_commonroad_io_writes_converts_or_is_refused_in_one_line(buil
 def test_every_planning_problem_converts_and_one_solution_holds_their_drives(tmp_path):
     from commonroad.common.file_reader import CommonRoadFileReader
 
-    from runtime.closed_loop import run_closed_loop
-    from runtime.pipeline import Planner
+    from composition.closed_loop import run_closed_loop
+    from composition.pipeline import Planner
 
     single = tmp_path / "ZAM_Fcp-1_8_T-1.xml"
     write_scenario(single, goal_x=60.0, parked_x=150.0)
@@ -350,8 +350,8 @@ def test_the_start_after_step_0_shifts_time_and_the_solution_starts_there(tmp_pa
     from commonroad.common.file_reader import CommonRoadFileReader
     from commonroad.common.solution import CommonRoadSolutionReader
 
-    from runtime.closed_loop import run_closed_loop
-    from runtime.pipeline import Planner
+    from composition.closed_loop import run_closed_loop
+    from composition.pipeline import Planner
 
     single = tmp_path / "ZAM_Fcp-1_12_T-1.xml"
     write_scenario(single, goal_x=60.0, parked_x=150.0)
@@ -377,9 +377,9 @@ def test_the_start_after_step_0_shifts_time_and_the_solution_starts_there(tmp_pa
 def test_the_recorded_futures_foresee_a_cut_in_the_constant_velocity_prediction_sees_late(tmp_path):
     from commonroad_helpers import write_cut_in_scenario
 
-    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
-    from runtime.pipeline import Planner
-    from services.vehicle_bridge.drive import DriveConfig
+    from composition.closed_loop import ClosedLoopConfig, run_closed_loop
+    from composition.pipeline import Planner
+    from simulation.drive import DriveConfig
 
     xml = tmp_path / "ZAM_FcpCutIn-1_1_T-1.xml"
     write_cut_in_scenario(xml)

@@ -34,8 +34,8 @@ from common import commonroad
 from common.frenet import ReferencePath
 from common.geometry import box_corners, convex_overlaps
 from common.metrics import ObstacleFootprint, PlannerStats, RunLog, evaluate
-from runtime.closed_loop import run_closed_loop
-from services.vehicle_bridge.sim import World
+from composition.closed_loop import run_closed_loop
+from simulation.world import World
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "commonroad"
 FILES = sorted(SHARED.glob("*.xml"))

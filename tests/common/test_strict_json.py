@@ -33,3 +33,11 @@ def test_write_is_atomic_and_strict(tmp_path):
     strict_json.write(out, {"rate_hz": float("nan"), "count": 2})
     assert strict_loads(out.read_text()) == {"rate_hz": None, "count": 2}
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary file left
+
+
+def test_write_replaces_the_file_whole(tmp_path):
+    out = tmp_path / "report.json"
+    out.write_text("old")
+    strict_json.write(out, {"passed": True, "cycles": [1, 2]})
+    assert json.loads(out.read_text()) == {"passed": True, "cycles": [1, 2]}
+    assert [p.name for p in tmp_path.iterdir()] == ["report.json"]  # no temporary file left

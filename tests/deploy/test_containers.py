@@ -41,8 +41,8 @@ from common import topics
 from common.codec import DecodeError, decode
 from common.messages import CorridorMsg, FrenetObstaclesMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import TransportError, ZenohSettings, list_alive, open_session
-from runtime.sim_clock import clock_state, wait_paused
-from runtime.swap import governor_states
+from remote.sim_clock import clock_state, wait_paused
+from remote.swap import governor_states
 from services.recorder.log import read_log
 
 pytestmark = [pytest.mark.containers, pytest.mark.timeout(900)]

@@ -39,12 +39,12 @@ def test_layout_panels_show_what_the_recorder_writes():
 def test_layout_drives_the_run_with_the_services_and_parameters_the_live_view_serves():
     """The service-call panels name the live server's services with a request it accepts; a parameters panel
     shows the run's parameters (services/recorder/control.py)."""
-    from services.recorder.control import POLICIES, SERVICES, policy_request
+    from services.recorder.control import POLICY_NAMES, SERVICES, policy_request
 
     cfg = json.loads(LAYOUT.read_text())["configById"]
     calls = {c["serviceName"]: c for k, c in cfg.items() if k.startswith("CallService!")}
     assert set(calls) == set(SERVICES)
     for name, c in calls.items():
-        assert policy_request(c["requestPayload"].encode()) in POLICIES, name
+        assert policy_request(c["requestPayload"].encode()) in POLICY_NAMES, name
         assert c["buttonText"] and c["buttonTooltip"], name
     assert [k for k in cfg if k.startswith("Parameters!")] == ["Parameters!run"]

@@ -13,10 +13,10 @@ import pytest
 
 from common.metrics import drive_differences
 from common.scenario import load_scenario
-from runtime.closed_loop import run_closed_loop
-from runtime.config import PlannerConfig
-from runtime.pipeline import Planner
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from composition.closed_loop import run_closed_loop
+from composition.config import PlannerConfig
+from composition.pipeline import Planner
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 ROOT = Path(__file__).parents[2]
 SCENARIO = ROOT / "scenarios" / "paper_comparative.json"

@@ -28,7 +28,7 @@ from common import topics
 from common.codec import ENCODING, DecodeError, decode
 from common.messages import message_for_key
 from common.transport import ZenohSettings, open_session, query_status
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 ROOT = Path(__file__).parents[2]
 NS = "fuzz"

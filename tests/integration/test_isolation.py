@@ -21,7 +21,7 @@ import pytest
 
 from common import topics
 from common.metrics import drive_differences
-from runtime.procs import processes_of_run
+from launch.procs import processes_of_run
 from services.recorder.log import read_log
 
 pytestmark = pytest.mark.integration

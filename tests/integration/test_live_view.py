@@ -37,7 +37,7 @@ from common import topics
 from common.codec import decode, header_of
 from common.messages import AdminEventMsg
 from common.transport import ZenohSettings, open_session, query_status
-from runtime.procs import wait_run_ended
+from launch.procs import wait_run_ended
 from services.recorder.log import read_log
 
 pytestmark = pytest.mark.integration

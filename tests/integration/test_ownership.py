@@ -1,7 +1,7 @@
 """Issue 14, ownership: every process a run starts ends with it — Ctrl-C of `fcp up` and `fcp demo` (SIGINT
 to the process group, as a terminal sends it), SIGTERM of `fcp run`, an exception inside the supervisor.
 
-"A process of the run" is any process whose environment carries the run's id (runtime/procs.py), not a
+"A process of the run" is any process whose environment carries the run's id (launch/procs.py), not a
 process name over the whole machine: other runs and other users' services run beside these tests.
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from runtime.procs import processes_of_run, wait_run_ended
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from launch.procs import processes_of_run, wait_run_ended
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
 
 pytestmark = pytest.mark.integration
 

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 
 from common.metrics import drive_differences
-from runtime.sim_clock import clock_state
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
+from remote.sim_clock import clock_state
 
 pytestmark = pytest.mark.integration
 

@@ -76,9 +76,9 @@ def test_an_optimizer_killed_with_the_sim_clock_paused_comes_back_and_the_drive_
     on, and the drive is exactly the in-process drive whose optimizer restarts there (no warm start)."""
     from common.scenario import load_scenario
     from common.transport import ZenohSettings, open_session, query_status
-    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
-    from runtime.pipeline import Planner
-    from runtime.sim_clock import clock_state, wait_paused
+    from composition.closed_loop import ClosedLoopConfig, run_closed_loop
+    from composition.pipeline import Planner
+    from remote.sim_clock import clock_state, wait_paused
 
     scenario, report = ROOT / "scenarios" / "paper_comparative.json", tmp_path / "report.json"
     endpoint, run_id = f"tcp/127.0.0.1:{free_port()}", f"kill-{os.getpid()}"

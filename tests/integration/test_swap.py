@@ -16,12 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from bench.swap import POLICIES, SwapLog, drive_with_swaps
+from bench.swap import SWAP_ORDER, SwapLog, drive_with_swaps
 from common.messages import CorridorMsg, LocalPathMsg, PartitionMsg, VehicleStateMsg
 from common.transport import query_status
-from runtime.sim_clock import clock_state, wait_paused
-from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
-from runtime.swap import governor_states
+from launch.supervisor import PIPELINE, ServiceSpec, Supervisor
+from remote.sim_clock import clock_state, wait_paused
+from remote.swap import governor_states
 
 pytestmark = pytest.mark.integration
 
@@ -68,7 +68,7 @@ def test_live_swaps_under_the_sim_clock_take_effect_at_their_cycle_and_miss_none
         assert out["old_stopped"] == "shutdown" and out["new"]["epoch"] == i + 2
         assert out["new"]["supervised"]  # started by the run's supervisor, ends with the run
     for i, out in enumerate(drive.switches):
-        assert (out["old"], out["new"]) == (POLICIES[i % 3], POLICIES[(i + 1) % 3])
+        assert (out["old"], out["new"]) == (SWAP_ORDER[i % 3], SWAP_ORDER[(i + 1) % 3])
     assert drive.run_rc == 0, drive.run_output
     assert drive.left == [], "processes of the run outlived it"  # the replacement governors included
     assert drive.during_run, "the swaps did not all happen during the run"
@@ -93,13 +93,13 @@ def test_live_swaps_under_the_sim_clock_take_effect_at_their_cycle_and_miss_none
             if (m.governor, m.epoch) == (check.corridors[m.header.cycle].governor,
                                          check.corridors[m.header.cycle].epoch)
             if m.header.cycle in check.corridors}
-    policy = ["cost"]  # the first governor's; a hand-over starts POLICIES[pair % 3], the switch after it the next
+    policy = ["cost"]  # the first governor's; a hand-over starts SWAP_ORDER[pair % 3], the switch after it the next
     for i in range(2 * SWAPS):
-        policy.append(POLICIES[(i // 2) % 3] if i % 2 == 0 else POLICIES[(i // 2 + 1) % 3])
+        policy.append(SWAP_ORDER[(i // 2) % 3] if i % 2 == 0 else SWAP_ORDER[(i // 2 + 1) % 3])
     for c, p in used.items():
         assert p == policy[sum(c >= a for a in at)], (c, p)
     assert check.epochs_in_order and len({g for g, _, _ in check.governors}) == SWAPS + 1
-    assert {p for _, _, p in check.governors} == set(POLICIES)
+    assert {p for _, _, p in check.governors} == set(SWAP_ORDER)
     # every swap is an admin event; the old governors stepped down and exited
     log = drive.log
     assert len(log.events("policy", "decision")) == SWAPS

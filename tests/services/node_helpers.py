@@ -22,9 +22,9 @@ from common.messages import DiagnosticsMsg, FrenetObstaclesMsg, Header, ObjectLi
 from common.model import CycleResult, ObjectKind, PerceivedObject
 from common.scenario import Scenario, load_scenario
 from common.transport import ServiceRuntime, ZenohSettings, list_alive, query_status
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
 from services.perception_proc import core as perception
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "paper_comparative.json"

@@ -23,10 +23,10 @@ from common.messages import (
     VehicleStateMsg,
 )
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
+from composition.pipeline import Planner
 from services.recorder.core import RecorderCore
 from services.recorder.log import LogWriter, read_log
-from services.vehicle_bridge.drive import Drive
+from simulation.drive import Drive
 from tools.replay import ReplayError, Stage, field_deltas, recorded_messages, replay
 
 ROOT = Path(__file__).parents[2]

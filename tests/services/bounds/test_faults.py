@@ -8,7 +8,7 @@ import pytest
 
 from common.model import EgoState, ObjectKind, PathStatus, PerceivedObject
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
+from composition.pipeline import Planner
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
 

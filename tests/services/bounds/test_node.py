@@ -9,7 +9,7 @@ import pytest
 
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.bounds import core as bounds
 from services.decision import core as decision
 

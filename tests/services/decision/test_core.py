@@ -23,7 +23,7 @@ from common.model import (
 from common.scenario import Vehicle
 from services.decision.config import DecisionConfig
 from services.decision.core import (
-    POLICIES,
+    POLICY_CLASSES,
     CostPolicy,
     DecisionPolicy,
     HysteresisPolicy,
@@ -137,7 +137,7 @@ def test_a_car_parked_beyond_the_kerb_behind_another_leaves_the_road_open():
     gaps = find_gaps(scene(outer, inner, road=road), EGO, CFG)
     assert (gaps["outer"].above.lo, gaps["outer"].above.hi) == pytest.approx((-1.5, 1.5))
     assert (gaps["inner"].above.lo, gaps["inner"].above.hi) == pytest.approx((-1.5, 1.5))
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         part = make_policy(CFG, name).partition(scene(outer, inner, road=road), EGO)
         assert part.lower == ("outer", "inner") and not part.blocked, name
 
@@ -200,13 +200,13 @@ def test_dynamic_obstacles_are_neither_partitioned_nor_neighbours():
     gaps = find_gaps(sc, EGO, CFG)
     assert set(gaps) == {"o"}
     assert gaps["o"].above.hi == pytest.approx(ROAD.left)
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         part = make_policy(CFG, name).partition(sc, EGO)
         assert part.side_of("oncoming") is None
 
 
 # -- the decision tree -------------------------------------------------------------------
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(POLICY_CLASSES))
 def test_parked_car_on_the_right_goes_to_the_lower_set(name):
     part = make_policy(CFG, name).partition(scene(car("parked", 20.0, -1.5)), EGO)  # d ∈ [-2.5, -0.5]
     assert part.lower == ("parked",)
@@ -214,14 +214,14 @@ def test_parked_car_on_the_right_goes_to_the_lower_set(name):
     assert part.policy == name
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(POLICY_CLASSES))
 def test_car_on_the_left_edge_goes_to_the_upper_set(name):
     part = make_policy(CFG, name).partition(scene(car("parked", 20.0, 4.25)), EGO)  # d ∈ [3.25, 5.25]
     assert part.upper == ("parked",)
     assert part.lower == part.risk == part.blocked == ()
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(POLICY_CLASSES))
 def test_no_gap_fits_blocks_the_obstacle(name):
     narrow = RoadLimits(right=-2.0, left=2.0)
     part = make_policy(CFG, name).partition(scene(car("wide", 20.0, 0.0), road=narrow), EGO)
@@ -334,7 +334,7 @@ def test_hysteresis_remembers_through_a_blocked_cycle_and_resets():
 
 # -- registry ----------------------------------------------------------------------------
 def test_make_policy_by_name_and_default():
-    assert set(POLICIES) == {"cost", "risk", "hysteresis"}
+    assert set(POLICY_CLASSES) == {"cost", "risk", "hysteresis"}
     assert isinstance(make_policy(CFG), CostPolicy)
     assert isinstance(make_policy(DecisionConfig(policy="risk")), RiskPolicy)
     policy: DecisionPolicy = make_policy(CFG, "hysteresis")
@@ -348,12 +348,12 @@ def test_make_policy_unknown_name_lists_known_names():
     assert isinstance(err.value, ValueError)
     message = str(err.value)
     assert "coinflip" in message
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         assert name in message
 
 
 def test_empty_scene_gives_an_empty_partition():
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         part = make_policy(CFG, name).partition(scene(), EGO)
         assert part == Partition(lower=(), upper=(), risk=(), blocked=(), policy=name)
 
@@ -381,7 +381,7 @@ def test_scaled_config_gives_the_same_decisions_on_a_scaled_scene():
         car("c", 6.0, 0.0, length=0.5, width=0.2),
         road=RoadLimits(right=WIDE.right * k, left=WIDE.left * k),
     )
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         assert ids(make_policy(CFG, name).partition(big, EGO)) == ids(
             make_policy(CFG.scaled(k), name).partition(small, small_ego)
         )
@@ -451,7 +451,7 @@ def test_partition_is_consistent_with_the_tree(specs):
     obstacles = [box(f"o{i}", s, s + ls, d, d + wd) for i, (s, ls, d, wd) in enumerate(specs)]
     sc = scene(*obstacles)
     gaps = find_gaps(sc, EGO, CFG)
-    for name in POLICIES:
+    for name in POLICY_CLASSES:
         part = make_policy(CFG, name).partition(sc, EGO)
         listed = part.lower + part.upper + part.risk + part.blocked
         assert sorted(listed) == sorted(o.id for o in obstacles)  # disjoint and complete

@@ -8,7 +8,7 @@ import numpy as np
 from common.frenet import ReferencePath
 from common.model import EgoState, ObjectKind, PerceivedObject, RoadLimits, Side
 from common.scenario import load_scenario
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.decision.core import make_policy
 from services.perception_proc import core as perception
 

@@ -10,7 +10,7 @@ import pytest
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg
 from common.model import Corridor
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
 

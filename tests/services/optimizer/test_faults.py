@@ -8,9 +8,9 @@ import pytest
 
 from common.model import PathStatus
 from common.scenario import load_scenario
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
 from services.optimizer import core as optimizer
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
 

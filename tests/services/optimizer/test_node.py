@@ -12,7 +12,7 @@ import pytest
 
 from common import topics
 from common.messages import CorridorMsg, FrenetObstaclesMsg, Header, LocalPathMsg, PartitionMsg
-from runtime.pipeline import PlannerConfig
+from composition.pipeline import PlannerConfig
 from services.optimizer import core as optimizer
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

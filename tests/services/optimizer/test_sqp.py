@@ -10,7 +10,7 @@ import pytest
 from common.frenet import ReferencePath
 from common.model import Corridor, EgoFrenet, PathStatus
 from common.scenario import Vehicle, load_scenario
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
 from services.optimizer import core
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import (

@@ -10,7 +10,7 @@ import numpy as np
 from common.frenet import ReferencePath
 from common.model import EgoState, ObjectKind, PerceivedObject, RoadLimits
 from common.scenario import load_scenario
-from runtime.pipeline import Planner, PlannerConfig
+from composition.pipeline import Planner, PlannerConfig
 from services.perception_proc import core as perception
 
 SCENARIO = load_scenario(Path(__file__).parents[3] / "scenarios" / "paper_comparative.json")
@@ -53,8 +53,8 @@ def test_a_crowd_is_cut_to_the_nearest_max_obstacles():
     assert len(out.scene.static) + len(out.scene.dynamic) <= CONFIG.perception.max_obstacles
     assert all(np.all(np.isfinite(a)) for a in (out.result.path.d, out.result.path.x, out.result.path.y))
     t = out.timings
-    print(f"200 vehicles + 500 pedestrians: DP {dp_ms:.1f} ms; cycle DP {t.dp:.1f} DG {t.dg:.1f} "
-          f"BG {t.bg:.1f} PO {t.po:.1f} ms; {len(kept)} obstacles kept")
+    print(f"200 vehicles + 500 pedestrians: DP {dp_ms:.1f} ms; cycle DP {t.perception_proc:.1f} DG {t.decision:.1f} "
+          f"BG {t.bounds:.1f} PO {t.optimizer:.1f} ms; {len(kept)} obstacles kept")
 
 
 def test_max_obstacles_bounds_the_scene_for_any_limit():

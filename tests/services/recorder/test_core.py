@@ -28,7 +28,7 @@ from common.messages import (
 )
 from common.model import EgoState
 from common.scenario import load_scenario
-from runtime.pipeline import Planner
+from composition.pipeline import Planner
 from services.recorder.config import RecorderConfig
 from services.recorder.core import (
     MESSAGE_ENCODING,
@@ -39,7 +39,7 @@ from services.recorder.core import (
     wire_jsonable,
 )
 from services.recorder.scene import LOWER, UPPER, telemetry_schema, view_channels
-from services.vehicle_bridge.drive import Drive
+from simulation.drive import Drive
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from foxglove_rules import json_schema_problems, protobuf_class

@@ -17,7 +17,7 @@ from common.messages import Header, ObjectListMsg, ReferencePathMsg, VehicleStat
 from common.scenario import load_scenario
 from services.recorder.core import MESSAGE_ENCODING, WIRE_METADATA, ChannelSpec, Entry, RecorderCore
 from services.recorder.log import LogError, LogWriter, read_log
-from services.vehicle_bridge.sim import World
+from simulation.world import World
 
 ROOT = Path(__file__).resolve().parents[3]
 T0 = 1_700_000_000_000_000_000

@@ -13,7 +13,7 @@ from common.model import EgoState, FrenetObstacle, ObstacleKind, Path, PathStatu
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.core import Controller, SpeedDecision, SpeedProfile, plan_speed, project, pure_pursuit_steer
-from services.vehicle_bridge.sim import CarModel, CarState
+from simulation.world import CarModel, CarState
 
 VEHICLE = Vehicle()
 CFG = TrackerConfig()

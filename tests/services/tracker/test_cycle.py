@@ -59,7 +59,7 @@ def test_a_commanded_stop_brakes_along_the_newest_path_not_with_the_wheel_held()
     the middle of the swerve (the optimizer dies): the stop is braked along the path, not on the arc of the
     wheel held where it was, which takes the car 0.9 m off the path (across the next lane's edge) before it
     stands."""
-    from services.vehicle_bridge.sim import CarModel, CarState
+    from simulation.world import CarModel, CarState
 
     s = np.arange(0.0, 80.0, 0.5)
     d = 1.25 * (1.0 - np.cos(np.pi * np.clip((s - 10.0) / 14.0, 0.0, 1.0)))
@@ -136,7 +136,7 @@ def test_a_yield_stop_that_cannot_end_before_the_swerve_is_driven_in_the_ego_lan
     moves on)."""
     from common.geometry import box_corners, convex_overlap
     from common.model import FrenetObstacle, ObstacleKind
-    from services.vehicle_bridge.sim import CarModel, CarState
+    from simulation.world import CarModel, CarState
 
     vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
     s = np.arange(101.0)

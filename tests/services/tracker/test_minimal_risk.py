@@ -13,7 +13,7 @@ from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.cycle import StopReason, TrackerCycle
 from services.tracker.minimal_risk import RestKind, minimal_risk_stop, moved_on, rest_profile
-from services.vehicle_bridge.sim import CarModel, CarState
+from simulation.world import CarModel, CarState
 
 VEHICLE = Vehicle()
 CFG = TrackerConfig()

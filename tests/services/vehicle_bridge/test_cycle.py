@@ -8,9 +8,9 @@ import pytest
 
 from common.scenario import load_scenario
 from services.vehicle_bridge.cycle import MAX_LAG, Cadence, Pacer, RealTimeWorld, Schedule
-from services.vehicle_bridge.drive import Drive
-from services.vehicle_bridge.sim import ActuatorCommand
 from services.vehicle_bridge.wall import WallRun
+from simulation.drive import Drive
+from simulation.world import ActuatorCommand
 
 SCENARIO = Path(__file__).resolve().parents[3] / "scenarios" / "mushr_track.json"
 

@@ -10,9 +10,9 @@ import pytest
 from common.model import Corridor, FrenetScene, Grid, PathStatus, RoadLimits
 from common.model import Path as LocalPath
 from common.scenario import load_scenario
-from services.vehicle_bridge.drive import Drive
-from services.vehicle_bridge.sim import ActuatorCommand
 from services.vehicle_bridge.wall import WallRun
+from simulation.drive import Drive
+from simulation.world import ActuatorCommand
 
 ROOT = Path(__file__).resolve().parents[3]
 MUSHR = load_scenario(ROOT / "scenarios" / "mushr_track.json")

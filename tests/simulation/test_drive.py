@@ -13,10 +13,10 @@ from common.model import Corridor, FrenetScene, Grid, Partition, PathStatus, Roa
 from common.model import Path as LocalPath
 from common.plotting import plot_run
 from common.scenario import Goal, Interval, Source, load_scenario
-from services.vehicle_bridge.drive import Drive, DriveConfig, Planned
-from services.vehicle_bridge.sim import ActuatorCommand
+from simulation.drive import Drive, DriveConfig, Planned
+from simulation.world import ActuatorCommand
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[2]
 MUSHR = load_scenario(ROOT / "scenarios" / "mushr_track.json")
 NOISY = MUSHR.model_copy(update={"perception": MUSHR.perception.model_copy(update={"position_noise_std": 0.05})})
 

@@ -1,14 +1,13 @@
-"""runtime/node_common.py: the threads a node gets from the runtime, over a real Zenoh session."""
+"""nodekit/: the threads a node gets from the runtime, over a real Zenoh session."""
 
 from __future__ import annotations
 
-import json
 import threading
 
 import pytest
 
 from common.transport import ServiceRuntime
-from runtime.node_common import drain, off_worker, on_worker, start_loop, start_timer, write_json_atomic
+from nodekit.threads import drain, off_worker, on_worker, start_loop, start_timer
 
 pytestmark = pytest.mark.integration
 
@@ -54,10 +53,3 @@ def test_start_loop_runs_until_the_cleanup_and_timers_tick_on_the_worker(zenoh_s
         assert not any(t.name == "svc-loop" for t in threading.enumerate())
         assert len(loops) == n and set(loops) == {"svc-loop"} and set(ticks) == {"svc-worker"}
 
-
-def test_write_json_atomic_replaces_the_file_whole(tmp_path):
-    out = tmp_path / "report.json"
-    out.write_text("old")
-    write_json_atomic(out, {"passed": True, "cycles": [1, 2]})
-    assert json.loads(out.read_text()) == {"passed": True, "cycles": [1, 2]}
-    assert [p.name for p in tmp_path.iterdir()] == ["report.json"]  # no temporary file left

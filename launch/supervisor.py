@@ -8,7 +8,7 @@ after a grace period, so no process outlives it; a service also ends when the su
 
 Each supervisor is one run with a run id (`run_id`, new by default): its services get it in $FCP_RUN_ID,
 stamp it on every message and reject messages of another run (common/transport ServiceRuntime), so a
-process left from another run on the same router changes nothing here; `runtime/procs.py` finds every
+process left from another run on the same router changes nothing here; `launch/procs.py` finds every
 process of a run by that variable.
 """
 
@@ -32,6 +32,7 @@ import zenoh
 
 from common import topics
 from common.transport import RUN_ENV, ZenohSettings, foreign_query, list_alive, open_router, open_session, query_status
+from nodekit.serving import PARENT_ENV
 
 log = logging.getLogger("fcp.supervisor")
 
@@ -145,10 +146,10 @@ class Supervisor:
         out = subprocess.DEVNULL
         if self.log_dir:
             out = open(self.log_dir / f"{spec.key}.log", "ab")  # noqa: SIM115 — owned by the child
-        # PARENT_ENV: the child ends when this process dies (services/node_common.die_with_parent); spawned from
+        # PARENT_ENV: the child ends when this process dies (nodekit.serving.die_with_parent); spawned from
         # the thread that lives as long as the supervisor (PR_SET_PDEATHSIG follows the spawning thread)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1",
-                   FCP_PARENT_PID=str(os.getpid()), **{RUN_ENV: self.run_id})
+                   **{PARENT_ENV: str(os.getpid()), RUN_ENV: self.run_id})
         popen = subprocess.Popen(self._command(spec), stdout=out, stderr=subprocess.STDOUT, env=env,
                                  start_new_session=True)
         if out is not subprocess.DEVNULL:

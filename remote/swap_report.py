@@ -1,5 +1,5 @@
 """What a live decision swap did, in the lines `fcp swap` prints (and the viewer's `swap_policy` / `hand_over`
-answer): one line per governor for a policy switch, one line for a hand-over. The result is runtime/swap.py's."""
+answer): one line per governor for a policy switch, one line for a hand-over. The result is remote/swap.py's."""
 
 from __future__ import annotations
 

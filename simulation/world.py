@@ -19,7 +19,7 @@ from common.frenet import ReferencePath, wrap_angle
 from common.geometry import box_corners
 from common.model import Array, EgoState, ObjectKind, PerceivedObject
 from common.scenario import Obstacle, Scenario, Trajectory, Vehicle
-from services.vehicle_bridge.config import SimConfig
+from simulation.config import SimConfig
 
 _EPS_TIME = 1e-9  # [s] so that a step landing exactly on the watchdog timeout does not trip it
 

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
 CHILD = """
 import json, sys
-from runtime.supervisor import ServiceSpec, Supervisor
+from launch.supervisor import ServiceSpec, Supervisor
 sup = Supervisor([ServiceSpec("decision"), ServiceSpec("bounds")], endpoint=sys.argv[1], namespace="own")
 sup.start()
 assert sup.wait_alive(timeout=120.0)

@@ -12,10 +12,10 @@ from common.frenet import ReferencePath
 from common.geometry import box_corners
 from common.model import ObjectKind
 from common.scenario import Vehicle, load_scenario, parse_scenario
-from services.vehicle_bridge.config import SimConfig
-from services.vehicle_bridge.sim import ActuatorCommand, CarModel, CarState, MotionKind, World
+from simulation.config import SimConfig
+from simulation.world import ActuatorCommand, CarModel, CarState, MotionKind, World
 
-SCENARIOS = Path(__file__).parents[3] / "scenarios"
+SCENARIOS = Path(__file__).parents[2] / "scenarios"
 VEHICLE = Vehicle()
 
 

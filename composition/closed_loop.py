@@ -1,7 +1,7 @@
 """Closed loop in one process, in simulated time: world → planner → tracker → car.
 
 `fcp sim` and the experiments run this; the distributed runtime composes the same cores (pipeline stages,
-tracker) across processes around the same drive loop (services/vehicle_bridge/drive.py), and under the sim
+tracker) across processes around the same drive loop (simulation/drive.py), and under the sim
 clock computes the same report bit for bit.
 """
 
@@ -22,8 +22,8 @@ from common.plotting import RunFrame
 from common.scenario import Scenario
 from services.tracker.config import TrackerConfig
 from services.tracker.cycle import TrackerCycle, stale_limit
-from services.vehicle_bridge.drive import Drive, DriveConfig, Planned
-from services.vehicle_bridge.sim import ActuatorCommand
+from simulation.drive import Drive, DriveConfig, Planned
+from simulation.world import ActuatorCommand
 
 
 class LocalPlanner(Protocol):

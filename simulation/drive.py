@@ -23,8 +23,8 @@ from common.metrics import ObstacleFootprint, PlannerStats, RunLog, RunReport, S
 from common.model import Corridor, EgoState, FrenetScene, Partition, Path, PathStatus, PerceivedObject
 from common.plotting import RunFrame
 from common.scenario import Scenario
-from services.vehicle_bridge.config import SimConfig
-from services.vehicle_bridge.sim import ActuatorCommand, World
+from simulation.config import SimConfig
+from simulation.world import ActuatorCommand, World
 
 PREVIEW_SEED_OFFSET = 0x5EED  # the preview frames' noise: a stream of its own, so the drive's is the in-process one
 

@@ -35,7 +35,7 @@ from common.codec import DecodeError, decode
 from common.messages import PartitionMsg
 from common.transport import ZenohSettings, list_alive, query_admin
 from common.usage import UsageError
-from runtime.sim_clock import held
+from remote.sim_clock import held
 
 SERVICE = "decision"
 Say = Callable[[str], None]

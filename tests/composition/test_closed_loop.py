@@ -7,8 +7,8 @@ import pytest
 
 from bench.montecarlo import trial_scenario
 from common.scenario import load_scenario
-from runtime.closed_loop import run_closed_loop
-from runtime.pipeline import Planner
+from composition.closed_loop import run_closed_loop
+from composition.pipeline import Planner
 
 SCENARIOS = sorted((Path(__file__).parents[2] / "scenarios").glob("*.json"))
 
@@ -79,7 +79,7 @@ def test_an_optimizer_that_dies_beside_the_parked_cars_is_braked_for_on_the_path
     restarted optimizer (no warm start) plans on from where the car is. The wheel held
     where it was ran the car 0.26 m towards parked_2 (0.10 m from it), where no path cleared the margin again: it
     stood there to the time limit; a stop in place stood it in the oncoming car's band."""
-    from runtime.closed_loop import ClosedLoopConfig, PathOutage, Restartable
+    from composition.closed_loop import ClosedLoopConfig, PathOutage, Restartable
 
     sc = load_scenario(SCENARIOS[[p.stem for p in SCENARIOS].index("paper_comparative")])
     planner = Planner.for_scenario(sc)

@@ -21,7 +21,7 @@ from common.model import (
     StageTimings,
 )
 from common.scenario import Scenario, Vehicle
-from runtime.config import PlannerConfig
+from composition.config import PlannerConfig
 from services.bounds.cycle import served_corridor
 from services.decision import core as decision
 from services.decision.cycle import SideKeeper
@@ -41,7 +41,7 @@ class Planner:
         self.ego = ego
         self.ref = ref
         self.road = road
-        self.governor = SideKeeper(decision.make_policy(config.decision, policy), config.decision, ego)
+        self.sides = SideKeeper(decision.make_policy(config.decision, policy), config.decision, ego)
         self.warm = WarmStart(config.optimizer)
         self.warm.solver_for(ego, config.perception.horizon, config.perception.ds)  # built now, not in cycle 1
         self.frames = FrameMemory(config.perception)
@@ -66,18 +66,18 @@ class Planner:
         self.warm.previous = path
 
     def restart_optimizer(self) -> None:
-        """The Path Optimizer restarted (`runtime.closed_loop.Restartable`): a new process has no warm start."""
+        """The Path Optimizer restarted (`composition.closed_loop.Restartable`): a new process has no warm start."""
         self.warm.previous = None
 
     @property
     def policy(self) -> decision.DecisionPolicy:
         """The decision policy (inside the governor's memory and switch rule)."""
-        return self.governor.policy
+        return self.sides.policy
 
     @policy.setter
     def policy(self, policy: decision.DecisionPolicy) -> None:
         """A fresh policy starts a fresh memory of sides, as a fresh planner would."""
-        self.governor = SideKeeper(policy, self.config.decision, self.ego)
+        self.sides = SideKeeper(policy, self.config.decision, self.ego)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, config: PlannerConfig | None = None,
@@ -92,7 +92,7 @@ class Planner:
         t0 = time.perf_counter()
         scene = self.frames.process(objects, ego, self.ref, self.road)
         t1 = time.perf_counter()
-        partition = self.governor.partition(scene, ego.stamp)
+        partition = self.sides.partition(scene, ego.stamp)
         t2 = time.perf_counter()
         corridor = served_corridor(scene, partition, self.ego, self.config.bounds)
         t3 = time.perf_counter()
@@ -100,4 +100,5 @@ class Planner:
         t4 = time.perf_counter()
         ms = 1e3
         return CycleResult(scene, partition, corridor, result,
-                           StageTimings(dp=(t1 - t0) * ms, dg=(t2 - t1) * ms, bg=(t3 - t2) * ms, po=(t4 - t3) * ms))
+                           StageTimings(perception_proc=(t1 - t0) * ms, decision=(t2 - t1) * ms, bounds=(t3 - t2) * ms,
+                                        optimizer=(t4 - t3) * ms))

@@ -1,4 +1,4 @@
-"""runtime/procs.py: the processes of a run are found by their $FCP_RUN_ID, not by name."""
+"""launch/procs.py: the processes of a run are found by their $FCP_RUN_ID, not by name."""
 
 import os
 import subprocess
@@ -7,7 +7,7 @@ import uuid
 
 import pytest
 
-from runtime.procs import processes_of_run, wait_run_ended
+from launch.procs import processes_of_run, wait_run_ended
 
 
 def test_a_run_is_its_processes_environment_mark_and_nothing_else():
