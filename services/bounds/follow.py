@@ -22,7 +22,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Generic, TypeVar
+from typing import Generic, TypeVar
+
+from common.caches import remember
 
 P = TypeVar("P")
 Rank = tuple[int, str]  # (epoch, governor instance)
@@ -45,13 +47,6 @@ class Serve(Generic[P]):
     partition: P | None  # None: no partition at all is held (a closed corridor of no governor)
     partition_cycle: int | None = None  # the partition's cycle when it is not `cycle` (held)
     closed: bool = False
-
-
-def _remember(cache: dict[Any, Any], key: object, value: object, size: int) -> None:
-    cache.pop(key, None)
-    cache[key] = value
-    while len(cache) > size:
-        cache.pop(next(iter(cache)))
 
 
 @dataclass
@@ -126,12 +121,12 @@ class GovernorFollower(Generic[P]):
         if cycle in self.served or not self.follows(epoch, governor, cycle):
             return verdict, []
         if not self.ready or cycle not in self.scenes:
-            _remember(self.pending, cycle, (rank, partition), self.cache)
+            remember(self.pending, cycle, (rank, partition), self.cache)
             return verdict, []
         return verdict, [self._serve(Serve(cycle, rank, partition))]
 
     def on_scene(self, cycle: int, now: float) -> list[Serve[P]]:
-        _remember(self.scenes, cycle, None, self.cache)
+        remember(self.scenes, cycle, None, self.cache)
         return self.flush(now)
 
     def flush(self, now: float) -> list[Serve[P]]:
@@ -165,5 +160,5 @@ class GovernorFollower(Generic[P]):
         return out
 
     def _serve(self, serve: Serve[P]) -> Serve[P]:
-        _remember(self.served, serve.cycle, None, 4 * self.cache)
+        remember(self.served, serve.cycle, None, 4 * self.cache)
         return serve
