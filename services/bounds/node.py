@@ -1,11 +1,6 @@
-"""Boundary Generator node: Partition(c) + FrenetObstacles(c) → Corridor(c) (DESIGN §3).
-
-Scenes are cached by cycle (the last `CACHE`); a partition that arrives before its scene waits.
-Which partition serves a cycle (its own, one held while the governor is silent for at most
-`--governor-timeout`, or none: closed) is services/bounds/follow.py; the corridor built from it is
-services/bounds/cycle.py. Diagnostics notes say when a corridor is held or closed. Waits for the
-vehicle params (first VehicleState) that fix the ego shape and config scale.
-"""
+"""Boundary Generator node: Partition(c) + FrenetObstacles(c) → Corridor(c) (DESIGN §3), once the vehicle
+params (first VehicleState) fix the ego; which partition serves a cycle is services/bounds/follow.py's, the
+corridor built from it services/bounds/cycle.py's."""
 
 from __future__ import annotations
 

@@ -1,14 +1,7 @@
-"""Decision Governor node: FrenetObstacles(c) → Partition(c), via `SideKeeper.partition` (DESIGN §3).
+"""Decision Governor node: FrenetObstacles(c) → Partition(c), via the governor's `SideKeeper` (DESIGN §3).
 
-`--policy` picks the policy (default: the config's); `SideKeeper` keeps the sides taken across cycles, the
-scene's header stamp as its clock, once the vehicle params (first VehicleState) fix the ego and config scale.
-Every Partition carries the governor's instance id and epoch; who governs is services/decision/handover.py's.
-
-Admin (`fcp swap decision`): `policy` answers {instance, policy, epoch, role, pid}, or with `policy=NAME`
-switches to a fresh policy of that name from the next cycle (an unknown name is an error reply and nothing
-changes; a standby switches too); `shutdown` with `instance=ID` stops that instance, an ACTIVE governor only
-with `force=true`. Every change is an AdminEvent on `topics.events(v, "decision")`: take_over,
-handed_over, standby, policy, shutdown.
+Who governs (join, take over, step down, fail over) is services/decision/handover.py's; the admin queries
+(`fcp swap decision`) are services/decision/admin.py's.
 """
 
 from __future__ import annotations
@@ -18,16 +11,15 @@ import time
 from common import topics
 from common.messages import AdminEventMsg, CorridorMsg, FrenetObstaclesMsg, Header, PartitionMsg, VehicleStateMsg
 from common.model import POLICY_NAMES
-from common.transport import AdminRequest, ServiceRuntime
+from common.transport import ServiceRuntime
 from nodekit.flags import node_parser, with_overrides
 from nodekit.inputs import Answering
 from nodekit.serving import serve
-from nodekit.threads import off_worker
+from services.decision import admin
 from services.decision.config import DecisionConfig
-from services.decision.handover import Event, Governor, Peer
+from services.decision.handover import Event, Governor
 
 NAME = "decision"
-JOIN_WINDOW = 0.3  # [s] a new governor watches partitions and corridors before taking over (≥ a few cycles)
 
 
 class DecisionNode:
@@ -48,8 +40,7 @@ class DecisionNode:
         rt.subscribe_latest(topics.corridor(ns), CorridorMsg, self.on_corridor)
         rt.subscribe_queue(topics.events(ns, NAME), AdminEventMsg, self.on_event, maxlen=64)
         self.lockstep = False  # the scenes come under the sim clock
-        rt.add_admin("policy", self.on_policy_query)
-        rt.add_admin("shutdown", self.on_shutdown_query)
+        admin.add_queries(rt, self.gov, self.announce, NAME)
         self.stats()
 
     def on_state(self, msg: VehicleStateMsg) -> None:
@@ -92,38 +83,6 @@ class DecisionNode:
                                                      epoch=self.gov.ship.epoch))
             self.published += 1
 
-    def peers(self) -> list[Peer]:
-        """Off the worker: the other decision instances' states (none when the query fails), and the newest
-        corridor bounds built: its sides are held (under a paused sim clock no corridor comes meanwhile)."""
-        corridor = self.rt.query_latest(topics.corridor(self.rt.namespace), CorridorMsg)
-        if corridor is not None and corridor.governor and corridor.governor != self.rt.instance:
-            self.rt.call_soon(lambda: self.on_corridor(corridor))
-        try:
-            return Peer.others(self.rt.query_json(topics.admin(self.rt.namespace, NAME, "policy")), self.rt.instance)
-        except Exception as err:  # noqa: BLE001 — a closing session: nothing to join
-            self.rt.log.debug("join query: %s", err)
-            return []
-
-    def state(self) -> dict[str, object]:
-        return {"service": NAME, "pid": self.rt.pid, **self.gov.state()}
-
-    def on_policy_query(self, req: AdminRequest) -> dict[str, object]:
-        name = req.parameters.get("policy") or (req.payload.decode().strip() if req.payload else "")
-        if not name:
-            return self.state()
-        event = self.gov.switch(name)  # UnknownPolicyError → error reply, nothing changes
-        self.rt.config = self.gov.shown_config or self.rt.config
-        self.announce(event)
-        return {**self.state(), "old": event.detail["old"], "new": name}
-
-    def on_shutdown_query(self, req: AdminRequest) -> dict[str, object]:
-        force = req.parameters.get("force", "").lower() in ("1", "true", "yes")
-        event = self.gov.shutdown(req.parameters.get("instance", ""), force)
-        if event is not None:
-            self.announce(event)
-            self.rt.call_soon(self.rt.request_stop)  # after this reply is sent
-        return {**self.state(), "stopping": event is not None}
-
     def announce(self, event: Event | None) -> None:
         """Log, publish the AdminEvent and refresh the notes."""
         if event is None:
@@ -138,13 +97,6 @@ class DecisionNode:
         self.rt.set_stats(notes=self.gov.notes(), ready=self.gov.ready)
 
 
-def start(rt: ServiceRuntime, node: DecisionNode) -> None:
-    """After the liveliness token is declared: watch the other governors' tokens, then join."""
-    rt.on_token_lost(NAME, lambda instance: node.announce(node.gov.lost(instance)))
-    off_worker(rt, node.peers, lambda peers: node.announce(node.gov.joined(peers)), name=f"{NAME}-join",
-               min_wait=JOIN_WINDOW)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = node_parser(NAME, "FCP Decision Governor node", DecisionConfig)
     parser.add_argument("--policy", choices=POLICY_NAMES, default=None,
@@ -153,4 +105,4 @@ def main(argv: list[str] | None = None) -> int:
                         help="join as hot standby when an active governor answers (default: take over)")
     args = parser.parse_args(argv)
     return serve(NAME, parser, args, lambda rt, overrides: DecisionNode(rt, overrides, args.policy, args.standby),
-                 DecisionConfig, on_start=start)
+                 DecisionConfig, on_start=lambda rt, node: admin.join(rt, node.gov, node.announce, node.on_corridor, NAME))

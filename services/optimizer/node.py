@@ -1,12 +1,6 @@
-"""Path Optimizer node: Corridor(c) + FrenetObstacles(c) + Partition(c) → LocalPath(c), via
-`optimizer.plan_path` (DESIGN §3).
-
-Scenes and partitions are cached by cycle (the last `CACHE`); a corridor whose scene or
-partition has not arrived yet waits for them. Which partition a corridor names, the warm start
-(solver per size, previous path) and when a node that has fallen behind for good plans only the
-newest corridor (`Backlog`) are services/optimizer/cycle.py. Waits for the route (also queried once
-at start) and the vehicle params (first VehicleState).
-"""
+"""Path Optimizer node: Corridor(c) + FrenetObstacles(c) + Partition(c) → LocalPath(c) (DESIGN §3), once the
+route and the vehicle params are in; the corridor's partition, the warm start and the backlog rule are
+services/optimizer/cycle.py's."""
 
 from __future__ import annotations
 
