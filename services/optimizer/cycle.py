@@ -8,6 +8,7 @@ The node (services/optimizer/node.py), the in-process pipeline (composition/pipe
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -95,3 +96,21 @@ class Backlog:
         """For a corridor just taken with `waiting` newer ones behind it: True to skip it."""
         self.mean_waiting += (waiting - self.mean_waiting) / self.smoothing
         return waiting > 0 and self.behind
+
+
+@dataclass
+class SkipLog:
+    """The skipped corridors told in a log line at most every `period` [s] (a starved node goes in and out)."""
+
+    period: float  # [s]
+    logged_at: float = -math.inf  # when the last line was told [s]
+    skipped: int = 0  # corridors skipped since
+
+    def skipped_one(self, now: float, mean_waiting: float) -> str | None:
+        """Count a skipped corridor at `now` [s]; the line to log, when one is due."""
+        self.skipped += 1
+        if now - self.logged_at < self.period:
+            return None
+        line = f"behind: {mean_waiting:.1f} corridors waiting on average, planning only the newest ({self.skipped} skipped)"
+        self.logged_at, self.skipped = now, 0
+        return line

@@ -28,7 +28,7 @@ from nodekit.inputs import Answering, Waiting, query_route
 from nodekit.serving import serve
 from services.bounds.config import BoundsConfig
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import Backlog, PartitionKey, WarmStart, source_partition
+from services.optimizer.cycle import Backlog, PartitionKey, SkipLog, WarmStart, source_partition
 from services.perception_proc.config import PerceptionConfig
 
 NAME = "optimizer"
@@ -51,8 +51,7 @@ class OptimizerNode:
         self.waiting = Waiting(rt)
         defaults = with_overrides(OptimizerConfig(), overrides)  # not lengths: the vehicle's scale does not touch them
         self.backlog = Backlog(defaults.backlog_depth, defaults.backlog_smoothing)
-        self.behind_logged = -BEHIND_LOG_PERIOD  # when the last "behind" line was logged (monotonic) [s]
-        self.skipped = 0  # corridors skipped since that line
+        self.skip_log = SkipLog(BEHIND_LOG_PERIOD)
         ns = rt.namespace
         self.pub = Answering(rt.publisher(topics.local_path(ns), LocalPathMsg))
         rt.subscribe_latest(topics.reference(ns), ReferencePathMsg, self.on_route)
@@ -97,12 +96,8 @@ class OptimizerNode:
         key = topics.corridor(self.rt.namespace)
         if self.backlog.skip(self.rt.subscription_stats()[key].parked):  # newer ones waiting behind it
             self.rt.skip(key)  # counted as dropped
-            self.skipped += 1
-            now = time.monotonic()
-            if now - self.behind_logged >= BEHIND_LOG_PERIOD:
-                self.rt.log.warning("behind: %.1f corridors waiting on average, planning only the newest "
-                                    "(%d skipped)", self.backlog.mean_waiting, self.skipped)
-                self.behind_logged, self.skipped = now, 0
+            if line := self.skip_log.skipped_one(time.monotonic(), self.backlog.mean_waiting):
+                self.rt.log.warning("%s", line)
             return
         remember(self.pending, msg.header.cycle, msg)
         self._drain()

@@ -1,9 +1,7 @@
-"""Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`), and/or
-the viewer channels (scene, telemetry) live over the Foxglove WebSocket protocol (`--foxglove PORT`).
-
-Samples are queued, never superseded (`subscribe_raw`), each stamped at receipt; the core maps them to channels
-and scene updates, this module writes them, flushed at least every `flush_period` (services/recorder/cycle.py),
-so a SIGKILL loses at most about that; SIGINT/SIGTERM drain the queue and finish the file. Admin: `recorded`.
+"""Recorder node: every message on `fcp/**` into an MCAP file (DESIGN §3, §4 `fcp record`), and/or the viewer
+channels (scene, telemetry) live over the Foxglove WebSocket protocol (`--foxglove PORT`). Samples are queued,
+never superseded, each stamped at receipt, and flushed at least every `flush_period` (services/recorder/cycle.py):
+a SIGKILL loses at most about that; SIGINT/SIGTERM drain the queue and finish the file. Admin: `recorded`.
 """
 
 from __future__ import annotations

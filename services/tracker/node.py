@@ -1,10 +1,6 @@
-"""Tracker node: LocalPath → speed profile → Command, on either clock.
-
-Wall clock: a profile per new path, a timer at `--rate` commands from the latest state (monotonic clock).
-Sim clock (states carry a `step`): each step's state is answered with one Command, at a frame step once that
-frame's path and obstacles are in (`LockstepJoin`), on the messages' simulated time, as in process. Both by
-`TrackerCycle` (services/tracker/cycle.py), which also commands the stop for a missing, stale or old path.
-"""
+"""Tracker node: LocalPath → speed profile → Command, on either clock: a command per `--rate` timer tick from the
+latest state (wall clock), or one per step's state once its frame's path is in (sim clock, `LockstepJoin`); both
+by services/tracker/cycle.py's `TrackerCycle`, which also commands the stop for a missing, stale or old path."""
 
 from __future__ import annotations
 
@@ -15,7 +11,7 @@ from common.messages import CommandMsg, FrenetObstaclesMsg, Header, LocalPathMsg
 from common.model import EgoState, FrenetScene, PathStatus
 from common.transport import ServiceRuntime, TypedPublisher
 from nodekit.flags import with_overrides
-from nodekit.inputs import Answering
+from nodekit.inputs import Answering, Waiting
 from nodekit.serving import serve
 from nodekit.threads import start_timer
 from services.tracker import flags
@@ -39,18 +35,19 @@ class TrackerNode:
         self.scene: FrenetScene | None = None  # the newest (wall clock): its obstacles for the profile and stops
         self.path_msg: LocalPathMsg | None = None
         self.join: LockstepJoin[VehicleStateMsg, LocalPathMsg, FrenetScene] = LockstepJoin()
+        self.waiting = Waiting(rt)
 
     # -- inputs (worker thread) ---------------------------------------------------------
     def on_reference(self, msg: ReferencePathMsg) -> None:
         self.route = msg
-        self._ready()
+        self.waiting.check(vehicle_params=self.cycle.vehicle, route=self.route)
 
     def on_state(self, msg: VehicleStateMsg) -> None:
         if self.cycle.vehicle is None:  # vehicle params never change within a run
             vehicle = msg.vehicle.to_vehicle()
             self.rt.config = cfg = with_overrides(TrackerConfig.for_vehicle(vehicle), self.overrides)
             self.cycle.configure(vehicle, cfg)
-            self._ready()
+            self.waiting.check(vehicle_params=self.cycle.vehicle, route=self.route)
         self.state = msg
         if msg.step is not None and not self.pub.again(msg.step):  # a lockstep resend: the step's command again
             self.join.state(msg, msg.frame)
@@ -86,10 +83,6 @@ class TrackerNode:
                         () if scene is None else scene.dynamic, () if scene is None else scene.static, state.pace)
         self.rt.observe_latency("speed_plan", (time.perf_counter() - t0) * 1e3)
 
-    def _ready(self) -> None:
-        missing = [n for n, v in (("vehicle params", self.cycle.vehicle), ("route", self.route)) if v is None]
-        self.rt.set_stats(notes=[f"waiting for {', '.join(missing)}"] if missing else [], ready=not missing)
-
     # -- control (worker thread) ----------------------------------------------------------
     def answer(self) -> None:
         """Sim clock: the pending step's command once its inputs are in, at the state's simulated time."""
@@ -121,7 +114,7 @@ class TrackerNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = flags.parser(SERVICE, __doc__.splitlines()[0])
+    parser = flags.parser(SERVICE, "Tracker node: LocalPath → speed profile → Command, on either clock.")
     args = parser.parse_args(argv)
 
     def build(rt: ServiceRuntime, overrides: dict[str, object]) -> TrackerNode:

@@ -10,7 +10,7 @@ from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import NO_PARTITION
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.cycle import Backlog, WarmStart, source_partition
+from services.optimizer.cycle import Backlog, SkipLog, WarmStart, source_partition
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROUTE = ReferencePath([[0.0, 0.0], [300.0, 0.0]])
@@ -82,3 +82,11 @@ def test_a_queue_that_stays_long_skips_to_the_newest_and_plans_in_order_again_wh
     for _ in range(60):
         backlog.skip(0)
     assert not backlog.behind and not backlog.skip(2)
+
+
+def test_skipped_corridors_are_told_at_most_once_a_period():
+    log = SkipLog(period=10.0)
+    assert log.skipped_one(0.0, 4.2) == "behind: 4.2 corridors waiting on average, planning only the newest (1 skipped)"
+    assert log.skipped_one(3.0, 5.0) is None and log.skipped_one(9.9, 5.0) is None  # within the period: counted
+    assert log.skipped_one(10.0, 3.0) == "behind: 3.0 corridors waiting on average, planning only the newest (3 skipped)"
+    assert log.skipped == 0
