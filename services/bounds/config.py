@@ -6,7 +6,7 @@ from typing import Self
 
 from pydantic import ConfigDict, Field
 
-from common.fields import VehicleScaled
+from common.fields import VehicleScaled, non_negative
 
 
 class BoundsConfig(VehicleScaled):
@@ -14,13 +14,11 @@ class BoundsConfig(VehicleScaled):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    road_margin: float = Field(
-        0.2, ge=0, description="clearance from the road edges: the corridor bounds the ego's width, this keeps its "
-        "corners on the road when it is yawed against the path (ℓ/2·sin φ = 0.2 m for a 4.5 m car at φ ≈ 0.09 "
-        "rad); below the Decision Governor's kept_gap_margin, so a gap that fits there (even a kept one) "
-        "leaves an open corridor [m]"
-    )
-    ego_margin: float = Field(0.0, ge=0, description="extra clearance added to the ego half-width [m]")
+    road_margin: float = non_negative(0.2,
+        "clearance from the road edges: the corridor bounds the ego's width, this keeps its corners on the road "
+        "when it is yawed against the path (ℓ/2·sin φ = 0.2 m for a 4.5 m car at φ ≈ 0.09 rad); below the "
+        "Decision Governor's kept_gap_margin, so a gap that fits there (even a kept one) leaves an open corridor", "m")
+    ego_margin: float = non_negative(0.0, "extra clearance added to the ego half-width", "m")
     longitudinal_dilation: bool = Field(
         True,
         description="widen every obstacle's bounds along s by the ego half-length ℓ/2 [m], so the bounds "

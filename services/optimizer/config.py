@@ -11,7 +11,7 @@ from typing import Literal, Self
 
 from pydantic import ConfigDict, Field
 
-from common.fields import VehicleScaled
+from common.fields import VehicleScaled, non_negative, positive
 
 
 class OptimizerConfig(VehicleScaled):
@@ -38,11 +38,10 @@ class OptimizerConfig(VehicleScaled):
         "leaves the corridor). Deterministic, so a run's result never depends on the machine; sized so a call fits "
         "time_budget on a 2-core machine with margin (`fcp bench optimizer` maps it to time) [units]"
     )
-    time_budget: float = Field(
-        0.02, gt=0, description="where real time rules (the node on the wall clock, the car), the deadline of one "
-        "PO call on the clock the node passes in (this thread's CPU time), on top of work_budget; the sim clock "
-        "and in-process runs read no clock; a fifth of a 10 Hz planning period [s]"
-    )
+    time_budget: float = positive(0.02,
+        "where real time rules (the node on the wall clock, the car), the deadline of one PO call on the clock "
+        "the node passes in (this thread's CPU time), on top of work_budget; the sim clock and in-process runs "
+        "read no clock; a fifth of a 10 Hz planning period", "s")
     backup_max_iter: int = Field(
         6, ge=1, description="the backup solver's iteration limit (deterministic; sized so a call fits the half of "
         "time_budget the primary leaves it) [-]"
@@ -53,26 +52,22 @@ class OptimizerConfig(VehicleScaled):
         "turn at full steering (7 % below κ_max for the full-size car, 2 % for the MuSHR car), for what the rows "
         "approximate of the map frame [-]"
     )
-    q_d: float = Field(1.0, ge=0, description="deviation weight Q_d on Σ d_k² [1/m²]")
-    q_u: float = Field(150.0, ge=0, description="steering effort weight Q_u on Σ u_k² [1/rad²]")
-    lambda_curve: float = Field(150.0, ge=0, description="curvature weight λ_curve on Σ tan² u_k [-]")
-    lambda_risk: float = Field(
-        0.05, ge=0, description="corridor-centre weight λ_risk on Σ (d_k − (d_lb,k + d_ub,k)/2)² [1/m²]"
-    )
-    lambda_dyn: float = Field(
-        1.0, ge=0, description="dynamic-risk weight λ_dyn on Σ_i Σ_k 1/((d̂_ik − d_k)² + ε) [m²]"
-    )
-    dyn_eps: float = Field(0.25, gt=0, description="guard ε of the dynamic-risk term 1/((d̂ − d)² + ε) [m²]")
+    q_d: float = non_negative(1.0, "deviation weight Q_d on Σ d_k²", "1/m²")
+    q_u: float = non_negative(150.0, "steering effort weight Q_u on Σ u_k²", "1/rad²")
+    lambda_curve: float = non_negative(150.0, "curvature weight λ_curve on Σ tan² u_k", "-")
+    lambda_risk: float = non_negative(0.05, "corridor-centre weight λ_risk on Σ (d_k − (d_lb,k + d_ub,k)/2)²", "1/m²")
+    lambda_dyn: float = non_negative(1.0, "dynamic-risk weight λ_dyn on Σ_i Σ_k 1/((d̂_ik − d_k)² + ε)", "m²")
+    dyn_eps: float = positive(0.25, "guard ε of the dynamic-risk term 1/((d̂ − d)² + ε)", "m²")
     lambda_alpha: float = Field(
         1e6,
         gt=0,
         description="slack penalty λ_α on Σ α_k² [1/m²]; ≫ 0 so α stays ≲ 1e-5 m where a bound is only active",
     )
-    alpha_max: float = Field(0.3, ge=0, description="slack allowance ᾱ: a path within ᾱ of its corridor is SLACKED; "
-                             "one that needs more at a knot (an infeasible corridor) is not driven past it [m]")
-    lambda_consistency: float = Field(
-        0.1, ge=0, description="weight on Σ (d_k − d_prev(s_k))² against the previous path, 0 disables [1/m²]"
-    )
+    alpha_max: float = non_negative(0.3,
+        "slack allowance ᾱ: a path within ᾱ of its corridor is SLACKED; one that needs more at a knot (an "
+        "infeasible corridor) is not driven past it", "m")
+    lambda_consistency: float = non_negative(0.1,
+        "weight on Σ (d_k − d_prev(s_k))² against the previous path, 0 disables", "1/m²")
     max_risk_terms: int = Field(
         8, ge=1, description="rows M of the risk parameter matrix; beyond M the nearest risk rows are kept [-]"
     )
@@ -84,21 +79,16 @@ class OptimizerConfig(VehicleScaled):
         30, ge=1, description="sqp: iteration limit per start (it converges in ≤ 7 on the scenarios; a start "
         "that has not converged by then rarely does within the work budget) [-]"
     )
-    max_cpu_time: float = Field(0.25, gt=0, description="ipopt as the solver (the reference): its CPU-time limit "
-                                "per call [s]")
-    step_tol: float = Field(
-        1e-5, gt=0, description="sqp: a step below this is taken without line search [m, rad]"
-    )
-    kkt_tol: float = Field(
-        1e-5, gt=0, description="sqp: converged when the Lagrangian's gradient, relative to max(1, ‖∇f‖∞), "
-        "is below this with an unchanged active set and the model rows hold [-]",
-    )
+    max_cpu_time: float = positive(0.25, "ipopt as the solver (the reference): its CPU-time limit per call", "s")
+    step_tol: float = positive(1e-5, "sqp: a step below this is taken without line search", "m, rad")
+    kkt_tol: float = positive(1e-5,
+        "sqp: converged when the Lagrangian's gradient, relative to max(1, ‖∇f‖∞), is below this with an "
+        "unchanged active set and the model rows hold", "-")
     print_level: int = Field(0, ge=0, le=12, description="IPOPT print level, 0 = silent [-]")
-    backlog_depth: float = Field(
-        3.0, gt=0, description="the node plans only the newest of the corridors waiting while, on average over "
-        "the last backlog_smoothing corridors it took, at least this many newer ones waited behind each (a starved "
-        "process); a shorter backlog (a hiccup) it plans in order, every corridor [-]",
-    )
+    backlog_depth: float = positive(3.0,
+        "the node plans only the newest of the corridors waiting while, on average over the last "
+        "backlog_smoothing corridors it took, at least this many newer ones waited behind each (a starved "
+        "process); a shorter backlog (a hiccup) it plans in order, every corridor", "-")
     backlog_smoothing: float = Field(
         20.0, ge=1, description="the corridors taken the backlog's average reaches back over: an exponential "
         "average, each corridor weighing 1/this [-]",
