@@ -14,15 +14,16 @@ from common.model import (
 )
 from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
+from services.optimizer.outcome import fallback_solution, guarded_solve
 from services.optimizer.problem import (
-    _CONVERGED,
     FrenetSolution,
     NlpData,
     PathProblem,
     curvature_limit,
-    fallback_solution,
-    guarded_solve,
 )
+
+IPOPT_CONVERGED = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+"""IPOPT's return statuses of a converged solve (its `stats()["return_status"]`); any other is a FALLBACK."""
 
 
 class IpoptPathSolver:
@@ -147,7 +148,7 @@ class IpoptPathSolver:
         phi = np.r_[data.phi0, xs[self._iphi]]
         u = xs[self._iu]
         alpha = np.r_[0.0, np.clip(xs[self._ia], 0.0, None)]
-        if return_status not in _CONVERGED or not (np.all(np.isfinite(xs)) and np.isfinite(cost)):
+        if return_status not in IPOPT_CONVERGED or not (np.all(np.isfinite(xs)) and np.isfinite(cost)):
             return fallback_solution(problem, self.name, f"ipopt: {return_status}", iterations=iterations,
                                      solve_ms=solve_ms, alpha_max=c.alpha_max)
         notes = [return_status]

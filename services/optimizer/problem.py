@@ -23,20 +23,19 @@ rows' numbers, so a solver is built once for (n, Δs, ego, config) and each call
 
 Two PathSolvers solve this NLP: `ipopt` (CasADi + IPOPT, the reference) and `sqp` (the
 default: SQP on the banded KKT system of the stage-ordered problem, numpy + LAPACK; same
-optimum, `fcp bench optimizer` compares them).
+optimum, `fcp bench optimizer` compares them); `solvers.py` builds them. What they share sits here and below:
+this module (the problem, its numbers, the model), `budget.py` (what a call may spend, `Budget`) and
+`outcome.py` (the status a solve has earned, the safe path when it failed).
 
 A solve is a pure function of its PathProblem (the warm start comes from `problem.previous`, not
-from solver state), so a recorded cycle replays to the same path: its budget (`Budget`) is a count of the
-solver's work (`OptimizerConfig.work_budget`), the same on every machine. Only where real time rules (the
-node on the wall clock, the car) is a clock passed in for a deadline on top (`OptimizerConfig.time_budget`).
+from solver state), so a recorded cycle replays to the same path.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Protocol, TypeGuard
+from typing import Protocol, TypeGuard
 
 import numpy as np
 
@@ -48,18 +47,14 @@ from common.model import (
     PathStatus,
 )
 from common.scenario import Vehicle
+from services.optimizer.budget import Budget
 from services.optimizer.config import OptimizerConfig
-
-if TYPE_CHECKING:  # the solvers import this module
-    from services.optimizer.ipopt import IpoptPathSolver
-    from services.optimizer.sqp import SqpPathSolver
 
 SLACK_TOL = 1e-4
 """Largest slack α [m] a converged solve may use and still be OPTIMAL (else SLACKED)."""
 
 # |φ + u| stays at least this far below π/2 [rad], where the Frenet model is singular.
 _SINGULARITY_MARGIN = 0.1
-_CONVERGED = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
 
 class ProblemError(ValueError):
@@ -114,51 +109,6 @@ class FrenetSolution:
     solver: str
     message: str = ""
     stop_s: float | None = None
-
-
-class Clock(Protocol):
-    """A clock a PO call's deadline is read on [s], passed in only where real time rules (e.g. the node's
-    time.thread_time on the wall clock): never read for a result under the sim clock or in process."""
-
-    def __call__(self) -> float: ...
-
-
-@dataclass
-class Budget:
-    """What one PO call may spend, all its solves together (the SQP's starts, the re-solve with risk obstacles
-    held, the backup's turn): `work` units of the SQP's work — one per QP pass (a banded KKT factorisation) and
-    one per trial point of a line search, deterministic — and, with a `clock`, the deadline `seconds` [s] after
-    the call began on it. `spent` counts the units used so far."""
-
-    work: int
-    clock: Clock | None = None
-    seconds: float = math.inf
-    spent: int = 0
-    began: float = 0.0  # the clock's reading when the call began [s]
-
-    @classmethod
-    def for_call(cls, config: OptimizerConfig, clock: Clock | None = None) -> Budget:
-        """A call's budget: `config.work_budget`, and with a clock `config.time_budget` on it."""
-        if clock is None:
-            return cls(config.work_budget)
-        return cls(config.work_budget, clock, config.time_budget, began=clock())
-
-    def spend(self, units: int = 1) -> None:
-        self.spent += units
-
-    def exhausted(self) -> bool:
-        """Every unit spent, or the deadline passed (a clock read only with a clock)."""
-        return self.spent >= self.work or (self.clock is not None and self.clock() - self.began >= self.seconds)
-
-    def half_left(self) -> bool:
-        """At most half of the work spent, and of the time if a clock reads it."""
-        return 2 * self.spent <= self.work and (self.clock is None or 2 * (self.clock() - self.began) <= self.seconds)
-
-    def why(self) -> str:
-        """What ran out, for a FALLBACK's message."""
-        if self.spent >= self.work:
-            return f"work budget ({self.work} units) spent"
-        return f"deadline {1e3 * self.seconds:.3g} ms"
 
 
 class PathSolver(Protocol):
@@ -220,14 +170,15 @@ def nearest_risk_rows(risk_d: Array, s: Array, ego: EgoFrenet, m: int) -> Array:
     return rows[np.argsort(dist.min(axis=1), kind="stable")[:m]]
 
 
-def _resample(path: Path, s: Array) -> tuple[Array, Array, Array]:
+def resample_path(path: Path, s: Array) -> tuple[Array, Array, Array]:
     """Previous d, φ at knots s and u at s[:-1], held constant beyond its ends."""
     u_s = path.s[: len(path.u)]
     u = np.interp(s[:-1], u_s, path.u) if len(path.u) else np.zeros(len(s) - 1)
     return np.interp(s, path.s, path.d), np.interp(s, path.s, path.phi), u
 
 
-def _usable(path: Path | None) -> TypeGuard[Path]:
+def usable_path(path: Path | None) -> TypeGuard[Path]:
+    """Whether `path` can warm-start a solve or be a fallback: at least two knots, all finite, s increasing."""
     if path is None or len(path.s) < 2:
         return False
     finite = np.isfinite(path.s).all() and np.isfinite(path.d).all() and np.isfinite(path.phi).all()
@@ -289,9 +240,9 @@ def nlp_data(problem: PathProblem, config: OptimizerConfig, ego: Vehicle, n: int
     risk_w[: len(rows)] = valued
     risk_d[: len(rows)] = np.where(valued, rows, 0.0)
 
-    prev = problem.previous if _usable(problem.previous) else None
+    prev = problem.previous if usable_path(problem.previous) else None
     if prev is not None:
-        prev_d, guess_phi, guess_u = _resample(prev, s)
+        prev_d, guess_phi, guess_u = resample_path(prev, s)
         prev_w = ((s >= prev.s[0]) & (s <= prev.s[-1]) & ~tail).astype(float)
         guess_d = prev_d.copy()
         guess_d[0] = e.d
@@ -387,131 +338,3 @@ def tracked(d0: float, phi0: float, target: Array, data: NlpData, ego: Vehicle, 
         h_prev = h
     return np.array(u), np.array(d), np.array(phi)
 
-
-def corridor_excess(corridor: Corridor, d: Array) -> Array:
-    """How far d leaves the corridor at each knot before the first blocked one [m] (≤ 0 inside; 0 at knot 0 and
-    from the first blocked knot on, where the car never drives)."""
-    k_b = open_knots(corridor)
-    excess = np.zeros(len(corridor.s))
-    lb, ub = np.asarray(corridor.d_lb, dtype=float), np.asarray(corridor.d_ub, dtype=float)
-    excess[1:k_b] = np.maximum(lb[1:k_b] - d[1:k_b], d[1:k_b] - ub[1:k_b])
-    return excess
-
-
-def first_left_s(corridor: Corridor, d: Array, tolerance: float) -> float | None:
-    """s of the first knot where d leaves the corridor by more than `tolerance` [m], before the first blocked
-    knot; None when it does not."""
-    out = np.flatnonzero(corridor_excess(corridor, d) > tolerance)
-    return None if out.size == 0 else float(corridor.s[out[0]])
-
-
-def earliest(*stops: float | None) -> float | None:
-    """The smallest of the given stops [m], None when there is none."""
-    known = [v for v in stops if v is not None]
-    return min(known) if known else None
-
-
-def fallback_solution(
-    problem: PathProblem, solver: str, message: str, iterations: int = 0, solve_ms: float = 0.0,
-    alpha_max: float = 0.0, candidate: tuple[Array, Array, Array] | None = None,
-) -> FrenetSolution:
-    """The safe path when a solve fails: of `candidate` (d, φ, u: a solver's last iterate, driven through the
-    model) and the previous path resampled onto the new knots, the one that stays in the corridor (within
-    `alpha_max` [m]) the furthest; with neither, the lane held at the ego's d (φ = u = 0), parallel to the
-    reference. `stop_s` is the first blocked knot or where the path leaves the corridor, whichever comes first:
-    the car is not driven past it. Always finite."""
-    c = problem.corridor
-    s = np.asarray(c.s, dtype=float)
-    n = len(s)
-    well_formed = n >= 2 and bool(np.all(np.isfinite(s))) and np.shape(c.blocked) == (n,) \
-        and np.shape(c.d_lb) == np.shape(c.d_ub) == (n,)
-    if not well_formed:
-        # No usable knots: a 1 m grid from the ego so the result is still a well-formed path.
-        s0 = problem.ego.s if np.isfinite(problem.ego.s) else 0.0
-        n = max(n, 2)
-        s = s0 + np.arange(n, dtype=float)
-    options: list[tuple[str, Array, Array, Array]] = []
-    if candidate is not None and well_formed and all(len(a) == m and np.all(np.isfinite(a))
-                                                     for a, m in zip(candidate, (n, n, n - 1))):
-        options.append(("; fallback: last iterate", *candidate))
-    if _usable(problem.previous):
-        options.append(("; fallback: previous path", *_resample(problem.previous, s)))
-    if not options:
-        d_hat = problem.ego.d if np.isfinite(problem.ego.d) else 0.0
-        options.append(("; fallback: lane held at the ego's d", np.full(n, d_hat), np.zeros(n), np.zeros(n - 1)))
-    tolerance = max(alpha_max, SLACK_TOL)
-
-    def reach(option: tuple[str, Array, Array, Array]) -> float:
-        left = first_left_s(c, option[1], tolerance) if well_formed else None
-        return math.inf if left is None else left
-
-    note, d, phi, u = max(options, key=reach)  # the first of equals: the newer plan
-    blocked_s = c.first_blocked_s if well_formed else None
-    left_s = first_left_s(c, d, tolerance) if well_formed else None
-    if left_s is not None:
-        note += f", leaves the corridor at s = {left_s:.2f} m"
-    return FrenetSolution(
-        status=PathStatus.FALLBACK,
-        s=s,
-        d=d,
-        phi=phi,
-        u=u,
-        alpha=np.zeros(n),
-        cost=float("nan"),
-        iterations=iterations,
-        solve_ms=solve_ms,
-        max_slack=0.0,
-        solver=solver,
-        message=message + note,
-        stop_s=earliest(blocked_s, left_s),
-    )
-
-
-def guarded_solve(
-    solver: IpoptPathSolver | SqpPathSolver, problem: PathProblem,
-    solve: Callable[[PathProblem, NlpData], FrenetSolution],
-) -> FrenetSolution:
-    """`solve(problem, data)` behind the PathSolver contract: a problem the NLP cannot take or
-    any exception inside the solver becomes a FALLBACK solution with the reason."""
-    alpha_max = solver.config.alpha_max
-    try:
-        data = nlp_data(problem, solver.config, solver.ego, solver.n, solver.ds)
-    except ProblemError as err:
-        return fallback_solution(problem, solver.name, f"rejected: {err}", alpha_max=alpha_max)
-    try:
-        solution = solve(problem, data)
-    except Exception as err:  # noqa: BLE001 — a solver failure must never leave the core
-        return fallback_solution(problem, solver.name, f"solver error: {type(err).__name__}: {err}",
-                                 alpha_max=alpha_max)
-    if solution.status is not PathStatus.FALLBACK and not all(
-        np.all(np.isfinite(a)) for a in (solution.d, solution.phi, solution.u)
-    ):
-        return fallback_solution(problem, solver.name, "solver returned a non-finite path", alpha_max=alpha_max)
-    return honest_status(problem, solution, alpha_max)
-
-
-def honest_status(problem: PathProblem, solution: FrenetSolution, alpha_max: float) -> FrenetSolution:
-    """The status a converged solve (OPTIMAL from its solver) has earned, and the stop of every solution.
-
-    Up to the first blocked knot (the knots past it constrain nothing, `NlpData`) the path's excess over the
-    corridor is its `max_slack`: OPTIMAL within SLACK_TOL, SLACKED within ᾱ = `alpha_max` [m]; where it needs
-    more (an infeasible corridor: the elastic NLP still has a solution, the one that leaves the corridor
-    least) it is a FALLBACK stopped before the first such knot. On a corridor blocked anywhere it is BLOCKED at
-    the first blocked knot, never OPTIMAL or SLACKED through it. A FALLBACK keeps its own stop_s."""
-    if solution.status is PathStatus.FALLBACK:
-        return solution
-    c = problem.corridor
-    excess = corridor_excess(c, solution.d)
-    max_slack = float(max(excess.max(initial=0.0), 0.0))
-    stop_s = c.first_blocked_s
-    left_s = first_left_s(c, solution.d, alpha_max + 1e-9)
-    if left_s is not None:
-        note = f"leaves the corridor by {max_slack:.2g} m at s = {left_s:.2f} m (> ᾱ = {alpha_max:g} m): infeasible"
-        return replace(solution, status=PathStatus.FALLBACK, max_slack=max_slack, stop_s=earliest(stop_s, left_s),
-                       message=f"{solution.message}; {note}")
-    status = PathStatus.OPTIMAL if max_slack <= SLACK_TOL else PathStatus.SLACKED
-    if stop_s is None:
-        return replace(solution, status=status, max_slack=max_slack)
-    note = f"blocked at s = {stop_s:.2f} m, slack {max_slack:.2g} m before it"
-    return replace(solution, status=PathStatus.BLOCKED, max_slack=max_slack, stop_s=stop_s,
-                   message=f"{solution.message}; {note}")

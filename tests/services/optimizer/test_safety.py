@@ -30,7 +30,8 @@ from services.bounds.config import BoundsConfig
 from services.optimizer import core
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.core import Budget, IpoptPathSolver, PathProblem, SqpPathSolver, plan_path
-from services.optimizer.sqp import _LINE_SEARCH, _QP_PASSES
+from services.optimizer.sqp.line_search import MAX_TRIAL_POINTS
+from services.optimizer.sqp.qp import MAX_PASSES
 
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROOMY = OptimizerConfig(work_budget=10**6)  # what is compared is the solution: the work budget out of the way
@@ -182,7 +183,7 @@ def test_sqp_stops_when_its_work_budget_is_spent(monkeypatch):
     sol = sqp.solve(_unreachable(budget))
     assert sol.status is PathStatus.FALLBACK and "work budget (20 units) spent" in sol.message
     # checked before every QP pass and trial point, each run's first iteration whole (a QP and its line search)
-    assert 20 <= budget.spent <= 20 + _QP_PASSES + _LINE_SEARCH
+    assert 20 <= budget.spent <= 20 + MAX_PASSES + MAX_TRIAL_POINTS
     assert sol.stop_s == 1.0  # the last iterate, driven through the model, is not driven past where it leaves
     again = sqp.solve(_unreachable())  # a count, not a clock: the same answer every time
     assert again.iterations == sol.iterations and np.array_equal(again.d, sol.d)

@@ -196,7 +196,7 @@ def test_solver_error_falls_back_to_previous(pair, monkeypatch):
     def broken(*_):
         raise FloatingPointError("factorisation exploded")
 
-    monkeypatch.setattr(sqp, "_qp", broken)
+    monkeypatch.setattr(sqp.qp, "solve", broken)
     sol = sqp.solve(PathProblem(EgoFrenet(1.0, 0.0, 0.0, 5.0), parked_car(S + 1.0), np.zeros(N - 1), previous=previous))
     assert sol.status is PathStatus.FALLBACK
     assert "factorisation exploded" in sol.message and "previous path" in sol.message
@@ -205,7 +205,7 @@ def test_solver_error_falls_back_to_previous(pair, monkeypatch):
 
 def test_singular_kkt_falls_back(pair, monkeypatch):
     _, sqp = pair
-    monkeypatch.setattr(sqp, "_qp", lambda *_: None)
+    monkeypatch.setattr(sqp.qp, "solve", lambda *_: None)
     sol = sqp.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
     assert sol.status is PathStatus.FALLBACK and "singular" in sol.message
 
