@@ -12,6 +12,7 @@ import numpy as np
 from common.model import Array
 from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
+from services.optimizer.problem import NlpData
 from services.optimizer.sqp.active_set import CURVATURE_PIECE, SET_TOL, ActiveSet
 
 HESSIAN_FLOOR = 1e-3
@@ -35,7 +36,7 @@ class Boxes:
     ub: Array
     curv_psi: Array
     kappa: float
-    curv_tol: float  # [rad·m] the curvature rows' excess a converged point may keep (`_ROW_GIVE` in solver.py)
+    curv_tol: float  # [rad·m] the curvature rows' excess a converged point may keep (`ROW_GIVE` in solver.py)
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ class Iterate:
     QP adds exactly (piecewise) where it is active; `curv_g` the curvature rows per stage (the upper one,
     turn − reach ≤ 0, and the lower one, turn + reach ≥ 0, `StageNlp.curvature`; −inf and +inf in the last stage) and `curv_j`
     their derivatives (side, [∂/∂h_{k+1}, ∂/∂h_k, ∂/∂d_{k+1}], stage); `penalty` the curvature rows' exact
-    penalty on their excess (`_ROW_GIVE` in solver.py; `cost` is f alone), `bend` the rows' largest excess [rad·m]; `infeas` is
+    penalty on their excess (`ROW_GIVE` in solver.py; `cost` is f alone), `bend` the rows' largest excess [rad·m]; `infeas` is
     ‖c‖₁ of the model rows plus the excess over the φ boxes; `phi_from`, `tan_h`, `sec_h` (φ_k, tan and sec of φ_k + u_k) give the Jacobian.
     """
 
@@ -115,6 +116,24 @@ class StageNlp:
     ego: Vehicle
     ds: float
     nk: int
+
+    def boxes(self, data: NlpData) -> Boxes:
+        """The bounds of one call on the stages k = 1..n−1 (`NlpData`'s entries at k = 0 are the ego's)."""
+        c = self.config
+        room = max(self.ego.max_curvature - data.curv_kappa, 0.0)  # κ_max − κ_lim [1/m]
+        return Boxes(data.u_lo, data.u_hi, c.phi_max, data.d_lb[1:], data.d_ub[1:], np.r_[data.curv_psi, 0.0],
+                     data.curv_kappa, 0.1 * room * self.ds**2)
+
+    def call_data(self, data: NlpData) -> CallData:
+        """One call's numbers on the stages k = 1..n−1, the risk rows in use only."""
+        c = self.config
+        w_open = data.w_open[1:]
+        w_cons = c.lambda_consistency * data.prev_w[1:]
+        return CallData(
+            data.d0, data.phi0, data.centre[1:], data.prev_d[1:], w_open, w_cons, data.d_lb[1:], data.d_ub[1:],
+            data.risk_d[: data.n_risk, 1:], data.risk_w[: data.n_risk, 1:],
+            2.0 * (w_open * (c.q_d + c.lambda_risk) + w_cons),
+        )
 
     def evaluate(self, data: CallData, b: Boxes, u: Array, d: Array, phi: Array, give: float) -> Iterate:
         """The NLP at (u, d, φ) over the stages [rad, m, rad], the curvature rows' penalty of weight 1/(2·give)."""

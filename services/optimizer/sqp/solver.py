@@ -30,7 +30,7 @@ from services.optimizer.sqp.qp import BandedQp, QpStep
 from services.optimizer.sqp.starts import other_sides
 
 _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows and of the curvature rows' excess at a converged point
-# The curvature rows are exact penalties of weight 1/(2·give), give = _ROW_GIVE·Δs² [rad·m per unit of multiplier]
+# The curvature rows are exact penalties of weight 1/(2·give), give = ROW_GIVE·Δs² [rad·m per unit of multiplier]
 # to start with (soft: a stiff one makes the active set of the boxes on u thrash), tightened by _ROW_TIGHTEN (with
 # inputs at their boxes _ROW_TIGHTEN_BOXED) while a
 # converged point leaves a row by more than a tenth of the room κ_max − κ_lim, down to _ROW_GIVE_MIN·Δs².
@@ -38,7 +38,7 @@ _MODEL_TOL = 1e-8  # [m, rad] ‖c‖₁ of the model rows and of the curvature 
 # than the give (×0.27 for ×10⁻³ in a SLACKED cycle of stalled_centre), so a tightening is a large one, 10⁻⁶: one
 # re-convergence of 2–3 iterations where steps of 10⁻³ took two (10–13 iterations a cycle); with inputs at their
 # boxes a step of 10⁻³ already makes their active set thrash (test_curvature_limit_active_same_path)
-_ROW_GIVE = 1e-3
+ROW_GIVE = 1e-3
 _ROW_TIGHTEN = 1e-6
 _ROW_TIGHTEN_BOXED = 1e-2
 _ROW_GIVE_MIN = 1e-11
@@ -88,17 +88,8 @@ class SqpPathSolver:
         c = self.config
         t0 = time.perf_counter()
         budget = Budget.for_call(c) if problem.budget is None else problem.budget
-        lb, ub = data.d_lb[1:], data.d_ub[1:]
-        room = max(self.ego.max_curvature - data.curv_kappa, 0.0)  # κ_max − κ_lim [1/m]
-        b = Boxes(data.u_lo, data.u_hi, c.phi_max, lb, ub, np.r_[data.curv_psi, 0.0], data.curv_kappa,
-                  0.1 * room * self.ds**2)
-        w_open = data.w_open[1:]
-        w_cons = c.lambda_consistency * data.prev_w[1:]
-        call = CallData(
-            data.d0, data.phi0, data.centre[1:], data.prev_d[1:], w_open, w_cons, lb, ub,
-            data.risk_d[: data.n_risk, 1:], data.risk_w[: data.n_risk, 1:],
-            2.0 * (w_open * (c.q_d + c.lambda_risk) + w_cons),
-        )
+        b, call = self.nlp.boxes(data), self.nlp.call_data(data)
+        lb, ub = b.lb, b.ub
         # The risk terms make the NLP non-convex: each risk row can be passed on either side, and the start decides
         # which minimum the iterations reach. So once the guess has converged, a path that passes a risk row that
         # weighs on it within SIDE_GAP ego widths (starts.py) is tried from the other side too (the guess pushed
@@ -143,11 +134,11 @@ class SqpPathSolver:
     def _iterate(self, call: CallData, b: Boxes, data: NlpData, u0: Array, d0: Array, phi0: Array, budget: Budget,
                  max_iter: int) -> _Run:
         """SQP iterations from (u0, d0, φ0) until the KKT residual is below `kkt_tol` with the curvature rows
-        held (`_ROW_GIVE`), `max_iter` iterations, or the `budget` is spent (at least one iteration whole, checked
+        held (`ROW_GIVE`), `max_iter` iterations, or the `budget` is spent (at least one iteration whole, checked
         between the QP's passes and the line search's trial points too)."""
         c, nk, ds2 = self.config, self.nlp.nk, self.ds * self.ds
         lb, ub = b.lb, b.ub
-        give = _ROW_GIVE * ds2
+        give = ROW_GIVE * ds2
         x = self.nlp.evaluate(call, b, np.clip(u0, b.u_lo, b.u_hi), d0, np.clip(phi0, -b.phi_max, b.phi_max), give)
         act = np.zeros((4, nk), dtype=np.int8)
         act[SLACK_PIECE] = slack_rule(x.d, lb, ub, act[SLACK_PIECE])

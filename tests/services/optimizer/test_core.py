@@ -34,7 +34,6 @@ from services.optimizer.core import (
     IpoptPathSolver,
     PathProblem,
     make_solver,
-    nearest_risk_rows,
     plan_path,
     risk_rows,
     to_map,
@@ -317,15 +316,6 @@ def test_static_risk_obstacle_becomes_a_row():
     covered = (S >= 27.5) & (S <= 32.5)
     np.testing.assert_allclose(rows[0, covered], 0.2)
     assert np.all(np.isnan(rows[0, ~covered]))
-
-
-def test_nearest_risk_rows_are_kept():
-    rows = np.full((4, N), np.nan)
-    for i, s_at in enumerate([80, 10, 50, 30]):
-        rows[i, s_at : s_at + 5] = 0.0
-    kept = nearest_risk_rows(rows, S, EgoFrenet(0.0, 0.0, 0.0, 5.0), 2)
-    starts = sorted(int(np.flatnonzero(np.isfinite(r))[0]) for r in kept)
-    assert starts == [10, 30]
 
 
 # -- (g) one NLP, reused ------------------------------------------------------------------------------

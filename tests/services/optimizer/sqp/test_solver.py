@@ -1,4 +1,5 @@
-"""The fast PO solver (banded SQP) against the IPOPT reference: the same NLP, the same paths."""
+"""The fast PO solver (services/optimizer/sqp/solver.py, banded SQP) against the IPOPT reference: the same NLP,
+the same paths; its failures are FALLBACKs."""
 
 from __future__ import annotations
 
@@ -10,19 +11,14 @@ import pytest
 from common.frenet import ReferencePath
 from common.model import Corridor, EgoFrenet, PathStatus
 from common.scenario import Vehicle, load_scenario
-from runtime.pipeline import Planner, PlannerConfig
-from services.optimizer import core
+from runtime.pipeline import PlannerConfig
 from services.optimizer.config import OptimizerConfig
-from services.optimizer.core import (
-    SLACK_TOL,
-    IpoptPathSolver,
-    PathProblem,
-    SqpPathSolver,
-    make_solver,
-    to_map,
-)
+from services.optimizer.core import to_map
+from services.optimizer.ipopt import IpoptPathSolver
+from services.optimizer.problem import SLACK_TOL, PathProblem
+from services.optimizer.sqp.solver import SqpPathSolver
 
-SCENARIOS = FilePath(__file__).resolve().parents[3] / "scenarios"
+SCENARIOS = FilePath(__file__).resolve().parents[4] / "scenarios"
 CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 ROOMY = OptimizerConfig(work_budget=10**6)  # what is compared is the solution: the work budget out of the way
 N, DS = 100, 1.0
@@ -217,21 +213,7 @@ def test_size_mismatch_is_rejected(pair):
     assert sol.status is PathStatus.FALLBACK and "n=100" in sol.message
 
 
-# -- selection ---------------------------------------------------------------------------------------
-def test_fast_solver_is_the_default():
-    assert OptimizerConfig().solver == "sqp"
-    default = make_solver(OptimizerConfig(), CAR, N, DS)
-    assert isinstance(default, core.BackedUpPathSolver)
-    assert isinstance(default.primary, SqpPathSolver) and isinstance(default.backup, IpoptPathSolver)
-    assert isinstance(make_solver(OptimizerConfig(backup_solver="none"), CAR, N, DS), SqpPathSolver)
-    assert isinstance(make_solver(OptimizerConfig(solver="ipopt"), CAR, N, DS), IpoptPathSolver)
-    sc = load_scenario(SCENARIOS / "paper_comparative.json")
-    assert Planner.for_scenario(sc).solver.name == "sqp"
-    assert set(core.SOLVERS) >= {"ipopt", "sqp"}
-    with pytest.raises(ValueError):
-        SqpPathSolver(OptimizerConfig(q_u=0.0, lambda_curve=0.0), CAR, N, DS)
-
-
+# -- a pure function of the problem ----------------------------------------------------------------
 def test_solve_is_a_pure_function_of_the_problem(pair):
     _, sqp = pair
     problem = PathProblem(EgoFrenet(0.0, 0.1, 0.0, 5.0), parked_car(), np.zeros(N - 1))
@@ -240,47 +222,3 @@ def test_solve_is_a_pure_function_of_the_problem(pair):
     again = sqp.solve(problem)
     np.testing.assert_array_equal(first.d, again.d)
     assert first.iterations == again.iterations
-
-
-class _FailingSolver:
-    """A primary that always fails, as the SQP does when its budget is spent (`spend`: units it uses)."""
-
-    name = "sqp"
-
-    def __init__(self, ego: Vehicle, n: int, ds: float, spend: int = 0):
-        self.ego, self.n, self.ds, self.config = ego, n, ds, OptimizerConfig()
-        self.calls, self.spend = 0, spend
-
-    def solve(self, problem: PathProblem):
-        self.calls += 1
-        assert problem.budget is not None  # the chain's, shared with the backup's turn
-        problem.budget.spend(self.spend)
-        return core.fallback_solution(problem, self.name, "sqp: work budget (40 units) spent after 9 iterations")
-
-
-def test_a_failed_primary_solve_is_retried_with_the_backup():
-    primary = _FailingSolver(CAR, N, DS)
-    chain = core.BackedUpPathSolver(primary, IpoptPathSolver(OptimizerConfig(), CAR, N, DS))
-    sol = chain.solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
-    assert primary.calls == 1
-    assert sol.status is PathStatus.OPTIMAL and sol.solver == "ipopt"
-    assert "sqp failed (sqp: work budget" in sol.message
-
-
-def test_a_primary_that_spent_more_than_half_its_budget_gets_no_backup():
-    work = OptimizerConfig().work_budget
-    primary, backup = _FailingSolver(CAR, N, DS, spend=work // 2 + 1), _FailingSolver(CAR, N, DS)
-    sol = core.BackedUpPathSolver(primary, backup).solve(
-        PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and primary.calls == 1 and backup.calls == 0
-    half = _FailingSolver(CAR, N, DS, spend=work // 2)
-    core.BackedUpPathSolver(half, backup).solve(PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(),
-                                                            np.zeros(N - 1)))
-    assert backup.calls == 1  # half of it spent: the other half is the backup's
-
-
-def test_a_backup_that_fails_too_returns_the_primary_fallback():
-    primary, backup = _FailingSolver(CAR, N, DS), _FailingSolver(CAR, N, DS)
-    sol = core.BackedUpPathSolver(primary, backup).solve(
-        PathProblem(EgoFrenet(0.0, 0.0, 0.0, 5.0), parked_car(), np.zeros(N - 1)))
-    assert sol.status is PathStatus.FALLBACK and backup.calls == 1
