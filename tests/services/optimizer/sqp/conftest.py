@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from common.model import Array, Corridor, EgoFrenet
+from common.model import Array, Corridor, EgoFrenet, Path
 from common.scenario import Vehicle
 from services.optimizer.config import OptimizerConfig
 from services.optimizer.problem import NlpData, PathProblem, nlp_data, rollout
@@ -37,15 +37,21 @@ class Stage:
     def s(self) -> Array:
         return np.arange(self.n) * self.ds
 
+    def straight_path(self, d: float) -> Path:
+        """A path at d [m] parallel to the reference over the knots and 10 m beyond."""
+        s = np.arange(self.n + 10) * self.ds
+        zero = np.zeros(len(s))
+        return Path(s=s, d=zero + d, phi=zero, u=zero[:-1], x=s, y=zero + d, yaw=zero, kappa=zero)
+
     def corridor(self, lb: float = -1.0, ub: float = 2.0) -> Corridor:
         return Corridor(s=self.s, d_lb=np.full(self.n, lb), d_ub=np.full(self.n, ub),
                         blocked=np.zeros(self.n, dtype=bool))
 
     def numbers(self, ego: EgoFrenet, corridor: Corridor | None = None, risk_d: Array | None = None,
-                delta_psi_ref: Array | None = None) -> Numbers:
+                delta_psi_ref: Array | None = None, previous: Path | None = None) -> Numbers:
         problem = PathProblem(ego, self.corridor() if corridor is None else corridor,
                               np.zeros(self.n - 1) if delta_psi_ref is None else delta_psi_ref,
-                              risk_d=np.empty((0, 0)) if risk_d is None else risk_d)
+                              risk_d=np.empty((0, 0)) if risk_d is None else risk_d, previous=previous)
         data = nlp_data(problem, self.nlp.config, self.nlp.ego, self.n, self.ds)
         return Numbers(data, self.nlp.call_data(data), self.nlp.boxes(data))
 

@@ -23,7 +23,7 @@ def risky(stage):
     risk[1, 18:26] = -0.4
     # a corridor wide enough that the path keeps off its slack pieces' kinks
     return stage.numbers(EgoFrenet(0.0, 0.2, 0.02, 5.0), stage.corridor(-5.0, 6.0), risk_d=risk,
-                         delta_psi_ref=np.full(stage.n - 1, 0.01))
+                         delta_psi_ref=np.full(stage.n - 1, 0.01), previous=stage.straight_path(0.4))
 
 
 def test_the_shifts_move_one_stage_and_fill_with_zero():
@@ -36,7 +36,9 @@ def test_the_shifts_move_one_stage_and_fill_with_zero():
 def test_on_the_model_its_rows_hold_and_the_cost_is_the_nlp_s(stage, ub):
     risk = np.full((1, stage.n), np.nan)
     risk[0, 5:15] = 0.6
-    numbers = stage.numbers(EgoFrenet(0.0, 0.2, 0.02, 5.0), stage.corridor(-5.0, ub), risk_d=risk)
+    numbers = stage.numbers(EgoFrenet(0.0, 0.2, 0.02, 5.0), stage.corridor(-5.0, ub), risk_d=risk,
+                            previous=stage.straight_path(0.4))
+    assert numbers.call.w_cons.min() > 0.0  # the consistency term weighs on every knot
     u = inputs(stage.n)
     x = stage.iterate(numbers, u)
     assert np.abs(x.c_d).max() < 1e-12 and np.abs(x.c_p).max() < 1e-12 and x.infeas < 1e-11
