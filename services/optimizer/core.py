@@ -32,18 +32,14 @@ from services.optimizer.config import OptimizerConfig
 from services.optimizer.ipopt import (
     IpoptPathSolver,
 )
-from services.optimizer.outcome import fallback_solution, guarded_solve, honest_status
+from services.optimizer.outcome import fallback_solution
 from services.optimizer.problem import (
     SLACK_TOL,
     FrenetSolution,
-    NlpData,
     PathProblem,
     PathSolver,
-    ProblemError,
-    nearest_risk_rows,
-    nlp_data,
 )
-from services.optimizer.solvers import SOLVERS, BackedUpPathSolver, make_solver
+from services.optimizer.solvers import SOLVERS, make_solver
 from services.optimizer.sqp.solver import (
     SqpPathSolver,
 )
@@ -51,22 +47,15 @@ from services.optimizer.sqp.solver import (
 __all__ = [
     "SLACK_TOL",
     "SOLVERS",
-    "BackedUpPathSolver",
     "Budget",
     "Clock",
     "FrenetSolution",
     "IpoptPathSolver",
-    "NlpData",
     "PathProblem",
     "PathSolver",
-    "ProblemError",
     "SqpPathSolver",
     "fallback_solution",
-    "guarded_solve",
-    "honest_status",
     "make_solver",
-    "nearest_risk_rows",
-    "nlp_data",
 ]
 
 

@@ -47,14 +47,12 @@ def problem(c: Corridor | None = None, ego: EgoFrenet = EGO, **kw) -> PathProble
     return PathProblem(ego, corridor() if c is None else c, kw.pop("delta_psi_ref", np.zeros(N - 1)), **kw)
 
 
-def recurrence(d0: float, phi0: float, u, ds: float, lr: float) -> tuple[np.ndarray, np.ndarray]:
-    """The paper's space-domain bicycle model, step by step."""
-    d, phi = [d0], [phi0]
-    for uk in u:
-        heading = phi[-1] + uk
-        d.append(d[-1] + math.tan(heading) * ds)
-        phi.append(phi[-1] + ds / lr * math.sin(uk) / math.cos(heading))
-    return np.array(d), np.array(phi)
+def assert_on_the_model(d: np.ndarray, phi: np.ndarray, u: np.ndarray, ds: float, lr: float) -> None:
+    """d, φ at n knots [m, rad] are what the inputs u (n−1) [rad] drive the model to, knot by knot:
+    d_{k+1} − d_k = tan(φ_k + u_k)·Δs, φ_{k+1} − φ_k = Δs/ℓr · sin u_k / cos(φ_k + u_k)."""
+    heading = phi[:-1] + u
+    np.testing.assert_allclose(np.diff(d), np.tan(heading) * ds, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.diff(phi), ds / lr * np.sin(u) / np.cos(heading), rtol=0, atol=1e-12)
 
 
 # -- a problem the NLP cannot take -------------------------------------------------------------------------------
@@ -103,9 +101,8 @@ def test_the_input_bounds_take_the_reference_turn_and_keep_off_the_singularity()
 def test_the_guess_is_driven_through_the_model_within_the_boxes():
     for previous in (None, _straight_path(0.8)):
         data = nlp_data(problem(previous=previous), CONFIG, CAR, N, DS)
-        d, phi = recurrence(data.d0, data.phi0, data.guess_u, DS, CAR.lr)
-        np.testing.assert_allclose(data.guess_d, d, atol=1e-12)
-        np.testing.assert_allclose(data.guess_phi, phi, atol=1e-12)
+        assert data.guess_d[0] == data.d0 and data.guess_phi[0] == data.phi0
+        assert_on_the_model(data.guess_d, data.guess_phi, data.guess_u, DS, CAR.lr)
         assert (data.guess_u >= data.u_lo).all() and (data.guess_u <= data.u_hi).all()
     # towards the previous path at d = 0.8: it ends there
     assert data.guess_d[-1] == pytest.approx(0.8, abs=0.05)
@@ -125,16 +122,16 @@ def test_a_start_given_is_taken_as_it_is_from_the_ego():
 def test_rollout_is_the_model_s_recurrence():
     u = np.sin(np.arange(N - 1) / 5.0) * 0.1
     d, phi = rollout(0.2, -0.05, u, 0.5, CAR.lr)
-    d_ref, phi_ref = recurrence(0.2, -0.05, u, 0.5, CAR.lr)
-    np.testing.assert_allclose(d, d_ref, rtol=0, atol=1e-13)
-    np.testing.assert_allclose(phi, phi_ref, rtol=0, atol=1e-13)
+    assert d[0] == 0.2 and phi[0] == -0.05 and len(d) == len(phi) == N
+    assert_on_the_model(d, phi, u, 0.5, CAR.lr)
 
 
 def test_tracking_a_step_keeps_within_the_boxes_and_the_curvature_allowance():
     data = nlp_data(problem(ego=EgoFrenet(0.0, 0.0, 0.0, 5.0)), CONFIG, CAR, N, DS)
     target = np.where(S >= 5, 1.5, 0.0)
     u, d, phi = tracked(0.0, 0.0, target, data, CAR, CONFIG, DS)
-    np.testing.assert_allclose((d, phi), recurrence(0.0, 0.0, u, DS, CAR.lr), atol=1e-12)
+    assert d[0] == 0.0 and phi[0] == 0.0
+    assert_on_the_model(d, phi, u, DS, CAR.lr)
     assert (u >= data.u_lo - 1e-15).all() and (u <= data.u_hi + 1e-15).all()
     heading = phi[:-1] + u
     assert np.abs(np.diff(heading)).max() <= 0.9 * data.curv_kappa * DS + 1e-12  # straight road: ψ̄m = 0

@@ -20,9 +20,9 @@ CAR = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 
 @dataclass(frozen=True)
 class Numbers:
-    data: NlpData
-    call: CallData
-    boxes: Boxes
+    data: NlpData  # the problem's numbers at the n knots
+    call: CallData  # and on the SQP's stages k = 1..n−1
+    boxes: Boxes  # its bounds there
 
 
 @dataclass(frozen=True)
