@@ -41,14 +41,16 @@ class Boxes:
 
 @dataclass(frozen=True)
 class Iterate:
-    """An SQP iterate (u, d, φ over the stages) with its model rows c_d, c_φ and cost f.
+    """An SQP iterate (u [rad], d [m], φ [rad] over the stages) with its model rows c_d, c_φ and cost f.
 
-    `g_*`/`h_*` are the gradient and Hessian diagonal of f without the slack term, which the
-    QP adds exactly (piecewise) where it is active; `curv_g` the curvature rows per stage (the upper one,
-    turn − reach ≤ 0, and the lower one, turn + reach ≥ 0, `StageNlp.curvature`; −inf and +inf in the last stage) and `curv_j`
-    their derivatives (side, [∂/∂h_{k+1}, ∂/∂h_k, ∂/∂d_{k+1}], stage); `penalty` the curvature rows' exact
-    penalty on their excess (`ROW_GIVE` in solver.py; `cost` is f alone), `bend` the rows' largest excess [rad·m]; `infeas` is
-    ‖c‖₁ of the model rows plus the excess over the φ boxes; `phi_from`, `tan_h`, `sec_h` (φ_k, tan and sec of φ_k + u_k) give the Jacobian.
+    `g_*`/`h_*` are the gradient and Hessian diagonal of f without the slack term, which the QP adds exactly
+    (piecewise) where it is active; `curv_g` the curvature rows per stage (the upper one, turn − reach ≤ 0, and the
+    lower one, turn + reach ≥ 0, `StageNlp.curvature`; −inf and +inf in the last stage) and `curv_j` their
+    derivatives (side, [∂/∂h_{k+1}, ∂/∂h_k, ∂/∂d_{k+1}], stage); `penalty` the curvature rows' exact penalty on
+    their excess (`ROW_GIVE` in solver.py; `cost` is f alone), `bend` the rows' largest excess [rad·m]; `infeas` is
+    ‖c‖₁ of the model rows plus the excess over the φ boxes; `phi_from`, `tan_h`, `sec_h` (φ_k, tan and sec of
+    φ_k + u_k) give the Jacobian; `h_d_near`/`h_d_exact` the cost's curvature in d with a risk row's crest clipped
+    and exact (`h_d` floored further while the steps are long).
     """
 
     u: Array
