@@ -138,7 +138,7 @@ def run_over_services(job: Job) -> RunResult:
         cmd = [sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--seed", str(job.world_seed),
                "--report", str(report), "--endpoint", endpoint, "--clock", "sim", "--log-dir", str(Path(tmp) / "logs"),
                *(["--policy", job.policy] if job.policy else [])]
-        # PARENT_ENV: the run ends with this process however it ends (runtime/node_common.die_with_parent)
+        # PARENT_ENV: the run ends with this process however it ends (nodekit.serving.die_with_parent)
         run = subprocess.run(cmd, capture_output=True, text=True, check=False, cwd=ROOT,
                              env={**os.environ, PARENT_ENV: str(os.getpid())})
         if not report.exists():

@@ -285,7 +285,7 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
     drive = SwapDrive(run_id=run_id, scenario=scenario, road_m=road)
     report = workdir / "report.json"
     with open(workdir / "run.log", "w") as out:
-        # PARENT_ENV: the run ends with this process however it ends (runtime/node_common.die_with_parent)
+        # PARENT_ENV: the run ends with this process however it ends (nodekit.serving.die_with_parent)
         run = subprocess.Popen(
             [sys.executable, "-m", "cli.main", "run", "--scenario", str(scenario), "--report", str(report),
              "--endpoint", endpoint, "--namespace", ns, "--run-id", run_id, "--log-dir", str(workdir / "logs"),

@@ -80,7 +80,7 @@ def active_governor(states: list[dict]) -> dict | None:
 
 def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = "") -> dict:
     """Every governor of run `run_id` ('': of any run) switches to `policy` (under the sim clock with the clock
-    paused between two cycles: runtime/sim_clock.held): {"service", "replace", "policy", "old", "new",
+    paused between two cycles: remote.sim_clock.held): {"service", "replace", "policy", "old", "new",
     "instances"}."""
     with held(session, ns, run_id):
         ok, errors = governor_states(session, ns, timeout=min(timeout, 5.0), policy=policy, run_id=run_id)
@@ -110,7 +110,7 @@ def zenoh_flags(settings: ZenohSettings) -> list[str]:
 def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: str, timeout: float = 30.0,
                      log: Path | None = None, progress: Say = _quiet, notice: Say = _quiet) -> dict:
     """Hand over to a new governor process with `policy` and stop the old one (under the sim clock with the clock
-    paused between two cycles: runtime/sim_clock.held). `progress` gets the steps, `notice` what must always be
+    paused between two cycles: remote.sim_clock.held). `progress` gets the steps, `notice` what must always be
     said (a detached process). The result: {"service", "replace", "policy", "old", "new": {instance, policy,
     epoch, pid, log, supervised}, "take_over_s", "old_stopped"}."""
     with held(session, settings.namespace, settings.run_id):
