@@ -1,5 +1,4 @@
-"""Zenoh settings shared by every command and service (flags, endpoints, TLS), sessions and routers,
-and the client side of the admin queries (liveliness, status)."""
+"""Zenoh settings shared by every command and service (flags, endpoints, TLS), sessions and routers."""
 
 from __future__ import annotations
 
@@ -8,7 +7,7 @@ import json
 import logging
 import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Self, TypeVar
@@ -17,13 +16,9 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from common import topics
-from common.codec import DecodeError, decode
-from common.messages import DiagnosticsMsg
+from common.transport.runs import RUN_ENV
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-#: The environment variable a run's supervisor sets for its services (and `--run-id`'s default).
-RUN_ENV = "FCP_RUN_ID"
-RUN_PARAMETER = "run"  # an admin query's run id (`query_admin`)
 #: Batches a link queues for data-priority samples (Zenoh's default: 2). When a process's transmit task is not
 #: scheduled for a moment (a loaded machine), a sample finds no free batch, waits wait_before_drop (1 ms) and is
 #: dropped; 8 measured: 0 of 16 drives missing a message at the recorder against 3 of 16 (bench/RESULTS.md).
@@ -181,78 +176,10 @@ def open_router(listen: Sequence[str] = (DEFAULT_ENDPOINT,), config_file: Path |
     return open_session(ZenohSettings(mode="router", listen=tuple(listen), config_file=config_file))
 
 
-def list_alive(
-    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, timeout: float = 1.0
-) -> list[topics.AliveKey]:
-    """Every live service instance of `namespace` (liveliness tokens), sorted."""
-    found = []
-    for reply in session.liveliness().get(topics.alive_all(namespace), timeout=timeout):
-        if reply.ok is not None:
-            try:
-                found.append(topics.parse_alive(str(reply.ok.key_expr)))
-            except ValueError:
-                continue
-    return sorted(set(found), key=lambda a: (a.service, a.instance))
-
-
-def query_admin(
-    session: zenoh.Session, key: str, *, parameters: Mapping[str, str] | None = None,
-    payload: bytes | None = None, timeout: float = 1.0, run_id: str = "", expect: int | None = None,
-) -> list[zenoh.Reply]:
-    """Every reply to an admin query. Several instances of a service answer on the same key,
-    so replies are not consolidated (Zenoh's default would keep only one).
-
-    `run_id`: the querier's run (sent as the `run` parameter): a service of another run answers with an
-    error and counts the query as rejected. `expect`: return once that many replies are in, instead of
-    waiting out `timeout` [s] for a queryable whose process died but which the router still routes to."""
-    params = dict(parameters or {})
-    if run_id:
-        params[RUN_PARAMETER] = run_id
-    selector = key if not params else f"{key}?{';'.join(f'{k}={v}' for k, v in params.items())}"
-    replies = []
-    for reply in session.get(selector, timeout=timeout, payload=payload, consolidation=zenoh.ConsolidationMode.NONE):
-        replies.append(reply)
-        if expect is not None and len(replies) >= expect:
-            break
-    return replies
-
-
-def foreign_query(query: zenoh.Query, run_id: str) -> str | None:
-    """Why a query is of another run than `run_id` (its `run` parameter, `query_admin`'s, differs), or None to
-    answer it. A query without one (a querier outside any run), or a process outside any run, answers."""
-    run = query.parameters.get(RUN_PARAMETER)
-    if not run or not run_id or run == run_id:
-        return None
-    return f"foreign run {run} (this run {run_id})"
-
-
-def query_status(
-    session: zenoh.Session, namespace: str = topics.DEFAULT_NAMESPACE, service: str | None = None, timeout: float = 1.0,
-    run_id: str = "",
-) -> list[DiagnosticsMsg]:
-    """The status (a Diagnostics snapshot) of every instance of `service` (None: of all services); with
-    `run_id`, of that run's only."""
-    key = topics.admin_any(namespace, "status") if service is None else topics.admin(namespace, service, "status")
-    out = []
-    for reply in query_admin(session, key, timeout=timeout, run_id=run_id):
-        if reply.ok is not None:
-            try:
-                out.append(decode(reply.ok.payload.to_bytes(), DiagnosticsMsg))
-            except DecodeError:
-                continue
-    return sorted(out, key=lambda d: (d.service, d.instance))
-
-
-
-def _quietly(fn: Callable[[], Any]) -> None:
+def quietly(fn: Callable[[], Any]) -> None:
+    """Call `fn`, a step of closing (an undeclare, a query's drop): a failure is logged at debug level, never raised."""
     try:
         fn()
     except Exception as err:  # noqa: BLE001 — best effort while closing
         logging.getLogger("fcp.transport").debug("during close: %s", err)
-
-
-def _positive(n: int) -> int:
-    if int(n) < 1:
-        raise ValueError(f"maxlen must be ≥ 1, got {n}")
-    return int(n)
 

@@ -11,7 +11,7 @@ import pytest
 
 from common.messages import CommandMsg, Header
 from common.transport import ServiceRuntime
-from common.transport.parts import _Freshness
+from common.transport.subscription import Freshness
 
 
 def _cmd(stamp_ns: int, seq: int, source: str = "tracker", cycle: int = 0) -> CommandMsg:
@@ -22,7 +22,7 @@ def _cmd(stamp_ns: int, seq: int, source: str = "tracker", cycle: int = 0) -> Co
 # -- freshness (pure) ---------------------------------------------------------------------
 def test_repeats_far_stamps_and_out_of_order_are_stale():
     now = time.time_ns()
-    f = _Freshness(ordered=True)
+    f = Freshness(ordered=True)
     assert f.stale(_cmd(now, 5)) is None
     assert "repeat" in f.stale(_cmd(now, 5))
     assert "future" in f.stale(_cmd(now + 3600 * 10**9, 6))
@@ -33,7 +33,7 @@ def test_repeats_far_stamps_and_out_of_order_are_stale():
 
 def test_a_restarted_publisher_counting_from_zero_is_fresh():
     now = time.time_ns()
-    f = _Freshness(ordered=True)
+    f = Freshness(ordered=True)
     assert f.stale(_cmd(now, 900)) is None
     assert f.stale(_cmd(now + 10**6, 0)) is None  # seq from 0 again, newer stamp
 
@@ -41,7 +41,7 @@ def test_a_restarted_publisher_counting_from_zero_is_fresh():
 def test_a_queue_accepts_interleaved_publishers_of_one_source_but_not_repeats():
     """Two governors publish partitions as `decision`, stamps interleaved by a few ms."""
     now = time.time_ns()
-    f = _Freshness(ordered=False)
+    f = Freshness(ordered=False)
     assert f.stale(_cmd(now + 2_000_000, 10)) is None
     assert f.stale(_cmd(now + 1_000_000, 3)) is None  # the other instance, slightly older
     assert f.stale(_cmd(now + 1_000_000, 3)) is not None
@@ -49,13 +49,13 @@ def test_a_queue_accepts_interleaved_publishers_of_one_source_but_not_repeats():
 
 def test_a_replayed_log_is_consistently_old_and_accepted():
     old = time.time_ns() - 24 * 3600 * 10**9
-    f = _Freshness(ordered=True)
+    f = Freshness(ordered=True)
     for i in range(5):
         assert f.stale(_cmd(old + i * 10**8, i)) is None
 
 
 def test_messages_without_a_header_are_not_judged():
-    assert _Freshness(ordered=True).stale(object()) is None
+    assert Freshness(ordered=True).stale(object()) is None
 
 
 # -- a 10× burst over real Zenoh -------------------------------------------------------------

@@ -1,34 +1,25 @@
-"""Transport over real Zenoh sessions on loopback (router fixture, multicast scouting off).
-
-Also covers common/topics.py, which transport builds every key with.
-"""
+"""ServiceRuntime over real Zenoh sessions on loopback (router fixture, multicast scouting off): typed pub/sub
+on the worker, the counters in its Diagnostics, runs told apart, admin queryables, liveliness, lifecycle."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
 import threading
 import time
-from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from common import topics
 from common.codec import decode, encode
 from common.messages import AdminEventMsg, CommandMsg, CorridorMsg, DiagnosticsMsg, Header
 from common.transport import (
-    DEFAULT_ENDPOINT,
-    TX_QUEUE_DATA,
     ServiceRuntime,
-    TransportError,
-    ZenohSettings,
-    add_zenoh_args,
     list_alive,
     open_session,
     query_admin,
@@ -421,7 +412,7 @@ def test_a_closing_runtime_drops_the_admin_queries_it_will_not_answer(zenoh_sett
         wait_for(entered.is_set, what="the worker busy with the first query")
         parked = threading.Thread(target=ask, args=("parked",), daemon=True)
         parked.start()
-        wait_for(lambda: rt._ready, what="the second query parked")
+        wait_for(rt._worker.pending, what="the second query parked")
         closing = threading.Thread(target=rt.close, daemon=True)
         closing.start()
         wait_for(lambda: not parked.is_alive(), timeout=20.0, what="the parked query dropped at close")
@@ -518,36 +509,6 @@ def test_an_admin_query_of_another_run_is_refused_and_counted_and_one_of_this_ru
         probe.close()
 
 
-def test_an_admin_query_expecting_n_replies_does_not_wait_for_a_queryable_that_never_answers(zenoh_settings,
-                                                                                              wait_for):
-    v = zenoh_settings.namespace
-    key = topics.admin(v, "decision", "policy")
-    held: list[zenoh.Query] = []  # a process that died with the query routed to it: no reply, no drop
-    probe = open_session(zenoh_settings)
-    mute = open_session(zenoh_settings)
-    try:
-        mute_queryable = mute.declare_queryable(key, held.append)
-        with ServiceRuntime("decision", zenoh_settings) as rt:
-            rt.add_admin("policy", lambda req: {"instance": rt.instance})
-            rt.start()
-            wait_for(lambda: ("decision", rt.instance) in {(a.service, a.instance) for a in list_alive(probe, v)},
-                     what="the live runtime's liveliness token (declared after its queryable)")
-            wait_for(lambda: query_admin(probe, key, timeout=0.3) and held, what="the mute queryable routed to")
-            while held:
-                held.pop().drop()
-            t0 = time.monotonic()
-            (reply,) = query_admin(probe, key, timeout=60.0, expect=1)
-            assert json.loads(reply.ok.payload.to_bytes()) == {"instance": rt.instance}
-            assert time.monotonic() - t0 < 30.0  # returned with the live reply, not at the timeout
-            wait_for(lambda: held, what="the query routed to the mute queryable too")
-        mute_queryable.undeclare()
-    finally:
-        for q in held:
-            q.drop()
-        mute.close()
-        probe.close()
-
-
 def test_a_queryable_answers_the_current_message_and_a_raw_publisher_sends_bytes_as_given(zenoh_settings, wait_for):
     v = zenoh_settings.namespace
     current = [cmd(cycle=1)]
@@ -605,114 +566,3 @@ def test_spin_returns_on_request_stop(zenoh_settings):
         t0 = time.monotonic()
         rt.spin(timeout=10.0)
         assert time.monotonic() - t0 < 5.0
-
-
-# -- settings --------------------------------------------------------------------------
-def _parse(argv: list[str]) -> ZenohSettings:
-    return ZenohSettings.from_args(add_zenoh_args(argparse.ArgumentParser()).parse_args(argv))
-
-
-def _cfg(settings: ZenohSettings, key: str):
-    return json.loads(settings.zenoh_config().get_json(key))
-
-
-def test_default_settings_are_a_loopback_client_without_multicast():
-    s = _parse([])
-    assert s == ZenohSettings()
-    assert _cfg(s, "mode") == "client"
-    assert _cfg(s, "connect/endpoints") == [DEFAULT_ENDPOINT] == ["tcp/127.0.0.1:7447"]
-    assert _cfg(s, "scouting/multicast/enabled") is False
-    assert s.namespace == "ego"
-    # more batches queued per link than Zenoh's 2, so a loaded machine drops fewer samples
-    assert _cfg(s, "transport/link/tx/queue/size/data") == TX_QUEUE_DATA == 8
-
-
-def test_flags_are_parsed_and_repeatable():
-    s = _parse(["--mode", "peer", "--connect", "tcp/10.0.0.1:7447", "--connect", "tcp/10.0.0.2:7447",
-                "--listen", "tcp/127.0.0.1:7500", "--namespace", "car2"])
-    assert (s.mode, s.connect, s.listen, s.namespace) == (
-        "peer", ("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"), ("tcp/127.0.0.1:7500",), "car2",
-    )
-    assert _cfg(s, "listen/endpoints") == ["tcp/127.0.0.1:7500"]
-    assert _cfg(s, "connect/endpoints") == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
-    assert _cfg(_parse(["--mode", "router"]), "listen/endpoints") == [DEFAULT_ENDPOINT]
-    assert _cfg(_parse(["--mode", "router"]), "connect/endpoints") == []
-
-
-def test_config_file_is_loaded_and_flags_override_it(tmp_path):
-    f = tmp_path / "z.json5"
-    f.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] }, scouting: { multicast: { enabled: true } } }')
-    s = _parse(["--zenoh-config", str(f)])
-    assert _cfg(s, "mode") == "peer" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:9"]
-    assert _cfg(s, "scouting/multicast/enabled") is False  # always off
-    assert _cfg(s, "transport/link/tx/queue/size/data") == 2  # the file's (here Zenoh's default), not ours
-    s = _parse(["--zenoh-config", str(f), "--mode", "client", "--connect", "tcp/127.0.0.1:8"])
-    assert _cfg(s, "mode") == "client" and _cfg(s, "connect/endpoints") == ["tcp/127.0.0.1:8"]
-    with pytest.raises(TransportError, match="no such file"):
-        _parse(["--zenoh-config", str(tmp_path / "missing.json5")]).zenoh_config()
-    (tmp_path / "bad.json5").write_text("{ mode: ")
-    with pytest.raises(TransportError, match="bad.json5"):
-        _parse(["--zenoh-config", str(tmp_path / "bad.json5")]).zenoh_config()
-
-
-def test_every_deploy_profile_queues_as_many_batches_as_a_session_without_one():
-    for profile in sorted((Path(__file__).resolve().parents[2] / "deploy" / "zenoh").glob("*.json5")):
-        cfg = ZenohSettings(config_file=profile).zenoh_config()
-        assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) == TX_QUEUE_DATA, profile.name
-
-
-def test_run_id_comes_from_the_flag_else_the_environment(monkeypatch):
-    monkeypatch.delenv("FCP_RUN_ID", raising=False)
-    assert _parse([]).run_id == ""
-    monkeypatch.setenv("FCP_RUN_ID", "from-env")
-    assert _parse([]).run_id == "from-env"
-    assert _parse(["--run-id", "from-flag"]).run_id == "from-flag"
-    with pytest.raises(ValidationError, match="run id"):
-        _parse(["--run-id", "a/b"])
-
-
-@pytest.mark.parametrize("kwargs", [{"connect": ("127.0.0.1:7447",)}, {"listen": ("tcp",)}, {"namespace": "a/b"},
-                                    {"namespace": "*"}, {"mode": "broker"}])
-def test_bad_settings_are_refused(kwargs):
-    with pytest.raises(ValidationError):
-        ZenohSettings(**kwargs)
-
-
-def test_unreachable_router_is_a_one_line_transport_error():
-    with pytest.raises(TransportError) as err:
-        open_session(ZenohSettings(connect=("tcp/127.0.0.1:1",)))
-    assert "tcp/127.0.0.1:1" in str(err.value) and "\n" not in str(err.value)
-
-
-# -- topics ----------------------------------------------------------------------------
-def test_keys_follow_the_design_table():
-    assert topics.reference() == "fcp/ego/route/reference"
-    assert topics.vehicle_state() == "fcp/ego/vehicle/state"
-    assert topics.objects() == "fcp/ego/perception/objects"
-    assert topics.frenet_obstacles() == "fcp/ego/frenet/obstacles"
-    assert topics.partition() == "fcp/ego/decision/partition"
-    assert topics.corridor() == "fcp/ego/corridor"
-    assert topics.local_path("car2") == "fcp/car2/path/local"
-    assert topics.command() == "fcp/ego/control/command"
-    assert topics.diag("ego", "bounds") == "fcp/ego/diag/bounds"
-    assert topics.admin("ego", "decision", "policy") == "fcp/ego/admin/decision/policy"
-    assert topics.alive("ego", "optimizer", "host-12") == "fcp/ego/alive/optimizer/host-12"
-    assert topics.all_fcp == topics.ALL_FCP == "fcp/**"
-    assert topics.alive_all() == "fcp/ego/alive/**"
-    for k in [topics.channel("ego", c) for c in topics.Channel] + [topics.diag_all(), topics.admin_all(), topics.alive_all()]:
-        zenoh.KeyExpr(k)  # valid key expressions
-        assert zenoh.KeyExpr(topics.all_fcp).includes(zenoh.KeyExpr(k))
-
-
-def test_alive_keys_parse_and_bad_chunks_are_refused():
-    a = topics.parse_alive(topics.alive("car2", "decision", "vm-7.1"))
-    assert (a.namespace, a.service, a.instance) == ("car2", "decision", "vm-7.1")
-    for bad in ["fcp/ego/alive/decision", "fcp/ego/diag/decision/x", "x/ego/alive/a/b", "fcp/ego/alive/a/*"]:
-        with pytest.raises(ValueError):
-            topics.parse_alive(bad)
-    for bad in ["", "a/b", "*", "**", "a b", "$x", "@x"]:
-        with pytest.raises(ValueError):
-            topics.alive("ego", bad, "i")
-    assert topics.sanitize_chunk("my host/1") == "my-host-1"
-    assert topics.parse_channel("fcp/car2/path/local") == topics.ChannelKey("car2", topics.Channel.LOCAL_PATH)
-    assert topics.parse_channel("fcp/car2/diag/x") is None
