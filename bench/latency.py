@@ -4,7 +4,8 @@ All pipeline services run as their own processes on a loopback Zenoh router (the
 `fcp up`, on a free port and a namespace of its own); the simulated vehicle bridge, on the wall clock
 (`--clock wall`: latency is a real-time figure), publishes ObjectList frames at --rate (a temporary copy of the scenario with perception.rate_hz changed,
 a long time limit and a cruise speed low enough that the goal is not reached in the run). A
-session in this process subscribes to ObjectList and LocalPath and matches them by cycle id:
+run observer in this process (`RunObserver`: the run's messages only) takes ObjectList and LocalPath and
+matches them by cycle id:
 latency = LocalPath receive time − the ObjectList's publish stamp (header.stamp_ns, the same
 machine clock). A cycle published in the window without a LocalPath is dropped.
 
@@ -35,16 +36,15 @@ import os
 import shutil
 import socket
 import tempfile
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from bench.chain import measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
 from common import strict_json, topics
-from common.codec import DecodeError, decode, header_of
 from common.messages import (
     CorridorMsg,
     DiagnosticsMsg,
@@ -54,7 +54,7 @@ from common.messages import (
     PartitionMsg,
 )
 from common.scenario import Scenario
-from common.transport import TransportError
+from common.transport import Feed, Observed, RunObserver, TransportError
 from runtime.pipeline import Planner
 from runtime.supervisor import PIPELINE, ServiceSpec, Supervisor
 
@@ -109,61 +109,50 @@ def bench_scenario(scenario: Scenario, rate_hz: float, run_s: float) -> Scenario
 
 @dataclass
 class _Tap:
-    """Receive times [ns] and payloads of ObjectList, the stages' outputs and LocalPath; decoded after the run."""
+    """What this process received of the run, in arrival order: ObjectList, the stages' outputs and LocalPath
+    (with their receive times and payloads as sent), and the last Diagnostics on each key. Filled by `collect`
+    from the run observer's feeds, which decode only then (their Zenoh callbacks just park the payload)."""
 
-    objects: list[tuple[int, bytes]] = field(default_factory=list)
-    paths: list[tuple[int, bytes]] = field(default_factory=list)
-    stages: dict[str, list[tuple[int, bytes]]] = field(default_factory=lambda: {n: [] for n, _ in STAGES[:-1]})
-    diagnostics: dict[str, bytes] = field(default_factory=dict)
-    lock: threading.Lock = field(default_factory=threading.Lock)
+    objects: list[Observed[ObjectListMsg]] = field(default_factory=list)
+    paths: list[Observed[LocalPathMsg]] = field(default_factory=list)
+    stages: dict[str, list[Observed[Any]]] = field(default_factory=lambda: {n: [] for n, _ in STAGES[:-1]})
+    diagnostics: dict[str, DiagnosticsMsg] = field(default_factory=dict)
+    _feeds: list[tuple[list[Any], Feed[Any]]] = field(default_factory=list)
+    _diag: Feed[DiagnosticsMsg] | None = None
 
-    def on_objects(self, sample) -> None:
-        t = time.time_ns()
-        with self.lock:
-            self.objects.append((t, sample.payload.to_bytes()))
+    @classmethod
+    def of_run(cls, observer: RunObserver, namespace: str) -> _Tap:
+        tap = cls()
+        stage_keys = {"perception_proc": topics.frenet_obstacles(namespace), "decision": topics.partition(namespace),
+                      "bounds": topics.corridor(namespace)}
+        tap._feeds = [(tap.objects, observer.feed(topics.objects(namespace), ObjectListMsg)),
+                      (tap.paths, observer.feed(topics.local_path(namespace), LocalPathMsg)),
+                      *((tap.stages[name], observer.feed(stage_keys[name], model)) for name, model in STAGES[:-1])]
+        tap._diag = observer.feed(topics.diag_all(namespace), DiagnosticsMsg)
+        return tap
 
-    def on_path(self, sample) -> None:
-        t = time.time_ns()
-        with self.lock:
-            self.paths.append((t, sample.payload.to_bytes()))
-
-    def on_stage(self, name: str):
-        def on_sample(sample) -> None:
-            t = time.time_ns()
-            with self.lock:
-                self.stages[name].append((t, sample.payload.to_bytes()))
-        return on_sample
-
-    def on_diag(self, sample) -> None:
-        with self.lock:
-            self.diagnostics[str(sample.key_expr)] = sample.payload.to_bytes()
+    def collect(self) -> None:
+        """Take what arrived since the last `collect`."""
+        for into, feed in self._feeds:
+            into.extend(feed.take())
+        if self._diag is not None:
+            self.diagnostics.update({seen.key: seen.message for seen in self._diag.take()})
 
 
-def _headers(items: list[tuple[int, bytes]], model: type) -> list[tuple[int, int, int]]:
-    """(cycle, publish stamp [ns], receive time [ns]) of each decodable message."""
-    out = []
-    for t, raw in items:
-        try:
-            msg = decode(raw, model)
-        except DecodeError:
-            continue
-        out.append((msg.header.cycle, msg.header.stamp_ns, t))
-    return out
+def _headers(items: list[Observed[Any]]) -> list[tuple[int, int, int]]:
+    """(cycle, publish stamp [ns], receive time [ns]) of each message."""
+    return [(o.message.header.cycle, o.message.header.stamp_ns, o.arrival_ns) for o in items]
 
 
 def recorded_cycle(tap: _Tap) -> tuple[bytes, dict[str, bytes]]:
     """The frame and every stage's output of one cycle the whole pipeline carried (the middle one of those):
-    what `bench.chain`'s relays send on."""
-    with tap.lock:
-        feeds = {"objects": list(tap.objects), "optimizer": list(tap.paths),
-                 **{name: list(tap.stages[name]) for name, _ in STAGES[:-1]}}
+    what `bench.chain`'s relays send on, as it was sent."""
+    feeds = {"objects": tap.objects, "optimizer": tap.paths, **{name: tap.stages[name] for name, _ in STAGES[:-1]}}
     by_cycle: dict[str, dict[int, bytes]] = {}
     for name, items in feeds.items():
         by_cycle[name] = {}
-        for _, raw in items:
-            header = header_of(raw)  # the relays decode it in full, as the stages do
-            if header is not None and isinstance(header.get("cycle"), int):
-                by_cycle[name].setdefault(header["cycle"], raw)
+        for o in items:
+            by_cycle[name].setdefault(o.message.header.cycle, o.payload)
     common = sorted(set.intersection(*(set(c) for c in by_cycle.values())))
     if not common:
         raise RuntimeError("no cycle went through every stage")
@@ -229,7 +218,7 @@ def breakdown(diag: DiagnosticsMsg) -> dict[str, float] | None:
             "glue": max(handle - parts["core"] - parts["send"], 0.0), "send": parts["send"]}
 
 
-def from_diagnostics(diagnostics: dict[str, bytes]
+def from_diagnostics(diagnostics: dict[str, DiagnosticsMsg]
                      ) -> tuple[dict[str, float], dict[str, dict[str, int]], dict[str, dict[str, float]]]:
     """From each service's last Diagnostics: its stage's core time p50 [ms], the inputs it dropped
     (superseded or evicted before its worker took them; whole run) or rejected, by key, where any, and its
@@ -237,11 +226,7 @@ def from_diagnostics(diagnostics: dict[str, bytes]
     compute: dict[str, float] = {}
     lost: dict[str, dict[str, int]] = {}
     parts: dict[str, dict[str, float]] = {}
-    for raw in diagnostics.values():
-        try:
-            diag = decode(raw, DiagnosticsMsg)
-        except DecodeError:
-            continue
+    for diag in diagnostics.values():
         name = COMPUTE.get(diag.service)
         if name is not None and f"{name}.p50" in diag.latency_ms:
             compute[diag.service] = diag.latency_ms[f"{name}.p50"]
@@ -255,30 +240,21 @@ def from_diagnostics(diagnostics: dict[str, bytes]
 
 
 def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
-    with tap.lock:
-        objects, paths = list(tap.objects), list(tap.paths)
-        stages = {name: list(rows) for name, rows in tap.stages.items()}
-        diagnostics = dict(tap.diagnostics)
-    heads = _headers(objects, ObjectListMsg)
-    outputs = {name: _headers(stages[name], model) for name, model in STAGES[:-1]}
-    outputs["optimizer"] = _headers(paths, LocalPathMsg)
+    heads = _headers(tap.objects)
+    outputs = {name: _headers(tap.stages[name]) for name, _ in STAGES[:-1]}
+    outputs["optimizer"] = _headers(tap.paths)
+    diagnostics = tap.diagnostics
     compute, lost, parts = from_diagnostics(diagnostics)
     return {**latency_stats(heads, outputs["optimizer"], begin_ns, end_ns),
             "stages_p50_ms": stage_stats(heads, outputs, begin_ns, end_ns),
             "compute_p50_ms": compute, "breakdown_p50_ms": parts, "inputs_lost_by_service": lost}
 
 
-def inprocess_cycles(scenario: Scenario, frames: list[tuple[int, bytes]], begin_ns: int, end_ns: int) -> list[float]:
+def inprocess_cycles(scenario: Scenario, frames: list[Observed[ObjectListMsg]], begin_ns: int,
+                     end_ns: int) -> list[float]:
     """`Planner.step` times [ms] of the window's frames, replayed in this process at the times they were
     published (from WARMUP_REPLAY_S before the window; the frames before only settle the planner's state)."""
-    msgs = []
-    for _, raw in frames:
-        try:
-            msg = decode(raw, ObjectListMsg)
-        except DecodeError:
-            continue
-        if begin_ns - WARMUP_REPLAY_S * 1e9 <= msg.header.stamp_ns < end_ns:
-            msgs.append(msg)
+    msgs = [o.message for o in frames if begin_ns - WARMUP_REPLAY_S * 1e9 <= o.message.header.stamp_ns < end_ns]
     msgs.sort(key=lambda m: m.header.stamp_ns)
     if not msgs:
         return []
@@ -323,12 +299,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         with Supervisor(specs, endpoint=_free_endpoint(), namespace=namespace,
                         log_dir=args.log_dir or tmp / "logs") as sup:
-            stage_keys = {"perception_proc": topics.frenet_obstacles(namespace), "decision": topics.partition(namespace),
-                          "bounds": topics.corridor(namespace)}
-            subs = [sup.session.declare_subscriber(topics.objects(namespace), tap.on_objects),
-                    sup.session.declare_subscriber(topics.local_path(namespace), tap.on_path),
-                    sup.session.declare_subscriber(topics.diag_all(namespace), tap.on_diag),
-                    *(sup.session.declare_subscriber(key, tap.on_stage(name)) for name, key in stage_keys.items())]
+            observer = RunObserver(sup.session, sup.run_id)
+            tap = _Tap.of_run(observer, namespace)
             if not sup.wait_alive(timeout=90.0):
                 raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
             deadline = time.monotonic() + 90.0
@@ -336,13 +308,14 @@ def run(args: argparse.Namespace) -> int:
                 if time.monotonic() > deadline:
                     raise UsageError(f"no local path within 90 s; see the logs in {sup.log_dir}")
                 time.sleep(0.05)
+                tap.collect()
             time.sleep(args.warmup)
             begin = time.time_ns()
             time.sleep(args.duration)
             end = time.time_ns()
             time.sleep(GRACE_S)
-            for sub in subs:
-                sub.undeclare()
+            observer.close()
+            tap.collect()  # what the feeds parked before they closed
             pings = min(HOP_PINGS, max(20, round(args.rate * args.duration)))
             hop = measure_hop(sup.endpoint, namespace, args.rate, pings)
             frame, outputs = recorded_cycle(tap)

@@ -4,7 +4,7 @@
 (`long_road`: 70 m, about 12 s of driving, per hand-over and policy switch), every stage its own process.
 Meanwhile this process alternates process hand-overs (a new governor started by the run's supervisor, the
 old one stopped: `fcp swap … --replace`) and policy switches (`fcp swap …`), through runtime/swap.py.
-A raw subscription here keeps every ObjectList, scene, partition, corridor, local path, vehicle state and
+A run observer here keeps every ObjectList, scene, partition, corridor, local path, vehicle state and
 admin event of the run (`SwapLog`); after the drive `check_handover` finds, for every scene from the first
 planned cycle to the scenario's end, whether it got exactly one corridor, built from a partition of one
 governor, and a local path following that corridor. Then no process of the run may be left
@@ -36,7 +36,6 @@ import zenoh
 
 from bench.harness import SCENARIOS, percentiles
 from common import strict_json, topics
-from common.codec import DecodeError, decode
 from common.messages import (
     AdminEventMsg,
     CorridorMsg,
@@ -45,9 +44,8 @@ from common.messages import (
     ObjectListMsg,
     PartitionMsg,
     VehicleStateMsg,
-    message_for_key,
 )
-from common.transport import TransportError, ZenohSettings, open_session
+from common.transport import Feed, RunObserver, TransportError, ZenohSettings, open_session
 from common.usage import UsageError
 from runtime.node_common import PARENT_ENV
 from runtime.procs import processes_of_run, wait_run_ended
@@ -99,41 +97,30 @@ def long_road(out: Path, swaps: int, per_pair: float = ROAD_PER_PAIR_M) -> tuple
 
 
 class SwapLog:
-    """Every message of the kept types in namespace `ns`, in arrival order (stored raw, decoded on read:
-    the Zenoh callback stays cheap, so this process never slows the router's delivery)."""
+    """Every message of the kept types of run `run_id` in namespace `ns`, in arrival order per type (a feed of the
+    run each: parked raw, decoded on read, so the Zenoh callback stays cheap and this process never slows the
+    router's delivery)."""
 
-    def __init__(self, session: zenoh.Session, ns: str):
-        self._raw: list[tuple[type, bytes]] = []
+    def __init__(self, session: zenoh.Session, ns: str, run_id: str):
+        self._observer = RunObserver(session, run_id)
+        keys = {ObjectListMsg: topics.objects(ns), FrenetObstaclesMsg: topics.frenet_obstacles(ns),
+                PartitionMsg: topics.partition(ns), CorridorMsg: topics.corridor(ns),
+                LocalPathMsg: topics.local_path(ns), VehicleStateMsg: topics.vehicle_state(ns),
+                AdminEventMsg: f"{topics.diag_all(ns)}/events"}
+        self._feeds: dict[type, Feed[Any]] = {model: self._observer.feed(keys[model], model) for model in KEPT}
         self._decoded: dict[type, list[Any]] = defaultdict(list)
-        self._done = 0
         self._lock = threading.Lock()
-        keys = [topics.objects(ns), topics.frenet_obstacles(ns), topics.partition(ns), topics.corridor(ns),
-                topics.local_path(ns), topics.vehicle_state(ns), f"{topics.diag_all(ns)}/events"]
-        self._subs = [session.declare_subscriber(k, self._on) for k in keys]
-
-    def _on(self, sample: zenoh.Sample) -> None:
-        model = message_for_key(str(sample.key_expr))
-        if model in KEPT:
-            payload = sample.payload.to_bytes()
-            with self._lock:
-                self._raw.append((model, payload))
 
     def get(self, model: type) -> list[Any]:
         with self._lock:
-            fresh, self._done = self._raw[self._done:], len(self._raw)
-            for m, payload in fresh:
-                try:
-                    self._decoded[m].append(decode(payload, m))
-                except DecodeError:
-                    continue
+            self._decoded[model].extend(o.message for o in self._feeds[model].take())
             return list(self._decoded[model])
 
     def events(self, event: str, service: str | None = None) -> list[AdminEventMsg]:
         return [e for e in self.get(AdminEventMsg) if e.event == event and service in (None, e.service)]
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
+        self._observer.close()
 
 
 # -- the check ---------------------------------------------------------------------------------
@@ -296,7 +283,7 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
     session = log = None
     try:
         session = _connect(settings, 60.0)
-        log = drive.log = SwapLog(session, ns)
+        log = drive.log = SwapLog(session, ns, run_id)
         _wait(lambda: log.get(LocalPathMsg), 120.0, "first local path", run)
         for i in range(swaps):
             pair = i // 2

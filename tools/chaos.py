@@ -1,5 +1,6 @@
 """The fault schedule of `fcp chaos` (DESIGN §4, §7): faults injected into a supervised distributed
-run, measured from a separate Zenoh observer session, and the figures of the chaos report.
+run, measured from a separate Zenoh observer session of the run (tools/chaos_timelines.py), and the figures of
+the chaos report (tools/chaos_figures.py).
 
 Faults, one at a time, each after the previous one has recovered (the throttle right after the first kill):
 - `kill`: SIGKILL of one service (every pipeline service, then the recorder); the supervisor restarts it.
@@ -26,24 +27,19 @@ Figures, from the observer's timelines (wall clock, ns):
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from typing import Protocol
 
 import msgpack
 import numpy as np
-import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from common import topics
-from common.codec import ENCODING, DecodeError, decode
-from common.messages import CommandMsg, DiagnosticsMsg, LocalPathMsg, ObjectListMsg, VehicleStateMsg, message_for_key
-from common.transport import ZenohSettings, open_session, query_admin
+from tools.chaos_figures import full_rate_since, stop_latency_ms
+from tools.chaos_timelines import Observer
 
 STALE_REASONS = ("stale path", "no path")
 KILL_ORDER = ("vehicle_bridge", "perception_proc", "decision", "bounds", "optimizer", "tracker", "recorder")
@@ -74,293 +70,6 @@ class ChaosConfig(BaseModel):
     def scaled(self, k: float) -> ChaosConfig:
         """A copy for a car k times the full-size one: only the at-rest speed scales."""
         return self.model_copy(update={"at_rest": self.at_rest * k})
-
-
-# -- timelines ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CommandEvent:
-    t_ns: int
-    stop: bool
-    reason: str
-    path_cycle: int | None
-
-
-@dataclass(frozen=True)
-class StateEvent:
-    t_ns: int
-    speed: float
-    accel: float
-    x: float = 0.0  # [m]
-    y: float = 0.0  # [m]
-    stamp: float = 0.0  # the bridge's world time [s]
-
-
-@dataclass(frozen=True)
-class AliveEvent:
-    t_ns: int
-    service: str
-    instance: str
-    up: bool
-
-
-@dataclass
-class Timelines:
-    """What the observer saw, by arrival time (time.time_ns())."""
-
-    paths: list[tuple[int, int]] = field(default_factory=list)  # (t_ns, cycle)
-    frames: list[tuple[int, int]] = field(default_factory=list)
-    commands: list[CommandEvent] = field(default_factory=list)
-    states: list[StateEvent] = field(default_factory=list)
-    alive: list[AliveEvent] = field(default_factory=list)
-    max_decel: float | None = None
-
-
-class Observer:
-    """A Zenoh session of its own that records the paths, commands, states, liveliness and diagnostics."""
-
-    def __init__(self, settings: ZenohSettings):
-        self.settings = settings
-        self.v = settings.namespace
-        self.session = open_session(settings)
-        self.lock = threading.Lock()
-        self.tl = Timelines()
-        self.diags: dict[tuple[str, str], DiagnosticsMsg] = {}  # newest per (service, instance)
-        v = self.v
-        self._entities = [
-            self.session.declare_subscriber(topics.local_path(v), self._typed(LocalPathMsg, self._on_path)),
-            self.session.declare_subscriber(topics.objects(v), self._typed(ObjectListMsg, self._on_frame)),
-            self.session.declare_subscriber(topics.command(v), self._typed(CommandMsg, self._on_command)),
-            self.session.declare_subscriber(topics.vehicle_state(v), self._typed(VehicleStateMsg, self._on_state)),
-            self.session.declare_subscriber(topics.diag_all(v), self._typed(DiagnosticsMsg, self._on_diag)),
-            self.session.liveliness().declare_subscriber(topics.alive_all(v), self._on_alive, history=True),
-        ]
-
-    def _typed(self, model, fn):
-        def on_sample(sample: zenoh.Sample) -> None:
-            t = time.time_ns()
-            try:
-                msg = decode(sample.payload.to_bytes(), model)
-            except DecodeError:
-                return  # the garbage burst, or the fuzz: not the services' output
-            with self.lock:
-                fn(t, msg)
-
-        return on_sample
-
-    def _on_path(self, t: int, m: LocalPathMsg) -> None:
-        self.tl.paths.append((t, m.header.cycle))
-
-    def _on_frame(self, t: int, m: ObjectListMsg) -> None:
-        self.tl.frames.append((t, m.header.cycle))
-
-    def _on_command(self, t: int, m: CommandMsg) -> None:
-        self.tl.commands.append(CommandEvent(t, m.stop, m.reason, m.path_cycle))
-
-    def _on_state(self, t: int, m: VehicleStateMsg) -> None:
-        self.tl.max_decel = m.vehicle.max_decel
-        self.tl.states.append(StateEvent(t, m.speed, m.accel, m.x, m.y, m.stamp))
-
-    def _on_diag(self, t: int, m: DiagnosticsMsg) -> None:
-        old = self.diags.get((m.service, m.instance))
-        if old is None or m.header.stamp_ns >= old.header.stamp_ns:
-            self.diags[(m.service, m.instance)] = m
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        try:
-            a = topics.parse_alive(str(sample.key_expr))
-        except ValueError:
-            return
-        with self.lock:
-            self.tl.alive.append(AliveEvent(time.time_ns(), a.service, a.instance,
-                                            sample.kind == zenoh.SampleKind.PUT))
-
-    # -- queries -------------------------------------------------------------------------
-    def snapshot(self) -> Timelines:
-        with self.lock:
-            tl = self.tl
-            return Timelines(list(tl.paths), list(tl.frames), list(tl.commands), list(tl.states), list(tl.alive),
-                             tl.max_decel)
-
-    def up_since(self, service: str, t_ns: int, not_instance: str | None = None) -> AliveEvent | None:
-        """The first liveliness token of `service` declared after `t_ns` (by another instance)."""
-        with self.lock:
-            for a in self.tl.alive:
-                if a.up and a.service == service and a.t_ns >= t_ns and a.instance != not_instance:
-                    return a
-        return None
-
-    def instance_of(self, service: str) -> str | None:
-        """The instance of `service` whose token is up now."""
-        live: dict[str, bool] = {}
-        with self.lock:
-            for a in self.tl.alive:
-                if a.service == service:
-                    live[a.instance] = a.up
-        up = [i for i, u in live.items() if u]
-        return up[-1] if up else None
-
-    def rejected(self) -> dict[str, int]:
-        """Rejected payloads per service, summed over its live instances' newest diagnostics."""
-        out: dict[str, int] = {}
-        with self.lock:
-            for (svc, _), d in self.diags.items():
-                out[svc] = out.get(svc, 0) + d.rejected
-        return out
-
-    def closing(self, names: Sequence[str], timeout: float) -> dict[str, DiagnosticsMsg]:
-        """The final (state "closing") diagnostics of the newest instance of each of `names`."""
-        deadline = time.monotonic() + timeout
-        while True:
-            with self.lock:
-                done = {s: d for (s, _), d in self.diags.items() if s in names and d.state == "closing"}
-            if len(done) == len(names) or time.monotonic() > deadline:
-                return done
-            time.sleep(0.02)
-
-    def put_raw(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload, encoding=zenoh.Encoding(ENCODING))
-
-    def recorded_total(self, timeout: float = 0.5) -> int | None:
-        """Messages the live recorder has recorded (its admin `recorded`), None without an answer."""
-        for reply in query_admin(self.session, topics.admin(self.v, "recorder", "recorded"), timeout=timeout):
-            if reply.ok is not None:
-                try:
-                    return sum(json.loads(reply.ok.payload.to_bytes())["recorded"].values())
-                except (ValueError, KeyError, TypeError):
-                    continue
-        return None
-
-    def close(self) -> None:
-        for e in self._entities:
-            try:
-                e.undeclare()
-            except Exception:  # noqa: BLE001, S110 — closing: an entity of a lost session
-                pass
-        self.session.close()
-
-
-# -- the figures (pure) ------------------------------------------------------------------
-def _after(times: Sequence[int], t: int) -> int:
-    return int(np.searchsorted(np.asarray(times, dtype=np.int64), t, side="left"))
-
-
-def full_rate_since(arrivals: Sequence[int], t0_ns: int, period_s: float, run: int, slack: float) -> int | None:
-    """Arrival time of the first of `run` consecutive arrivals after `t0_ns` whose gaps are each at
-    most `slack` × `period_s`; None if the rate never returned."""
-    t = np.asarray(arrivals, dtype=np.int64)
-    i = _after(arrivals, t0_ns)
-    gap_max = slack * period_s * 1e9
-    ok = np.diff(t[i:]) <= gap_max
-    need = run - 1
-    streak = 0
-    for j, good in enumerate(ok):
-        streak = streak + 1 if good else 0
-        if streak >= need:
-            return int(t[i + j - need + 1])
-    return None
-
-
-def stop_latency_ms(fresh: Sequence[int], t_fault_ns: int, commands: Sequence[CommandEvent],
-                    states: Sequence[StateEvent], stale_after: float, max_decel: float | None,
-                    brake_fraction: float = 0.9, at_rest: float = 0.05, grace_ns: int = 50_000_000
-                    ) -> tuple[bool, float | None]:
-    """(stale event?, latency [ms]) of a fault at `t_fault_ns` for the `fresh` arrivals (paths, or the
-    tracker's commands) the car follows: the newest before the fault ages past `stale_after` before the
-    next arrives → a stale event, whose latency is that arrival's age when the car is first told to stop or
-    brakes (None: it never did)."""
-    # a message in flight at the fault still arrives within ms
-    i = int(np.searchsorted(np.asarray(fresh, dtype=np.int64), t_fault_ns + grace_ns, side="right"))
-    if i == 0:
-        return False, None
-    t_last = fresh[i - 1]
-    t_next = fresh[i] if i < len(fresh) else None
-    if t_next is not None and t_next - t_last <= stale_after * 1e9:
-        return False, None
-    candidates = [c.t_ns for c in commands if c.t_ns > t_last and c.stop]
-    brake = -brake_fraction * max_decel if max_decel else -np.inf
-    candidates += [s.t_ns for s in states if s.t_ns > t_last and (s.accel <= brake or abs(s.speed) <= at_rest)]
-    if not candidates:
-        return True, None
-    return True, (min(candidates) - t_last) / 1e6
-
-
-@dataclass(frozen=True)
-class StreamMessage:
-    """One recorded data-channel message, identified by its publisher's counters."""
-
-    key: str
-    source: str
-    seq: int
-    stamp_ns: int
-
-
-@dataclass(frozen=True)
-class Loss:
-    lost: int  # published, not recorded, outside every excused window
-    excused: int  # not recorded, inside a killed window
-    by_key: dict[str, int]
-
-
-def recorder_loss(recorded: Iterable[StreamMessage], windows: Sequence[tuple[int, int]],
-                  final_published: dict[str, int]) -> Loss:
-    """Messages published but not recorded. Each publisher instance numbers its messages per key
-    0, 1, 2, … (header seq), so a gap in a recorded stream is a loss; a restarted instance starts
-    again at 0 with newer stamps. A gap whose time span meets a killed window [t0, t1] (ns) is
-    excused. The last instance of each service must also have had all of its final `published`
-    counter recorded (what it sent after its last recorded message)."""
-    streams: dict[tuple[str, str], list[StreamMessage]] = {}
-    for m in recorded:
-        streams.setdefault((m.key, m.source), []).append(m)
-
-    def excused(t0: int, t1: int) -> bool:
-        return any(t0 <= w1 and w0 <= t1 for w0, w1 in windows)
-
-    lost = exc = 0
-    by_key: dict[str, int] = {}
-    last_count: dict[str, int] = {}
-    for (key, source), msgs in streams.items():
-        msgs.sort(key=lambda m: m.stamp_ns)
-        segments: list[list[StreamMessage]] = [[]]
-        for m in msgs:
-            if segments[-1] and m.seq <= segments[-1][-1].seq:
-                if m.seq == segments[-1][-1].seq:
-                    continue  # a duplicate delivery (the old and the new file overlapping)
-                segments.append([])
-            segments[-1].append(m)
-        for seg in segments:
-            prev_seq, prev_t = -1, seg[0].stamp_ns  # seq 0 is due at the instance's first message
-            for m in seg:
-                missing = m.seq - prev_seq - 1
-                if missing > 0:
-                    if excused(prev_t, m.stamp_ns):
-                        exc += missing
-                    else:
-                        lost += missing
-                        by_key[key] = by_key.get(key, 0) + missing
-                prev_seq, prev_t = m.seq, m.stamp_ns
-        last_count[source] = last_count.get(source, 0) + segments[-1][-1].seq + 1
-    for source, published in final_published.items():
-        tail = published - last_count.get(source, 0)
-        if tail > 0:
-            lost += tail
-            by_key[f"(after the last recorded message of {source})"] = tail
-    return Loss(lost=lost, excused=exc, by_key=by_key)
-
-
-def stream_messages(messages: Iterable) -> list[StreamMessage]:
-    """The data-channel and event messages of recorded logs (`LogMessage`s), Diagnostics excluded
-    (their publishers are not counted in `published`)."""
-    out = []
-    for m in messages:
-        model = message_for_key(m.topic)
-        if model is None or model is DiagnosticsMsg:
-            continue
-        try:
-            h = msgpack.unpackb(m.data, raw=False)["header"]
-            out.append(StreamMessage(m.topic, str(h["source"]), int(h["seq"]), int(h["stamp_ns"])))
-        except Exception:  # noqa: BLE001, S112 — a payload the recorder kept on its rejected channel
-            continue
-    return out
 
 
 # -- the schedule ------------------------------------------------------------------------
@@ -401,10 +110,16 @@ def garbage_payloads(n: int, rng: np.random.Generator) -> list[bytes]:
     return [shapes[i % len(shapes)](i) for i in range(n)]
 
 
+class Supervised(Protocol):
+    """What the schedule needs of the run's supervisor (`runtime.supervisor.Supervisor`)."""
+
+    def pids(self) -> dict[str, int]: ...
+
+
 class ChaosRun:
     """Injects the schedule into a running `Supervisor` and measures it with an `Observer`."""
 
-    def __init__(self, sup, observer: Observer, config: ChaosConfig, frame_period: float,
+    def __init__(self, sup: Supervised, observer: Observer, config: ChaosConfig, frame_period: float,
                  command_period: float = 0.02, progress: Callable[[str], None] | None = None):
         self.sup, self.obs, self.config = sup, observer, config
         self.frame_period, self.command_period = frame_period, command_period
@@ -465,26 +180,27 @@ class ChaosRun:
         f.restart_s = round((up.t_ns - f.t_ns) / 1e9, 3)
         f.new_pid = self.sup.pids().get(name)
         if name == "recorder":
-            self._recorder_back(f)
+            self._recorder_back(f, up.t_ns)
         else:
-            self._recover(f, "commands" if name == "tracker" else "paths")
+            self._recover(f, up.t_ns, "commands" if name == "tracker" else "paths")
         return f
 
-    def _recorder_back(self, f: Fault) -> None:
+    def _recorder_back(self, f: Fault, back_ns: int) -> None:
         deadline = time.monotonic() + self.config.recovery_timeout
         while time.monotonic() < deadline:
             n = self.obs.recorded_total(timeout=0.3)
             if n:
                 f.t_recovered_ns = time.time_ns()
-                f.recovery_s = round((f.t_recovered_ns - f.t_back_ns) / 1e9, 3)
+                f.recovery_s = round((f.t_recovered_ns - back_ns) / 1e9, 3)
                 return
             time.sleep(0.02)
 
-    def _recover(self, f: Fault, what: str) -> None:
-        t = self._full_rate(f.t_back_ns, self.config.recovery_timeout, what)
+    def _recover(self, f: Fault, back_ns: int, what: str) -> None:
+        """Wait for `what` at full rate again after `back_ns` (the restart, the resume, the burst's end)."""
+        t = self._full_rate(back_ns, self.config.recovery_timeout, what)
         if t is not None:
             f.t_recovered_ns = t
-            f.recovery_s = round(max(t - f.t_back_ns, 0) / 1e9, 3)
+            f.recovery_s = round(max(t - back_ns, 0) / 1e9, 3)
 
     def garbage(self, keys: Sequence[str], seed: int = 0) -> Fault:
         before = self.obs.rejected()
@@ -493,10 +209,10 @@ class ChaosRun:
         for p in payloads:
             for k in keys:
                 self.obs.put_raw(k, p)
-        f.t_back_ns = time.time_ns()
+        f.t_back_ns = back = time.time_ns()
         f.detail["payloads"] = len(payloads) * len(keys)
         f.detail["keys"] = len(keys)
-        self._recover(f, "paths")
+        self._recover(f, back, "paths")
         time.sleep(1.2)  # the next 1 Hz diagnostics carry the counts
         after = self.obs.rejected()
         f.detail["rejected"] = {s: after.get(s, 0) - before.get(s, 0) for s in after}
@@ -511,9 +227,9 @@ class ChaosRun:
             time.sleep(self.config.dropout)
         finally:
             os.kill(pid, signal.SIGCONT)
-        f.t_back_ns = time.time_ns()
+        f.t_back_ns = back = time.time_ns()
         f.detail["duration_s"] = self.config.dropout
-        self._recover(f, "paths")
+        self._recover(f, back, "paths")
         return f
 
     def throttle(self, name: str = "optimizer") -> Fault:
@@ -533,10 +249,10 @@ class ChaosRun:
                 os.kill(pid, signal.SIGCONT)
         finally:
             os.kill(pid, signal.SIGCONT)
-        f.t_back_ns = time.time_ns()
+        f.t_back_ns = back = time.time_ns()
         f.detail.update(duration_s=c.throttle, cpu_share=c.throttle_share, paths=len(self._paths()) - paths_before,
                         frames_due=round(c.throttle / self.frame_period))
-        self._recover(f, "paths")
+        self._recover(f, back, "paths")
         return f
 
     def run(self, garbage_keys: Sequence[str]) -> list[Fault]:
@@ -576,27 +292,6 @@ class ChaosRun:
         return excused_windows(self.faults, flush_period)
 
 
-def last_run(states: Sequence[StateEvent]) -> list[StateEvent]:
-    """The states of the bridge's last run: from the last time its world's clock went back (a restarted bridge
-    runs the scenario anew)."""
-    start = 0
-    for i in range(1, len(states)):
-        if states[i].stamp < states[i - 1].stamp:
-            start = i
-    return list(states[start:])
-
-
-def rest_spells(states: Sequence[StateEvent], at_rest: float) -> list[list[StateEvent]]:
-    """The runs of consecutive states below `at_rest` [m/s]."""
-    spells: list[list[StateEvent]] = []
-    for prev, s in zip([None, *states[:-1]], states):
-        if s.speed < at_rest:
-            if prev is None or prev.speed >= at_rest:
-                spells.append([])
-            spells[-1].append(s)
-    return spells
-
-
 def excused_windows(faults: Sequence[Fault], flush_period: float) -> list[tuple[int, int]]:
     """Where a recorder loss is excused [ns]:
     - a recorder kill: from `flush_period` × 2 before it (what a killed recorder had not yet written, by
@@ -613,13 +308,3 @@ def excused_windows(faults: Sequence[Fault], flush_period: float) -> list[tuple[
     windows += [(f.t_ns, (f.t_recovered_ns or f.t_back_ns or now) + int(2e9 * flush_period))
                 for f in faults if f.kind == "garbage"]
     return windows
-
-
-def numbered_logs(path: Path) -> list[Path]:
-    """`L.mcap` and the files restarted recorders wrote beside it (L.1.mcap, L.2.mcap, …), in order."""
-    out = [path] if path.exists() else []
-    i = 1
-    while (p := path.with_name(f"{path.stem}.{i}{path.suffix}")).exists():
-        out.append(p)
-        i += 1
-    return out

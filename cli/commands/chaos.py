@@ -17,20 +17,13 @@ from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
-from common.transport import TransportError, ZenohSettings
+from common.transport import TransportError
 from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log
-from tools.chaos import (
-    ChaosConfig,
-    ChaosRun,
-    Observer,
-    last_run,
-    numbered_logs,
-    recorder_loss,
-    rest_spells,
-    stream_messages,
-)
+from tools.chaos import ChaosConfig, ChaosRun
+from tools.chaos_figures import last_run, numbered_logs, recorder_loss, rest_spells, stream_messages
+from tools.chaos_timelines import Observer
 
 FLUSH_PERIOD = 0.1  # [s] the recorder's chunk flush period in a chaos run: a SIGKILL loses at most about this
 
@@ -81,7 +74,7 @@ def run_chaos(args: argparse.Namespace) -> int:
     budget = scenario.time_limit + 180.0
     try:
         with Supervisor(specs, endpoint=args.endpoint, namespace=args.namespace, log_dir=log_dir) as sup:
-            obs = Observer(ZenohSettings(mode="client", connect=(args.endpoint,), namespace=args.namespace))
+            obs = Observer(sup.settings)  # a client of the run's router, of its run id: another run's not taken
             try:
                 if not sup.wait_alive(timeout=60.0):
                     raise UsageError(f"services did not come up; see the logs in {log_dir}")

@@ -10,20 +10,20 @@ import shutil
 import signal
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import zenoh
 
 from cli.commands import UsageError, add_prediction_flag, fmt_num, scenario_arg
-from common import strict_json, topics
-from common.codec import DecodeError, decode
+from common import strict_json
 from common.messages import DiagnosticsMsg
 from common.metrics import CollisionEvent
 from common.scenario import Scenario
 from common.signals import StopRequest
 from common.transport import (
+    DiagnosticsWatch,
+    RunObserver,
     TransportError,
     ZenohSettings,
     add_zenoh_args,
@@ -259,49 +259,6 @@ def _service_stats(sup: Supervisor) -> dict[str, dict]:
             if d.header.run == sup.run_id}
 
 
-class _FinalDiagnostics:
-    """The newest Diagnostics of each service instance of this run; an instance publishes its final counters
-    as it closes (state "closing"), a replaced governor during the run. Another run's are not taken."""
-
-    def __init__(self, sup: Supervisor):
-        self.run_id = sup.run_id
-        self.latest: dict[tuple[str, str], DiagnosticsMsg] = {}
-        self._lock = threading.Lock()
-        self._sub = sup.session.declare_subscriber(topics.diag_all(sup.namespace), self._on)
-
-    def _on(self, sample) -> None:
-        try:
-            d = decode(sample.payload.to_bytes(), DiagnosticsMsg)
-        except DecodeError:
-            return
-        if d.header.run != self.run_id:
-            return
-        with self._lock:
-            old = self.latest.get((d.service, d.instance))
-            if old is None or d.header.stamp_ns >= old.header.stamp_ns:
-                self.latest[(d.service, d.instance)] = d
-
-    def closed(self, names: list[str] | tuple[str, ...], timeout: float) -> dict[str, list[DiagnosticsMsg]]:
-        """The last Diagnostics of every instance of each of `names`, oldest first, once its newest instance
-        closed (state "closing"; an instance killed earlier sent none, its last is kept) — waiting up to
-        `timeout` [s]; a name whose newest instance did not close is left out."""
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._lock:
-                by_name: dict[str, list[DiagnosticsMsg]] = {}
-                for (service, _), d in self.latest.items():
-                    if service in names:
-                        by_name.setdefault(service, []).append(d)
-            ordered = {n: sorted(ds, key=lambda d: d.header.stamp_ns) for n, ds in by_name.items()}
-            done = {n: ds for n, ds in ordered.items() if ds[-1].state == "closing"}
-            if len(done) == len(names) or time.monotonic() > deadline:
-                return done
-            time.sleep(0.02)
-
-    def close(self) -> None:
-        self._sub.undeclare()
-
-
 def _summed(ds: list[DiagnosticsMsg]) -> dict:
     """One service's entry from the final Diagnostics of its instances (a governor and its replacements):
     the counters summed, the pid and instance of the last one."""
@@ -328,7 +285,8 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     budget = scenario.time_limit / args.time_scale + 90.0 if args.clock == "wall" else math.inf
     try:
         with _supervisor(args, tmp_report, plot, record) as sup:
-            final = _FinalDiagnostics(sup)
+            observer = RunObserver(sup.session, sup.run_id)
+            final = DiagnosticsWatch(observer, sup.namespace)  # this run's: each instance's last, the final ones
             if not sup.wait_alive(timeout=60.0):
                 raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
             print(f"run {sup.run_id}: services up on {sup.endpoint} (namespace {sup.namespace})", flush=True)
@@ -360,7 +318,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
             # in a clean-clone CI (its report fell back to the live counters, `final` false)
             for name, ds in final.closed(names, timeout=STOP_GRACE).items():
                 stats[name] = _summed(ds)
-            final.close()
+            observer.close()
             run_id, log_dir = sup.run_id, sup.log_dir
     except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
         raise UsageError(str(err)) from None

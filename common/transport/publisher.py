@@ -23,13 +23,9 @@ class TypedPublisher(Generic[M]):
 
     def __init__(self, key: str, model: type[M], zpub: zenoh.Publisher, *, source: str, run_id: str,
                  counters: Counters | None = None, send_window: str = ""):
-        self.key = key
-        self.model = model
-        self._zpub = zpub
-        self._source = source
-        self._run_id = run_id
-        self._counters = counters
-        self._send_window = send_window
+        self.key, self.model = key, model
+        self._zpub, self._source, self._run_id = zpub, source, run_id
+        self._counters, self._send_window = counters, send_window
         self._seq = 0
         self._lock = threading.Lock()
         self._encoding = zenoh.Encoding(ENCODING)

@@ -16,6 +16,7 @@ from bench.latency import _Tap, bench_scenario, breakdown, latency_stats, record
 from common.codec import encode
 from common.messages import DiagnosticsMsg, Header
 from common.scenario import load_scenario
+from common.transport import Observed
 from services.optimizer.config import OptimizerConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -153,21 +154,22 @@ def test_a_stage_breakdown_takes_its_input_core_and_output_windows_apart():
     assert breakdown(_diag("decision", lat)) is None  # a window not there yet
 
 
-def _payload(cycle: int, source: str) -> bytes:
-    """A payload with a header of `cycle` (recorded_cycle reads the header only)."""
-    return encode(_diag(source, {}).model_copy(update={"header": Header.for_cycle(cycle)}))
+def _seen(cycle: int, source: str) -> Observed:
+    """A message of `cycle` as the tap keeps it (recorded_cycle reads its header and payload only)."""
+    msg = _diag(source, {}).model_copy(update={"header": Header.for_cycle(cycle)})
+    return Observed("k", msg, 0, encode(msg))
 
 
 def test_the_chain_floor_relays_the_middle_cycle_every_stage_carried():
     tap = _Tap()
-    tap.objects = [(0, _payload(c, "bridge")) for c in range(1, 6)] + [(0, b"no message")]
+    tap.objects = [_seen(c, "bridge") for c in range(1, 6)]
     for name in ("perception_proc", "decision", "bounds"):
-        tap.stages[name] = [(0, _payload(c, name)) for c in range(2, 6)]
-    tap.paths = [(0, _payload(c, "optimizer")) for c in (2, 3, 4)]  # cycle 5 lost its path
+        tap.stages[name] = [_seen(c, name) for c in range(2, 6)]
+    tap.paths = [_seen(c, "optimizer") for c in (2, 3, 4)]  # cycle 5 lost its path
     frame, outputs = recorded_cycle(tap)
-    assert frame == _payload(3, "bridge")  # cycles 2, 3 and 4 went all the way: the middle one
+    assert frame == _seen(3, "bridge").payload  # cycles 2, 3 and 4 went all the way: the middle one
     assert list(outputs) == ["perception_proc", "decision", "bounds", "optimizer"]
-    assert outputs["bounds"] == _payload(3, "bounds")
+    assert outputs["bounds"] == _seen(3, "bounds").payload
     tap.paths = []
     with pytest.raises(RuntimeError, match="no cycle"):
         recorded_cycle(tap)

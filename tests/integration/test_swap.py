@@ -1,6 +1,6 @@
 """Issue 5 acceptance with real processes: live governor swaps during a distributed run, and a dead governor.
 
-Both keep a per-cycle log (bench/swap.py's SwapLog): raw subscriptions to the ObjectList, scene, Partition,
+Both keep a per-cycle log (bench/swap.py's SwapLog): a run observer's feeds of the ObjectList, scene, Partition,
 Corridor, LocalPath, VehicleState and AdminEvent keys (what the MCAP recorder stores of them).
 """
 
@@ -121,7 +121,7 @@ def test_dead_governor_closes_the_corridor_and_a_new_one_resumes_the_drive(tmp_p
             s.args = ["--scenario", str(scenario), "--report", str(report), "--clock", "wall"]
     gov = None
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=False) as sup:
-        log = SwapLog(sup.session, ns)
+        log = SwapLog(sup.session, ns, sup.run_id)
         try:
             assert sup.wait_alive(timeout=90.0)
             wait(lambda: any(m.stamp > 3.0 for m in log.get(VehicleStateMsg)), 90.0, "the car drives for 3 s")
@@ -187,7 +187,7 @@ def test_a_governor_killed_as_the_car_passes_a_parked_car_comes_back_holding_its
         if s.name == "vehicle_bridge":
             s.args = ["--scenario", str(scenario), "--report", str(report), "--pause-at", "4.1"]
     with Supervisor(specs, endpoint=endpoint, namespace=ns, log_dir=tmp_path / "logs", restart=True) as sup:
-        log = SwapLog(sup.session, ns)
+        log = SwapLog(sup.session, ns, sup.run_id)
         try:
             assert sup.wait_alive(timeout=90.0)
             paused = wait_paused(sup.session, ns, sup.run_id, timeout=120.0)

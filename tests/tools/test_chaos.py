@@ -6,23 +6,23 @@ import msgpack
 import numpy as np
 import pytest
 
-from common.codec import DecodeError, decode
-from common.messages import CommandMsg
+from common import topics
+from common.codec import DecodeError, decode, encode
+from common.messages import CommandMsg, Header
 from services.recorder.flags import numbered
-from tools.chaos import (
-    CommandEvent,
-    Fault,
-    StateEvent,
+from services.recorder.log import LogMessage
+from tools.chaos import Fault, excused_windows, garbage_payloads
+from tools.chaos_figures import (
     StreamMessage,
-    excused_windows,
     full_rate_since,
-    garbage_payloads,
     last_run,
     numbered_logs,
     recorder_loss,
     rest_spells,
     stop_latency_ms,
+    stream_messages,
 )
+from tools.chaos_timelines import CommandEvent, StateEvent
 
 MS = 1_000_000
 
@@ -52,8 +52,12 @@ def test_braking_or_rest_counts_as_the_stop_and_short_gaps_are_no_event():
     assert stop_latency_ms(paths[:3], 150 * MS, [], [StateEvent(300 * MS, 5.0, 0.0)], 0.25, 4.0) == (True, None)
 
 
+def _msg(key: str, source: str, seq: int, stamp_ns: int) -> StreamMessage:
+    return StreamMessage(key, Header(stamp_ns=stamp_ns, seq=seq, source=source, cycle=0))
+
+
 def _stream(key, source, seqs, t0=0, dt=10):
-    return [StreamMessage(key, source, s, (t0 + i * dt) * MS) for i, s in enumerate(seqs)]
+    return [_msg(key, source, s, (t0 + i * dt) * MS) for i, s in enumerate(seqs)]
 
 
 def test_recorder_loss_counts_gaps_and_the_unrecorded_tail():
@@ -78,15 +82,27 @@ def test_a_recorder_kill_and_a_garbage_burst_excuse_their_windows_and_nothing_el
     windows = excused_windows([kill, burst, other], flush_period=0.1)
     assert windows == [(800 * MS, 1200 * MS), (2000 * MS, 2300 * MS)]
     # a tracker command dropped 150 ms into the burst is excused; the same gap outside every window is lost
-    s = [StreamMessage("k", "a", 0, 2000 * MS), StreamMessage("k", "a", 2, 2200 * MS)]
+    s = [_msg("k", "a", 0, 2000 * MS), _msg("k", "a", 2, 2200 * MS)]
     assert recorder_loss(s, windows, {"a": 3}).lost == 0
-    late = [StreamMessage("k", "a", 0, 2400 * MS), StreamMessage("k", "a", 2, 2500 * MS)]
+    late = [_msg("k", "a", 0, 2400 * MS), _msg("k", "a", 2, 2500 * MS)]
     assert recorder_loss(late, windows, {"a": 3}).lost == 1
 
 
 def test_duplicates_across_the_two_files_are_not_segments():
     s = _stream("k", "a", [0, 1, 2])
     assert recorder_loss(s + s[1:2], [], {"a": 3}).lost == 0
+
+
+def test_the_recorded_stream_is_every_counted_message_with_its_header():
+    v = "ego"
+    command = CommandMsg(header=Header(stamp_ns=5, seq=3, source="tracker", cycle=7), speed=1.0, accel=0.0,
+                         steer=0.0, stop=False, reason="", path_cycle=None)
+    diag = msgpack.packb({"header": {"stamp_ns": 6, "seq": 0, "source": "tracker", "cycle": 0}})
+    recorded = [(topics.command(v), encode(command)), (topics.diag(v, "tracker"), diag),  # Diagnostics: not counted
+                (topics.command(v), b"\x00garbage"), (topics.command(v), msgpack.packb({"header": {"seq": 1}})),
+                ("scene/frame", encode(command))]  # the recorder's own channel
+    messages = [LogMessage(key, 0, 0, 0, data, None, "msgpack") for key, data in recorded]
+    assert stream_messages(messages) == [StreamMessage(topics.command(v), command.header)]
 
 
 def test_garbage_never_validates():
