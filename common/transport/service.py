@@ -98,6 +98,7 @@ class ServiceRuntime:
             # dropped on a congested link nor left in a batch when the session closes
             self._diag_pub = self._declare_publisher(diag_key, DiagnosticsMsg, counted=False, express=True,
                                                      block=True)
+            # answered on the Zenoh thread: a counter snapshot takes the locks briefly, never waits on the node
             status, config_key = (topics.admin(self.namespace, self.service, w) for w in ("status", "config"))
             self._declare_queryable(status, lambda q: admin.answer_status(q, status, self.diagnostics()))
             self._declare_queryable(config_key, lambda q: admin.answer_config(q, config_key, self.service,
