@@ -18,8 +18,8 @@ from common.usage import UsageError, scenario_arg  # noqa: F401 — the one user
 # verb → the module of this package that registers it (tests/cli/test_main.py checks it against the modules)
 VERBS = {
     "bench": "bench", "chaos": "chaos", "inspect": "inspect", "plan": "plan", "record": "record",
-    "replay": "replay", "service": "runtime", "router": "runtime", "up": "runtime", "run": "runtime",
-    "demo": "runtime", "status": "runtime", "sim": "sim", "swap": "swap", "export": "export", "convert": "convert",
+    "replay": "replay", "service": "run", "router": "run", "up": "run", "run": "run",
+    "demo": "run", "status": "run", "sim": "sim", "swap": "swap", "export": "export", "convert": "convert",
 }
 
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
-from cli.commands.runtime import DEFAULT_SCENARIO, _specs
+from cli.commands.run import DEFAULT_SCENARIO
+from launch.run import RunRequest, service_specs
 from common import strict_json, topics
 from common.transport import TransportError
 from launch.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
@@ -41,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default="ego", help="vehicle namespace")
     p.add_argument("--log-dir", type=Path, help="service logs (default: a temporary folder)")
     p.add_argument("--config", type=Path, metavar="FILE", help="ChaosConfig JSON (schedule and limits)")
-    p.set_defaults(run=run_chaos, bridge="sim", time_scale=1.0, clock="wall", guard=30.0)  # faults are real time
+    p.set_defaults(run=run_chaos)
 
 
 def _config(path: Path | None) -> ChaosConfig:
@@ -68,7 +69,9 @@ def run_chaos(args: argparse.Namespace) -> int:
     bridge_report = work / "bridge-report.json"
     recorder_cfg = work / "recorder.json"
     recorder_cfg.write_text(RecorderConfig(flush_period=FLUSH_PERIOD).model_dump_json(include={"flush_period"}))
-    specs = [s for s in _specs(args, bridge_report, None) if s.name != RECORDER]
+    run = RunRequest(scenario=Path(args.scenario), clock="wall", time_scale=1.0, seed=args.seed,  # faults: real time
+                     prediction=args.prediction, policy=args.policy, endpoint=args.endpoint, namespace=args.namespace)
+    specs = [s for s in service_specs(run, bridge_report, None) if s.name != RECORDER]
     specs.insert(0, ServiceSpec(RECORDER, [str(record), "--numbered", "--config", str(recorder_cfg)], first=True))
     log_dir = args.log_dir or work / "logs"
     budget = scenario.time_limit + 180.0

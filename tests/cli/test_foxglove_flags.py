@@ -4,21 +4,22 @@ from pathlib import Path
 
 import pytest
 
-from cli.commands.runtime import FOXGLOVE_PORT, _specs
+from cli.commands.run import FOXGLOVE_PORT, run_request
+from launch.run import service_specs
 from cli.main import build_parser
 from launch.supervisor import RECORDER
 
 
 def _recorder_args(argv: list[str], record: Path | None = None) -> list[str] | None:
     args = build_parser().parse_args(argv)
-    specs = {s.name: s for s in _specs(args, None, None, record)}
+    specs = {s.name: s for s in service_specs(run_request(args, Path("s.json")), None, None, record)}
     return list(specs[RECORDER].args) if RECORDER in specs else None
 
 
 def test_up_with_foxglove_starts_a_live_only_recorder_first():
     assert _recorder_args(["up", "--foxglove", "9001"]) == ["--foxglove", "9001"]
     args = build_parser().parse_args(["up", "--foxglove", "9001"])
-    [rec] = [s for s in _specs(args, None, None) if s.name == RECORDER]
+    [rec] = [s for s in service_specs(run_request(args, Path("s.json")), None, None) if s.name == RECORDER]
     assert rec.first and not rec.restart
     assert _recorder_args(["up"]) is None  # nothing asked: no recorder
 

@@ -43,7 +43,7 @@ def test_fcp_swap_does_not_import_the_other_verbs():
 
 def test_fcp_status_the_containers_healthcheck_loads_no_planning_library():
     assert _printed_by("import sys; from cli.main import build_parser; build_parser(['status']); "
-                       "import cli.commands.runtime; "
+                       "import cli.commands.run; "
                        "print(sorted(m for m in ('scipy', 'casadi', 'matplotlib', 'sklearn') if m in sys.modules))") == "[]"
 
 

@@ -129,7 +129,7 @@ def test_one_client_container_per_service_with_healthcheck_and_restart(plain):
 
 def test_every_container_command_is_accepted_by_its_service(plain, capsys):
     """Every flag a container passes exists in that service's parser (`--help` text)."""
-    from cli.commands.runtime import SERVICES
+    from cli.commands.run import SERVICES
 
     for cname, svc in plain["services"].items():
         if cname == "router":

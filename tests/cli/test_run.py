@@ -1,6 +1,6 @@
 """The summary line `fcp run` and `fcp demo` print from the bridge's run report."""
 
-from cli.commands.runtime import summary_line
+from cli.commands.run import summary_line
 
 
 def _report(completion: float | None, first_collision: dict | None = None) -> dict:

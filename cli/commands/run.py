@@ -1,29 +1,23 @@
-"""The distributed runtime: `fcp service`, `fcp router`, `fcp up`, `fcp run`, `fcp demo`, `fcp status`."""
+"""The distributed verbs, parse and print: `fcp service`, `fcp router`, `fcp up`, `fcp run`, `fcp demo`, `fcp status`
+(the run itself: launch/run.py)."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
-import math
 import shutil
 import signal
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import zenoh
 
-from cli.commands import UsageError, add_prediction_flag, fmt_num, scenario_arg
+from cli.commands import UsageError, add_prediction_flag, fmt_num
 from common import strict_json
-from common.messages import DiagnosticsMsg
 from common.metrics import CollisionEvent
-from common.scenario import Scenario
 from common.signals import StopRequest
 from common.transport import (
-    DiagnosticsWatch,
-    RunObserver,
     TransportError,
     ZenohSettings,
     add_zenoh_args,
@@ -32,12 +26,11 @@ from common.transport import (
     open_session,
     query_status,
 )
-from launch.supervisor import PIPELINE, RECORDER, SERVICES, STOP_GRACE, ServiceSpec, Supervisor
+from launch.run import RunRequest, distributed_run, per_problem, planning_problems, scenario_for_services, supervisor
+from launch.supervisor import RECORDER, SERVICES, Supervisor
 from nodekit.flags import positive_number
 from nodekit.serving import die_with_parent
 from remote.swap import governor_states
-from services.recorder.log import LogError, read_log
-from services.recorder.summary import recorded_counts
 
 REPO_SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 # `fcp run` scores a drive: lockstep, as `fcp sim` does. `fcp demo` and `fcp up` are watched: lockstep paced at
@@ -160,64 +153,43 @@ def resolve_clock(args: argparse.Namespace, verb: str) -> None:
         raise UsageError("--pause-at: only under --clock sim")
 
 
-def _specs(args: argparse.Namespace, report: Path | None, plot: Path | None,
-           record: Path | None = None) -> list[ServiceSpec]:
-    bridge = ["--bridge", args.bridge, "--scenario", str(args.scenario), "--clock", args.clock,
-              "--guard", str(args.guard)]
-    if args.time_scale is not None:
-        bridge += ["--time-scale", str(args.time_scale)]
-    if getattr(args, "pause_at", None) is not None:
-        bridge += ["--pause-at", str(args.pause_at)]
-    if args.bridge == "mushr":
-        bridge = ["--bridge", "mushr", "--scenario", str(args.scenario), "--ros", args.ros,
-                  "--car-name", args.car_name, "--obstacle-cars", args.obstacle_cars]
-    if args.seed is not None:
-        bridge += ["--seed", str(args.seed)]
-    if args.bridge == "sim":
-        bridge += ["--prediction", args.prediction]
-    if report:
-        bridge += ["--report", str(report)]
-    if plot:
-        bridge += ["--plot", str(plot)]
-    extra = {"vehicle_bridge": bridge, "decision": ["--policy", args.policy] if args.policy else []}
-    foxglove = getattr(args, "foxglove", None)
-    rec_args = ([str(record)] if record else []) + (["--foxglove", str(foxglove)] if foxglove is not None else [])
-    recorder = [ServiceSpec(RECORDER, rec_args, first=True, restart=False)] if rec_args else []
-    if args.clock == "sim" and args.bridge == "sim":
-        from services.vehicle_bridge.lockstep import STAGES  # here: `fcp status` loads no planning library
-
-        # the first step waits for the recorder too, so the log holds the drive from its first message
-        bridge += ["--lockstep-stages", ",".join((*STAGES, RECORDER) if recorder else STAGES)]
-    # a restarted lockstep bridge would start the drive over: its failure ends the run instead
-    restart = {"vehicle_bridge": not (args.clock == "sim" and args.bridge == "sim")}
-    return recorder + [ServiceSpec(name, extra.get(name, []), restart=restart.get(name, True)) for name in PIPELINE]
+def run_request(args: argparse.Namespace, scenario: Path) -> RunRequest:
+    """The run the flags describe (resolved by `resolve_clock`), its bridge reading `scenario`."""
+    return RunRequest(
+        scenario=scenario, bridge=args.bridge, clock=args.clock, time_scale=args.time_scale, guard=args.guard,
+        pause_at=getattr(args, "pause_at", None), seed=args.seed, prediction=args.prediction, policy=args.policy,
+        foxglove=getattr(args, "foxglove", None), endpoint=args.endpoint, namespace=args.namespace,
+        log_dir=args.log_dir, run_id=args.run_id, ros=getattr(args, "ros", "1"),
+        car_name=getattr(args, "car_name", "car"), obstacle_cars=getattr(args, "obstacle_cars", ""))
 
 
-def _supervisor(args: argparse.Namespace, report: Path | None, plot: Path | None,
-                record: Path | None = None) -> Supervisor:
-    log_dir = args.log_dir or Path(tempfile.mkdtemp(prefix="fcp-logs-"))
+def _drive(args: argparse.Namespace, report: Path, plot: Path | None, record: Path | None,
+           planning_problem: int | None) -> dict:
+    """One distributed drive of the flags' scenario (one planning problem of a CommonRoad file), printed as
+    it goes: the services up, the Foxglove hint, the drive's wall time on a terminal."""
+    scenario, path = scenario_for_services(args.scenario, planning_problem)
+
+    def up(sup: Supervisor) -> None:
+        print(f"run {sup.run_id}: services up on {sup.endpoint} (namespace {sup.namespace})", flush=True)
+        if args.foxglove is not None:
+            print(_foxglove_hint(args.foxglove), flush=True)
+
+    def progress(elapsed: float) -> None:
+        if sys.stderr.isatty():
+            print(f"\rrun {scenario.name}: {elapsed:5.1f} s", end="", file=sys.stderr)
+
     try:
-        return Supervisor(_specs(args, report, plot, record), endpoint=args.endpoint, namespace=args.namespace,
-                          log_dir=log_dir, run_id=args.run_id)
-    except ValueError as err:  # a --run-id that is no key chunk
-        raise UsageError(f"--run-id: {err}") from None
-
-
-def _load_scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario; a CommonRoad file is converted once here and its JSON handed to the services."""
-    scenario = scenario_arg(args.scenario, args.planning_problem)
-    if Path(args.scenario).suffix.lower() == ".xml":
-        converted = Path(tempfile.mkdtemp(prefix="fcp-scenario-")) / f"{Path(args.scenario).stem}.json"
-        converted.write_text(scenario.model_dump_json(indent=1, exclude_none=True))
-        args.scenario = str(converted)
-    return scenario
+        return distributed_run(run_request(args, path), scenario, report, plot, record, on_up=up, progress=progress)
+    finally:
+        if sys.stderr.isatty():
+            print(file=sys.stderr)
 
 
 def run_up(args: argparse.Namespace) -> int:
     resolve_clock(args, "up")
-    _load_scenario(args)
+    _, path = scenario_for_services(args.scenario, args.planning_problem)
     try:
-        with _supervisor(args, None, None) as sup:
+        with supervisor(run_request(args, path), None, None) as sup:
             ok = sup.wait_alive(timeout=60.0)
             print(("all services up" if ok else "some services did not come up") +
                   f" on {args.endpoint} (namespace {args.namespace}, run {sup.run_id}); logs in {sup.log_dir}; "
@@ -234,122 +206,6 @@ def run_up(args: argparse.Namespace) -> int:
 def _foxglove_hint(port: int) -> str:
     return (f"Foxglove live view on ws://127.0.0.1:{port} (Open connection → Foxglove WebSocket; "
             f"layout: deploy/foxglove/fcp-layout.json)")
-
-
-def _counters(d: DiagnosticsMsg, final: bool) -> dict:
-    """A service's entry of the run report from one Diagnostics (`final`: its last, sent at exit)."""
-    return {"pid": d.pid, "instance": d.instance, "published": d.published, "received": d.received,
-            "rejected": d.rejected, "rejected_by_key": dict(d.rejected_by_key), "dropped": d.dropped,
-            "dropped_by_key": dict(d.dropped_by_key), "final": final}
-
-
-def _service_stats(sup: Supervisor) -> dict[str, dict]:
-    """Each service's counters now (status queries), of this run only."""
-    return {d.service: _counters(d, final=False) for d in query_status(sup.session, sup.namespace, timeout=2.0)
-            if d.header.run == sup.run_id}
-
-
-def _summed(ds: list[DiagnosticsMsg]) -> dict:
-    """One service's entry from the final Diagnostics of its instances (a governor and its replacements):
-    the counters summed, the pid and instance of the last one."""
-    entry = _counters(ds[-1], final=all(d.state == "closing" for d in ds))
-    for k in ("published", "received", "rejected", "dropped"):
-        entry[k] = sum(getattr(d, k) for d in ds)
-    for k in ("rejected_by_key", "dropped_by_key"):
-        keys = sorted({key for d in ds for key in getattr(d, k)})
-        entry[k] = {key: sum(getattr(d, k).get(key, 0) for d in ds) for key in keys}
-    entry["instances"] = len(ds)
-    return entry
-
-
-def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None,
-                    record: Path | None = None) -> dict:
-    """Up (the recorder first when recording), wait for the scenario's end (the bridge writes its
-    report), stop the pipeline, then the recorder (which drains its queue and finishes the file), and
-    report each service's final counters — its last Diagnostics, sent as it closed — beside what the
-    recorder holds (per key, and per publishing service: equal to that service's `published`)."""
-    scenario = _load_scenario(args)
-    tmp_report = Path(tempfile.mkdtemp(prefix="fcp-run-")) / "bridge-report.json"
-    # the wall clock's drive takes its simulated time; the sim clock's as long as the stages take, each step
-    # guarded by the bridge (--guard), so no budget: a stalled stage ends the drive with an error naming it
-    budget = scenario.time_limit / args.time_scale + 90.0 if args.clock == "wall" else math.inf
-    try:
-        with _supervisor(args, tmp_report, plot, record) as sup:
-            observer = RunObserver(sup.session, sup.run_id)
-            final = DiagnosticsWatch(observer, sup.namespace)  # this run's: each instance's last, the final ones
-            if not sup.wait_alive(timeout=60.0):
-                raise UsageError(f"services did not come up; see the logs in {sup.log_dir}")
-            print(f"run {sup.run_id}: services up on {sup.endpoint} (namespace {sup.namespace})", flush=True)
-            if getattr(args, "foxglove", None) is not None:
-                print(_foxglove_hint(args.foxglove), flush=True)
-            start = time.monotonic()
-            while not tmp_report.exists():
-                elapsed = time.monotonic() - start
-                if elapsed > budget:
-                    raise UsageError(f"no scenario end after {budget:.0f} s; see the logs in {sup.log_dir}")
-                code = sup.exit_code("vehicle_bridge")
-                if code is not None and not tmp_report.exists():
-                    raise UsageError(f"the vehicle bridge exited with {code} before the scenario's end; see "
-                                     f"{sup.log_dir}/vehicle_bridge.log")
-                if sys.stderr.isatty():
-                    print(f"\rrun {scenario.name}: {elapsed:5.1f} s", end="", file=sys.stderr)
-                time.sleep(0.2)
-            if sys.stderr.isatty():
-                print(file=sys.stderr)
-            wall = time.monotonic() - start
-            time.sleep(0.3)  # let the bridge finish writing (it writes the file atomically, then the plot)
-            report = json.loads(tmp_report.read_text())
-            stats = _service_stats(sup)  # the fallback for a service whose last Diagnostics does not come
-            pids, restarts = sup.pids(), sup.restarts()
-            sup.terminate(PIPELINE)  # nothing publishes any more: the final counters are exact
-            sup.terminate([RECORDER])  # drains what it queued and finishes the file
-            names = (*PIPELINE, RECORDER) if RECORDER in pids else PIPELINE
-            # the wait ends as soon as every service's last Diagnostics says closing; 3 s missed a governor's
-            # in a clean-clone CI (its report fell back to the live counters, `final` false)
-            for name, ds in final.closed(names, timeout=STOP_GRACE).items():
-                stats[name] = _summed(ds)
-            observer.close()
-            run_id, log_dir = sup.run_id, sup.log_dir
-    except (TransportError, RuntimeError) as err:  # RuntimeError: the recorder did not come up
-        raise UsageError(str(err)) from None
-    finally:
-        shutil.rmtree(tmp_report.parent, ignore_errors=True)  # the bridge's report only: read, or never written
-    report["run_id"] = run_id
-    report["wall_time"] = round(wall, 3)  # [s] from the services up to the drive's end
-    report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
-                          for name in PIPELINE}
-    # the services' logs in a temporary folder (no --log-dir) go with a drive that passed; a failed one keeps them
-    if args.log_dir is None and report["passed"]:
-        shutil.rmtree(log_dir, ignore_errors=True)
-        report["logs"] = None
-    else:
-        report["logs"] = str(log_dir)
-    if record is not None:
-        rec = {**_entry(stats.get(RECORDER, {}), pids.get(RECORDER), restarts.get(RECORDER, 0)), **_recorded(record)}
-        rec["rejected"] += rec["recorded_rejected"]  # another run's messages, and the invalid kept in the file
-        report["services"][RECORDER] = rec
-    strict_json.write(report_path, report)
-    return report
-
-
-def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
-    return {"pid": stats.get("pid", pid), "published": stats.get("published", 0),
-            "received": stats.get("received", 0), "rejected": stats.get("rejected", 0),
-            "rejected_by_key": stats.get("rejected_by_key", {}), "dropped": stats.get("dropped", 0),
-            "dropped_by_key": stats.get("dropped_by_key", {}), "final": stats.get("final", False),
-            "instances": stats.get("instances", 1), "restarts": restarts}
-
-
-def _recorded(record: Path) -> dict:
-    """What the recorder's finished file holds: messages per key, and per publishing service (which
-    equals that service's `published` when nothing was lost), and per service the messages missing between
-    those recorded (`RecordedCounts.missing_by_source`: dropped on the way)."""
-    try:
-        counts = recorded_counts(read_log(record))
-    except LogError as err:
-        raise UsageError(f"the recording is unreadable: {err}") from None
-    return {"file": str(record), "recorded": counts.by_key, "recorded_by_source": counts.by_source,
-            "missing_by_source": counts.missing_by_source, "recorded_rejected": counts.rejected}
 
 
 def summary_line(report: dict) -> str:
@@ -387,29 +243,15 @@ def run_run(args: argparse.Namespace) -> int:
     die_with_parent()  # `fcp run` started by a bench (`fcp bench swap`) ends with it, however the bench ends
     resolve_clock(args, "run")
     record = Path(args.record) if args.record else None
-    ids = _planning_problems(args)
+    ids = planning_problems(args.scenario, args.planning_problem)
     if len(ids) > 1:  # a CommonRoad file's every planning problem, one drive each, as `fcp sim` drives them
         return _run_problems(args, ids, record)
-    report = distributed_run(args, Path(args.report), Path(args.plot) if args.plot else None, record)
+    report = _drive(args, Path(args.report), Path(args.plot) if args.plot else None, record, args.planning_problem)
     print(summary_line(report))
     if record is not None:
         print(f"recorded {sum(report['services'][RECORDER]['recorded'].values())} messages to {record}")
         _warn_missing(report)
     return 0 if report["passed"] else 1
-
-
-def _planning_problems(args: argparse.Namespace) -> list[int]:
-    """The planning problems a CommonRoad file's drive covers: the one named, else every one; [] for JSON."""
-    if Path(args.scenario).suffix.lower() != ".xml" or args.planning_problem is not None:
-        return []
-    try:
-        from common import commonroad
-    except ImportError:
-        return []  # the conversion says what is missing
-    try:
-        return commonroad.planning_problem_ids(args.scenario)
-    except ValueError:
-        return []  # ScenarioError: the conversion names the file and field
 
 
 def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None) -> int:
@@ -418,13 +260,11 @@ def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None)
     write one file per problem, P.<id>.png and R.<id>.mcap."""
     reports: dict[str, dict] = {}
     for pid in ids:
-        one = argparse.Namespace(**{**vars(args), "planning_problem": pid})
         print(f"planning problem {pid} ({len(reports) + 1} of {len(ids)})", flush=True)
-        plot, rec = (None if p is None else p.with_name(f"{p.stem}.{pid}{p.suffix}")
-                     for p in (Path(args.plot) if args.plot else None, record))
         tmp = Path(tempfile.mkdtemp(prefix="fcp-run-problem-")) / "report.json"
         try:
-            reports[str(pid)] = distributed_run(one, tmp, plot, rec)
+            reports[str(pid)] = _drive(args, tmp, per_problem(Path(args.plot) if args.plot else None, pid),
+                                       per_problem(record, pid), pid)
         finally:
             shutil.rmtree(tmp.parent, ignore_errors=True)
         print(summary_line(reports[str(pid)]))
@@ -452,7 +292,7 @@ def run_demo(args: argparse.Namespace) -> int:
             f"simulated time, lockstep, at most ×{args.time_scale:g} real time")
     print(f"fcp demo: {Path(args.scenario).name} with every stage as its own process over Zenoh "
           f"({args.endpoint}), simulated car, {pace}", flush=True)
-    report = distributed_run(args, report_path, png, log)
+    report = _drive(args, report_path, png, log, args.planning_problem)
     print(summary_line(report))
     for name, s in report["services"].items():
         print(f"  {name:16s} pid {s['pid']:>7}  published {s['published']:>6}  received {s['received']:>6}  "
