@@ -16,9 +16,9 @@ import numpy as np
 from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.run import DEFAULT_SCENARIO
-from launch.run import RunRequest, service_specs
 from common import strict_json, topics
 from common.transport import TransportError
+from launch.run import RunRequest, service_specs
 from launch.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log

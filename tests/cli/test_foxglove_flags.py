@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 from cli.commands.run import FOXGLOVE_PORT, run_request
-from launch.run import service_specs
 from cli.main import build_parser
+from launch.run import service_specs
 from launch.supervisor import RECORDER
 
 
