@@ -27,8 +27,11 @@ def _closed(a: np.ndarray) -> np.ndarray:
 
 
 class _Footprint(Protocol):
-    kind: Any  # an ObstacleKind (a str enum)
-    footprint: np.ndarray
+    @property
+    def kind(self) -> Any: ...  # an ObstacleKind (a str enum)
+
+    @property
+    def footprint(self) -> np.ndarray: ...
 
 
 class _World(Protocol):

@@ -9,6 +9,7 @@ and the replay (tools/replay.py) all call `served_corridor`.
 from __future__ import annotations
 
 import dataclasses
+from typing import TypeVar
 
 import numpy as np
 
@@ -17,6 +18,8 @@ from common.scenario import Vehicle
 from services.bounds import core as bounds
 from services.bounds.config import BoundsConfig
 from services.bounds.follow import Serve
+
+P = TypeVar("P")  # what a serve's partition is: a Partition in process, a PartitionMsg in the node
 
 NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
 """No obstacle on either side: the road limits only (a closed corridor's basis when no governor spoke)."""
@@ -32,7 +35,7 @@ def served_corridor(scene: FrenetScene, partition: Partition | None, ego: Vehicl
     return corridor
 
 
-def serve_mode(serve: Serve[object], silent_for: float, timeout: float) -> tuple[str, str]:
+def serve_mode(serve: Serve[P], silent_for: float, timeout: float) -> tuple[str, str]:
     """(mode, note) of a served cycle for the Diagnostics: "" (the governor's own partition), "holding"
     (one held from an earlier cycle) or "closed"; `silent_for` [s]: since the governor last spoke."""
     if serve.closed:

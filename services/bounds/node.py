@@ -100,6 +100,7 @@ class BoundsNode:
         """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot
         blocked, the bounds still those of the last partition so the stopping car keeps clear."""
         scene, scene_header = self.scenes[serve.cycle]
+        assert self.ego is not None and self.config is not None  # served once the vehicle params came (ready)
         basis = serve.partition
         t0 = time.perf_counter()
         corridor = served_corridor(scene, None if basis is None else basis.to_partition(), self.ego, self.config,

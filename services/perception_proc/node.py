@@ -74,6 +74,7 @@ class PerceptionNode:
     def on_objects(self, msg: ObjectListMsg) -> None:
         if self.pub.again(msg.header.cycle) or self._missing():  # a lockstep resend: what was sent for it
             return
+        assert self.frames is not None and self.ref is not None and self.route is not None  # none is missing
         ego = msg.to_ego()
         t0 = time.perf_counter()
         scene = self.frames.process(msg.to_objects(), ego, self.ref, self.route.road())

@@ -19,18 +19,19 @@ import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
 from common.codec import ARRAY_KEYWORD, DecodeError, decode
 from common.messages import message_for_key
 from services.recorder.core import JSON_SCHEMA_DIALECT, MESSAGE_ENCODING, PROFILE, inline_refs
-from services.recorder.log import LogError
+from services.recorder.log import LogError, McapRecord
 
 JSON = "json"
 JSONSCHEMA = "jsonschema"
@@ -155,7 +156,7 @@ class ExportResult:
         return "\n".join([head, *lines])
 
 
-def _records(f) -> tuple[Iterator[tuple[Any, Any, Any]], list[Any], bool]:
+def _records(f: BinaryIO) -> tuple[Iterator[McapRecord], list[Metadata], bool]:
     """(schema, channel, message) of every message, the metadata records, and whether the file is complete."""
     try:
         reader = SeekingReader(f, validate_crcs=True)
@@ -166,7 +167,7 @@ def _records(f) -> tuple[Iterator[tuple[Any, Any, Any]], list[Any], bool]:
         return reader.iter_messages(log_time_order=True), list(reader.iter_metadata()), True
     f.seek(0)
 
-    def linear() -> Iterator[tuple[Any, Any, Any]]:
+    def linear() -> Iterator[McapRecord]:
         try:
             yield from NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
         except (McapError, struct.error, ValueError, EOFError):
@@ -187,7 +188,7 @@ class _Copy:
             sid = self.schemas[name] = self.writer.register_schema(name, encoding, data)
         return sid
 
-    def channel(self, schema, channel) -> tuple[int, str, type[BaseModel] | None]:
+    def channel(self, schema: Schema | None, channel: Channel) -> tuple[int, str, type[BaseModel] | None]:
         known = self.channels.get(channel.id)
         if known is not None:
             return known
@@ -208,10 +209,10 @@ class _Copy:
         known = self.channels[channel.id] = (cid, how, model)
         return known
 
-    def message(self, schema, channel, msg) -> None:
+    def message(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         cid, how, model = self.channel(schema, channel)
         data = bytes(msg.data)
-        if how == "model":
+        if how == "model" and model is not None:  # "model": the key's message type, never None
             try:
                 data = json.dumps(model_value(decode(data, model)), separators=(",", ":"), allow_nan=False).encode()
             except (DecodeError, ValueError):

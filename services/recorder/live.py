@@ -134,7 +134,8 @@ def _json_schema(schema: Mapping[str, object]) -> MessageSchema:
 
 
 def _parameters(values: Mapping[str, Value]) -> list[Parameter]:
-    return [Parameter(name, value=value) for name, value in values.items()]
+    # foxglove's stub wants the invariant list[AnyInnerParameterValue] for a list: a list[str] is one, but not to mypy
+    return [Parameter(name, value=value) for name, value in values.items()]  # type: ignore[arg-type]
 
 
 class _Listener(ServerListener):

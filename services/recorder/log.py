@@ -18,14 +18,15 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import BinaryIO, TypeVar
+from typing import BinaryIO, TypeVar, overload
 
 from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import CRCValidationError
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
-from common.codec import WIRE_VERSION, DecodeError, decode
+from common.codec import WIRE_VERSION, DecodeError, WireModel, decode
 from common.messages import message_for_key
 from services.recorder.core import PROFILE, WIRE_METADATA, ChannelSpec, Entry
 
@@ -137,22 +138,31 @@ class RecordedLog:
     def on(self, topic: str) -> list[LogMessage]:
         return [m for m in self.messages if m.topic == topic]
 
-    def decoded(self, topic: str, model: type[M] | None = None) -> Iterator[tuple[LogMessage, M]]:
+    @overload
+    def decoded(self, topic: str, model: type[M]) -> Iterator[tuple[LogMessage, M]]: ...
+    @overload
+    def decoded(self, topic: str, model: None = None) -> Iterator[tuple[LogMessage, WireModel]]: ...
+
+    def decoded(self, topic: str, model: type[BaseModel] | None = None) -> Iterator[tuple[LogMessage, BaseModel]]:
         """(message, decoded value) of every valid message on `topic` (type from the key when None)."""
-        model = model or message_for_key(topic)
-        if model is None:
+        chosen = model or message_for_key(topic)
+        if chosen is None:
             raise LogError(f"{topic}: no message type for this key")
         for m in self.messages:
             if m.topic == topic:
                 try:
-                    yield m, m.decode(model)
+                    yield m, m.decode(chosen)
                 except DecodeError:
                     continue
 
 
-def _wire(messages: list[tuple]) -> dict[str, int]:
+McapRecord = tuple[Schema | None, Channel, Message]
+"""One message as the mcap readers give it: its schema (None: schemaless), channel and record."""
+
+
+def _wire(messages: list[McapRecord]) -> dict[str, int]:
     """Per topic, the wire format its channel names in the metadata `WIRE_METADATA` (logs before it name none)."""
-    out = {}
+    out: dict[str, int] = {}
     for _, channel, _ in messages:
         if channel.topic not in out and WIRE_METADATA in channel.metadata:
             try:
@@ -162,7 +172,7 @@ def _wire(messages: list[tuple]) -> dict[str, int]:
     return out
 
 
-def _message(schema, channel, msg) -> LogMessage:
+def _message(schema: Schema | None, channel: Channel, msg: Message) -> LogMessage:
     return LogMessage(topic=channel.topic, log_time=msg.log_time, publish_time=msg.publish_time,
                       sequence=msg.sequence, data=bytes(msg.data), schema=None if schema is None else schema.name,
                       encoding=channel.message_encoding)

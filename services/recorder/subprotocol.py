@@ -128,10 +128,10 @@ class SubprotocolAdapter:
         except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError):
             return  # the SDK's server went away, or the client did
         finally:
-            for w in (client_w, server_w):
-                if w is not None:
-                    self._writers.discard(w)
-                    w.close()
+            for writer in (client_w, server_w):
+                if writer is not None:
+                    self._writers.discard(writer)
+                    writer.close()
 
     def close(self) -> None:
         """Stop listening, close every connection, end the thread."""

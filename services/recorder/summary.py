@@ -24,7 +24,7 @@ from common.messages import (
     message_for_key,
 )
 from services.recorder.core import REJECTED_PREFIX
-from services.recorder.log import RecordedLog
+from services.recorder.log import LogMessage, RecordedLog
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ class LogSummary:
 
     @property
     def duration_s(self) -> float:
-        return 0.0 if self.start_ns is None else (self.end_ns - self.start_ns) / 1e9
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) / 1e9
 
     @property
     def primary(self) -> NamespaceSummary | None:
@@ -124,17 +124,18 @@ def _namespace(log: RecordedLog, ns: str) -> NamespaceSummary:
 
 
 def summarize(log: RecordedLog) -> LogSummary:
-    by_topic: dict[str, list] = {}
+    by_topic: dict[str, list[LogMessage]] = {}
     for m in log.messages:
         by_topic.setdefault(m.topic, []).append(m)
     start = min((m.log_time for m in log.messages), default=None)
     end = max((m.log_time for m in log.messages), default=None)
-    channels = {}
+    channels: dict[str, ChannelStats] = {}
+    t0 = start or 0  # None only without messages, hence without topics
     for t in sorted(by_topic):
         ms = by_topic[t]
         first, last = ms[0].log_time, ms[-1].log_time
         rate = (len(ms) - 1) / ((last - first) / 1e9) if last > first else 0.0
-        channels[t] = ChannelStats(t, len(ms), rate, (first - start) / 1e9, (last - start) / 1e9, ms[0].schema,
+        channels[t] = ChannelStats(t, len(ms), rate, (first - t0) / 1e9, (last - t0) / 1e9, ms[0].schema,
                                    ms[0].encoding)
     spaces = sorted({c.namespace for c in map(topics.parse_channel, by_topic) if c is not None})
     return LogSummary(str(log.path), log.complete, log.problem, len(log.messages), start, end, channels,
@@ -208,6 +209,7 @@ def plot_summary(log: RecordedLog, s: LogSummary, out: str | FilePath, every: in
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
 
     p = s.primary
     fig, (ax_map, ax_sd, ax_lat) = plt.subplots(3, 1, figsize=(11, 12), gridspec_kw={"height_ratios": [2, 2, 1]})
@@ -233,18 +235,18 @@ def plot_summary(log: RecordedLog, s: LogSummary, out: str | FilePath, every: in
         sl = np.linspace(0.0, ref.length, 400)
         for d, style in ((r.right_limit, "k-"), (r.left_limit, "k-"), (0.0, "g:")):
             ax_map.plot(*ref.to_cartesian(sl, np.full_like(sl, d)).T, style, lw=1)
-    for m, msg in corridors[::step]:
+    for m, corridor in corridors[::step]:
         if ref is None:
             break
         c = cmap((m.log_time - t0) / 1e9 / span)
-        for d in (msg.d_lb, msg.d_ub):
-            ax_map.plot(*ref.to_cartesian(msg.s, np.clip(d, -50, 50)).T, "--", color=c, lw=0.6, alpha=0.6)
-        ax_sd.plot(msg.s, msg.d_lb, "--", color=c, lw=0.7, alpha=0.7)
-        ax_sd.plot(msg.s, msg.d_ub, ":", color=c, lw=0.7, alpha=0.7)
-    for m, msg in paths[::step]:
+        for bound in (corridor.d_lb, corridor.d_ub):
+            ax_map.plot(*ref.to_cartesian(corridor.s, np.clip(bound, -50, 50)).T, "--", color=c, lw=0.6, alpha=0.6)
+        ax_sd.plot(corridor.s, corridor.d_lb, "--", color=c, lw=0.7, alpha=0.7)
+        ax_sd.plot(corridor.s, corridor.d_ub, ":", color=c, lw=0.7, alpha=0.7)
+    for m, path in paths[::step]:
         c = cmap((m.log_time - t0) / 1e9 / span)
-        ax_map.plot(msg.x, msg.y, color=c, lw=1.2)
-        ax_sd.plot(msg.s, msg.d, color=c, lw=1.5)
+        ax_map.plot(path.x, path.y, color=c, lw=1.2)
+        ax_sd.plot(path.s, path.d, color=c, lw=1.5)
     if len(states):
         ax_map.plot(states[:, 0], states[:, 1], color="tab:orange", lw=2.0, label="executed")
         ax_map.legend(loc="upper right", fontsize=8)
@@ -259,7 +261,7 @@ def plot_summary(log: RecordedLog, s: LogSummary, out: str | FilePath, every: in
     ax_sd.set_xlabel("s [m]")
     ax_sd.set_ylabel("d [m]")
     ax_sd.set_title("corridor bounds (d_lb dashed, d_ub dotted) and local path d(s), over time")
-    fig.colorbar(plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, span)), ax=ax_sd, label="t [s]")
+    fig.colorbar(plt.cm.ScalarMappable(cmap=cmap, norm=Normalize(0, span)), ax=ax_sd, label="t [s]")
     lat = p.latency.samples_ms
     if len(lat):
         ax_lat.hist(lat, bins=min(60, max(10, len(lat) // 5)), color="tab:blue", alpha=0.8)

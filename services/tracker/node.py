@@ -126,11 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         node = TrackerNode(rt, rt.publisher(topics.command(v), CommandMsg), args.rate, args.stale_after,
                            args.max_frame_age, overrides)
         # the newest of each: under the sim clock one step (one state, one frame's path) is in flight at a time
-        for key, model, handler in ((topics.reference(v), ReferencePathMsg, node.on_reference),
-                                    (topics.vehicle_state(v), VehicleStateMsg, node.on_state),
-                                    (topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles),
-                                    (topics.local_path(v), LocalPathMsg, node.on_path)):
-            rt.subscribe_latest(key, model, handler)
+        rt.subscribe_latest(topics.reference(v), ReferencePathMsg, node.on_reference)
+        rt.subscribe_latest(topics.vehicle_state(v), VehicleStateMsg, node.on_state)
+        rt.subscribe_latest(topics.frenet_obstacles(v), FrenetObstaclesMsg, node.on_obstacles)
+        rt.subscribe_latest(topics.local_path(v), LocalPathMsg, node.on_path)
         return node
 
     return serve(SERVICE, parser, args, build, TrackerConfig,

@@ -22,6 +22,9 @@ from services.vehicle_bridge.drive import Planned
 STAGES = ("perception_proc", "decision", "bounds", "optimizer", "tracker")
 """The stages a lockstep drive waits for, in a frame's order through the pipeline."""
 
+StepMsg = FrenetObstaclesMsg | PartitionMsg | CorridorMsg | LocalPathMsg | CommandMsg
+"""What a step waits for: a frame's messages through the pipeline and the step's command."""
+
 
 @dataclass
 class StepWait:
@@ -37,7 +40,7 @@ class StepWait:
     path: LocalPathMsg | None = None
     command: CommandMsg | None = None
 
-    def offer(self, msg: FrenetObstaclesMsg | PartitionMsg | CorridorMsg | LocalPathMsg | CommandMsg) -> bool:
+    def offer(self, msg: StepMsg) -> bool:
         """Keep `msg` when it belongs to this step (True); another step's or cycle's is not for it."""
         if isinstance(msg, CommandMsg):
             if msg.step != self.step:

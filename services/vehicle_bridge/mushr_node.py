@@ -28,7 +28,8 @@ from services.vehicle_bridge.profiles import VehicleProfile
 
 SHUTDOWN_REPEATS = 3  # zero-speed drives sent on shutdown, in case one is lost
 ROS_QUEUE = 64  # ROS messages parked per input key before the oldest are dropped
-T, R = TypeVar("T"), TypeVar("R")
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 class MushrNode:

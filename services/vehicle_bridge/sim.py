@@ -175,6 +175,7 @@ class World:
             x, y = (float(c) for c in self.ref.to_cartesian(s, d))
             yaw = float(self.ref.map_yaw(heading, s))
         else:
+            assert o.pose is not None  # an obstacle is placed by its Frenet pose or its map pose
             x, y, yaw = o.pose.x, o.pose.y, o.pose.yaw
             s_arr, d_arr = self.ref.to_frenet(np.array([x, y]))
             s, d = float(s_arr), float(d_arr)

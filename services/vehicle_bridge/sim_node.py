@@ -26,7 +26,7 @@ from common.transport import AdminRequest, ServiceRuntime, query_status
 from runtime.node_common import write_json_atomic
 from services.vehicle_bridge.cycle import Cadence, RealTimeWorld
 from services.vehicle_bridge.drive import Drive
-from services.vehicle_bridge.lockstep import Gate, Pacing, Resend, StepWait
+from services.vehicle_bridge.lockstep import Gate, Pacing, Resend, StepMsg, StepWait
 from services.vehicle_bridge.outputs import SERVICE, BridgeOutputs
 from services.vehicle_bridge.sim import ActuatorCommand
 from services.vehicle_bridge.wall import WallRun
@@ -84,14 +84,15 @@ class LockstepBridge(_Bridge):
         self.route = Cadence(1.0, 0.0)  # re-sent every second of simulated time: the same messages every run
         self.resent = 0  # steps sent again
         v = rt.namespace
-        for key, model in ((topics.command(v), CommandMsg), (topics.local_path(v), LocalPathMsg),
-                           (topics.corridor(v), CorridorMsg), (topics.partition(v), PartitionMsg),
-                           (topics.frenet_obstacles(v), FrenetObstaclesMsg)):
+        inputs: tuple[tuple[str, type[StepMsg]], ...] = (
+            (topics.command(v), CommandMsg), (topics.local_path(v), LocalPathMsg), (topics.corridor(v), CorridorMsg),
+            (topics.partition(v), PartitionMsg), (topics.frenet_obstacles(v), FrenetObstaclesMsg))
+        for key, model in inputs:
             rt.subscribe_queue(key, model, self.offer, maxlen=256)
         rt.add_admin("clock", self.on_clock)
         rt.set_stats(state="waiting", notes=["waiting for the stages to be ready"], ready=True)
 
-    def offer(self, msg: CommandMsg | LocalPathMsg | CorridorMsg | PartitionMsg | FrenetObstaclesMsg) -> None:
+    def offer(self, msg: StepMsg) -> None:
         with self.lock:
             if self.wait is not None and self.wait.offer(msg):
                 self.changed.notify_all()
