@@ -14,14 +14,14 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Hashable
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, NoReturn, TypeVar, cast
 
 from pydantic import BaseModel, ValidationError
 
 from common import heap, strict_json, topics
-from common.messages import ReferencePathMsg
+from common.messages import ReferencePathMsg, Stamped
 from common.transport import (
     ServiceRuntime,
     TransportError,
@@ -32,6 +32,8 @@ from common.transport import (
 
 M = TypeVar("M", bound=BaseModel)
 T = TypeVar("T")
+N = TypeVar("N")  # a service's node object
+K = TypeVar("K", bound=Hashable)
 CACHE = 16  # cycles of scenes / partitions / early outputs a node keeps
 
 
@@ -46,7 +48,7 @@ def positive(text: str) -> float:
 class OneLineParser(argparse.ArgumentParser):
     """An argument parser whose error is one line on stderr and exit 2 (no usage block)."""
 
-    def error(self, message: str) -> None:
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -103,7 +105,7 @@ def with_overrides(base: M, overrides: dict[str, object]) -> M:
     return type(base).model_validate({**base.model_dump(), **overrides})
 
 
-def remember(cache: dict, key: int, value: object, size: int = CACHE) -> None:
+def remember(cache: dict[K, T], key: K, value: T, size: int = CACHE) -> None:
     """Insert, dropping the oldest entries beyond `size` (dicts keep insertion order)."""
     cache.pop(key, None)
     cache[key] = value
@@ -173,7 +175,12 @@ def on_worker(rt: ServiceRuntime, fn: Callable[[], None], timeout: float) -> boo
     """Run `fn` on the worker, after what is queued there, and wait for it up to `timeout` [s]; False if it
     has not run by then."""
     done = threading.Event()
-    rt.call_soon(lambda: (fn(), done.set()))
+
+    def run() -> None:
+        fn()
+        done.set()
+
+    rt.call_soon(run)
     return done.wait(timeout)
 
 
@@ -209,12 +216,17 @@ def start_timer(rt: ServiceRuntime, period: float, tick: Callable[[], None], nam
     return cleanup
 
 
+def _cycle_of(msg: BaseModel) -> int:
+    """`Answering`'s default key: the cycle id in the message's Header (every stage's output has one)."""
+    return cast(Stamped, msg).header.cycle
+
+
 class Answering(Generic[M]):
     """A publisher that remembers what it sent last: under the sim clock a step still waiting is sent again
     (services/vehicle_bridge/lockstep.py), and a node answers a repeat of the input it handled last with that
     same output (`again`) instead of handling it twice — no state of its core changes."""
 
-    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = lambda m: m.header.cycle):
+    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = _cycle_of):
         self.pub, self.key = pub, key
         self.last: M | None = None
 
@@ -249,7 +261,7 @@ class Waiting:
 
 
 #: Called after the runtime started with (runtime, node); may return a cleanup run at shutdown.
-Starter = Callable[[ServiceRuntime, Any], Callable[[], None] | None]
+Starter = Callable[[ServiceRuntime, N], Callable[[], None] | None]
 
 
 PARENT_ENV = "FCP_PARENT_PID"  # set by the supervisor for its children: they end when it dies
@@ -280,8 +292,8 @@ def die_with_parent(grace: float = 10.0) -> None:
 
 
 def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespace,
-          build: Callable[[ServiceRuntime, dict[str, object]], Any],
-          config_model: type[BaseModel] | None = None, on_start: Starter | None = None,
+          build: Callable[[ServiceRuntime, dict[str, object]], N],
+          config_model: type[BaseModel] | None = None, on_start: Starter[N] | None = None,
           config: BaseModel | None = None) -> int:
     """Open the runtime, build the node, serve until SIGINT/SIGTERM.
 

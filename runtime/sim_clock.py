@@ -44,9 +44,10 @@ def clock_state(session: zenoh.Session, ns: str, run_id: str = "", timeout: floa
     or MuSHR bridge has no such admin)."""
     for reply in query_admin(session, topics.admin(ns, BRIDGE, "clock"), parameters=params, timeout=timeout,
                              run_id=run_id, expect=1):
-        if reply.ok is None:
-            raise UsageError(f"the vehicle bridge refused: {reply.err.payload.to_bytes().decode(errors='replace')}")
-        body = json.loads(reply.ok.payload.to_bytes())
+        result = reply.result
+        if isinstance(result, zenoh.ReplyError):
+            raise UsageError(f"the vehicle bridge refused: {result.payload.to_bytes().decode(errors='replace')}")
+        body = json.loads(result.payload.to_bytes())
         return ClockState(clock=str(body["clock"]), t=float(body["t"]), step=int(body["step"]),
                           frame=int(body["frame"]), paused=bool(body["paused"]),
                           pause_at=None if body["pause_at"] is None else float(body["pause_at"]),

@@ -73,7 +73,7 @@ class ServiceSpec:
 @dataclass
 class _Proc:
     spec: ServiceSpec
-    popen: subprocess.Popen
+    popen: subprocess.Popen[bytes]
     started: float
     restarts: int = 0
 
@@ -92,14 +92,14 @@ class Supervisor:
         self.restart = restart
         self.own_router = own_router
         self.procs: dict[str, _Proc] = {}
-        self._router = None
-        self._session = None
+        self._router: zenoh.Session | None = None
+        self._session: zenoh.Session | None = None
         self._stopping = threading.Event()
         self._terminated: set[str] = set()  # stopped on purpose: not restarted
         self._monitor: threading.Thread | None = None
         self._lock = threading.Lock()
         self._requests: list[tuple[zenoh.Query, ServiceSpec]] = []  # spawn queries, for the monitor thread
-        self._spawn_queryable = None
+        self._spawn_queryable: zenoh.Queryable[None] | None = None
 
     # -- lifecycle -------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -120,8 +120,8 @@ class Supervisor:
     def start(self) -> None:
         if self.own_router:
             self._router = open_router([self.endpoint])
-        self._session = open_session(self.settings)
-        self._spawn_queryable = self._session.declare_queryable(topics.admin(self.namespace, "supervisor", "spawn"),
+        self._session = session = open_session(self.settings)
+        self._spawn_queryable = session.declare_queryable(topics.admin(self.namespace, "supervisor", "spawn"),
                                                                 self._on_spawn)
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -141,17 +141,15 @@ class Supervisor:
         return [sys.executable, "-m", f"services.{spec.name}", "--connect", self.endpoint,
                 "--namespace", self.namespace, *spec.args]
 
-    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> subprocess.Popen:
-        out = subprocess.DEVNULL
-        if self.log_dir:
-            out = open(self.log_dir / f"{spec.key}.log", "ab")  # noqa: SIM115 — owned by the child
+    def _spawn(self, spec: ServiceSpec, restarts: int = 0) -> subprocess.Popen[bytes]:
+        out = open(self.log_dir / f"{spec.key}.log", "ab") if self.log_dir else None  # noqa: SIM115 — the child's
         # PARENT_ENV: the child ends when this process dies (services/node_common.die_with_parent); spawned from
         # the thread that lives as long as the supervisor (PR_SET_PDEATHSIG follows the spawning thread)
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1",
                    FCP_PARENT_PID=str(os.getpid()), **{RUN_ENV: self.run_id})
-        popen = subprocess.Popen(self._command(spec), stdout=out, stderr=subprocess.STDOUT, env=env,
-                                 start_new_session=True)
-        if out is not subprocess.DEVNULL:
+        popen = subprocess.Popen(self._command(spec), stdout=subprocess.DEVNULL if out is None else out,
+                                 stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        if out is not None:
             out.close()
         with self._lock:
             self.procs[spec.key] = _Proc(spec, popen, time.monotonic(), restarts)
@@ -219,11 +217,12 @@ class Supervisor:
         """Block until every named service has a liveliness token (all when None)."""
         want = set(names or [s.name for s in self.specs])
         deadline = time.monotonic() + timeout
+        session = self.session
         while time.monotonic() < deadline:
             # alive (a liveliness token) and of this run (its status says so): not a leftover of another run
-            ours = {(d.service, d.instance) for d in query_status(self._session, self.namespace, timeout=0.5)
+            ours = {(d.service, d.instance) for d in query_status(session, self.namespace, timeout=0.5)
                     if d.header.run == self.run_id}
-            alive = {a.service for a in list_alive(self._session, self.namespace, timeout=0.5)
+            alive = {a.service for a in list_alive(session, self.namespace, timeout=0.5)
                      if (a.service, a.instance) in ours}
             if want <= alive:
                 return True
@@ -238,7 +237,9 @@ class Supervisor:
         """The exit code of process `key` when it has ended and is not being restarted; None while it runs."""
         with self._lock:
             p = self.procs.get(key)
-            code = None if p is None else p.popen.poll()
+            if p is None:
+                return None
+            code = p.popen.poll()
             if code is None or (self.restart and p.spec.restart and code != 0):
                 return None
             return code
@@ -252,7 +253,10 @@ class Supervisor:
             return {n: p.restarts for n, p in self.procs.items()}
 
     @property
-    def session(self):
+    def session(self) -> zenoh.Session:
+        """The supervisor's client session on the router, from `start` to `stop`."""
+        if self._session is None:
+            raise RuntimeError("the supervisor is not running")
         return self._session
 
     def terminate(self, names: Sequence[str], grace: float = STOP_GRACE) -> None:

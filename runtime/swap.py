@@ -46,23 +46,25 @@ def _quiet(_: str) -> None:
 
 
 def governor_states(session: zenoh.Session, ns: str, timeout: float = 2.0, policy: str | None = None,
-                    run_id: str = "") -> tuple[list[dict], list[str]]:
+                    run_id: str = "") -> tuple[list[dict[str, Any]], list[str]]:
     """Replies of every governor of run `run_id` ('': of any run) to the policy admin (switching to `policy`
     when given): (ok, errors). A governor of another run answers with an error and changes nothing.
 
     The query ends once every governor holding a liveliness token has answered: a governor that just
     died (a hand-over's old one) may still be routed to for a while, and would hold it to `timeout`."""
     key = topics.admin(ns, SERVICE, "policy")
-    ok, errors = [], []
+    ok: list[dict[str, Any]] = []
+    errors: list[str] = []
     for reply in query_admin(session, key, parameters={"policy": policy} if policy else None, timeout=timeout,
                              run_id=run_id, expect=_alive_governors(session, ns, timeout)):
-        if reply.ok is not None:
-            try:
-                ok.append(json.loads(reply.ok.payload.to_bytes()))
-            except ValueError:
-                errors.append("unreadable reply")
-        else:
-            errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        result = reply.result
+        if isinstance(result, zenoh.ReplyError):
+            errors.append(result.payload.to_bytes().decode(errors="replace"))
+            continue
+        try:
+            ok.append(json.loads(result.payload.to_bytes()))
+        except ValueError:
+            errors.append("unreadable reply")
     return sorted(ok, key=lambda s: str(s.get("instance"))), errors
 
 
@@ -72,13 +74,13 @@ def _alive_governors(session: zenoh.Session, ns: str, timeout: float) -> int | N
     return sum(a.service == SERVICE for a in list_alive(session, ns, timeout=min(timeout, 1.0))) or None
 
 
-def active_governor(states: list[dict]) -> dict | None:
+def active_governor(states: list[dict[str, Any]]) -> dict[str, Any] | None:
     """The state of the governor that decides now: the active one of the highest epoch."""
     active = [s for s in states if s.get("role") == "active"]
     return max(active, key=lambda s: (int(s.get("epoch", 0)), str(s.get("instance")))) if active else None
 
 
-def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = "") -> dict:
+def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = "") -> dict[str, Any]:
     """Every governor of run `run_id` ('': of any run) switches to `policy` (under the sim clock with the clock
     paused between two cycles: runtime/sim_clock.held): {"service", "replace", "policy", "old", "new",
     "instances"}."""
@@ -108,7 +110,7 @@ def zenoh_flags(settings: ZenohSettings) -> list[str]:
 
 
 def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: str, timeout: float = 30.0,
-                     log: Path | None = None, progress: Say = _quiet, notice: Say = _quiet) -> dict:
+                     log: Path | None = None, progress: Say = _quiet, notice: Say = _quiet) -> dict[str, Any]:
     """Hand over to a new governor process with `policy` and stop the old one (under the sim clock with the clock
     paused between two cycles: runtime/sim_clock.held). `progress` gets the steps, `notice` what must always be
     said (a detached process). The result: {"service", "replace", "policy", "old", "new": {instance, policy,
@@ -118,7 +120,7 @@ def replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: st
 
 
 def _replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: str, timeout: float,
-                      log: Path | None, progress: Say, notice: Say) -> dict:
+                      log: Path | None, progress: Say, notice: Say) -> dict[str, Any]:
     ns = settings.namespace
     deadline = time.monotonic() + timeout
     run = settings.run_id
@@ -171,25 +173,26 @@ def _replace_governor(session: zenoh.Session, settings: ZenohSettings, policy: s
 
 
 def _spawn_supervised(session: zenoh.Session, ns: str, run: str, instance: str,
-                      service_args: list[str]) -> dict | None:
+                      service_args: list[str]) -> dict[str, Any] | None:
     """The supervisor's reply {key, pid, log} once it started the governor; None when no supervisor answers.
     A supervisor of another run refuses (an error reply); that is final only when no other one answers."""
     body = json.dumps({"service": SERVICE, "label": instance, "args": service_args}).encode()
-    refusals = []
+    refusals: list[str] = []
     for reply in query_admin(session, topics.admin(ns, "supervisor", "spawn"), payload=body, timeout=10.0,
                              run_id=run):
-        if reply.ok is None:
-            refusals.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        result = reply.result
+        if isinstance(result, zenoh.ReplyError):
+            refusals.append(result.payload.to_bytes().decode(errors="replace"))
             continue
-        result: dict = json.loads(reply.ok.payload.to_bytes())
-        return result
+        spawned: dict[str, Any] = json.loads(result.payload.to_bytes())
+        return spawned
     if refusals:
         raise UsageError(f"the supervisor refused: {refusals[0]}")
     return None
 
 
-def _await_publishing(session: zenoh.Session, ns: str, run: str, instance: str, proc: subprocess.Popen | None,
-                      seen: dict[str, int], lock: threading.Lock, deadline: float, log: Path | None) -> dict:
+def _await_publishing(session: zenoh.Session, ns: str, run: str, instance: str, proc: subprocess.Popen[bytes] | None,
+                      seen: dict[str, int], lock: threading.Lock, deadline: float, log: Path | None) -> dict[str, Any]:
     """The new governor's state once it publishes (or governs with no scenes to decide on). `proc`: the
     detached process (None: the supervisor's, which restarts it if it dies)."""
     quiet_since = time.monotonic()
@@ -215,7 +218,7 @@ def _await_publishing(session: zenoh.Session, ns: str, run: str, instance: str, 
     raise UsageError(f"the new governor {instance} did not take over within the timeout; see {log}")
 
 
-def _stop_old(session: zenoh.Session, ns: str, run: str, old: dict, deadline: float, progress: Say) -> str:
+def _stop_old(session: zenoh.Session, ns: str, run: str, old: dict[str, Any], deadline: float, progress: Say) -> str:
     """Stop the old governor once it stepped down: a shutdown query, SIGTERM to its pid as the fallback."""
     name = old["instance"]
     while time.monotonic() < deadline:

@@ -3,8 +3,10 @@ answer): one line per governor for a policy switch, one line for a hand-over. Th
 
 from __future__ import annotations
 
+from typing import Any
 
-def swap_lines(result: dict) -> list[str]:
+
+def swap_lines(result: dict[str, Any]) -> list[str]:
     """The lines of `switch_policy`'s or `replace_governor`'s result (its "replace" tells which)."""
     if result["replace"]:
         old, new = result["old"], result["new"]
