@@ -80,7 +80,8 @@ def active_governor(states: list[dict[str, Any]]) -> dict[str, Any] | None:
     return max(active, key=lambda s: (int(s.get("epoch", 0)), str(s.get("instance")))) if active else None
 
 
-def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = "") -> dict[str, Any]:
+def switch_policy(session: zenoh.Session, ns: str, policy: str, timeout: float = 5.0, run_id: str = ""
+                  ) -> dict[str, Any]:
     """Every governor of run `run_id` ('': of any run) switches to `policy` (under the sim clock with the clock
     paused between two cycles: runtime/sim_clock.held): {"service", "replace", "policy", "old", "new",
     "instances"}."""
