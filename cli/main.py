@@ -6,12 +6,13 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 from cli import commands
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         self.exit(2, f"fcp: error: {message}\n")
 
 
@@ -19,7 +20,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser of the verb in `argv` (the first word that is no option); every verb's without one."""
     parser = _Parser(prog="fcp", description="Frenet Corridor Planner — local path planning over Zenoh")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub: argparse._SubParsersAction[argparse.ArgumentParser] = parser.add_subparsers(
+        dest="command", required=True, parser_class=_Parser)
     verb = next((a for a in argv if not a.startswith("-")), None) if argv is not None else None
     for register in commands.registry(verb):
         register(sub)

@@ -11,9 +11,10 @@ import argparse
 import importlib
 import pkgutil
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
-from common.usage import UsageError, scenario_arg  # noqa: F401 — the one user-facing error type, re-exported for the verbs
+from common.usage import UsageError as UsageError  # the one user-facing error type, re-exported for the verbs
+from common.usage import scenario_arg as scenario_arg
 
 # verb → the module of this package that registers it (tests/cli/test_main.py checks it against the modules)
 VERBS = {
@@ -41,7 +42,11 @@ def warn_damage(log: object, warnings: Iterable[str]) -> None:
         print(f"fcp: warning: {log}: {warning}", file=sys.stderr)
 
 
-def registry(verb: str | None = None) -> list:
+Register = Callable[["argparse._SubParsersAction[argparse.ArgumentParser]"], None]
+"""A command module's `register(sub)`: adds its verbs to the `fcp` parser's sub-commands."""
+
+
+def registry(verb: str | None = None) -> list[Register]:
     """`register` of the module owning `verb`; of every command module, in name order, when `verb` is
     None or unknown (so help and the error for a wrong verb list them all). A new verb is a new module
     here and an entry in `VERBS`."""
@@ -49,7 +54,7 @@ def registry(verb: str | None = None) -> list:
         names = [VERBS[verb]]
     else:
         names = sorted(info.name for info in pkgutil.iter_modules(__path__))
-    out = []
+    out: list[Register] = []
     for name in names:
         module = importlib.import_module(f"{__name__}.{name}")
         if hasattr(module, "register"):

@@ -10,7 +10,7 @@ import pkgutil
 import bench
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("bench", help="benchmarks and the paper's experiments")
     verbs = p.add_subparsers(dest="bench", required=True, parser_class=type(p))
     for info in sorted(pkgutil.iter_modules(bench.__path__), key=lambda m: m.name):

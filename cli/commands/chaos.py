@@ -10,6 +10,7 @@ import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.runtime import DEFAULT_SCENARIO, _specs
 from common import strict_json, topics
+from common.scenario import Scenario
 from common.transport import TransportError, ZenohSettings
 from runtime.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
@@ -24,6 +26,7 @@ from services.recorder.log import LogError, read_log
 from tools.chaos import (
     ChaosConfig,
     ChaosRun,
+    Loss,
     Observer,
     last_run,
     numbered_logs,
@@ -35,7 +38,7 @@ from tools.chaos import (
 FLUSH_PERIOD = 0.1  # [s] the recorder's chunk flush period in a chaos run: a SIGKILL loses at most about this
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("chaos", help="a scripted fault schedule against a distributed run; writes a report")
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario JSON file")
     p.add_argument("--report", required=True, metavar="JSON", help="write the chaos report here")
@@ -126,10 +129,10 @@ def run_chaos(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
-def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
+def _band_rests(scenario: Scenario, seed: int | None, chaos: ChaosRun) -> list[dict[str, Any]]:
     """Each rest of the bridge's last run inside the band of a moving vehicle that then passed the car: when
     (world time [s]) and which vehicle."""
-    out = []
+    out: list[dict[str, Any]] = []
     for spell in rest_spells(last_run(chaos.obs.snapshot().states), AT_REST):
         t, x, y, v = (np.array([getattr(s, k) for s in spell]) for k in ("stamp", "x", "y", "speed"))
         car = car_passing_at_rest(scenario, seed, t, x, y, v)
@@ -138,8 +141,8 @@ def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
     return out
 
 
-def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, restarts, final,
-            band: list[dict]) -> dict:
+def _report(name: str, config: ChaosConfig, chaos: ChaosRun, run: dict[str, Any], loss: Loss, files: list[Path],
+            restarts: dict[str, int], final: dict[str, int], band: list[dict[str, Any]]) -> dict[str, Any]:
     faults = [f.to_json() for f in chaos.faults]
     stops = [f.stop_latency_ms for f in chaos.faults if f.stop_latency_ms is not None]
     recoveries = [f.recovery_s for f in chaos.faults if f.recovery_s is not None]
@@ -172,7 +175,7 @@ def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, 
     }
 
 
-def _summary(r: dict) -> str:
+def _summary(r: dict[str, Any]) -> str:
     head = (f"{r['scenario']} chaos: {'passed' if r['passed'] else 'FAILED'}  collision={r['collision']}  "
             f"stale-path events={r['stale_events']}  max stop latency={r['max_stop_latency_ms']:.0f} ms  "
             f"max recovery={r['max_recovery_s']:.2f} s  recorder lost={r['recorder_lost']}  "

@@ -11,7 +11,7 @@ from common.scenario import ScenarioError
 from common.usage import convert_commonroad
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("convert", help="a CommonRoad XML scenario as an fcp scenario JSON file")
     p.add_argument("source", metavar="X.xml", help="CommonRoad scenario with its planning problem")
     p.add_argument("-o", "--output", required=True, metavar="X.json", help="write the fcp scenario here")

@@ -10,7 +10,7 @@ from services.recorder.export import SchemaError, export_foxglove
 from services.recorder.log import LogError
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("export", help="copy an MCAP log into a form other tools decode (every channel as json "
                        "with Foxglove-parsable schemas; the scene as recorded)")
     p.add_argument("log", type=Path, metavar="L.mcap")

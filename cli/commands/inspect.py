@@ -11,7 +11,7 @@ from services.recorder.log import LogError, read_log
 from services.recorder.summary import describe, plot_summary, summarize
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("inspect", help="channels, counts, rates, cycles and end-to-end latency of an MCAP log")
     p.add_argument("log", type=Path, metavar="L.mcap")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")

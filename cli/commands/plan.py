@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from runtime.pipeline import Planner
 from services.vehicle_bridge.sim import World
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("plan", help="one planning cycle at the scenario's start")
     p.add_argument("--scenario", required=True, help="scenario JSON file")
     p.add_argument("--json", action="store_true", help="print the cycle as JSON")
@@ -52,25 +53,14 @@ def footprint_clear(cycle: CycleResult, scenario: Scenario, world: World) -> boo
     return True
 
 
-def finite_or_none(value: object) -> object:
-    """`value` with every non-finite float (a fallback's NaN cost, an unset slack) as None, for strict JSON."""
-    if isinstance(value, float):
-        return value if np.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [finite_or_none(v) for v in value]
-    return value
-
-
-def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
+def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict[str, Any]:
     res, path, corridor, part = cycle.result, cycle.result.path, cycle.corridor, cycle.partition
     slack = max(res.max_slack, 0.0) + 1e-6 if np.isfinite(res.max_slack) else 1e-6
     reach = driven(cycle)[1:]
     inside = bool(np.all((path.d[1:] >= corridor.d_lb[1:] - slack)[reach])
                   and np.all((path.d[1:] <= corridor.d_ub[1:] + slack)[reach]))
     t = cycle.timings
-    return finite_or_none({
+    out: dict[str, Any] = strict_json.finite_or_none({
         "scenario": scenario.name,
         "status": res.status.value,
         "solver": res.solver,
@@ -93,9 +83,10 @@ def cycle_json(cycle: CycleResult, scenario: Scenario, world: World) -> dict:
             "kappa_limit": scenario.ego.vehicle.max_curvature,
         },
     })
+    return out
 
 
-def describe(out: dict) -> list[str]:
+def describe(out: dict[str, Any]) -> list[str]:
     """The text lines of `fcp plan` from its JSON: every status, a fallback's reason, a blocked stop."""
     t = out["timings_ms"]
     head = (f"{out['scenario']}: {out['status']} cost={fmt_num(out['cost'], '.3f')} iterations={out['iterations']} "

@@ -14,13 +14,13 @@ from cli.commands import UsageError, warn_damage
 from common import strict_json, topics
 from common.codec import ENCODING
 from common.transport import TransportError, ZenohSettings, add_zenoh_args, open_session
+from runtime.config import PlannerConfig
 from runtime.node_common import load_overrides, positive
-from runtime.pipeline import PlannerConfig
-from services.recorder.log import LogError, read_log
+from services.recorder.log import LogError, RecordedLog, read_log
 from tools.replay import DEFAULT_TOLERANCE, ReplayError, Stage, recorded_messages, replay
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("replay", help="re-run a stage on logged inputs and diff (or --publish the log onto Zenoh)")
     p.add_argument("log", type=Path, metavar="L.mcap")
     p.add_argument("--stage", choices=[s.value for s in Stage],
@@ -84,7 +84,7 @@ _CONFIG_FIELD = {Stage.PERCEPTION: "perception", Stage.DECISION: "decision", Sta
                  Stage.OPTIMIZER: "optimizer"}
 
 
-def _publish(args: argparse.Namespace, log) -> int:
+def _publish(args: argparse.Namespace, log: RecordedLog) -> int:
     msgs = list(recorded_messages(log, exclude=args.stage))
     if not msgs:
         raise UsageError(f"{args.log}: no data-channel messages to publish")
@@ -106,6 +106,7 @@ def _publish(args: argparse.Namespace, log) -> int:
             key = m.topic
             if args.namespace is not None:  # onto another vehicle namespace
                 ch = topics.parse_channel(key)
+                assert ch is not None  # recorded_messages yields data-channel messages only
                 key = topics.channel(args.namespace, ch.channel)
             session.put(key, m.data, encoding=encoding)
             keys.add(key)

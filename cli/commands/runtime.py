@@ -13,6 +13,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -46,7 +47,7 @@ DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
 FOXGLOVE_PORT = 8765  # the Foxglove app's default for a WebSocket connection
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("service", help="run one service in this process", add_help=False)
     p.add_argument("name", choices=SERVICES)
     p.add_argument("args", nargs=argparse.REMAINDER, help="the service's own flags (--help for them)")
@@ -246,14 +247,14 @@ def _foxglove_hint(port: int) -> str:
             f"layout: deploy/foxglove/fcp-layout.json)")
 
 
-def _counters(d: DiagnosticsMsg, final: bool) -> dict:
+def _counters(d: DiagnosticsMsg, final: bool) -> dict[str, Any]:
     """A service's entry of the run report from one Diagnostics (`final`: its last, sent at exit)."""
     return {"pid": d.pid, "instance": d.instance, "published": d.published, "received": d.received,
             "rejected": d.rejected, "rejected_by_key": dict(d.rejected_by_key), "dropped": d.dropped,
             "dropped_by_key": dict(d.dropped_by_key), "final": final}
 
 
-def _service_stats(sup: Supervisor) -> dict[str, dict]:
+def _service_stats(sup: Supervisor) -> dict[str, dict[str, Any]]:
     """Each service's counters now (status queries), of this run only."""
     return {d.service: _counters(d, final=False) for d in query_status(sup.session, sup.namespace, timeout=2.0)
             if d.header.run == sup.run_id}
@@ -269,7 +270,7 @@ class _FinalDiagnostics:
         self._lock = threading.Lock()
         self._sub = sup.session.declare_subscriber(topics.diag_all(sup.namespace), self._on)
 
-    def _on(self, sample) -> None:
+    def _on(self, sample: zenoh.Sample) -> None:
         try:
             d = decode(sample.payload.to_bytes(), DiagnosticsMsg)
         except DecodeError:
@@ -302,7 +303,7 @@ class _FinalDiagnostics:
         self._sub.undeclare()
 
 
-def _summed(ds: list[DiagnosticsMsg]) -> dict:
+def _summed(ds: list[DiagnosticsMsg]) -> dict[str, Any]:
     """One service's entry from the final Diagnostics of its instances (a governor and its replacements):
     the counters summed, the pid and instance of the last one."""
     entry = _counters(ds[-1], final=all(d.state == "closing" for d in ds))
@@ -316,7 +317,7 @@ def _summed(ds: list[DiagnosticsMsg]) -> dict:
 
 
 def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | None,
-                    record: Path | None = None) -> dict:
+                    record: Path | None = None) -> dict[str, Any]:
     """Up (the recorder first when recording), wait for the scenario's end (the bridge writes its
     report), stop the pipeline, then the recorder (which drains its queue and finishes the file), and
     report each service's final counters — its last Diagnostics, sent as it closed — beside what the
@@ -371,6 +372,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
                           for name in PIPELINE}
     # the services' logs in a temporary folder (no --log-dir) go with a drive that passed; a failed one keeps them
+    assert log_dir is not None  # _supervisor gives every run a log folder
     if args.log_dir is None and report["passed"]:
         shutil.rmtree(log_dir, ignore_errors=True)
         report["logs"] = None
@@ -384,7 +386,7 @@ def distributed_run(args: argparse.Namespace, report_path: Path, plot: Path | No
     return report
 
 
-def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
+def _entry(stats: dict[str, Any], pid: int | None, restarts: int) -> dict[str, Any]:
     return {"pid": stats.get("pid", pid), "published": stats.get("published", 0),
             "received": stats.get("received", 0), "rejected": stats.get("rejected", 0),
             "rejected_by_key": stats.get("rejected_by_key", {}), "dropped": stats.get("dropped", 0),
@@ -392,7 +394,7 @@ def _entry(stats: dict, pid: int | None, restarts: int) -> dict:
             "instances": stats.get("instances", 1), "restarts": restarts}
 
 
-def _recorded(record: Path) -> dict:
+def _recorded(record: Path) -> dict[str, Any]:
     """What the recorder's finished file holds: messages per key, and per publishing service (which
     equals that service's `published` when nothing was lost), and per service the messages missing between
     those recorded (`RecordedCounts.missing_by_source`: dropped on the way)."""
@@ -404,7 +406,7 @@ def _recorded(record: Path) -> dict:
             "missing_by_source": counts.missing_by_source, "recorded_rejected": counts.rejected}
 
 
-def summary_line(report: dict) -> str:
+def summary_line(report: dict[str, Any]) -> str:
     """The run report (`RunReport` as JSON) as the summary `fcp run`/`fcp demo` print."""
     m = report["metrics"]
     ps = report["planner_stats"]
@@ -468,7 +470,7 @@ def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None)
     """Each planning problem driven by its own stack, in id order; the report `ProblemSetReport`'s layout (as
     `fcp sim` writes it, without CommonRoad's verdict): each drive's report by its id. --plot and --record
     write one file per problem, P.<id>.png and R.<id>.mcap."""
-    reports: dict[str, dict] = {}
+    reports: dict[str, dict[str, Any]] = {}
     for pid in ids:
         one = argparse.Namespace(**{**vars(args), "planning_problem": pid})
         print(f"planning problem {pid} ({len(reports) + 1} of {len(ids)})", flush=True)
@@ -487,7 +489,7 @@ def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None)
     return 0 if passed else 1
 
 
-def _warn_missing(report: dict) -> None:
+def _warn_missing(report: dict[str, Any]) -> None:
     """One line when messages were dropped between their publisher and the recorder (seq gaps)."""
     missing = {name: n for name, n in report["services"][RECORDER]["missing_by_source"].items() if n}
     if missing:
@@ -514,8 +516,8 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
-def _governors(session: zenoh.Session, settings: ZenohSettings, alive: list, args: argparse.Namespace
-               ) -> dict[str, dict]:
+def _governors(session: zenoh.Session, settings: ZenohSettings, alive: list[topics.AliveKey],
+               args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """Each live decision instance's policy, role and epoch (its `policy` admin answer, as `fcp swap` reads it)."""
     if not any(a.service == "decision" for a in alive):
         return {}
@@ -536,7 +538,7 @@ def run_status(args: argparse.Namespace) -> int:
         governors = _governors(session, settings, alive, args) if args.service in (None, "decision") else {}
     finally:
         session.close()
-    instances: list[dict] = []
+    instances: list[dict[str, Any]] = []
     for a in alive:
         d = diags.get((a.service, a.instance))
         if settings.run_id and d is None:
@@ -551,7 +553,7 @@ def run_status(args: argparse.Namespace) -> int:
             **(governors.get(a.instance, {}) if a.service == "decision" else {}),
         })
     # by name, the first instance of each (a replacement governor beside the old one: both in `instances`)
-    services: dict[str, dict] = {}
+    services: dict[str, dict[str, Any]] = {}
     for i in instances:
         services.setdefault(i["service"], {k: v for k, v in i.items() if k != "service"})
     if args.json:

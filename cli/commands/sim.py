@@ -18,7 +18,7 @@ from runtime.closed_loop import ClosedLoopConfig, PathOutage, SimOutcome, run_cl
 from services.vehicle_bridge.drive import DriveConfig
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("sim", help="closed loop in one process, simulated time")
     p.add_argument("--scenario", required=True, help="scenario JSON file, or a CommonRoad XML file (each of its "
                    "planning problems driven)")

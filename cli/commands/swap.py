@@ -18,7 +18,7 @@ from runtime.swap import SERVICE, replace_governor, switch_policy
 from runtime.swap_report import swap_lines
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("swap", help="switch the decision policy live, or hand over to a new governor process")
     p.add_argument("service", choices=(SERVICE,), help="the service to swap (decision)")
     p.add_argument("policy", help="decision policy: cost, risk, hysteresis")
