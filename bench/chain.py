@@ -17,7 +17,10 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+import zenoh
 
 from bench.harness import percentiles
 from common import topics
@@ -29,7 +32,6 @@ from common.messages import (
     LocalPathMsg,
     ObjectListMsg,
     PartitionMsg,
-    Stamped,
 )
 from common.transport import ServiceRuntime, ZenohSettings, open_session
 from common.usage import UsageError
@@ -38,8 +40,12 @@ ROOT = Path(__file__).resolve().parents[1]
 WARMUP = 10  # frames left out of the figures (connections, routes and the relays' first decodes settle)
 START_S = 30.0  # [s] for the relays to come up
 
+StageMsg = ObjectListMsg | FrenetObstaclesMsg | PartitionMsg | CorridorMsg | LocalPathMsg
+"""What a relay takes or sends: a stage's input or output."""
+Key = Callable[[str], str]  # a topic of the vehicle namespace
+
 #: Per stage: its input's key and model, its output's key and model (the pipeline's own keys).
-RELAYS = {
+RELAYS: dict[str, tuple[Key, type[StageMsg], Key, type[StageMsg]]] = {
     "perception_proc": (topics.objects, ObjectListMsg, topics.frenet_obstacles, FrenetObstaclesMsg),
     "decision": (topics.frenet_obstacles, FrenetObstaclesMsg, topics.partition, PartitionMsg),
     "bounds": (topics.partition, PartitionMsg, topics.corridor, CorridorMsg),
@@ -84,12 +90,16 @@ def _drive(endpoint: str, namespace: str, rate_hz: float, count: int, template: 
     arrived: dict[int, int] = {}
     back = threading.Condition()
 
-    def on_path(sample) -> None:
+    def on_path(sample: zenoh.Sample) -> None:
         t = time.time_ns()
         cycle = decode(sample.payload.to_bytes(), LocalPathMsg).header.cycle
         with back:
             arrived[cycle] = t
             back.notify_all()
+
+    def came(cycle: int) -> Callable[[], bool]:
+        """`back`'s predicate: the path of `cycle` has arrived."""
+        return lambda: cycle in arrived
 
     try:
         sub = session.declare_subscriber(topics.local_path(namespace), on_path)
@@ -102,7 +112,7 @@ def _drive(endpoint: str, namespace: str, rate_hz: float, count: int, template: 
             cycle += 1
             pub.put(encode(_framed(template, cycle)))
             with back:
-                if back.wait_for(lambda c=cycle: c in arrived, timeout=0.1):
+                if back.wait_for(came(cycle), timeout=0.1):
                     break
             if time.monotonic() > deadline:
                 raise UsageError(f"no frame came through the chain floor's relays within {START_S:.0f} s")
@@ -114,7 +124,7 @@ def _drive(endpoint: str, namespace: str, rate_hz: float, count: int, template: 
                 sent[cycle] = msg.header.stamp_ns
             pub.put(encode(msg))
             with back:
-                back.wait_for(lambda c=cycle: c in arrived, timeout=1.0)
+                back.wait_for(came(cycle), timeout=1.0)
             time.sleep(1.0 / rate_hz)
         sub.undeclare()
         pub.undeclare()
@@ -139,7 +149,7 @@ def relay_main(endpoint: str, namespace: str, stage: str, output: Path) -> int:
     with ServiceRuntime(f"chain-{stage}", settings) as rt:
         pub = rt.publisher(out_key(namespace), out_model)
 
-        def relay(msg: Stamped) -> None:
+        def relay(msg: StageMsg) -> None:
             h = msg.header
             pub.put(out.model_copy(update={"header": Header.for_cycle(h.cycle, h.frame_ns or h.stamp_ns)}))
 

@@ -12,6 +12,7 @@ Run r of a planner is `fcp sim --scenario F --planner P --planner-seed r`.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ def jobs_for(scenario: Scenario, planners: list[str], runs: int, keep_trajectory
     return out
 
 
-def summarize(results: list[RunResult]) -> dict:
+def summarize(results: list[RunResult]) -> dict[str, Any]:
     """Table I entry of one planner from its runs (means over runs)."""
     reports = [r.report for r in results]
     mean = {k: float(np.mean([getattr(rep.metrics, k) for rep in reports])) for k in METRICS}
@@ -62,14 +63,14 @@ def summarize(results: list[RunResult]) -> dict:
 
 
 def compare(scenario: Scenario, planners: list[str], runs: int, processes: int | None = None,
-            progress: bool = True, keep_trajectory: bool = False) -> tuple[dict, list[RunResult]]:
+            progress: bool = True, keep_trajectory: bool = False) -> tuple[dict[str, Any], list[RunResult]]:
     jobs = jobs_for(scenario, planners, runs, keep_trajectory)
     results = run_jobs(jobs, processes, label=f"compare {scenario.name}", progress=progress)
     table = {name: summarize([r for r in results if r.job.planner == name]) for name in planners}
     return {"scenario": scenario.name, "runs": runs, "planners": table, "machine": machine()}, results
 
 
-def to_markdown(out: dict) -> str:
+def to_markdown(out: dict[str, Any]) -> str:
     names = list(out["planners"])
     rows = [[label] + [_cell(out["planners"][n].get(key)) for n in names] for label, key in ROWS]
     m = out["machine"]
@@ -120,7 +121,7 @@ def parse_planners(text: str) -> list[str]:
     return names
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("compare", help="Table I: FCP against A*, RRT*, B-RRT* in one scenario")
     p.add_argument("--scenario", required=True, help="scenario JSON file")
     p.add_argument("--planners", default=",".join(PLANNERS), help="comma-separated planners [%(default)s]")

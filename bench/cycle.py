@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ SPEED = 3.0
 """Ego speed along its plan [m/s]: slow enough that the whole crowd stays in range."""
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("cycle", help="DP+DG+BG+PO in process, 20 vehicles + 30 pedestrians")
     p.add_argument("--cycles", type=int, default=150, help="timed planning cycles")
     p.add_argument("--vehicles", type=int, default=20, help="vehicles in the street")
@@ -97,7 +98,7 @@ def wall_road(at: float = WALL_S) -> Scenario:
     return base.model_copy(update={"name": "wall_road", "obstacles": [*base.obstacles, wall], "randomize": None})
 
 
-def drive(scenario: Scenario, seeds: int) -> dict:
+def drive(scenario: Scenario, seeds: int) -> dict[str, Any]:
     """The scenario driven in the closed loop with `seeds` noise seeds: cycle times by status, the largest |κ| of
     the paths the tracker received, the stop against the first blocked s, collisions."""
     by: dict[str, list[float]] = {}
@@ -118,7 +119,7 @@ def drive(scenario: Scenario, seeds: int) -> dict:
             stops.append({"seed": scenario.seed + seed, "rest_s": float(end), "first_blocked_s": float(min(blocked))})
     open_ms = by.get("optimal", []) + by.get("slacked", [])
     stats = {status: percentiles(ms) for status, ms in by.items()}
-    out = {"scenario": scenario.name, "seeds": seeds, "cycles": {k: len(v) for k, v in by.items()}, "by_status": stats,
+    out: dict[str, Any] = {"scenario": scenario.name, "seeds": seeds, "cycles": {k: len(v) for k, v in by.items()}, "by_status": stats,
            "open": percentiles(open_ms), "cpu_by_status": {status: percentiles(ms) for status, ms in cpu.items()},
            "cpu_open": percentiles(cpu.get("optimal", []) + cpu.get("slacked", [])), "paths": received,
            "max_abs_kappa": kappa,
@@ -188,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
     planner = Planner.for_scenario(scenario)
     speed = SPEED
     dt = 1.0 / scenario.perception.rate_hz
-    total, stages, perceived, statuses = [], {"dp": [], "dg": [], "bg": [], "po": []}, [], []
+    total, perceived, statuses = [], [], []
+    stages: dict[str, list[float]] = {"dp": [], "dg": [], "bg": [], "po": []}
     for i in range(WARMUP_CYCLES + args.cycles):
         objects = world.perceive(noise=True)
         ego = world.ego_state()

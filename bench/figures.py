@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ FIGURES = ("boundaries", "progression", "beta")
 _SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 
-def boundaries(scenario: Scenario, out: str | Path) -> dict:
+def boundaries(scenario: Scenario, out: str | Path) -> dict[str, Any]:
     """Fig. 4: one noiseless FCP cycle at the scenario's start."""
     from common.plotting import plot_cycle
     from runtime.pipeline import Planner
@@ -36,7 +37,8 @@ def boundaries(scenario: Scenario, out: str | Path) -> dict:
             "obstacles": len(cycle.scene.obstacles)}
 
 
-def progression(scenario: Scenario, out: str | Path, planner_name: str = "fcp", seed: int | None = None) -> dict:
+def progression(scenario: Scenario, out: str | Path, planner_name: str = "fcp", seed: int | None = None
+                ) -> dict[str, Any]:
     """Fig. 5: the closed loop with frames every few seconds."""
     from bench.baselines import make_planner
     from common.plotting import plot_run
@@ -50,7 +52,7 @@ def progression(scenario: Scenario, out: str | Path, planner_name: str = "fcp", 
     return {"figure": "progression", "file": str(out), "passed": r.passed, "frames": len(outcome.frames)}
 
 
-def beta(vehicle: Vehicle, out: str | Path) -> dict:
+def beta(vehicle: Vehicle, out: str | Path) -> dict[str, Any]:
     """Fig. 6: β(δ) = atan(a·tan δ) and a·δ, a = ℓr/(ℓf+ℓr), over δ ∈ (−π/2, π/2); |β| ≥ a|δ| everywhere."""
     import matplotlib
 
@@ -86,7 +88,7 @@ def beta(vehicle: Vehicle, out: str | Path) -> dict:
             "max_gap_within_max_steer": float(gap[inside].max())}
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("figures", help="the paper's Fig. 4, 5 and 6 as PNGs")
     p.add_argument("--out", default=".", help="directory for the PNGs [%(default)s]")
     p.add_argument("--only", default=",".join(FIGURES), help="comma-separated subset of %(default)s")
@@ -112,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     done = []
     if "boundaries" in only:
+        assert boundary is not None  # loaded above for it
         done.append(boundaries(boundary, out / "fig4_boundaries.png"))
     if "progression" in only:
         done.append(progression(scenario, out / f"fig5_progression_{args.planner}.png", args.planner))

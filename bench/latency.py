@@ -37,10 +37,14 @@ import socket
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from bench.chain import measure_chain
+import zenoh
+
+from bench.chain import StageMsg, measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
 from common import strict_json, topics
@@ -69,7 +73,7 @@ HOPS = 5
 """Hops from a frame to its path: bridge → DP → DG → BG → PO → this process."""
 
 #: The stages between the frame and its path: (name, the message it publishes).
-STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
+STAGES: tuple[tuple[str, type[StageMsg]], ...] = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
           ("optimizer", LocalPathMsg))
 #: Each service's core time in its Diagnostics latency.
 COMPUTE = {"perception_proc": "dp", "decision": "dg", "bounds": "bg", "optimizer": "po"}
@@ -79,7 +83,7 @@ CHAIN = {"perception_proc": ("perception/objects", "frenet/obstacles"), "decisio
          "bounds": ("decision/partition", "corridor"), "optimizer": ("corridor", "path/local")}
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("latency", help="distributed ObjectList → LocalPath latency and dropped cycles")
     p.add_argument("--rate", type=float, default=20.0, help="perception rate [Hz] (20 or 50)")
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="measured window [s]")
@@ -117,31 +121,31 @@ class _Tap:
     diagnostics: dict[str, bytes] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def on_objects(self, sample) -> None:
+    def on_objects(self, sample: zenoh.Sample) -> None:
         t = time.time_ns()
         with self.lock:
             self.objects.append((t, sample.payload.to_bytes()))
 
-    def on_path(self, sample) -> None:
+    def on_path(self, sample: zenoh.Sample) -> None:
         t = time.time_ns()
         with self.lock:
             self.paths.append((t, sample.payload.to_bytes()))
 
-    def on_stage(self, name: str):
-        def on_sample(sample) -> None:
+    def on_stage(self, name: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
             t = time.time_ns()
             with self.lock:
                 self.stages[name].append((t, sample.payload.to_bytes()))
         return on_sample
 
-    def on_diag(self, sample) -> None:
+    def on_diag(self, sample: zenoh.Sample) -> None:
         with self.lock:
             self.diagnostics[str(sample.key_expr)] = sample.payload.to_bytes()
 
 
-def _headers(items: list[tuple[int, bytes]], model: type) -> list[tuple[int, int, int]]:
+def _headers(items: list[tuple[int, bytes]], model: type[StageMsg]) -> list[tuple[int, int, int]]:
     """(cycle, publish stamp [ns], receive time [ns]) of each decodable message."""
-    out = []
+    out: list[tuple[int, int, int]] = []
     for t, raw in items:
         try:
             msg = decode(raw, model)
@@ -172,7 +176,7 @@ def recorded_cycle(tap: _Tap) -> tuple[bytes, dict[str, bytes]]:
 
 
 def latency_stats(objects: list[tuple[int, int, int]], paths: list[tuple[int, int, int]],
-                  begin_ns: int, end_ns: int) -> dict:
+                  begin_ns: int, end_ns: int) -> dict[str, Any]:
     """Latency per cycle whose ObjectList was published in [begin, end): (cycle, stamp, receive) rows."""
     published = {c: (stamp, t) for c, stamp, t in objects if begin_ns <= stamp < end_ns}
     received: dict[int, int] = {}
@@ -197,7 +201,8 @@ def stage_stats(objects: list[tuple[int, int, int]], outputs: dict[str, list[tup
         mine = first[name] = {}
         for c, stamp, t in rows:
             mine.setdefault(c, (stamp, t))
-    shares: dict[str, list[float]] = {name: [] for name, _ in STAGES} | {"delivery": []}
+    shares: dict[str, list[float]] = {name: [] for name, _ in STAGES}
+    shares["delivery"] = []
     for c, stamp, _ in objects:
         if not begin_ns <= stamp < end_ns or not all(c in first[name] for name, _ in STAGES):
             continue
@@ -254,7 +259,7 @@ def from_diagnostics(diagnostics: dict[str, bytes]
     return compute, lost, {k: parts[k] for k in CHAIN if k in parts}
 
 
-def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
+def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict[str, Any]:
     with tap.lock:
         objects, paths = list(tap.objects), list(tap.paths)
         stages = {name: list(rows) for name, rows in tap.stages.items()}

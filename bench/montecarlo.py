@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,8 @@ def jobs_for(scenario: Scenario, planners: list[str], trials: int, first: int = 
     for i in range(first, first + trials):
         sc = trial_scenario(scenario, i)
         for name in planners:
-            for policy in (policies or [None]) if name == "fcp" else [None]:
+            options: list[str | None] = [*policies] if policies and name == "fcp" else [None]
+            for policy in options:
                 out.append(Job(scenario=sc, planner=name, world_seed=scenario.seed + i, planner_seed=i, tag=i,
                                policy=policy))
     return out
@@ -61,7 +63,7 @@ def _value(r: RunResult, key: str) -> float | None:
     return r.report.completion_time if key == "completion_time" else getattr(r.report.metrics, key)
 
 
-def summarize(results: list[RunResult]) -> dict:
+def summarize(results: list[RunResult]) -> dict[str, Any]:
     mean, std = {}, {}
     for key in METRICS:
         v = np.array([x for x in (_value(r, key) for r in results) if x is not None], dtype=float)
@@ -88,7 +90,7 @@ def summarize(results: list[RunResult]) -> dict:
 
 
 def montecarlo(scenario: Scenario, planners: list[str], trials: int, first: int = 0, processes: int | None = None,
-               progress: bool = True, policies: list[str] | None = None, distributed: bool = False) -> dict:
+               progress: bool = True, policies: list[str] | None = None, distributed: bool = False) -> dict[str, Any]:
     """The table of every planner (and FCP policy) over the trials. `distributed`: FCP's trials over the
     services under the sim clock, each report compared with the same trial in process (`distributed`: how
     many are identical in every computed field, and where one is not)."""
@@ -112,7 +114,7 @@ def montecarlo(scenario: Scenario, planners: list[str], trials: int, first: int 
     return out
 
 
-def to_markdown(out: dict) -> str:
+def to_markdown(out: dict[str, Any]) -> str:
     names = list(out["planners"])
 
     def rows(kind: str) -> list[list[object]]:
@@ -144,7 +146,7 @@ def parse_policies(text: str) -> list[str]:
     return names
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("montecarlo", help="Table II: randomized trials of FCP against A*")
     p.add_argument("--scenario", required=True, help="scenario JSON file (with a randomize block)")
     p.add_argument("--trials", type=int, default=50, help="randomized trials [%(default)s]")

@@ -21,6 +21,7 @@ import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,8 @@ from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_
 from common import strict_json
 from common.model import Corridor, EgoFrenet, PathStatus
 from common.scenario import Scenario
-from runtime.pipeline import Planner, PlannerConfig
+from runtime.config import PlannerConfig
+from runtime.pipeline import Planner
 from services.bounds import core as bounds
 from services.decision import core as decision
 from services.optimizer import core as optimizer
@@ -43,7 +45,7 @@ JUMP_M = 10.0
 """Longest move of the ego along its plan between pre-roll cycles [m]."""
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("optimizer", help="PO solve time per solver on randomized corridors (Fig. 8)")
     p.add_argument("--n", type=int, default=1000, help="number of randomized scenarios")
     p.add_argument("--horizon", type=int, default=100, help="knots N of the corridor")
@@ -138,13 +140,13 @@ def _time(solver: PathSolver, problem: PathProblem, budget: Budget | None = None
                  1e3 * (time.thread_time() - c0))
 
 
-def work_to_time(timed: list[Timed], work_budget: int) -> dict:
+def work_to_time(timed: list[Timed], work_budget: int) -> dict[str, Any]:
     """How the work budget maps to time on this machine: the units the calls spent (p50/p99/max), how many
     spent it all, the time per unit [ms] over the calls of at least 10 units (p50/p99/max), wall and CPU, and
     what a whole budget takes at those rates [ms]."""
     units = np.array([t.units for t in timed], dtype=float)
     busy = [t for t in timed if t.units >= 10]
-    out: dict = {"work_budget": work_budget, "calls": len(timed),
+    out: dict[str, Any] = {"work_budget": work_budget, "calls": len(timed),
                  "units_p50": float(np.median(units)) if units.size else math.nan,
                  "units_p99": float(np.percentile(units, 99)) if units.size else math.nan,
                  "units_max": float(units.max()) if units.size else math.nan,
@@ -174,7 +176,7 @@ def _failed(t: Timed) -> bool:
     return t.solution.status is PathStatus.FALLBACK
 
 
-def summarize(runs: dict[str, list[Timed]], fast: str) -> dict:
+def summarize(runs: dict[str, list[Timed]], fast: str) -> dict[str, Any]:
     """Per-solver timing percentiles and failures, and the fast solver against the reference."""
     solvers = {}
     for name, timed in runs.items():
@@ -183,7 +185,7 @@ def summarize(runs: dict[str, list[Timed]], fast: str) -> dict:
         stats["slacked"] = sum(t.solution.status is PathStatus.SLACKED for t in timed)
         stats["mean_iterations"] = float(np.mean([t.solution.iterations for t in timed])) if timed else 0.0
         solvers[name] = stats
-    out: dict = {"solvers": solvers, "reference": REFERENCE, "fast": fast}
+    out: dict[str, Any] = {"solvers": solvers, "reference": REFERENCE, "fast": fast}
     if REFERENCE in runs and fast in runs and fast != REFERENCE:
         ref, fst = runs[REFERENCE], runs[fast]
         both = [(r, f) for r, f in zip(ref, fst, strict=True) if not _failed(r) and not _failed(f)]
@@ -205,7 +207,7 @@ def plot(runs: dict[str, list[Timed]], path: str, title: str) -> None:
     import matplotlib.pyplot as plt
 
     every = np.concatenate([[t.ms for t in timed] for timed in runs.values()])
-    bins = np.geomspace(max(every.min() * 0.9, 1e-3), every.max() * 1.1, 60)
+    bins = np.geomspace(max(every.min() * 0.9, 1e-3), every.max() * 1.1, 60).tolist()  # Axes.hist: a list (its stub takes no array)
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, timed in runs.items():
         ms = np.array([t.ms for t in timed])
@@ -315,7 +317,7 @@ def hard_corpus(n: int, horizon: int, seed: int, ds: float = 1.0) -> list[HardCa
     """n cases per kind (`HARD_KINDS`), seeded: corridors of the kinds a running planner meets least often and
     that cost a solver most, from the ego at s = 0 without a previous path (a cold start)."""
     rng = np.random.default_rng([seed, 34])
-    s = np.arange(horizon) * ds
+    s = np.arange(horizon, dtype=float) * ds
     cases = []
     for kind in HARD_KINDS:
         for _ in range(n):
@@ -354,7 +356,7 @@ def hard_corpus(n: int, horizon: int, seed: int, ds: float = 1.0) -> list[HardCa
     return cases
 
 
-def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSolver) -> dict:
+def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSolver) -> dict[str, Any]:
     """The deployed solver (as `make_solver` builds it: the SQP, its time budget and IPOPT backup) against IPOPT
     on the corpus: timings per kind and in all (p50/p99/max), statuses, and the SQP's cost against IPOPT's where
     IPOPT has a drivable optimum (not a FALLBACK), its relative gap (cost − IPOPT's)/IPOPT's."""
@@ -367,7 +369,7 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
         # as on the car (`--clock wall`): the node passes its thread's CPU clock, and the deadline rules too
         on_car.append((case.kind, _time(deployed, case.problem, Budget.for_call(deployed.config, time.thread_time))))
 
-    def block(subset: list[tuple[str, Timed, Timed]]) -> dict:
+    def block(subset: list[tuple[str, Timed, Timed]]) -> dict[str, Any]:
         gaps = [(f.solution.cost - r.solution.cost) / max(abs(r.solution.cost), 1e-12) for _, f, r in subset
                 if r.solution.status is not PathStatus.FALLBACK and np.isfinite(f.solution.cost)]
         return {
@@ -384,7 +386,7 @@ def measure_hard(cases: list[HardCase], deployed: PathSolver, reference: PathSol
                                                    and not np.isfinite(f.solution.cost) for _, f, r in subset)),
         }
 
-    def car(subset: list[tuple[str, Timed]]) -> dict:
+    def car(subset: list[tuple[str, Timed]]) -> dict[str, Any]:
         return {**percentiles([f.ms for _, f in subset]), "cpu": percentiles([f.cpu_ms for _, f in subset]),
                 "statuses": _statuses([f for _, f in subset])}
 

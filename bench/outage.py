@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ def starts_for(completion: float, first: float, every: float, last: float | None
     return [round(float(t), 6) for t in np.arange(first, end, every)]
 
 
-def summarize(reference: RunResult, results: list[RunResult]) -> dict:
+def summarize(reference: RunResult, results: list[RunResult]) -> dict[str, Any]:
     """One scenario's row: counts over the sweep's drives and the failed starts."""
     reports = [r.report for r in results]
     base = reference.report.completion_time
@@ -77,7 +78,7 @@ def summarize(reference: RunResult, results: list[RunResult]) -> dict:
 
 
 def outage_sweep(scenarios: list[Scenario], duration: float, every: float, first: float, last: float | None = None,
-                 processes: int | None = None, progress: bool = True, policy: str | None = None) -> dict:
+                 processes: int | None = None, progress: bool = True, policy: str | None = None) -> dict[str, Any]:
     references = run_jobs([Job(scenario=sc, planner="fcp", world_seed=sc.seed, planner_seed=0, policy=policy)
                            for sc in scenarios], processes, label="outage: undisturbed drives", progress=progress)
     per_scenario = []
@@ -95,7 +96,7 @@ def outage_sweep(scenarios: list[Scenario], duration: float, every: float, first
             "machine": machine()}
 
 
-def to_markdown(out: dict) -> str:
+def to_markdown(out: dict[str, Any]) -> str:
     rows = []
     for name, row in out["scenarios"].items():
         ref = row["reference"]
@@ -118,7 +119,7 @@ def to_markdown(out: dict) -> str:
     return "\n\n".join([head, table] + (["\n".join(fails)] if fails else []))
 
 
-def plot(out: dict, path: str) -> None:
+def plot(out: dict[str, Any], path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -145,7 +146,7 @@ def plot(out: dict, path: str) -> None:
     plt.close(fig)
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("outage", help="the drive with the Path Optimizer down for a while, at every moment")
     p.add_argument("--scenario", required=True, action="append", help="scenario JSON file (repeat for more)")
     p.add_argument("--duration", type=float, default=2.0, help="how long no path comes [s] [%(default)s]")

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -213,7 +214,7 @@ def _indexed(item: tuple[int, Job]) -> tuple[int, RunResult]:
     return k, run_job(job)
 
 
-def machine() -> dict:
+def machine() -> dict[str, Any]:
     """Where and when the numbers were taken (the machine may be shared: load averages included)."""
     cpu = platform.processor() or platform.machine()
     try:

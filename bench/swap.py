@@ -64,7 +64,7 @@ SIM_FIRST_S, SIM_EVERY_S = 2.0, 1.0  # [s] simulated: the first swap as the car 
 CRUISE_M_S = 6.0  # [m/s] paper_comparative's cruise speed: the road a sim-clock drive needs for its swaps
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("swap", help="process hand-overs and policy switches during a distributed drive")
     p.add_argument("--swaps", type=int, default=100,
                    help="swaps in all, alternately a process hand-over and a policy switch (default 100: 50 + 50)")
@@ -217,23 +217,23 @@ class SwapDrive:
     run_id: str
     scenario: Path
     road_m: float
-    swaps: list[dict] = field(default_factory=list)  # runtime/swap.py's result of each swap, with "took_s"
+    swaps: list[dict[str, Any]] = field(default_factory=list)  # runtime/swap.py's result of each swap, with "took_s"
     done_at_ns: list[int] = field(default_factory=list)  # wall clock when each swap returned
     error: str | None = None  # why the swaps stopped early
     run_rc: int | None = None  # `fcp run`'s exit code
     run_output: str = ""
-    report: dict | None = None  # the run report
+    report: dict[str, Any] | None = None  # the run report
     end: AdminEventMsg | None = None  # the bridge's scenario_end event
     check: HandoverCheck | None = None
     left: list[int] = field(default_factory=list)  # pids of the run still running after it ended
     log: SwapLog | None = None
 
     @property
-    def hand_overs(self) -> list[dict]:
+    def hand_overs(self) -> list[dict[str, Any]]:
         return [s for s in self.swaps if s["replace"]]
 
     @property
-    def switches(self) -> list[dict]:
+    def switches(self) -> list[dict[str, Any]]:
         return [s for s in self.swaps if not s["replace"]]
 
     @property
@@ -259,7 +259,7 @@ def _free_endpoint() -> str:
         return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
-def _wait(pred: Callable[[], object], timeout: float, what: str, run: subprocess.Popen) -> None:
+def _wait(pred: Callable[[], object], timeout: float, what: str, run: subprocess.Popen[bytes]) -> None:
     deadline = time.monotonic() + timeout
     while not pred():
         if run.poll() is not None:
@@ -317,9 +317,10 @@ def drive_with_swaps(swaps: int, workdir: Path, progress: Callable[[str], None] 
             drive.swaps.append({**result, "took_s": round(time.monotonic() - t0, 3),
                                 "from_cycle": None if paused is None else paused.frame})
             drive.done_at_ns.append(time.time_ns())
-            if sim:  # on to the next swap's pause (none after the last)
-                after = {"pause": str(SIM_FIRST_S + (i + 1) * every)} if i + 1 < swaps else {}
-                clock_state(session, ns, run_id, resume="", **after)
+            if sim and i + 1 < swaps:  # on to the next swap's pause
+                clock_state(session, ns, run_id, resume="", pause=str(SIM_FIRST_S + (i + 1) * every))
+            elif sim:  # none after the last
+                clock_state(session, ns, run_id, resume="")
             what = (f"hand-over to {result['new']['instance']} ({result['policy']}, epoch {result['new']['epoch']})"
                     if result["replace"] else f"policy {result['old']} → {result['new']}")
             progress(f"swap {i + 1}/{swaps}: {what} in {time.monotonic() - t0:.2f} s")

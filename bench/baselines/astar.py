@@ -28,7 +28,7 @@ class AStarConfig(BaselineConfig):
     lateral_resolution: float = Field(0.25, gt=0, description="spacing of the lattice's lateral levels [m]")
 
 
-class AStarPlanner(BaselinePlanner):
+class AStarPlanner(BaselinePlanner[AStarConfig]):
     name = "astar"
 
     @classmethod
@@ -49,7 +49,7 @@ def astar(occ: Occupancy, s0: float, d0: float, ds: float, n: int, config: AStar
                       iterations=0, message="no free lateral range")
     m = int(np.floor(np.tan(config.max_heading) * ds / config.lateral_resolution + 1e-9))
     offsets = np.arange(-m, m + 1)
-    stations = s0 + ds * np.arange(n)
+    stations = s0 + ds * np.arange(n, dtype=float)
     nl = levels.size
     w = config.deviation_weight
 

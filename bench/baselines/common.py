@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Self
+from typing import Generic, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,7 +41,7 @@ from common.model import (
     StageTimings,
 )
 from common.scenario import Scenario, Vehicle
-from runtime.pipeline import PlannerConfig
+from runtime.config import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.optimizer.core import to_map
 from services.perception_proc import core as perception
@@ -105,8 +105,10 @@ class Occupancy:
         j = np.clip(((np.asarray(d) - self.d_lo) * (1.0 / self.cell_d)).astype(np.intp), 0, nj - 1)
         return ~self.occupied[i, j]
 
-    def segments_free(self, s0: Array, d0: Array, s1: Array, d1: Array) -> NDArray[np.bool_]:
-        """True for each straight segment (s0, d0) → (s1, d1) whose points all lie in free cells.
+    def segments_free(self, s0: Array | float, d0: Array | float, s1: Array | float, d1: Array | float
+                      ) -> NDArray[np.bool_] | np.bool_:
+        """True for each straight segment (s0, d0) → (s1, d1) whose points all lie in free cells (one bool for
+        one segment of scalar ends).
 
         Sampled at most one cell apart along each axis, so no sample step skips a cell; what a
         step can clip between samples is a cell corner, within the half cell `occupancy` adds.
@@ -139,7 +141,7 @@ class Occupancy:
         if not 0 <= i < self.occupied.shape[0]:
             return np.empty(0)
         j = np.flatnonzero(~self.occupied[i])
-        return self.d_lo + (j + 0.5) * self.cell_d
+        return (self.d_lo + (j + 0.5) * self.cell_d).astype(np.float64, copy=False)
 
     @property
     def free_area(self) -> float:
@@ -228,7 +230,7 @@ def clear_start(occ: Occupancy, s: float, d: float, length: float) -> Occupancy:
                      d_min=occ.d_min, d_max=occ.d_max)
 
 
-def deviation_integral(d0: Array, d1: Array, ds: Array) -> Array:
+def deviation_integral(d0: Array | float, d1: Array | float, ds: Array | float) -> Array:
     """∫|d| ds along straight pieces from d0 to d1 over ds [m²] (exact where d changes sign)."""
     d0, d1, ds = (np.asarray(a, dtype=float) for a in (d0, d1, ds))
     same = d0 * d1 >= 0.0
@@ -238,7 +240,7 @@ def deviation_integral(d0: Array, d1: Array, ds: Array) -> Array:
     return np.where(same, 0.5 * (np.abs(d0) + np.abs(d1)), crossing) * ds
 
 
-def edge_cost(s0: Array, d0: Array, s1: Array, d1: Array, weight: float) -> Array:
+def edge_cost(s0: Array | float, d0: Array | float, s1: Array | float, d1: Array | float, weight: float) -> Array:
     """Cost of straight pieces: length + weight·∫|d| ds [m], the same either way along the piece."""
     ds = np.abs(np.asarray(s1, dtype=float) - s0)
     return np.hypot(ds, np.asarray(d1, dtype=float) - d0) + weight * deviation_integral(d0, d1, ds)
@@ -297,16 +299,19 @@ def frenet_angles(s: Array, d: Array, lr: float) -> tuple[Array, Array]:
     return phi, u
 
 
-class BaselinePlanner:
+C = TypeVar("C", bound=BaselineConfig)  # a planner's own config
+
+
+class BaselinePlanner(Generic[C]):
     """A local path planner with FCP's Data Processor in front and the Path type behind.
 
-    Subclasses implement `search(occ, scene, s_end)`; `step` is the LocalPlanner protocol of
-    `runtime.closed_loop`.
+    Subclasses implement `default_config()` and `search(occ, scene, s_end)`; `step` is the LocalPlanner
+    protocol of `runtime.closed_loop`.
     """
 
     name = "baseline"
 
-    def __init__(self, config: BaselineConfig, ego: Vehicle, ref: ReferencePath, road: RoadLimits,
+    def __init__(self, config: C, ego: Vehicle, ref: ReferencePath, road: RoadLimits,
                  perception_config: PerceptionConfig, bounds_config: BoundsConfig):
         self.config = config
         self.ego = ego
@@ -316,7 +321,7 @@ class BaselinePlanner:
         self.bounds = bounds_config
 
     @classmethod
-    def for_scenario(cls, scenario: Scenario, config: BaselineConfig | None = None, **kwargs: object) -> Self:
+    def for_scenario(cls, scenario: Scenario, config: C | None = None, **kwargs: object) -> Self:
         """Built like FCP's `Planner.for_scenario`: the stage configs scaled to the vehicle."""
         vehicle = scenario.ego.vehicle
         stages = PlannerConfig.for_vehicle(vehicle)
@@ -328,8 +333,8 @@ class BaselinePlanner:
         return cls(config, vehicle, ref, road, stages.perception, stages.bounds, **kwargs)
 
     @classmethod
-    def default_config(cls) -> BaselineConfig:
-        return BaselineConfig()
+    def default_config(cls) -> C:
+        raise NotImplementedError
 
     def search(self, occ: Occupancy, scene: FrenetScene, s_end: float) -> Search:
         raise NotImplementedError
@@ -379,7 +384,8 @@ def _corridor(occ: Occupancy, knots: Array, s: Array, d: Array, reached_s: float
 
 def _sides(scene: FrenetScene, s: Array, d: Array, name: str) -> Partition:
     """Which side the path passed each static obstacle on, as a Partition (for logs and plots)."""
-    lower, upper = [], []
+    lower: list[str] = []
+    upper: list[str] = []
     for ob in scene.static:
         if ob.s < s[0] or ob.s > s[-1]:
             continue

@@ -29,7 +29,11 @@ from bench.baselines.common import (
     edge_cost,
     goal_point,
 )
-from common.model import FrenetScene
+from common.frenet import ReferencePath
+from common.model import FrenetScene, RoadLimits
+from common.scenario import Vehicle
+from services.bounds.config import BoundsConfig
+from services.perception_proc.config import PerceptionConfig
 
 
 class RRTStarConfig(BaselineConfig):
@@ -186,11 +190,12 @@ def _finish(tree: Tree, occ: Occupancy, s0: float, d0: float, s_goal: float, d_g
                   iterations=config.iterations)
 
 
-class SamplingPlanner(BaselinePlanner):
+class SamplingPlanner(BaselinePlanner[RRTStarConfig]):
     """A baseline whose search draws from its own seeded generator (one stream per planner, over its calls)."""
 
-    def __init__(self, config: RRTStarConfig, *args: object, seed: int | None = None):
-        super().__init__(config, *args)
+    def __init__(self, config: RRTStarConfig, ego: Vehicle, ref: ReferencePath, road: RoadLimits,
+                 perception_config: PerceptionConfig, bounds_config: BoundsConfig, *, seed: int | None = None):
+        super().__init__(config, ego, ref, road, perception_config, bounds_config)
         self.rng = np.random.default_rng(config.seed if seed is None else seed)
 
     @classmethod
