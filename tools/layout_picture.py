@@ -17,7 +17,7 @@ import json
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import matplotlib
 
@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from pydantic import BaseModel
 
 from common import topics
 from common.geometry import box_corners
@@ -61,6 +62,9 @@ def panels(node: Any, rect: Rect = (0.0, 0.0, 1.0, 1.0)) -> Iterator[tuple[str, 
         yield from panels(node["second"], (x, y, w, h * (1 - f)))
 
 
+M = TypeVar("M", bound=BaseModel)
+
+
 class Run:
     """The log's messages up to `until` [ns], decoded by kind."""
 
@@ -68,7 +72,7 @@ class Run:
         self.t0 = log.messages[0].log_time
         self.until = until
 
-        def upto(topic: str, model: type) -> list:
+        def upto(topic: str, model: type[M]) -> list[M]:
             return [m for lm, m in log.decoded(topic, model) if lm.log_time <= until]
 
         self.route = upto(topics.reference(ns), ReferencePathMsg)
@@ -82,7 +86,7 @@ class Run:
                           if m.log_time <= until]
 
 
-def _field(record: dict, path: str) -> Any:
+def _field(record: dict[str, Any], path: str) -> Any:
     for part in path.split("."):
         record = record.get(part, {}) if isinstance(record, dict) else {}
     return record if isinstance(record, int | float | str | bool) else None
@@ -110,7 +114,9 @@ def draw_3d(ax: Axes, run: Run) -> None:
     ax.plot([m.x for m in run.states], [m.y for m in run.states], color="darkorange", lw=1.2)
     ax.fill(*box_corners(ego.x, ego.y, ego.yaw, ego.vehicle.length, ego.vehicle.width).T, color="royalblue")
     # following the ego, map frame, equal scales: the y span is the x span times the panel's height / width
-    pos, (fw, fh) = ax.get_position(), ax.figure.get_size_inches()
+    fig = ax.get_figure(root=True)
+    assert fig is not None  # the panel is drawn in a figure
+    pos, (fw, fh) = ax.get_position(), fig.get_size_inches()
     half = 0.5 * VIEW_M * (pos.height * fh) / (pos.width * fw)
     ax.set_xlim(ego.x - 0.25 * VIEW_M, ego.x + 0.75 * VIEW_M)
     ax.set_ylim(ego.y - half, ego.y + half)
@@ -118,7 +124,7 @@ def draw_3d(ax: Axes, run: Run) -> None:
     ax.tick_params(labelsize=6)
 
 
-def draw_plot(ax: Axes, run: Run, cfg: dict) -> None:
+def draw_plot(ax: Axes, run: Run, cfg: dict[str, Any]) -> None:
     for p in cfg["paths"]:
         path = _message_path(p["value"])
         pts = [(t, v) for t, rec in run.telemetry if isinstance(v := _field(rec, path), int | float)]
@@ -129,7 +135,7 @@ def draw_plot(ax: Axes, run: Run, cfg: dict) -> None:
     ax.set_xlabel("time [s]", fontsize=6)
 
 
-def draw_states(ax: Axes, run: Run, cfg: dict) -> None:
+def draw_states(ax: Axes, run: Run, cfg: dict[str, Any]) -> None:
     for row, p in enumerate(cfg["paths"]):
         path = _message_path(p["value"])
         values = [(t, "" if (v := _field(rec, path)) is None else str(v)) for t, rec in run.telemetry]
@@ -156,7 +162,7 @@ def draw_parameters(ax: Axes, run: Run, run_id: str) -> None:
     draw_text(ax, "Parameter           Value\n" + "\n".join(f"{k:19s} {v}" for k, v in rows), 7)
 
 
-def draw_call(ax: Axes, run: Run, cfg: dict) -> None:
+def draw_call(ax: Axes, run: Run, cfg: dict[str, Any]) -> None:
     calls = [e for e in run.calls if e.event == cfg["serviceName"] and e.detail.get("ok") == "true"]
     answer = {"ok": True, "text": calls[-1].detail["text"]} if calls else {}
     text = "Request\n" + cfg["requestPayload"] + "\n\nResponse\n" + "\n".join(

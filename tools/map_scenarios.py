@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import re
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -119,14 +120,18 @@ def crossing(a: Route, b: Route) -> tuple[float, float] | None:
     return None
 
 
-def scenarios(cr: Any, n_routes: int, speed: float) -> list[tuple[str, Any, Route]]:
+Traffic = Callable[[Any], None]
+"""Adds a variant's traffic to a CommonRoad scenario."""
+
+
+def scenarios(cr: Any, n_routes: int, speed: float) -> list[tuple[str, Traffic, Route]]:
     """(variant name, how to add its traffic, the ego's route) for up to `n_routes` routes spread over the map."""
     found = routes(cr.lanelet_network)
     if not found:
         return []
     picked = [found[i] for i in sorted(set(np.linspace(0, len(found) - 1, n_routes).round().astype(int)))]
     t = cr.dt * np.arange(_steps(cr.dt) + 1)
-    out = []
+    out: list[tuple[str, Traffic, Route]] = []
     for k, ego in enumerate(picked):
         def lead(sc: Any, ego: Route = ego) -> None:
             v = np.where(t < 4.0, 5.0, np.where(t < 5.0, 5.0 * (5.0 - t), np.where(t < 8.0, 0.0, 5.0)))

@@ -34,6 +34,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -62,7 +63,8 @@ ODOMETRY = "nav_msgs/msg/Odometry"
 
 
 class RosLink:
-    """The car-side bridge's view: keys per topic and type, rosbags (de)serialisation."""
+    """The car-side bridge's view: keys per topic and type, rosbags (de)serialisation. rosbags builds its message
+    classes at run time: a message is `Any` here, its fields known to ROS, not to the type checker."""
 
     def __init__(self, ros: str, bridge_namespace: str | None):
         self.ros1 = ros == "1"
@@ -86,12 +88,12 @@ class RosLink:
             return bytes(self.store.serialize_ros1(msg, msgtype))
         return bytes(self.store.serialize_cdr(msg, msgtype, little_endian=True))
 
-    def decode(self, payload: bytes, msgtype: str) -> object:
+    def decode(self, payload: bytes, msgtype: str) -> Any:
         if self.ros1:
             return self.store.deserialize_ros1(payload, msgtype)
         return self.store.deserialize_cdr(payload, msgtype)
 
-    def header(self, stamp: float, seq: int, frame: str) -> object:
+    def header(self, stamp: float, seq: int, frame: str) -> Any:
         sec = int(stamp)
         t = self.t["builtin_interfaces/msg/Time"](sec=sec, nanosec=int((stamp - sec) * 1e9))
         h = self.t["std_msgs/msg/Header"]
@@ -134,7 +136,7 @@ class CommandStream:
     steer: float = 0.0
     rejected: int = 0
 
-    def summary(self, begin: float, end: float) -> dict:
+    def summary(self, begin: float, end: float) -> dict[str, Any]:
         """Over [begin, end] (monotonic [s]): count, mean rate, largest and 99th-percentile gap."""
         inside = [i for i, t in enumerate(self.arrivals) if begin <= t <= end]
         a = np.asarray([self.arrivals[i] for i in inside])
@@ -254,7 +256,7 @@ class Emulator:
             x, y = o.x + ex - off * math.cos(yaw), o.y + ey - off * math.sin(yaw)
             self.other_pose[o.id].put(self.link.pose_stamped(x, y, yaw, stamp, seq))
 
-    def run(self, stop: StopRequest) -> dict:
+    def run(self, stop: StopRequest) -> dict[str, Any]:
         args = self.args
         begin = time.monotonic()
         next_pose = begin
@@ -285,7 +287,7 @@ class Emulator:
             stop.wait(max(min(next_pose, now + DT) - time.monotonic(), 0.0005))
         return self.result(time.monotonic())
 
-    def result(self, end: float) -> dict:
+    def result(self, end: float) -> dict[str, Any]:
         report = evaluate(self.log, self.scenario, self.world.ref, "fcp", PlannerStats(
             cycles=0, plan_ms_p50=0.0, plan_ms_max=0.0, fallbacks=0)).model_dump()
         with self.lock:

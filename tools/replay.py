@@ -35,7 +35,7 @@ from common.messages import (
     ReferencePathMsg,
     VehicleStateMsg,
 )
-from runtime.pipeline import PlannerConfig
+from runtime.config import PlannerConfig
 from services.bounds.config import BoundsConfig
 from services.bounds.cycle import served_corridor
 from services.decision import core as decision
@@ -336,6 +336,7 @@ def _optimizer(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> St
         if missing:
             warm.previous = out.to_path()
             return "no " + ", ".join(missing) + " for this cycle"
+        assert scene is not None and part is not None and cor is not None and route is not None  # none is missing
         result = warm.plan(scene.to_scene(), part, cor.to_corridor(), ego, routes.ref(route), _bounds_config(cor, cfg))
         warm.previous = out.to_path()
         return LocalPathMsg.from_result(result, out.header, stop_s=result.stop_s,

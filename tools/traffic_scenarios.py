@@ -151,7 +151,7 @@ def write(path: Path, name: str, spec: Spec) -> None:
     lanes, steps = spec.lanes, spec.steps
     for i in range(lanes):
         right, left = -0.5 * LANE + LANE * i, 0.5 * LANE + LANE * i
-        adjacent = {}
+        adjacent: dict[str, int | bool] = {}
         if i + 1 < lanes:
             adjacent.update(adjacent_left=i + 2, adjacent_left_same_direction=True)
         if i > 0:
@@ -194,9 +194,9 @@ def families() -> dict[str, Spec]:
         out[f"late_{name}"] = Spec([Car(20.0 - behind, constant(25.0), constant(0.0)),
                                     Car(80.0, constant(25.0), constant(0.0))], ego_speed=25.0, goal_x=250.0,
                                    window=window)
-    for x, behind, v in itertools.product([60.0, 80.0, 100.0], [10.0, 20.0, 34.0, 50.0], [26.0, 30.0]):
-        out[f"stalled_S{int(x)}_{int(behind)}_{int(v)}"] = Spec(
-            [Car(20.0 - behind, constant(v), constant(LANE))], ego_speed=20.0, parked_x=[x])
+    for x, behind, speed in itertools.product([60.0, 80.0, 100.0], [10.0, 20.0, 34.0, 50.0], [26.0, 30.0]):
+        out[f"stalled_S{int(x)}_{int(behind)}_{int(speed)}"] = Spec(
+            [Car(20.0 - behind, constant(speed), constant(LANE))], ego_speed=20.0, parked_x=[x])
     return out
 
 
