@@ -122,7 +122,7 @@ class Supervisor:
             self._router = open_router([self.endpoint])
         self._session = session = open_session(self.settings)
         self._spawn_queryable = session.declare_queryable(topics.admin(self.namespace, "supervisor", "spawn"),
-                                                                self._on_spawn)
+                                                          self._on_spawn)
         if self.log_dir:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         firsts = [s for s in self.specs if s.first]
