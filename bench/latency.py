@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.chain import measure_chain
+from bench.chain import StageMsg, measure_chain
 from bench.harness import SCENARIOS, percentiles, rerun_single_threaded, single_threaded
 from bench.hop import measure_hop
 from common import strict_json, topics
@@ -69,7 +69,7 @@ HOPS = 5
 """Hops from a frame to its path: bridge → DP → DG → BG → PO → this process."""
 
 #: The stages between the frame and its path: (name, the message it publishes).
-STAGES = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
+STAGES: tuple[tuple[str, type[StageMsg]], ...] = (("perception_proc", FrenetObstaclesMsg), ("decision", PartitionMsg), ("bounds", CorridorMsg),
           ("optimizer", LocalPathMsg))
 #: Each service's core time in its Diagnostics latency.
 COMPUTE = ("perception_proc", "decision", "bounds", "optimizer")  # the stages whose node times its core as "core"
@@ -79,7 +79,7 @@ CHAIN = {"perception_proc": ("perception/objects", "frenet/obstacles"), "decisio
          "bounds": ("decision/partition", "corridor"), "optimizer": ("corridor", "path/local")}
 
 
-def register_bench(verbs: argparse._SubParsersAction) -> None:
+def register_bench(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = verbs.add_parser("latency", help="distributed ObjectList → LocalPath latency and dropped cycles")
     p.add_argument("--rate", type=float, default=20.0, help="perception rate [Hz] (20 or 50)")
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="measured window [s]")
@@ -147,7 +147,8 @@ def _headers(items: list[Observed[Any]]) -> list[tuple[int, int, int]]:
 def recorded_cycle(tap: _Tap) -> tuple[bytes, dict[str, bytes]]:
     """The frame and every stage's output of one cycle the whole pipeline carried (the middle one of those):
     what `bench.chain`'s relays send on, as it was sent."""
-    feeds = {"objects": tap.objects, "optimizer": tap.paths, **{name: tap.stages[name] for name, _ in STAGES[:-1]}}
+    feeds: dict[str, list[Observed[Any]]] = {"objects": list(tap.objects), "optimizer": list(tap.paths),
+                                             **{name: tap.stages[name] for name, _ in STAGES[:-1]}}
     by_cycle: dict[str, dict[int, bytes]] = {}
     for name, items in feeds.items():
         by_cycle[name] = {}
@@ -161,7 +162,7 @@ def recorded_cycle(tap: _Tap) -> tuple[bytes, dict[str, bytes]]:
 
 
 def latency_stats(objects: list[tuple[int, int, int]], paths: list[tuple[int, int, int]],
-                  begin_ns: int, end_ns: int) -> dict:
+                  begin_ns: int, end_ns: int) -> dict[str, Any]:
     """Latency per cycle whose ObjectList was published in [begin, end): (cycle, stamp, receive) rows."""
     published = {c: (stamp, t) for c, stamp, t in objects if begin_ns <= stamp < end_ns}
     received: dict[int, int] = {}
@@ -186,7 +187,8 @@ def stage_stats(objects: list[tuple[int, int, int]], outputs: dict[str, list[tup
         mine = first[name] = {}
         for c, stamp, t in rows:
             mine.setdefault(c, (stamp, t))
-    shares: dict[str, list[float]] = {name: [] for name, _ in STAGES} | {"delivery": []}
+    shares: dict[str, list[float]] = {name: [] for name, _ in STAGES}
+    shares["delivery"] = []
     for c, stamp, _ in objects:
         if not begin_ns <= stamp < end_ns or not all(c in first[name] for name, _ in STAGES):
             continue
@@ -238,7 +240,7 @@ def from_diagnostics(diagnostics: dict[str, DiagnosticsMsg]
     return compute, lost, {k: parts[k] for k in CHAIN if k in parts}
 
 
-def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict:
+def measure(tap: _Tap, begin_ns: int, end_ns: int) -> dict[str, Any]:
     heads = _headers(tap.objects)
     outputs = {name: _headers(tap.stages[name]) for name, _ in STAGES[:-1]}
     outputs["optimizer"] = _headers(tap.paths)

@@ -206,7 +206,7 @@ def distributed_run(req: RunRequest, scenario: Scenario, report_path: Path, plot
     report["services"] = {name: _entry(stats.get(name, {}), pids.get(name), restarts.get(name, 0))
                           for name in PIPELINE}
     # the services' logs in a temporary folder (no --log-dir) go with a drive that passed; a failed one keeps them
-    if req.log_dir is None and report["passed"]:
+    if req.log_dir is None and report["passed"] and log_dir is not None:
         shutil.rmtree(log_dir, ignore_errors=True)
         report["logs"] = None
     else:

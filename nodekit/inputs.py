@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar, cast
 
 from pydantic import BaseModel
 
 from common import topics
-from common.messages import ReferencePathMsg
+from common.messages import ReferencePathMsg, Stamped
 from common.transport import ServiceRuntime, TypedPublisher
 
 M = TypeVar("M", bound=BaseModel)
@@ -27,12 +27,17 @@ def query_route(rt: ServiceRuntime, deliver: Callable[[ReferencePathMsg], None])
     threading.Thread(target=run, name=f"{rt.service}-route", daemon=True).start()
 
 
+def _cycle_of(msg: BaseModel) -> int:
+    """`Answering`'s default key: the cycle id in the message's Header (every stage's output has one)."""
+    return cast(Stamped, msg).header.cycle
+
+
 class Answering(Generic[M]):
     """A publisher that remembers what it sent last: under the sim clock a step still waiting is sent again
     (services/vehicle_bridge/lockstep.py), and a node answers a repeat of the input it handled last with that
     same output (`again`) instead of handling it twice — no state of its core changes."""
 
-    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = lambda m: m.header.cycle):
+    def __init__(self, pub: TypedPublisher[M], key: Callable[[M], object] = _cycle_of):
         self.pub, self.key = pub, key
         self.last: M | None = None
 

@@ -10,7 +10,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -18,8 +18,10 @@ from common import heap, topics
 from common.transport import ServiceRuntime, TransportError, ZenohSettings
 from nodekit.flags import load_overrides
 
+N = TypeVar("N")  # a service's node object
+
 #: Called after the runtime started with (runtime, node); may return a cleanup run at shutdown.
-Starter = Callable[[ServiceRuntime, Any], Callable[[], None] | None]
+Starter = Callable[[ServiceRuntime, N], Callable[[], None] | None]
 
 
 PARENT_ENV = "FCP_PARENT_PID"  # set by the supervisor for its children: they end when it dies
@@ -52,8 +54,8 @@ def die_with_parent(grace: float = 10.0) -> None:
 
 
 def serve(service: str, parser: argparse.ArgumentParser, args: argparse.Namespace,
-          build: Callable[[ServiceRuntime, dict[str, object]], Any],
-          config_model: type[BaseModel] | None = None, on_start: Starter | None = None,
+          build: Callable[[ServiceRuntime, dict[str, object]], N],
+          config_model: type[BaseModel] | None = None, on_start: Starter[N] | None = None,
           config: BaseModel | None = None) -> int:
     """Open the runtime, build the node, serve until SIGINT/SIGTERM.
 

@@ -58,7 +58,12 @@ def on_worker(rt: ServiceRuntime, fn: Callable[[], None], timeout: float) -> boo
     """Run `fn` on the worker, after what is queued there, and wait for it up to `timeout` [s]; False if it
     has not run by then."""
     done = threading.Event()
-    rt.call_soon(lambda: (fn(), done.set()))
+
+    def run() -> None:
+        fn()
+        done.set()
+
+    rt.call_soon(run)
     return done.wait(timeout)
 
 

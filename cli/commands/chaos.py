@@ -10,6 +10,7 @@ import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -17,19 +18,20 @@ from bench.rests import AT_REST, car_passing_at_rest
 from cli.commands import UsageError, add_prediction_flag, scenario_arg
 from cli.commands.run import DEFAULT_SCENARIO
 from common import strict_json, topics
+from common.scenario import Scenario
 from common.transport import TransportError
 from launch.run import RunRequest, service_specs
 from launch.supervisor import PIPELINE, RECORDER, ServiceSpec, Supervisor
 from services.recorder.config import RecorderConfig
 from services.recorder.log import LogError, read_log
 from tools.chaos import ChaosConfig, ChaosRun
-from tools.chaos_figures import last_run, numbered_logs, recorder_loss, rest_spells, stream_messages
+from tools.chaos_figures import Loss, last_run, numbered_logs, recorder_loss, rest_spells, stream_messages
 from tools.chaos_timelines import Observer
 
 FLUSH_PERIOD = 0.1  # [s] the recorder's chunk flush period in a chaos run: a SIGKILL loses at most about this
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("chaos", help="a scripted fault schedule against a distributed run; writes a report")
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario JSON file")
     p.add_argument("--report", required=True, metavar="JSON", help="write the chaos report here")
@@ -122,10 +124,10 @@ def run_chaos(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
-def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
+def _band_rests(scenario: Scenario, seed: int | None, chaos: ChaosRun) -> list[dict[str, Any]]:
     """Each rest of the bridge's last run inside the band of a moving vehicle that then passed the car: when
     (world time [s]) and which vehicle."""
-    out = []
+    out: list[dict[str, Any]] = []
     for spell in rest_spells(last_run(chaos.obs.snapshot().states), AT_REST):
         t, x, y, v = (np.array([getattr(s, k) for s in spell]) for k in ("stamp", "x", "y", "speed"))
         car = car_passing_at_rest(scenario, seed, t, x, y, v)
@@ -134,8 +136,8 @@ def _band_rests(scenario, seed: int | None, chaos: ChaosRun) -> list[dict]:
     return out
 
 
-def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, restarts, final,
-            band: list[dict]) -> dict:
+def _report(name: str, config: ChaosConfig, chaos: ChaosRun, run: dict[str, Any], loss: Loss, files: list[Path],
+            restarts: dict[str, int], final: dict[str, int], band: list[dict[str, Any]]) -> dict[str, Any]:
     faults = [f.to_json() for f in chaos.faults]
     stops = [f.stop_latency_ms for f in chaos.faults if f.stop_latency_ms is not None]
     recoveries = [f.recovery_s for f in chaos.faults if f.recovery_s is not None]
@@ -168,7 +170,7 @@ def _report(name, config: ChaosConfig, chaos: ChaosRun, run: dict, loss, files, 
     }
 
 
-def _summary(r: dict) -> str:
+def _summary(r: dict[str, Any]) -> str:
     head = (f"{r['scenario']} chaos: {'passed' if r['passed'] else 'FAILED'}  collision={r['collision']}  "
             f"stale-path events={r['stale_events']}  max stop latency={r['max_stop_latency_ms']:.0f} ms  "
             f"max recovery={r['max_recovery_s']:.2f} s  recorder lost={r['recorder_lost']}  "

@@ -10,11 +10,12 @@ import signal
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
 from cli.commands import UsageError, add_prediction_flag, fmt_num
-from common import strict_json
+from common import strict_json, topics
 from common.metrics import CollisionEvent
 from common.signals import StopRequest
 from common.transport import (
@@ -40,7 +41,7 @@ DEFAULT_SCENARIO = REPO_SCENARIOS / "paper_comparative.json"
 FOXGLOVE_PORT = 8765  # the Foxglove app's default for a WebSocket connection
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("service", help="run one service in this process", add_help=False)
     p.add_argument("name", choices=SERVICES)
     p.add_argument("args", nargs=argparse.REMAINDER, help="the service's own flags (--help for them)")
@@ -164,7 +165,7 @@ def run_request(args: argparse.Namespace, scenario: Path) -> RunRequest:
 
 
 def _drive(args: argparse.Namespace, report: Path, plot: Path | None, record: Path | None,
-           planning_problem: int | None) -> dict:
+           planning_problem: int | None) -> dict[str, Any]:
     """One distributed drive of the flags' scenario (one planning problem of a CommonRoad file), printed as
     it goes: the services up, the Foxglove hint, the drive's wall time on a terminal."""
     scenario, path = scenario_for_services(args.scenario, planning_problem)
@@ -208,7 +209,7 @@ def _foxglove_hint(port: int) -> str:
             f"layout: deploy/foxglove/fcp-layout.json)")
 
 
-def summary_line(report: dict) -> str:
+def summary_line(report: dict[str, Any]) -> str:
     """The run report (`RunReport` as JSON) as the summary `fcp run`/`fcp demo` print."""
     m = report["metrics"]
     ps = report["planner_stats"]
@@ -258,7 +259,7 @@ def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None)
     """Each planning problem driven by its own stack, in id order; the report `ProblemSetReport`'s layout (as
     `fcp sim` writes it, without CommonRoad's verdict): each drive's report by its id. --plot and --record
     write one file per problem, P.<id>.png and R.<id>.mcap."""
-    reports: dict[str, dict] = {}
+    reports: dict[str, dict[str, Any]] = {}
     for pid in ids:
         print(f"planning problem {pid} ({len(reports) + 1} of {len(ids)})", flush=True)
         tmp = Path(tempfile.mkdtemp(prefix="fcp-run-problem-")) / "report.json"
@@ -275,7 +276,7 @@ def _run_problems(args: argparse.Namespace, ids: list[int], record: Path | None)
     return 0 if passed else 1
 
 
-def _warn_missing(report: dict) -> None:
+def _warn_missing(report: dict[str, Any]) -> None:
     """One line when messages were dropped between their publisher and the recorder (seq gaps)."""
     missing = {name: n for name, n in report["services"][RECORDER]["missing_by_source"].items() if n}
     if missing:
@@ -302,8 +303,8 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0 if report["passed"] else 1
 
 
-def _governors(session: zenoh.Session, settings: ZenohSettings, alive: list, args: argparse.Namespace
-               ) -> dict[str, dict]:
+def _governors(session: zenoh.Session, settings: ZenohSettings, alive: list[topics.AliveKey],
+               args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """Each live decision instance's policy, role and epoch (its `policy` admin answer, as `fcp swap` reads it)."""
     if not any(a.service == "decision" for a in alive):
         return {}
@@ -324,7 +325,7 @@ def run_status(args: argparse.Namespace) -> int:
         governors = _governors(session, settings, alive, args) if args.service in (None, "decision") else {}
     finally:
         session.close()
-    instances: list[dict] = []
+    instances: list[dict[str, Any]] = []
     for a in alive:
         d = diags.get((a.service, a.instance))
         if settings.run_id and d is None:
@@ -339,7 +340,7 @@ def run_status(args: argparse.Namespace) -> int:
             **(governors.get(a.instance, {}) if a.service == "decision" else {}),
         })
     # by name, the first instance of each (a replacement governor beside the old one: both in `instances`)
-    services: dict[str, dict] = {}
+    services: dict[str, dict[str, Any]] = {}
     for i in instances:
         services.setdefault(i["service"], {k: v for k, v in i.items() if k != "service"})
     if args.json:

@@ -120,7 +120,9 @@ class OptimizerNode:
         clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
         # Algorithm 1 for a held risk side with the settings bounds built this corridor with
         bounds = self.bounds if msg.bounds is None else BoundsConfig(**msg.bounds.model_dump())
-        result = self.warm.plan(scene, self._partition_for(msg), msg.to_corridor(), self.ego, self.ref, bounds, clock)
+        partition = self._partition_for(msg)
+        assert partition is not None and self.ego is not None  # _drain plans a corridor once both are in
+        result = self.warm.plan(scene, partition, msg.to_corridor(), self.ego, self.ref, bounds, clock)
         self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         out = LocalPathMsg.from_result(result, Header.after(msg.header), stop_s=result.stop_s,
                                        governor=msg.governor, epoch=msg.epoch)
