@@ -123,7 +123,7 @@ MUTANTS = (
            "services/tracker/profile.py",
            (_edit("decel = min(max(need, config.comfort_decel), vehicle.max_decel)", "decel = config.comfort_decel"),),
            (TRACKER + "test_a_close_stop_brakes_harder_than_comfort_but_within_max_decel",)),
-    # -- the run report's verdicts (common/metrics.py, common/scenario.py) -------------------------------------------
+    # -- the run report's verdicts (common/metrics.py, common/scenario/goal.py) --------------------------------------
     Mutant("report-passed-ignores-collision", "a drive that collided but reached the goal passes",
            "common/metrics.py",
            (_edit("passed=bool(reached_goal and not collision and not left_road)",
@@ -139,10 +139,10 @@ MUTANTS = (
     Mutant("report-left-road-one-side", "leaving the road on the right goes unnoticed", "common/metrics.py",
            (_edit("np.any(cd < right) or np.any(cd > left)", "np.any(cd > left)"),),
            (METRICS + "test_left_road_when_a_corner_crosses_a_limit",)),
-    Mutant("goal-ignores-speed-interval", "the goal's speed interval is not checked", "common/scenario.py",
+    Mutant("goal-ignores-speed-interval", "the goal's speed interval is not checked", "common/scenario/goal.py",
            (_edit("            ok &= (speed >= self.speed.lo - 1e-9) & (speed <= self.speed.hi + 1e-9)",
                   "            ok &= speed == speed"),), (REGION,)),
-    Mutant("goal-ignores-time-window", "the goal's time window is not checked", "common/scenario.py",
+    Mutant("goal-ignores-time-window", "the goal's time window is not checked", "common/scenario/goal.py",
            (_edit("            ok &= (t >= self.time.lo - 1e-9) & (t <= self.time.hi + 1e-9)",
                   "            ok &= t == t"),), (REGION,)),
 )

@@ -6,14 +6,14 @@ Pure: numpy/scipy in, a `FrenetScene` out. One cycle:
    2·lateral_buffer) turned by its yaw, every pedestrian one with `pedestrian_buffer` on each
    side. The ego, all object centres, all true corners and all buffered-box vertices go to
    the Frenet frame in one vectorised `ReferencePath.to_frenet` call.
-2. Static pedestrians are clustered by DBSCAN on their Frenet centres (s, d) (`dbscan_labels`,
+2. Static pedestrians are clustered by DBSCAN on their Frenet centres (s, d) (`clustering.dbscan_labels`,
    sklearn's labels without its set-up cost): a cluster becomes
-   one obstacle outlined by the convex hull of its members' buffered boxes, a noise point a lone
-   pedestrian with its own box. Moving pedestrians are each their own obstacle.
+   one obstacle outlined by the convex hull of its members' buffered boxes (`outlines.convex_hull`), a noise
+   point a lone pedestrian with its own box. Moving pedestrians are each their own obstacle.
 3. Obstacles outside [s0 − rear_range, s0 + N·Δs + longitudinal_buffer] are dropped, then the
    `max_obstacles` nearest to the ego kept.
-4. The edge points 𝒪_t are interpolated linearly in Frenet along each outline.
-5. Dynamic obstacles get a constant-velocity prediction in Frenet and d̂_k at the knots. A vehicle
+4. The edge points 𝒪_t are interpolated linearly in Frenet along each outline (`outlines.densify`).
+5. Dynamic obstacles get a constant-velocity prediction in Frenet and d̂_k at the knots (`prediction`). A vehicle
    heading along its lane moves sideways at the ḋ measured over recent frames (`lateral_rates`,
    from `LateralRates`), by at most one lane change; one frame's heading is too noisy for that. An
    object that comes with its future (`PerceivedObject.future`, an oracle's: `--prediction recorded`)
@@ -22,16 +22,11 @@ Pure: numpy/scipy in, a `FrenetScene` out. One cycle:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError
-from scipy.spatial.distance import cdist
 
 from common.frenet import ReferencePath
 from common.model import (
@@ -46,7 +41,10 @@ from common.model import (
     PerceivedObject,
     RoadLimits,
 )
+from services.perception_proc.clustering import dbscan_labels
 from services.perception_proc.config import PerceptionConfig
+from services.perception_proc.outlines import convex_hull, densify, stacked_rows
+from services.perception_proc.prediction import predict, recorded
 
 # Box corners in units of the half length/width, counter-clockwise from the rear right, so
 # outlines are counter-clockwise in (s, d) as well (the Frenet map keeps orientation).
@@ -54,13 +52,6 @@ _UNIT_BOX = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
 # 1 − κd below this means the point is near or past the centre of curvature, where ṡ is not
 # defined; clamping keeps ṡ = v·cos θ / (1 − κd) finite there.
 _MIN_ARC_SCALE = 0.1
-# Above this many core points the transitive closure by matrix squaring (O(c³ log c)) loses
-# to a sparse graph search.
-_DENSE_CLOSURE_MAX = 128
-# Below this many points a monotone chain in Python beats a Qhull call.
-_CHAIN_MAX = 32
-_EMPTY_POINTS = np.empty((0, 2))
-_EMPTY_INDEX = np.empty(0, dtype=np.intp)
 
 
 def process(
@@ -86,14 +77,14 @@ def process(
     kept = _select(grp, obj.ego.s, ego, config)
 
     # Outlines: a single object's buffered box corners, a cluster's hull (and its true hull).
-    hull_of = {j: convex_hull(obj.box[_rows(obj.box_off, grp.members(j))]) for j in kept if grp.is_cluster(j)}
-    foot_hull_of = {j: convex_hull(obj.foot[_rows(obj.corner_off, grp.members(j))]) for j in hull_of}
+    hull_of = {j: convex_hull(obj.box[stacked_rows(obj.box_off, grp.members(j))]) for j in kept if grp.is_cluster(j)}
+    foot_hull_of = {j: convex_hull(obj.foot[stacked_rows(obj.corner_off, grp.members(j))]) for j in hull_of}
     for h in (*hull_of.values(), *foot_hull_of.values()):
         h.flags.writeable = False
     # Edge points of every box (dropped ones too: cheaper than gathering) and hull, in one pass.
     polygon_of = {j: obj.n + r for r, j in enumerate(hull_of)}
     hull_ends = obj.box_off[-1] + np.cumsum([len(h) for h in hull_of.values()], dtype=np.intp)
-    points, point_off, _ = _densify(
+    points, point_off, _ = densify(
         np.concatenate([obj.box, *hull_of.values()]), np.r_[obj.box_off, hull_ends], config.edge_spacing
     )
     points.flags.writeable = False
@@ -192,7 +183,7 @@ def _project(
     corner_off = 4 * np.arange(n + 1)
     # Long box edges are split so the Frenet image of a straight edge is followed: on a
     # curve it bows off the chord between the corners (≈ 0.55 m for 10.5 m at a 25 m radius).
-    box_body, box_off, corner_idx = _densify(
+    box_body, box_off, corner_idx = densify(
         (half_buf[:, None, :] * _UNIT_BOX).reshape(-1, 2), corner_off, config.vertex_spacing
     )
     cos_y, sin_y = np.cos(yaw), np.sin(yaw)
@@ -341,141 +332,6 @@ def _select(grp: _Groups, s0: float, ego: EgoState, config: PerceptionConfig) ->
     return sorted(kept.tolist(), key=lambda j: (s[j], grp.ids[j]))
 
 
-def predict(
-    s: Array,
-    d: Array,
-    vs: Array,
-    vd: Array,
-    behind: Array,
-    ahead: Array,
-    knots: Array,
-    config: PerceptionConfig,
-    travel: Array | None = None,
-) -> tuple[Array, Array]:
-    """Constant-velocity predictions in Frenet for M obstacles.
-
-    Obstacle i is at (s_i + ṡ_i·t, d_i + clip(ḋ_i·t, ±travel_i)) at t_j = j·Δt ∈ [0, prediction_horizon]
-    (travel: lateral travel bounds [m], none by default) and covers s ∈ [s_i(t) − behind_i,
-    s_i(t) + ahead_i]. Returns the (M, T, 3) trajectories
-    (t [s], s, d [m]) and the (M, N) d̂ [m]: at knot s_k, d_i at the earliest t_j whose extent
-    covers s_k, NaN if none does. Closed form per knot, O(M·N), no search over t.
-    """
-    steps = int(np.floor(config.prediction_horizon / config.prediction_dt + 1e-9))
-    t = np.arange(steps + 1) * config.prediction_dt
-    m = len(s)
-    prediction = np.empty((m, steps + 1, 3))
-    prediction[:, :, 0] = t
-    prediction[:, :, 1] = s[:, None] + vs[:, None] * t
-    bound = (np.full(m, np.inf) if travel is None else travel)[:, None]
-
-    def d_at(tt: NDArray[np.floating[Any]]) -> Array:  # d_i at the times tt [s], (M, ·) or broadcast
-        return d[:, None] + np.clip(vd[:, None] * tt, -bound, bound)
-
-    prediction[:, :, 2] = d_at(t)
-
-    rel = knots[None, :] - s[:, None]  # knot relative to the centre at t = 0
-    # Covered at t ⇔ −behind ≤ rel − ṡ·t ≤ ahead: a t-interval [lo, hi].
-    rolling = np.abs(vs) > 1e-12
-    v = np.where(rolling, vs, 1.0)[:, None]
-    t_a, t_b = (rel - ahead[:, None]) / v, (rel + behind[:, None]) / v
-    inside_now = (rel >= -behind[:, None]) & (rel <= ahead[:, None])
-    lo = np.where(rolling[:, None], np.minimum(t_a, t_b), np.where(inside_now, 0.0, np.inf))
-    hi = np.where(rolling[:, None], np.maximum(t_a, t_b), np.inf)
-    first = np.ceil(np.maximum(lo, 0.0) / config.prediction_dt - 1e-9)
-    reached = (first <= steps) & (np.minimum(first, steps) * config.prediction_dt <= hi + 1e-9)
-    at = np.minimum(first, steps) * config.prediction_dt
-    predicted_d = np.where(reached, d_at(at), np.nan)
-    prediction.flags.writeable = False
-    predicted_d.flags.writeable = False
-    return prediction, predicted_d
-
-
-def recorded(
-    prediction: Array,
-    predicted_d: Array,
-    futures: Sequence[Array | None],
-    behind: Array,
-    ahead: Array,
-    knots: Array,
-    ref: ReferencePath,
-    config: PerceptionConfig,
-) -> tuple[list[Array], Array]:
-    """The predictions of the M dynamic obstacles with the given futures in their place (`PerceivedObject.future`:
-    rows τ [s], x, y [m] of the centre, linear between rows): for obstacle i with one, its centre at t_j = j·Δt up
-    to the prediction horizon or the future's end, in Frenet, as (t, s, d) rows, and d̂_k at knot s_k the d at the
-    earliest t_j whose extent [s(t_j) − behind_i, s(t_j) + ahead_i] covers s_k (NaN if none does), as `predict`
-    has it for a constant velocity. The others keep their rows of `prediction` (M, T, 3) and `predicted_d` (M, N).
-    All the futures' points go to the Frenet frame in one call."""
-    dt = config.prediction_dt
-    times: list[Array] = []
-    for f in futures:
-        if f is None:
-            times.append(np.empty(0))
-            continue
-        end = min(config.prediction_horizon, float(f[-1, 0]))
-        times.append(np.arange(int(np.floor(end / dt + 1e-9)) + 1, dtype=np.float64) * dt)
-    xy = np.concatenate([np.c_[np.interp(t, f[:, 0], f[:, 1]), np.interp(t, f[:, 0], f[:, 2])]
-                         for t, f in zip(times, futures, strict=True) if f is not None])
-    fs, fd = ref.to_frenet(xy)
-    out: list[Array] = list(prediction)
-    d_hat = np.array(predicted_d, dtype=float)
-    start = 0
-    for i, (t, f) in enumerate(zip(times, futures, strict=True)):
-        if f is None:
-            continue
-        s, d = fs[start : start + len(t)], fd[start : start + len(t)]
-        start += len(t)
-        rows = np.c_[t, s, d]
-        rows.flags.writeable = False
-        out[i] = rows
-        covers = (knots[None, :] >= s[:, None] - behind[i]) & (knots[None, :] <= s[:, None] + ahead[i])
-        d_hat[i] = np.where(covers.any(axis=0), d[np.argmax(covers, axis=0)], np.nan)
-    d_hat.flags.writeable = False
-    return out, d_hat
-
-
-def dbscan_labels(points: Array, eps: float, min_samples: int) -> NDArray[np.intp]:
-    """DBSCAN cluster labels of (n, 2) points, −1 for noise.
-
-    The labels of `sklearn.cluster.DBSCAN(eps=eps, min_samples=min_samples).fit(points)`:
-    neighbours at distance ≤ ε, the point itself counted; clusters numbered by their
-    lowest-index core point; a border point joins the lowest-numbered cluster that reaches it.
-    Done with dense n × n arrays instead of sklearn, whose per-call set-up (≈ 0.25 ms) alone
-    would be most of the DP budget at 30 pedestrians.
-    """
-    n = len(points)
-    labels = np.full(n, -1, dtype=np.intp)
-    if n == 0:
-        return labels
-    near = cdist(points, points, "sqeuclidean") <= eps * eps
-    is_core = near.sum(axis=1) >= min_samples
-    if not is_core.any():
-        return labels
-    lowest = _lowest_in_component(near[is_core][:, is_core])
-    core_label = (np.cumsum(lowest == np.arange(len(lowest))) - 1)[lowest]
-    labels[is_core] = core_label
-    border = ~is_core & near[:, is_core].any(axis=1)
-    if border.any():
-        reach = np.where(near[border][:, is_core], core_label[None, :], n)
-        labels[border] = reach.min(axis=1)
-    return labels
-
-
-def convex_hull(points: Array) -> Array:
-    """Counter-clockwise convex hull vertices of (n ≥ 1, 2) points, collinear ones dropped.
-
-    Collinear or coincident points give the segment between the two extreme points, or the
-    single point. Qhull for large sets; below `_CHAIN_MAX` points a monotone chain is faster
-    than Qhull's call overhead (≈ 20 µs, two hulls per pedestrian cluster).
-    """
-    if len(points) > _CHAIN_MAX:
-        try:
-            return points[ConvexHull(points).vertices]
-        except QhullError:  # no area: the chain handles the degenerate cases
-            pass
-    return _monotone_chain(points)
-
-
 # -- helpers ------------------------------------------------------------------------------
 def _keeps_lane(theta: Array, is_ped: NDArray[np.bool_], config: PerceptionConfig) -> NDArray[np.bool_]:
     """Vehicles heading along the lane (either way, within the tolerance): their ḋ is measured over frames.
@@ -493,65 +349,3 @@ def _to_map(body: Array, owner: NDArray[np.intp], x: Array, y: Array, c: Array, 
     c, s = c[owner], s[owner]
     return np.column_stack([x[owner] + c * body[:, 0] - s * body[:, 1], y[owner] + s * body[:, 0] + c * body[:, 1]])
 
-
-def _densify(
-    vertices: Array, offsets: NDArray[np.intp], spacing: float
-) -> tuple[Array, NDArray[np.intp], NDArray[np.intp]]:
-    """Points every ≤ `spacing` along the edges of closed polygons, vertices included.
-
-    `vertices` are the polygons' vertices stacked, polygon p being rows offsets[p]:offsets[p+1].
-    Returns the points stacked the same way, their offsets, and each input vertex's row in them.
-    """
-    m = len(vertices)
-    if m == 0:
-        return _EMPTY_POINTS, np.zeros_like(offsets), _EMPTY_INDEX
-    following = np.arange(1, m + 1)
-    following[offsets[1:] - 1] = offsets[:-1]  # the last vertex closes onto the first
-    edge = vertices[following] - vertices
-    pieces = np.maximum(1, np.ceil(np.hypot(edge[:, 0], edge[:, 1]) / spacing - 1e-9)).astype(np.intp)
-    start = np.r_[0, np.cumsum(pieces)]
-    e = np.repeat(np.arange(m), pieces)
-    frac = (np.arange(start[-1]) - start[e]) / pieces[e]
-    return vertices[e] + frac[:, None] * edge[e], start[offsets], start[:-1]
-
-
-def _rows(offsets: NDArray[np.intp], owners: NDArray[np.intp]) -> NDArray[np.intp]:
-    """Row indices offsets[i]:offsets[i+1] of the owners i, concatenated."""
-    start, count = offsets[owners], offsets[owners + 1] - offsets[owners]
-    return np.repeat(start - np.cumsum(count) + count, count) + np.arange(count.sum())
-
-
-def _monotone_chain(points: Array) -> Array:
-    """Andrew's monotone chain: counter-clockwise hull from the lexicographically lowest point."""
-    pts = sorted(set(map(tuple, points.tolist())))
-    if len(pts) <= 2:
-        return np.array(pts, dtype=float).reshape(-1, 2)
-
-    def half(seq: Iterable[tuple[float, ...]]) -> list[tuple[float, ...]]:
-        out: list[tuple[float, ...]] = []
-        for q in seq:
-            while len(out) >= 2:
-                (ax, ay), (bx, by) = out[-2], out[-1]
-                if (bx - ax) * (q[1] - ay) - (by - ay) * (q[0] - ax) > 0.0:  # strict left turn
-                    break
-                out.pop()
-            out.append(q)
-        return out
-
-    return np.array(half(pts)[:-1] + half(reversed(pts))[:-1], dtype=float)
-
-
-def _lowest_in_component(adjacent: NDArray[np.bool_]) -> NDArray[np.intp]:
-    """For each node of a symmetric adjacency (diagonal set), the lowest node index in its component."""
-    c = len(adjacent)
-    if c <= _DENSE_CLOSURE_MAX:
-        reach = adjacent.astype(np.float32)
-        while True:  # each squaring doubles the path length covered: ⌈log2 c⌉ rounds at most
-            wider = (reach @ reach > 0).astype(np.float32)
-            if np.array_equal(wider, reach):
-                return np.argmax(reach, axis=1)
-            reach = wider
-    _, comp = connected_components(csr_matrix(adjacent), directed=False)
-    lowest = np.full(comp.max() + 1, c, dtype=np.intp)
-    np.minimum.at(lowest, comp, np.arange(c))
-    return lowest[comp]
