@@ -6,7 +6,8 @@ predictions, after the multi-profile speed planner the paper cites (MPQP, Añon 
 `Controller` tracks path and profile: a speed PID with the profile's acceleration as feedforward,
 and pure pursuit at the centre of mass for the steering. Pure: no transport, no files.
 
-The pieces: `profile.py` (profiles and passes), `conflicts.py` (dynamic obstacles), `speed.py`
+The pieces: `profile.py` (profiles and passes), `conflicts.py` (dynamic obstacles), `stops.py` (the first static
+obstacle on the path, a blocked path's stop), `keep_out.py` (the path held out of a car's band), `speed.py`
 (`plan_speed`, `SpeedPlanner`), `control.py` (`Controller`); this module is their one import point.
 """
 
@@ -25,11 +26,9 @@ from services.tracker.profile import (
 )
 from services.tracker.speed import (
     SpeedPlanner,
-    StaticHit,
-    first_static_hit,
     plan_speed,
-    stop_point,
 )
+from services.tracker.stops import StaticHit, first_static_hit, stop_point
 
 __all__ = [
     "Control",

@@ -28,7 +28,8 @@ from services.tracker.config import TrackerConfig
 from services.tracker.conflicts import _Conflicts, _Mover
 from services.tracker.control import project
 from services.tracker.profile import SpeedProfile, _Candidate, _profile, _sample, _Track
-from services.tracker.speed import first_static_hit, plan_speed
+from services.tracker.speed import plan_speed
+from services.tracker.stops import first_static_hit
 
 _LEAVE_TRIES = 8  # clear knots past the bands tried for a way out that meets no mover [-]
 

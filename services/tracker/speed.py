@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
-from common.geometry import box_corners, convex_overlaps
-from common.model import EgoState, FrenetObstacle, ObstacleKind, Path, PathResult, PathStatus
+from common.model import EgoState, FrenetObstacle, Path, PathStatus
 from common.scenario import Vehicle
 from services.tracker.config import TrackerConfig
 from services.tracker.conflicts import (
@@ -18,6 +17,7 @@ from services.tracker.conflicts import (
     _Mover,
 )
 from services.tracker.control import project
+from services.tracker.keep_out import keep_out
 from services.tracker.profile import (
     SpeedDecision,
     SpeedProfile,
@@ -29,61 +29,7 @@ from services.tracker.profile import (
     _Timeline,
     _Track,
 )
-
-
-# -- static obstacles ------------------------------------------------------------------------
-@dataclass(frozen=True)
-class StaticHit:
-    """Where the ego, driven along the path, would first touch a static obstacle."""
-
-    s: float  # the ego's s there [m]
-    obstacle_id: str
-
-
-def first_static_hit(
-    path: Path, track: _Track, obstacles: Sequence[FrenetObstacle], length: float, width: float, margin: float
-) -> StaticHit | None:
-    """First knot ahead of the ego where its footprint, grown by `margin` on every side and posed at
-    the knot (s_k, d_k, φ_k), overlaps an obstacle's perceived footprint; None when the path clears them.
-
-    The last safety net behind a wrong decision or a path through an obstacle: the check is in the
-    Frenet frame the path and footprints share. Knots are ≤ Δs apart, far less than the ego's
-    length, so footprints at consecutive knots cover the swept area. A knot whose centre is
-    farther from an obstacle's than the two bounding radii is skipped before the overlap test.
-    """
-    k = np.arange(track.k0, len(track.s))
-    if k.size == 0 or not obstacles:
-        return None
-    s, d = track.s[k], np.asarray(path.d, dtype=float)[k]
-    shapes = [np.asarray(o.footprint if o.footprint is not None and len(o.footprint) else o.outline, dtype=float)
-              for o in obstacles]
-    centres = np.array([sh.mean(axis=0) for sh in shapes])
-    radii = np.array([float(np.hypot(*(sh - c).T).max()) for sh, c in zip(shapes, centres)])
-    reach = 0.5 * math.hypot(length, width) + math.sqrt(2.0) * margin
-    near = np.hypot(s[:, None] - centres[None, :, 0], d[:, None] - centres[None, :, 1]) <= reach + radii[None, :]
-    if not near.any():
-        return None
-    boxes = box_corners(s, d, np.asarray(path.phi, dtype=float)[k], length + 2.0 * margin, width + 2.0 * margin)
-    best: tuple[float, int] | None = None
-    # one overlap batch per outline size: the (knot, obstacle) pairs that passed the prefilter
-    for size in {len(sh) for sh in shapes}:
-        knot, ob = np.nonzero(near & np.array([len(sh) == size for sh in shapes])[None, :])
-        if knot.size == 0:
-            continue
-        hit = convex_overlaps(boxes[knot], np.array([shapes[i] for i in ob]))
-        if hit.any():
-            first = int(np.argmax(hit))  # pairs come knot by knot, so the first hit is the nearest knot
-            if best is None or s[knot[first]] < best[0]:
-                best = (float(s[knot[first]]), int(ob[first]))
-    return None if best is None else StaticHit(s=best[0], obstacle_id=obstacles[best[1]].id)
-
-
-def stop_point(result: PathResult, corridor_stop_s: float | None) -> float | None:
-    """Where the path must end [m]: the corridor's first blocked knot or, for a BLOCKED result, the
-    PO's stop_s, whichever comes first; None when neither closes the path."""
-    stops = [v for v in (corridor_stop_s, result.stop_s if result.status is PathStatus.BLOCKED else None)
-             if v is not None]
-    return min(stops) if stops else None
+from services.tracker.stops import first_static_hit
 
 
 def _cost(tl: _Timeline, cruise: float, config: TrackerConfig) -> float:
@@ -162,7 +108,7 @@ def plan_speed(
     Keep-out: a yield to a car that keeps to one side of the path (`_Conflicts.side_bounds`: one coming up
     the next lane) by a stop that the ego cannot make before the path enters that car's band (a swerve round
     a parked car into its lane) is made in the ego's lane instead: the profile is planned again on
-    the path held out of the band (`_held_out`), which `held_path` carries for the controller to follow,
+    the path held out of the band (`keep_out.held_out`), which `held_path` carries for the controller to follow,
     and its static check stops the ego short of what the swerve went round. Taken only when the ego can
     still stop at max_decel before that. `keeping_out`, the car held out of last cycle (`held_for`), is held
     out again while it has still to come alongside the ego, whatever the decision: a yield that turns into
@@ -171,7 +117,7 @@ def plan_speed(
     config = config or TrackerConfig()
     profile = _plan_on(path, status, ego, ego_s, cruise_speed, vehicle, stop_s, dynamic, config, yielding_to, passing,
                        stop_lines, static, pace, fallback_rest)
-    held = _keep_out(path, profile, ego, ego_s, vehicle, dynamic, static, config, yielding_to, passing, keeping_out)
+    held = keep_out(path, profile, ego, ego_s, vehicle, dynamic, static, config, yielding_to, passing, keeping_out)
     if held is None:
         return profile
     path_held, car = held
@@ -182,65 +128,6 @@ def plan_speed(
                         stop_line=profile.stop_line if profile.obstacle_id == car else None)
     return replace(again, held_path=path_held, held_for=car)
 
-
-def _keep_out(path: Path, profile: SpeedProfile, ego: EgoState, ego_s: float, vehicle: Vehicle,
-              dynamic: Sequence[FrenetObstacle], static: Sequence[FrenetObstacle], config: TrackerConfig,
-              yielding_to: frozenset[str], passing: frozenset[str],
-              keeping_out: str | None) -> tuple[Path, str] | None:
-    """The path held out of a car's band, and that car's id: the car a YIELD profile yields to, when the
-    profile is the earliest stop taken for want of one that clears the car (`SpeedProfile.clear`) and it comes
-    to rest only past where the path enters that band, or `keeping_out` while it has still to come alongside;
-    only while a stop at max_decel short of the static obstacles on the held path is still possible. Else
-    None (see `plan_speed`)."""
-    # a yield that clears the car by the conflict checks may rest inside its band (the car is far off,
-    # `band_start`); one without a stop lets it by while slowing: the path as planned, either way
-    earliest = profile.decision is SpeedDecision.YIELD and not profile.clear and profile.stop_s is not None
-    yielded = profile.obstacle_id if earliest else None
-    if keeping_out is None and yielded is None:
-        return None  # most cycles: nothing to hold, nothing built
-    cars = {o.id: _Mover.of(o, config) for o in dynamic  # a pedestrian keeps to no lane
-            if o.kind is ObstacleKind.VEHICLE and o.id in (keeping_out, yielded)}
-    track = _Track.of(path, ego_s)
-    checks = _Conflicts(path=path, track=track, movers=(), tau=np.zeros(1), ego_half_length=0.5 * vehicle.length,
-                        ego_half_width=0.5 * vehicle.width, config=config, passing=passing, yielding=yielding_to,
-                        ego_offset=project(path, ego.x, ego.y).offset)
-    if keeping_out in cars and checks.comes_alongside(cars[keeping_out]):
-        car = keeping_out
-    elif yielded in cars:
-        car = yielded
-    else:
-        return None
-    bounds = checks.side_bounds(cars[car])
-    if bounds is None:
-        return None
-    d = np.asarray(path.d, dtype=float)[track.k0 :]
-    outside = np.flatnonzero((d < bounds[0]) | (d > bounds[1]))
-    if outside.size == 0:
-        return None  # the path stays out of the band
-    if car != keeping_out and profile.stop_s is not None and profile.stop_s < float(track.s[track.k0 + outside[0]]):
-        return None  # the earliest stop rests before the band
-    held = _held_out(path, *bounds)
-    hit = first_static_hit(held, _Track.of(held, ego_s), static, vehicle.length, vehicle.width, config.static_margin)
-    if hit is not None and max(float(ego.speed), 0.0) ** 2 / (2.0 * vehicle.max_decel) > hit.s - ego_s:
-        return None  # too late to stop short of what the swerve goes round: the swerve it is
-    return held, car
-
-
-def _held_out(path: Path, d_lo: float, d_hi: float) -> Path:
-    """`path` with d clipped to [d_lo, d_hi] [m]: the clipped knots move along the reference's normal
-    (θ_ref = yaw − φ) and run parallel to the reference there (φ = 0); κ from the new heading along the arc
-    at and next to them."""
-    d = np.asarray(path.d, dtype=float)
-    held = np.clip(d, d_lo, d_hi)
-    moved = held != d
-    theta_ref = np.asarray(path.yaw, dtype=float) - np.asarray(path.phi, dtype=float)
-    x = np.asarray(path.x, dtype=float) - (held - d) * np.sin(theta_ref)
-    y = np.asarray(path.y, dtype=float) + (held - d) * np.cos(theta_ref)
-    yaw = np.where(moved, theta_ref, path.yaw)
-    arc = np.r_[0.0, np.cumsum(np.maximum(np.hypot(np.diff(x), np.diff(y)), 1e-9))]
-    near = moved | np.r_[moved[1:], False] | np.r_[False, moved[:-1]]
-    kappa = np.where(near, np.gradient(np.unwrap(yaw), arc), path.kappa)
-    return replace(path, d=held, phi=np.where(moved, 0.0, path.phi), x=x, y=y, yaw=yaw, kappa=kappa)
 
 
 def _plan_on(
