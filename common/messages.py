@@ -17,6 +17,7 @@ from pydantic import Field, model_validator
 
 from common import topics
 from common.codec import FloatArray, IndexArray, PointArray, TrajectoryArray, WireModel
+from common.fields import Acceleration, Metres, MetresPerSecond, Radians
 from common.frenet import ReferencePath as FrenetPath
 from common.model import (
     Corridor,
@@ -38,6 +39,7 @@ from common.scenario import Scenario, Vehicle
 
 Count = Annotated[int, Field(ge=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+SteeringAngle = Annotated[float, Field(description="steering angle δ [rad]")]  # the ego state's, a command's
 
 
 class Header(WireModel):
@@ -153,34 +155,39 @@ class ReferencePathMsg(WireModel):
         return FrenetPath(self.waypoints)
 
 
-class EgoStateMsg(WireModel):
-    """`common.model.EgoState`: map frame, centre of mass."""
+class EgoStateFields(WireModel):
+    """`common.model.EgoState`'s fields (map frame, centre of mass): the ego state as EgoStateMsg and VehicleStateMsg
+    carry it."""
 
-    x: float = Field(description="[m]")
-    y: float = Field(description="[m]")
-    yaw: float = Field(description="[rad]")
-    speed: float = Field(description="[m/s]")
-    steer: float = Field(description="steering angle δ [rad]")
-    accel: float = Field(description="[m/s²]")
+    x: Metres
+    y: Metres
+    yaw: Radians
+    speed: MetresPerSecond
+    steer: SteeringAngle
+    accel: Acceleration
     stamp: float = Field(description="state time on the bridge's clock (simulated in sim) [s]")
+
+    def to_ego(self) -> EgoState:
+        return EgoState(**{k: getattr(self, k) for k in EgoStateFields.model_fields})
+
+
+class EgoStateMsg(EgoStateFields):
+    """`common.model.EgoState`: map frame, centre of mass."""
 
     @classmethod
     def from_ego(cls, ego: EgoState) -> Self:
         return cls(**{k: float(getattr(ego, k)) for k in cls.model_fields})
 
-    def to_ego(self) -> EgoState:
-        return EgoState(**self.model_dump())
 
+class _WithHeader(WireModel):
+    """A message published on a key: its Header the first field."""
 
-class VehicleStateMsg(WireModel):
     header: Header
-    x: float = Field(description="[m]")
-    y: float = Field(description="[m]")
-    yaw: float = Field(description="[rad]")
-    speed: float = Field(description="[m/s]")
-    steer: float = Field(description="steering angle δ [rad]")
-    accel: float = Field(description="[m/s²]")
-    stamp: float = Field(description="state time on the bridge's clock (simulated in sim) [s]")
+
+
+# the header first on the wire, then the ego state's fields: pydantic lays out the bases' fields from the last base on
+# (no docstring: a model's docstring is its JSON schema's description, which every log records)
+class VehicleStateMsg(EgoStateFields, _WithHeader):
     vehicle: VehicleParams
     step: Count | None = Field(None, description="control step of the sim clock this state opens: the tracker "
                                "answers it with one Command (CommandMsg.step); None under the wall clock, and for "
@@ -198,11 +205,6 @@ class VehicleStateMsg(WireModel):
         return cls(header=header, vehicle=params, step=step, frame=frame, pace=pace,
                    **EgoStateMsg.from_ego(ego).model_dump())
 
-    def to_ego(self) -> EgoState:
-        return EgoState(
-            x=self.x, y=self.y, yaw=self.yaw, speed=self.speed, steer=self.steer, accel=self.accel, stamp=self.stamp
-        )
-
 
 # -- perception ------------------------------------------------------------------------
 class PerceivedObjectMsg(WireModel):
@@ -210,8 +212,8 @@ class PerceivedObjectMsg(WireModel):
     kind: Literal["vehicle", "pedestrian"]
     x: float = Field(description="centre [m]")
     y: float = Field(description="centre [m]")
-    yaw: float = Field(description="[rad]")
-    speed: float = Field(description="[m/s]")
+    yaw: Radians
+    speed: MetresPerSecond
     length: float = Field(gt=0, description="[m]")
     width: float = Field(gt=0, description="[m]")
     future: TrajectoryArray | None = Field(None, description="its recorded future (`--prediction recorded`): rows "
@@ -274,10 +276,10 @@ class FrenetObstacleMsg(WireModel):
     id: str = Field(min_length=1)
     kind: Literal["vehicle", "pedestrian", "pedestrian_cluster"]
     members: list[str] = Field(description="ids of the perceived objects it covers")
-    s: float = Field(description="[m]")
-    d: float = Field(description="[m]")
+    s: Metres
+    d: Metres
     heading: float = Field(description="relative to the path tangent [rad]")
-    speed: float = Field(description="[m/s]")
+    speed: MetresPerSecond
     vs: float = Field(description="ṡ [m/s]")
     vd: float = Field(description="ḋ [m/s]")
     outline: PointArray = Field(description="safety-augmented outline, [s, d] vertices [m]")
@@ -336,10 +338,10 @@ class FrenetObstacleMsg(WireModel):
 class FrenetEgoMsg(WireModel):
     """Ego in the Frenet frame (`EgoFrenet`) plus its map pose at the same instant."""
 
-    s: float = Field(description="[m]")
-    d: float = Field(description="[m]")
+    s: Metres
+    d: Metres
     phi: float = Field(description="heading relative to the path tangent φ [rad]")
-    speed: float = Field(description="[m/s]")
+    speed: MetresPerSecond
     x: float = Field(description="map [m]")
     y: float = Field(description="map [m]")
     yaw: float = Field(description="map [rad]")
@@ -598,7 +600,7 @@ class CommandMsg(WireModel):
     header: Header
     speed: float = Field(description="target speed [m/s]")
     accel: float = Field(description="acceleration [m/s²]")
-    steer: float = Field(description="steering angle δ [rad]")
+    steer: SteeringAngle
     stop: bool = Field(description="stop now (blocked corridor, stale inputs, fault)")
     reason: str = Field(description="why, for logs; empty when driving normally")
     path_cycle: Count | None = Field(description="cycle of the local path followed, None before the first")

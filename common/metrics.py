@@ -14,6 +14,7 @@ from typing import Any, Literal, Self
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from common.fields import Acceleration, Jerk
 from common.frenet import ReferencePath, wrap_angle
 from common.geometry import box_corners, convex_distances, convex_overlaps
 from common.model import Partition, Side
@@ -54,25 +55,29 @@ class RunLog:
         self.cycle_sample.append(cycle_sample)
 
 
-class Metrics(BaseModel):
+class ReportModel(BaseModel):
+    """A block of a run report: a field it does not name is refused."""
+
     model_config = ConfigDict(extra="forbid")
+
+
+class Metrics(ReportModel):
     max_delta_yaw: float = Field(description="largest |Δyaw| between consecutive cycle samples [rad]")
     avg_delta_yaw: float = Field(description="mean |Δyaw| between consecutive cycle samples [rad]")
     avg_path_deviation: float = Field(description="mean |d| of the ego reference point [m]")
     min_obstacle_distance: float = Field(description="smallest footprint distance to a vehicle [m]")
     avg_obstacle_distance: float = Field(description="mean footprint distance to the nearest vehicle [m]")
-    acc_min: float = Field(description="[m/s²]")
-    acc_max: float = Field(description="[m/s²]")
-    jerk_min: float = Field(description="[m/s³]")
-    jerk_max: float = Field(description="[m/s³]")
+    acc_min: Acceleration
+    acc_max: Acceleration
+    jerk_min: Jerk
+    jerk_max: Jerk
     ang_acc_max: float = Field(description="largest |yaw acceleration| [rad/s²]")
     ang_jerk_max: float = Field(description="largest |yaw jerk| [rad/s³]")
 
 
-class PlanTimes(BaseModel):
+class PlanTimes(ReportModel):
     """How long a drive's planning cycles took (wall clock)."""
 
-    model_config = ConfigDict(extra="forbid")
     cycles: int = Field(description="planning cycles run [-]")
     plan_ms_p50: float = Field(description="median wall time of one planning cycle [ms]")
     plan_ms_max: float = Field(description="largest wall time of one planning cycle [ms]")
@@ -100,10 +105,9 @@ class ServiceStats(BaseModel):
     rejected: int
 
 
-class CommonRoadVerdict(BaseModel):
+class CommonRoadVerdict(ReportModel):
     """CommonRoad's own checker on the run's solution file (`fcp sim --solution`)."""
 
-    model_config = ConfigDict(extra="forbid")
     solution: str = Field(description="the solution file written")
     valid: bool = Field(description="commonroad_dc valid_solution: goal, start, no collision, on the road, feasible")
     goal_reached: bool = Field(description="the planning problem's goal reached (position, time, speed, orientation)")
@@ -116,10 +120,9 @@ class CommonRoadVerdict(BaseModel):
     message: str = Field(description="the first check that failed, empty when valid")
 
 
-class CollisionEvent(BaseModel):
+class CollisionEvent(ReportModel):
     """The first recorded sample at which the ego's footprint touches another road user's."""
 
-    model_config = ConfigDict(extra="forbid")
     t: float = Field(description="time since the run's first sample [s]")
     obstacle: str = Field(description="the obstacle's id")
     kind: str = Field(description="the obstacle's kind (vehicle, pedestrian, static, ...)")
@@ -132,8 +135,7 @@ class CollisionEvent(BaseModel):
                 f"d={self.d:+.2f} m, {self.speed:.2f} m/s")
 
 
-class RunReport(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class RunReport(ReportModel):
     scenario: str
     planner: str
     passed: bool
@@ -163,10 +165,9 @@ class RunReport(BaseModel):
                                                          "given futures, `--prediction`); null: not known")
 
 
-class ProblemSetReport(BaseModel):
+class ProblemSetReport(ReportModel):
     """A CommonRoad file with several planning problems driven (`fcp sim`): each problem's drive, one solution."""
 
-    model_config = ConfigDict(extra="forbid")
     scenario: str
     passed: bool = Field(description="every drive passed")
     planning_problems: dict[str, RunReport] = Field(description="each planning problem's drive, by its id")

@@ -24,12 +24,9 @@ class ObjectKind(StrEnum):
 
 
 @dataclass(frozen=True)
-class PerceivedObject:
-    """One perceived road user in the map frame; (x, y) is its centre [m].
-
-    `future`: where it will be, (k, 3) rows (τ [s] after the frame, x, y [m] of the centre) — an oracle's
-    prediction, the recorded future of a CommonRoad obstacle (`--prediction recorded`), which the Data Processor
-    then predicts with; None: none (it predicts at constant velocity). Not compared: an array has no truth value."""
+class RoadUser:
+    """A road user's box in the map frame: centre (x, y) [m], yaw [rad], speed along yaw [m/s], length and width [m].
+    As perceived (`PerceivedObject`) or as the simulated world has it (its true obstacles)."""
 
     id: str
     kind: ObjectKind
@@ -39,6 +36,16 @@ class PerceivedObject:
     speed: float
     length: float
     width: float
+
+
+@dataclass(frozen=True)
+class PerceivedObject(RoadUser):
+    """One perceived road user in the map frame; (x, y) is its centre [m].
+
+    `future`: where it will be, (k, 3) rows (τ [s] after the frame, x, y [m] of the centre) — an oracle's
+    prediction, the recorded future of a CommonRoad obstacle (`--prediction recorded`), which the Data Processor
+    then predicts with; None: none (it predicts at constant velocity). Not compared: an array has no truth value."""
+
     future: Array | None = field(default=None, compare=False)
 
 

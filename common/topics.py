@@ -21,16 +21,21 @@ _CHUNK = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._:\-]*")
 
 
 class Channel(StrEnum):
-    """The per-vehicle data channels, as their path below `fcp/<v>/`."""
+    """The per-vehicle data channels, as their path below `fcp/<v>/`: the message each carries (the table
+    `messages.CHANNEL_MESSAGES`), who publishes it → who listens."""
 
-    REFERENCE = "route/reference"
-    VEHICLE_STATE = "vehicle/state"
-    OBJECTS = "perception/objects"
-    FRENET_OBSTACLES = "frenet/obstacles"
-    PARTITION = "decision/partition"
-    CORRIDOR = "corridor"
-    LOCAL_PATH = "path/local"
-    COMMAND = "control/command"
+    REFERENCE = "route/reference"  # ReferencePath, bridge → all (also answered as a queryable)
+    VEHICLE_STATE = "vehicle/state"  # VehicleState, bridge → all
+    OBJECTS = "perception/objects"  # ObjectList, bridge → perception_proc
+    FRENET_OBSTACLES = "frenet/obstacles"  # FrenetObstacles, perception_proc → decision, optimizer, tracker
+    PARTITION = "decision/partition"  # Partition, decision → bounds
+    CORRIDOR = "corridor"  # Corridor, bounds → optimizer
+    LOCAL_PATH = "path/local"  # LocalPath, optimizer → tracker
+    COMMAND = "control/command"  # Command, tracker → bridge
+
+    def key(self, v: str = DEFAULT_NAMESPACE) -> str:
+        """The channel's key in namespace `v`."""
+        return channel(v, self)
 
 
 def chunk(name: str, what: str = "name") -> str:
@@ -55,44 +60,15 @@ def channel(v: str, ch: Channel) -> str:
     return f"{_ns(v)}/{ch.value}"
 
 
-def reference(v: str = DEFAULT_NAMESPACE) -> str:
-    """ReferencePath, bridge → all (also answered as a queryable)."""
-    return channel(v, Channel.REFERENCE)
-
-
-def vehicle_state(v: str = DEFAULT_NAMESPACE) -> str:
-    """VehicleState, bridge → all."""
-    return channel(v, Channel.VEHICLE_STATE)
-
-
-def objects(v: str = DEFAULT_NAMESPACE) -> str:
-    """ObjectList, bridge → perception_proc."""
-    return channel(v, Channel.OBJECTS)
-
-
-def frenet_obstacles(v: str = DEFAULT_NAMESPACE) -> str:
-    """FrenetObstacles, perception_proc → decision, optimizer, tracker."""
-    return channel(v, Channel.FRENET_OBSTACLES)
-
-
-def partition(v: str = DEFAULT_NAMESPACE) -> str:
-    """Partition, decision → bounds."""
-    return channel(v, Channel.PARTITION)
-
-
-def corridor(v: str = DEFAULT_NAMESPACE) -> str:
-    """Corridor, bounds → optimizer."""
-    return channel(v, Channel.CORRIDOR)
-
-
-def local_path(v: str = DEFAULT_NAMESPACE) -> str:
-    """LocalPath, optimizer → tracker."""
-    return channel(v, Channel.LOCAL_PATH)
-
-
-def command(v: str = DEFAULT_NAMESPACE) -> str:
-    """Command, tracker → bridge."""
-    return channel(v, Channel.COMMAND)
+# The key of each data channel, by the channel's name: `topics.corridor(v)` is `Channel.CORRIDOR.key(v)`.
+reference = Channel.REFERENCE.key
+vehicle_state = Channel.VEHICLE_STATE.key
+objects = Channel.OBJECTS.key
+frenet_obstacles = Channel.FRENET_OBSTACLES.key
+partition = Channel.PARTITION.key
+corridor = Channel.CORRIDOR.key
+local_path = Channel.LOCAL_PATH.key
+command = Channel.COMMAND.key
 
 
 def diag(v: str, service: str) -> str:

@@ -17,7 +17,7 @@ import numpy as np
 
 from common.frenet import ReferencePath, wrap_angle
 from common.geometry import box_corners
-from common.model import Array, EgoState, ObjectKind, PerceivedObject
+from common.model import Array, EgoState, ObjectKind, PerceivedObject, RoadUser
 from common.scenario import Obstacle, Scenario, Trajectory, Vehicle
 from services.vehicle_bridge.config import SimConfig
 
@@ -107,17 +107,9 @@ class MotionKind(StrEnum):
 
 
 @dataclass(frozen=True)
-class TrueObstacle:
+class TrueObstacle(RoadUser):
     """An obstacle's true state in the map frame (no perception noise); speed along yaw [m/s]."""
 
-    id: str
-    kind: ObjectKind
-    x: float
-    y: float
-    yaw: float
-    speed: float
-    length: float
-    width: float
     motion: MotionKind
 
     @cached_property

@@ -11,15 +11,6 @@ from services.vehicle_bridge.config import MushrConfig
 from services.vehicle_bridge.profiles import VehicleProfile
 
 
-class DriveReason(StrEnum):
-    DRIVE = "drive"  # following the tracker
-    STOP = "stop"  # the tracker commands a stop
-    NO_COMMAND = "no command"
-    STALE_COMMAND = "stale command"  # the tracker went quiet (it also stops on a stale path)
-    LOST_POSE = "lost pose"
-    SHUTDOWN = "shutdown"
-
-
 @dataclass(frozen=True)
 class Setpoint:
     """What the tracker asked: target speed [m/s], acceleration [m/s²], steering angle [rad], stop."""
@@ -28,6 +19,17 @@ class Setpoint:
     accel: float
     steer: float
     stop: bool
+
+
+class DriveReason(StrEnum):
+    """Why a drive has the speed it has (`Drive.reason`)."""
+
+    DRIVE = "drive"  # following the tracker
+    STOP = "stop"  # the tracker commands a stop
+    NO_COMMAND = "no command"
+    STALE_COMMAND = "stale command"  # the tracker went quiet (it also stops on a stale path)
+    LOST_POSE = "lost pose"
+    SHUTDOWN = "shutdown"
 
 
 @dataclass(frozen=True)
@@ -68,12 +70,10 @@ class DriveGovernor:
         elif command_age > cfg.command_timeout:
             reason = DriveReason.STALE_COMMAND
         if setpoint is None or reason is not DriveReason.DRIVE:
-            self.speed = 0.0
-            return Drive(0.0, self.steer, 0.0, reason)
+            return self._zero_speed(reason)
         self.steer = float(np.clip(setpoint.steer, -veh.max_steer, veh.max_steer))
         if setpoint.stop:
-            self.speed = 0.0
-            return Drive(0.0, self.steer, 0.0, DriveReason.STOP)
+            return self._zero_speed(DriveReason.STOP)
         accel = float(np.clip(setpoint.accel, -veh.max_decel, veh.max_accel))
         lead = max(veh.max_accel, veh.max_decel) * cfg.speed_lead
         v = min(max(self.speed + accel * min(max(dt, 0.0), cfg.speed_lead), speed - lead), speed + lead)
@@ -81,6 +81,10 @@ class DriveGovernor:
         return Drive(self.speed, self.steer, abs(accel), DriveReason.DRIVE)
 
     def shutdown(self) -> Drive:
+        return self._zero_speed(DriveReason.SHUTDOWN)
+
+    def _zero_speed(self, reason: DriveReason) -> Drive:
+        """A drive at zero speed, the steering held, for `reason`; the setpoint restarts from the car's speed."""
         self.speed = 0.0
-        return Drive(0.0, self.steer, 0.0, DriveReason.SHUTDOWN)
+        return Drive(0.0, self.steer, 0.0, reason)
 
