@@ -21,7 +21,7 @@ class UsageError(ValueError):
 def scenario_arg(path: str | Path, planning_problem: int | None = None) -> Scenario:
     """The scenario file, validated; its legal-but-unusual values as one warning line each on stderr.
 
-    A `.xml` file is a CommonRoad scenario, converted (`common/commonroad.py`, the `[commonroad]` extra): its
+    A `.xml` file is a CommonRoad scenario, converted (`common/commonroad/`, the `[commonroad]` extra): its
     planning problem `planning_problem`, else its first; what the conversion could not represent is one warning
     line each as well."""
     (scenario,) = scenarios_arg(path, planning_problem, every=False)

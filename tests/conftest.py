@@ -101,6 +101,12 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.fixture
+def free_endpoint() -> str:
+    """`tcp/127.0.0.1:<port>` on a port free when asked: the endpoint of a run that opens its own router."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
 @pytest.fixture(scope="session")
 def zenoh_endpoint() -> Iterator[str]:
     """`tcp/127.0.0.1:<port>` of a router-mode session held for the whole test session."""

@@ -49,6 +49,7 @@ BOUNDS = "tests/services/bounds/test_core.py::"
 PROPERTY = BOUNDS + "test_vectorised_pass_matches_sequential_reference"
 FRENET = "tests/common/test_frenet.py::"
 TRACKER = "tests/services/tracker/test_core.py::"
+STOPS = "tests/services/tracker/test_stops.py::"
 METRICS = "tests/common/test_metrics.py::"
 REGION = METRICS + "test_a_goal_region_is_reached_only_inside_its_s_range_time_window_and_speed_interval"
 PAIR_AXES = _edit("np.vstack([_axes(a), _axes(b), between", "np.vstack([_axes(a), between")
@@ -110,10 +111,10 @@ MUTANTS = (
            (_edit("stops = [] if stop_s is None else [stop_s - config.stop_margin]",
                   "stops = [] if stop_s is None else [stop_s + config.stop_margin]"),),
            (TRACKER + "test_stops_before_a_blocked_corridor_with_margin",
-            TRACKER + "test_a_blocked_result_stops_before_its_stop_s")),
+            STOPS + "test_a_blocked_result_stops_before_its_stop_s")),
     Mutant("tracker-static-stop-no-margin", "the ego rests at the first knot touching a static obstacle",
            "services/tracker/speed.py", (_edit("stops.append(hit.s - config.stop_margin)", "stops.append(hit.s)"),),
-           (TRACKER + "test_a_path_through_a_static_obstacle_stops_short_of_it",)),
+           (STOPS + "test_a_path_through_a_static_obstacle_stops_short_of_it",)),
     Mutant("tracker-stop-knot-after", "a stop snaps to the knot after the stop point instead of the one before",
            "services/tracker/profile.py",
            (_edit('k = int(np.searchsorted(track.s, s_stop, side="right")) - 1',

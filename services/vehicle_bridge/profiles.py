@@ -17,7 +17,7 @@ MuSHR (prl-mushr, the 1/10-scale car of the paper's hardware run). Values and wh
 - poses: MuSHR's `base_link` (what the particle filter's inferred_pose and the sim's car_pose
   give) sits on the rear axle; the planner's reference point is the centre of mass, ℓr ahead.
 
-`scenarios/mushr_track.json` uses exactly this vehicle (tests/services/vehicle_bridge/test_mushr.py).
+`scenarios/mushr_track.json` uses exactly this vehicle (tests/services/vehicle_bridge/test_profiles.py).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("commonroad")
 pytest.importorskip("commonroad_dc")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "common"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "common" / "commonroad"))
 from commonroad_helpers import write_scenario
 
 from bench import commonroad as bench_cr

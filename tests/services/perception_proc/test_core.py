@@ -1,9 +1,9 @@
-"""Data Processor core: Frenet boxes, pedestrian clusters and hulls, static/dynamic split, predictions."""
+"""Data Processor core: Frenet boxes, pedestrian clusters and hulls, static/dynamic split, range and count limits."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,87 +11,29 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
-from scipy.spatial import ConvexHull, QhullError
 from sklearn.cluster import DBSCAN
 
 from common.frenet import ReferencePath
-from common.model import EgoState, FrenetObstacle, FrenetScene, ObjectKind, ObstacleKind, PerceivedObject, RoadLimits
+from common.model import EgoState, ObjectKind, ObstacleKind, PerceivedObject
 from common.scenario import load_scenario
 from services.perception_proc.config import PerceptionConfig
-from services.perception_proc.core import convex_hull, dbscan_labels, process
 
-SCENARIOS = Path(__file__).parents[3] / "scenarios"
-STRAIGHT = ReferencePath([[0.0, 0.0], [300.0, 0.0]])  # s = x, d = y
-CURVED_SCENARIO = load_scenario(SCENARIOS / "curved_road.json")
-CURVED = ReferencePath(CURVED_SCENARIO.reference_path.waypoints)
-ROAD = RoadLimits(right=-2.5, left=5.25)
-EGO = EgoState(x=0.0, y=0.0, yaw=0.0, speed=5.0)
-DEFAULTS = PerceptionConfig()
-# Box-geometry tests use a 3 m longitudinal buffer so lengths and widths are told apart.
-CFG = PerceptionConfig(longitudinal_buffer=3.0, prediction_horizon=6.0)
-
-
-def obj(
-    oid: str,
-    s: float,
-    d: float,
-    *,
-    heading: float = 0.0,
-    speed: float = 0.0,
-    kind: ObjectKind = ObjectKind.VEHICLE,
-    length: float | None = None,
-    width: float | None = None,
-    ref: ReferencePath = STRAIGHT,
-) -> PerceivedObject:
-    """An object placed in Frenet (heading relative to the tangent), given to the DP in the map frame."""
-    x, y = ref.to_cartesian(s, d)
-    vehicle = kind == ObjectKind.VEHICLE
-    return PerceivedObject(
-        id=oid,
-        kind=kind,
-        x=float(x),
-        y=float(y),
-        yaw=float(ref.map_yaw(heading, s)),
-        speed=speed,
-        length=(4.5 if vehicle else 0.5) if length is None else length,
-        width=(1.8 if vehicle else 0.5) if width is None else width,
-    )
-
-
-def ped(oid: str, s: float, d: float, **kw) -> PerceivedObject:
-    return obj(oid, s, d, kind=ObjectKind.PEDESTRIAN, **kw)
-
-
-def run(objects, ref: ReferencePath = STRAIGHT, config: PerceptionConfig = CFG, ego: EgoState = EGO) -> FrenetScene:
-    return process(objects, ego, ref, ROAD, config)
-
-
-def by_id(scene: FrenetScene) -> dict[str, FrenetObstacle]:
-    return {o.id: o for o in scene.obstacles}
-
-
-def box_corners(o: PerceivedObject, long_buf: float = 0.0, lat_buf: float = 0.0) -> np.ndarray:
-    """Map-frame corners of an object's box, grown by the buffers [m]."""
-    a, b = 0.5 * o.length + long_buf, 0.5 * o.width + lat_buf
-    c, s = math.cos(o.yaw), math.sin(o.yaw)
-    body = np.array([[-a, -b], [a, -b], [a, b], [-a, b]])
-    return np.c_[o.x + c * body[:, 0] - s * body[:, 1], o.y + s * body[:, 0] + c * body[:, 1]]
-
-
-def inside_convex(polygon: np.ndarray, q: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Whether points q (m, 2) lie in the counter-clockwise convex polygon (n ≥ 3, 2)."""
-    edge = np.roll(polygon, -1, axis=0) - polygon
-    rel = q[:, None, :] - polygon[None, :, :]
-    cross = edge[None, :, 0] * rel[..., 1] - edge[None, :, 1] * rel[..., 0]
-    return np.all(cross >= -tol, axis=1)
-
-
-def assert_edge_points(o: FrenetObstacle, spacing: float) -> None:
-    """Points run along the closed outline, at most `spacing` apart, starting at each vertex."""
-    closed = np.vstack([o.points, o.points[:1]])
-    assert np.max(np.linalg.norm(np.diff(closed, axis=0), axis=1)) <= spacing + 1e-9
-    for corner in o.outline:
-        assert np.min(np.linalg.norm(o.points - corner, axis=1)) <= 1e-9
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scene_helpers import (
+    CFG,
+    CURVED,
+    DEFAULTS,
+    ROAD,
+    SCENARIOS,
+    STRAIGHT,
+    assert_edge_points,
+    box_corners,
+    by_id,
+    inside_convex,
+    obj,
+    ped,
+    run,
+)
 
 
 # -- configuration -----------------------------------------------------------------------
@@ -349,85 +291,7 @@ def test_every_pedestrian_footprint_lies_inside_its_obstacle(peds, curved):
             assert o.kind == ObstacleKind.PEDESTRIAN_CLUSTER and o.id == "cluster:" + "+".join(o.members)
 
 
-# -- DBSCAN and hulls against their references --------------------------------------------
-@settings(max_examples=150, deadline=None)
-@given(
-    pts=st.lists(st.tuples(st.integers(0, 20), st.integers(0, 8)), min_size=1, max_size=40),
-    scale=st.sampled_from([0.25, 0.5, 0.7]),
-    eps=st.sampled_from([0.5, 1.0, 1.5, 2.0]),
-    min_samples=st.integers(1, 5),
-)
-def test_dbscan_labels_equal_sklearn(pts, scale, eps, min_samples):
-    x = np.asarray(pts, dtype=float) * scale  # lattice: duplicates and exact-ε neighbours
-    want = DBSCAN(eps=eps, min_samples=min_samples, algorithm="kd_tree").fit(x).labels_
-    np.testing.assert_array_equal(dbscan_labels(x, eps, min_samples), want)
-
-
-@pytest.mark.parametrize(
-    "order", [[0, 1, 2, 3, 4, 5, 6, 7, 8], [8, 4, 5, 6, 7, 0, 1, 2, 3], [4, 0, 8, 1, 5, 2, 6, 3, 7]]
-)
-def test_dbscan_border_point_joins_the_first_cluster_that_reaches_it(order):
-    """ε = 1, 4 samples: X = (0.9, 0) reaches one core of each cluster but is no core itself."""
-    a = [[0.0, 0.0], [-0.5, 0.0], [-0.5, 0.3], [-0.5, -0.3]]
-    b = [[1.8, 0.0], [2.3, 0.0], [2.3, 0.3], [2.3, -0.3]]
-    x = np.array(a + b + [[0.9, 0.0]])[order]
-    labels = dbscan_labels(x, 1.0, 4)
-    np.testing.assert_array_equal(labels, DBSCAN(eps=1.0, min_samples=4).fit(x).labels_)
-    border = order.index(8)
-    assert labels[border] == 0 and set(labels) == {0, 1}
-
-
-def test_dbscan_labels_equal_sklearn_on_many_points():
-    x = np.random.default_rng(3).uniform(0.0, 40.0, (400, 2))  # past the dense-closure size
-    want = DBSCAN(eps=1.5, min_samples=3).fit(x).labels_
-    np.testing.assert_array_equal(dbscan_labels(x, 1.5, 3), want)
-
-
-def _area(polygon: np.ndarray) -> float:
-    x, y = polygon[:, 0], polygon[:, 1]
-    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
-
-
-@settings(max_examples=150, deadline=None)
-@given(pts=st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=3, max_size=80))
-def test_convex_hull_contains_all_points_and_matches_qhull_area(pts):
-    p = np.asarray(pts, dtype=float)
-    hull = convex_hull(p)
-    assert {tuple(v) for v in hull} <= {tuple(v) for v in p}
-    if len(hull) < 3:
-        assert len({tuple(v) for v in p}) <= 2 or np.linalg.matrix_rank(p - p[0], tol=1e-9) <= 1
-        return
-    assert np.all(inside_convex(hull, p, tol=1e-9))
-    try:
-        want = ConvexHull(p).volume
-    except QhullError:  # too thin for Qhull
-        want = 0.0
-    assert _area(hull) == pytest.approx(want, rel=1e-9, abs=1e-9)
-
-
-@pytest.mark.parametrize("n", [5, 20, 32, 33, 200])
-def test_convex_hull_vertices_equal_qhull_on_random_sets(n):
-    p = np.random.default_rng(n).normal(size=(n, 2))
-    assert {tuple(v) for v in convex_hull(p)} == {tuple(v) for v in p[ConvexHull(p).vertices]}
-    assert _area(convex_hull(p)) > 0
-
-
-@pytest.mark.parametrize(
-    ("points", "want"),
-    [
-        ([[1.0, 1.0]], [[1.0, 1.0]]),
-        ([[1.0, 1.0]] * 5, [[1.0, 1.0]]),
-        ([[0.0, 0.0], [2.0, 2.0], [1.0, 1.0], [3.0, 3.0]], [[0.0, 0.0], [3.0, 3.0]]),
-        ([[float(i), 0.0] for i in range(40)], [[0.0, 0.0], [39.0, 0.0]]),  # past the chain size: Qhull fails
-        ([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.5, 0.0]], [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]),
-    ],
-    ids=["one", "coincident", "collinear", "collinear_many", "duplicates_and_edge_point"],
-)
-def test_convex_hull_degenerate_sets(points, want):
-    np.testing.assert_allclose(convex_hull(np.asarray(points)), want)
-
-
-# -- static / dynamic and predictions ------------------------------------------------------
+# -- static / dynamic ------------------------------------------------------------------------
 @pytest.mark.parametrize(
     ("speed", "dynamic"), [(0.0, False), (0.49, False), (0.5, True), (7.0, True)], ids=lambda v: str(v)
 )
@@ -464,89 +328,6 @@ def test_frenet_velocity_on_the_curve_follows_the_lane():
     kappa = float(CURVED.curvature(s))
     assert kappa > 0.03
     assert o.vs == pytest.approx(5.0 / (1.0 - kappa * d), rel=1e-6) and o.vd == pytest.approx(0.0, abs=1e-9)
-
-
-def test_oncoming_car_predicted_d_on_the_knots_it_reaches():
-    car = obj("oncoming", 80.0, 3.5, heading=math.pi, speed=7.0)
-    (o,) = run([car]).dynamic
-    np.testing.assert_allclose(o.prediction[:, 0], np.arange(61) * 0.1, atol=1e-12)
-    np.testing.assert_allclose(o.prediction[:, 1], 80.0 - 7.0 * o.prediction[:, 0], atol=1e-9)
-    np.testing.assert_allclose(o.prediction[:, 2], 3.5, atol=1e-9)
-    knots = np.arange(100.0)
-    # its front (80 − 2.25 at t = 0) sweeps down to 80 − 7·6 − 2.25 = 35.75 within the horizon
-    reached = (knots >= 35.75) & (knots <= 82.25)
-    assert o.predicted_d.shape == (100,)
-    np.testing.assert_allclose(o.predicted_d[reached], 3.5, atol=1e-9)
-    assert np.all(np.isnan(o.predicted_d[~reached]))
-
-
-def test_crossing_pedestrian_predicted_d_is_where_it_stands_on_its_knots():
-    walker = ped("w", 30.0, -3.0, heading=math.pi / 2, speed=1.0)
-    (o,) = run([walker]).dynamic
-    knots = np.arange(100.0)
-    here = np.abs(knots - 30.0) <= 0.25 + 1e-9
-    np.testing.assert_allclose(o.predicted_d[here], -3.0, atol=1e-9)  # covered at t = 0
-    assert np.all(np.isnan(o.predicted_d[~here]))
-    np.testing.assert_allclose(o.prediction[-1, 1:], [30.0, 3.0], atol=1e-9)
-
-
-def test_a_recorded_future_is_the_prediction_and_its_knots_instead_of_constant_velocity():
-    # a car at 10 m/s in the left lane that changes into the ego's lane over its first 2 s, then stands at 40 m:
-    # constant velocity would keep it in its lane
-    future = np.array([[0.0, 20.0, 3.5], [2.0, 40.0, 0.0], [10.0, 40.0, 0.0]])
-    car = obj("cut-in", 20.0, 3.5, speed=10.0)
-    cv = by_id(run([car]))["cut-in"]
-    both = by_id(run([dataclasses.replace(car, future=future), obj("other", 60.0, -2.0, speed=3.0)]))
-    o, other = both["cut-in"], both["other"]
-    np.testing.assert_allclose(o.prediction[:, 0], np.arange(61) * 0.1, atol=1e-12)  # the horizon, 6 s
-    t = o.prediction[:, 0]
-    np.testing.assert_allclose(o.prediction[:, 1], np.interp(t, future[:, 0], future[:, 1]), atol=1e-9)
-    np.testing.assert_allclose(o.prediction[:, 2], np.interp(t, future[:, 0], future[:, 2]), atol=1e-9)
-    # d̂ at each knot: the d when its extent (behind 2.25 + 3 m, ahead 2.25 + 3 m) first covers the knot
-    behind, ahead = o.s - o.footprint[:, 0].min(), o.footprint[:, 0].max() - o.s
-    knots = run([car]).grid.s
-    covered = (knots[None, :] >= o.prediction[:, 1:2] - behind) & (knots[None, :] <= o.prediction[:, 1:2] + ahead)
-    expected = np.where(covered.any(axis=0), o.prediction[np.argmax(covered, axis=0), 2], np.nan)
-    np.testing.assert_allclose(o.predicted_d, expected, atol=1e-12)
-    assert np.nanmin(o.predicted_d) == pytest.approx(0.0) and np.nanmin(cv.predicted_d) == pytest.approx(3.5)
-    # the other object, without a future, keeps its constant-velocity prediction
-    np.testing.assert_array_equal(other.prediction, by_id(run([obj("other", 60.0, -2.0, speed=3.0)]))["other"].prediction)
-
-
-def test_a_recorded_future_shorter_than_the_horizon_ends_the_prediction_there():
-    future = np.array([[0.0, 30.0, 0.0], [1.5, 45.0, 0.0]])  # the obstacle leaves the scene after 1.5 s
-    (o,) = run([dataclasses.replace(obj("x", 30.0, 0.0, speed=10.0), future=future)]).dynamic
-    np.testing.assert_allclose(o.prediction[:, 0], np.arange(16) * 0.1, atol=1e-12)
-    assert o.prediction[-1, 1] == pytest.approx(45.0)
-
-
-def _brute_predicted_d(o: FrenetObstacle, knots: np.ndarray, tol: float) -> np.ndarray:
-    behind, ahead = o.s - o.footprint[:, 0].min(), o.footprint[:, 0].max() - o.s
-    t_s = o.prediction[:, 1][:, None]
-    covered = (knots[None, :] >= t_s - behind - tol) & (knots[None, :] <= t_s + ahead + tol)
-    first = np.argmax(covered, axis=0)
-    return np.where(covered.any(axis=0), o.prediction[first, 2], np.nan)
-
-
-@settings(max_examples=80, deadline=None)
-@given(
-    s=st.floats(-20.0, 140.0),
-    d=st.floats(-4.0, 6.0),
-    heading=st.floats(-math.pi, math.pi),
-    speed=st.floats(0.5, 25.0),
-    length=st.floats(0.3, 12.0),
-    dt=st.sampled_from([0.05, 0.1, 0.25]),
-)
-def test_predicted_d_matches_a_search_over_the_prediction(s, d, heading, speed, length, dt):
-    cfg = PerceptionConfig(longitudinal_buffer=3.0, prediction_dt=dt)
-    scene = run([obj("x", s, d, heading=heading, speed=speed, length=length, width=1.0)], config=cfg)
-    if not scene.dynamic:
-        return  # out of range
-    (o,) = scene.dynamic
-    knots = scene.grid.s
-    loose, tight = _brute_predicted_d(o, knots, 1e-7), _brute_predicted_d(o, knots, -1e-7)
-    clear = (np.isnan(loose) == np.isnan(tight)) & np.isclose(loose, tight, equal_nan=True)
-    np.testing.assert_allclose(o.predicted_d[clear], loose[clear], atol=1e-8)  # d grows by ḋ·dt per sample: one sample of rounding in t
 
 
 # -- range, count and order ----------------------------------------------------------------
@@ -659,34 +440,3 @@ def test_scaled_config_on_the_mushr_track():
     assert (parked.d_min, parked.d_max) == pytest.approx((-0.1 - 0.135 - 0.05, -0.1 + 0.135 + 0.05), abs=1e-6)
     assert_edge_points(parked, cfg.edge_spacing)
     assert moving.id == "moving" and scene.grid.ds == pytest.approx(0.1)
-
-
-def test_a_vehicle_along_the_lane_keeps_its_d_in_the_prediction_despite_heading_noise():
-    # 0.05 rad off the lane at 7 m/s would drift 3.5 m over 10 s; it is read as noise
-    noisy = obj("oncoming", 60.0, 3.5, heading=math.pi - 0.05, speed=7.0)
-    (o,) = run([noisy], config=CFG.model_copy(update={"prediction_horizon": 10.0})).dynamic
-    assert o.vd == 0.0
-    np.testing.assert_allclose(o.prediction[:, 2], 3.5, atol=1e-9)
-    turning = obj("turning", 60.0, 1.0, heading=0.6, speed=7.0)
-    (t,) = run([turning], config=CFG).dynamic
-    assert t.vd == pytest.approx(7.0 * math.sin(0.6), rel=1e-6)
-
-
-def test_a_lane_following_vehicle_moves_sideways_at_its_measured_rate_by_at_most_one_lane_change():
-    car = obj("car", 40.0, 3.5, heading=0.03, speed=20.0)  # a lane change's heading, within the tolerance
-    cfg = DEFAULTS.model_copy(update={"prediction_horizon": 6.0})
-    # no measured rate: one frame's heading is not trusted, the car keeps its d
-    still = by_id(process([car], EGO, STRAIGHT, ROAD, cfg))["car"]
-    assert still.vd == 0.0 and np.allclose(still.prediction[:, 2], 3.5)
-    # a measured −1 m/s: it moves over, and stops after lane_change_width
-    moving = by_id(process([car], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"car": -1.0}))["car"]
-    assert moving.vd == -1.0
-    d = moving.prediction[:, 2]
-    assert d[10] == pytest.approx(2.5) and d[-1] == pytest.approx(3.5 - cfg.lane_change_width)
-    # below lateral_speed_threshold the rate is taken as noise
-    slow = by_id(process([car], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"car": -0.3}))["car"]
-    assert slow.vd == 0.0
-    # a crossing car (heading beyond the tolerance) moves at v·sin θ, without the bound
-    crosser = obj("crosser", 40.0, 8.0, heading=-math.pi / 2, speed=2.0)
-    across = by_id(process([crosser], EGO, STRAIGHT, ROAD, cfg, lateral_rates={"crosser": -9.0}))["crosser"]
-    assert across.vd == pytest.approx(-2.0) and across.prediction[-1, 2] == pytest.approx(8.0 - 12.0)

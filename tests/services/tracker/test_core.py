@@ -3,6 +3,8 @@
 import dataclasses
 import itertools
 import math
+import os
+import sys
 
 import numpy as np
 import pytest
@@ -15,54 +17,8 @@ from services.tracker.config import TrackerConfig
 from services.tracker.core import Controller, SpeedDecision, SpeedProfile, plan_speed, project, pure_pursuit_steer
 from services.vehicle_bridge.sim import CarModel, CarState
 
-VEHICLE = Vehicle()
-CFG = TrackerConfig()
-HALF_SUM_PED = 0.5 * VEHICLE.length + 0.25  # ego + pedestrian half-lengths [m]
-
-
-def straight(n: int = 101, ds: float = 1.0, d: float = 0.0) -> Path:
-    s = ds * np.arange(n)
-    z = np.zeros(n)
-    return Path(s=s, d=z + d, phi=z, u=z[:-1], x=s.copy(), y=z + d, yaw=z.copy(), kappa=z.copy())
-
-
-def circle(radius: float = 20.0, n: int = 121, ds: float = 1.0) -> Path:
-    s = ds * np.arange(n)
-    a = s / radius
-    z = np.zeros(n)
-    return Path(
-        s=s, d=z, phi=z, u=z[:-1], x=radius * np.sin(a), y=radius - radius * np.cos(a), yaw=a,
-        kappa=np.full(n, 1.0 / radius),
-    )
-
-
-def with_kappa(path: Path, kappa) -> Path:
-    """Same geometry, other curvature values (the profile only reads κ and the knot spacing)."""
-    return Path(s=path.s, d=path.d, phi=path.phi, u=path.u, x=path.x, y=path.y, yaw=path.yaw, kappa=np.asarray(kappa))
-
-
-def mover(oid, s, d, vs, vd, length=0.5, width=0.5, kind=ObstacleKind.PEDESTRIAN, horizon=8.0) -> FrenetObstacle:
-    t = np.arange(0.0, horizon + 1e-9, 0.1)
-    box = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]]) * (0.5 * length, 0.5 * width) + (s, d)
-    return FrenetObstacle(
-        id=oid, kind=kind, members=(oid,), s=s, d=d, heading=math.atan2(vd, vs), speed=math.hypot(vs, vd),
-        vs=vs, vd=vd, outline=box, points=box, footprint=box, dynamic=True,
-        prediction=np.c_[t, s + vs * t, d + vd * t],
-    )
-
-
-def ego_at(speed: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> EgoState:
-    return EgoState(x=x, y=y, yaw=yaw, speed=speed)
-
-
-def plan(path=None, speed=5.0, ego_s=0.0, cruise=5.0, stop_s=None, dynamic=(), status=PathStatus.OPTIMAL):
-    path = path or straight()
-    return plan_speed(path, status, ego_at(speed, x=ego_s), ego_s, cruise, VEHICLE, stop_s, dynamic, CFG)
-
-
-def knot_accels(profile: SpeedProfile, path: Path, k0: int = 0) -> np.ndarray:
-    dl = np.hypot(np.diff(path.x), np.diff(path.y))
-    return ((profile.v[1:] ** 2 - profile.v[:-1] ** 2) / (2 * dl))[k0:]
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from tracker_helpers import CFG, HALF_SUM_PED, VEHICLE, circle, ego_at, knot_accels, mover, plan, straight, with_kappa
 
 
 # -- speed profile: static limits ------------------------------------------------------------
@@ -415,61 +371,6 @@ def test_going_first_ends_the_yield_it_replaces():
         assert planner.passing == frozenset({"onc"})
 
 
-# -- the last safety net: static obstacles and BLOCKED paths ----------------------------------------
-def parked(oid: str, s: float, d: float, length: float = 5.0, width: float = 2.0,
-           heading: float = 0.0) -> FrenetObstacle:
-    from common.geometry import box_corners
-
-    box = box_corners(s, d, heading, length, width)
-    return FrenetObstacle(
-        id=oid, kind=ObstacleKind.VEHICLE, members=(oid,), s=s, d=d, heading=heading, speed=0.0, vs=0.0, vd=0.0,
-        outline=box_corners(s, d, heading, length + 6.0, width + 1.0), points=box, footprint=box, dynamic=False,
-    )
-
-
-def swerve(n: int = 101, centre: float = 40.0, offset: float = 2.6) -> Path:
-    """Straight lane with a smooth swerve to d = offset around s = centre (x = s, y = d: a straight reference)."""
-    s = np.arange(float(n))
-    d = offset * np.exp(-(((s - centre) / 8.0) ** 2))
-    z = np.zeros(n)
-    phi = np.arctan(np.gradient(d, s))
-    return Path(s=s, d=d, phi=phi, u=z[:-1], x=s.copy(), y=d.copy(), yaw=phi.copy(), kappa=z.copy())
-
-
-def ego_box_overlaps(path: Path, s: float, ob: FrenetObstacle) -> bool:
-    from common.geometry import box_corners, convex_overlap
-
-    d, phi = np.interp(s, path.s, path.d), np.interp(s, path.s, path.phi)
-    return convex_overlap(box_corners(s, d, phi, VEHICLE.length, VEHICLE.width), ob.footprint)
-
-
-def test_a_path_through_a_static_obstacle_stops_short_of_it():
-    car = parked("car", s=40.0, d=0.3, heading=0.2)  # near the lane centre, skewed
-    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(6.0), 0.0, 6.0, VEHICLE, None, (), CFG, static=[car])
-    assert p.decision is SpeedDecision.OBSTRUCTED and p.obstacle_id == "car"
-    assert p.stop_s is not None
-    # at rest the ego's footprint is clear of the car's by at least the stop margin, less a knot
-    s_touch = min(s for s in np.arange(0.0, 60.0, 0.01) if ego_box_overlaps(straight(), s, car))
-    assert s_touch - CFG.stop_margin - CFG.static_margin - 1.0 <= p.stop_s <= s_touch - CFG.stop_margin
-    assert np.all(p.v[p.s >= p.stop_s] == 0.0) and p.speed_at(0.0) == pytest.approx(6.0)
-
-
-def test_a_path_that_clears_static_obstacles_does_not_stop():
-    # a car on the path's lane, swerved around by 2.6 m, and one in the other lane alongside the path
-    cars = [parked("ahead", s=40.0, d=-0.2), parked("other_lane", s=70.0, d=3.5)]
-    path = swerve()
-    assert all(not ego_box_overlaps(path, s, c) for s in np.arange(0.0, 100.0, 0.1) for c in cars)
-    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(6.0), 0.0, 6.0, VEHICLE, None, (), CFG, static=cars)
-    assert p.decision is SpeedDecision.CRUISE and p.stop_s is None
-    assert np.all(p.v[1:] == pytest.approx(6.0))
-
-
-def test_a_static_obstacle_behind_the_ego_or_beyond_the_path_is_no_reason_to_stop():
-    cars = [parked("behind", s=2.0, d=0.0), parked("beyond", s=115.0, d=0.0)]
-    p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(6.0, x=10.0), 10.0, 6.0, VEHICLE, None, (), CFG, static=cars)
-    assert p.decision is SpeedDecision.CRUISE
-
-
 def test_a_car_drawing_level_from_behind_in_the_lane_is_no_reason_to_brake():
     # its centre 3 m behind the ego's (the bodies overlap along s), 2 m/s faster, merging into the
     # ego's lane: braking would only let it run into the ego, so the profile keeps cruising
@@ -511,24 +412,6 @@ def test_a_faster_car_behind_in_the_lane_the_path_moves_into_is_let_by():
     own = mover("own_lane", s=14.0, d=0.0, vs=6.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
     p = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(5.0, x=20.0), 20.0, 5.0, VEHICLE, None, [own], CFG)
     assert p.decision is SpeedDecision.CRUISE
-
-
-def test_a_blocked_result_stops_before_its_stop_s():
-    from common.model import PathResult
-    from services.tracker.core import stop_point
-
-    path = straight()
-    blocked = PathResult(status=PathStatus.BLOCKED, path=path, cost=0.0, iterations=1, solve_ms=1.0, stop_s=50.0)
-    assert stop_point(blocked, None) == 50.0
-    assert stop_point(blocked, 60.0) == 50.0 and stop_point(blocked, 45.0) == 45.0
-    open_ = PathResult(status=PathStatus.OPTIMAL, path=path, cost=0.0, iterations=1, solve_ms=1.0, stop_s=50.0)
-    assert stop_point(open_, None) is None  # a stop_s counts only with the BLOCKED status
-    p = plan(speed=6.0, cruise=6.0, stop_s=stop_point(blocked, None), status=PathStatus.BLOCKED)
-    assert p.decision is SpeedDecision.STOP
-    assert p.stop_s <= 50.0 - CFG.stop_margin + 1e-9 and np.all(p.v[p.s >= p.stop_s] == 0.0)
-    # BLOCKED without a stop s: the path is trusted nowhere beyond its end
-    p = plan(speed=6.0, cruise=6.0, status=PathStatus.BLOCKED, path=straight(61))
-    assert p.decision is SpeedDecision.STOP and p.stop_s <= 60.0 - CFG.stop_margin + 1e-9
 
 
 # -- comfort: the jerk-limited command stream ---------------------------------------------------------
@@ -588,6 +471,8 @@ def test_a_sudden_close_stop_is_an_emergency_that_may_exceed_the_comfort_jerk():
 
 
 HARD_BRAKING = Vehicle(max_speed=30.0, max_decel=8.0)  # a CommonRoad car's braking
+
+
 MUSHR = Vehicle(length=0.44, width=0.27, lf=0.15, lr=0.15, max_steer=0.34, max_speed=1.5, max_accel=2.0, max_decel=2.5)
 
 
@@ -709,96 +594,6 @@ def test_a_pace_below_cruise_does_not_slow_the_ego_below_a_car_following_it():
     followed = plan_speed(straight(), PathStatus.OPTIMAL, ego_at(10.0, x=20.0), 20.0, 12.0, VEHICLE, None,
                           [follower], CFG, pace=5.0)
     assert followed.speed_at(90.0) == pytest.approx(10.0)  # the follower's speed, not cruise (12 m/s)
-
-
-def lane_change_swerve(n: int = 101) -> Path:
-    """Straight lane with a swerve to d = 2.8 m on s ∈ [40, 55] (round a parked car), ramps of 20 and 10 m."""
-    s = np.arange(float(n))
-    d = np.interp(s, [0.0, 20.0, 40.0, 55.0, 65.0, n - 1.0], [0.0, 0.0, 2.8, 2.8, 0.0, 0.0])
-    phi = np.arctan(np.gradient(d, s))
-    z = np.zeros(n)
-    return Path(s=s, d=d, phi=phi, u=z[:-1], x=s.copy(), y=d.copy(), yaw=phi.copy(), kappa=z.copy())
-
-
-def test_a_yield_to_a_car_in_the_next_lane_that_cannot_end_before_the_swerve_ends_in_the_ego_lane():
-    # the path swerves round a parked car into the next lane, where a car at 16 m/s is 3 m behind the ego at
-    # 18 m/s: no stop nor slow-down clears that car (it is alongside wherever the ego could rest in the
-    # band), so the yield is the earliest stop, which rests inside the band; the ego must not follow the swerve
-    # into the car's side while braking, but brake in its lane short of the parked car
-    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
-    path, parked_car = lane_change_swerve(), parked("parked", s=47.0, d=0.0)
-    car = mover("next_lane", s=15.0, d=3.5, vs=16.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
-    limit = 0.5 * vehicle.width + 0.5 * 1.9 + CFG.lateral_clearance
-    p = plan_speed(path, PathStatus.OPTIMAL, ego_at(18.0, x=18.0), 18.0, 18.0, vehicle, None, [car], CFG,
-                   static=[parked_car])
-    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "next_lane" and p.held_for == "next_lane"
-    assert p.held_path is not None and float(np.max(p.held_path.d)) <= 3.5 - limit + 1e-9
-    assert p.stop_s is not None and not ego_box_overlaps(p.held_path, p.stop_s, parked_car)
-    assert float(np.min(p.accel)) >= -vehicle.max_decel - 1e-9
-    # driven along the path it returns, in time, the ego is out of the car's band (its width, the ego's, the
-    # lateral clearance) whenever the car is alongside; along the swerve it would not be
-    t = np.arange(0.0, 8.0, 0.05)
-    fin = np.isfinite(p.t)
-    s = np.interp(t, p.t[fin], p.s[fin])
-    alongside = np.abs(15.0 + 16.0 * t - s) < 0.5 * vehicle.length + 0.5 * 4.6
-    assert alongside.any()
-    band_edge = 3.5 - limit
-    assert np.all(np.interp(s[alongside], p.held_path.s, p.held_path.d) <= band_edge + 1e-9)
-    assert np.any(np.interp(s[alongside], path.s, path.d) > band_edge)
-
-
-def test_a_yield_that_clears_the_next_lane_car_follows_the_path_as_planned():
-    # 10 m behind at 26 m/s, the car passes before the ego, stopping in time, gets into its band: the yield
-    # clears it, and the path is not held
-    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
-    car = mover("next_lane", s=-10.0, d=3.5, vs=26.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
-    p = plan_speed(lane_change_swerve(), PathStatus.OPTIMAL, ego_at(23.0), 0.0, 23.0, vehicle, None, [car], CFG,
-                   static=[parked("parked", s=47.0, d=0.0)])
-    assert p.decision is SpeedDecision.YIELD and p.clear and p.held_path is None
-
-
-def test_a_yield_that_rests_before_the_next_lane_car_band_follows_the_path_as_planned():
-    # slower, with the car farther back, the ego stops before the swerve enters the car's band: the path is
-    # not held
-    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
-    car = mover("next_lane", s=-40.0, d=3.5, vs=20.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
-    p = plan_speed(lane_change_swerve(), PathStatus.OPTIMAL, ego_at(12.0), 0.0, 12.0, vehicle, None, [car], CFG,
-                   static=[parked("parked", s=47.0, d=0.0)])
-    assert p.decision is SpeedDecision.YIELD and p.obstacle_id == "next_lane"
-    assert p.held_path is None
-
-
-def test_the_car_held_out_of_last_cycle_is_held_out_until_it_has_come_alongside():
-    # at rest 10 m into the straight before the swerve, the ego need not yield to a car coming up the next
-    # lane; held out of its band last cycle, it stays held out while that car has still to come alongside
-    # (a yield that lapses into "go first" as the ego rests must not steer it into the car as it passes),
-    # and is released once the car is past
-    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
-    path = lane_change_swerve()
-    limit = 0.5 * vehicle.width + 0.5 * 1.9 + CFG.lateral_clearance
-
-    def planned(car_s: float, keeping_out: str | None) -> SpeedProfile:
-        car = mover("next_lane", s=car_s, d=3.5, vs=26.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
-        return plan_speed(path, PathStatus.OPTIMAL, ego_at(0.0, x=10.0), 10.0, 10.0, vehicle, None, [car], CFG,
-                          static=[parked("parked", s=47.0, d=0.0)], keeping_out=keeping_out)
-
-    coming = planned(-20.0, "next_lane")
-    assert coming.held_for == "next_lane" and coming.held_path is not None
-    assert float(np.max(coming.held_path.d)) <= 3.5 - limit + 1e-9
-    assert planned(40.0, "next_lane").held_path is None  # past the ego
-    assert planned(-20.0, None).held_path is None  # never held out: the decision alone counts
-
-
-def test_a_car_ahead_in_the_ego_lane_is_never_a_reason_to_hold_the_path_beside_it():
-    # the ego 0.2 m left of its lane's centre, a slow car ahead on the centre line, the yield a stop behind it:
-    # the car is not beside the ego's lane, so no bound may take the path sideways past it (a bound that did
-    # turned the stop into a lane change round a braking lead car)
-    vehicle = Vehicle(max_decel=8.0, max_speed=30.0)
-    lead = mover("lead", s=30.0, d=0.0, vs=2.0, vd=0.0, length=4.6, width=1.9, kind=ObstacleKind.VEHICLE)
-    p = plan_speed(lane_change_swerve(), PathStatus.OPTIMAL, ego_at(20.0, y=0.2), 0.0, 20.0, vehicle, None, [lead],
-                   CFG, static=[parked("parked", s=47.0, d=0.0)], keeping_out="lead")
-    assert p.decision is SpeedDecision.YIELD and p.stop_s is not None
-    assert p.held_path is None and p.held_for is None
 
 
 def test_the_controller_limits_derive_from_the_vehicle():

@@ -1,10 +1,13 @@
-"""A small CommonRoad scenario written with commonroad-io's own writer: a known road, obstacles and goal
-(shared by tests/common/test_commonroad.py and tests/bench/test_commonroad_bench.py; import after
-`pytest.importorskip("commonroad")`)."""
+"""Small CommonRoad scenarios written with commonroad-io's own writer: a known road, obstacles and goal (shared by the
+tests in tests/common/commonroad/ and tests/bench/test_commonroad_bench.py; import after
+`pytest.importorskip("commonroad")`, or from tests/common/commonroad/, which is collected only with the extra)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+from commonroad.common.file_reader import CommonRoadFileReader
 from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
 from commonroad.common.util import Interval
 from commonroad.geometry.shape import Circle, Rectangle
@@ -110,3 +113,17 @@ def write_corner_scenario(path) -> None:
                                               time_step=0, yaw_rate=0.0, slip_angle=0.0), goal)
     CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
                          tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+
+
+def write_two_problems(single: Path, path: Path) -> Path:
+    """`write_scenario`'s file (at `single`, goal at 60 m, the parked car beyond it) with a second planning problem,
+    id 9, 25 m ahead of the first and as fast (CommonRoad's checker counts a collision between the two egos too),
+    written to `path`."""
+    write_scenario(single, goal_x=60.0, parked_x=150.0)
+    cr, problems = CommonRoadFileReader(str(single)).open()
+    (first,) = problems.planning_problem_dict.values()
+    second = PlanningProblem(9, InitialState(position=np.array([45.0, 0.0]), orientation=0.0, velocity=8.0,
+                                             time_step=0, yaw_rate=0.0, slip_angle=0.0), first.goal)
+    CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
+    return path

@@ -1,11 +1,12 @@
-"""Every form of a CommonRoad file reads, or is refused with one line naming the file (`common/commonroad.py`).
+"""Every form of a CommonRoad file reads, or is refused with one line naming the file (`common/commonroad/`: its
+values, obstacles and goals).
 
 The property test builds scenarios through commonroad-io's own API — initial and goal states with intervals and
 shapes, missing velocities and orientations, goals given by shapes, shape groups and lanelets, several planning
 problems, static, dynamic, phantom and environment obstacles, trajectories of KS, point-mass and custom states,
 set-based predictions, obstacles without a prediction, the whole map moved and turned — writes them with
-commonroad-io's writer (a 2020a file) and converts each planning problem with `fcp convert`. The 2018b files of
-../shared/commonroad/ are read by the same reader. Runs in the CommonRoad venv (`.ci/run`).
+commonroad-io's writer (a 2020a file) and converts each planning problem with `fcp convert`. Runs in the CommonRoad
+venv (`.ci/run`).
 """
 
 from __future__ import annotations
@@ -13,18 +14,12 @@ from __future__ import annotations
 import contextlib
 import io
 import itertools
-import json
 import math
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-pytest.importorskip("commonroad")
-pytest.importorskip("commonroad_route_planner")
-
 from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistingFile
 from commonroad.common.util import AngleInterval, Interval
 from commonroad.geometry.shape import Circle, Polygon, Rectangle, ShapeGroup
@@ -43,19 +38,18 @@ from commonroad.scenario.scenario import Scenario as CrScenario
 from commonroad.scenario.scenario import ScenarioID
 from commonroad.scenario.state import CustomState, InitialState, KSState, PMState
 from commonroad.scenario.trajectory import Trajectory
+from commonroad_helpers import DT, _lanelet
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from commonroad_helpers import DT, _lanelet, write_scenario
 
 from cli.main import main
 from common import commonroad
 from common.frenet import ReferencePath
-from common.scenario import ScenarioError, load_scenario
+from common.scenario import load_scenario
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "commonroad"
 LANE = 3.5  # [m] the two lanes along x: y ∈ [-1.75, 1.75] and [1.75, 5.25]
+
+
 finite = {"allow_nan": False, "allow_infinity": False}
 
 
@@ -278,155 +272,3 @@ def test_every_form_commonroad_io_writes_converts_or_is_refused_in_one_line(buil
         # every static obstacle and every dynamic one still in the scene at the start is kept
         for o in read.static_obstacles:
             assert str(o.obstacle_id) in {x.id for x in sc.obstacles}
-
-
-def test_every_planning_problem_converts_and_one_solution_holds_their_drives(tmp_path):
-    from commonroad.common.file_reader import CommonRoadFileReader
-
-    from runtime.closed_loop import run_closed_loop
-    from runtime.pipeline import Planner
-
-    single = tmp_path / "ZAM_Fcp-1_8_T-1.xml"
-    write_scenario(single, goal_x=60.0, parked_x=150.0)
-    cr, problems = CommonRoadFileReader(str(single)).open()
-    (first,) = problems.planning_problem_dict.values()
-    # 25 m ahead of the first, as fast: CommonRoad's checker counts a collision between the two egos too
-    second = PlanningProblem(9, InitialState(position=np.array([45.0, 0.0]), orientation=0.0, velocity=8.0,
-                                             time_step=0, yaw_rate=0.0, slip_angle=0.0), first.goal)
-    xml = tmp_path / "ZAM_Fcp-1_9_T-1.xml"
-    CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
-    conversions = commonroad.convert_all(xml)
-    assert [c.scenario.source.planning_problem_id for c in conversions] == [7, 9]
-    # the first only, unless named; the warning names the others
-    assert commonroad.convert(xml).warnings[0].startswith("planning_problem: 2 in the file ([7, 9]), only 7")
-    assert commonroad.convert(xml, 9).scenario == conversions[1].scenario
-    with pytest.raises(ScenarioError, match=r"planning_problem: no id 5 \(the file has \[7, 9\]\)"):
-        commonroad.convert(xml, 5)
-    drives = [(c.scenario, run_closed_loop(c.scenario, Planner.for_scenario(c.scenario)).states) for c in conversions]
-    both, one = tmp_path / "both.xml", tmp_path / "one.xml"
-    commonroad.write_solutions(drives, both)
-    commonroad.write_solution(*drives[0], one)
-    assert commonroad.check_solution(xml, both)["valid"]
-    # CommonRoad's checker wants every planning problem solved
-    lone = commonroad.check_solution(xml, one)
-    assert not lone["valid"] and "MissingSolutionException" in lone["message"]
-
-
-def test_fcp_sim_drives_every_planning_problem_into_one_solution(tmp_path):
-    from commonroad.common.file_reader import CommonRoadFileReader
-
-    single = tmp_path / "ZAM_Fcp-1_10_T-1.xml"
-    write_scenario(single, goal_x=60.0, parked_x=150.0)
-    cr, problems = CommonRoadFileReader(str(single)).open()
-    (first,) = problems.planning_problem_dict.values()
-    # 25 m ahead of the first, as fast: CommonRoad's checker counts a collision between the two egos too
-    second = PlanningProblem(9, InitialState(position=np.array([45.0, 0.0]), orientation=0.0, velocity=8.0,
-                                             time_step=0, yaw_rate=0.0, slip_angle=0.0), first.goal)
-    xml = tmp_path / "ZAM_Fcp-1_11_T-1.xml"
-    CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
-    report, sol = tmp_path / "r.json", tmp_path / "s.xml"
-    assert main(["sim", "--scenario", str(xml), "--report", str(report), "--solution", str(sol), "--quiet"]) == 0
-    r = json.loads(report.read_text())
-    assert sorted(r["planning_problems"]) == ["7", "9"] and r["passed"] and r["commonroad"]["valid"]
-    assert main(["sim", "--scenario", str(xml), "--report", str(report), "--solution", str(sol), "--quiet",
-                 "--planning-problem", "9"]) == 0
-    one = json.loads(report.read_text())
-    assert one["passed"] and not one["commonroad"]["valid"]  # the solution leaves problem 7 out
-    assert "planning_problems" not in one and one["seed"] == 0
-
-
-@pytest.mark.parametrize("name", ["RUS_Bicycle-1_1_T-1.xml", "USA_Lanker-1_1_T-1.xml", "ZAM_Over-1_1.xml"])
-def test_a_2018b_file_reads_as_a_2020a_one_does(name):
-    # the reader of commonroad-io reads both versions into the same objects
-    head = (SHARED / name).read_text()[:400]
-    assert 'commonRoadVersion="2018b"' in head
-    conversion = commonroad.convert(SHARED / name)
-    assert conversion.scenario.obstacles and conversion.scenario.goal.time is not None
-
-
-def test_the_start_after_step_0_shifts_time_and_the_solution_starts_there(tmp_path):
-    from commonroad.common.file_reader import CommonRoadFileReader
-    from commonroad.common.solution import CommonRoadSolutionReader
-
-    from runtime.closed_loop import run_closed_loop
-    from runtime.pipeline import Planner
-
-    single = tmp_path / "ZAM_Fcp-1_12_T-1.xml"
-    write_scenario(single, goal_x=60.0, parked_x=150.0)
-    cr, problems = CommonRoadFileReader(str(single)).open()
-    (first,) = problems.planning_problem_dict.values()
-    later = PlanningProblem(7, InitialState(position=np.array([20.0, 0.0]), orientation=0.0, velocity=8.0, time_step=5,
-                                            yaw_rate=0.0, slip_angle=0.0), first.goal)
-    xml = tmp_path / "ZAM_Fcp-1_13_T-1.xml"
-    CommonRoadFileWriter(cr, PlanningProblemSet([later]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
-    sc = commonroad.convert(xml).scenario
-    car = next(o for o in sc.obstacles if o.id == "4")  # at x = 10 + k m at step k: at 15 m at the start
-    assert (car.motion.states[0].t, car.motion.states[0].x) == (0.0, pytest.approx(15.0))
-    assert sc.goal.time.hi == pytest.approx(20.0 - 0.5) and sc.source.initial_time_step == 5
-    sol = tmp_path / "s.xml"
-    commonroad.write_solution(sc, run_closed_loop(sc, Planner.for_scenario(sc)).states, sol)
-    (pps,) = CommonRoadSolutionReader.open(str(sol)).planning_problem_solutions
-    assert pps.trajectory.initial_time_step == 5 and pps.trajectory.state_list[0].time_step == 5
-    assert commonroad.check_solution(xml, sol)["valid"]
-
-
-# -- --prediction recorded -------------------------------------------------------------------------
-def test_the_recorded_futures_foresee_a_cut_in_the_constant_velocity_prediction_sees_late(tmp_path):
-    from commonroad_helpers import write_cut_in_scenario
-
-    from runtime.closed_loop import ClosedLoopConfig, run_closed_loop
-    from runtime.pipeline import Planner
-    from services.vehicle_bridge.drive import DriveConfig
-
-    xml = tmp_path / "ZAM_FcpCutIn-1_1_T-1.xml"
-    write_cut_in_scenario(xml)
-    sc = commonroad.convert(xml).scenario
-    reports = {p: run_closed_loop(sc, Planner.for_scenario(sc), config=ClosedLoopConfig(
-        drive=DriveConfig(prediction=p))).report for p in ("cv", "recorded")}
-    assert all(r.passed for r in reports.values()) and reports["recorded"].prediction == "recorded"
-    # at constant velocity the car's lane change shows only over frames: the ego closes to half a metre of it;
-    # told the car's future, it keeps more than 2 m
-    cv, oracle = (reports[p].metrics.min_obstacle_distance for p in ("cv", "recorded"))
-    assert cv < 1.0 and oracle > 2.0, (cv, oracle)
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.mark.integration
-def test_fcp_run_drives_every_planning_problem_with_the_recorded_futures_as_fcp_sim_does(tmp_path):
-    import subprocess
-
-    from commonroad.common.file_reader import CommonRoadFileReader
-
-    from common.metrics import drive_differences
-
-    single = tmp_path / "ZAM_Fcp-1_14_T-1.xml"
-    write_scenario(single, goal_x=60.0, parked_x=150.0)
-    cr, problems = CommonRoadFileReader(str(single)).open()
-    (first,) = problems.planning_problem_dict.values()
-    second = PlanningProblem(9, InitialState(position=np.array([45.0, 0.0]), orientation=0.0, velocity=8.0,
-                                             time_step=0, yaw_rate=0.0, slip_angle=0.0), first.goal)
-    xml = tmp_path / "ZAM_Fcp-1_15_T-1.xml"
-    CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
-                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
-    run_json, sim_json = tmp_path / "run.json", tmp_path / "sim.json"
-    root = Path(__file__).resolve().parents[2]
-    common_args = ["--scenario", str(xml), "--prediction", "recorded"]
-    run = subprocess.run([sys.executable, "-m", "cli.main", "run", *common_args, "--report", str(run_json),
-                          "--endpoint", f"tcp/127.0.0.1:{_free_port()}"], capture_output=True, text=True, cwd=root,
-                         timeout=600, check=False)
-    assert run.returncode == 0, run.stdout + run.stderr
-    assert main(["sim", *common_args, "--report", str(sim_json), "--quiet"]) == 0
-    r, s = json.loads(run_json.read_text()), json.loads(sim_json.read_text())
-    assert sorted(r["planning_problems"]) == ["7", "9"]
-    assert all(p["clock"] == "sim" and p["prediction"] == "recorded" for p in r["planning_problems"].values())
-    assert drive_differences(s, r) == []
