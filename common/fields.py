@@ -1,13 +1,15 @@
-"""Config fields that carry their unit, so that no field goes without one (STYLE.md: units in every field
+"""Fields that carry their unit, so that no field goes without one (STYLE.md: units in every field
 description). ``positive(2.0, "stop this far before a blocked knot", "m")`` is
 ``Field(2.0, gt=0, description="stop this far before a blocked knot [m]")``; `non_negative` is the same
-with ``ge=0``. Other bounds and non-numeric fields keep `pydantic.Field`. `VehicleScaled` is the base of a
-config whose defaults are for a full-size car and scale with the car's length (`scaled`, `for_vehicle`).
+with ``ge=0``. Other bounds and non-numeric fields keep `pydantic.Field`. A plain value whose description is its
+unit alone (a message's coordinate, a report's acceleration) is one of the types below: `x: Metres`.
+`VehicleScaled` is the base of a config whose defaults are for a full-size car and scale with the car's length
+(`scaled`, `for_vehicle`).
 """
 
 from __future__ import annotations
 
-from typing import Any, Protocol, Self
+from typing import Annotated, Any, Protocol, Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -20,6 +22,13 @@ def positive(default: float, description: str, unit: str) -> Any:
 def non_negative(default: float, description: str, unit: str) -> Any:
     """A field ≥ 0 with its default, what it means and its unit (shown as `description [unit]`)."""
     return Field(default, ge=0, description=f"{description} [{unit}]")
+
+
+Metres = Annotated[float, Field(description="[m]")]
+Radians = Annotated[float, Field(description="[rad]")]
+MetresPerSecond = Annotated[float, Field(description="[m/s]")]
+Acceleration = Annotated[float, Field(description="[m/s²]")]
+Jerk = Annotated[float, Field(description="[m/s³]")]
 
 
 class _Sized(Protocol):

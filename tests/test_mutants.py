@@ -49,6 +49,7 @@ BOUNDS = "tests/services/bounds/test_core.py::"
 PROPERTY = BOUNDS + "test_vectorised_pass_matches_sequential_reference"
 FRENET = "tests/common/test_frenet.py::"
 TRACKER = "tests/services/tracker/test_core.py::"
+STOPS = "tests/services/tracker/test_stops.py::"
 METRICS = "tests/common/test_metrics.py::"
 REGION = METRICS + "test_a_goal_region_is_reached_only_inside_its_s_range_time_window_and_speed_interval"
 PAIR_AXES = _edit("np.vstack([_axes(a), _axes(b), between", "np.vstack([_axes(a), between")
@@ -110,10 +111,10 @@ MUTANTS = (
            (_edit("stops = [] if stop_s is None else [stop_s - config.stop_margin]",
                   "stops = [] if stop_s is None else [stop_s + config.stop_margin]"),),
            (TRACKER + "test_stops_before_a_blocked_corridor_with_margin",
-            TRACKER + "test_a_blocked_result_stops_before_its_stop_s")),
+            STOPS + "test_a_blocked_result_stops_before_its_stop_s")),
     Mutant("tracker-static-stop-no-margin", "the ego rests at the first knot touching a static obstacle",
            "services/tracker/speed.py", (_edit("stops.append(hit.s - config.stop_margin)", "stops.append(hit.s)"),),
-           (TRACKER + "test_a_path_through_a_static_obstacle_stops_short_of_it",)),
+           (STOPS + "test_a_path_through_a_static_obstacle_stops_short_of_it",)),
     Mutant("tracker-stop-knot-after", "a stop snaps to the knot after the stop point instead of the one before",
            "services/tracker/profile.py",
            (_edit('k = int(np.searchsorted(track.s, s_stop, side="right")) - 1',
@@ -123,7 +124,7 @@ MUTANTS = (
            "services/tracker/profile.py",
            (_edit("decel = min(max(need, config.comfort_decel), vehicle.max_decel)", "decel = config.comfort_decel"),),
            (TRACKER + "test_a_close_stop_brakes_harder_than_comfort_but_within_max_decel",)),
-    # -- the run report's verdicts (common/metrics.py, common/scenario.py) -------------------------------------------
+    # -- the run report's verdicts (common/metrics.py, common/scenario/goal.py) --------------------------------------
     Mutant("report-passed-ignores-collision", "a drive that collided but reached the goal passes",
            "common/metrics.py",
            (_edit("passed=bool(reached_goal and not collision and not left_road)",
@@ -139,10 +140,10 @@ MUTANTS = (
     Mutant("report-left-road-one-side", "leaving the road on the right goes unnoticed", "common/metrics.py",
            (_edit("np.any(cd < right) or np.any(cd > left)", "np.any(cd > left)"),),
            (METRICS + "test_left_road_when_a_corner_crosses_a_limit",)),
-    Mutant("goal-ignores-speed-interval", "the goal's speed interval is not checked", "common/scenario.py",
+    Mutant("goal-ignores-speed-interval", "the goal's speed interval is not checked", "common/scenario/goal.py",
            (_edit("            ok &= (speed >= self.speed.lo - 1e-9) & (speed <= self.speed.hi + 1e-9)",
                   "            ok &= speed == speed"),), (REGION,)),
-    Mutant("goal-ignores-time-window", "the goal's time window is not checked", "common/scenario.py",
+    Mutant("goal-ignores-time-window", "the goal's time window is not checked", "common/scenario/goal.py",
            (_edit("            ok &= (t >= self.time.lo - 1e-9) & (t <= self.time.hi + 1e-9)",
                   "            ok &= t == t"),), (REGION,)),
 )
