@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Annotated, Literal, Protocol, Self
+from typing import Annotated, Literal, Protocol, Self, TypeVar
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
 from common import topics
 from common.codec import FloatArray, IndexArray, PointArray, TrajectoryArray, WireModel
@@ -482,6 +482,9 @@ class PartitionMsg(WireModel):
         )
 
 
+C = TypeVar("C", bound=BaseModel)
+
+
 class BoundsSettings(WireModel):
     """The Boundary Generator's settings a corridor was built with (`services.bounds.config.BoundsConfig`'s fields):
     the optimizer re-runs Algorithm 1 with them for the risk sides it holds, so it plans in the corridor bounds
@@ -490,6 +493,15 @@ class BoundsSettings(WireModel):
     road_margin: float = Field(ge=0, description="clearance from the road edges [m]")
     ego_margin: float = Field(ge=0, description="extra clearance added to the ego half-width [m]")
     longitudinal_dilation: bool = Field(description="obstacle bounds widened along s by the ego half-length")
+
+    @classmethod
+    def of(cls, config: BaseModel) -> Self:
+        """The settings of a `BoundsConfig` (the wire form its fields travel in)."""
+        return cls(**config.model_dump())
+
+    def to(self, config_model: type[C]) -> C:
+        """These settings as a `BoundsConfig` (the model is passed in: common/ imports no stage)."""
+        return config_model(**self.model_dump())
 
 
 class CorridorMsg(WireModel):

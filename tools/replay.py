@@ -282,7 +282,7 @@ def _decision(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Ste
 
 def _bounds_config(corridor: CorridorMsg, cfg: PlannerConfig) -> BoundsConfig:
     """The bounds settings a recorded corridor was built with (`CorridorMsg.bounds`), else the replay's."""
-    return cfg.bounds if corridor.bounds is None else BoundsConfig(**corridor.bounds.model_dump())
+    return cfg.bounds if corridor.bounds is None else corridor.bounds.to(BoundsConfig)
 
 
 def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
@@ -297,7 +297,7 @@ def _bounds(rec: _Recorded, cfg: PlannerConfig, state: VehicleStateMsg) -> Step:
             return "no FrenetObstacles of this cycle"
         # the settings the node built it with, where the recording says (a bounds service with its own --config)
         config = _bounds_config(out, cfg)
-        settings = None if out.bounds is None else BoundsSettings(**config.model_dump())  # sent as recorded
+        settings = None if out.bounds is None else BoundsSettings.of(config)  # sent as recorded
         if _closed(out):
             c = served_corridor(scene.to_scene(), None, ego, config, closed=True)
             return CorridorMsg.from_corridor(c, out.header, governor="", epoch=out.epoch, bounds=settings)

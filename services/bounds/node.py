@@ -104,7 +104,7 @@ class BoundsNode:
                                    closed=serve.closed)
         self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         header = Header.after(scene_header)
-        settings = BoundsSettings(**self.config.model_dump())
+        settings = BoundsSettings.of(self.config)
         if serve.closed or basis is None:
             epoch = 0 if serve.rank is None else serve.rank[0]
             out = CorridorMsg.from_corridor(corridor, header, governor="", epoch=epoch, bounds=settings)

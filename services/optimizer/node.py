@@ -119,7 +119,7 @@ class OptimizerNode:
         t0 = time.perf_counter()
         clock = None if msg.header.lockstep else time.thread_time  # a CPU-time deadline on the wall clock only
         # Algorithm 1 for a held risk side with the settings bounds built this corridor with
-        bounds = self.bounds if msg.bounds is None else BoundsConfig(**msg.bounds.model_dump())
+        bounds = self.bounds if msg.bounds is None else msg.bounds.to(BoundsConfig)
         partition = self._partition_for(msg)
         assert partition is not None and self.ego is not None  # _drain plans a corridor once both are in
         result = self.warm.plan(scene, partition, msg.to_corridor(), self.ego, self.ref, bounds, clock)

@@ -324,11 +324,11 @@ def test_header_for_cycle_and_key_registry():
 
 
 def test_bounds_settings_carry_every_field_of_the_bounds_config():
-    # the bounds node sends BoundsSettings(**config.model_dump()) with each corridor, the optimizer plans with
-    # BoundsConfig(**settings.model_dump()): a field added to one and not the other breaks a node at its first cycle
+    # the bounds node sends BoundsSettings.of(config) with each corridor, the optimizer plans with
+    # settings.to(BoundsConfig): a field added to one and not the other breaks a node at its first cycle
     from common.messages import BoundsSettings
     from services.bounds.config import BoundsConfig
 
     assert set(BoundsSettings.model_fields) == set(BoundsConfig.model_fields)
     config = BoundsConfig(road_margin=0.35, ego_margin=0.05, longitudinal_dilation=False)
-    assert BoundsConfig(**BoundsSettings(**config.model_dump()).model_dump()) == config
+    assert BoundsSettings.of(config).to(BoundsConfig) == config
