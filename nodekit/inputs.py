@@ -52,6 +52,13 @@ class Answering(Generic[M]):
         self.pub.put(self.last)
         return True
 
+    def newest(self) -> M:
+        """The last output, as a queryable answers it (a joining peer asks what is being taken); LookupError
+        before the first."""
+        if self.last is None:
+            raise LookupError("nothing published yet")
+        return self.last
+
 
 class Waiting:
     """The inputs a node still lacks, kept in its Diagnostics notes and logged when they change."""

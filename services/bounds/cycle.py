@@ -9,7 +9,8 @@ and the replay (tools/replay.py) all call `served_corridor`.
 from __future__ import annotations
 
 import dataclasses
-from typing import TypeVar
+from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
 import numpy as np
 
@@ -23,6 +24,37 @@ P = TypeVar("P")  # what a serve's partition is: a Partition in process, a Parti
 
 NO_PARTITION = Partition(lower=(), upper=(), risk=(), blocked=(), policy="none")
 """No obstacle on either side: the road limits only (a closed corridor's basis when no governor spoke)."""
+
+
+class Ranked(Protocol):
+    """What a served partition says of whose it is (a PartitionMsg's governor and epoch)."""
+
+    @property
+    def governor(self) -> str: ...
+
+    @property
+    def epoch(self) -> int: ...
+
+
+R = TypeVar("R", bound=Ranked)
+
+
+@dataclass(frozen=True)
+class CorridorSource:
+    """Whose partition a corridor says it follows: the governor ('' for a closed corridor), its epoch, and the
+    partition's cycle when it was held from an earlier one (None: its own cycle, or none)."""
+
+    governor: str
+    epoch: int
+    partition_cycle: int | None = None
+
+
+def corridor_source(serve: Serve[R]) -> CorridorSource:
+    """The source a served cycle's corridor names: a closed one (or one of no partition) no governor's, at the epoch
+    of the rank it was closed under (0 when none spoke)."""
+    if serve.closed or serve.partition is None:
+        return CorridorSource("", 0 if serve.rank is None else serve.rank[0])
+    return CorridorSource(serve.partition.governor, serve.partition.epoch, serve.partition_cycle)
 
 
 def served_corridor(scene: FrenetScene, partition: Partition | None, ego: Vehicle, config: BoundsConfig,

@@ -16,7 +16,7 @@ from nodekit.flags import node_parser, positive_number, with_overrides
 from nodekit.inputs import Answering
 from nodekit.serving import serve
 from services.bounds.config import BoundsConfig
-from services.bounds.cycle import serve_mode, served_corridor
+from services.bounds.cycle import corridor_source, serve_mode, served_corridor
 from services.bounds.follow import GovernorFollower, Serve, Verdict
 
 NAME = "bounds"
@@ -32,10 +32,9 @@ class BoundsNode:
         self.scenes: dict[int, tuple[FrenetScene, Header]] = {}  # with its header: the corridor's cycle and frame
         self.follow: GovernorFollower[PartitionMsg] = GovernorFollower(governor_timeout, late=LATE, cache=CACHE,
                                                                        ready=False)
-        self.ignored = 0
         self.mode = "waiting"  # waiting (for vehicle params), "" (normal), holding, closed
         self.pub = Answering(rt.publisher(topics.corridor(rt.namespace), CorridorMsg))
-        rt.queryable(topics.corridor(rt.namespace), self.newest)
+        rt.queryable(topics.corridor(rt.namespace), self.pub.newest)  # a joining governor: the sides being taken
         rt.subscribe_latest(topics.vehicle_state(rt.namespace), VehicleStateMsg, self.on_state)
         rt.subscribe_queue(topics.frenet_obstacles(rt.namespace), FrenetObstaclesMsg, self.on_scene, maxlen=CACHE)
         # a queue, not the latest: during a hand-over two governors publish on this key
@@ -48,9 +47,8 @@ class BoundsNode:
         self.ego = msg.vehicle.to_vehicle()
         self.config = with_overrides(BoundsConfig.for_vehicle(self.ego), self.overrides)
         self.rt.config = self.config
-        self._set_mode("", "")
         self.follow.ready = True
-        self.rt.set_stats(ready=True)
+        self._set_mode("", "")
         self._publish_all(self.follow.flush(self.now(msg.header)))
 
     def on_scene(self, msg: FrenetObstaclesMsg) -> None:
@@ -69,7 +67,6 @@ class BoundsNode:
         verdict, serves = self.follow.on_partition(msg.epoch, msg.governor, msg.header.cycle, msg,
                                                    self.now(msg.header))
         if verdict is Verdict.IGNORE:
-            self.ignored += 1
             self.rt.log.debug("partition of %s epoch %d ignored (following %s)", msg.governor, msg.epoch,
                               self.follow.active)
         elif verdict is Verdict.SWITCH:
@@ -82,20 +79,13 @@ class BoundsNode:
         """The governor timeout's clock [s]: the simulated time under the sim clock, else this host's."""
         return header.sim_time if header.sim_time is not None else time.monotonic()
 
-    def newest(self) -> CorridorMsg:
-        """The newest corridor, answered to a joining governor's query (the sides being taken)."""
-        if self.pub.last is None:
-            raise LookupError("no corridor yet")
-        return self.pub.last
-
     def _publish_all(self, serves: list[Serve[PartitionMsg]]) -> None:
         for one in serves:
             header = self._publish(one)
             self._set_mode(*serve_mode(one, self.follow.silent_for(self.now(header)), self.follow.timeout))
 
     def _publish(self, serve: Serve[PartitionMsg]) -> Header:
-        """Corridor(cycle) from the serve's partition (held when of another cycle); closed: every knot
-        blocked, the bounds still those of the last partition so the stopping car keeps clear."""
+        """Corridor(cycle) from the serve's partition (held when of another cycle; closed: `served_corridor`)."""
         scene, scene_header = self.scenes[serve.cycle]
         assert self.ego is not None and self.config is not None  # served once the vehicle params came (ready)
         basis = serve.partition
@@ -104,14 +94,9 @@ class BoundsNode:
                                    closed=serve.closed)
         self.rt.observe_latency("core", (time.perf_counter() - t0) * 1e3)
         header = Header.after(scene_header)
-        settings = BoundsSettings.of(self.config)
-        if serve.closed or basis is None:
-            epoch = 0 if serve.rank is None else serve.rank[0]
-            out = CorridorMsg.from_corridor(corridor, header, governor="", epoch=epoch, bounds=settings)
-        else:
-            out = CorridorMsg.from_corridor(corridor, header, governor=basis.governor, epoch=basis.epoch,
-                                            partition_cycle=serve.partition_cycle, bounds=settings)
-        self.pub.put(out)
+        src = corridor_source(serve)
+        self.pub.put(CorridorMsg.from_corridor(corridor, header, governor=src.governor, epoch=src.epoch,
+                                               partition_cycle=src.partition_cycle, bounds=BoundsSettings.of(self.config)))
         return header
 
     def _set_mode(self, mode: str, note: str) -> None:
@@ -122,7 +107,7 @@ class BoundsNode:
                 self.rt.log.warning("%s", note)
             elif mode == "" and self.follow.active is not None:
                 self.rt.log.info("following governor %s (epoch %d)", self.follow.active[1], self.follow.active[0])
-        self.rt.set_stats(notes=[note] if note else [])
+        self.rt.set_stats(notes=[note] if note else [], ready=self.follow.ready)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,7 +7,8 @@ import numpy as np
 from common.model import EgoFrenet, FrenetObstacle, FrenetScene, Grid, ObstacleKind, Partition, RoadLimits
 from common.scenario import Vehicle
 from services.bounds.config import BoundsConfig
-from services.bounds.cycle import NO_PARTITION, served_corridor
+from services.bounds.cycle import NO_PARTITION, CorridorSource, corridor_source, served_corridor
+from services.bounds.follow import Serve
 
 EGO = Vehicle(length=4.5, width=1.8, lf=1.1, lr=1.7, max_steer=0.6)
 CFG = BoundsConfig()
@@ -53,3 +54,18 @@ def test_the_diagnostics_say_when_a_corridor_is_held_or_closed():
     mode, note = serve_mode(Serve(7, (1, "dg-a"), PASS_LEFT, closed=True), 1.3, 1.0)
     assert mode == "closed" and "1.3 s (> 1 s)" in note and "dg-a" in note
     assert "governor none" in serve_mode(Serve(7, None, None, closed=True), 2.0, 1.0)[1]
+
+
+class _Ranked:
+    def __init__(self, governor: str, epoch: int):
+        self.governor, self.epoch = governor, epoch
+
+
+def test_a_corridor_names_the_partition_it_follows_and_a_closed_one_no_governor():
+    own = Serve(cycle=7, rank=(2, "g"), partition=_Ranked("g", 2))
+    held = Serve(cycle=9, rank=(2, "g"), partition=_Ranked("g", 2), partition_cycle=7)
+    closed = Serve(cycle=12, rank=(3, "h"), partition=_Ranked("h", 3), closed=True)
+    assert corridor_source(own) == CorridorSource("g", 2, None)
+    assert corridor_source(held) == CorridorSource("g", 2, 7)
+    assert corridor_source(closed) == CorridorSource("", 3)  # closed: no governor's, at the rank it was closed under
+    assert corridor_source(Serve(cycle=1, rank=None, partition=None)) == CorridorSource("", 0)  # none ever spoke
