@@ -39,8 +39,11 @@ def test_the_timelines_are_of_the_observed_run_and_the_diagnostics_of_its_servic
             commands = obs.snapshot().commands
             assert [(c.path_cycle, c.stop, c.reason) for c in commands] == [(1, False, ""), (3, True, "stale path")]
             assert commands[0].t_ns <= commands[1].t_ns
+            # liveliness comes on its own channel: seen when it comes, not with the commands
+            wait_for(lambda: obs.up_since("decision", 0) is not None and obs.instance_of("tracker") is not None,
+                     what="the decision's and the trackers' liveliness tokens")
             assert obs.instance_of("tracker") in {"t1", "t2"}  # liveliness carries no run: the namespace tells
-            assert obs.up_since("decision", 0) is not None and obs.up_since("decision", 0, not_instance="d1") is None
+            assert obs.up_since("decision", 0, not_instance="d1") is None
             # the decision counted the garbage and the other run's command as rejected; run-b's tracker is not seen
             wait_for(lambda: obs.rejected().get("decision") == 2, what="the decision's rejections in its diagnostics")
             assert set(obs.rejected()) == {"tracker", "decision"}

@@ -62,10 +62,10 @@ def test_query_latest_passes_over_another_runs_answer(zenoh_settings, wait_for):
             theirs.queryable(theirs_key, lambda: cmd("run-b", 2))
             wait_for(lambda: list(probe.get(ours_key, timeout=1.0)) and list(probe.get(theirs_key, timeout=1.0)),
                      what="both queryables answering")
-            got = query_latest(probe, ours_key, CommandMsg, run_id="run-a")
+            got = query_latest(probe, ours_key, CommandMsg, run_id="run-a", timeout=10.0)  # ends at the answer
             assert got is not None and (got.header.run, got.header.cycle) == ("run-a", 1)
-            assert query_latest(probe, theirs_key, CommandMsg, run_id="run-a") is None
-            other = query_latest(probe, theirs_key, CommandMsg)  # outside any run: every run's
+            assert query_latest(probe, theirs_key, CommandMsg, run_id="run-a", timeout=10.0) is None
+            other = query_latest(probe, theirs_key, CommandMsg, timeout=10.0)  # outside any run: every run's
             assert other is not None and other.header.run == "run-b"
             assert query_latest(probe, topics.partition(v), CommandMsg, timeout=0.5) is None  # nobody answers
     finally:
@@ -87,7 +87,8 @@ def test_query_json_keeps_the_json_objects_of_the_run(zenoh_settings, wait_for):
             c.add_admin("policy", lambda req: b"not json")
             d.add_admin("policy", lambda req: json.dumps([1, 2]).encode())  # JSON, but no object
             wait_for(lambda: len(query_admin(probe, key)) == 4, what="four answering instances")
-            assert query_json(probe, key, run_id="run-a") == [{"instance": "a"}]
-            assert sorted(x["instance"] for x in query_json(probe, key)) == ["a", "b"]
+            # a long timeout: the query ends once all four answered, a loaded machine's late answer is not missed
+            assert query_json(probe, key, run_id="run-a", timeout=10.0) == [{"instance": "a"}]
+            assert sorted(x["instance"] for x in query_json(probe, key, timeout=10.0)) == ["a", "b"]
     finally:
         probe.close()
