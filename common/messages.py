@@ -97,10 +97,12 @@ class VehicleParams(WireModel):
     max_speed: float = Field(gt=0, description="[m/s]")
     max_accel: float = Field(gt=0, description="[m/s²]")
     max_decel: float = Field(gt=0, description="[m/s²], positive")
+    physical_decel: float | None = Field(None, gt=0, description="the physical braking limit of an emergency stop "
+                                         "[m/s²]; null: max_decel")
 
     @classmethod
     def from_vehicle(cls, v: Vehicle) -> Self:
-        return cls(**{k: float(getattr(v, k)) for k in cls.model_fields})
+        return cls.model_validate({k: None if getattr(v, k) is None else float(getattr(v, k)) for k in cls.model_fields})
 
     def to_vehicle(self) -> Vehicle:
         return Vehicle.model_validate(self.model_dump())

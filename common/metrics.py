@@ -154,6 +154,9 @@ class RunReport(ReportModel):
         description="per static obstacle id given a side: how often its side changed between lower and upper "
         "over the run's partitions (risk and blocked cycles in between do not count) [-]",
     )
+    emergency_braking_steps: int = Field(
+        0, ge=0, description="control steps whose command braked beyond the car's max_decel, within its physical "
+        "limit (`Vehicle.physical_decel`): an emergency stop the normal envelope could not make [-]")
     commonroad: CommonRoadVerdict | None = Field(None, description="CommonRoad's verdict on the run's solution")
     clock: Literal["sim", "wall"] | None = Field(None, description="the clock the drive ran on: sim (simulated "
                                                  "time, each step once every stage answered: `fcp sim`, "

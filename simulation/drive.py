@@ -97,6 +97,7 @@ class Drive:
         self.log = RunLog()
         self.frames: list[RunFrame] = []
         self._switches = SideSwitches()
+        self._emergency_steps = 0  # control steps commanded beyond max_decel (an emergency stop)
         self._plan_ms: list[float] = []
         self._fallbacks = 0
         self._next_figure = 0.0
@@ -172,6 +173,8 @@ class Drive:
         ego = step.ego
         self._record(ego, step.frame is not None)
         self.world.step(self.dt, command, now=step.t)
+        if command is not None and command.accel < -self.scenario.ego.vehicle.max_decel - 1e-9:
+            self._emergency_steps += 1  # braking in the physical envelope, beyond the normal one
         self.steps += 1
         self._step = None
         self._s = self._s_of(ego)
@@ -219,7 +222,8 @@ class Drive:
     def report(self, clock: str = "sim", error: str | None = None) -> RunReport:
         """The drive scored (common.metrics.evaluate); `clock` the clock it ran on, `error` why it stopped early."""
         report = evaluate(self.log, self.scenario, self.ref, self.planner, self.planner_stats())
-        return report.model_copy(update={"seed": self.seed, "side_switches": self._switches.counts, "clock": clock,
+        return report.model_copy(update={"seed": self.seed, "side_switches": self._switches.counts,
+                                          "emergency_braking_steps": self._emergency_steps, "clock": clock,
                                           "error": error, "passed": report.passed and error is None,
                                           "prediction": self.config.prediction})
 

@@ -71,7 +71,8 @@ class CarModel:
         max_change = cfg.steer_rate_max * dt
         delta = st.steer + float(np.clip(target - st.steer, -max_change, max_change))
 
-        a_cmd = float(np.clip(accel, -veh.max_decel, veh.max_accel))
+        # the car's physical braking limit (an emergency stop's; max_decel where the scenario gives none)
+        a_cmd = float(np.clip(accel, -veh.brake_limit, veh.max_accel))
         if cfg.accel_time_constant > 0.0:
             self._actuator_accel += (a_cmd - self._actuator_accel) * (1.0 - math.exp(-dt / cfg.accel_time_constant))
         else:

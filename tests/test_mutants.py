@@ -122,7 +122,7 @@ MUTANTS = (
            (TRACKER + "test_stops_before_a_blocked_corridor_with_margin",)),
     Mutant("tracker-stop-at-comfort-only", "a stop closer than comfort braking allows is braked at comfort_decel",
            "services/tracker/profile.py",
-           (_edit("decel = min(max(need, config.comfort_decel), vehicle.max_decel)", "decel = config.comfort_decel"),),
+           (_edit("decel = min(max(need, config.comfort_decel), limit)", "decel = config.comfort_decel"),),
            (TRACKER + "test_a_close_stop_brakes_harder_than_comfort_but_within_max_decel",)),
     # -- the run report's verdicts (common/metrics.py, common/scenario/goal.py) --------------------------------------
     Mutant("report-passed-ignores-collision", "a drive that collided but reached the goal passes",

@@ -121,7 +121,9 @@ def _convert(cr: Any, problem: Any, p: Path, label: str, veh: VehicleType) -> Co
         "ego": {"start": {"s": s0, "d": d0, "heading": heading0, "speed": min(speed0, veh.max_speed)},
                 "vehicle": {"length": veh.length, "width": veh.width, "lf": veh.lf, "lr": veh.lr,
                             "max_steer": min(veh.max_steer, 1.2), "max_speed": min(veh.max_speed, 100.0),
-                            "max_accel": 2.5, "max_decel": 8.0},
+                            "max_accel": 2.5, "max_decel": 8.0,
+                            # the type's a_max (KS's bound on |a|): the emergency stop's physical envelope
+                            "physical_decel": max(min(veh.max_accel, 20.0), 8.0)},
                 "cruise_speed": cruise},
         "obstacles": obstacles,
         "perception": {"rate_hz": 1.0 / cr.dt, "range": 100.0},

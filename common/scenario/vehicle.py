@@ -24,6 +24,10 @@ class Vehicle(ScenarioModel):
     max_speed: float = Field(15.0, ge=0.05, le=MAX_SPEED, description=f"[m/s], 0.05 to {MAX_SPEED:g}")
     max_accel: float = Field(2.0, ge=0.01, le=20.0, description="[m/s²], 0.01 to 20")
     max_decel: float = Field(4.0, ge=0.01, le=20.0, description="[m/s²], positive, 0.01 to 20")
+    physical_decel: float | None = Field(
+        None, ge=0.01, le=20.0, description="the car's physical braking limit [m/s²] (tyres and brakes: CommonRoad's "
+        "a_max), beyond max_decel: used only by an emergency stop that max_decel cannot make short of a collision; "
+        "null: max_decel")
 
     @model_validator(mode="after")
     def _axles_inside(self) -> Vehicle:
@@ -31,6 +35,11 @@ class Vehicle(ScenarioModel):
             raise ValueError(f"the wheelbase lf + lr = {self.lf + self.lr:g} m must be shorter than "
                              f"length {self.length:g} m")
         return self
+
+    @property
+    def brake_limit(self) -> float:
+        """The physical envelope's braking [m/s²]: physical_decel, never below max_decel (the normal envelope's)."""
+        return max(self.max_decel, self.physical_decel or 0.0)
 
     @property
     def wheelbase(self) -> float:

@@ -138,7 +138,8 @@ class Controller:
     centres the lag on the profile's steps. Emergency: when the ego is faster than the profile
     at its own place by more than emergency_speed_margin (a stop or a yield it cannot make
     within the comfort bound, a late conflict stop), the fall is bounded by emergency_jerk
-    instead, so the ego brakes up to max_decel at once; when the profile itself brakes beyond
+    instead, so the ego brakes up to max_decel at once (up to the car's physical limit on a profile that needs it,
+    `SpeedProfile.emergency`); when the profile itself brakes beyond
     MUST_BRAKE·comfort_decel (or MUST_BRAKE_SHARE·max_decel) there, the command steps to that braking at once.
     Past the profile's rest point the braking is fed forward from the ego's own place. A brake
     beyond comfort_decel that a profile without a stop no longer needs is let off at brake_release_jerk, down to
@@ -158,11 +159,13 @@ class Controller:
         self.emergency = False
 
     def _range(self, ego: EgoState, v_here: float, a_here: float, dt: float,
-               stopping: bool = False) -> tuple[float, float]:
-        """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds."""
+               stopping: bool = False, brake: float | None = None) -> tuple[float, float]:
+        """Accelerations reachable this step [m/s²]: the actuator's limits within the jerk bounds; `brake` [m/s²]
+        the braking limit (max_decel, the car's physical limit on an emergency profile)."""
         cfg, veh = self.config, self.vehicle
+        brake = veh.max_decel if brake is None else brake
         prev = float(ego.accel) if self._accel is None else self._accel
-        prev = min(max(prev, -veh.max_decel), veh.max_accel)
+        prev = min(max(prev, -brake), veh.max_accel)
         behind = ego.speed > v_here + cfg.emergency_speed_margin
         # a profile braking beyond comfort here is a stop it must make now (it is replanned from the ego's
         # speed, so the speed gap stays small): a ramp into it at the comfort jerk would overrun the stop, by
@@ -170,9 +173,9 @@ class Controller:
         must = a_here < -min(MUST_BRAKE * cfg.comfort_decel, MUST_BRAKE_SHARE * veh.max_decel) + 1e-6
         self.emergency = behind or must
         fall = (cfg.emergency_jerk if behind else cfg.jerk_min) * dt
-        lo = max(prev - fall, -veh.max_decel)
+        lo = max(prev - fall, -brake)
         if must:
-            lo = min(lo, max(a_here, -veh.max_decel))
+            lo = min(lo, max(a_here, -brake))
         if not behind and not must:
             # come to rest at constant jerk: |a| ≤ √(2·jerk_max·v) reaches a = 0 as v reaches 0 (its rise is
             # exactly jerk_max, the bound on rises), instead of the step to 0 a braking car makes when it
@@ -199,7 +202,9 @@ class Controller:
         v_here = profile.speed_at(foot.s)
         # a fallback brakes at comfort_decel, a little beyond it where its rest snaps back to a knot: not a must
         a_here = 0.0 if profile.decision is SpeedDecision.FALLBACK else profile.accel_at(foot.s)
-        lo, hi = self._range(ego, v_here, a_here, dt, stopping=profile.stop_s is not None)
+        # the physical envelope only for a stop the normal one cannot make (`SpeedProfile.emergency`)
+        brake = veh.brake_limit if profile.emergency else veh.max_decel
+        lo, hi = self._range(ego, v_here, a_here, dt, stopping=profile.stop_s is not None, brake=brake)
         if ceiling is not None:
             hi = min(hi, ceiling)
             lo = min(lo, hi)

@@ -39,6 +39,9 @@ def stale_limit(frame_period: float, stale_after: float = STALE_AFTER) -> float:
     return stale_after + frame_period
 
 
+EMERGENCY = "emergency stop"
+"""In a command's reason: its profile brakes beyond max_decel, up to the car's physical limit (`SpeedProfile.emergency`)."""
+
 _NOTABLE = (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED, SpeedDecision.YIELD, SpeedDecision.FALLBACK)
 
 
@@ -183,10 +186,13 @@ class TrackerCycle:
         control = self.controller.step(ego, self.profile.held_path or self.path, self.profile, dt)
         decision = self.profile.decision
         self.last_steer = control.steer
+        why = decision.value if decision in _NOTABLE else ""
+        if self.profile.emergency:  # flagged: braking in the physical envelope, beyond max_decel
+            why = f"{why}, {EMERGENCY}" if why else EMERGENCY
         return TrackerCommand(
             accel=control.accel, steer=control.steer, speed=control.speed_target,
             stop=decision in (SpeedDecision.STOP, SpeedDecision.OBSTRUCTED) and control.speed_target <= 1e-3,
-            reason=decision.value if decision in _NOTABLE else "",
+            reason=why,
         )
 
 

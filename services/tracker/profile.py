@@ -50,6 +50,9 @@ class SpeedProfile:
     held_path: Path | None = None
     held_for: str | None = None  # the car held_path keeps the ego out of the band of
     clear: bool = True  # the profile clears the dynamic obstacles' predictions; False: a YIELD's earliest stop, none did
+    # it brakes beyond max_decel ahead of the ego, within the car's physical limit (`Vehicle.brake_limit`): a stop
+    # that max_decel cannot make short of its line (`_stop`); the controller brakes up to that limit only then
+    emergency: bool = False
 
     def speed_at(self, s: float) -> float:
         """Planned speed at s [m/s] (held beyond the ends)."""
@@ -125,9 +128,11 @@ def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: Tra
     """Bound that brings the ego to rest at the last knot at or before s_stop.
 
     Snapping to a knot keeps the stop from creeping past s_stop, since the speed between knots is
-    interpolated. Braking is comfort_decel where that suffices, up to max_decel where it must;
-    if even max_decel cannot stop in time, the stop moves to the nearest knot it can reach.
+    interpolated. Braking is comfort_decel where that suffices, up to max_decel where it must, and up to the car's
+    physical limit (`Vehicle.brake_limit`, the physical envelope beside the normal one) only where max_decel would
+    overrun the stop; if even that cannot stop in time, the stop moves to the nearest knot it can reach.
     """
+    limit = vehicle.brake_limit
     k = int(np.searchsorted(track.s, s_stop, side="right")) - 1
     l_stop = float(track.l[k]) if k >= 0 else float(track.l_of(s_stop))
     if float(track.l_of(s_stop)) <= track.l_ego and v0**2 / (2.0 * vehicle.max_decel) <= config.stop_margin:
@@ -136,13 +141,13 @@ def _stop(track: _Track, s_stop: float, v0: float, vehicle: Vehicle, config: Tra
         # since the knots move on with the ego. Faster, it rests where max_decel brings it to rest,
         # below, which is where the conflict checks must see it.
         return _Stop(envelope=np.zeros_like(track.l), s=track.s_ego)
-    if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > vehicle.max_decel):
-        earliest = track.l_ego + v0**2 / (2.0 * vehicle.max_decel)
+    if v0 > 0.0 and (l_stop <= track.l_ego or v0**2 / (2.0 * (l_stop - track.l_ego)) > limit):
+        earliest = track.l_ego + v0**2 / (2.0 * limit)
         k = int(np.searchsorted(track.l, earliest - 1e-9, side="left"))
         l_stop = float(track.l[k]) if k < len(track.l) else earliest
     dist = l_stop - track.l_ego
     need = v0**2 / (2.0 * dist) if dist > 0.0 else 0.0
-    decel = min(max(need, config.comfort_decel), vehicle.max_decel)
+    decel = min(max(need, config.comfort_decel), limit)
     envelope = np.sqrt(2.0 * decel * np.maximum(l_stop - track.l, 0.0))
     return _Stop(envelope=envelope, s=float(track.s_of(l_stop)))
 
@@ -173,7 +178,7 @@ def _profile(envelope: Array, track: _Track, v0: float, vehicle: Vehicle, stop_s
         # so that the controller reads the ego's own speed there; the knot behind is extrapolated.
         a0 = (v[k0] ** 2 - v_start**2) / (2.0 * (track.l[k0] - track.l_ego))
         # within the car's limits: an ego a rounding error short of knot k0 divides rounding noise by ~0
-        a0 = min(max(a0, -vehicle.max_decel), vehicle.max_accel)
+        a0 = min(max(a0, -vehicle.brake_limit), vehicle.max_accel)
         v[k0 - 1] = math.sqrt(max(v_start**2 - 2.0 * a0 * (track.l_ego - track.l[k0 - 1]), 0.0))
         accel[k0 - 1] = a0
     node_l = np.r_[track.l_ego, track.l[track.k0 :]]

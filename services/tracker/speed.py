@@ -221,6 +221,7 @@ def _plan_on(
         return SpeedProfile(
             s=track.s.copy(), l=track.l, v=c.v, t=c.t, accel=c.accel, decision=decision,
             stop_s=c.stop_s, obstacle_id=obstacle_id, cost=cost, stop_line=lines.get(id(c), c.stop_s), clear=clear,
+            emergency=bool(np.any(c.accel[max(track.k0 - 1, 0):] < -vehicle.max_decel - 1e-6)),
         )
 
     for m in checks.movers:

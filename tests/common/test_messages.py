@@ -229,6 +229,8 @@ def test_reference_path_from_every_scenario(path):
     assert (msg.goal_s, msg.cruise_speed, msg.scenario) == (sc.goal.s, sc.ego.cruise_speed, sc.name)
     assert msg.to_reference_path().length > 0
     assert m.VehicleParams.from_vehicle(sc.ego.vehicle).to_vehicle() == sc.ego.vehicle
+    physical = sc.ego.vehicle.model_copy(update={"physical_decel": sc.ego.vehicle.max_decel + 1.5})
+    assert wire(m.VehicleParams.from_vehicle(physical)).to_vehicle() == physical  # the physical envelope travels too
 
 
 

@@ -152,3 +152,15 @@ def test_planned_cycles_give_the_statistics_side_switches_and_a_figure_every_fra
     out = tmp_path / "run.png"
     plot_run(drive.frames, drive.trajectory, drive.scenario, drive.ref, "test", out)
     assert out.stat().st_size > 1000
+
+
+def test_the_report_counts_the_steps_braked_beyond_max_decel():
+    vehicle = MUSHR.ego.vehicle.model_copy(update={"physical_decel": MUSHR.ego.vehicle.max_decel + 2.0})
+    drive = Drive(MUSHR.model_copy(update={"ego": MUSHR.ego.model_copy(update={"vehicle": vehicle})}), seed=3)
+    decel = vehicle.max_decel
+    for accel in (-0.5 * decel, -decel, -(decel + 1.0), -(decel + 2.0), -(decel + 5.0)):
+        drive.observe()
+        drive.advance(ActuatorCommand(accel=accel, steer=0.0, speed_target=0.0))
+    drive.advance(None)  # the last command held: not one more command
+    assert drive.report().emergency_braking_steps == 3
+    assert Drive(MUSHR, seed=3).report().emergency_braking_steps == 0

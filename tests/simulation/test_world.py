@@ -301,3 +301,10 @@ def test_a_trajectory_obstacle_that_does_not_vanish_stays_at_its_last_state():
     world.step(5.0)
     assert world.true_obstacles()[0].x == pytest.approx(61.0)
     assert world.true_obstacles()[0].kind is ObjectKind.PEDESTRIAN
+
+
+def test_a_car_with_a_physical_braking_limit_brakes_to_it_and_no_further():
+    physical = VEHICLE.model_copy(update={"physical_decel": VEHICLE.max_decel + 3.0})
+    car = CarModel(physical, CarState(x=0.0, y=0.0, yaw=0.0, speed=10.0))
+    assert run(car, -50.0, 0.0, 0.2)[0].accel == pytest.approx(-(VEHICLE.max_decel + 3.0))
+    assert physical.brake_limit == VEHICLE.max_decel + 3.0 and VEHICLE.brake_limit == VEHICLE.max_decel

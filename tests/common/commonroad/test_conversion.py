@@ -54,6 +54,8 @@ def test_the_known_road_obstacles_and_goal_convert(small):
     assert (src.planning_problem_id, src.dt, src.vehicle_type, src.benchmark_id) == (7, DT, 2, "ZAM_Fcp-1")
     vt = commonroad.vehicle_type(2)
     assert (sc.ego.vehicle.length, sc.ego.vehicle.lr) == (vt.length, vt.lr)
+    # the normal braking envelope, and the type's a_max beside it for an emergency stop only
+    assert (sc.ego.vehicle.max_decel, sc.ego.vehicle.physical_decel) == (8.0, vt.max_accel) and vt.max_accel > 8.0
     assert conv.warnings == []
 
 
