@@ -138,8 +138,10 @@ def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | 
     drives = []
     times: list[float] = []
     config = ClosedLoopConfig(drive=DriveConfig(prediction=prediction))
+    off_road: list[str | None] = []
     for conversion in commonroad.convert_all(xml):
         scenario = conversion.scenario
+        off_road.append(commonroad.off_road_goal(conversion.warnings))
         if trials.position_noise or trials.heading_noise:
             noise = {"position_noise_std": trials.position_noise, "heading_noise_std": trials.heading_noise}
             scenario = scenario.model_copy(update={"perception": scenario.perception.model_copy(update=noise)})
@@ -154,7 +156,8 @@ def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | 
     verdict = commonroad.check_solution(xml, solution)
     ks = [commonroad.ks_states(s, o.states) for s, o in drives]
     dt = drives[0][0].source.dt if drives[0][0].source else 0.1
-    why = "" if verdict["valid"] else "; ".join(explain(s, o.report, o.states, verdict, len(drives)) for s, o in drives)
+    why = "" if verdict["valid"] else "; ".join(explain(s, o.report, o.states, verdict, len(drives), beside)
+                                                for (s, o), beside in zip(drives, off_road, strict=True))
     return Row(scenario=xml.name, planner="fcp", prediction=prediction, policy=policy, seed=seed,
                solution=str(solution), **verdict, plan_ms_p50=float(np.median(times)) if times else None,
                plan_ms_max=float(np.max(times)) if times else None, cycles=len(times),
@@ -162,9 +165,11 @@ def run_fcp(xml: Path, out_dir: Path, trials: Trials = NO_TRIALS, policy: str | 
                steps=sum(len(k) for k in ks), problems=len(drives), why=why), times
 
 
-def explain(scenario: Any, report: Any, states: np.ndarray, verdict: Mapping[str, Any], problems: int = 1) -> str:
+def explain(scenario: Any, report: Any, states: np.ndarray, verdict: Mapping[str, Any], problems: int = 1,
+            off_road: str | None = None) -> str:
     """Why one planning problem's drive does not make a valid solution, in one line: the collision, the road left,
-    or where and when the drive ended against the goal's region, window and speed."""
+    or where and when the drive ended against the goal's region, window and speed (`off_road`: where the goal
+    region lies beside the road, as the conversion found it, `off_road_goal`)."""
     from common.frenet import ReferencePath
 
     who = f"problem {scenario.source.planning_problem_id}: " if problems > 1 and scenario.source else ""
@@ -181,7 +186,7 @@ def explain(scenario: Any, report: Any, states: np.ndarray, verdict: Mapping[str
     if report.reached_goal and not verdict["goal_reached"]:
         return who + f"in the goal along the path but not CommonRoad's (position across, orientation): {where}"
     if not verdict["goal_reached"]:
-        return who + f"goal not reached: {where}"
+        return who + (f"goal off the road: {off_road}; {where}" if off_road else f"goal not reached: {where}")
     if verdict["off_road"]:
         return who + f"off the lanelets (CommonRoad's road boundary){'; ours too' if report.left_road else ''}: {where}"
     if not verdict["feasible"]:

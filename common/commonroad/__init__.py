@@ -15,7 +15,7 @@ problem solved). Its modules, in the order a conversion uses them:
 - `road`: the reference path (the route planner's, kinks rounded, extended at both ends), the road limits along s,
   the speed limit;
 - `obstacles`: the scenario's obstacles from the planning problem's start on;
-- `goal`: the goal region along the path, its time window and speed interval;
+- `goal`: the goal region along the path, its time window and speed interval (a region beside the road named);
 - `vehicle_types`, `conversion`: the ego's CommonRoad vehicle type, and the planning problem as a scenario;
 - `solutions`: the drives as a CommonRoad solution file, and CommonRoad's checker on it.
 """
@@ -25,7 +25,7 @@ import warnings
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # the CommonRoad packages warn about optional dependencies at import
     from common.commonroad.conversion import Conversion, convert, convert_all
-    from common.commonroad.goal import GOAL_SAMPLING
+    from common.commonroad.goal import GOAL_SAMPLING, off_road_goal
     from common.commonroad.obstacles import DOMAIN_MARGIN, PEDESTRIAN_TYPES, STILL
     from common.commonroad.reader import planning_problem_ids, read
     from common.commonroad.road import (
@@ -49,6 +49,6 @@ with warnings.catch_warnings():
 __all__ = [
     "BEND_WINDOW", "CENTRE_FRACTION", "DEFAULT_VEHICLE_TYPE", "DOMAIN_MARGIN", "EXTEND_AHEAD", "EXTEND_BACK",
     "GOAL_SAMPLING", "MIN_RADIUS", "PEDESTRIAN_TYPES", "RESAMPLE_STEP", "STATION_STEP", "STILL", "Conversion",
-    "VehicleType", "check_solution", "convert", "convert_all", "endless_lane_section", "ks_states",
+    "VehicleType", "check_solution", "convert", "convert_all", "endless_lane_section", "ks_states", "off_road_goal",
     "planning_problem_ids", "read", "vehicle_type", "write_solution", "write_solutions",
 ]

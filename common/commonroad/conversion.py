@@ -105,7 +105,7 @@ def _convert(cr: Any, problem: Any, p: Path, label: str, veh: VehicleType) -> Co
         warn.append("initial_state.velocity: not given, the start taken at rest")
     speed0 = max(0.0, speed0 or 0.0)
     obstacles = scenario_obstacles(cr, k0, ref, area, warn)
-    goal, horizon = goal_region(problem, ref, s0, k0, cr.dt, warn)
+    goal, horizon = goal_region(problem, ref, s0, k0, cr.dt, warn, profile)
     limit = speed_limit(cr.lanelet_network, list(route.lanelet_ids))
     cruise = _cruise(goal, speed0, veh, limit)
 

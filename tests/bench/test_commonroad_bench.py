@@ -7,13 +7,14 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("commonroad")
 pytest.importorskip("commonroad_dc")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "common" / "commonroad"))
-from commonroad_helpers import write_scenario
+from commonroad_helpers import write_bay_goal, write_scenario
 
 from bench import commonroad as bench_cr
 from cli.main import main
@@ -112,3 +113,23 @@ def test_fcp_is_driven_once_per_policy_and_seed_under_the_noise_asked_for(tmp_pa
     with pytest.raises(SystemExit) as negative:
         main(["bench", "commonroad", "--scenarios", str(tmp_path), "--planners", "fcp", "--seeds", "0"])
     assert negative.value.code == 2 and "--seeds" in capsys.readouterr().err
+
+
+def test_a_goal_region_beside_the_road_is_the_why_of_a_missed_goal(tmp_path):
+    # the conversion's line for a region off the road (ZAM_Loading_Bay's bays) is the reason given, not the s-range
+    from common import commonroad
+    from composition.closed_loop import run_closed_loop
+    from composition.pipeline import Planner
+
+    conversion = commonroad.convert(write_bay_goal(tmp_path, "ZAM_Fcp-1_18_T-1", (60.0, -26.5), np.pi / 2))
+    sc = conversion.scenario
+    outcome = run_closed_loop(sc, Planner.for_scenario(sc))
+    verdict = {"valid": False, "goal_reached": False, "off_road": False, "feasible": True, "message": ""}
+    report = outcome.report.model_copy(update={"reached_goal": False})
+    beside = commonroad.off_road_goal(conversion.warnings)
+    assert beside == ("the region lies -33.0 to -20.0 m beside the path, off the road there (-1.8 to 5.3 m; a bay off "
+                      "the lanelet network)")
+    why = bench_cr.explain(sc, report, outcome.states, verdict, 2, beside)
+    assert why.startswith(f"problem 7: goal off the road: {beside}; ended at t ")
+    assert commonroad.off_road_goal(["goal.orientation: elsewhere"]) is None
+    assert bench_cr.explain(sc, report, outcome.states, verdict).startswith("goal not reached: ended at")

@@ -127,3 +127,23 @@ def write_two_problems(single: Path, path: Path) -> Path:
     CommonRoadFileWriter(cr, PlanningProblemSet([first, second]), author="fcp tests", affiliation="", source="",
                          tags=set()).write_to_file(str(path), OverwriteExistingFile.ALWAYS)
     return path
+
+
+def write_bay_goal(tmp_path: Path, name: str, center: tuple[float, float], orientation: float) -> Path:
+    """`write_scenario`'s file with its goal replaced by a 13 × 0.15 m region at rest (a loading bay's: a line
+    across the road's direction at `center`)."""
+    from commonroad.common.util import AngleInterval
+
+    single = tmp_path / f"{name}-single.xml"
+    write_scenario(single, goal_x=60.0, parked_x=150.0)
+    cr, problems = CommonRoadFileReader(str(single)).open()
+    (first,) = problems.planning_problem_dict.values()
+    goal = GoalRegion([CustomState(position=Rectangle(13.0, 0.15, center=np.array(center), orientation=orientation),
+                                   orientation=AngleInterval(orientation - 0.005, orientation + 0.005),
+                                   time_step=Interval(0, 200), velocity=Interval(0.0, 0.0))])
+    problem = PlanningProblem(7, first.initial_state, goal)
+    xml = tmp_path / f"{name}.xml"
+    CommonRoadFileWriter(cr, PlanningProblemSet([problem]), author="fcp tests", affiliation="", source="",
+                         tags=set()).write_to_file(str(xml), OverwriteExistingFile.ALWAYS)
+    return xml
+

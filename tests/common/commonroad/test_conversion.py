@@ -12,7 +12,7 @@ from commonroad.common.file_writer import CommonRoadFileWriter, OverwriteExistin
 from commonroad.common.solution import CommonRoadSolutionReader
 from commonroad.planning.planning_problem import PlanningProblem, PlanningProblemSet
 from commonroad.scenario.state import InitialState
-from commonroad_helpers import DT, write_scenario
+from commonroad_helpers import DT, write_bay_goal, write_scenario
 
 from cli.main import main
 from common import commonroad
@@ -88,3 +88,14 @@ def test_the_start_after_step_0_shifts_time_and_the_solution_starts_there(tmp_pa
     (pps,) = CommonRoadSolutionReader.open(str(sol)).planning_problem_solutions
     assert pps.trajectory.initial_time_step == 5 and pps.trajectory.state_list[0].time_step == 5
     assert commonroad.check_solution(xml, sol)["valid"]
+
+
+def test_a_goal_region_wholly_beside_the_road_is_named_with_its_offset(tmp_path):
+    # a bay 20-33 m right of the road (the road: -1.75 to 5.25 m), the car to stand in it facing the road, as
+    # ZAM_Loading_Bay's twelve goals: the ego drives the road, the goal keeps only its s-range
+    bay = commonroad.convert(write_bay_goal(tmp_path, "bay", (60.0, -26.5), np.pi / 2)).warnings
+    (line,) = [w for w in bay if w.startswith("goal.position")]
+    assert "-33.0 to -20.0 m beside the path, off the road there (-1.8 to 5.3 m" in line
+    # the same region across the right lane is on the road: no such line
+    lane = commonroad.convert(write_bay_goal(tmp_path, "lane", (60.0, 0.0), np.pi / 2)).warnings
+    assert not [w for w in lane if w.startswith("goal.position")]
