@@ -45,7 +45,9 @@ def test_the_timelines_are_of_the_observed_run_and_the_diagnostics_of_its_servic
             assert obs.instance_of("tracker") in {"t1", "t2"}  # liveliness carries no run: the namespace tells
             assert obs.up_since("decision", 0, not_instance="d1") is None
             # the decision counted the garbage and the other run's command as rejected; run-b's tracker is not seen
-            wait_for(lambda: obs.rejected().get("decision") == 2, what="the decision's rejections in its diagnostics")
+            # each service's diagnostics come on their own period: waited for, both (run-b's tracker never)
+            wait_for(lambda: obs.rejected().get("decision") == 2 and "tracker" in obs.rejected(),
+                     what="the decision's rejections and the tracker's diagnostics")
             assert set(obs.rejected()) == {"tracker", "decision"}
             rx.close()
             final = obs.closing(["decision"], timeout=10.0)
